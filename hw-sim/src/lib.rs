@@ -1,0 +1,18 @@
+//! hw-sim: the simulated world of pptof.
+//!
+//! The far side of every wire: the light sources (OpenVLC, LiFiMAX, oscilloscope captures),
+//! the LED, the line-of-sight channel, the reference photodiode and threshold circuit, the
+//! scene and the two-tap PMD pixels. SI units throughout; equation numbers refer to the
+//! paper in `shared/reference/paper.txt`. This crate knows nothing of the estimator or the
+//! drivers in `pptof`.
+
+pub mod channel;
+pub mod correlation;
+pub mod led;
+pub mod lifimax;
+pub mod openvlc;
+pub mod rng;
+pub mod rrc;
+pub mod threshold;
+pub mod units;
+pub mod waveform;
