@@ -16,3 +16,7 @@ pub mod rrc;
 pub mod threshold;
 pub mod units;
 pub mod waveform;
+pub mod scope_csv;
+pub mod geometry;
+pub mod camera;
+pub mod primitives;
