@@ -20,3 +20,4 @@ pub mod scope_csv;
 pub mod geometry;
 pub mod camera;
 pub mod primitives;
+pub mod scene;
