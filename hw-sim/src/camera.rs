@@ -80,8 +80,12 @@ mod tests {
         let position = Vec3::new(0.07, 0.215, 0.60);
         Camera {
             position,
-            axes: Camera::axes_looking_at(position, Vec3::new(0.07, 0.215, 0.85), Vec3::new(0.0, 1.0, 0.0))
-                .unwrap(),
+            axes: Camera::axes_looking_at(
+                position,
+                Vec3::new(0.07, 0.215, 0.85),
+                Vec3::new(0.0, 1.0, 0.0),
+            )
+            .unwrap(),
             width: 640,
             height: 240,
             focal_length: 0.025,
@@ -96,8 +100,16 @@ mod tests {
         let c = cam();
         let [r, d, f] = c.axes;
         assert!((r.cross(d) - f).norm() < 1e-15);
-        assert!((d - Vec3::new(0.0, -1.0, 0.0)).norm() < 1e-15, "image down is world -y");
-        assert!(Camera::axes_looking_at(Vec3::default(), Vec3::new(0.0, 1.0, 0.0), Vec3::new(0.0, 1.0, 0.0)).is_none());
+        assert!(
+            (d - Vec3::new(0.0, -1.0, 0.0)).norm() < 1e-15,
+            "image down is world -y"
+        );
+        assert!(Camera::axes_looking_at(
+            Vec3::default(),
+            Vec3::new(0.0, 1.0, 0.0),
+            Vec3::new(0.0, 1.0, 0.0)
+        )
+        .is_none());
     }
 
     #[test]
@@ -116,7 +128,11 @@ mod tests {
         // A point on a pixel's ray projects back to that pixel's centre.
         let p = c.ray(100, 50).at(0.3);
         let local = p - c.position;
-        let (u, v, w) = (local.dot(c.axes[0]), local.dot(c.axes[1]), local.dot(c.axes[2]));
+        let (u, v, w) = (
+            local.dot(c.axes[0]),
+            local.dot(c.axes[1]),
+            local.dot(c.axes[2]),
+        );
         assert!((u / w * 0.025 / 10e-6 + 320.0 - 100.5).abs() < 1e-9);
         assert!((v / w * 0.025 / 10e-6 + 120.0 - 50.5).abs() < 1e-9);
     }

@@ -28,7 +28,8 @@ impl LosLink {
     /// Path loss eta at distance `d` metres (eq. 4). Capped at 1: closer than the far field
     /// the aperture cannot collect more than the whole beam.
     pub fn eta(&self, d: f64) -> f64 {
-        let eta = 2.0 * self.aperture_m.powi(2) / (self.divergence_rad.powi(2) * d * d) * self.system_loss;
+        let eta = 2.0 * self.aperture_m.powi(2) / (self.divergence_rad.powi(2) * d * d)
+            * self.system_loss;
         if eta.is_finite() {
             eta.min(1.0)
         } else {

@@ -82,7 +82,11 @@ impl Correlation {
     pub fn eval(&self, x: f64) -> f64 {
         let total = self.cumulative[self.cumulative.len() - 1];
         if self.reference.is_constant() || total <= 0.0 {
-            return if self.reference.constant_high { 1.0 } else { -1.0 };
+            return if self.reference.constant_high {
+                1.0
+            } else {
+                -1.0
+            };
         }
         let high: f64 = self
             .reference
@@ -102,7 +106,9 @@ impl Correlation {
 
 /// Evaluate `f(i)` for i in 0..n on the machine's cores.
 fn parallel_map(n: usize, f: impl Fn(usize) -> f64 + Sync) -> Vec<f64> {
-    let threads = std::thread::available_parallelism().map_or(1, |t| t.get()).min(8);
+    let threads = std::thread::available_parallelism()
+        .map_or(1, |t| t.get())
+        .min(8);
     if threads == 1 || n < 256 {
         return (0..n).map(f).collect();
     }
@@ -168,34 +174,38 @@ impl CorrelationTable {
         ((a * t + b) * t + c) * t + p1
     }
 
-    /// Half-maximum width of the lobe containing the table's largest value, seconds, found
-    /// by linear interpolation of the crossings of (max + min_near)/2 where min_near is the
-    /// table minimum. `None` if the lobe runs off either end.
+    /// Full width at half maximum of the lobe around the table's largest value, seconds:
+    /// the distance between the crossings of max/2 on either side, linearly interpolated.
+    /// `None` if the lobe runs off either end of the table.
     pub fn main_lobe_fwhm(&self) -> Option<f64> {
         let (imax, &vmax) = self
             .values
             .iter()
             .enumerate()
             .max_by(|a, b| a.1.total_cmp(b.1))?;
-        let vmin = self.values.iter().copied().fold(f64::INFINITY, f64::min);
-        let half = 0.5 * (vmax + vmin);
-        let mut left = None;
-        for i in (0..imax).rev() {
-            if self.values[i] < half {
-                let f = (half - self.values[i]) / (self.values[i + 1] - self.values[i]);
-                left = Some(self.lag(i) + f * self.h);
-                break;
-            }
-        }
-        let mut right = None;
-        for i in imax + 1..self.values.len() {
-            if self.values[i] < half {
+        let half = 0.5 * vmax;
+        let left = (0..imax).rev().find(|&i| self.values[i] < half).map(|i| {
+            let f = (half - self.values[i]) / (self.values[i + 1] - self.values[i]);
+            self.lag(i) + f * self.h
+        })?;
+        let right = (imax + 1..self.values.len())
+            .find(|&i| self.values[i] < half)
+            .map(|i| {
                 let f = (self.values[i - 1] - half) / (self.values[i - 1] - self.values[i]);
-                right = Some(self.lag(i - 1) + f * self.h);
-                break;
-            }
-        }
-        Some(right? - left?)
+                self.lag(i - 1) + f * self.h
+            })?;
+        Some(right - left)
+    }
+
+    /// Lag of the table's largest value, seconds.
+    pub fn peak_lag(&self) -> f64 {
+        let i = self
+            .values
+            .iter()
+            .enumerate()
+            .max_by(|a, b| a.1.total_cmp(b.1))
+            .map_or(0, |(i, _)| i);
+        self.lag(i)
     }
 }
 
@@ -273,7 +283,9 @@ mod tests {
         let t = CorrelationTable {
             x0: -1.0,
             h: 0.01,
-            values: (0..201).map(|i| (-1.0 + i as f64 * 0.01f64).sin()).collect(),
+            values: (0..201)
+                .map(|i| (-1.0 + i as f64 * 0.01f64).sin())
+                .collect(),
         };
         for x in [-0.777, 0.0, 0.123_456, 0.9] {
             assert!((t.eval(x) - f64::sin(x)).abs() < 1e-7, "{x}");

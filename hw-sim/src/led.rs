@@ -103,7 +103,9 @@ mod tests {
     #[test]
     fn tau_far_above_record_gives_its_mean() {
         let led = Led::new(1.0);
-        let x: Vec<f64> = (0..1000).map(|i| if i % 3 == 0 { 1.0 } else { 0.0 }).collect();
+        let x: Vec<f64> = (0..1000)
+            .map(|i| if i % 3 == 0 { 1.0 } else { 0.0 })
+            .collect();
         let mean = x.iter().sum::<f64>() / x.len() as f64;
         let y = led.filter_periodic(&x, 1e-9);
         for v in y {
@@ -114,7 +116,9 @@ mod tests {
     #[test]
     fn periodic_state_is_periodic() {
         let led = Led::new(30e-9);
-        let x: Vec<f64> = (0..400).map(|i| if (i / 50) % 2 == 0 { 1.0 } else { 0.0 }).collect();
+        let x: Vec<f64> = (0..400)
+            .map(|i| if (i / 50) % 2 == 0 { 1.0 } else { 0.0 })
+            .collect();
         let y = led.filter_periodic(&x, 1e-9);
         // Running the record once more from the last state gives the same light.
         let again = led.filter(&x, 1e-9, y[y.len() - 1]);

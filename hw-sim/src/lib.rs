@@ -6,18 +6,21 @@
 //! paper in `shared/reference/paper.txt`. This crate knows nothing of the estimator or the
 //! drivers in `pptof`.
 
+pub mod camera;
 pub mod channel;
 pub mod correlation;
+pub mod geometry;
 pub mod led;
 pub mod lifimax;
 pub mod openvlc;
+pub mod pixel;
+pub mod primitives;
 pub mod rng;
 pub mod rrc;
+pub mod scene;
+pub mod scope_csv;
+pub mod source;
 pub mod threshold;
 pub mod units;
 pub mod waveform;
-pub mod scope_csv;
-pub mod geometry;
-pub mod camera;
-pub mod primitives;
-pub mod scene;
+pub mod world;

@@ -104,7 +104,11 @@ impl LiFiMax {
     pub fn light(&self) -> Waveform {
         let drive = self.drive();
         let peak = drive.samples.iter().fold(0.0f64, |m, v| m.max(v.abs()));
-        let scale = if peak > 0.0 { self.modulation_index / peak } else { 0.0 };
+        let scale = if peak > 0.0 {
+            self.modulation_index / peak
+        } else {
+            0.0
+        };
         let biased: Vec<f64> = drive
             .samples
             .iter()
@@ -165,7 +169,10 @@ mod tests {
                     direct += a * p - b * q;
                 }
             }
-            assert!((x.samples[idx as usize] - direct).abs() < 1e-9, "sample {idx}");
+            assert!(
+                (x.samples[idx as usize] - direct).abs() < 1e-9,
+                "sample {idx}"
+            );
         }
     }
 

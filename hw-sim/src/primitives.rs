@@ -139,7 +139,9 @@ impl BoehlerStar {
     /// In-plane unit axes (u, v) with u along `up` projected into the plane.
     fn in_plane_axes(&self) -> (Vec3, Vec3) {
         let n = self.normal;
-        let u = (self.up - n * self.up.dot(n)).unit().unwrap_or(Vec3::new(1.0, 0.0, 0.0));
+        let u = (self.up - n * self.up.dot(n))
+            .unit()
+            .unwrap_or(Vec3::new(1.0, 0.0, 0.0));
         (u, n.cross(u))
     }
 
@@ -149,7 +151,10 @@ impl BoehlerStar {
         if r <= self.hub_radius {
             return true;
         }
-        let theta = local.dot(v).atan2(local.dot(u)).rem_euclid(std::f64::consts::TAU);
+        let theta = local
+            .dot(v)
+            .atan2(local.dot(u))
+            .rem_euclid(std::f64::consts::TAU);
         let sector = (theta / (std::f64::consts::PI / self.spokes as f64)) as u64;
         sector % 2 == 0
     }
@@ -214,7 +219,10 @@ impl BoehlerStar {
             let (a, b, c) = (d.dot(d), 2.0 * o.dot(d), o.dot(o) - self.hub_radius.powi(2));
             let disc = b * b - 4.0 * a * c;
             if a > 0.0 && disc >= 0.0 {
-                for t in [(-b - disc.sqrt()) / (2.0 * a), (-b + disc.sqrt()) / (2.0 * a)] {
+                for t in [
+                    (-b - disc.sqrt()) / (2.0 * a),
+                    (-b + disc.sqrt()) / (2.0 * a),
+                ] {
                     if between(t) {
                         let radial = local_at(ray.at(t), self.center);
                         consider(hit(t, radial.unit().unwrap_or(n)));
@@ -279,8 +287,12 @@ mod tests {
         let h = p.intersect(&ray([0.0, 0.0, 0.0], [0.0, 0.6, 0.8])).unwrap();
         assert!((h.t - 2.5).abs() < 1e-12);
         assert_eq!(h.normal, Vec3::new(0.0, 0.0, -1.0));
-        assert!(p.intersect(&ray([0.0, 0.0, 0.0], [0.0, 1.0, 0.0])).is_none());
-        assert!(p.intersect(&ray([0.0, 0.0, 0.0], [0.0, 0.0, -1.0])).is_none());
+        assert!(p
+            .intersect(&ray([0.0, 0.0, 0.0], [0.0, 1.0, 0.0]))
+            .is_none());
+        assert!(p
+            .intersect(&ray([0.0, 0.0, 0.0], [0.0, 0.0, -1.0]))
+            .is_none());
     }
 
     #[test]
@@ -295,7 +307,9 @@ mod tests {
         assert_eq!(h.normal, Vec3::new(0.0, 0.0, -1.0));
         let inside = b.intersect(&ray([0.0, 0.0, 3.5], [1.0, 0.0, 0.0])).unwrap();
         assert!((inside.t - 1.0).abs() < 1e-12);
-        assert!(b.intersect(&ray([0.0, 2.0, 0.0], [0.0, 0.0, 1.0])).is_none());
+        assert!(b
+            .intersect(&ray([0.0, 2.0, 0.0], [0.0, 0.0, 1.0]))
+            .is_none());
     }
 
     #[test]
@@ -311,11 +325,17 @@ mod tests {
         let r = 0.03;
         let at = |a: f64| [r * a.sin(), r * a.cos(), 1.0];
         // Rays parallel to the axis isolate the sector test from the walls.
-        let front = s.intersect(&ray([at(a0)[0], at(a0)[1], 0.0], [0.0, 0.0, 1.0])).unwrap();
+        let front = s
+            .intersect(&ray([at(a0)[0], at(a0)[1], 0.0], [0.0, 0.0, 1.0]))
+            .unwrap();
         assert!((front.t - 1.0).abs() < 1e-12);
-        let gap = s.intersect(&ray([at(a1)[0], at(a1)[1], 0.0], [0.0, 0.0, 1.0])).unwrap();
+        let gap = s
+            .intersect(&ray([at(a1)[0], at(a1)[1], 0.0], [0.0, 0.0, 1.0]))
+            .unwrap();
         assert!((gap.t - 1.02).abs() < 1e-12);
-        assert!(s.intersect(&ray([0.06, 0.0, 0.0], [0.0, 0.0, 1.0])).is_none());
+        assert!(s
+            .intersect(&ray([0.06, 0.0, 0.0], [0.0, 0.0, 1.0]))
+            .is_none());
     }
 
     #[test]
@@ -332,7 +352,11 @@ mod tests {
         let origin = entry - dir * 0.5;
         let h = s.intersect(&Ray { origin, dir }).unwrap();
         let p = origin + dir * h.t;
-        assert!(p.z > 1.0 && p.z < 1.02, "hit between the planes, at z={}", p.z);
+        assert!(
+            p.z > 1.0 && p.z < 1.02,
+            "hit between the planes, at z={}",
+            p.z
+        );
         // On the radial boundary plane at angle pi/8.
         let radial = Vec3::new(b.sin(), b.cos(), 0.0);
         let normal = Vec3::new(0.0, 0.0, -1.0).cross(radial);

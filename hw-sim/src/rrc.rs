@@ -65,7 +65,10 @@ mod tests {
         for beta in [0.0, 0.1, 0.25, 0.5, 1.0] {
             assert_eq!(rrc(0.0, 1.0, beta), rrc_at_zero(beta));
             let near = rrc(1e-7, 1.0, beta);
-            assert!((near - rrc_at_zero(beta)).abs() < 1e-12, "beta {beta}: {near}");
+            assert!(
+                (near - rrc_at_zero(beta)).abs() < 1e-12,
+                "beta {beta}: {near}"
+            );
         }
     }
 
@@ -83,7 +86,10 @@ mod tests {
                     let v = rrc(x, 1.0, beta);
                     assert!(v.is_finite());
                     // |g'| is at most a few units near the edge, so the change is below 10 rel.
-                    assert!((v - at).abs() < 10.0 * rel * edge + 1e-12, "beta {beta} rel {rel}: {v} vs {at}");
+                    assert!(
+                        (v - at).abs() < 10.0 * rel * edge + 1e-12,
+                        "beta {beta} rel {rel}: {v} vs {at}"
+                    );
                 }
             }
         }

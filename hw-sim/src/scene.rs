@@ -245,6 +245,9 @@ pub struct SceneConfig {
     /// Directory of the scene file, for relative paths.
     #[serde(skip)]
     pub base_dir: PathBuf,
+    /// The file this scene came from and its text, for located errors found later.
+    #[serde(skip)]
+    pub origin: (PathBuf, String),
 }
 
 fn one() -> u64 {
@@ -333,7 +336,12 @@ pub fn locate(text: &str, table: &str, index: usize, key: &str) -> usize {
             current = Some((name.trim().to_string(), 0));
         } else if let Some((t, idx)) = &current {
             if t == table && *idx == index && !key.is_empty() {
-                let k = line.split('=').next().unwrap_or("").trim().trim_matches('"');
+                let k = line
+                    .split('=')
+                    .next()
+                    .unwrap_or("")
+                    .trim()
+                    .trim_matches('"');
                 if k == key && line.contains('=') {
                     return i + 1;
                 }
@@ -358,7 +366,14 @@ struct Checker<'a> {
 }
 
 impl Checker<'_> {
-    fn fail(&self, table: &str, index: usize, key: &str, value: String, allowed: &str) -> SceneError {
+    fn fail(
+        &self,
+        table: &str,
+        index: usize,
+        key: &str,
+        value: String,
+        allowed: &str,
+    ) -> SceneError {
         SceneError::Invalid {
             path: self.path.to_owned(),
             line: locate(self.text, table, index, key),
@@ -401,7 +416,13 @@ impl Checker<'_> {
         if v.is_finite() {
             Ok(())
         } else {
-            Err(self.fail(table, index, key, format!("{v:?}"), "allowed: three finite numbers"))
+            Err(self.fail(
+                table,
+                index,
+                key,
+                format!("{v:?}"),
+                "allowed: three finite numbers",
+            ))
         }
     }
 
@@ -434,12 +455,29 @@ impl SceneConfig {
 
     /// Parse and validate scene text; `path` names it in errors.
     pub fn parse(text: &str, path: &Path) -> Result<SceneConfig, SceneError> {
-        let cfg: SceneConfig = toml::from_str(text).map_err(|e| SceneError::Parse {
+        let mut cfg: SceneConfig = toml::from_str(text).map_err(|e| SceneError::Parse {
             path: path.to_owned(),
             message: e.to_string().trim_end().replace("TOML parse error at ", ""),
         })?;
         cfg.validate(&Checker { path, text })?;
+        cfg.origin = (path.to_owned(), text.to_owned());
         Ok(cfg)
+    }
+
+    /// An error about `table.key` (entry `index`) located in this scene's file.
+    pub fn invalid(
+        &self,
+        table: &str,
+        index: usize,
+        key: &str,
+        value: String,
+        allowed: &str,
+    ) -> SceneError {
+        Checker {
+            path: &self.origin.0,
+            text: &self.origin.1,
+        }
+        .fail(table, index, key, value, allowed)
     }
 
     fn validate(&self, c: &Checker) -> Result<(), SceneError> {
@@ -467,12 +505,22 @@ impl SceneConfig {
             only("carrier_hz", s.carrier_hz.is_some(), "lifimax")?;
             only("rolloff", s.rolloff.is_some(), "lifimax")?;
             only("qam_order", s.qam_order.is_some(), "lifimax")?;
-            only("samples_per_symbol", s.samples_per_symbol.is_some(), "lifimax")?;
+            only(
+                "samples_per_symbol",
+                s.samples_per_symbol.is_some(),
+                "lifimax",
+            )?;
             only("symbols", s.symbols.is_some(), "lifimax")?;
             only("modulation_index", s.modulation_index.is_some(), "lifimax")?;
         }
         if s.kind == SourceKind::Csv && s.path.is_none() {
-            return Err(c.fail("source", 0, "path", "missing".into(), "required with kind = \"csv\""));
+            return Err(c.fail(
+                "source",
+                0,
+                "path",
+                "missing".into(),
+                "required with kind = \"csv\"",
+            ));
         }
         if s.kind != SourceKind::Csv {
             only("path", s.path.is_some(), "csv")?;
@@ -485,12 +533,24 @@ impl SceneConfig {
         }
         if let Some(v) = s.samples_per_bit {
             if !(2..=100_000).contains(&v) || v % 2 != 0 {
-                return Err(c.fail("source", 0, "samples_per_bit", v.to_string(), "allowed: an even integer in [2, 100000]"));
+                return Err(c.fail(
+                    "source",
+                    0,
+                    "samples_per_bit",
+                    v.to_string(),
+                    "allowed: an even integer in [2, 100000]",
+                ));
             }
         }
         if let Some(v) = s.bits {
             if !(8..=1_000_000).contains(&v) {
-                return Err(c.fail("source", 0, "bits", v.to_string(), "allowed: an integer in [8, 1000000]"));
+                return Err(c.fail(
+                    "source",
+                    0,
+                    "bits",
+                    v.to_string(),
+                    "allowed: an integer in [8, 1000000]",
+                ));
             }
         }
         if let Some(v) = s.symbol_rate_hz {
@@ -507,24 +567,58 @@ impl SceneConfig {
         }
         if let Some(q) = s.qam_order {
             if ![4, 16, 64, 256].contains(&q) {
-                return Err(c.fail("source", 0, "qam_order", q.to_string(), "allowed: 4, 16, 64 or 256"));
+                return Err(c.fail(
+                    "source",
+                    0,
+                    "qam_order",
+                    q.to_string(),
+                    "allowed: 4, 16, 64 or 256",
+                ));
             }
         }
         if let Some(v) = s.samples_per_symbol {
             if !(4..=100_000).contains(&v) {
-                return Err(c.fail("source", 0, "samples_per_symbol", v.to_string(), "allowed: an integer in [4, 100000]"));
+                return Err(c.fail(
+                    "source",
+                    0,
+                    "samples_per_symbol",
+                    v.to_string(),
+                    "allowed: an integer in [4, 100000]",
+                ));
             }
         }
         if let Some(v) = s.symbols {
             if !(16..=1_000_000).contains(&v) {
-                return Err(c.fail("source", 0, "symbols", v.to_string(), "allowed: an integer in [16, 1000000]"));
+                return Err(c.fail(
+                    "source",
+                    0,
+                    "symbols",
+                    v.to_string(),
+                    "allowed: an integer in [16, 1000000]",
+                ));
             }
         }
 
         let e = &self.emitter;
         c.finite_vec("emitter", 0, "position_m", e.position_m)?;
-        c.range("emitter", 0, "transmit_power_w", e.transmit_power_w, 0.0, 1e4, false)?;
-        c.range("emitter", 0, "divergence_rad", e.divergence_rad, 0.0, std::f64::consts::PI, true)?;
+        c.range(
+            "emitter",
+            0,
+            "transmit_power_w",
+            e.transmit_power_w,
+            0.0,
+            1e4,
+            false,
+        )?;
+        c.range(
+            "emitter",
+            0,
+            "divergence_rad",
+            e.divergence_rad,
+            0.0,
+            std::f64::consts::PI,
+            true,
+        )?;
         c.range("emitter", 0, "system_loss", e.system_loss, 0.0, 1.0, true)?;
         let aim = e.aim_m.unwrap_or(self.camera.look_at_m);
         c.direction("emitter", 0, "aim_m", aim - e.position_m)?;
@@ -534,11 +628,35 @@ impl SceneConfig {
             c.finite_vec("reference", 0, "position_m", p)?;
         }
         c.range("reference", 0, "aperture_m", r.aperture_m, 0.0, 1.0, true)?;
-        c.range("reference", 0, "responsivity_a_per_w", r.responsivity_a_per_w, 0.0, 10.0, true)?;
-        c.range("reference", 0, "gain_v_per_a", r.gain_v_per_a, 0.0, 1e12, true)?;
+        c.range(
+            "reference",
+            0,
+            "responsivity_a_per_w",
+            r.responsivity_a_per_w,
+            0.0,
+            10.0,
+            true,
+        )?;
+        c.range(
+            "reference",
+            0,
+            "gain_v_per_a",
+            r.gain_v_per_a,
+            0.0,
+            1e12,
+            true,
+        )?;
         let (lo, hi) = crate::threshold::THRESHOLD_RANGE_V;
         c.range("reference", 0, "threshold_v", r.threshold_v, lo, hi, false)?;
-        c.range("reference", 0, "amplitude_v", r.amplitude_v, 0.0, 10.0, true)?;
+        c.range(
+            "reference",
+            0,
+            "amplitude_v",
+            r.amplitude_v,
+            0.0,
+            10.0,
+            true,
+        )?;
         c.range("reference", 0, "jitter_s", r.jitter_s, 0.0, 1e-6, false)?;
         c.range("reference", 0, "noise_v", r.noise_v, 0.0, 10.0, false)?;
 
@@ -548,16 +666,52 @@ impl SceneConfig {
         c.direction("camera", 0, "look_at_m", k.look_at_m - k.position_m)?;
         c.direction("camera", 0, "up", k.up)?;
         if Camera::axes_looking_at(k.position_m, k.look_at_m, k.up).is_none() {
-            return Err(c.fail("camera", 0, "up", format!("{:?}", k.up), "allowed: a direction not parallel to the view direction"));
+            return Err(c.fail(
+                "camera",
+                0,
+                "up",
+                format!("{:?}", k.up),
+                "allowed: a direction not parallel to the view direction",
+            ));
         }
         for (key, v) in [("width", k.width), ("height", k.height)] {
             if !(1..=8192).contains(&v) {
-                return Err(c.fail("camera", 0, key, v.to_string(), "allowed: an integer in [1, 8192]"));
+                return Err(c.fail(
+                    "camera",
+                    0,
+                    key,
+                    v.to_string(),
+                    "allowed: an integer in [1, 8192]",
+                ));
             }
         }
-        c.range("camera", 0, "focal_length_m", k.focal_length_m, 0.0, 10.0, true)?;
-        c.range("camera", 0, "pixel_pitch_m", k.pixel_pitch_m[0], 0.0, 1e-3, true)?;
-        c.range("camera", 0, "pixel_pitch_m", k.pixel_pitch_m[1], 0.0, 1e-3, true)?;
+        c.range(
+            "camera",
+            0,
+            "focal_length_m",
+            k.focal_length_m,
+            0.0,
+            10.0,
+            true,
+        )?;
+        c.range(
+            "camera",
+            0,
+            "pixel_pitch_m",
+            k.pixel_pitch_m[0],
+            0.0,
+            1e-3,
+            true,
+        )?;
+        c.range(
+            "camera",
+            0,
+            "pixel_pitch_m",
+            k.pixel_pitch_m[1],
+            0.0,
+            1e-3,
+            true,
+        )?;
         if let Some([cx, cy]) = k.principal_point_px {
             c.range("camera", 0, "principal_point_px", cx, -1e5, 1e5, false)?;
             c.range("camera", 0, "principal_point_px", cy, -1e5, 1e5, false)?;
@@ -566,48 +720,137 @@ impl SceneConfig {
 
         let n = &self.sensor;
         c.range("sensor", 0, "exposure_s", n.exposure_s, 0.0, 10.0, true)?;
-        c.range("sensor", 0, "quantum_efficiency", n.quantum_efficiency, 0.0, 1.0, true)?;
+        c.range(
+            "sensor",
+            0,
+            "quantum_efficiency",
+            n.quantum_efficiency,
+            0.0,
+            1.0,
+            true,
+        )?;
         if let Some(w) = n.wavelength_m {
             c.range("sensor", 0, "wavelength_m", w, 100e-9, 20e-6, false)?;
         }
-        c.range("sensor", 0, "electrons_per_dn", n.electrons_per_dn, 0.0, 1e6, true)?;
+        c.range(
+            "sensor",
+            0,
+            "electrons_per_dn",
+            n.electrons_per_dn,
+            0.0,
+            1e6,
+            true,
+        )?;
         if !(1..=16).contains(&n.adc_bits) {
-            return Err(c.fail("sensor", 0, "adc_bits", n.adc_bits.to_string(), "allowed: an integer in [1, 16]"));
+            return Err(c.fail(
+                "sensor",
+                0,
+                "adc_bits",
+                n.adc_bits.to_string(),
+                "allowed: an integer in [1, 16]",
+            ));
         }
         let full = ((1u64 << n.adc_bits) - 1) as f64;
-        c.range("sensor", 0, "black_level_dn", n.black_level_dn, 0.0, full, false)?;
+        c.range(
+            "sensor",
+            0,
+            "black_level_dn",
+            n.black_level_dn,
+            0.0,
+            full,
+            false,
+        )?;
         c.range("sensor", 0, "read_noise_e", n.read_noise_e, 0.0, 1e6, false)?;
 
-        c.range("scene", 0, "depth_offset_m", self.scene.depth_offset_m, -1e4, 1e4, false)?;
-        c.range("scene", 0, "ambient_w_per_m2", self.scene.ambient_w_per_m2, 0.0, 1e4, false)?;
+        c.range(
+            "scene",
+            0,
+            "depth_offset_m",
+            self.scene.depth_offset_m,
+            -1e4,
+            1e4,
+            false,
+        )?;
+        c.range(
+            "scene",
+            0,
+            "ambient_w_per_m2",
+            self.scene.ambient_w_per_m2,
+            0.0,
+            1e4,
+            false,
+        )?;
 
         for (i, o) in self.object.iter().enumerate() {
             match o {
-                ObjectConfig::Plane { point_m, normal, reflectivity } => {
+                ObjectConfig::Plane {
+                    point_m,
+                    normal,
+                    reflectivity,
+                } => {
                     c.finite_vec("object", i, "point_m", *point_m)?;
                     c.direction("object", i, "normal", *normal)?;
                     c.range("object", i, "reflectivity", *reflectivity, 0.0, 1.0, false)?;
                 }
-                ObjectConfig::Box { min_m, max_m, reflectivity } => {
+                ObjectConfig::Box {
+                    min_m,
+                    max_m,
+                    reflectivity,
+                } => {
                     c.finite_vec("object", i, "min_m", *min_m)?;
                     c.finite_vec("object", i, "max_m", *max_m)?;
                     if !(min_m.x < max_m.x && min_m.y < max_m.y && min_m.z < max_m.z) {
-                        return Err(c.fail("object", i, "max_m", format!("{max_m:?}"), "allowed: every coordinate above min_m's"));
+                        return Err(c.fail(
+                            "object",
+                            i,
+                            "max_m",
+                            format!("{max_m:?}"),
+                            "allowed: every coordinate above min_m's",
+                        ));
                     }
                     c.range("object", i, "reflectivity", *reflectivity, 0.0, 1.0, false)?;
                 }
-                ObjectConfig::Boehler { center_m, normal, up, radius_m, hub_radius_m, spokes, step_m, reflectivity } => {
+                ObjectConfig::Boehler {
+                    center_m,
+                    normal,
+                    up,
+                    radius_m,
+                    hub_radius_m,
+                    spokes,
+                    step_m,
+                    reflectivity,
+                } => {
                     c.finite_vec("object", i, "center_m", *center_m)?;
                     c.direction("object", i, "normal", *normal)?;
                     c.direction("object", i, "up", *up)?;
                     let nn = normal.unit().unwrap_or_default();
                     if (*up - nn * up.dot(nn)).unit().is_none() {
-                        return Err(c.fail("object", i, "up", format!("{up:?}"), "allowed: a direction not parallel to the normal"));
+                        return Err(c.fail(
+                            "object",
+                            i,
+                            "up",
+                            format!("{up:?}"),
+                            "allowed: a direction not parallel to the normal",
+                        ));
                     }
                     c.range("object", i, "radius_m", *radius_m, 0.0, 100.0, true)?;
-                    c.range("object", i, "hub_radius_m", *hub_radius_m, 0.0, *radius_m, false)?;
+                    c.range(
+                        "object",
+                        i,
+                        "hub_radius_m",
+                        *hub_radius_m,
+                        0.0,
+                        *radius_m,
+                        false,
+                    )?;
                     if !(2..=360).contains(spokes) {
-                        return Err(c.fail("object", i, "spokes", spokes.to_string(), "allowed: an integer in [2, 360]"));
+                        return Err(c.fail(
+                            "object",
+                            i,
+                            "spokes",
+                            spokes.to_string(),
+                            "allowed: an integer in [2, 360]",
+                        ));
                     }
                     c.range("object", i, "step_m", *step_m, 0.0, 100.0, true)?;
                     c.range("object", i, "reflectivity", *reflectivity, 0.0, 1.0, false)?;
@@ -615,8 +858,24 @@ impl SceneConfig {
             }
         }
         for (i, m) in self.multipath.iter().enumerate() {
-            c.range("multipath", i, "extra_path_m", m.extra_path_m, 0.0, 1e4, true)?;
-            c.range("multipath", i, "relative_gain", m.relative_gain, 0.0, 10.0, false)?;
+            c.range(
+                "multipath",
+                i,
+                "extra_path_m",
+                m.extra_path_m,
+                0.0,
+                1e4,
+                true,
+            )?;
+            c.range(
+                "multipath",
+                i,
+                "relative_gain",
+                m.relative_gain,
+                0.0,
+                10.0,
+                false,
+            )?;
         }
         Ok(())
     }
@@ -633,7 +892,9 @@ impl SceneConfig {
             pitch: (k.pixel_pitch_m[0], k.pixel_pitch_m[1]),
             principal_point: k
                 .principal_point_px
-                .map_or((k.width as f64 / 2.0, k.height as f64 / 2.0), |p| (p[0], p[1])),
+                .map_or((k.width as f64 / 2.0, k.height as f64 / 2.0), |p| {
+                    (p[0], p[1])
+                }),
             aperture_diameter: k.aperture_m,
         }
     }
@@ -644,28 +905,43 @@ impl SceneConfig {
         self.object
             .iter()
             .map(|o| match o {
-                ObjectConfig::Plane { point_m, normal, reflectivity } => Primitive::Plane(Plane {
+                ObjectConfig::Plane {
+                    point_m,
+                    normal,
+                    reflectivity,
+                } => Primitive::Plane(Plane {
                     point: *point_m,
                     normal: unit(*normal),
                     reflectivity: *reflectivity,
                 }),
-                ObjectConfig::Box { min_m, max_m, reflectivity } => Primitive::Box(BoxShape {
+                ObjectConfig::Box {
+                    min_m,
+                    max_m,
+                    reflectivity,
+                } => Primitive::Box(BoxShape {
                     min: *min_m,
                     max: *max_m,
                     reflectivity: *reflectivity,
                 }),
-                ObjectConfig::Boehler { center_m, normal, up, radius_m, hub_radius_m, spokes, step_m, reflectivity } => {
-                    Primitive::Boehler(BoehlerStar {
-                        center: *center_m,
-                        normal: unit(*normal),
-                        up: unit(*up),
-                        radius: *radius_m,
-                        hub_radius: *hub_radius_m,
-                        spokes: *spokes,
-                        step: *step_m,
-                        reflectivity: *reflectivity,
-                    })
-                }
+                ObjectConfig::Boehler {
+                    center_m,
+                    normal,
+                    up,
+                    radius_m,
+                    hub_radius_m,
+                    spokes,
+                    step_m,
+                    reflectivity,
+                } => Primitive::Boehler(BoehlerStar {
+                    center: *center_m,
+                    normal: unit(*normal),
+                    up: unit(*up),
+                    radius: *radius_m,
+                    hub_radius: *hub_radius_m,
+                    spokes: *spokes,
+                    step: *step_m,
+                    reflectivity: *reflectivity,
+                }),
             })
             .collect()
     }
@@ -717,9 +993,14 @@ normal = [0, 0, -1]
     #[test]
     fn unknown_key_names_file_line_and_allowed_keys() {
         let text = MINIMAL.replace("look_at_m", "look_at_m = [0.07, 0.215, 0.85]\nzoom = 2\n#");
-        let e = SceneConfig::parse(&text, Path::new("bad.toml")).unwrap_err().to_string();
+        let e = SceneConfig::parse(&text, Path::new("bad.toml"))
+            .unwrap_err()
+            .to_string();
         assert!(e.starts_with("bad.toml: line 11"), "{e}");
-        assert!(e.contains("unknown field `zoom`") && e.contains("focal_length_m"), "{e}");
+        assert!(
+            e.contains("unknown field `zoom`") && e.contains("focal_length_m"),
+            "{e}"
+        );
     }
 
     #[test]
@@ -728,24 +1009,38 @@ normal = [0, 0, -1]
         let e = SceneConfig::parse(&text, Path::new("t.toml")).unwrap_err();
         assert_eq!(e.kind(), "invalid");
         let e = e.to_string();
-        assert!(e.starts_with("t.toml:9: `reference.threshold_v` = 2"), "{e}");
+        assert!(
+            e.starts_with("t.toml:9: `reference.threshold_v` = 2"),
+            "{e}"
+        );
         assert!(e.contains("[-1.5e0, 1.5e0]"), "{e}");
     }
 
     #[test]
     fn errors_in_arrays_of_tables_point_at_the_right_entry() {
-        let text = format!("{MINIMAL}\n[[object]]\nkind = \"plane\"\npoint_m = [0, 0, 2.0]\nnormal = [0, 0, 0]\n");
-        let e = SceneConfig::parse(&text, Path::new("o.toml")).unwrap_err().to_string();
+        let text = format!(
+            "{MINIMAL}\n[[object]]\nkind = \"plane\"\npoint_m = [0, 0, 2.0]\nnormal = [0, 0, 0]\n"
+        );
+        let e = SceneConfig::parse(&text, Path::new("o.toml"))
+            .unwrap_err()
+            .to_string();
         assert!(e.starts_with("o.toml:20: `object.normal`"), "{e}");
     }
 
     #[test]
     fn source_keys_must_match_the_kind() {
         let text = MINIMAL.replace("kind = \"openvlc\"", "kind = \"openvlc\"\ncarrier_hz = 5e7");
-        let e = SceneConfig::parse(&text, Path::new("k.toml")).unwrap_err().to_string();
-        assert!(e.contains("source.carrier_hz") && e.contains("lifimax"), "{e}");
+        let e = SceneConfig::parse(&text, Path::new("k.toml"))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("source.carrier_hz") && e.contains("lifimax"),
+            "{e}"
+        );
         let text = MINIMAL.replace("kind = \"openvlc\"", "kind = \"csv\"");
-        let e = SceneConfig::parse(&text, Path::new("k.toml")).unwrap_err().to_string();
+        let e = SceneConfig::parse(&text, Path::new("k.toml"))
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("source.path") && e.contains("required"), "{e}");
     }
 }

@@ -191,13 +191,17 @@ mod tests {
             let t = if i == 10 { 9.5e-9 } else { i as f64 * 1e-9 };
             text.push_str(&format!("{t:e},{}\n", i % 3));
         }
-        let e = from_text(&text, Path::new("j.csv")).unwrap_err().to_string();
+        let e = from_text(&text, Path::new("j.csv"))
+            .unwrap_err()
+            .to_string();
         assert!(e.starts_with("j.csv:12:"), "{e}");
         let mut text = String::from("TIME,CH1\n");
         for i in 0..20 {
             text.push_str(&format!("{:e},0.0\n", i as f64 * 1e-9));
         }
-        let e = from_text(&text, Path::new("flat.csv")).unwrap_err().to_string();
+        let e = from_text(&text, Path::new("flat.csv"))
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("no light"), "{e}");
     }
 }

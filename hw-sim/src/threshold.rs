@@ -73,7 +73,11 @@ impl Reference {
     /// The reference value (0 or A volts) at time `t`.
     pub fn value(&self, t: f64) -> f64 {
         if self.is_constant() {
-            return if self.constant_high { self.amplitude_v } else { 0.0 };
+            return if self.constant_high {
+                self.amplitude_v
+            } else {
+                0.0
+            };
         }
         let t = t.rem_euclid(self.period);
         let inside = |t: f64| self.high.iter().any(|&(a, b)| t >= a && t < b);
