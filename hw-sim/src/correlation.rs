@@ -155,7 +155,7 @@ impl CorrelationTable {
     pub fn eval(&self, x: f64) -> f64 {
         let n = self.values.len();
         let pos = (x - self.x0) / self.h;
-        if !(pos > 0.0) {
+        if pos.is_nan() || pos <= 0.0 {
             return self.values[0];
         }
         if pos >= (n - 1) as f64 {

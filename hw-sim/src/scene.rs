@@ -390,9 +390,7 @@ impl Checker<'_> {
     /// `v` must be finite and within [lo, hi] (with `open_lo`, strictly above lo).
     fn range(
         &self,
-        table: &str,
-        index: usize,
-        key: &str,
+        (table, index, key): (&str, usize, &str),
         v: f64,
         lo: f64,
         hi: f64,
@@ -526,10 +524,10 @@ impl SceneConfig {
             only("path", s.path.is_some(), "csv")?;
         }
         if let Some(t) = s.led_tau_s {
-            c.range("source", 0, "led_tau_s", t, 0.0, 1.0, true)?;
+            c.range(("source", 0, "led_tau_s"), t, 0.0, 1.0, true)?;
         }
         if let Some(v) = s.bit_rate_hz {
-            c.range("source", 0, "bit_rate_hz", v, 1.0, 1e10, false)?;
+            c.range(("source", 0, "bit_rate_hz"), v, 1.0, 1e10, false)?;
         }
         if let Some(v) = s.samples_per_bit {
             if !(2..=100_000).contains(&v) || v % 2 != 0 {
@@ -554,16 +552,16 @@ impl SceneConfig {
             }
         }
         if let Some(v) = s.symbol_rate_hz {
-            c.range("source", 0, "symbol_rate_hz", v, 1.0, 1e10, false)?;
+            c.range(("source", 0, "symbol_rate_hz"), v, 1.0, 1e10, false)?;
         }
         if let Some(v) = s.carrier_hz {
-            c.range("source", 0, "carrier_hz", v, 0.0, 1e11, false)?;
+            c.range(("source", 0, "carrier_hz"), v, 0.0, 1e11, false)?;
         }
         if let Some(v) = s.rolloff {
-            c.range("source", 0, "rolloff", v, 0.0, 1.0, false)?;
+            c.range(("source", 0, "rolloff"), v, 0.0, 1.0, false)?;
         }
         if let Some(v) = s.modulation_index {
-            c.range("source", 0, "modulation_index", v, 0.0, 10.0, false)?;
+            c.range(("source", 0, "modulation_index"), v, 0.0, 10.0, false)?;
         }
         if let Some(q) = s.qam_order {
             if ![4, 16, 64, 256].contains(&q) {
@@ -602,24 +600,20 @@ impl SceneConfig {
         let e = &self.emitter;
         c.finite_vec("emitter", 0, "position_m", e.position_m)?;
         c.range(
-            "emitter",
-            0,
-            "transmit_power_w",
+            ("emitter", 0, "transmit_power_w"),
             e.transmit_power_w,
             0.0,
             1e4,
             false,
         )?;
         c.range(
-            "emitter",
-            0,
-            "divergence_rad",
+            ("emitter", 0, "divergence_rad"),
             e.divergence_rad,
             0.0,
             std::f64::consts::PI,
             true,
         )?;
-        c.range("emitter", 0, "system_loss", e.system_loss, 0.0, 1.0, true)?;
+        c.range(("emitter", 0, "system_loss"), e.system_loss, 0.0, 1.0, true)?;
         let aim = e.aim_m.unwrap_or(self.camera.look_at_m);
         c.direction("emitter", 0, "aim_m", aim - e.position_m)?;
 
@@ -627,38 +621,38 @@ impl SceneConfig {
         if let Some(p) = r.position_m {
             c.finite_vec("reference", 0, "position_m", p)?;
         }
-        c.range("reference", 0, "aperture_m", r.aperture_m, 0.0, 1.0, true)?;
+        c.range(("reference", 0, "aperture_m"), r.aperture_m, 0.0, 1.0, true)?;
         c.range(
-            "reference",
-            0,
-            "responsivity_a_per_w",
+            ("reference", 0, "responsivity_a_per_w"),
             r.responsivity_a_per_w,
             0.0,
             10.0,
             true,
         )?;
         c.range(
-            "reference",
-            0,
-            "gain_v_per_a",
+            ("reference", 0, "gain_v_per_a"),
             r.gain_v_per_a,
             0.0,
             1e12,
             true,
         )?;
         let (lo, hi) = crate::threshold::THRESHOLD_RANGE_V;
-        c.range("reference", 0, "threshold_v", r.threshold_v, lo, hi, false)?;
         c.range(
-            "reference",
-            0,
-            "amplitude_v",
+            ("reference", 0, "threshold_v"),
+            r.threshold_v,
+            lo,
+            hi,
+            false,
+        )?;
+        c.range(
+            ("reference", 0, "amplitude_v"),
             r.amplitude_v,
             0.0,
             10.0,
             true,
         )?;
-        c.range("reference", 0, "jitter_s", r.jitter_s, 0.0, 1e-6, false)?;
-        c.range("reference", 0, "noise_v", r.noise_v, 0.0, 10.0, false)?;
+        c.range(("reference", 0, "jitter_s"), r.jitter_s, 0.0, 1e-6, false)?;
+        c.range(("reference", 0, "noise_v"), r.noise_v, 0.0, 10.0, false)?;
 
         let k = &self.camera;
         c.finite_vec("camera", 0, "position_m", k.position_m)?;
@@ -686,56 +680,46 @@ impl SceneConfig {
             }
         }
         c.range(
-            "camera",
-            0,
-            "focal_length_m",
+            ("camera", 0, "focal_length_m"),
             k.focal_length_m,
             0.0,
             10.0,
             true,
         )?;
         c.range(
-            "camera",
-            0,
-            "pixel_pitch_m",
+            ("camera", 0, "pixel_pitch_m"),
             k.pixel_pitch_m[0],
             0.0,
             1e-3,
             true,
         )?;
         c.range(
-            "camera",
-            0,
-            "pixel_pitch_m",
+            ("camera", 0, "pixel_pitch_m"),
             k.pixel_pitch_m[1],
             0.0,
             1e-3,
             true,
         )?;
         if let Some([cx, cy]) = k.principal_point_px {
-            c.range("camera", 0, "principal_point_px", cx, -1e5, 1e5, false)?;
-            c.range("camera", 0, "principal_point_px", cy, -1e5, 1e5, false)?;
+            c.range(("camera", 0, "principal_point_px"), cx, -1e5, 1e5, false)?;
+            c.range(("camera", 0, "principal_point_px"), cy, -1e5, 1e5, false)?;
         }
-        c.range("camera", 0, "aperture_m", k.aperture_m, 0.0, 10.0, true)?;
+        c.range(("camera", 0, "aperture_m"), k.aperture_m, 0.0, 10.0, true)?;
 
         let n = &self.sensor;
-        c.range("sensor", 0, "exposure_s", n.exposure_s, 0.0, 10.0, true)?;
+        c.range(("sensor", 0, "exposure_s"), n.exposure_s, 0.0, 10.0, true)?;
         c.range(
-            "sensor",
-            0,
-            "quantum_efficiency",
+            ("sensor", 0, "quantum_efficiency"),
             n.quantum_efficiency,
             0.0,
             1.0,
             true,
         )?;
         if let Some(w) = n.wavelength_m {
-            c.range("sensor", 0, "wavelength_m", w, 100e-9, 20e-6, false)?;
+            c.range(("sensor", 0, "wavelength_m"), w, 100e-9, 20e-6, false)?;
         }
         c.range(
-            "sensor",
-            0,
-            "electrons_per_dn",
+            ("sensor", 0, "electrons_per_dn"),
             n.electrons_per_dn,
             0.0,
             1e6,
@@ -752,29 +736,29 @@ impl SceneConfig {
         }
         let full = ((1u64 << n.adc_bits) - 1) as f64;
         c.range(
-            "sensor",
-            0,
-            "black_level_dn",
+            ("sensor", 0, "black_level_dn"),
             n.black_level_dn,
             0.0,
             full,
             false,
         )?;
-        c.range("sensor", 0, "read_noise_e", n.read_noise_e, 0.0, 1e6, false)?;
+        c.range(
+            ("sensor", 0, "read_noise_e"),
+            n.read_noise_e,
+            0.0,
+            1e6,
+            false,
+        )?;
 
         c.range(
-            "scene",
-            0,
-            "depth_offset_m",
+            ("scene", 0, "depth_offset_m"),
             self.scene.depth_offset_m,
             -1e4,
             1e4,
             false,
         )?;
         c.range(
-            "scene",
-            0,
-            "ambient_w_per_m2",
+            ("scene", 0, "ambient_w_per_m2"),
             self.scene.ambient_w_per_m2,
             0.0,
             1e4,
@@ -790,7 +774,13 @@ impl SceneConfig {
                 } => {
                     c.finite_vec("object", i, "point_m", *point_m)?;
                     c.direction("object", i, "normal", *normal)?;
-                    c.range("object", i, "reflectivity", *reflectivity, 0.0, 1.0, false)?;
+                    c.range(
+                        ("object", i, "reflectivity"),
+                        *reflectivity,
+                        0.0,
+                        1.0,
+                        false,
+                    )?;
                 }
                 ObjectConfig::Box {
                     min_m,
@@ -808,7 +798,13 @@ impl SceneConfig {
                             "allowed: every coordinate above min_m's",
                         ));
                     }
-                    c.range("object", i, "reflectivity", *reflectivity, 0.0, 1.0, false)?;
+                    c.range(
+                        ("object", i, "reflectivity"),
+                        *reflectivity,
+                        0.0,
+                        1.0,
+                        false,
+                    )?;
                 }
                 ObjectConfig::Boehler {
                     center_m,
@@ -833,11 +829,9 @@ impl SceneConfig {
                             "allowed: a direction not parallel to the normal",
                         ));
                     }
-                    c.range("object", i, "radius_m", *radius_m, 0.0, 100.0, true)?;
+                    c.range(("object", i, "radius_m"), *radius_m, 0.0, 100.0, true)?;
                     c.range(
-                        "object",
-                        i,
-                        "hub_radius_m",
+                        ("object", i, "hub_radius_m"),
                         *hub_radius_m,
                         0.0,
                         *radius_m,
@@ -852,25 +846,27 @@ impl SceneConfig {
                             "allowed: an integer in [2, 360]",
                         ));
                     }
-                    c.range("object", i, "step_m", *step_m, 0.0, 100.0, true)?;
-                    c.range("object", i, "reflectivity", *reflectivity, 0.0, 1.0, false)?;
+                    c.range(("object", i, "step_m"), *step_m, 0.0, 100.0, true)?;
+                    c.range(
+                        ("object", i, "reflectivity"),
+                        *reflectivity,
+                        0.0,
+                        1.0,
+                        false,
+                    )?;
                 }
             }
         }
         for (i, m) in self.multipath.iter().enumerate() {
             c.range(
-                "multipath",
-                i,
-                "extra_path_m",
+                ("multipath", i, "extra_path_m"),
                 m.extra_path_m,
                 0.0,
                 1e4,
                 true,
             )?;
             c.range(
-                "multipath",
-                i,
-                "relative_gain",
+                ("multipath", i, "relative_gain"),
                 m.relative_gain,
                 0.0,
                 10.0,

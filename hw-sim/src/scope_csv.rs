@@ -98,7 +98,7 @@ pub fn from_text(text: &str, path: &Path) -> Result<Waveform, CsvError> {
     for w in rows.windows(2) {
         let (line, t1) = (w[1].0, w[1].1);
         let step = t1 - w[0].1;
-        if !(step > 0.0) {
+        if step.is_nan() || step <= 0.0 {
             return Err(CsvError::BadSample {
                 path: path.to_owned(),
                 line,

@@ -142,14 +142,13 @@ impl ThresholdCircuit {
         }
         // Pair each rise with the next fall (cyclically).
         let mut high = Vec::with_capacity(rises.len());
-        let mut fi = falls.partition_point(|&f| f < rises[0]);
-        for &r in &rises {
+        let first = falls.partition_point(|&f| f < rises[0]);
+        for (fi, &r) in (first..).zip(&rises) {
             let f = if fi < falls.len() {
                 falls[fi]
             } else {
                 falls[fi - falls.len()] + period
             };
-            fi += 1;
             high.push((r, f));
         }
         if self.jitter_s > 0.0 {

@@ -118,7 +118,7 @@ impl World {
             amplitude_v: r.amplitude_v,
             noise_v: r.noise_v,
             jitter_s: r.jitter_s,
-            seed: scene.source.seed ^ 0x5EED_0F_7E5,
+            seed: scene.source.seed ^ 0x0005_EED0_F7E5,
         };
         let reference = threshold.reference(&light);
         if reference.is_constant() {

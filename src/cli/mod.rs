@@ -1,0 +1,112 @@
+//! The `pptof` command line: offline tools on the simulated world and on files.
+//!
+//! Exit codes: 0 success; 2 bad input (arguments, files, scenes), with a message naming
+//! what is wrong and what is allowed; 1 any other failure (e.g. a file that cannot be
+//! written).
+
+mod reference;
+mod simulate;
+
+use clap::{Parser, Subcommand};
+use std::path::PathBuf;
+
+/// The built-in default scene: the paper's Boehler-star bench at 25 cm.
+pub const DEFAULT_SCENE: &str = include_str!("../../config/scenes/boehler-25cm.toml");
+/// How the built-in scene is named in messages.
+pub const DEFAULT_SCENE_NAME: &str = "config/scenes/boehler-25cm.toml (built in)";
+
+/// A command's failure, with the exit code it maps to.
+#[derive(Debug, thiserror::Error)]
+pub enum CliError {
+    /// Bad input: exit code 2.
+    #[error("{0}")]
+    Input(String),
+    /// Anything else: exit code 1.
+    #[error("{0}")]
+    Failed(String),
+}
+
+impl CliError {
+    pub fn exit_code(&self) -> i32 {
+        match self {
+            CliError::Input(_) => 2,
+            CliError::Failed(_) => 1,
+        }
+    }
+}
+
+impl From<hw_sim::scene::SceneError> for CliError {
+    fn from(e: hw_sim::scene::SceneError) -> Self {
+        CliError::Input(e.to_string())
+    }
+}
+
+impl From<crate::npy::NpyError> for CliError {
+    fn from(e: crate::npy::NpyError) -> Self {
+        match e {
+            crate::npy::NpyError::Io {
+                action: "write", ..
+            } => CliError::Failed(e.to_string()),
+            _ => CliError::Input(e.to_string()),
+        }
+    }
+}
+
+#[derive(Debug, Parser)]
+#[command(
+    name = "pptof",
+    version,
+    about = "Pseudo-passive time-of-flight imaging: tools"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Write a source's correlation curve C(x) as float64 N x 2 (lag in seconds, value).
+    Reference(reference::Args),
+    /// Simulate a delay sweep of a scene into NPY files.
+    Simulate(simulate::Args),
+}
+
+/// Run the command line; returns the process exit code.
+pub fn main() -> i32 {
+    let cli = match Cli::try_parse() {
+        Ok(c) => c,
+        Err(e) => {
+            let code = if e.use_stderr() { 2 } else { 0 };
+            let _ = e.print();
+            return code;
+        }
+    };
+    let result = match cli.command {
+        Command::Reference(a) => reference::run(a),
+        Command::Simulate(a) => simulate::run(a),
+    };
+    match result {
+        Ok(()) => 0,
+        Err(e) => {
+            eprintln!("pptof: {e}");
+            e.exit_code()
+        }
+    }
+}
+
+/// Make `dir` (and parents) for output.
+fn ensure_dir(dir: &std::path::Path) -> Result<(), CliError> {
+    std::fs::create_dir_all(dir)
+        .map_err(|e| CliError::Failed(format!("cannot create {}: {e}", dir.display())))
+}
+
+/// The scene at `path`, or the built-in default.
+fn load_scene(path: Option<&PathBuf>) -> Result<hw_sim::scene::SceneConfig, CliError> {
+    Ok(match path {
+        Some(p) => hw_sim::scene::SceneConfig::load(p)?,
+        None => hw_sim::scene::SceneConfig::parse(
+            DEFAULT_SCENE,
+            std::path::Path::new(DEFAULT_SCENE_NAME),
+        )?,
+    })
+}

@@ -1,0 +1,89 @@
+//! `pptof simulate`: a delay sweep of a scene, written as NPY files.
+//!
+//! Writes into `--out`: `sweep.npy` (float32 M x H x W, A - B in DN), `intensity.npy`
+//! (float32 M x H x W, A + B in DN less the black level), `delays.npy` (float64 M, seconds),
+//! `reference.npy` (float64 N x 2, lag in seconds and C), `truth_path.npy` (float64 H x W,
+//! metres, total path including d_o), `truth_depth.npy` (float64 H x W, metres, z in the
+//! camera frame) and `truth_hit.npy` (uint8 H x W, 1 where the ray hits an object; the two
+//! truth arrays hold 0 elsewhere).
+
+use super::{ensure_dir, load_scene, CliError};
+use crate::delay::{DelayPs, DEFAULT_MAX_PS};
+use crate::npy;
+use hw_sim::world::{Noise, World};
+use std::path::PathBuf;
+use std::time::Instant;
+
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// Scene file [default: the built-in Boehler-star bench, config/scenes/boehler-25cm.toml].
+    #[arg(long)]
+    scene: Option<PathBuf>,
+    /// Reference delays, comma-separated, in ns (or with a unit: 12.5ns, 12500ps), on the
+    /// delayer's 10 ps grid within 0..50 ns. Default: the paper's M = 4 uniform samples.
+    #[arg(long, default_value = "0,12.5,25,37.5", allow_hyphen_values = true)]
+    delays_ns: String,
+    /// AWGN at this measurement SNR instead of the scene's sensor noise, dB:
+    /// SNR = mean over the M samples of s^2 / sigma^2, per pixel.
+    #[arg(long, allow_hyphen_values = true)]
+    snr_db: Option<f64>,
+    /// Seed of the noise.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Output directory (created if needed).
+    #[arg(long)]
+    out: PathBuf,
+}
+
+pub fn run(a: Args) -> Result<(), CliError> {
+    let delays = DelayPs::parse_list(&a.delays_ns, DEFAULT_MAX_PS)
+        .map_err(|e| CliError::Input(format!("--delays-ns: {e}")))?;
+    let noise = match a.snr_db {
+        Some(x) if x.is_finite() && (-100.0..=300.0).contains(&x) => Noise::AwgnSnrDb(x),
+        Some(x) => {
+            return Err(CliError::Input(format!(
+                "--snr-db {x}: allowed: -100 to 300 dB"
+            )))
+        }
+        None => Noise::Sensor,
+    };
+    let scene = load_scene(a.scene.as_ref())?;
+    let start = Instant::now();
+    eprintln!("pptof: building the world ...");
+    let world = World::new(scene)?;
+    let (w, h) = (world.pixels.width, world.pixels.height);
+    eprintln!(
+        "pptof: simulating {} delays on {w}x{h} pixels ...",
+        delays.len()
+    );
+    let delays_s: Vec<f64> = delays.iter().map(|d| d.seconds()).collect();
+    let sweep = world.sweep(&delays_s, noise, a.seed);
+    let m = delays.len();
+    ensure_dir(&a.out)?;
+    let out = |name: &str| a.out.join(name);
+    npy::write_f32(&out("sweep.npy"), &[m, h, w], &sweep.diff)?;
+    npy::write_f32(&out("intensity.npy"), &[m, h, w], &sweep.sum)?;
+    npy::write_f64(&out("delays.npy"), &[m], &delays_s)?;
+    let grid = super::reference::lag_grid(world.source.default_window(), None)?;
+    let rows = super::reference::rows(&world.correlation, grid);
+    npy::write_f64(&out("reference.npy"), &[grid.2, 2], &rows)?;
+    npy::write_f64(&out("truth_path.npy"), &[h, w], &world.pixels.truth_path_m)?;
+    npy::write_f64(
+        &out("truth_depth.npy"),
+        &[h, w],
+        &world.pixels.truth_depth_m,
+    )?;
+    let hit: Vec<u8> = world.pixels.hit.iter().map(|&b| b as u8).collect();
+    npy::write_u8(&out("truth_hit.npy"), &[h, w], &hit)?;
+    println!(
+        "{{\"pixels\": {}, \"delays\": {m}, \"noise\": \"{}\", \"seconds\": {:.3}, \"out\": \"{}\"}}",
+        w * h,
+        match noise {
+            Noise::AwgnSnrDb(x) => format!("awgn {x} dB"),
+            _ => "sensor".into(),
+        },
+        start.elapsed().as_secs_f64(),
+        a.out.display().to_string().replace('\\', "\\\\").replace('"', "\\\"")
+    );
+    Ok(())
+}
