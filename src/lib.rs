@@ -5,4 +5,5 @@
 
 pub mod cli;
 pub mod delay;
+pub mod depth;
 pub mod npy;

@@ -1,0 +1,104 @@
+//! What an estimator says about one pixel: the delay as a total path, the fitted gain and
+//! offset, the Cramér–Rao bound, and a validity code with its reason.
+//!
+//! Outcomes are not errors: a pixel without signal or a fit that did not converge is a
+//! result with a reason. Invalid pixels carry path 0 and never inf or NaN; the files the
+//! tools write mark them NaN in `path.npy` beside the code in `validity.npy`.
+
+/// Validity codes, as stored in `validity.npy` (uint8).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+#[repr(u8)]
+pub enum Validity {
+    /// A delay was found inside the swept window.
+    Valid = 0,
+    /// No correlation signal: zero or negative gain, or a gain below the detection threshold.
+    NoSignal = 1,
+    /// The correlation peak lies outside the swept delays.
+    PeakOutsideWindow = 2,
+    /// The refinement did not bracket or reach a maximum.
+    NotConverged = 3,
+    /// A sample was saturated (a tap at ADC full scale).
+    Saturated = 4,
+    /// A sample was NaN or infinite.
+    NanInput = 5,
+    /// Depth only: the path cannot be placed on the pixel's ray (eq. 22 degenerate).
+    DegenerateGeometry = 6,
+}
+
+impl Validity {
+    /// All codes, in order.
+    pub const ALL: [Validity; 7] = [
+        Validity::Valid,
+        Validity::NoSignal,
+        Validity::PeakOutsideWindow,
+        Validity::NotConverged,
+        Validity::Saturated,
+        Validity::NanInput,
+        Validity::DegenerateGeometry,
+    ];
+
+    /// The reason in words, for logs and documents.
+    pub fn reason(self) -> &'static str {
+        match self {
+            Validity::Valid => "valid",
+            Validity::NoSignal => "no signal",
+            Validity::PeakOutsideWindow => "peak outside the swept window",
+            Validity::NotConverged => "not converged",
+            Validity::Saturated => "saturated",
+            Validity::NanInput => "NaN input",
+            Validity::DegenerateGeometry => "degenerate geometry",
+        }
+    }
+
+    pub fn is_valid(self) -> bool {
+        self == Validity::Valid
+    }
+}
+
+/// One pixel's estimate. Units: metres for paths, the sweep's units for gain and offset.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PixelEstimate {
+    /// Total path c tau, metres (emitter -> target -> camera plus d_o); 0 when invalid.
+    pub path_m: f64,
+    /// Gain a of m = a C(s - tau) + b.
+    pub amplitude: f64,
+    /// Offset b (0 when the offset is fixed at zero).
+    pub offset: f64,
+    /// Cramér–Rao bound of the path (standard deviation), metres; `None` when the noise is
+    /// unknown and cannot be estimated from the residual, or the pixel is invalid.
+    pub crlb_path_m: Option<f64>,
+    pub validity: Validity,
+}
+
+impl PixelEstimate {
+    /// An invalid result with no numbers.
+    pub fn invalid(validity: Validity) -> PixelEstimate {
+        PixelEstimate {
+            path_m: 0.0,
+            amplitude: 0.0,
+            offset: 0.0,
+            crlb_path_m: None,
+            validity,
+        }
+    }
+}
+
+/// Whether the offset b is estimated or known to be zero.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Offset {
+    /// b unknown: estimated with a and tau.
+    #[default]
+    Free,
+    /// b = 0: only a and tau.
+    Zero,
+}
+
+impl Offset {
+    /// Number of unknowns with tau and a.
+    pub fn unknowns(self) -> usize {
+        match self {
+            Offset::Free => 3,
+            Offset::Zero => 2,
+        }
+    }
+}

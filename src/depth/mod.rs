@@ -1,0 +1,10 @@
+//! Depth from correlation samples: delay sets, the reference curve, the estimators, the
+//! Cramér–Rao bound and the bistatic geometry (paper sections IV and IV-A).
+
+pub mod crlb;
+pub mod delay_set;
+pub mod estimate;
+pub mod ml;
+pub mod reference;
+
+pub use estimate::{Offset, PixelEstimate, Validity};
