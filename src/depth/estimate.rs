@@ -2,8 +2,10 @@
 //! offset, the Cramér–Rao bound, and a validity code with its reason.
 //!
 //! Outcomes are not errors: a pixel without signal or a fit that did not converge is a
-//! result with a reason. Invalid pixels carry path 0 and never inf or NaN; the files the
-//! tools write mark them NaN in `path.npy` beside the code in `validity.npy`.
+//! result with a reason. Invalid pixels carry path 0 and never inf or NaN, except that a
+//! pixel whose fitted peak lies outside the swept window keeps its (extrapolated) path and
+//! bound; the files the tools write mark every invalid pixel NaN in `path.npy` beside the
+//! code in `validity.npy`.
 
 /// Validity codes, as stored in `validity.npy` (uint8).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -58,7 +60,8 @@ impl Validity {
 /// One pixel's estimate. Units: metres for paths, the sweep's units for gain and offset.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PixelEstimate {
-    /// Total path c tau, metres (emitter -> target -> camera plus d_o); 0 when invalid.
+    /// Total path c tau, metres (emitter -> target -> camera plus d_o); 0 when invalid,
+    /// except for [`Validity::PeakOutsideWindow`], where it is the extrapolated estimate.
     pub path_m: f64,
     /// Gain a of m = a C(s - tau) + b.
     pub amplitude: f64,

@@ -333,7 +333,7 @@ impl MlPlan {
         if validity == Validity::Valid && (tau < self.inside.0 || tau > self.inside.1) {
             validity = Validity::PeakOutsideWindow;
         }
-        if !validity.is_valid() {
+        if !matches!(validity, Validity::Valid | Validity::PeakOutsideWindow) {
             return PixelEstimate {
                 path_m: 0.0,
                 amplitude: a,

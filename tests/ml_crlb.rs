@@ -1,0 +1,187 @@
+//! The `ml` estimator sits at the Cramér–Rao bound: Monte Carlo over noise realisations,
+//! off-grid delays, M in {4, 8, 16}, uniform / random / sparse-ruler sets, SNR 20-100 dB,
+//! for both sources' correlation curves.
+
+use hw_sim::correlation::Correlation;
+use hw_sim::rng::Rng;
+use hw_sim::threshold::ThresholdCircuit;
+use hw_sim::units::SPEED_OF_LIGHT;
+use pptof::depth::crlb::crlb_tau;
+use pptof::depth::delay_set::{delay_set, Scheme};
+use pptof::depth::ml::{MlParams, MlPlan};
+use pptof::depth::reference::ReferenceCurve;
+use pptof::depth::{Offset, Validity};
+
+fn curve(light: hw_sim::waveform::Waveform, half: f64, step: f64) -> ReferenceCurve {
+    let th = ThresholdCircuit {
+        volts_per_unit: 1.0,
+        threshold_v: 0.0,
+        amplitude_v: 1.8,
+        noise_v: 0.0,
+        jitter_s: 0.0,
+        seed: 0,
+    };
+    let c = Correlation::new(&light, &th.reference(&light));
+    let n = (2.0 * half / step).round() as usize + 1;
+    let t = c.table(-half, step, n);
+    ReferenceCurve::new((0..n).map(|i| t.lag(i)).collect(), t.values).unwrap()
+}
+
+pub fn openvlc() -> ReferenceCurve {
+    curve(hw_sim::openvlc::OpenVlc::default().light(), 600e-9, 0.5e-9)
+}
+
+pub fn lifimax() -> ReferenceCurve {
+    let src = hw_sim::lifimax::LiFiMax {
+        symbols: 512,
+        ..Default::default()
+    };
+    curve(src.light(), 100e-9, 20e-12)
+}
+
+struct Stats {
+    rmse_over_crlb: f64,
+    /// RMS of the CRLB over the realisations, metres.
+    crlb_m: f64,
+    invalid: usize,
+}
+
+/// RMSE of the path over `n` realisations, divided by the RMS CRLB at the true delays.
+fn run(reference: &ReferenceCurve, delays: &[f64], snr_db: f64, n: usize, seed: u64) -> Stats {
+    let plan = MlPlan::new(reference, delays, &MlParams::default()).unwrap();
+    let mut rng = Rng::new(seed);
+    let smin = delays.iter().copied().fold(f64::INFINITY, f64::min);
+    let smax = delays.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    let peak = reference.peak_lag();
+    let (mut se, mut bound, mut invalid) = (0.0, 0.0, 0);
+    let mut scratch = vec![0.0; delays.len()];
+    for _ in 0..n {
+        // An off-grid delay whose peak lies in the middle 80 % of the swept window.
+        let tau = smin - peak + (0.1 + 0.8 * rng.uniform()) * (smax - smin);
+        let (a, b) = (1.0 + rng.uniform(), 0.0);
+        let clean: Vec<f64> = delays
+            .iter()
+            .map(|&s| a * reference.eval(s - tau) + b)
+            .collect();
+        let power = clean.iter().map(|v| v * v).sum::<f64>() / clean.len() as f64;
+        let sigma = (power / 10f64.powf(snr_db / 10.0)).sqrt();
+        let m: Vec<f64> = clean.iter().map(|v| v + sigma * rng.normal()).collect();
+        let est = plan.estimate(&m, Some(sigma), &mut scratch);
+        // A peak pushed just past the window by the noise is flagged but keeps its
+        // estimate: it counts in the RMSE. Every other flag is a failure here.
+        if !matches!(est.validity, Validity::Valid | Validity::PeakOutsideWindow) {
+            invalid += 1;
+            continue;
+        }
+        se += (est.path_m - tau * SPEED_OF_LIGHT).powi(2);
+        let c = crlb_tau(reference, delays, tau, a, sigma, Offset::Free).unwrap() * SPEED_OF_LIGHT;
+        bound += c * c;
+    }
+    let valid = (n - invalid).max(1) as f64;
+    Stats {
+        rmse_over_crlb: (se / bound).sqrt(),
+        crlb_m: (bound / valid).sqrt(),
+        invalid,
+    }
+}
+
+fn sets(m: usize, start: f64, width: f64) -> Vec<(&'static str, Vec<f64>)> {
+    [
+        ("uniform", Scheme::Uniform),
+        ("random", Scheme::Random { seed: 5 }),
+        ("sparse ruler", Scheme::SparseRuler),
+    ]
+    .into_iter()
+    .map(|(name, s)| {
+        let d = delay_set(&s, m, start, width, 1e-6).unwrap();
+        (name, d.iter().map(|d| d.seconds()).collect())
+    })
+    .collect()
+}
+
+/// Each source with a window its main lobe fills: OpenVLC's lobe (FWHM 369 ns) needs
+/// 400 ns, LiFiMAX's (6.7 ns) 10 ns.
+fn cases() -> Vec<(&'static str, ReferenceCurve, f64)> {
+    vec![
+        ("openvlc", openvlc(), 600e-9),
+        ("lifimax", lifimax(), 10e-9),
+    ]
+}
+
+#[test]
+fn ml_rmse_is_within_ten_percent_of_the_crlb_from_20_to_100_db() {
+    let mut worst: f64 = 0.0;
+    for (name, reference, window) in cases() {
+        for m in [4, 8, 16] {
+            for (set, delays) in sets(m, 0.0, window) {
+                for snr in [20.0, 40.0, 60.0, 80.0, 100.0] {
+                    let s = run(&reference, &delays, snr, 1000, 17 + m as u64 + snr as u64);
+                    println!(
+                        "{name} M={m:2} {set:12} {snr:5.0} dB: RMSE/CRLB {:.3} invalid {}",
+                        s.rmse_over_crlb, s.invalid
+                    );
+                    assert_eq!(s.invalid, 0, "{name} M={m} {set} {snr} dB");
+                    assert!(
+                        s.rmse_over_crlb <= 1.10,
+                        "{name} M={m} {set} {snr} dB: {:.3}",
+                        s.rmse_over_crlb
+                    );
+                    worst = worst.max(s.rmse_over_crlb);
+                }
+            }
+        }
+    }
+    println!("worst RMSE/CRLB {worst:.3}");
+}
+
+/// The highest SNR (dB, on a 2 dB grid scanning down from `top`) where the estimator
+/// breaks down: its RMSE exceeds twice the CRLB, more than 5 % of pixels are flagged, or
+/// the bound itself exceeds the spread of a guess uniform over the window (it no longer
+/// describes an estimate). -30 if none happens above -30 dB.
+fn breakdown(reference: &ReferenceCurve, delays: &[f64], top: f64) -> f64 {
+    let smin = delays.iter().copied().fold(f64::INFINITY, f64::min);
+    let smax = delays.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    let uninformative = (smax - smin) * SPEED_OF_LIGHT / 12f64.sqrt();
+    let mut snr = top;
+    while snr > -30.0 {
+        let s = run(reference, delays, snr, 300, 99);
+        if s.rmse_over_crlb > 2.0 || s.invalid > 15 || s.crlb_m > uninformative {
+            return snr;
+        }
+        snr -= 2.0;
+    }
+    -30.0
+}
+
+#[test]
+fn breakdown_snr_per_source_m_and_delay_set() {
+    // The paper claims the matched filter succeeds above 0 dB. With a window its main lobe
+    // fills, ml breaks down below 20 dB everywhere (the test above holds from 20 dB up); in
+    // the delayer's 50 ns window OpenVLC's 369 ns lobe shows only its top, and the break
+    // comes far higher: the physics of a 1 MHz code seen through a 50 ns window.
+    println!("source   window   M  set           breakdown SNR (dB)");
+    for (name, reference, window) in cases() {
+        for m in [4, 8, 16] {
+            for (set, delays) in sets(m, 0.0, window) {
+                let b = breakdown(&reference, &delays, 30.0);
+                println!("{name:8} {:5.0} ns {m:2} {set:13} {b:5.0}", window * 1e9);
+                assert!(b < 20.0, "{name} M={m} {set}: breakdown at {b} dB");
+            }
+        }
+    }
+    let reference = openvlc();
+    for m in [4, 8, 16] {
+        for (set, delays) in sets(m, 0.0, 50e-9) {
+            let b = breakdown(&reference, &delays, 80.0);
+            println!("openvlc     50 ns {m:2} {set:13} {b:5.0}");
+            // Above the breakdown it is efficient again.
+            let s = run(&reference, &delays, b + 12.0, 1000, 3);
+            assert!(
+                s.rmse_over_crlb <= 1.10,
+                "M={m} {set} at {} dB: {}",
+                b + 12.0,
+                s.rmse_over_crlb
+            );
+        }
+    }
+}
