@@ -123,7 +123,7 @@ impl MlPlan {
         // Every s_i - tau must stay in the reference's domain.
         let feasible = (smax - hi, smin - lo);
         let range = (want.0.max(feasible.0), want.1.min(feasible.1));
-        if !(range.1 > range.0) {
+        if range.1.is_nan() || range.0.is_nan() || range.1 <= range.0 {
             return Err(PlanError::ReferenceTooShort { lo, hi, smin, smax });
         }
         let mut step = lobe / params.fine_per_lobe;

@@ -157,7 +157,7 @@ impl ReferenceCurve {
     #[inline]
     pub fn eval3(&self, x: f64) -> (f64, f64, f64) {
         let (lo, hi) = self.domain();
-        if !(x >= lo) {
+        if x.is_nan() || x < lo {
             return (self.y[0], 0.0, 0.0);
         }
         if x > hi {
