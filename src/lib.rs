@@ -6,4 +6,5 @@
 pub mod cli;
 pub mod delay;
 pub mod depth;
+pub mod export;
 pub mod npy;

@@ -4,6 +4,7 @@
 //! what is wrong and what is allowed; 1 any other failure (e.g. a file that cannot be
 //! written).
 
+mod depth;
 mod reference;
 mod simulate;
 
@@ -69,6 +70,8 @@ enum Command {
     Reference(reference::Args),
     /// Simulate a delay sweep of a scene into NPY files.
     Simulate(simulate::Args),
+    /// Estimate depth from a sweep (sweep.npy, delays.npy, reference.npy).
+    Depth(depth::Args),
 }
 
 /// Run the command line; returns the process exit code.
@@ -84,6 +87,7 @@ pub fn main() -> i32 {
     let result = match cli.command {
         Command::Reference(a) => reference::run(a),
         Command::Simulate(a) => simulate::run(a),
+        Command::Depth(a) => depth::run(a),
     };
     match result {
         Ok(()) => 0,

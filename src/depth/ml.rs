@@ -94,6 +94,8 @@ pub struct MlPlan {
     info: Vec<f64>,
     /// Delays tau for which the correlation peak lies inside the swept window.
     inside: (f64, f64),
+    /// Path spread of a guess uniform over the swept window, (s_max - s_min) c / sqrt 12.
+    uninformative_m: f64,
 }
 
 impl MlPlan {
@@ -146,6 +148,7 @@ impl MlPlan {
             mean_u: vec![0.0; n_fine],
             info: vec![0.0; n_fine],
             inside,
+            uninformative_m: (smax - smin) * SPEED_OF_LIGHT / 12f64.sqrt(),
         };
         let mut u = vec![0.0; m];
         let mut du = vec![0.0; m];
@@ -346,6 +349,11 @@ impl MlPlan {
         let crlb = sigma
             .map(|s| s / (a * info.sqrt()) * SPEED_OF_LIGHT)
             .filter(|c| c.is_finite());
+        // A bound wider than a guess spread uniformly over the window says the samples do
+        // not determine the delay: no usable signal.
+        if crlb.is_some_and(|c| c > self.uninformative_m) {
+            return PixelEstimate::invalid(Validity::NoSignal);
+        }
         PixelEstimate {
             path_m: tau * SPEED_OF_LIGHT,
             amplitude: a,

@@ -4,7 +4,11 @@
 pub mod crlb;
 pub mod delay_set;
 pub mod estimate;
+pub mod frame;
+pub mod geometry;
+pub mod matched_filter;
 pub mod ml;
+pub mod parametric;
 pub mod reference;
 
 pub use estimate::{Offset, PixelEstimate, Validity};

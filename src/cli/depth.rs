@@ -1,0 +1,276 @@
+//! `pptof depth`: depth from a recorded or simulated sweep, the contract other tools use.
+//!
+//! Reads `DIR/sweep.npy` (float32 or float64, M x H x W), `DIR/delays.npy` (float64 M,
+//! seconds) and `DIR/reference.npy` (float64 N x 2: lag in seconds, value), and if present
+//! `DIR/intensity.npy` (A + B, M x H x W) to flag saturated pixels. Writes into `--out`:
+//! `path.npy` (float64 H x W, metres, NaN where invalid), `validity.npy` (uint8 codes,
+//! docs/depth.md), `amplitude.npy` (float64), `crlb.npy` (float64, metres, NaN where
+//! unknown), and with `--geometry` `depth.npy` (float64 z, metres, NaN where invalid),
+//! `depth.png` (16-bit millimetres, 0 = invalid) and `cloud.ply`. One line of JSON on stdout.
+
+use super::{ensure_dir, CliError};
+use crate::depth::frame::{DepthFrame, Estimator, Samples, Scratch};
+use crate::depth::geometry::{Bistatic, PixelRays};
+use crate::depth::matched_filter::PaperPlan;
+use crate::depth::ml::{MlParams, MlPlan};
+use crate::depth::parametric::{fit, Model};
+use crate::depth::reference::ReferenceCurve;
+use crate::depth::{Offset, Validity};
+use crate::npy::{self, Dtype};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum EstimatorName {
+    Ml,
+    Paper,
+    Gaussian,
+    Sines,
+    Fourier,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum OffsetArg {
+    Free,
+    Zero,
+}
+
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// Directory with sweep.npy, delays.npy, reference.npy (the layout `pptof simulate` writes).
+    #[arg(long = "in")]
+    input: PathBuf,
+    #[arg(long, value_enum, default_value_t = EstimatorName::Ml)]
+    estimator: EstimatorName,
+    /// Whether the offset b of m = a C(s - tau) + b is estimated or known to be zero.
+    #[arg(long, value_enum, default_value_t = OffsetArg::Free)]
+    offset: OffsetArg,
+    /// Scene file whose camera, emitter and depth offset place each path in 3-D.
+    #[arg(long)]
+    geometry: Option<PathBuf>,
+    /// Noise standard deviation of the samples (their units), or estimated from each
+    /// pixel's residual when not given.
+    #[arg(long)]
+    sigma: Option<f64>,
+    /// A + B at or above this flags a pixel saturated (hw-sim's sensor: 2 (4095 - 64)).
+    #[arg(long, default_value_t = 8062.0)]
+    saturation: f64,
+    /// Worker threads [default: the machine's cores].
+    #[arg(long)]
+    threads: Option<usize>,
+    /// Output directory.
+    #[arg(long)]
+    out: PathBuf,
+}
+
+fn input(msg: String) -> CliError {
+    CliError::Input(msg)
+}
+
+fn read(dir: &Path, name: &str) -> Result<npy::Array, CliError> {
+    Ok(npy::read(&dir.join(name))?)
+}
+
+pub fn run(a: Args) -> Result<(), CliError> {
+    let sweep = read(&a.input, "sweep.npy")?;
+    let delays = read(&a.input, "delays.npy")?;
+    let reference = read(&a.input, "reference.npy")?;
+    let name = |f: &str| a.input.join(f).display().to_string();
+    let [m, h, w] = sweep.shape[..] else {
+        return Err(input(format!("{}: shape {:?}; expected M x H x W", name("sweep.npy"), sweep.shape)));
+    };
+    if !matches!(sweep.dtype, Dtype::F32 | Dtype::F64) {
+        return Err(input(format!("{}: dtype {}; expected float32 or float64", name("sweep.npy"), sweep.dtype.name())));
+    }
+    if delays.dtype != Dtype::F64 || delays.shape.len() != 1 {
+        return Err(input(format!(
+            "{}: {} of shape {:?}; expected float64 of shape (M,)",
+            name("delays.npy"),
+            delays.dtype.name(),
+            delays.shape
+        )));
+    }
+    if delays.shape[0] == 0 {
+        return Err(input(format!("{}: the delay set is empty", name("delays.npy"))));
+    }
+    if delays.shape[0] != m {
+        return Err(input(format!(
+            "{} has {} delays but sweep.npy has {m} frames",
+            name("delays.npy"),
+            delays.shape[0]
+        )));
+    }
+    if let Some(d) = delays.data.iter().find(|d| !d.is_finite()) {
+        return Err(input(format!("{}: delay {d} is not finite", name("delays.npy"))));
+    }
+    if reference.dtype != Dtype::F64 || reference.shape.len() != 2 || reference.shape[1] != 2 {
+        return Err(input(format!(
+            "{}: {} of shape {:?}; expected float64 of shape (N, 2): lag in seconds, value",
+            name("reference.npy"),
+            reference.dtype.name(),
+            reference.shape
+        )));
+    }
+    let curve = ReferenceCurve::from_rows(&reference.data).map_err(|e| input(format!("{}: {e}", name("reference.npy"))))?;
+    let offset = match a.offset {
+        OffsetArg::Free => Offset::Free,
+        OffsetArg::Zero => Offset::Zero,
+    };
+    if let Some(s) = a.sigma {
+        if !(s.is_finite() && s > 0.0) {
+            return Err(input(format!("--sigma {s}: allowed: a positive noise level")));
+        }
+    }
+    let estimator = build(a.estimator, &curve, &delays.data, offset)?;
+    let saturated = saturation_mask(&a.input, &sweep.shape, a.saturation)?;
+    let threads = a
+        .threads
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |t| t.get()))
+        .max(1);
+    let mut scratch: Vec<Scratch> = (0..threads).map(|_| Scratch::new(m)).collect();
+    let mut frame = DepthFrame::new(w, h);
+    // The reader widens float32 to float64 exactly, so one kernel serves both.
+    let view = Samples::F64(&sweep.data);
+    let start = Instant::now();
+    estimator.estimate_frame(view, saturated.as_deref(), a.sigma, &mut scratch, &mut frame);
+    let seconds = start.elapsed().as_secs_f64();
+    ensure_dir(&a.out)?;
+    let out = |f: &str| a.out.join(f);
+    if let Some(scene) = &a.geometry {
+        place(scene, &mut frame, &out)?;
+    }
+    npy::write_f64(&out("path.npy"), &[h, w], &frame.path_m)?;
+    npy::write_u8(&out("validity.npy"), &[h, w], &frame.validity)?;
+    npy::write_f64(&out("amplitude.npy"), &[h, w], &frame.amplitude)?;
+    npy::write_f64(&out("crlb.npy"), &[h, w], &frame.crlb_m)?;
+    let counts: Vec<String> = Validity::ALL
+        .iter()
+        .map(|v| {
+            let n = frame.validity.iter().filter(|&&c| c == *v as u8).count();
+            format!("\"{}\": {n}", v.reason())
+        })
+        .collect();
+    println!(
+        "{{\"pixels\": {}, \"valid_fraction\": {:.6}, \"estimator_seconds\": {seconds:.6}, \"estimator\": \"{:?}\", \"delays\": {m}, \"threads\": {threads}, \"validity\": {{{}}}}}",
+        w * h,
+        frame.valid_fraction(),
+        a.estimator,
+        counts.join(", ")
+    );
+    Ok(())
+}
+
+/// The estimator named on the command line for this reference and delay set.
+fn build(name: EstimatorName, curve: &ReferenceCurve, delays: &[f64], offset: Offset) -> Result<Estimator, CliError> {
+    let params = MlParams {
+        offset,
+        ..MlParams::default()
+    };
+    let plan_err = |e: crate::depth::ml::PlanError| input(format!("reference.npy / delays.npy: {e}"));
+    Ok(match name {
+        EstimatorName::Ml => Estimator::Ml(MlPlan::new(curve, delays, &params).map_err(plan_err)?),
+        EstimatorName::Paper => Estimator::Paper(PaperPlan::new(curve, delays, offset).map_err(plan_err)?),
+        EstimatorName::Gaussian | EstimatorName::Sines | EstimatorName::Fourier => {
+            let model = match name {
+                EstimatorName::Gaussian => Model::Gaussian,
+                EstimatorName::Sines => Model::Sines,
+                _ => Model::Fourier,
+            };
+            // Fit over the lags the delay set can meet: the peak +- (span + half a lobe).
+            let smin = delays.iter().copied().fold(f64::INFINITY, f64::min);
+            let smax = delays.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+            let reach = (smax - smin) + 0.5 * curve.main_lobe_width();
+            let (lo, hi) = curve.domain();
+            let (flo, fhi) = ((curve.peak_lag() - reach).max(lo), (curve.peak_lag() + reach).min(hi));
+            let f = fit(model, curve, flo, fhi).ok_or_else(|| {
+                input(format!("reference.npy: too few samples in {flo:e}..{fhi:e} s to fit the {} model", model.name()))
+            })?;
+            eprintln!(
+                "pptof: {} fit over {:.3}..{:.3} ns: R^2 = {:.6}{}",
+                model.name(),
+                flo * 1e9,
+                fhi * 1e9,
+                f.r_squared,
+                if f.converged { "" } else { " (not converged)" }
+            );
+            let model_curve = f.reference(4096).map_err(|e| input(format!("the fitted {} model: {e}", model.name())))?;
+            Estimator::Ml(MlPlan::new(&model_curve, delays, &params).map_err(plan_err)?)
+        }
+    })
+}
+
+/// Pixels with any A + B sample at or above `level`, from `intensity.npy` if it exists.
+fn saturation_mask(dir: &Path, shape: &[usize], level: f64) -> Result<Option<Vec<bool>>, CliError> {
+    let path = dir.join("intensity.npy");
+    if !path.exists() {
+        return Ok(None);
+    }
+    let a = npy::read(&path)?;
+    if a.shape != shape {
+        return Err(input(format!("{}: shape {:?} differs from sweep.npy's {shape:?}", path.display(), a.shape)));
+    }
+    let pixels = shape[1] * shape[2];
+    let mut mask = vec![false; pixels];
+    for (k, &v) in a.data.iter().enumerate() {
+        if v >= level {
+            mask[k % pixels] = true;
+        }
+    }
+    Ok(Some(mask))
+}
+
+/// Place every valid path in 3-D with the scene's camera and emitter (eqs. 20-22).
+fn place(scene: &Path, frame: &mut DepthFrame, out: &dyn Fn(&str) -> PathBuf) -> Result<(), CliError> {
+    let cfg = hw_sim::scene::SceneConfig::load(scene)?;
+    let k = &cfg.camera;
+    if (k.width, k.height) != (frame.width, frame.height) {
+        return Err(input(format!(
+            "{}: the camera is {}x{} but the sweep is {}x{}",
+            scene.display(),
+            k.width,
+            k.height,
+            frame.width,
+            frame.height
+        )));
+    }
+    let cam = cfg.camera();
+    let rays = PixelRays {
+        width: k.width,
+        height: k.height,
+        focal_px: (k.focal_length_m / k.pixel_pitch_m[0], k.focal_length_m / k.pixel_pitch_m[1]),
+        principal: cam.principal_point,
+        axes: cam.axes,
+    };
+    let geo = Bistatic {
+        emitter: cfg.emitter.position_m,
+        camera: k.position_m,
+    };
+    let d_o = cfg.scene.depth_offset_m;
+    let mut depth = vec![f64::NAN; frame.path_m.len()];
+    let mut cloud = Vec::new();
+    for row in 0..frame.height {
+        for col in 0..frame.width {
+            let i = row * frame.width + col;
+            if frame.validity[i] != Validity::Valid as u8 {
+                continue;
+            }
+            let u = rays.direction(col, row);
+            match geo.point(frame.path_m[i] - d_o, u) {
+                Ok(p) => {
+                    depth[i] = rays.depth(k.position_m, p);
+                    cloud.push((p, frame.amplitude[i] as f32));
+                }
+                Err(_) => {
+                    frame.validity[i] = Validity::DegenerateGeometry as u8;
+                    frame.path_m[i] = f64::NAN;
+                    frame.crlb_m[i] = f64::NAN;
+                }
+            }
+        }
+    }
+    npy::write_f64(&out("depth.npy"), &[frame.height, frame.width], &depth)?;
+    let io = |e: std::io::Error, f: &str| CliError::Failed(format!("cannot write {}: {e}", out(f).display()));
+    crate::export::write_depth_png(&out("depth.png"), frame.width, frame.height, &depth).map_err(|e| io(e, "depth.png"))?;
+    crate::export::write_ply(&out("cloud.ply"), &cloud).map_err(|e| io(e, "cloud.ply"))?;
+    Ok(())
+}

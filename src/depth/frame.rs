@@ -1,0 +1,196 @@
+//! Depth for whole frames: an estimator applied to every pixel of an M x H x W sweep.
+//!
+//! The kernel [`Estimator::estimate_pixels`] works on a range of pixels with scratch and
+//! outputs supplied by the caller, allocating nothing, so a worker thread can run it frame
+//! after frame; [`Estimator::estimate_frame`] splits a frame over the machine's cores.
+
+use super::estimate::{PixelEstimate, Validity};
+use super::matched_filter::PaperPlan;
+use super::ml::MlPlan;
+
+/// A per-pixel estimator ready for one delay set.
+#[derive(Debug, Clone)]
+pub enum Estimator {
+    /// Maximum likelihood (also with a fitted parametric model as its reference).
+    Ml(MlPlan),
+    /// The paper's matched filter, eqs. 16-19.
+    Paper(PaperPlan),
+}
+
+/// Depth results for a frame, row-major H x W.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DepthFrame {
+    pub width: usize,
+    pub height: usize,
+    /// Total path, metres; NaN where invalid.
+    pub path_m: Vec<f64>,
+    pub amplitude: Vec<f64>,
+    pub offset: Vec<f64>,
+    /// CRLB of the path, metres; NaN where unknown or invalid.
+    pub crlb_m: Vec<f64>,
+    /// [`Validity`] codes.
+    pub validity: Vec<u8>,
+}
+
+impl DepthFrame {
+    /// An empty frame of the given size (every pixel "no signal").
+    pub fn new(width: usize, height: usize) -> DepthFrame {
+        let n = width * height;
+        DepthFrame {
+            width,
+            height,
+            path_m: vec![f64::NAN; n],
+            amplitude: vec![0.0; n],
+            offset: vec![0.0; n],
+            crlb_m: vec![f64::NAN; n],
+            validity: vec![Validity::NoSignal as u8; n],
+        }
+    }
+
+    /// Fraction of valid pixels.
+    pub fn valid_fraction(&self) -> f64 {
+        let n = self.validity.len().max(1);
+        self.validity.iter().filter(|&&v| v == Validity::Valid as u8).count() as f64 / n as f64
+    }
+}
+
+/// Mutable views of the outputs for a range of pixels.
+pub struct OutputSlices<'a> {
+    pub path_m: &'a mut [f64],
+    pub amplitude: &'a mut [f64],
+    pub offset: &'a mut [f64],
+    pub crlb_m: &'a mut [f64],
+    pub validity: &'a mut [u8],
+}
+
+/// Per-thread scratch: 2 M values.
+#[derive(Debug, Clone)]
+pub struct Scratch {
+    samples: Vec<f64>,
+    work: Vec<f64>,
+}
+
+impl Scratch {
+    pub fn new(m: usize) -> Scratch {
+        Scratch {
+            samples: vec![0.0; m],
+            work: vec![0.0; m],
+        }
+    }
+}
+
+/// The input sweep: M planes of `pixels` values, f32 or f64.
+#[derive(Debug, Clone, Copy)]
+pub enum Samples<'a> {
+    F32(&'a [f32]),
+    F64(&'a [f64]),
+}
+
+impl Samples<'_> {
+    #[inline]
+    fn get(&self, k: usize) -> f64 {
+        match self {
+            Samples::F32(v) => v[k] as f64,
+            Samples::F64(v) => v[k],
+        }
+    }
+
+    fn len(&self) -> usize {
+        match self {
+            Samples::F32(v) => v.len(),
+            Samples::F64(v) => v.len(),
+        }
+    }
+}
+
+impl Estimator {
+    /// Number of delays M the estimator expects.
+    pub fn delays(&self) -> usize {
+        match self {
+            Estimator::Ml(p) => p.delays(),
+            Estimator::Paper(p) => p.delays(),
+        }
+    }
+
+    /// Estimate one pixel from its M samples.
+    pub fn estimate(&self, m: &[f64], sigma: Option<f64>, work: &mut [f64]) -> PixelEstimate {
+        match self {
+            Estimator::Ml(p) => p.estimate(m, sigma, work),
+            Estimator::Paper(p) => p.estimate(m, sigma),
+        }
+    }
+
+    /// Estimate pixels `first..first + out.len()` of a sweep with `pixels` per plane.
+    /// `saturated`, if given, flags pixels with a saturated sample (per pixel, whole frame).
+    #[allow(clippy::too_many_arguments)]
+    pub fn estimate_pixels(
+        &self,
+        sweep: Samples,
+        pixels: usize,
+        first: usize,
+        saturated: Option<&[bool]>,
+        sigma: Option<f64>,
+        scratch: &mut Scratch,
+        out: OutputSlices,
+    ) {
+        let m = self.delays();
+        for k in 0..out.path_m.len() {
+            let p = first + k;
+            let est = if saturated.is_some_and(|s| s[p]) {
+                PixelEstimate::invalid(Validity::Saturated)
+            } else {
+                for (i, v) in scratch.samples.iter_mut().enumerate().take(m) {
+                    *v = sweep.get(i * pixels + p);
+                }
+                self.estimate(&scratch.samples[..m], sigma, &mut scratch.work)
+            };
+            out.path_m[k] = if est.validity.is_valid() { est.path_m } else { f64::NAN };
+            out.amplitude[k] = est.amplitude;
+            out.offset[k] = est.offset;
+            out.crlb_m[k] = if est.validity.is_valid() {
+                est.crlb_path_m.unwrap_or(f64::NAN)
+            } else {
+                f64::NAN
+            };
+            out.validity[k] = est.validity as u8;
+        }
+    }
+
+    /// Estimate a whole frame on up to `threads` threads (one scratch each).
+    pub fn estimate_frame(
+        &self,
+        sweep: Samples,
+        saturated: Option<&[bool]>,
+        sigma: Option<f64>,
+        scratch: &mut [Scratch],
+        out: &mut DepthFrame,
+    ) {
+        let pixels = out.width * out.height;
+        assert_eq!(sweep.len(), pixels * self.delays(), "sweep shape");
+        let threads = scratch.len().max(1);
+        let chunk = pixels.div_ceil(threads);
+        std::thread::scope(|s| {
+            let parts = out
+                .path_m
+                .chunks_mut(chunk)
+                .zip(out.amplitude.chunks_mut(chunk))
+                .zip(out.offset.chunks_mut(chunk))
+                .zip(out.crlb_m.chunks_mut(chunk))
+                .zip(out.validity.chunks_mut(chunk))
+                .zip(scratch.iter_mut())
+                .enumerate();
+            for (t, (((((path_m, amplitude), offset), crlb_m), validity), sc)) in parts {
+                s.spawn(move || {
+                    let out = OutputSlices {
+                        path_m,
+                        amplitude,
+                        offset,
+                        crlb_m,
+                        validity,
+                    };
+                    self.estimate_pixels(sweep, pixels, t * chunk, saturated, sigma, sc, out);
+                });
+            }
+        });
+    }
+}
