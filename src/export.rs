@@ -10,7 +10,12 @@ pub const PNG16_MAX_M: f64 = 65.535;
 
 /// Write `depth_m` (row-major H x W, metres; NaN or out of range = invalid) as a 16-bit
 /// grayscale PNG of millimetres, 0 where invalid.
-pub fn write_depth_png(path: &Path, width: usize, height: usize, depth_m: &[f64]) -> std::io::Result<()> {
+pub fn write_depth_png(
+    path: &Path,
+    width: usize,
+    height: usize,
+    depth_m: &[f64],
+) -> std::io::Result<()> {
     let mut data = Vec::with_capacity(width * height * 2);
     for &d in depth_m {
         let mm = if d.is_finite() && d > 0.0 && d <= PNG16_MAX_M {
@@ -58,8 +63,14 @@ mod tests {
         let mut r = dec.read_info().unwrap();
         let mut buf = vec![0; r.output_buffer_size()];
         let info = r.next_frame(&mut buf).unwrap();
-        assert_eq!((info.width, info.height, info.bit_depth), (3, 2, png::BitDepth::Sixteen));
-        let v: Vec<u16> = buf.chunks(2).map(|c| u16::from_be_bytes([c[0], c[1]])).collect();
+        assert_eq!(
+            (info.width, info.height, info.bit_depth),
+            (3, 2, png::BitDepth::Sixteen)
+        );
+        let v: Vec<u16> = buf
+            .chunks(2)
+            .map(|c| u16::from_be_bytes([c[0], c[1]]))
+            .collect();
         assert_eq!(v, vec![250, 270, 0, 0, 0, 1000]);
     }
 
@@ -67,7 +78,14 @@ mod tests {
     fn ply_header_counts_the_points() {
         let dir = tempfile::tempdir().unwrap();
         let p = dir.path().join("c.ply");
-        write_ply(&p, &[(Vec3::new(1.0, 2.0, 3.0), 0.5), (Vec3::new(0.0, 0.0, 0.25), 1.0)]).unwrap();
+        write_ply(
+            &p,
+            &[
+                (Vec3::new(1.0, 2.0, 3.0), 0.5),
+                (Vec3::new(0.0, 0.0, 0.25), 1.0),
+            ],
+        )
+        .unwrap();
         let bytes = std::fs::read(&p).unwrap();
         let text = String::from_utf8_lossy(&bytes);
         assert!(text.starts_with("ply\nformat binary_little_endian 1.0\n"));

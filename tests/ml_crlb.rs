@@ -54,7 +54,7 @@ fn run(reference: &ReferenceCurve, delays: &[f64], snr_db: f64, n: usize, seed: 
     let smax = delays.iter().copied().fold(f64::NEG_INFINITY, f64::max);
     let peak = reference.peak_lag();
     let (mut se, mut bound, mut invalid) = (0.0, 0.0, 0);
-    let mut scratch = vec![0.0; delays.len()];
+    let mut scratch = vec![0.0; plan.scratch_len()];
     for _ in 0..n {
         // An off-grid delay whose peak lies in the middle 80 % of the swept window.
         let tau = smin - peak + (0.1 + 0.8 * rng.uniform()) * (smax - smin);

@@ -77,10 +77,18 @@ pub fn run(a: Args) -> Result<(), CliError> {
     let reference = read(&a.input, "reference.npy")?;
     let name = |f: &str| a.input.join(f).display().to_string();
     let [m, h, w] = sweep.shape[..] else {
-        return Err(input(format!("{}: shape {:?}; expected M x H x W", name("sweep.npy"), sweep.shape)));
+        return Err(input(format!(
+            "{}: shape {:?}; expected M x H x W",
+            name("sweep.npy"),
+            sweep.shape
+        )));
     };
     if !matches!(sweep.dtype, Dtype::F32 | Dtype::F64) {
-        return Err(input(format!("{}: dtype {}; expected float32 or float64", name("sweep.npy"), sweep.dtype.name())));
+        return Err(input(format!(
+            "{}: dtype {}; expected float32 or float64",
+            name("sweep.npy"),
+            sweep.dtype.name()
+        )));
     }
     if delays.dtype != Dtype::F64 || delays.shape.len() != 1 {
         return Err(input(format!(
@@ -91,7 +99,10 @@ pub fn run(a: Args) -> Result<(), CliError> {
         )));
     }
     if delays.shape[0] == 0 {
-        return Err(input(format!("{}: the delay set is empty", name("delays.npy"))));
+        return Err(input(format!(
+            "{}: the delay set is empty",
+            name("delays.npy")
+        )));
     }
     if delays.shape[0] != m {
         return Err(input(format!(
@@ -101,7 +112,10 @@ pub fn run(a: Args) -> Result<(), CliError> {
         )));
     }
     if let Some(d) = delays.data.iter().find(|d| !d.is_finite()) {
-        return Err(input(format!("{}: delay {d} is not finite", name("delays.npy"))));
+        return Err(input(format!(
+            "{}: delay {d} is not finite",
+            name("delays.npy")
+        )));
     }
     if reference.dtype != Dtype::F64 || reference.shape.len() != 2 || reference.shape[1] != 2 {
         return Err(input(format!(
@@ -111,14 +125,17 @@ pub fn run(a: Args) -> Result<(), CliError> {
             reference.shape
         )));
     }
-    let curve = ReferenceCurve::from_rows(&reference.data).map_err(|e| input(format!("{}: {e}", name("reference.npy"))))?;
+    let curve = ReferenceCurve::from_rows(&reference.data)
+        .map_err(|e| input(format!("{}: {e}", name("reference.npy"))))?;
     let offset = match a.offset {
         OffsetArg::Free => Offset::Free,
         OffsetArg::Zero => Offset::Zero,
     };
     if let Some(s) = a.sigma {
         if !(s.is_finite() && s > 0.0) {
-            return Err(input(format!("--sigma {s}: allowed: a positive noise level")));
+            return Err(input(format!(
+                "--sigma {s}: allowed: a positive noise level"
+            )));
         }
     }
     let estimator = build(a.estimator, &curve, &delays.data, offset)?;
@@ -127,12 +144,18 @@ pub fn run(a: Args) -> Result<(), CliError> {
         .threads
         .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |t| t.get()))
         .max(1);
-    let mut scratch: Vec<Scratch> = (0..threads).map(|_| Scratch::new(m)).collect();
+    let mut scratch: Vec<Scratch> = (0..threads).map(|_| Scratch::new(&estimator)).collect();
     let mut frame = DepthFrame::new(w, h);
     // The reader widens float32 to float64 exactly, so one kernel serves both.
     let view = Samples::F64(&sweep.data);
     let start = Instant::now();
-    estimator.estimate_frame(view, saturated.as_deref(), a.sigma, &mut scratch, &mut frame);
+    estimator.estimate_frame(
+        view,
+        saturated.as_deref(),
+        a.sigma,
+        &mut scratch,
+        &mut frame,
+    );
     let seconds = start.elapsed().as_secs_f64();
     ensure_dir(&a.out)?;
     let out = |f: &str| a.out.join(f);
@@ -161,15 +184,23 @@ pub fn run(a: Args) -> Result<(), CliError> {
 }
 
 /// The estimator named on the command line for this reference and delay set.
-fn build(name: EstimatorName, curve: &ReferenceCurve, delays: &[f64], offset: Offset) -> Result<Estimator, CliError> {
+fn build(
+    name: EstimatorName,
+    curve: &ReferenceCurve,
+    delays: &[f64],
+    offset: Offset,
+) -> Result<Estimator, CliError> {
     let params = MlParams {
         offset,
         ..MlParams::default()
     };
-    let plan_err = |e: crate::depth::ml::PlanError| input(format!("reference.npy / delays.npy: {e}"));
+    let plan_err =
+        |e: crate::depth::ml::PlanError| input(format!("reference.npy / delays.npy: {e}"));
     Ok(match name {
         EstimatorName::Ml => Estimator::Ml(MlPlan::new(curve, delays, &params).map_err(plan_err)?),
-        EstimatorName::Paper => Estimator::Paper(PaperPlan::new(curve, delays, offset).map_err(plan_err)?),
+        EstimatorName::Paper => {
+            Estimator::Paper(PaperPlan::new(curve, delays, offset).map_err(plan_err)?)
+        }
         EstimatorName::Gaussian | EstimatorName::Sines | EstimatorName::Fourier => {
             let model = match name {
                 EstimatorName::Gaussian => Model::Gaussian,
@@ -181,9 +212,15 @@ fn build(name: EstimatorName, curve: &ReferenceCurve, delays: &[f64], offset: Of
             let smax = delays.iter().copied().fold(f64::NEG_INFINITY, f64::max);
             let reach = (smax - smin) + 0.5 * curve.main_lobe_width();
             let (lo, hi) = curve.domain();
-            let (flo, fhi) = ((curve.peak_lag() - reach).max(lo), (curve.peak_lag() + reach).min(hi));
+            let (flo, fhi) = (
+                (curve.peak_lag() - reach).max(lo),
+                (curve.peak_lag() + reach).min(hi),
+            );
             let f = fit(model, curve, flo, fhi).ok_or_else(|| {
-                input(format!("reference.npy: too few samples in {flo:e}..{fhi:e} s to fit the {} model", model.name()))
+                input(format!(
+                    "reference.npy: too few samples in {flo:e}..{fhi:e} s to fit the {} model",
+                    model.name()
+                ))
             })?;
             eprintln!(
                 "pptof: {} fit over {:.3}..{:.3} ns: R^2 = {:.6}{}",
@@ -193,7 +230,9 @@ fn build(name: EstimatorName, curve: &ReferenceCurve, delays: &[f64], offset: Of
                 f.r_squared,
                 if f.converged { "" } else { " (not converged)" }
             );
-            let model_curve = f.reference(4096).map_err(|e| input(format!("the fitted {} model: {e}", model.name())))?;
+            let model_curve = f
+                .reference(4096)
+                .map_err(|e| input(format!("the fitted {} model: {e}", model.name())))?;
             Estimator::Ml(MlPlan::new(&model_curve, delays, &params).map_err(plan_err)?)
         }
     })
@@ -207,7 +246,11 @@ fn saturation_mask(dir: &Path, shape: &[usize], level: f64) -> Result<Option<Vec
     }
     let a = npy::read(&path)?;
     if a.shape != shape {
-        return Err(input(format!("{}: shape {:?} differs from sweep.npy's {shape:?}", path.display(), a.shape)));
+        return Err(input(format!(
+            "{}: shape {:?} differs from sweep.npy's {shape:?}",
+            path.display(),
+            a.shape
+        )));
     }
     let pixels = shape[1] * shape[2];
     let mut mask = vec![false; pixels];
@@ -220,7 +263,11 @@ fn saturation_mask(dir: &Path, shape: &[usize], level: f64) -> Result<Option<Vec
 }
 
 /// Place every valid path in 3-D with the scene's camera and emitter (eqs. 20-22).
-fn place(scene: &Path, frame: &mut DepthFrame, out: &dyn Fn(&str) -> PathBuf) -> Result<(), CliError> {
+fn place(
+    scene: &Path,
+    frame: &mut DepthFrame,
+    out: &dyn Fn(&str) -> PathBuf,
+) -> Result<(), CliError> {
     let cfg = hw_sim::scene::SceneConfig::load(scene)?;
     let k = &cfg.camera;
     if (k.width, k.height) != (frame.width, frame.height) {
@@ -237,7 +284,10 @@ fn place(scene: &Path, frame: &mut DepthFrame, out: &dyn Fn(&str) -> PathBuf) ->
     let rays = PixelRays {
         width: k.width,
         height: k.height,
-        focal_px: (k.focal_length_m / k.pixel_pitch_m[0], k.focal_length_m / k.pixel_pitch_m[1]),
+        focal_px: (
+            k.focal_length_m / k.pixel_pitch_m[0],
+            k.focal_length_m / k.pixel_pitch_m[1],
+        ),
         principal: cam.principal_point,
         axes: cam.axes,
     };
@@ -269,8 +319,11 @@ fn place(scene: &Path, frame: &mut DepthFrame, out: &dyn Fn(&str) -> PathBuf) ->
         }
     }
     npy::write_f64(&out("depth.npy"), &[frame.height, frame.width], &depth)?;
-    let io = |e: std::io::Error, f: &str| CliError::Failed(format!("cannot write {}: {e}", out(f).display()));
-    crate::export::write_depth_png(&out("depth.png"), frame.width, frame.height, &depth).map_err(|e| io(e, "depth.png"))?;
+    let io = |e: std::io::Error, f: &str| {
+        CliError::Failed(format!("cannot write {}: {e}", out(f).display()))
+    };
+    crate::export::write_depth_png(&out("depth.png"), frame.width, frame.height, &depth)
+        .map_err(|e| io(e, "depth.png"))?;
     crate::export::write_ply(&out("cloud.ply"), &cloud).map_err(|e| io(e, "cloud.ply"))?;
     Ok(())
 }

@@ -50,7 +50,11 @@ impl DepthFrame {
     /// Fraction of valid pixels.
     pub fn valid_fraction(&self) -> f64 {
         let n = self.validity.len().max(1);
-        self.validity.iter().filter(|&&v| v == Validity::Valid as u8).count() as f64 / n as f64
+        self.validity
+            .iter()
+            .filter(|&&v| v == Validity::Valid as u8)
+            .count() as f64
+            / n as f64
     }
 }
 
@@ -63,7 +67,7 @@ pub struct OutputSlices<'a> {
     pub validity: &'a mut [u8],
 }
 
-/// Per-thread scratch: 2 M values.
+/// Per-thread scratch for one estimator: its M samples and its work space.
 #[derive(Debug, Clone)]
 pub struct Scratch {
     samples: Vec<f64>,
@@ -71,10 +75,11 @@ pub struct Scratch {
 }
 
 impl Scratch {
-    pub fn new(m: usize) -> Scratch {
+    /// Scratch sized for `estimator`.
+    pub fn new(estimator: &Estimator) -> Scratch {
         Scratch {
-            samples: vec![0.0; m],
-            work: vec![0.0; m],
+            samples: vec![0.0; estimator.delays()],
+            work: vec![0.0; estimator.scratch_len()],
         }
     }
 }
@@ -112,6 +117,14 @@ impl Estimator {
         }
     }
 
+    /// Length of the work space [`Estimator::estimate`] needs.
+    pub fn scratch_len(&self) -> usize {
+        match self {
+            Estimator::Ml(p) => p.scratch_len(),
+            Estimator::Paper(p) => p.delays(),
+        }
+    }
+
     /// Estimate one pixel from its M samples.
     pub fn estimate(&self, m: &[f64], sigma: Option<f64>, work: &mut [f64]) -> PixelEstimate {
         match self {
@@ -144,7 +157,11 @@ impl Estimator {
                 }
                 self.estimate(&scratch.samples[..m], sigma, &mut scratch.work)
             };
-            out.path_m[k] = if est.validity.is_valid() { est.path_m } else { f64::NAN };
+            out.path_m[k] = if est.validity.is_valid() {
+                est.path_m
+            } else {
+                f64::NAN
+            };
             out.amplitude[k] = est.amplitude;
             out.offset[k] = est.offset;
             out.crlb_m[k] = if est.validity.is_valid() {

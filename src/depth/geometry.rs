@@ -122,7 +122,13 @@ mod tests {
     #[test]
     fn random_bistatic_configurations_agree_with_a_direct_ray_ellipsoid_solve() {
         let mut rng = Rng::new(21);
-        let mut v = || Vec3::new(rng.uniform() - 0.5, rng.uniform() - 0.5, rng.uniform() - 0.5);
+        let mut v = || {
+            Vec3::new(
+                rng.uniform() - 0.5,
+                rng.uniform() - 0.5,
+                rng.uniform() - 0.5,
+            )
+        };
         for _ in 0..2000 {
             let b = Bistatic {
                 emitter: v() * 2.0,
@@ -143,7 +149,10 @@ mod tests {
     #[test]
     fn colocated_emitter_and_camera_give_half_the_path() {
         let p = Vec3::new(0.1, 0.2, 0.3);
-        let b = Bistatic { emitter: p, camera: p };
+        let b = Bistatic {
+            emitter: p,
+            camera: p,
+        };
         let u = Vec3::new(0.0, 0.6, 0.8);
         assert!((b.range(1.7, u).unwrap() - 0.85).abs() < 1e-15);
     }
@@ -160,8 +169,14 @@ mod tests {
         assert_eq!(b.range(-1.0, u), Err(GeometryFlag::PathTooShort));
         assert_eq!(b.range(f64::NAN, u), Err(GeometryFlag::NotFinite));
         assert_eq!(b.range(f64::INFINITY, u), Err(GeometryFlag::NotFinite));
-        assert_eq!(b.range(1.0, Vec3::new(f64::NAN, 0.0, 1.0)), Err(GeometryFlag::NotFinite));
-        assert_eq!(b.range(1.0, Vec3::new(0.0, 1.0, 0.0)), Err(GeometryFlag::RayThroughEmitter));
+        assert_eq!(
+            b.range(1.0, Vec3::new(f64::NAN, 0.0, 1.0)),
+            Err(GeometryFlag::NotFinite)
+        );
+        assert_eq!(
+            b.range(1.0, Vec3::new(0.0, 1.0, 0.0)),
+            Err(GeometryFlag::RayThroughEmitter)
+        );
         // Pointing straight away from the emitter is fine: the target is behind the camera's
         // back of the ellipsoid, (d - d_ER) / 2 away.
         assert!((b.range(1.0, Vec3::new(0.0, -1.0, 0.0)).unwrap() - 0.35).abs() < 1e-15);

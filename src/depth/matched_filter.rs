@@ -33,7 +33,11 @@ pub struct PaperPlan {
 
 impl PaperPlan {
     /// Test vectors for `delays` against `reference`, which must be uniformly sampled.
-    pub fn new(reference: &ReferenceCurve, delays: &[f64], offset: Offset) -> Result<PaperPlan, PlanError> {
+    pub fn new(
+        reference: &ReferenceCurve,
+        delays: &[f64],
+        offset: Offset,
+    ) -> Result<PaperPlan, PlanError> {
         let m = delays.len();
         if m < 2 {
             return Err(PlanError::TooFewDelays(m, 2));
@@ -61,7 +65,9 @@ impl PaperPlan {
         let mut tests = Vec::with_capacity(taus.len() * m);
         for &tau in &taus {
             for &s in delays {
-                let k = ((s - tau - lags[0]) / step).round().clamp(0.0, (lags.len() - 1) as f64) as usize;
+                let k = ((s - tau - lags[0]) / step)
+                    .round()
+                    .clamp(0.0, (lags.len() - 1) as f64) as usize;
                 tests.push(values[k]);
             }
         }
@@ -133,7 +139,8 @@ impl PaperPlan {
         } else {
             Validity::Valid
         };
-        let crlb = sigma.and_then(|s| crlb_path(&self.reference, &self.delays, tau, a, s, self.offset));
+        let crlb =
+            sigma.and_then(|s| crlb_path(&self.reference, &self.delays, tau, a, s, self.offset));
         if crlb.is_some_and(|c| c > self.uninformative_m) {
             return PixelEstimate::invalid(Validity::NoSignal);
         }

@@ -12,10 +12,11 @@
 //! the raw inner product of eq. 18 is biased wherever |u(tau)| varies with tau.
 //!
 //! The templates c^ and their derivatives dc^/dtau depend on tau only, so [`MlPlan::new`]
-//! tabulates them on a fine tau grid once (step: the reference's main-lobe width / 1024).
-//! Per pixel: a coarse search of g every lobe/8, bisection of g' = <m~, dc^/dtau> on the
-//! fine grid, and the exact maximum of the cubic Hermite interpolant of g (from g and g' at
-//! the two bracketing grid points) by solving its quadratic derivative. The interpolation
+//! tabulates them on a fine tau grid once (step: the reference's main-lobe width / 256).
+//! Per pixel: a coarse search of g every lobe/8, then safeguarded Hermite steps that shrink
+//! the bracket of g' = <m~, dc^/dtau> to one fine cell, and the exact maximum of the cubic
+//! Hermite interpolant of g there (from g and g' at the two grid points) by solving its
+//! quadratic derivative. The interpolation
 //! error of g is O(step^4 g''''), many orders below the noise even at 100 dB SNR, so the
 //! estimate is the continuous ML delay, not a grid point.
 //!
@@ -34,7 +35,10 @@ pub struct MlParams {
     /// Coarse search points per main-lobe width of the reference. 8 keeps every coarse
     /// step inside the half-width of g's main peak.
     pub coarse_per_lobe: f64,
-    /// Fine grid points per main-lobe width (Hermite refinement between them).
+    /// Fine grid points per main-lobe width (Hermite refinement between them); the step
+    /// is also at most half the reference's sample spacing, because the spline's third
+    /// derivative jumps at its knots. Then the interpolation error of the delay stays far
+    /// below the bound at 100 dB SNR for both sources.
     pub fine_per_lobe: f64,
     /// A pixel is "no signal" when g / sigma is below this (sigma known or estimated).
     pub min_snr: f64,
@@ -47,7 +51,7 @@ impl Default for MlParams {
         MlParams {
             offset: Offset::Free,
             coarse_per_lobe: 8.0,
-            fine_per_lobe: 1024.0,
+            fine_per_lobe: 256.0,
             min_snr: 3.0,
             max_fine_points: 1 << 18,
         }
@@ -85,9 +89,15 @@ pub struct MlPlan {
     step: f64,
     n_fine: usize,
     coarse: usize,
-    /// c^ and dc^/dtau (per second) per fine point, M each, row-major.
-    chat: Vec<f64>,
-    dchat: Vec<f64>,
+    /// Per fine point j, 2 M values: c^(tau_j) then dc^/dtau (tau_j) times the fine step,
+    /// so one pixel's g and g' at j come from one contiguous block.
+    fine: Vec<f64>,
+    /// The coarse search's c^ rows transposed (M rows of K candidates), so the search is
+    /// K independent sums vectorised across candidates; and their fine-grid indices.
+    coarse_t: Vec<f64>,
+    coarse_index: Vec<usize>,
+    /// Candidates in `coarse_t` including the zero padding.
+    coarse_padded: usize,
     /// |u~| (or |u|), mean(u) and h = |P_perp u'|^2 per fine point.
     norm: Vec<f64>,
     mean_u: Vec<f64>,
@@ -96,6 +106,8 @@ pub struct MlPlan {
     inside: (f64, f64),
     /// Path spread of a guess uniform over the swept window, (s_max - s_min) c / sqrt 12.
     uninformative_m: f64,
+    /// Whether the CPU runs the AVX2 + FMA build of the kernel.
+    avx2: bool,
 }
 
 impl MlPlan {
@@ -128,7 +140,9 @@ impl MlPlan {
         if range.1.is_nan() || range.0.is_nan() || range.1 <= range.0 {
             return Err(PlanError::ReferenceTooShort { lo, hi, smin, smax });
         }
-        let mut step = lobe / params.fine_per_lobe;
+        // The spline's third derivative jumps at its knots, so the Hermite steps must also
+        // be finer than the reference's sampling.
+        let mut step = (lobe / params.fine_per_lobe).min(0.5 * reference.min_spacing());
         while (range.1 - range.0) / step > params.max_fine_points as f64 {
             step *= 2.0;
         }
@@ -142,13 +156,16 @@ impl MlPlan {
             step,
             n_fine,
             coarse,
-            chat: vec![0.0; n_fine * m],
-            dchat: vec![0.0; n_fine * m],
+            fine: vec![0.0; n_fine * 2 * m],
+            coarse_t: Vec::new(),
+            coarse_index: Vec::new(),
+            coarse_padded: 0,
             norm: vec![0.0; n_fine],
             mean_u: vec![0.0; n_fine],
             info: vec![0.0; n_fine],
             inside,
             uninformative_m: (smax - smin) * SPEED_OF_LIGHT / 12f64.sqrt(),
+            avx2: avx2_available(),
         };
         let mut u = vec![0.0; m];
         let mut du = vec![0.0; m];
@@ -169,18 +186,36 @@ impl MlPlan {
             if n == 0.0 {
                 continue;
             }
-            let row = j * m;
+            let row = j * 2 * m;
             let proj: f64 = (0..m).map(|i| (u[i] - mu) / n * (du[i] - mdu)).sum();
             let mut dd = 0.0;
             for i in 0..m {
                 let c = (u[i] - mu) / n;
                 let d = du[i] - mdu;
-                plan.chat[row + i] = c;
-                plan.dchat[row + i] = (d - c * proj) / n;
+                plan.fine[row + i] = c;
+                plan.fine[row + m + i] = (d - c * proj) / n * step;
                 dd += d * d;
             }
             plan.info[j] = (dd - proj * proj).max(0.0);
         }
+        let mut j = 0;
+        loop {
+            plan.coarse_index.push(j);
+            if j == n_fine - 1 {
+                break;
+            }
+            j = (j + coarse).min(n_fine - 1);
+        }
+        // Pad the candidates to a multiple of the register block with zero templates
+        // (g = 0 there, which never beats a positive maximum).
+        let k = plan.coarse_index.len().div_ceil(COARSE_BLOCK) * COARSE_BLOCK;
+        plan.coarse_t = vec![0.0; m * k];
+        for (c, &j) in plan.coarse_index.iter().enumerate() {
+            for i in 0..m {
+                plan.coarse_t[i * k + c] = plan.fine[j * 2 * m + i];
+            }
+        }
+        plan.coarse_padded = k;
         Ok(plan)
     }
 
@@ -189,33 +224,68 @@ impl MlPlan {
         self.m
     }
 
+    /// Points of the coarse search and of the fine grid.
+    pub fn grid_sizes(&self) -> (usize, usize) {
+        (self.coarse_index.len(), self.n_fine)
+    }
+
     /// The range of tau searched, seconds.
     pub fn search_range(&self) -> (f64, f64) {
         (self.tau0, self.tau0 + (self.n_fine - 1) as f64 * self.step)
     }
 
-    /// g and g' at fine point j for the centred measurement `mt`.
-    #[inline]
-    fn g(&self, mt: &[f64], j: usize) -> f64 {
-        let row = &self.chat[j * self.m..(j + 1) * self.m];
-        mt.iter().zip(row).map(|(a, b)| a * b).sum()
+    /// Length of the scratch [`MlPlan::estimate`] needs: M + the (padded) coarse points.
+    pub fn scratch_len(&self) -> usize {
+        self.m + self.coarse_padded
     }
 
-    #[inline]
-    fn dg(&self, mt: &[f64], j: usize) -> f64 {
-        let row = &self.dchat[j * self.m..(j + 1) * self.m];
-        mt.iter().zip(row).map(|(a, b)| a * b).sum()
+    /// g and g' (per fine step) at fine point j for the centred measurement `mt`.
+    #[inline(always)]
+    fn gd(&self, mt: &[f64], j: usize) -> (f64, f64) {
+        let block = &self.fine[j * 2 * self.m..(j + 1) * 2 * self.m];
+        dot2(mt, &block[..self.m], &block[self.m..])
     }
 
     /// Estimate one pixel from its M samples `m` (the plan's delay order). `sigma` is the
     /// noise standard deviation if known; otherwise it is estimated from the residual when
     /// M exceeds the number of unknowns. `scratch` holds at least M values.
+    ///
+    /// On x86-64 machines with AVX2 and FMA the same code runs compiled for them (chosen at
+    /// run time); elsewhere the portable build runs. Results agree to rounding.
     pub fn estimate(&self, m: &[f64], sigma: Option<f64>, scratch: &mut [f64]) -> PixelEstimate {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if self.avx2 {
+                // SAFETY: `avx2` is set only when the CPU reports AVX2 and FMA.
+                return unsafe { self.estimate_avx2(m, sigma, scratch) };
+            }
+        }
+        self.estimate_portable(m, sigma, scratch)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn estimate_avx2(
+        &self,
+        m: &[f64],
+        sigma: Option<f64>,
+        scratch: &mut [f64],
+    ) -> PixelEstimate {
+        self.estimate_portable(m, sigma, scratch)
+    }
+
+    #[inline(always)]
+    fn estimate_portable(
+        &self,
+        m: &[f64],
+        sigma: Option<f64>,
+        scratch: &mut [f64],
+    ) -> PixelEstimate {
         debug_assert_eq!(m.len(), self.m);
         if m.iter().any(|v| !v.is_finite()) {
             return PixelEstimate::invalid(Validity::NanInput);
         }
-        let mt = &mut scratch[..self.m];
+        let (mt, acc) = scratch[..self.scratch_len()].split_at_mut(self.m);
         let mean_m = match self.offset {
             Offset::Free => mean(m),
             Offset::Zero => 0.0,
@@ -223,33 +293,89 @@ impl MlPlan {
         for (t, &v) in mt.iter_mut().zip(m) {
             *t = v - mean_m;
         }
+        let mt = &*mt;
         let energy: f64 = mt.iter().map(|v| v * v).sum();
         if energy == 0.0 {
             return PixelEstimate::invalid(Validity::NoSignal);
         }
-        // Coarse search for the global maximum of g.
+        // Coarse search for the global maximum of g: K sums, blocked so each block of
+        // candidates accumulates in registers over the M samples.
         let last = self.n_fine - 1;
-        let (mut best, mut best_g) = (0, f64::NEG_INFINITY);
-        let mut j = 0;
-        loop {
-            let g = self.g(mt, j);
+        let kp = self.coarse_padded;
+        for (c0, out) in (0..kp)
+            .step_by(COARSE_BLOCK)
+            .zip(acc.chunks_exact_mut(COARSE_BLOCK))
+        {
+            let mut r = [0.0f64; COARSE_BLOCK];
+            for (i, &v) in mt.iter().enumerate() {
+                let row: &[f64; COARSE_BLOCK] = self.coarse_t
+                    [i * kp + c0..i * kp + c0 + COARSE_BLOCK]
+                    .try_into()
+                    .unwrap();
+                for l in 0..COARSE_BLOCK {
+                    r[l] += v * row[l];
+                }
+            }
+            out.copy_from_slice(&r);
+        }
+        let kc = self.coarse_index.len();
+        let (mut cbest, mut best_g) = (0, f64::NEG_INFINITY);
+        for (c, &g) in acc[..kc].iter().enumerate() {
             if g > best_g {
                 best_g = g;
-                best = j;
+                cbest = c;
             }
-            if j == last {
-                break;
-            }
-            j = (j + self.coarse).min(last);
         }
         if best_g <= 0.0 {
             return PixelEstimate::invalid(Validity::NoSignal);
         }
+        let best = self.coarse_index[cbest];
+        // Fast path: the parabola through the three coarse values around the maximum
+        // predicts the peak; secant steps on g' walk to the fine cell where it changes sign.
+        if cbest > 0 && cbest + 2 < kc {
+            let (gm, g0, gp) = (acc[cbest - 1], acc[cbest], acc[cbest + 1]);
+            let curv = gm - 2.0 * g0 + gp;
+            let offset = if curv < 0.0 {
+                (0.5 * (gm - gp) / curv).clamp(-1.0, 1.0)
+            } else {
+                0.0
+            };
+            let mut j = (best as f64 + offset * self.coarse as f64)
+                .floor()
+                .clamp(0.0, (last - 1) as f64) as usize;
+            for _ in 0..FAST_STEPS {
+                let (g0, d0) = self.gd(mt, j);
+                let (g1, d1) = self.gd(mt, j + 1);
+                if d0 >= 0.0 && d1 < 0.0 {
+                    let t = hermite_argmax(g0, g1, d0, d1);
+                    return self.finish(
+                        energy,
+                        mean_m,
+                        j,
+                        t,
+                        (g0, g1, d0, d1),
+                        sigma,
+                        Validity::Valid,
+                    );
+                }
+                let slope = d1 - d0;
+                if slope >= 0.0 {
+                    break; // not concave here: leave it to the safeguarded path
+                }
+                let next = (j as f64 - d0 / slope)
+                    .floor()
+                    .clamp(0.0, (last - 1) as f64) as usize;
+                if next == j {
+                    break;
+                }
+                j = next;
+            }
+        }
         // Bracket a + to - sign change of g' around the coarse maximum.
         let mut lo = best.saturating_sub(self.coarse);
         let mut hi = (best + self.coarse).min(last);
-        let mut d_lo = self.dg(mt, lo);
-        let mut d_hi = self.dg(mt, hi);
+        let (mut g_lo, mut d_lo) = self.gd(mt, lo);
+        let (mut g_hi, mut d_hi) = self.gd(mt, hi);
         let mut widen = 0;
         while (d_lo < 0.0 && lo > 0) || (d_hi > 0.0 && hi < last) {
             if widen == 4 {
@@ -258,62 +384,79 @@ impl MlPlan {
             widen += 1;
             if d_lo < 0.0 && lo > 0 {
                 lo = lo.saturating_sub(self.coarse);
-                d_lo = self.dg(mt, lo);
+                (g_lo, d_lo) = self.gd(mt, lo);
             }
             if d_hi > 0.0 && hi < last {
                 hi = (hi + self.coarse).min(last);
-                d_hi = self.dg(mt, hi);
+                (g_hi, d_hi) = self.gd(mt, hi);
             }
         }
         // At an end of the search range with g still rising: the peak is outside.
         if d_lo < 0.0 || d_hi > 0.0 {
-            let j = if d_lo < 0.0 { lo } else { hi };
+            let (j, g, d) = if d_lo < 0.0 {
+                (lo, g_lo, d_lo)
+            } else {
+                (hi, g_hi, d_hi)
+            };
             return self.finish(
-                mt,
                 energy,
                 mean_m,
                 j,
                 0.0,
+                (g, g, d, d),
                 sigma,
                 Validity::PeakOutsideWindow,
             );
         }
+        // Shrink the bracket with safeguarded Hermite steps: the maximum of the cubic
+        // through (g, g') at the bracket ends proposes the next split point; a step that
+        // does not halve the bracket is followed by a bisection.
+        let mut bisect_next = false;
         while hi - lo > 1 {
-            let mid = (lo + hi) / 2;
-            let d = self.dg(mt, mid);
-            if d >= 0.0 {
-                lo = mid;
-                d_lo = d;
+            let span = hi - lo;
+            let j = if bisect_next {
+                lo + span / 2
             } else {
-                hi = mid;
-                d_hi = d;
+                let s = span as f64;
+                let t = hermite_argmax(g_lo, g_hi, d_lo * s, d_hi * s);
+                (lo + (t * s).round() as usize).clamp(lo + 1, hi - 1)
+            };
+            let (gj, dj) = self.gd(mt, j);
+            if dj >= 0.0 {
+                (lo, g_lo, d_lo) = (j, gj, dj);
+            } else {
+                (hi, g_hi, d_hi) = (j, gj, dj);
             }
+            bisect_next = 2 * (hi - lo) > span;
         }
-        let t = hermite_argmax(
-            self.g(mt, lo),
-            self.g(mt, hi),
-            d_lo * self.step,
-            d_hi * self.step,
-        );
-        self.finish(mt, energy, mean_m, lo, t, sigma, Validity::Valid)
+        let t = hermite_argmax(g_lo, g_hi, d_lo, d_hi);
+        self.finish(
+            energy,
+            mean_m,
+            lo,
+            t,
+            (g_lo, g_hi, d_lo, d_hi),
+            sigma,
+            Validity::Valid,
+        )
     }
 
-    /// Gain, offset, bound and checks at tau = tau0 + (j + t) step.
+    /// Gain, offset, bound and checks at tau = tau0 + (j + t) step, given g and g' (per
+    /// fine step) at fine points j and j + 1.
     #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
     fn finish(
         &self,
-        mt: &[f64],
         energy: f64,
         mean_m: f64,
         j: usize,
         t: f64,
+        (g0, g1, d0, d1): (f64, f64, f64, f64),
         sigma: Option<f64>,
         mut validity: Validity,
     ) -> PixelEstimate {
         let k = (j + 1).min(self.n_fine - 1);
         let lerp = |v: &[f64]| v[j] + t * (v[k] - v[j]);
-        let (g0, g1) = (self.g(mt, j), self.g(mt, k));
-        let (d0, d1) = (self.dg(mt, j) * self.step, self.dg(mt, k) * self.step);
         let g = hermite(g0, g1, d0, d1, t);
         let tau = self.tau0 + (j as f64 + t) * self.step;
         let norm = lerp(&self.norm);
@@ -364,6 +507,56 @@ impl MlPlan {
     }
 }
 
+/// Candidates per register block of the coarse search.
+const COARSE_BLOCK: usize = 8;
+/// Secant steps the fast path takes before the safeguarded bracket takes over.
+const FAST_STEPS: usize = 4;
+
+/// The dot products <a, b> and <a, c> together, four independent accumulators each (the
+/// compiler vectorises them; a single running sum would serialise on the add latency).
+#[inline(always)]
+fn dot2(a: &[f64], b: &[f64], c: &[f64]) -> (f64, f64) {
+    let (mut sb, mut sc) = ([0.0f64; 4], [0.0f64; 4]);
+    let (ac, bc, cc) = (a.chunks_exact(4), b.chunks_exact(4), c.chunks_exact(4));
+    let mut tb = 0.0;
+    let mut tc = 0.0;
+    for ((x, y), z) in ac
+        .remainder()
+        .iter()
+        .zip(bc.remainder())
+        .zip(cc.remainder())
+    {
+        tb += x * y;
+        tc += x * z;
+    }
+    for ((x, y), z) in ac.zip(bc).zip(cc) {
+        let x: &[f64; 4] = x.try_into().unwrap();
+        let y: &[f64; 4] = y.try_into().unwrap();
+        let z: &[f64; 4] = z.try_into().unwrap();
+        for l in 0..4 {
+            sb[l] += x[l] * y[l];
+            sc[l] += x[l] * z[l];
+        }
+    }
+    (
+        (sb[0] + sb[1]) + (sb[2] + sb[3]) + tb,
+        (sc[0] + sc[1]) + (sc[2] + sc[3]) + tc,
+    )
+}
+
+/// Whether this CPU has AVX2 and FMA.
+fn avx2_available() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
+#[inline(always)]
 fn mean(v: &[f64]) -> f64 {
     v.iter().sum::<f64>() / v.len() as f64
 }
@@ -381,7 +574,7 @@ fn hermite(g0: f64, g1: f64, d0: f64, d1: f64, t: f64) -> f64 {
 
 /// The t in [0, 1] maximising the Hermite cubic, given d0 >= 0 >= d1: the root of its
 /// derivative A t^2 + B t + C where it crosses from + to -.
-#[inline]
+#[inline(always)]
 fn hermite_argmax(g0: f64, g1: f64, d0: f64, d1: f64) -> f64 {
     let a = 6.0 * g0 + 3.0 * d0 - 6.0 * g1 + 3.0 * d1;
     let b = -6.0 * g0 - 4.0 * d0 + 6.0 * g1 - 2.0 * d1;

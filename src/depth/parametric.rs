@@ -44,7 +44,10 @@ impl Model {
                 .sum(),
             Model::Fourier => {
                 let w = p[5];
-                p[0] + p[1] * (w * x).cos() + p[2] * (w * x).sin() + p[3] * (2.0 * w * x).cos() + p[4] * (2.0 * w * x).sin()
+                p[0] + p[1] * (w * x).cos()
+                    + p[2] * (w * x).sin()
+                    + p[3] * (2.0 * w * x).cos()
+                    + p[4] * (2.0 * w * x).sin()
             }
         }
     }
@@ -73,7 +76,12 @@ impl Model {
             }
             Model::Fourier => {
                 let w = p[5];
-                let (c1, s1, c2, s2) = ((w * x).cos(), (w * x).sin(), (2.0 * w * x).cos(), (2.0 * w * x).sin());
+                let (c1, s1, c2, s2) = (
+                    (w * x).cos(),
+                    (w * x).sin(),
+                    (2.0 * w * x).cos(),
+                    (2.0 * w * x).sin(),
+                );
                 g[0] = 1.0;
                 g[1] = c1;
                 g[2] = s1;
@@ -109,7 +117,13 @@ impl LeastSquaresProblem<f64, Dyn, Dyn> for FitProblem {
 
     fn residuals(&self) -> Option<DVector<f64>> {
         let p = self.p.as_slice();
-        let r = DVector::from_iterator(self.x.len(), self.x.iter().zip(&self.y).map(|(&x, &y)| self.model.value(p, x) - y));
+        let r = DVector::from_iterator(
+            self.x.len(),
+            self.x
+                .iter()
+                .zip(&self.y)
+                .map(|(&x, &y)| self.model.value(p, x) - y),
+        );
         r.iter().all(|v| v.is_finite()).then_some(r)
     }
 
@@ -145,24 +159,39 @@ pub struct Fit {
 impl Fit {
     /// The model at lag `t` seconds.
     pub fn eval(&self, t: f64) -> f64 {
-        self.model.value(&self.params, (t - self.centre) / self.half_width)
+        self.model
+            .value(&self.params, (t - self.centre) / self.half_width)
     }
 
     /// The fitted model as a reference curve over its window, `n` samples.
     pub fn reference(&self, n: usize) -> Result<ReferenceCurve, ReferenceError> {
-        ReferenceCurve::from_fn(self.centre - self.half_width, self.centre + self.half_width, n, |t| self.eval(t))
+        ReferenceCurve::from_fn(
+            self.centre - self.half_width,
+            self.centre + self.half_width,
+            n,
+            |t| self.eval(t),
+        )
     }
 }
 
 /// Initial guesses for `model` on normalised samples.
 fn starts(model: Model, x: &[f64], y: &[f64]) -> Vec<Vec<f64>> {
-    let (imax, &ymax) = y.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1)).unwrap();
+    let (imax, &ymax) = y
+        .iter()
+        .enumerate()
+        .max_by(|a, b| a.1.total_cmp(b.1))
+        .unwrap();
     let ymin = y.iter().copied().fold(f64::INFINITY, f64::min);
     let xp = x[imax];
     // Half width at half maximum above the minimum, in normalised units.
     let half = 0.5 * (ymax + ymin);
-    let left = (0..imax).rev().find(|&k| y[k] < half).map_or(x[0], |k| x[k]);
-    let right = (imax..y.len()).find(|&k| y[k] < half).map_or(x[x.len() - 1], |k| x[k]);
+    let left = (0..imax)
+        .rev()
+        .find(|&k| y[k] < half)
+        .map_or(x[0], |k| x[k]);
+    let right = (imax..y.len())
+        .find(|&k| y[k] < half)
+        .map_or(x[x.len() - 1], |k| x[k]);
     let hw = (0.5 * (right - left)).max(1e-3);
     match model {
         Model::Gaussian => {
@@ -180,8 +209,22 @@ fn starts(model: Model, x: &[f64], y: &[f64]) -> Vec<Vec<f64>> {
             for k in [0.5, 1.0, 1.5] {
                 let b = k * std::f64::consts::FRAC_PI_2 / hw;
                 let amp = 0.5 * (ymax - ymin);
-                out.push(vec![amp, b, std::f64::consts::FRAC_PI_2 - b * xp, 0.5 * (ymax + ymin), 1e-3, std::f64::consts::FRAC_PI_2]);
-                out.push(vec![ymax, b, std::f64::consts::FRAC_PI_2 - b * xp, 0.1 * amp, 3.0 * b, 0.0]);
+                out.push(vec![
+                    amp,
+                    b,
+                    std::f64::consts::FRAC_PI_2 - b * xp,
+                    0.5 * (ymax + ymin),
+                    1e-3,
+                    std::f64::consts::FRAC_PI_2,
+                ]);
+                out.push(vec![
+                    ymax,
+                    b,
+                    std::f64::consts::FRAC_PI_2 - b * xp,
+                    0.1 * amp,
+                    3.0 * b,
+                    0.0,
+                ]);
             }
             out
         }
@@ -197,7 +240,15 @@ fn starts(model: Model, x: &[f64], y: &[f64]) -> Vec<Vec<f64>> {
 
 /// Fourier coefficients by linear least squares for a fixed w (normal equations).
 fn linear_fourier(x: &[f64], y: &[f64], w: f64) -> Vec<f64> {
-    let basis = |t: f64| [1.0, (w * t).cos(), (w * t).sin(), (2.0 * w * t).cos(), (2.0 * w * t).sin()];
+    let basis = |t: f64| {
+        [
+            1.0,
+            (w * t).cos(),
+            (w * t).sin(),
+            (2.0 * w * t).cos(),
+            (2.0 * w * t).sin(),
+        ]
+    };
     let mut a = DMatrix::<f64>::zeros(5, 5);
     let mut b = DVector::<f64>::zeros(5);
     for (&t, &v) in x.iter().zip(y) {
@@ -240,10 +291,18 @@ pub fn fit(model: Model, reference: &ReferenceCurve, lo: f64, hi: f64) -> Option
             y: y.clone(),
             p: DVector::from_vec(p0),
         };
-        let (solved, report) = LevenbergMarquardt::new().with_patience(200).minimize(problem);
-        let Some(r) = solved.residuals() else { continue };
+        let (solved, report) = LevenbergMarquardt::new()
+            .with_patience(200)
+            .minimize(problem);
+        let Some(r) = solved.residuals() else {
+            continue;
+        };
         let ss_res: f64 = r.iter().map(|v| v * v).sum();
-        let r2 = if ss_tot > 0.0 { 1.0 - ss_res / ss_tot } else { 0.0 };
+        let r2 = if ss_tot > 0.0 {
+            1.0 - ss_res / ss_tot
+        } else {
+            0.0
+        };
         if !r2.is_finite() {
             continue;
         }
@@ -255,7 +314,10 @@ pub fn fit(model: Model, reference: &ReferenceCurve, lo: f64, hi: f64) -> Option
             r_squared: r2,
             converged: report.termination.was_successful(),
         };
-        if best.as_ref().is_none_or(|b| candidate.r_squared > b.r_squared) {
+        if best
+            .as_ref()
+            .is_none_or(|b| candidate.r_squared > b.r_squared)
+        {
             best = Some(candidate);
         }
     }
@@ -298,7 +360,12 @@ mod tests {
         ] {
             let r = ReferenceCurve::from_fn(-1.0, 1.0, 401, |t| model.value(&p, t)).unwrap();
             let f = fit(model, &r, -1.0, 1.0).unwrap();
-            assert!(f.r_squared > 1.0 - 1e-10, "{}: R^2 {}", model.name(), f.r_squared);
+            assert!(
+                f.r_squared > 1.0 - 1e-10,
+                "{}: R^2 {}",
+                model.name(),
+                f.r_squared
+            );
             assert!((f.eval(0.37) - model.value(&p, 0.37)).abs() < 1e-6);
         }
     }

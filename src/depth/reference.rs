@@ -104,6 +104,14 @@ impl ReferenceCurve {
         &self.y
     }
 
+    /// The smallest spacing between sample lags, seconds.
+    pub fn min_spacing(&self) -> f64 {
+        self.x
+            .windows(2)
+            .map(|w| w[1] - w[0])
+            .fold(f64::INFINITY, f64::min)
+    }
+
     /// Lag of the largest sample, seconds.
     pub fn peak_lag(&self) -> f64 {
         let i = self
