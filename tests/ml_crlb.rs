@@ -2,9 +2,7 @@
 //! off-grid delays, M in {4, 8, 16}, uniform / random / sparse-ruler sets, SNR 20-100 dB,
 //! for both sources' correlation curves.
 
-use hw_sim::correlation::Correlation;
 use hw_sim::rng::Rng;
-use hw_sim::threshold::ThresholdCircuit;
 use hw_sim::units::SPEED_OF_LIGHT;
 use pptof::depth::crlb::crlb_tau;
 use pptof::depth::delay_set::{delay_set, Scheme};
@@ -12,32 +10,8 @@ use pptof::depth::ml::{MlParams, MlPlan};
 use pptof::depth::reference::ReferenceCurve;
 use pptof::depth::{Offset, Validity};
 
-fn curve(light: hw_sim::waveform::Waveform, half: f64, step: f64) -> ReferenceCurve {
-    let th = ThresholdCircuit {
-        volts_per_unit: 1.0,
-        threshold_v: 0.0,
-        amplitude_v: 1.8,
-        noise_v: 0.0,
-        jitter_s: 0.0,
-        seed: 0,
-    };
-    let c = Correlation::new(&light, &th.reference(&light));
-    let n = (2.0 * half / step).round() as usize + 1;
-    let t = c.table(-half, step, n);
-    ReferenceCurve::new((0..n).map(|i| t.lag(i)).collect(), t.values).unwrap()
-}
-
-pub fn openvlc() -> ReferenceCurve {
-    curve(hw_sim::openvlc::OpenVlc::default().light(), 600e-9, 0.5e-9)
-}
-
-pub fn lifimax() -> ReferenceCurve {
-    let src = hw_sim::lifimax::LiFiMax {
-        symbols: 512,
-        ..Default::default()
-    };
-    curve(src.light(), 100e-9, 20e-12)
-}
+mod common;
+use common::{lifimax, openvlc};
 
 struct Stats {
     rmse_over_crlb: f64,
