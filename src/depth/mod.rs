@@ -1,6 +1,7 @@
 //! Depth from correlation samples: delay sets, the reference curve, the estimators, the
 //! Cramér–Rao bound and the bistatic geometry (paper sections IV and IV-A).
 
+pub mod calibration;
 pub mod crlb;
 pub mod delay_set;
 pub mod estimate;
