@@ -1,0 +1,275 @@
+//! `pptof depth` as scripts use it: the simulate -> depth round trip, outputs, and errors.
+
+use pptof::npy;
+use std::path::Path;
+use std::process::{Command, Output};
+
+fn pptof(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_pptof"))
+        .args(args)
+        .output()
+        .expect("run pptof")
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).to_string()
+}
+
+/// A LiFiMAX bench scene at 80x30 pixels, written to `dir`.
+fn scene(dir: &Path) -> String {
+    let text = r#"
+[source]
+kind = "lifimax"
+symbols = 256
+
+[emitter]
+position_m = [0.05, 0.473, 0.563]
+aim_m = [0.07, 0.215, 0.85]
+transmit_power_w = 2e-4
+
+[reference]
+position_m = [0.07, 0.235, 0.60]
+gain_v_per_a = 5e5
+
+[camera]
+position_m = [0.07, 0.215, 0.60]
+look_at_m = [0.07, 0.215, 0.85]
+width = 80
+height = 30
+pixel_pitch_m = [80e-6, 80e-6]
+
+[scene]
+depth_offset_m = 4.5
+
+[[object]]
+kind = "boehler"
+center_m = [0.07, 0.215, 0.85]
+normal = [0.0, 0.0, -1.0]
+radius_m = 0.05
+hub_radius_m = 0.004
+spokes = 8
+step_m = 0.02
+
+[[object]]
+kind = "plane"
+point_m = [0.0, 0.0, 1.0]
+normal = [0.0, 0.0, -1.0]
+reflectivity = 0.5
+"#;
+    let p = dir.join("lifimax.toml");
+    std::fs::write(&p, text).unwrap();
+    p.to_string_lossy().into_owned()
+}
+
+#[test]
+fn simulate_then_depth_recovers_the_scene_within_its_bounds() {
+    let dir = tempfile::tempdir().unwrap();
+    let s = scene(dir.path());
+    let sim = dir.path().join("sim");
+    let delays = (0..16)
+        .map(|i| format!("{}", 12.0 + i as f64 * 0.6))
+        .collect::<Vec<_>>()
+        .join(",");
+    let o = pptof(&[
+        "simulate",
+        "--scene",
+        &s,
+        "--delays-ns",
+        &delays,
+        "--out",
+        sim.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let out = dir.path().join("depth");
+    let o = pptof(&[
+        "depth",
+        "--in",
+        sim.to_str().unwrap(),
+        "--geometry",
+        &s,
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let line = String::from_utf8(o.stdout).unwrap();
+    assert!(
+        line.contains("\"pixels\": 2400") && line.contains("\"valid_fraction\""),
+        "{line}"
+    );
+    let path = npy::read(&out.join("path.npy")).unwrap();
+    let crlb = npy::read(&out.join("crlb.npy")).unwrap();
+    let validity = npy::read(&out.join("validity.npy")).unwrap();
+    let depth = npy::read(&out.join("depth.npy")).unwrap();
+    let truth_path = npy::read(&sim.join("truth_path.npy")).unwrap();
+    let truth_depth = npy::read(&sim.join("truth_depth.npy")).unwrap();
+    assert_eq!(validity.dtype, npy::Dtype::U8);
+    assert_eq!(path.shape, vec![30, 80]);
+    let (mut valid, mut within, mut se_z) = (0, 0, 0.0);
+    for i in 0..2400 {
+        if validity.data[i] == 0.0 {
+            valid += 1;
+            let err = (path.data[i] - truth_path.data[i]).abs();
+            if err <= 3.0 * crlb.data[i] {
+                within += 1;
+            }
+            se_z += (depth.data[i] - truth_depth.data[i]).powi(2);
+        } else {
+            assert!(path.data[i].is_nan() && depth.data[i].is_nan());
+        }
+    }
+    let rmse_z = (se_z / valid as f64).sqrt();
+    let mut crlbs: Vec<f64> = crlb
+        .data
+        .iter()
+        .copied()
+        .filter(|c| c.is_finite())
+        .collect();
+    crlbs.sort_by(f64::total_cmp);
+    println!("{line}valid {valid}/2400, within 3 CRLB {within}, depth RMSE {rmse_z:.4} m, median CRLB {:.4} m", crlbs[crlbs.len() / 2]);
+    // The back disc in the spokes' shadow and the dim wall carry no usable signal at this
+    // light level: about a quarter of the pixels are flagged, the rest valid.
+    assert!(valid > 1500, "{valid}");
+    // 3 sigma covers 99.7 % of Gaussian errors; allow a little for the threshold region.
+    assert!(within as f64 >= 0.98 * valid as f64, "{within} of {valid}");
+    // z moves about half as much as the path: the depth error sits below the path bound.
+    assert!(rmse_z < crlbs[crlbs.len() / 2], "{rmse_z}");
+    // The image and the cloud are there and readable.
+    let png = std::fs::read(out.join("depth.png")).unwrap();
+    assert_eq!(&png[1..4], b"PNG");
+    let ply = std::fs::read(out.join("cloud.ply")).unwrap();
+    assert!(String::from_utf8_lossy(&ply).contains(&format!("element vertex {valid}\n")));
+    // Every estimator runs on the same input.
+    for e in ["paper", "gaussian", "sines", "fourier"] {
+        let o = pptof(&[
+            "depth",
+            "--in",
+            sim.to_str().unwrap(),
+            "--estimator",
+            e,
+            "--out",
+            dir.path().join(e).to_str().unwrap(),
+        ]);
+        assert!(o.status.success(), "{e}: {}", stderr(&o));
+    }
+    let o = pptof(&[
+        "depth",
+        "--in",
+        sim.to_str().unwrap(),
+        "--offset",
+        "zero",
+        "--out",
+        dir.path().join("z").to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+}
+
+#[test]
+fn malformed_input_is_exit_2_naming_the_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let ok_sweep = vec![1.0f32; 4 * 2 * 3];
+    let write_good = || {
+        npy::write_f32(&d.join("sweep.npy"), &[4, 2, 3], &ok_sweep).unwrap();
+        npy::write_f64(&d.join("delays.npy"), &[4], &[0.0, 1e-9, 2e-9, 3e-9]).unwrap();
+        let rows: Vec<f64> = (0..100)
+            .flat_map(|i| {
+                [
+                    (i as f64 - 50.0) * 1e-9,
+                    (-((i as f64 - 50.0) / 10.0).powi(2)).exp(),
+                ]
+            })
+            .collect();
+        npy::write_f64(&d.join("reference.npy"), &[100, 2], &rows).unwrap();
+    };
+    let out = d.join("out");
+    let run = || {
+        pptof(&[
+            "depth",
+            "--in",
+            d.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ])
+    };
+    write_good();
+    let o = run();
+    assert!(o.status.success(), "{}", stderr(&o));
+    let cases: Vec<(&str, Box<dyn Fn()>, &str)> = vec![
+        (
+            "2-D sweep",
+            Box::new(|| npy::write_f32(&d.join("sweep.npy"), &[4, 6], &ok_sweep).unwrap()),
+            "expected M x H x W",
+        ),
+        (
+            "uint8 sweep",
+            Box::new(|| npy::write_u8(&d.join("sweep.npy"), &[4, 2, 3], &[1; 24]).unwrap()),
+            "expected float32 or float64",
+        ),
+        (
+            "delays count",
+            Box::new(|| npy::write_f64(&d.join("delays.npy"), &[3], &[0.0, 1e-9, 2e-9]).unwrap()),
+            "has 3 delays but sweep.npy has 4",
+        ),
+        (
+            "empty delays",
+            Box::new(|| npy::write_f64(&d.join("delays.npy"), &[0], &[]).unwrap()),
+            "the delay set is empty",
+        ),
+        (
+            "float32 delays",
+            Box::new(|| npy::write_f32(&d.join("delays.npy"), &[4], &[0.0; 4]).unwrap()),
+            "expected float64",
+        ),
+        (
+            "NaN reference",
+            Box::new(|| {
+                npy::write_f64(
+                    &d.join("reference.npy"),
+                    &[4, 2],
+                    &[0.0, 1.0, 1e-9, f64::NAN, 2e-9, 0.5, 3e-9, 0.2],
+                )
+                .unwrap()
+            }),
+            "not finite",
+        ),
+        (
+            "non-monotonic lags",
+            Box::new(|| {
+                npy::write_f64(
+                    &d.join("reference.npy"),
+                    &[4, 2],
+                    &[0.0, 1.0, 2e-9, 0.8, 1e-9, 0.5, 3e-9, 0.2],
+                )
+                .unwrap()
+            }),
+            "strictly increasing",
+        ),
+        (
+            "reference shape",
+            Box::new(|| npy::write_f64(&d.join("reference.npy"), &[8], &[0.0; 8]).unwrap()),
+            "expected float64 of shape (N, 2)",
+        ),
+        (
+            "not an npy",
+            Box::new(|| std::fs::write(d.join("sweep.npy"), b"garbage").unwrap()),
+            "not an NPY file",
+        ),
+        (
+            "missing file",
+            Box::new(|| std::fs::remove_file(d.join("delays.npy")).unwrap()),
+            "cannot read",
+        ),
+    ];
+    for (what, break_it, message) in cases {
+        write_good();
+        break_it();
+        let o = run();
+        assert_eq!(o.status.code(), Some(2), "{what}: {}", stderr(&o));
+        let e = stderr(&o);
+        assert!(e.contains(message), "{what}: {e}");
+        assert!(
+            e.contains(d.to_str().unwrap()) || what == "delays count",
+            "{what} names the file: {e}"
+        );
+    }
+}
