@@ -194,7 +194,8 @@ fn malformed_input_is_exit_2_naming_the_file() {
     write_good();
     let o = run();
     assert!(o.status.success(), "{}", stderr(&o));
-    let cases: Vec<(&str, Box<dyn Fn()>, &str)> = vec![
+    type Case<'a> = (&'a str, Box<dyn Fn() + 'a>, &'a str);
+    let cases: Vec<Case> = vec![
         (
             "2-D sweep",
             Box::new(|| npy::write_f32(&d.join("sweep.npy"), &[4, 6], &ok_sweep).unwrap()),
