@@ -28,6 +28,18 @@ pub enum GeometryFlag {
 }
 
 /// Emitter and camera positions, metres.
+///
+/// ```
+/// use hw_sim::geometry::Vec3;
+/// use pptof::depth::geometry::Bistatic;
+///
+/// // The paper's bench: E = (5, 47.3, 56.3) cm, R = (7, 21.5, 60) cm, a target 25 cm ahead.
+/// let b = Bistatic { emitter: Vec3::new(0.05, 0.473, 0.563), camera: Vec3::new(0.07, 0.215, 0.60) };
+/// let t = Vec3::new(0.07, 0.215, 0.85);
+/// let d = (b.emitter - t).norm() + (t - b.camera).norm();
+/// let u = Vec3::new(0.0, 0.0, 1.0);
+/// assert!((b.range(d, u).unwrap() - 0.25).abs() < 1e-12);
+/// ```
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Bistatic {
     pub emitter: Vec3,

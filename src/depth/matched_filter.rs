@@ -17,6 +17,21 @@ use super::reference::ReferenceCurve;
 use hw_sim::units::SPEED_OF_LIGHT;
 
 /// Precomputed test vectors of eq. 17 for one delay set.
+///
+/// ```
+/// use pptof::depth::matched_filter::PaperPlan;
+/// use pptof::depth::reference::ReferenceCurve;
+/// use pptof::depth::Offset;
+///
+/// // The paper's setting: a Gaussian pulse (sigma 44.8 ns) on a 1 ns grid, delays spanning
+/// // the pulse, the true delay on the grid.
+/// let c = ReferenceCurve::from_fn(-800e-9, 800e-9, 1601, |x| (-0.5 * (x / 44.8e-9).powi(2)).exp()).unwrap();
+/// let delays: Vec<f64> = (0..16).map(|i| i as f64 * 24e-9).collect();
+/// let plan = PaperPlan::new(&c, &delays, Offset::Free).unwrap();
+/// let m: Vec<f64> = delays.iter().map(|&s| c.eval(s - 180e-9)).collect();
+/// let est = plan.estimate(&m, None);
+/// assert!((est.path_m / 299_792_458.0 - 180e-9).abs() < 1e-18);
+/// ```
 #[derive(Debug, Clone)]
 pub struct PaperPlan {
     m: usize,

@@ -79,6 +79,25 @@ pub enum PlanError {
 }
 
 /// Precomputed templates for one delay set and reference.
+///
+/// ```
+/// use pptof::depth::ml::{MlParams, MlPlan};
+/// use pptof::depth::reference::ReferenceCurve;
+/// use pptof::depth::Validity;
+///
+/// // A Gaussian correlation lobe of 3 ns, sampled every 10 ps over +-30 ns.
+/// let c = ReferenceCurve::from_fn(-30e-9, 30e-9, 6001, |x| (-(x / 3e-9).powi(2)).exp()).unwrap();
+/// let delays: Vec<f64> = (0..8).map(|i| i as f64 * 1.5e-9).collect();
+/// let plan = MlPlan::new(&c, &delays, &MlParams::default()).unwrap();
+/// // A pixel with gain 40, offset 5 and tau = 4.321 ns, noiseless.
+/// let m: Vec<f64> = delays.iter().map(|&s| 40.0 * c.eval(s - 4.321e-9) + 5.0).collect();
+/// let mut scratch = vec![0.0; plan.scratch_len()];
+/// let est = plan.estimate(&m, None, &mut scratch);
+/// assert_eq!(est.validity, Validity::Valid);
+/// assert!((est.path_m / 299_792_458.0 - 4.321e-9).abs() < 1e-15);
+/// // Gain and offset come from the tabulated template norms: good to about 1e-4.
+/// assert!((est.amplitude - 40.0).abs() < 4e-3 && (est.offset - 5.0).abs() < 4e-3, "{est:?}");
+/// ```
 #[derive(Debug, Clone)]
 pub struct MlPlan {
     m: usize,

@@ -267,6 +267,16 @@ fn linear_fourier(x: &[f64], y: &[f64], w: f64) -> Vec<f64> {
 }
 
 /// Fit `model` to the reference samples with lags in [lo, hi] seconds.
+///
+/// ```
+/// use pptof::depth::parametric::{fit, Model};
+/// use pptof::depth::reference::ReferenceCurve;
+///
+/// let c = ReferenceCurve::from_fn(-50e-9, 50e-9, 1001, |x| (-(x / 20e-9).powi(2)).exp()).unwrap();
+/// let f = fit(Model::Gaussian, &c, -40e-9, 40e-9).unwrap();
+/// assert!(f.r_squared > 0.99999);
+/// assert!((f.eval(7e-9) - c.eval(7e-9)).abs() < 1e-4);
+/// ```
 pub fn fit(model: Model, reference: &ReferenceCurve, lo: f64, hi: f64) -> Option<Fit> {
     let (x, y): (Vec<f64>, Vec<f64>) = reference
         .lags()
