@@ -6,5 +6,6 @@
 pub mod cli;
 pub mod delay;
 pub mod depth;
+pub mod device;
 pub mod export;
 pub mod npy;

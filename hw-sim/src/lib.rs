@@ -10,6 +10,7 @@ pub mod camera;
 pub mod channel;
 pub mod correlation;
 pub mod geometry;
+pub mod instruments;
 pub mod led;
 pub mod lifimax;
 pub mod openvlc;

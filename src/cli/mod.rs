@@ -1,10 +1,11 @@
 //! The `pptof` command line: offline tools on the simulated world and on files.
 //!
 //! Exit codes: 0 success; 2 bad input (arguments, files, scenes), with a message naming
-//! what is wrong and what is allowed; 1 any other failure (e.g. a file that cannot be
-//! written).
+//! what is wrong and what is allowed; 1 any other failure (a file that cannot be written,
+//! an instrument that refuses, times out or is not there).
 
 mod depth;
+mod psd;
 mod reference;
 mod simulate;
 
@@ -72,6 +73,8 @@ enum Command {
     Simulate(simulate::Args),
     /// Estimate depth from a sweep (sweep.npy, delays.npy, reference.npy).
     Depth(depth::Args),
+    /// Read or set the picosecond delayer's delay.
+    Psd(psd::Args),
 }
 
 /// Run the command line; returns the process exit code.
@@ -88,6 +91,7 @@ pub fn main() -> i32 {
         Command::Reference(a) => reference::run(a),
         Command::Simulate(a) => simulate::run(a),
         Command::Depth(a) => depth::run(a),
+        Command::Psd(a) => psd::run(a),
     };
     match result {
         Ok(()) => 0,

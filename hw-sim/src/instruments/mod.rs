@@ -1,0 +1,5 @@
+//! Simulated instruments: each answers with the same bytes as the real one, behind the same
+//! kind of transport (a serial line for the delayer).
+
+pub mod psd;
+pub mod pty;

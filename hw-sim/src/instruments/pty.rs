@@ -1,0 +1,48 @@
+//! A simulated serial port: the master side of a pseudo-terminal, reached by drivers through
+//! a stable symlink (as udev gives `/dev/pptof-psd`), which can be unplugged and replugged.
+//!
+//! The simulator keeps its own handle on the slave side in raw mode, so the port behaves
+//! like a serial line from the start and the master never reads end-of-file while no driver
+//! is connected. Unplugging closes both ends: the driver's next read or write fails as on a
+//! vanished USB adapter. Replugging makes a new pair and points the symlink at it.
+
+use nix::pty::{openpty, OpenptyResult};
+use nix::sys::termios::{cfmakeraw, tcgetattr, tcsetattr, SetArg};
+use std::fs::File;
+use std::os::fd::OwnedFd;
+use std::path::{Path, PathBuf};
+
+/// One pseudo-terminal pair.
+#[derive(Debug)]
+pub struct PtyPair {
+    /// The simulator's end.
+    pub master: File,
+    /// Held open so the line stays up (and raw) without a driver.
+    _slave: OwnedFd,
+    /// The slave's device path, e.g. /dev/pts/3.
+    pub slave_path: PathBuf,
+}
+
+impl PtyPair {
+    /// A new pair, slave in raw mode.
+    pub fn open() -> std::io::Result<PtyPair> {
+        let OpenptyResult { master, slave } = openpty(None, None).map_err(std::io::Error::from)?;
+        let mut t = tcgetattr(&slave).map_err(std::io::Error::from)?;
+        cfmakeraw(&mut t);
+        tcsetattr(&slave, SetArg::TCSANOW, &t).map_err(std::io::Error::from)?;
+        let slave_path = nix::unistd::ttyname(&slave).map_err(std::io::Error::from)?;
+        Ok(PtyPair {
+            master: File::from(master),
+            _slave: slave,
+            slave_path,
+        })
+    }
+}
+
+/// Point `link` at `target`, replacing any previous link atomically.
+pub fn relink(link: &Path, target: &Path) -> std::io::Result<()> {
+    let tmp = link.with_extension("relink");
+    let _ = std::fs::remove_file(&tmp);
+    std::os::unix::fs::symlink(target, &tmp)?;
+    std::fs::rename(&tmp, link)
+}

@@ -1,0 +1,5 @@
+//! Drivers for the bench instruments: one module per instrument, each with its protocol
+//! (pure encode / decode), its transport and its driver logic.
+
+pub mod psd;
+pub mod serial;
