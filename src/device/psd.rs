@@ -150,10 +150,7 @@ impl PsdError {
     pub fn kind(&self) -> ErrorKind {
         match self {
             PsdError::AboveMaximum { .. } => ErrorKind::OutOfRange,
-            PsdError::Unit {
-                code: 7 | 8 | 3 | 4 | 5 | 6 | 9 | 10,
-                ..
-            } => ErrorKind::OutOfRange,
+            PsdError::Unit { code: 3..=10, .. } => ErrorKind::OutOfRange,
             PsdError::Unit { .. } => ErrorKind::Refused,
             PsdError::LocalMode(_) => ErrorKind::LocalMode,
             PsdError::Timeout { .. } => ErrorKind::Timeout,
