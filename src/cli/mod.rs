@@ -6,6 +6,7 @@
 
 mod depth;
 mod psd;
+mod pulsegen;
 mod reference;
 mod simulate;
 
@@ -75,6 +76,8 @@ enum Command {
     Depth(depth::Args),
     /// Read or set the picosecond delayer's delay.
     Psd(psd::Args),
+    /// Program or read the threshold generator (via a Prologix GPIB-USB controller).
+    Pulsegen(pulsegen::Args),
 }
 
 /// Run the command line; returns the process exit code.
@@ -92,6 +95,7 @@ pub fn main() -> i32 {
         Command::Simulate(a) => simulate::run(a),
         Command::Depth(a) => depth::run(a),
         Command::Psd(a) => psd::run(a),
+        Command::Pulsegen(a) => pulsegen::run(a),
     };
     match result {
         Ok(()) => 0,
