@@ -4,6 +4,7 @@
 //! what is wrong and what is allowed; 1 any other failure (a file that cannot be written,
 //! an instrument that refuses, times out or is not there).
 
+mod board;
 mod depth;
 mod psd;
 mod pulsegen;
@@ -78,6 +79,8 @@ enum Command {
     Psd(psd::Args),
     /// Program or read the threshold generator (via a Prologix GPIB-USB controller).
     Pulsegen(pulsegen::Args),
+    /// The PMD boards on the USB bus.
+    Board(board::Args),
 }
 
 /// Run the command line; returns the process exit code.
@@ -96,6 +99,7 @@ pub fn main() -> i32 {
         Command::Depth(a) => depth::run(a),
         Command::Psd(a) => psd::run(a),
         Command::Pulsegen(a) => pulsegen::run(a),
+        Command::Board(a) => board::run(a),
     };
     match result {
         Ok(()) => 0,

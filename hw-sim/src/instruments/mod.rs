@@ -2,6 +2,7 @@
 //! kind of transport (a serial line for the delayer and the GPIB controller).
 
 pub mod hp8112a;
+pub mod pmd_board;
 pub mod prologix;
 pub mod psd;
 pub mod pty;
