@@ -103,7 +103,7 @@ impl RusbLink {
         let device = devices
             .iter()
             .find(|d| d.bus_number() == board.bus && d.address() == board.address)
-            .ok_or_else(|| UsbError::Disconnected)?;
+            .ok_or(UsbError::Disconnected)?;
         let handle = device.open().map_err(|e| map(e, &node))?;
         // Not every platform supports detaching; claiming reports the real problem.
         let _ = handle.set_auto_detach_kernel_driver(true);
