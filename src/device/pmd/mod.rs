@@ -6,3 +6,4 @@ pub mod link;
 pub mod protocol;
 pub mod sim;
 pub mod usb;
+pub mod uvc;
