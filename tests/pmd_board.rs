@@ -179,3 +179,98 @@ fn board_list_finds_none_here_and_says_so() {
         "{out}{err}"
     );
 }
+
+#[test]
+fn the_board_sees_the_reference_only_while_the_generator_provides_it() {
+    use hw_sim::instruments::prologix::PrologixSim;
+    use pptof::device::prologix::{Prologix, BAUD};
+    use pptof::device::pulsegen::{PulseSettings, Slope, ThresholdGenerator};
+    let dir = tempfile::tempdir().unwrap();
+    let gpib_sim = PrologixSim::spawn(&dir.path().join("gpib"), 10).unwrap();
+    let (_w, delay, sim, mut b) = board();
+    sim.lock()
+        .unwrap()
+        .set_reference_gate(Arc::new(gpib_sim.reference_ok(10)));
+    delay.store(20_000, Ordering::SeqCst);
+    b.configure(5000, 5.0, true).unwrap();
+    b.start().unwrap();
+    let correlation = |f: &pptof::device::pmd::protocol::RawFrame| -> i64 {
+        f.tap_a
+            .iter()
+            .zip(&f.tap_b)
+            .map(|(x, y)| *x as i64 - *y as i64)
+            .sum()
+    };
+    // Power-up state: output disabled, so no reference: both taps equal.
+    let dark = b.next_frame(FRAME).unwrap();
+    assert!(
+        correlation(&dark).abs() <= 64 * 24,
+        "{}",
+        correlation(&dark)
+    );
+    let mut generator = ThresholdGenerator::Hp8112a {
+        gpib: Prologix::open(gpib_sim.path(), BAUD).unwrap(),
+        addr: 10,
+    };
+    generator
+        .apply(&PulseSettings {
+            high_v: 1.8,
+            low_v: 0.0,
+            width_s: 20e-9,
+            slope: Slope::Positive,
+        })
+        .unwrap();
+    let lit = b.next_frame(FRAME).unwrap();
+    assert!(correlation(&lit) > 100 * 64 * 24, "{}", correlation(&lit));
+}
+
+#[test]
+fn reopening_backs_off_until_the_board_is_back_and_not_on_permission_errors() {
+    use pptof::device::pmd::driver::open_with_backoff;
+    let (_w, _d, sim, _b) = board();
+    sim.lock().unwrap().unplug();
+    let (s2, replug_after) = (
+        sim.clone(),
+        std::time::Instant::now() + Duration::from_millis(250),
+    );
+    let mut attempts = 0;
+    let t = std::time::Instant::now();
+    let b = open_with_backoff(
+        || {
+            attempts += 1;
+            if std::time::Instant::now() >= replug_after {
+                s2.lock().unwrap().replug();
+            }
+            Ok(SimLink(s2.clone()))
+        },
+        Duration::from_secs(5),
+    )
+    .unwrap();
+    assert!(
+        attempts >= 3 && t.elapsed() >= Duration::from_millis(250),
+        "{attempts} attempts"
+    );
+    assert_eq!(b.info.width, 64);
+    // A permission problem is reported at once, with what to do.
+    let t = std::time::Instant::now();
+    let e = open_with_backoff(
+        || Err::<SimLink, _>(UsbError::Permission("/dev/bus/usb/003/007".into())),
+        Duration::from_secs(5),
+    )
+    .err()
+    .unwrap();
+    assert!(t.elapsed() < Duration::from_millis(100));
+    assert!(
+        e.to_string().contains("udev/99-pptof.rules")
+            && e.to_string().contains("/dev/bus/usb/003/007"),
+        "{e}"
+    );
+    // Giving up is bounded.
+    let t = std::time::Instant::now();
+    assert!(open_with_backoff(
+        || Err::<SimLink, _>(UsbError::NotFound("none".into())),
+        Duration::from_millis(300)
+    )
+    .is_err());
+    assert!(t.elapsed() < Duration::from_millis(700));
+}

@@ -35,6 +35,10 @@ pub struct BoardFaults {
     pub corrupt_next_header: bool,
 }
 
+/// Whether the external reference input sees a usable 0 / 1.8 V square wave: set by the
+/// simulated bench from the threshold generator's state (output on, levels right).
+pub type ReferenceGate = Arc<dyn Fn() -> bool + Send + Sync>;
+
 /// Largest bulk transfer the board completes at once, bytes.
 pub const MAX_TRANSFER: usize = 16 * 1024;
 
@@ -54,6 +58,7 @@ pub struct SimBoard {
     pub faults: BoardFaults,
     a: Vec<f64>,
     b: Vec<f64>,
+    gate: Option<ReferenceGate>,
 }
 
 const REG_EXPOSURE_US: u16 = 0xA000;
@@ -92,7 +97,14 @@ impl SimBoard {
             faults: BoardFaults::default(),
             a: vec![0.0; n],
             b: vec![0.0; n],
+            gate: None,
         }
+    }
+
+    /// Couple the external reference input to a threshold generator: frames are rendered
+    /// with the reference only while `gate` says it is there.
+    pub fn set_reference_gate(&mut self, gate: ReferenceGate) {
+        self.gate = Some(gate);
     }
 
     /// Pull the cable: every operation fails until [`SimBoard::replug`]; streaming stops.
@@ -223,6 +235,7 @@ impl SimBoard {
         let exposure_us = self.regs[&REG_EXPOSURE_US] as u32;
         let period_us = (100_000_000 / self.regs[&REG_FRAME_RATE] as u64).max(exposure_us as u64);
         let external = self.regs[&REG_MODULATION] == 1;
+        let reference_present = self.gate.as_ref().is_none_or(|g| g());
         let s = self.delay_ps.load(Ordering::SeqCst) as f64 * 1e-12;
         // Light scales with the exposure set on the board.
         let sensor = Sensor {
@@ -230,7 +243,7 @@ impl SimBoard {
             ..self.world.sensor.clone()
         };
         let frame_seed = self.seed ^ (self.sequence as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15);
-        if external {
+        if external && reference_present {
             self.world.render_taps(
                 &self.renderer,
                 s,
@@ -240,8 +253,9 @@ impl SimBoard {
                 &mut self.b,
             );
         } else {
-            // Without the external reference the pixels demodulate nothing from the lamp:
-            // both taps see half the light.
+            // Without the external reference (internal mode, or no square wave at the
+            // input) the pixels demodulate nothing from the lamp: both taps see half the
+            // light.
             let ideal_c = Renderer {
                 table: crate::correlation::CorrelationTable {
                     x0: 0.0,

@@ -22,6 +22,10 @@ use std::time::Duration;
 
 /// ASCII escape, which quotes CR, LF, ESC and `+` in data.
 pub const ESC: u8 = 27;
+/// Thresholds of the PMD board's 1.8 V reference input (our choice: CMOS-style 70 % / 30 %).
+pub const REFERENCE_MIN_HIGH_V: f64 = 1.26;
+pub const REFERENCE_MAX_LOW_V: f64 = 0.54;
+
 /// What `++ver` answers.
 pub const VERSION: &str = "Prologix GPIB-USB Controller version 6.107";
 
@@ -182,6 +186,21 @@ impl PrologixSim {
     /// Look at or change the bus.
     pub fn with_bus<R>(&self, f: impl FnOnce(&mut Bus) -> R) -> R {
         f(&mut self.bus.lock().expect("bus"))
+    }
+
+    /// Whether the generator at `addr` outputs what the PMD board's external reference
+    /// input needs: output on, a high level of at least [`REFERENCE_MIN_HIGH_V`] and a low
+    /// level below [`REFERENCE_MAX_LOW_V`]. For coupling to the simulated board.
+    pub fn reference_ok(&self, addr: u8) -> impl Fn() -> bool + Send + Sync + 'static {
+        let bus = self.bus.clone();
+        move || {
+            let b = bus.lock().expect("bus");
+            b.generators.get(&addr).is_some_and(|g| {
+                !g.output_disabled
+                    && g.values["HIL"] >= REFERENCE_MIN_HIGH_V
+                    && g.values["LOL"] <= REFERENCE_MAX_LOW_V
+            })
+        }
     }
 
     pub fn unplug(&mut self) {

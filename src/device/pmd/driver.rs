@@ -43,6 +43,34 @@ pub struct BoardInfo {
     pub height: usize,
 }
 
+/// First wait between reconnection attempts; it doubles up to [`BACKOFF_MAX`].
+pub const BACKOFF_START: Duration = Duration::from_millis(50);
+pub const BACKOFF_MAX: Duration = Duration::from_secs(2);
+
+/// Open a board through `connect` (which finds and opens the link), retrying with doubling
+/// waits until `give_up` has passed. A permission error is not retried: it will not go
+/// away by itself, and its message says what to do.
+pub fn open_with_backoff<L: UsbLink>(
+    mut connect: impl FnMut() -> Result<L, UsbError>,
+    give_up: Duration,
+) -> Result<PmdBoard<L>, BoardError> {
+    let deadline = Instant::now() + give_up;
+    let mut wait = BACKOFF_START;
+    loop {
+        let err = match connect().map_err(BoardError::from).and_then(PmdBoard::open) {
+            Ok(b) => return Ok(b),
+            Err(e @ BoardError::Usb(UsbError::Permission(_))) => return Err(e),
+            Err(e) => e,
+        };
+        let now = Instant::now();
+        if now >= deadline {
+            return Err(err);
+        }
+        std::thread::sleep(wait.min(deadline - now));
+        wait = (wait * 2).min(BACKOFF_MAX);
+    }
+}
+
 /// A board behind a link.
 pub struct PmdBoard<L: UsbLink> {
     link: L,
