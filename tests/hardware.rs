@@ -1,7 +1,8 @@
 //! Tests against a real bench, with `--features hardware-tests`. Each names its device by an
 //! environment variable and skips (saying so) when it is unset:
 //! `PPTOF_PSD_PORT` (the delayer), `PPTOF_GPIB_PORT` and `PPTOF_GPIB_ADDR` (the threshold
-//! generator), `PPTOF_PMD` (any value: the first PMD board on the USB bus).
+//! generator), `PPTOF_PMD` (any value: the first PMD board on the USB bus), `PPTOF_V4L2`
+//! (the UVC firmware's capture device, e.g. /dev/video0).
 #![cfg(feature = "hardware-tests")]
 
 use pptof::delay::DelayPs;
@@ -67,4 +68,16 @@ fn pmd_board_streams_frames() {
     let b = board.next_frame(std::time::Duration::from_secs(2)).unwrap();
     assert_eq!(b.sequence, a.sequence.wrapping_add(1));
     board.stop().unwrap();
+}
+
+#[test]
+fn uvc_board_streams_frames_through_v4l2() {
+    let Some(path) = var("PPTOF_V4L2") else {
+        return;
+    };
+    let mut board = pptof::device::pmd::v4l2::V4l2Board::open(&path).unwrap();
+    let a = board.next_frame().unwrap();
+    let b = board.next_frame().unwrap();
+    assert_eq!((a.width, a.height), (640, 240));
+    assert!(b.sequence > a.sequence);
 }

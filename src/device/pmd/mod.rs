@@ -7,3 +7,5 @@ pub mod protocol;
 pub mod sim;
 pub mod usb;
 pub mod uvc;
+#[cfg(feature = "v4l2")]
+pub mod v4l2;
