@@ -3,6 +3,7 @@
 //! The near side of every wire: delays on the delayer's grid, NPY files, and the `pptof`
 //! command line. The simulated world it runs against lives in the `hw-sim` crate.
 
+pub mod acquisition;
 pub mod cli;
 pub mod delay;
 pub mod depth;

@@ -6,6 +6,7 @@
 //! paper in `shared/reference/paper.txt`. This crate knows nothing of the estimator or the
 //! drivers in `pptof`.
 
+pub mod bench;
 pub mod camera;
 pub mod channel;
 pub mod correlation;

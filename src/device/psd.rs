@@ -311,8 +311,8 @@ impl Psd {
         })
     }
 
-    /// Set the delay, verify it by read-back and return what the unit acknowledged.
-    pub fn set_delay(&mut self, d: DelayPs) -> Result<DelayPs, PsdError> {
+    /// Send a new delay (`SD`) and check its echo, without the read-back.
+    pub fn send_delay(&mut self, d: DelayPs) -> Result<(), PsdError> {
         if d.0 > self.max_ps {
             return Err(PsdError::AboveMaximum {
                 ps: d.0,
@@ -320,7 +320,11 @@ impl Psd {
             });
         }
         debug_assert_eq!(d.0 % GRID_PS, 0);
-        self.transact(Command::SetDelay(d.0))?;
+        self.transact(Command::SetDelay(d.0)).map(|_| ())
+    }
+
+    /// Read the delay back and check that it is `d`: the acknowledgement.
+    pub fn acknowledge(&mut self, d: DelayPs) -> Result<DelayPs, PsdError> {
         let held = self.delay()?;
         if held != d {
             return Err(PsdError::Mismatch {
@@ -329,6 +333,12 @@ impl Psd {
             });
         }
         Ok(held)
+    }
+
+    /// Set the delay, verify it by read-back and return what the unit acknowledged.
+    pub fn set_delay(&mut self, d: DelayPs) -> Result<DelayPs, PsdError> {
+        self.send_delay(d)?;
+        self.acknowledge(d)
     }
 
     /// The unit's temperature, deg C.

@@ -1,0 +1,208 @@
+//! Acquisition: the per-delay state machine over the delayer and the board, and the sweep
+//! it assembles (DESIGN.md's data flow: drivers -> acquisition -> sweep assembler).
+//!
+//! For each delay of a sweep: **Set** the delayer, **AwaitAck** its read-back, **Settle**
+//! (discard the frames whose exposure may have begun before the acknowledgement; one by
+//! default, the frame in flight), **Capture** the frames to average, each tagged with the
+//! delay the delayer acknowledged and the threshold in force. A frame never carries a delay
+//! that was only requested. Sequence gaps in the board's stream are counted as drops.
+
+use crate::delay::DelayPs;
+use crate::device::pmd::driver::{BoardError, PmdBoard};
+use crate::device::pmd::link::UsbLink;
+use crate::device::pmd::protocol::RawFrame;
+use crate::device::psd::{Psd, PsdError};
+use crate::device::pulsegen::PulseSettings;
+use std::time::Duration;
+
+/// The states of one delay's acquisition.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum State {
+    Set,
+    AwaitAck,
+    Settle,
+    Capture,
+    Done,
+}
+
+/// Tuning of the acquisition.
+#[derive(Debug, Clone, PartialEq)]
+pub struct AcquisitionParams {
+    /// Frames averaged per delay.
+    pub frames_per_delay: usize,
+    /// Frames discarded after each acknowledged delay change.
+    pub settle_frames: usize,
+    /// Longest wait for one frame.
+    pub frame_timeout: Duration,
+}
+
+impl Default for AcquisitionParams {
+    fn default() -> Self {
+        AcquisitionParams {
+            frames_per_delay: 1,
+            settle_frames: 1,
+            frame_timeout: Duration::from_secs(2),
+        }
+    }
+}
+
+/// A raw frame with the state actually in effect while it was exposed.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TaggedFrame {
+    pub frame: RawFrame,
+    /// The delay the delayer acknowledged before this frame's exposure.
+    pub delay: DelayPs,
+    /// The threshold generator's settings in force, if known.
+    pub threshold: Option<PulseSettings>,
+}
+
+/// M delays' worth of frames, averaged per delay: the depth stage's input.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RawSweep {
+    pub delays: Vec<DelayPs>,
+    pub width: usize,
+    pub height: usize,
+    /// Mean A - B per delay, M x H x W (DN).
+    pub diff: Vec<f32>,
+    /// Mean A + B per delay, M x H x W (DN, black level included).
+    pub sum: Vec<f32>,
+    /// Board sequence numbers of the frames captured, per delay.
+    pub sequences: Vec<Vec<u32>>,
+    /// Frames lost in the board's stream during this sweep (sequence gaps).
+    pub frames_dropped: u64,
+}
+
+/// Why a sweep stopped.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum AcqError {
+    #[error("delayer: {0}")]
+    Delayer(#[from] PsdError),
+    #[error("board: {0}")]
+    Board(#[from] BoardError),
+    #[error("the board's frame is {got:?}, the sweep's is {want:?}")]
+    FrameSize {
+        want: (usize, usize),
+        got: (usize, usize),
+    },
+}
+
+/// The acquisition over one delayer and one board.
+pub struct Acquisition<L: UsbLink> {
+    pub psd: Psd,
+    pub board: PmdBoard<L>,
+    pub params: AcquisitionParams,
+    /// What the threshold generator was last set to (tagged on every frame).
+    pub threshold: Option<PulseSettings>,
+    last_sequence: Option<u32>,
+    /// Every state entered, with its delay, for the log and for tests.
+    pub trace: Vec<(DelayPs, State)>,
+}
+
+impl<L: UsbLink> Acquisition<L> {
+    pub fn new(psd: Psd, board: PmdBoard<L>, params: AcquisitionParams) -> Acquisition<L> {
+        Acquisition {
+            psd,
+            board,
+            params,
+            threshold: None,
+            last_sequence: None,
+            trace: Vec::new(),
+        }
+    }
+
+    /// The next frame, counting any sequence gap before it.
+    fn frame(&mut self, dropped: &mut u64) -> Result<RawFrame, AcqError> {
+        let f = self.board.next_frame(self.params.frame_timeout)?;
+        if let Some(last) = self.last_sequence {
+            *dropped += f.sequence.wrapping_sub(last).wrapping_sub(1) as u64;
+        }
+        self.last_sequence = Some(f.sequence);
+        Ok(f)
+    }
+
+    /// Run one sweep over `delays` (on the delayer's grid, validated by the caller).
+    pub fn sweep(&mut self, delays: &[DelayPs]) -> Result<RawSweep, AcqError> {
+        let (w, h) = (self.board.info.width, self.board.info.height);
+        let n = w * h;
+        let m = delays.len();
+        let mut out = RawSweep {
+            delays: Vec::with_capacity(m),
+            width: w,
+            height: h,
+            diff: vec![0.0; m * n],
+            sum: vec![0.0; m * n],
+            sequences: Vec::with_capacity(m),
+            frames_dropped: 0,
+        };
+        let mut dropped = 0;
+        for (j, &wanted) in delays.iter().enumerate() {
+            let mut state = State::Set;
+            let mut acked = wanted;
+            let mut seqs = Vec::new();
+            while state != State::Done {
+                self.trace.push((wanted, state));
+                state = match state {
+                    State::Set => {
+                        self.psd.send_delay(wanted)?;
+                        State::AwaitAck
+                    }
+                    State::AwaitAck => {
+                        acked = self.psd.acknowledge(wanted)?;
+                        State::Settle
+                    }
+                    State::Settle => {
+                        for _ in 0..self.params.settle_frames {
+                            self.frame(&mut dropped)?;
+                        }
+                        State::Capture
+                    }
+                    State::Capture => {
+                        for _ in 0..self.params.frames_per_delay {
+                            let f = self.frame(&mut dropped)?;
+                            if (f.width, f.height) != (w, h) {
+                                return Err(AcqError::FrameSize {
+                                    want: (w, h),
+                                    got: (f.width, f.height),
+                                });
+                            }
+                            let tagged = TaggedFrame {
+                                frame: f,
+                                delay: acked,
+                                threshold: self.threshold,
+                            };
+                            accumulate(
+                                &tagged,
+                                &mut out.diff[j * n..(j + 1) * n],
+                                &mut out.sum[j * n..(j + 1) * n],
+                            );
+                            seqs.push(tagged.frame.sequence);
+                        }
+                        let k = self.params.frames_per_delay.max(1) as f32;
+                        for v in out.diff[j * n..(j + 1) * n]
+                            .iter_mut()
+                            .chain(out.sum[j * n..(j + 1) * n].iter_mut())
+                        {
+                            *v /= k;
+                        }
+                        State::Done
+                    }
+                    State::Done => State::Done,
+                };
+            }
+            self.trace.push((wanted, State::Done));
+            out.delays.push(acked);
+            out.sequences.push(seqs);
+        }
+        out.frames_dropped = dropped;
+        Ok(out)
+    }
+}
+
+/// Add one frame's A - B and A + B to a delay's planes.
+fn accumulate(t: &TaggedFrame, diff: &mut [f32], sum: &mut [f32]) {
+    for (i, (a, b)) in t.frame.tap_a.iter().zip(&t.frame.tap_b).enumerate() {
+        diff[i] += *a as f32 - *b as f32;
+        sum[i] += *a as f32 + *b as f32;
+    }
+}

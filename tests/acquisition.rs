@@ -1,0 +1,159 @@
+//! A whole sweep on the simulated bench: the delayer and the generator over their
+//! pseudo-terminals, the board over its link, the state machine per delay, and depth from
+//! the assembled sweep against the scene's ground truth and the CRLB.
+
+use hw_sim::bench::{SimBench, BAUD, GENERATOR_ADDR};
+use hw_sim::scene::SceneConfig;
+use hw_sim::world::World;
+use pptof::acquisition::{Acquisition, AcquisitionParams, State};
+use pptof::delay::DelayPs;
+use pptof::depth::frame::{DepthFrame, Estimator, Samples, Scratch};
+use pptof::depth::ml::{MlParams, MlPlan};
+use pptof::depth::reference::ReferenceCurve;
+use pptof::depth::Validity;
+use pptof::device::pmd::driver::PmdBoard;
+use pptof::device::pmd::sim::SimLink;
+use pptof::device::prologix::Prologix;
+use pptof::device::psd::Psd;
+use pptof::device::pulsegen::{PulseSettings, Slope, ThresholdGenerator};
+use std::path::Path;
+
+const LIFIMAX: &str = concat!(
+    env!("CARGO_MANIFEST_DIR"),
+    "/config/scenes/lifimax-25cm.toml"
+);
+
+fn bench(dir: &Path) -> SimBench {
+    let text = std::fs::read_to_string(LIFIMAX)
+        .unwrap()
+        .replace("width = 640", "width = 80")
+        .replace("height = 240", "height = 30")
+        .replace(
+            "pixel_pitch_m = [10e-6, 10e-6]",
+            "pixel_pitch_m = [80e-6, 80e-6]",
+        )
+        .replace("transmit_power_w = 0.015", "transmit_power_w = 2.5e-4");
+    let world =
+        World::new(SceneConfig::parse(&text, Path::new("lifimax-small.toml")).unwrap()).unwrap();
+    SimBench::start(world, dir, 5).unwrap()
+}
+
+const THRESHOLD: PulseSettings = PulseSettings {
+    high_v: 1.8,
+    low_v: 0.0,
+    width_s: 20e-9,
+    slope: Slope::Positive,
+};
+
+#[test]
+fn a_sweep_on_the_simulated_bench_gives_depth_within_its_bounds() {
+    let dir = tempfile::tempdir().unwrap();
+    let bench = bench(dir.path());
+    let mut generator = ThresholdGenerator::Hp8112a {
+        gpib: Prologix::open(&bench.gpib_path(), BAUD).unwrap(),
+        addr: GENERATOR_ADDR,
+    };
+    generator.apply(&THRESHOLD).unwrap();
+    let psd = Psd::open(&bench.psd_path(), BAUD).unwrap();
+    let mut board = PmdBoard::open(SimLink(bench.board.clone())).unwrap();
+    board.configure(5000, 5.0, true).unwrap();
+    board.start().unwrap();
+    let mut acq = Acquisition::new(psd, board, AcquisitionParams::default());
+    acq.threshold = Some(THRESHOLD);
+    let delays: Vec<DelayPs> = (0..16).map(|i| DelayPs(17_500 + 600 * i)).collect();
+    // A frame corrupted on the wire mid-sweep is dropped, counted and replaced.
+    let sweep = {
+        let first = acq.sweep(&delays[..8]).unwrap();
+        bench.board.lock().unwrap().faults.corrupt_next_frame = true;
+        let second = acq.sweep(&delays[8..]).unwrap();
+        assert_eq!(first.frames_dropped, 0);
+        assert_eq!(
+            second.frames_dropped, 1,
+            "the corrupted frame is a counted gap"
+        );
+        let mut s = first.clone();
+        s.delays.extend(&second.delays);
+        s.diff.extend(&second.diff);
+        s.sum.extend(&second.sum);
+        s
+    };
+    assert_eq!(
+        sweep.delays, delays,
+        "every frame carries the acknowledged delay"
+    );
+    assert_eq!(bench.psd.delay_ps(), 26_500);
+    // The state machine went Set, AwaitAck, Settle, Capture, Done for every delay.
+    let states: Vec<State> = acq
+        .trace
+        .iter()
+        .filter(|(d, _)| *d == delays[3])
+        .map(|(_, s)| *s)
+        .collect();
+    assert_eq!(
+        states,
+        vec![
+            State::Set,
+            State::AwaitAck,
+            State::Settle,
+            State::Capture,
+            State::Done
+        ]
+    );
+    // Depth from the sweep with the model's reference curve.
+    let table = bench.world.correlation.table(-60e-9, 10e-12, 12_001);
+    let reference =
+        ReferenceCurve::new((0..12_001).map(|i| table.lag(i)).collect(), table.values).unwrap();
+    let seconds: Vec<f64> = delays.iter().map(|d| d.seconds()).collect();
+    let est = Estimator::Ml(MlPlan::new(&reference, &seconds, &MlParams::default()).unwrap());
+    let mut out = DepthFrame::new(80, 30);
+    let mut scratch = vec![Scratch::new(&est), Scratch::new(&est)];
+    est.estimate_frame(
+        Samples::F32(&sweep.diff),
+        None,
+        None,
+        &mut scratch,
+        &mut out,
+    );
+    let truth = &bench.world.pixels.truth_path_m;
+    let (mut valid, mut within) = (0, 0);
+    for i in 0..80 * 30 {
+        if out.validity[i] == Validity::Valid as u8 {
+            valid += 1;
+            if (out.path_m[i] - truth[i]).abs() <= 3.0 * out.crlb_m[i] {
+                within += 1;
+            }
+        }
+    }
+    println!("valid {valid} of 2400, within 3 CRLB {within}");
+    assert!(valid > 1500, "{valid}");
+    assert!(within as f64 >= 0.97 * valid as f64, "{within} of {valid}");
+}
+
+#[test]
+fn without_the_generator_the_board_sees_no_reference_and_depth_says_no_signal() {
+    let dir = tempfile::tempdir().unwrap();
+    let bench = bench(dir.path());
+    let psd = Psd::open(&bench.psd_path(), BAUD).unwrap();
+    let mut board = PmdBoard::open(SimLink(bench.board.clone())).unwrap();
+    board.configure(5000, 5.0, true).unwrap();
+    board.start().unwrap();
+    let mut acq = Acquisition::new(psd, board, AcquisitionParams::default());
+    let delays: Vec<DelayPs> = (0..8).map(|i| DelayPs(17_500 + 1_200 * i)).collect();
+    let sweep = acq.sweep(&delays).unwrap();
+    let table = bench.world.correlation.table(-60e-9, 10e-12, 12_001);
+    let reference =
+        ReferenceCurve::new((0..12_001).map(|i| table.lag(i)).collect(), table.values).unwrap();
+    let seconds: Vec<f64> = delays.iter().map(|d| d.seconds()).collect();
+    let est = Estimator::Ml(MlPlan::new(&reference, &seconds, &MlParams::default()).unwrap());
+    let mut out = DepthFrame::new(80, 30);
+    let mut scratch = vec![Scratch::new(&est)];
+    est.estimate_frame(
+        Samples::F32(&sweep.diff),
+        None,
+        None,
+        &mut scratch,
+        &mut out,
+    );
+    // The generator's output is off at power-up: taps see no modulation, A - B is noise.
+    assert!(out.valid_fraction() < 0.05, "{}", out.valid_fraction());
+}
