@@ -116,10 +116,10 @@ fn a_sweep_on_the_simulated_bench_gives_depth_within_its_bounds() {
     );
     let truth = &bench.world.pixels.truth_path_m;
     let (mut valid, mut within) = (0, 0);
-    for i in 0..80 * 30 {
+    for (i, &t) in truth.iter().enumerate() {
         if out.validity[i] == Validity::Valid as u8 {
             valid += 1;
-            if (out.path_m[i] - truth[i]).abs() <= 3.0 * out.crlb_m[i] {
+            if (out.path_m[i] - t).abs() <= 3.0 * out.crlb_m[i] {
                 within += 1;
             }
         }
