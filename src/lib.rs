@@ -10,3 +10,4 @@ pub mod depth;
 pub mod device;
 pub mod export;
 pub mod npy;
+pub mod study;

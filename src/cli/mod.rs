@@ -10,6 +10,7 @@ mod psd;
 mod pulsegen;
 mod reference;
 mod simulate;
+mod study;
 
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;
@@ -81,6 +82,8 @@ enum Command {
     Pulsegen(pulsegen::Args),
     /// The PMD boards on the USB bus.
     Board(board::Args),
+    /// Reproduce the paper's studies: CSV tables, PNG plots and a summary.md.
+    Study(study::Args),
 }
 
 /// Run the command line; returns the process exit code.
@@ -100,6 +103,7 @@ pub fn main() -> i32 {
         Command::Psd(a) => psd::run(a),
         Command::Pulsegen(a) => pulsegen::run(a),
         Command::Board(a) => board::run(a),
+        Command::Study(a) => study::run(a),
     };
     match result {
         Ok(()) => 0,

@@ -44,6 +44,8 @@ pub struct PaperPlan {
     inside: (f64, f64),
     /// As in the `ml` plan: beyond this bound the delay is not determined.
     uninformative_m: f64,
+    /// The reference's main-lobe width, seconds.
+    lobe: f64,
 }
 
 impl PaperPlan {
@@ -95,6 +97,7 @@ impl PaperPlan {
             tests,
             inside,
             uninformative_m: (smax - smin) * SPEED_OF_LIGHT / 12f64.sqrt(),
+            lobe,
         })
     }
 
@@ -148,8 +151,12 @@ impl PaperPlan {
         let residual: f64 = t.iter().zip(m).map(|(x, y)| (y - a * x - b).powi(2)).sum();
         let dof = self.m.saturating_sub(self.offset.unknowns());
         let sigma = sigma.or_else(|| (dof > 0).then(|| (residual / dof as f64).sqrt()));
+        // Within half a lobe of the window's ends the pulse is truncated by the delays, the
+        // norm of the test vectors changes fastest, and the raw inner product's bias is at
+        // its worst: such peaks are reported as outside the window.
         let at_edge = best == 0 || best == self.taus.len() - 1;
-        let validity = if at_edge || tau < self.inside.0 || tau > self.inside.1 {
+        let margin = 0.5 * self.lobe;
+        let validity = if at_edge || tau < self.inside.0 + margin || tau > self.inside.1 - margin {
             Validity::PeakOutsideWindow
         } else {
             Validity::Valid
