@@ -3,11 +3,14 @@
 //! seeded, and runs in about a minute by default (`--full`: the paper's sizes).
 
 pub mod common;
+pub mod link;
 pub mod output;
 pub mod parametric;
+pub mod plan;
 pub mod rmse;
 pub mod runtime;
 pub mod scene;
+pub mod snr;
 pub mod stability;
 
 use std::path::Path;
@@ -24,7 +27,16 @@ pub enum Size {
 }
 
 /// The studies, by name.
-pub const STUDIES: [&str; 5] = ["rmse", "parametric", "scene", "runtime", "stability"];
+pub const STUDIES: [&str; 8] = [
+    "rmse",
+    "snr",
+    "parametric",
+    "link",
+    "scene",
+    "runtime",
+    "stability",
+    "plan",
+];
 
 /// Run study `name` into `out`; returns the summary it wrote.
 pub fn run(name: &str, out: &Path, size: Size, seed: u64) -> Result<String, output::OutputError> {
@@ -35,6 +47,9 @@ pub fn run(name: &str, out: &Path, size: Size, seed: u64) -> Result<String, outp
     let summary = match name {
         "rmse" => rmse::run(out, size, seed)?,
         "parametric" => parametric::run(out, size, seed)?,
+        "snr" => snr::run(out, size, seed)?,
+        "link" => link::run(out, size, seed)?,
+        "plan" => plan::run(out, size, seed)?,
         "scene" => scene::run(out, size, seed)?,
         "runtime" => runtime::run(out, size, seed)?,
         "stability" => stability::run(out, size, seed)?,

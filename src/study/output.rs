@@ -325,8 +325,19 @@ pub fn image_plot(
     {
         let root = BitMapBackend::with_buffer(&mut buf, PLOT_SIZE).into_drawing_area();
         root.fill(&WHITE).map_err(|e| io_err(path, e))?;
-        let (lo, hi) = range(values.iter().copied());
-        let caption = format!("{title} ({lo:.4} .. {hi:.4} {unit}; grey = invalid)");
+        // Colours span the 1st to 99th percentile, so a few outliers do not wash out the map.
+        let q = {
+            let mut v: Vec<f64> = values.iter().copied().filter(|x| x.is_finite()).collect();
+            v.sort_by(f64::total_cmp);
+            let at = |p: f64| {
+                v.get(((v.len().max(1) - 1) as f64 * p) as usize)
+                    .copied()
+                    .unwrap_or(f64::NAN)
+            };
+            (at(0.01), at(0.99))
+        };
+        let (lo, hi) = range([q.0, q.1].into_iter());
+        let caption = format!("{title} (colours {lo:.4} .. {hi:.4} {unit}; grey = invalid)");
         let mut chart = ChartBuilder::on(&root)
             .caption(caption, ("sans-serif", 18))
             .margin(12)

@@ -139,7 +139,7 @@ pub fn run(out: &Path, size: Size, seed: u64) -> Result<String, OutputError> {
                             num(db(crlb)),
                             num(flagged as f64 / total.max(1) as f64),
                         ]);
-                        pts.push((snr, q.map(|v| v.max(-300.0))));
+                        pts.push((snr, q));
                         bound.push((snr, db(crlb)));
                     }
                     boxes.push((set.to_string(), pts));
