@@ -71,6 +71,9 @@ fn every_study_runs_tiny_with_its_documented_columns_and_pngs() {
             "stability.csv",
             &pptof::study::stability::COLUMNS,
         ),
+        ("snr", "snr.csv", &pptof::study::snr::COLUMNS),
+        ("link", "link.csv", &pptof::study::link::COLUMNS),
+        ("plan", "plan.csv", &pptof::study::plan::COLUMNS),
     ];
     assert_eq!(expect.len(), STUDIES.len());
     for (name, csv, cols) in expect {
