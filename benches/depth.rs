@@ -6,9 +6,7 @@
 //! with the peak inside the window, random gain, AWGN at 40 dB measurement SNR.
 
 use criterion::{criterion_group, criterion_main, Criterion};
-use hw_sim::correlation::Correlation;
 use hw_sim::rng::Rng;
-use hw_sim::threshold::ThresholdCircuit;
 use hw_sim::units::SPEED_OF_LIGHT;
 use pptof::depth::crlb::crlb_path;
 use pptof::depth::delay_set::{delay_set, Scheme};
@@ -25,22 +23,7 @@ const H: usize = 240;
 const SNR_DB: f64 = 40.0;
 
 fn reference() -> ReferenceCurve {
-    let light = hw_sim::lifimax::LiFiMax {
-        symbols: 512,
-        ..Default::default()
-    }
-    .light();
-    let th = ThresholdCircuit {
-        volts_per_unit: 1.0,
-        threshold_v: 0.0,
-        amplitude_v: 1.8,
-        noise_v: 0.0,
-        jitter_s: 0.0,
-        seed: 0,
-    };
-    let c = Correlation::new(&light, &th.reference(&light));
-    let t = c.table(-60e-9, 20e-12, 6001);
-    ReferenceCurve::new((0..6001).map(|i| t.lag(i)).collect(), t.values).unwrap()
+    pptof::study::common::Source::LiFiMax.model().0
 }
 
 struct Frame {

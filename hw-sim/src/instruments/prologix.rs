@@ -9,11 +9,9 @@
 //! dropped or garbled replies and unplugging, as for the delayer.
 
 use super::hp8112a::Hp8112aState;
-use super::pty::{relink, PtyPair};
-use nix::poll::{poll, PollFd, PollFlags, PollTimeout};
+use super::pty::{relink, take_fault, PtyPair};
 use std::collections::BTreeMap;
-use std::io::{Read, Write};
-use std::os::fd::AsFd;
+use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
 use std::sync::{Arc, Mutex};
@@ -251,19 +249,8 @@ fn serve(
     let mut first_escaped_plus = false;
     let mut buf = [0u8; 256];
     while !stop.load(Ordering::SeqCst) {
-        let ready = {
-            let mut fds = [PollFd::new(pair.master.as_fd(), PollFlags::POLLIN)];
-            poll(&mut fds, PollTimeout::from(20u8)).unwrap_or(0) > 0
-        };
-        if !ready {
+        let Some(n) = pair.read_some(&mut buf, 20) else {
             continue;
-        }
-        let n = match pair.master.read(&mut buf) {
-            Ok(0) | Err(_) => {
-                std::thread::sleep(Duration::from_millis(5));
-                continue;
-            }
-            Ok(n) => n,
         };
         for &b in &buf[..n] {
             if escaped {
@@ -286,11 +273,11 @@ fn serve(
                     std::thread::sleep(latency);
                 }
                 if let Some(r) = reply {
-                    if take(&faults.drop_replies) {
+                    if take_fault(&faults.drop_replies) {
                         continue;
                     }
                     let mut bytes = r.into_bytes();
-                    if take(&faults.garble_replies) {
+                    if take_fault(&faults.garble_replies) {
                         let k = bytes.len() / 2;
                         bytes[k] ^= 0x21;
                     }
@@ -301,11 +288,6 @@ fn serve(
             }
         }
     }
-}
-
-fn take(c: &AtomicU32) -> bool {
-    c.fetch_update(Ordering::SeqCst, Ordering::SeqCst, |v| v.checked_sub(1))
-        .is_ok()
 }
 
 #[cfg(test)]

@@ -10,10 +10,8 @@
 //! Faults are set per test through [`Faults`]: dropped, garbled or late replies, injected
 //! `ERR` codes, local mode, and unplugging.
 
-use super::pty::{relink, PtyPair};
-use nix::poll::{poll, PollFd, PollFlags, PollTimeout};
-use std::io::{Read, Write};
-use std::os::fd::AsFd;
+use super::pty::{relink, take_fault, PtyPair};
+use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
 use std::sync::{Arc, Mutex};
@@ -186,19 +184,8 @@ fn serve(
     let mut line = Vec::new();
     let mut buf = [0u8; 256];
     while !stop.load(Ordering::SeqCst) {
-        let ready = {
-            let mut fds = [PollFd::new(pair.master.as_fd(), PollFlags::POLLIN)];
-            poll(&mut fds, PollTimeout::from(20u8)).unwrap_or(0) > 0
-        };
-        if !ready {
+        let Some(n) = pair.read_some(&mut buf, 20) else {
             continue;
-        }
-        let n = match pair.master.read(&mut buf) {
-            Ok(0) | Err(_) => {
-                std::thread::sleep(Duration::from_millis(5));
-                continue;
-            }
-            Ok(n) => n,
         };
         for &b in &buf[..n] {
             if b == b'#' {
@@ -213,11 +200,11 @@ fn serve(
                 std::thread::sleep(
                     latency + Duration::from_millis(faults.late_ms.load(Ordering::SeqCst) as u64),
                 );
-                if take(&faults.drop_replies) {
+                if take_fault(&faults.drop_replies) {
                     continue;
                 }
                 let mut bytes = reply.into_bytes();
-                if take(&faults.garble_replies) && !bytes.is_empty() {
+                if take_fault(&faults.garble_replies) && !bytes.is_empty() {
                     let k = bytes.len() / 2;
                     bytes[k] ^= 0x5A;
                 }
@@ -231,12 +218,6 @@ fn serve(
             }
         }
     }
-}
-
-/// Decrement a fault counter; true if it was set.
-fn take(c: &AtomicU32) -> bool {
-    c.fetch_update(Ordering::SeqCst, Ordering::SeqCst, |v| v.checked_sub(1))
-        .is_ok()
 }
 
 /// The reply to one command (without its `#`), framed for the echo mode in force.

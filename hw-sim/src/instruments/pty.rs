@@ -6,11 +6,15 @@
 //! is connected. Unplugging closes both ends: the driver's next read or write fails as on a
 //! vanished USB adapter. Replugging makes a new pair and points the symlink at it.
 
+use nix::poll::{poll, PollFd, PollFlags, PollTimeout};
 use nix::pty::{openpty, OpenptyResult};
 use nix::sys::termios::{cfmakeraw, tcgetattr, tcsetattr, SetArg};
 use std::fs::File;
+use std::io::Read;
+use std::os::fd::AsFd;
 use std::os::fd::OwnedFd;
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU32, Ordering};
 
 /// One pseudo-terminal pair.
 #[derive(Debug)]
@@ -37,6 +41,34 @@ impl PtyPair {
             slave_path,
         })
     }
+}
+
+impl PtyPair {
+    /// Bytes from the driver, waiting at most `timeout_ms`; `None` when nothing came (or the
+    /// line is momentarily closed on the driver's side).
+    pub fn read_some(&mut self, buf: &mut [u8], timeout_ms: u8) -> Option<usize> {
+        let ready = {
+            let mut fds = [PollFd::new(self.master.as_fd(), PollFlags::POLLIN)];
+            poll(&mut fds, PollTimeout::from(timeout_ms)).unwrap_or(0) > 0
+        };
+        if !ready {
+            return None;
+        }
+        match self.master.read(buf) {
+            Ok(0) | Err(_) => {
+                // No driver has the line open: the master reads EIO until one does.
+                std::thread::sleep(std::time::Duration::from_millis(5));
+                None
+            }
+            Ok(n) => Some(n),
+        }
+    }
+}
+
+/// Take one from a fault counter; true if it was set.
+pub fn take_fault(c: &AtomicU32) -> bool {
+    c.fetch_update(Ordering::SeqCst, Ordering::SeqCst, |v| v.checked_sub(1))
+        .is_ok()
 }
 
 /// Point `link` at `target`, replacing any previous link atomically.
