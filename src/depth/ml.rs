@@ -111,8 +111,8 @@ pub struct MlPlan {
     /// Per fine point j, 2 M values: c^(tau_j) then dc^/dtau (tau_j) times the fine step,
     /// so one pixel's g and g' at j come from one contiguous block.
     fine: Vec<f64>,
-    /// The coarse search's c^ rows transposed (M rows of K candidates), so the search is
-    /// K independent sums vectorised across candidates; and their fine-grid indices.
+    /// The coarse search's c^ values in blocks of candidates (block, sample, lane), so the
+    /// search is K independent sums vectorised across candidates; and their fine indices.
     coarse_t: Vec<f64>,
     coarse_index: Vec<usize>,
     /// Candidates in `coarse_t` including the zero padding.
@@ -227,11 +227,14 @@ impl MlPlan {
         }
         // Pad the candidates to a multiple of the register block with zero templates
         // (g = 0 there, which never beats a positive maximum).
+        // Layout: block b, sample i, lane l at ((b M + i) BLOCK + l), so each block's
+        // accumulation reads one contiguous run.
         let k = plan.coarse_index.len().div_ceil(COARSE_BLOCK) * COARSE_BLOCK;
         plan.coarse_t = vec![0.0; m * k];
         for (c, &j) in plan.coarse_index.iter().enumerate() {
+            let (b, l) = (c / COARSE_BLOCK, c % COARSE_BLOCK);
             for i in 0..m {
-                plan.coarse_t[i * k + c] = plan.fine[j * 2 * m + i];
+                plan.coarse_t[(b * m + i) * COARSE_BLOCK + l] = plan.fine[j * 2 * m + i];
             }
         }
         plan.coarse_padded = k;
@@ -320,17 +323,13 @@ impl MlPlan {
         // Coarse search for the global maximum of g: K sums, blocked so each block of
         // candidates accumulates in registers over the M samples.
         let last = self.n_fine - 1;
-        let kp = self.coarse_padded;
-        for (c0, out) in (0..kp)
-            .step_by(COARSE_BLOCK)
+        let (blocks, _) = self.coarse_t.as_chunks::<COARSE_BLOCK>();
+        for (block, out) in blocks
+            .chunks_exact(self.m)
             .zip(acc.chunks_exact_mut(COARSE_BLOCK))
         {
             let mut r = [0.0f64; COARSE_BLOCK];
-            for (i, &v) in mt.iter().enumerate() {
-                let row: &[f64; COARSE_BLOCK] = self.coarse_t
-                    [i * kp + c0..i * kp + c0 + COARSE_BLOCK]
-                    .try_into()
-                    .unwrap();
+            for (&v, row) in mt.iter().zip(block) {
                 for l in 0..COARSE_BLOCK {
                     r[l] += v * row[l];
                 }
