@@ -323,13 +323,14 @@ impl MlPlan {
         // Coarse search for the global maximum of g: K sums, blocked so each block of
         // candidates accumulates in registers over the M samples.
         let last = self.n_fine - 1;
-        let (blocks, _) = self.coarse_t.as_chunks::<COARSE_BLOCK>();
-        for (block, out) in blocks
-            .chunks_exact(self.m)
+        for (block, out) in self
+            .coarse_t
+            .chunks_exact(self.m * COARSE_BLOCK)
             .zip(acc.chunks_exact_mut(COARSE_BLOCK))
         {
             let mut r = [0.0f64; COARSE_BLOCK];
-            for (&v, row) in mt.iter().zip(block) {
+            for (&v, row) in mt.iter().zip(block.chunks_exact(COARSE_BLOCK)) {
+                let row: &[f64; COARSE_BLOCK] = row.try_into().expect("a block row");
                 for l in 0..COARSE_BLOCK {
                     r[l] += v * row[l];
                 }
