@@ -11,3 +11,4 @@ pub mod device;
 pub mod export;
 pub mod npy;
 pub mod study;
+pub mod sweeps;
