@@ -142,6 +142,65 @@ fn range(vals: impl Iterator<Item = f64>) -> (f64, f64) {
     (lo - m, hi + m)
 }
 
+/// The plot's drawing area, ready for a chart.
+type Area<'a> = DrawingArea<BitMapBackend<'a>, plotters::coord::Shift>;
+/// A chart on it with f64 axes.
+type Chart<'a, 'b> = ChartContext<
+    'a,
+    BitMapBackend<'b>,
+    Cartesian2d<plotters::coord::types::RangedCoordf64, plotters::coord::types::RangedCoordf64>,
+>;
+
+/// Draw into a white 800 x 600 buffer with `draw`, then save it as PNG at `path`.
+fn render(path: &Path, draw: impl FnOnce(&Area) -> Result<(), String>) -> Result<(), OutputError> {
+    register_font();
+    let mut buf = vec![255u8; (PLOT_SIZE.0 * PLOT_SIZE.1 * 3) as usize];
+    {
+        let root = BitMapBackend::with_buffer(&mut buf, PLOT_SIZE).into_drawing_area();
+        root.fill(&WHITE).map_err(|e| io_err(path, e))?;
+        draw(&root).map_err(|e| io_err(path, e))?;
+        root.present().map_err(|e| io_err(path, e))?;
+    }
+    save_png(path, &buf)
+}
+
+/// Titled axes with unit labels over the ranges `xr` and `yr`.
+fn axes<'a, 'b>(
+    root: &'a Area<'b>,
+    title: &str,
+    xr: (f64, f64),
+    yr: (f64, f64),
+    x_label: &str,
+    y_label: &str,
+) -> Result<Chart<'a, 'b>, String> {
+    let mut chart = ChartBuilder::on(root)
+        .caption(title, ("sans-serif", 22))
+        .margin(12)
+        .x_label_area_size(45)
+        .y_label_area_size(70)
+        .build_cartesian_2d(xr.0..xr.1, yr.0..yr.1)
+        .map_err(|e| e.to_string())?;
+    chart
+        .configure_mesh()
+        .x_desc(x_label)
+        .y_desc(y_label)
+        .label_style(("sans-serif", 14))
+        .draw()
+        .map_err(|e| e.to_string())?;
+    Ok(chart)
+}
+
+/// The legend box.
+fn legend<'a, 'b: 'a>(chart: &mut Chart<'a, 'b>) -> Result<(), String> {
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .label_font(("sans-serif", 13))
+        .draw()
+        .map_err(|e| e.to_string())
+}
+
 /// A line plot of `series` with titled, unit-labelled axes and a legend.
 pub fn line_plot(
     path: &Path,
@@ -150,27 +209,10 @@ pub fn line_plot(
     y_label: &str,
     series: &[Series],
 ) -> Result<(), OutputError> {
-    register_font();
-    let mut buf = vec![255u8; (PLOT_SIZE.0 * PLOT_SIZE.1 * 3) as usize];
-    {
-        let root = BitMapBackend::with_buffer(&mut buf, PLOT_SIZE).into_drawing_area();
-        root.fill(&WHITE).map_err(|e| io_err(path, e))?;
+    render(path, |root| {
         let xr = range(series.iter().flat_map(|s| s.points.iter().map(|p| p.0)));
         let yr = range(series.iter().flat_map(|s| s.points.iter().map(|p| p.1)));
-        let mut chart = ChartBuilder::on(&root)
-            .caption(title, ("sans-serif", 22))
-            .margin(12)
-            .x_label_area_size(45)
-            .y_label_area_size(70)
-            .build_cartesian_2d(xr.0..xr.1, yr.0..yr.1)
-            .map_err(|e| io_err(path, e))?;
-        chart
-            .configure_mesh()
-            .x_desc(x_label)
-            .y_desc(y_label)
-            .label_style(("sans-serif", 14))
-            .draw()
-            .map_err(|e| io_err(path, e))?;
+        let mut chart = axes(root, title, xr, yr, x_label, y_label)?;
         for (k, s) in series.iter().enumerate() {
             let color = PALETTE[k % PALETTE.len()];
             let pts: Vec<(f64, f64)> = s
@@ -186,7 +228,7 @@ pub fn line_plot(
             };
             chart
                 .draw_series(LineSeries::new(pts.clone(), style))
-                .map_err(|e| io_err(path, e))?
+                .map_err(|e| e.to_string())?
                 .label(s.label.clone())
                 .legend(move |(x, y)| {
                     PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(2))
@@ -194,19 +236,11 @@ pub fn line_plot(
             if !s.bound {
                 chart
                     .draw_series(pts.iter().map(|&p| Circle::new(p, 3, color.filled())))
-                    .map_err(|e| io_err(path, e))?;
+                    .map_err(|e| e.to_string())?;
             }
         }
-        chart
-            .configure_series_labels()
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK)
-            .label_font(("sans-serif", 13))
-            .draw()
-            .map_err(|e| io_err(path, e))?;
-        root.present().map_err(|e| io_err(path, e))?;
-    }
-    save_png(path, &buf)
+        legend(&mut chart)
+    })
 }
 
 /// One box-plot series: its label and (x, [min, q1, median, q3, max]) per box.
@@ -222,11 +256,7 @@ pub fn box_plot(
     boxes: &[BoxSeries],
     lines: &[Series],
 ) -> Result<(), OutputError> {
-    register_font();
-    let mut buf = vec![255u8; (PLOT_SIZE.0 * PLOT_SIZE.1 * 3) as usize];
-    {
-        let root = BitMapBackend::with_buffer(&mut buf, PLOT_SIZE).into_drawing_area();
-        root.fill(&WHITE).map_err(|e| io_err(path, e))?;
+    render(path, |root| {
         let xr = range(boxes.iter().flat_map(|b| b.1.iter().map(|p| p.0)));
         let yr = range(
             boxes
@@ -234,52 +264,37 @@ pub fn box_plot(
                 .flat_map(|b| b.1.iter().flat_map(|p| p.1))
                 .chain(lines.iter().flat_map(|l| l.points.iter().map(|p| p.1))),
         );
-        let mut chart = ChartBuilder::on(&root)
-            .caption(title, ("sans-serif", 22))
-            .margin(12)
-            .x_label_area_size(45)
-            .y_label_area_size(70)
-            .build_cartesian_2d(xr.0..xr.1, yr.0..yr.1)
-            .map_err(|e| io_err(path, e))?;
-        chart
-            .configure_mesh()
-            .x_desc(x_label)
-            .y_desc(y_label)
-            .label_style(("sans-serif", 14))
-            .draw()
-            .map_err(|e| io_err(path, e))?;
+        let mut chart = axes(root, title, xr, yr, x_label, y_label)?;
         let n = boxes.len().max(1) as f64;
         let dx = (xr.1 - xr.0) / 60.0;
+        let e = |e: plotters::drawing::DrawingAreaErrorKind<_>| e.to_string();
         for (k, (label, pts)) in boxes.iter().enumerate() {
             let color = PALETTE[k % PALETTE.len()];
             let shift = (k as f64 - (n - 1.0) / 2.0) * dx * 1.2;
-            for &(x, q) in pts {
-                if !q.iter().all(|v| v.is_finite()) {
-                    continue;
-                }
+            for &(x, q) in pts.iter().filter(|(_, q)| q.iter().all(|v| v.is_finite())) {
                 let x = x + shift;
                 chart
                     .draw_series(std::iter::once(Rectangle::new(
                         [(x - dx / 2.0, q[1]), (x + dx / 2.0, q[3])],
                         color.mix(0.5).filled(),
                     )))
-                    .map_err(|e| io_err(path, e))?;
+                    .map_err(e)?;
                 chart
                     .draw_series(std::iter::once(PathElement::new(
                         vec![(x, q[0]), (x, q[4])],
                         color.stroke_width(1),
                     )))
-                    .map_err(|e| io_err(path, e))?;
+                    .map_err(e)?;
                 chart
                     .draw_series(std::iter::once(PathElement::new(
                         vec![(x - dx / 2.0, q[2]), (x + dx / 2.0, q[2])],
                         BLACK.stroke_width(2),
                     )))
-                    .map_err(|e| io_err(path, e))?;
+                    .map_err(e)?;
             }
             chart
                 .draw_series(std::iter::empty::<Circle<(f64, f64), u32>>())
-                .map_err(|e| io_err(path, e))?
+                .map_err(e)?
                 .label(label.clone())
                 .legend(move |(x, y)| {
                     Rectangle::new([(x, y - 5), (x + 14, y + 5)], color.mix(0.5).filled())
@@ -292,22 +307,14 @@ pub fn box_plot(
                     s.points.iter().copied().filter(|p| p.1.is_finite()),
                     color.stroke_width(2),
                 ))
-                .map_err(|e| io_err(path, e))?
+                .map_err(e)?
                 .label(s.label.clone())
                 .legend(move |(x, y)| {
                     PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(2))
                 });
         }
-        chart
-            .configure_series_labels()
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK)
-            .label_font(("sans-serif", 13))
-            .draw()
-            .map_err(|e| io_err(path, e))?;
-        root.present().map_err(|e| io_err(path, e))?;
-    }
-    save_png(path, &buf)
+        legend(&mut chart)
+    })
 }
 
 /// A false-colour image of `values` (row-major `width` x `height`), NaN drawn grey, with a
@@ -320,31 +327,24 @@ pub fn image_plot(
     height: usize,
     values: &[f64],
 ) -> Result<(), OutputError> {
-    register_font();
-    let mut buf = vec![255u8; (PLOT_SIZE.0 * PLOT_SIZE.1 * 3) as usize];
-    {
-        let root = BitMapBackend::with_buffer(&mut buf, PLOT_SIZE).into_drawing_area();
-        root.fill(&WHITE).map_err(|e| io_err(path, e))?;
+    render(path, |root| {
         // Colours span the 1st to 99th percentile, so a few outliers do not wash out the map.
-        let q = {
-            let mut v: Vec<f64> = values.iter().copied().filter(|x| x.is_finite()).collect();
-            v.sort_by(f64::total_cmp);
-            let at = |p: f64| {
-                v.get(((v.len().max(1) - 1) as f64 * p) as usize)
-                    .copied()
-                    .unwrap_or(f64::NAN)
-            };
-            (at(0.01), at(0.99))
+        let mut v: Vec<f64> = values.iter().copied().filter(|x| x.is_finite()).collect();
+        v.sort_by(f64::total_cmp);
+        let at = |p: f64| {
+            v.get(((v.len().max(1) - 1) as f64 * p) as usize)
+                .copied()
+                .unwrap_or(f64::NAN)
         };
-        let (lo, hi) = range([q.0, q.1].into_iter());
+        let (lo, hi) = range([at(0.01), at(0.99)].into_iter());
         let caption = format!("{title} (colours {lo:.4} .. {hi:.4} {unit}; grey = invalid)");
-        let mut chart = ChartBuilder::on(&root)
+        let mut chart = ChartBuilder::on(root)
             .caption(caption, ("sans-serif", 18))
             .margin(12)
             .x_label_area_size(40)
             .y_label_area_size(50)
             .build_cartesian_2d(0.0..width as f64, height as f64..0.0)
-            .map_err(|e| io_err(path, e))?;
+            .map_err(|e| e.to_string())?;
         chart
             .configure_mesh()
             .disable_mesh()
@@ -352,7 +352,7 @@ pub fn image_plot(
             .y_desc("row (pixel)")
             .label_style(("sans-serif", 13))
             .draw()
-            .map_err(|e| io_err(path, e))?;
+            .map_err(|e| e.to_string())?;
         let cells = (0..height)
             .flat_map(|r| (0..width).map(move |c| (r, c)))
             .map(|(r, c)| {
@@ -368,10 +368,9 @@ pub fn image_plot(
                     color.filled(),
                 )
             });
-        chart.draw_series(cells).map_err(|e| io_err(path, e))?;
-        root.present().map_err(|e| io_err(path, e))?;
-    }
-    save_png(path, &buf)
+        chart.draw_series(cells).map_err(|e| e.to_string())?;
+        Ok(())
+    })
 }
 
 /// A progress bar on stderr when it is a terminal, nothing otherwise.
