@@ -274,3 +274,120 @@ fn malformed_input_is_exit_2_naming_the_file() {
         );
     }
 }
+
+#[test]
+fn calibrate_over_a_plane_then_depth_with_the_calibrated_reference() {
+    let dir = tempfile::tempdir().unwrap();
+    // The LiFiMAX bench looking at a plane 25 cm away, no ambient light.
+    let plane = scene(dir.path()).replace(".toml", "-plane.toml");
+    let text = std::fs::read_to_string(scene(dir.path())).unwrap();
+    let cut = text.find("[[object]]").unwrap();
+    let plane_text = format!(
+        "{}[[object]]\nkind = \"plane\"\npoint_m = [0.0, 0.0, 0.85]\nnormal = [0.0, 0.0, -1.0]\nreflectivity = 0.8\n",
+        &text[..cut]
+    );
+    std::fs::write(&plane, plane_text).unwrap();
+    let sim = dir.path().join("plane-sweep");
+    let delays = (0..=200)
+        .map(|i| format!("{:.2}", i as f64 * 0.25))
+        .collect::<Vec<_>>()
+        .join(",");
+    let o = pptof(&[
+        "simulate",
+        "--scene",
+        &plane,
+        "--delays-ns",
+        &delays,
+        "--out",
+        sim.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let cal = dir.path().join("cal");
+    let o = pptof(&[
+        "calibrate",
+        "--in",
+        sim.to_str().unwrap(),
+        "--plane",
+        &plane,
+        "--out",
+        cal.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let line = String::from_utf8(o.stdout).unwrap();
+    let d_o: f64 = line
+        .split("\"depth_offset_m\": ")
+        .nth(1)
+        .unwrap()
+        .split(',')
+        .next()
+        .unwrap()
+        .parse()
+        .unwrap();
+    // The scene's d_o is 4.5 m; the model's curve peaks within a few ps of zero lag.
+    assert!((d_o - 4.5).abs() < 0.01, "{line}");
+    // Depth of the Boehler scene with the calibrated curve (d_o enters through the scene).
+    let star = dir.path().join("star");
+    let d16 = (0..16)
+        .map(|i| format!("{}", 12.0 + i as f64 * 0.6))
+        .collect::<Vec<_>>()
+        .join(",");
+    let s = scene(dir.path());
+    assert!(pptof(&[
+        "simulate",
+        "--scene",
+        &s,
+        "--delays-ns",
+        &d16,
+        "--out",
+        star.to_str().unwrap()
+    ])
+    .status
+    .success());
+    std::fs::copy(cal.join("reference.npy"), star.join("reference.npy")).unwrap();
+    let out = dir.path().join("star-depth");
+    let o = pptof(&[
+        "depth",
+        "--in",
+        star.to_str().unwrap(),
+        "--geometry",
+        &s,
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let depth = npy::read(&out.join("depth.npy")).unwrap();
+    let truth = npy::read(&star.join("truth_depth.npy")).unwrap();
+    let errs: Vec<f64> = depth
+        .data
+        .iter()
+        .zip(&truth.data)
+        .filter(|(d, _)| d.is_finite())
+        .map(|(d, t)| (d - t).abs())
+        .collect();
+    let mut sorted = errs.clone();
+    sorted.sort_by(f64::total_cmp);
+    let median = sorted[sorted.len() / 2];
+    println!(
+        "calibrated: d_o {d_o:.4} m, {} valid pixels, median depth error {:.1} mm",
+        errs.len(),
+        median * 1e3
+    );
+    assert!(
+        errs.len() > 1500 && median < 0.02,
+        "{} {median}",
+        errs.len()
+    );
+    // Bad input: no intensity file.
+    std::fs::remove_file(sim.join("intensity.npy")).unwrap();
+    let o = pptof(&[
+        "calibrate",
+        "--in",
+        sim.to_str().unwrap(),
+        "--plane",
+        &plane,
+        "--out",
+        cal.to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("intensity.npy"));
+}

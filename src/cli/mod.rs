@@ -5,6 +5,7 @@
 //! an instrument that refuses, times out or is not there).
 
 mod board;
+mod calibrate;
 mod depth;
 mod psd;
 mod pulsegen;
@@ -76,6 +77,8 @@ enum Command {
     Simulate(simulate::Args),
     /// Estimate depth from a sweep (sweep.npy, delays.npy, reference.npy).
     Depth(depth::Args),
+    /// The reference curve and the depth offset d_o from a sweep over a known plane.
+    Calibrate(calibrate::Args),
     /// Read or set the picosecond delayer's delay.
     Psd(psd::Args),
     /// Program or read the threshold generator (via a Prologix GPIB-USB controller).
@@ -100,6 +103,7 @@ pub fn main() -> i32 {
         Command::Reference(a) => reference::run(a),
         Command::Simulate(a) => simulate::run(a),
         Command::Depth(a) => depth::run(a),
+        Command::Calibrate(a) => calibrate::run(a),
         Command::Psd(a) => psd::run(a),
         Command::Pulsegen(a) => pulsegen::run(a),
         Command::Board(a) => board::run(a),
