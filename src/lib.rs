@@ -5,10 +5,15 @@
 
 pub mod acquisition;
 pub mod cli;
+pub mod client;
+pub mod daemon;
 pub mod delay;
 pub mod depth;
 pub mod device;
 pub mod export;
 pub mod npy;
+pub mod record;
+pub mod stage;
 pub mod study;
 pub mod sweeps;
+pub mod wire;

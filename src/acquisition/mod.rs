@@ -13,7 +13,12 @@ use crate::device::pmd::link::UsbLink;
 use crate::device::pmd::protocol::RawFrame;
 use crate::device::psd::{Psd, PsdError};
 use crate::device::pulsegen::PulseSettings;
-use std::time::Duration;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+/// Full scale of the board's 12-bit taps: a tap at this value is saturated.
+pub const TAP_FULL_SCALE: u16 = 4095;
 
 /// The states of one delay's acquisition.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -68,8 +73,29 @@ pub struct RawSweep {
     pub sum: Vec<f32>,
     /// Board sequence numbers of the frames captured, per delay.
     pub sequences: Vec<Vec<u32>>,
+    /// Pixels with a saturated tap in any captured frame (H x W).
+    pub saturated: Vec<bool>,
     /// Frames lost in the board's stream during this sweep (sequence gaps).
     pub frames_dropped: u64,
+    /// When the sweep's last frame arrived.
+    pub completed: Option<Instant>,
+}
+
+impl RawSweep {
+    /// An empty sweep, to be filled by [`Acquisition::sweep_into`].
+    pub fn empty() -> RawSweep {
+        RawSweep {
+            delays: Vec::new(),
+            width: 0,
+            height: 0,
+            diff: Vec::new(),
+            sum: Vec::new(),
+            sequences: Vec::new(),
+            saturated: Vec::new(),
+            frames_dropped: 0,
+            completed: None,
+        }
+    }
 }
 
 /// Why a sweep stopped.
@@ -85,6 +111,20 @@ pub enum AcqError {
         want: (usize, usize),
         got: (usize, usize),
     },
+    #[error("the sweep was interrupted")]
+    Interrupted,
+}
+
+impl AcqError {
+    /// A short name of what failed: delayer, board, frame_size, interrupted.
+    pub fn kind(&self) -> &'static str {
+        match self {
+            AcqError::Delayer(_) => "delayer",
+            AcqError::Board(_) => "board",
+            AcqError::FrameSize { .. } => "frame_size",
+            AcqError::Interrupted => "interrupted",
+        }
+    }
 }
 
 /// The acquisition over one delayer and one board.
@@ -95,8 +135,13 @@ pub struct Acquisition<L: UsbLink> {
     /// What the threshold generator was last set to (tagged on every frame).
     pub threshold: Option<PulseSettings>,
     last_sequence: Option<u32>,
-    /// Every state entered, with its delay, for the log and for tests.
+    /// Every state entered, with its delay, for the log and for tests (off by default in
+    /// a long-running daemon: see `keep_trace`).
     pub trace: Vec<(DelayPs, State)>,
+    /// Whether `trace` is kept.
+    pub keep_trace: bool,
+    /// Set by another thread to abandon the sweep at the next state change.
+    pub interrupt: Option<Arc<AtomicBool>>,
 }
 
 impl<L: UsbLink> Acquisition<L> {
@@ -108,7 +153,20 @@ impl<L: UsbLink> Acquisition<L> {
             threshold: None,
             last_sequence: None,
             trace: Vec::new(),
+            keep_trace: true,
+            interrupt: None,
         }
+    }
+
+    /// Forget the last sequence number (after the board was reopened: its count restarts).
+    pub fn resync(&mut self) {
+        self.last_sequence = None;
+    }
+
+    fn interrupted(&self) -> bool {
+        self.interrupt
+            .as_ref()
+            .is_some_and(|f| f.load(Ordering::Acquire))
     }
 
     /// The next frame, counting any sequence gap before it.
@@ -123,25 +181,41 @@ impl<L: UsbLink> Acquisition<L> {
 
     /// Run one sweep over `delays` (on the delayer's grid, validated by the caller).
     pub fn sweep(&mut self, delays: &[DelayPs]) -> Result<RawSweep, AcqError> {
+        let mut out = RawSweep::empty();
+        self.sweep_into(delays, &mut out)?;
+        Ok(out)
+    }
+
+    /// Run one sweep into `out`, reusing its buffers (no allocation once they have the
+    /// size of this board and delay count).
+    pub fn sweep_into(&mut self, delays: &[DelayPs], out: &mut RawSweep) -> Result<(), AcqError> {
         let (w, h) = (self.board.info.width, self.board.info.height);
         let n = w * h;
         let m = delays.len();
-        let mut out = RawSweep {
-            delays: Vec::with_capacity(m),
-            width: w,
-            height: h,
-            diff: vec![0.0; m * n],
-            sum: vec![0.0; m * n],
-            sequences: Vec::with_capacity(m),
-            frames_dropped: 0,
-        };
+        out.width = w;
+        out.height = h;
+        out.delays.clear();
+        out.diff.clear();
+        out.diff.resize(m * n, 0.0);
+        out.sum.clear();
+        out.sum.resize(m * n, 0.0);
+        out.saturated.clear();
+        out.saturated.resize(n, false);
+        out.sequences.resize_with(m, Vec::new);
+        out.frames_dropped = 0;
+        out.completed = None;
         let mut dropped = 0;
         for (j, &wanted) in delays.iter().enumerate() {
             let mut state = State::Set;
             let mut acked = wanted;
-            let mut seqs = Vec::new();
+            out.sequences[j].clear();
             while state != State::Done {
-                self.trace.push((wanted, state));
+                if self.interrupted() {
+                    return Err(AcqError::Interrupted);
+                }
+                if self.keep_trace {
+                    self.trace.push((wanted, state));
+                }
                 state = match state {
                     State::Set => {
                         self.psd.send_delay(wanted)?;
@@ -175,8 +249,9 @@ impl<L: UsbLink> Acquisition<L> {
                                 &tagged,
                                 &mut out.diff[j * n..(j + 1) * n],
                                 &mut out.sum[j * n..(j + 1) * n],
+                                &mut out.saturated,
                             );
-                            seqs.push(tagged.frame.sequence);
+                            out.sequences[j].push(tagged.frame.sequence);
                         }
                         let k = self.params.frames_per_delay.max(1) as f32;
                         for v in out.diff[j * n..(j + 1) * n]
@@ -190,19 +265,23 @@ impl<L: UsbLink> Acquisition<L> {
                     State::Done => State::Done,
                 };
             }
-            self.trace.push((wanted, State::Done));
+            if self.keep_trace {
+                self.trace.push((wanted, State::Done));
+            }
             out.delays.push(acked);
-            out.sequences.push(seqs);
         }
         out.frames_dropped = dropped;
-        Ok(out)
+        out.completed = Some(Instant::now());
+        Ok(())
     }
 }
 
 /// Add one frame's A - B and A + B to a delay's planes.
-fn accumulate(t: &TaggedFrame, diff: &mut [f32], sum: &mut [f32]) {
-    for (i, (a, b)) in t.frame.tap_a.iter().zip(&t.frame.tap_b).enumerate() {
-        diff[i] += *a as f32 - *b as f32;
-        sum[i] += *a as f32 + *b as f32;
+/// Add one frame's A - B and A + B to a delay's planes, flagging saturated taps.
+fn accumulate(t: &TaggedFrame, diff: &mut [f32], sum: &mut [f32], saturated: &mut [bool]) {
+    for (i, (&a, &b)) in t.frame.tap_a.iter().zip(&t.frame.tap_b).enumerate() {
+        diff[i] += a as f32 - b as f32;
+        sum[i] += a as f32 + b as f32;
+        saturated[i] |= a >= TAP_FULL_SCALE || b >= TAP_FULL_SCALE;
     }
 }

@@ -10,10 +10,10 @@
 
 use super::{ensure_dir, CliError};
 use crate::depth::frame::{DepthFrame, Estimator, Samples, Scratch};
-use crate::depth::geometry::{Bistatic, PixelRays};
 use crate::depth::matched_filter::PaperPlan;
 use crate::depth::ml::{MlParams, MlPlan};
 use crate::depth::parametric::{fit, Model};
+use crate::depth::placement::Placement;
 use crate::depth::reference::ReferenceCurve;
 use crate::depth::{Offset, Validity};
 use crate::npy::{self, Dtype};
@@ -280,44 +280,14 @@ fn place(
             frame.height
         )));
     }
-    let cam = cfg.camera();
-    let rays = PixelRays {
-        width: k.width,
-        height: k.height,
-        focal_px: (
-            k.focal_length_m / k.pixel_pitch_m[0],
-            k.focal_length_m / k.pixel_pitch_m[1],
-        ),
-        principal: cam.principal_point,
-        axes: cam.axes,
-    };
-    let geo = Bistatic {
-        emitter: cfg.emitter.position_m,
-        camera: k.position_m,
-    };
-    let d_o = cfg.scene.depth_offset_m;
+    let placement = Placement::from_scene(&cfg, None);
     let mut depth = vec![f64::NAN; frame.path_m.len()];
     let mut cloud = Vec::new();
-    for row in 0..frame.height {
-        for col in 0..frame.width {
-            let i = row * frame.width + col;
-            if frame.validity[i] != Validity::Valid as u8 {
-                continue;
-            }
-            let u = rays.direction(col, row);
-            match geo.point(frame.path_m[i] - d_o, u) {
-                Ok(p) => {
-                    depth[i] = rays.depth(k.position_m, p);
-                    cloud.push((p, frame.amplitude[i] as f32));
-                }
-                Err(_) => {
-                    frame.validity[i] = Validity::DegenerateGeometry as u8;
-                    frame.path_m[i] = f64::NAN;
-                    frame.crlb_m[i] = f64::NAN;
-                }
-            }
-        }
-    }
+    let amplitude = frame.amplitude.clone();
+    placement.place(frame, |i, p, z| {
+        depth[i] = z;
+        cloud.push((p, amplitude[i] as f32));
+    });
     npy::write_f64(&out("depth.npy"), &[frame.height, frame.width], &depth)?;
     let io = |e: std::io::Error, f: &str| {
         CliError::Failed(format!("cannot write {}: {e}", out(f).display()))

@@ -7,9 +7,12 @@
 mod board;
 mod calibrate;
 mod depth;
+pub(crate) mod doctor;
+mod frames;
+mod live;
 mod psd;
 mod pulsegen;
-mod reference;
+pub(crate) mod reference;
 mod simulate;
 mod study;
 
@@ -87,6 +90,20 @@ enum Command {
     Board(board::Args),
     /// Reproduce the paper's studies: CSV tables, PNG plots and a summary.md.
     Study(study::Args),
+    /// The daemon's state, counters, latencies and last fault.
+    Status(live::StatusArgs),
+    /// Live rates and drops from the daemon, one line per interval.
+    Watch(live::WatchArgs),
+    /// Load, start or stop the daemon's sweeps.
+    Sweep(live::SweepArgs),
+    /// Grab depth frames from the daemon: depth.npy, depth.png (16-bit mm), cloud.ply, ...
+    Grab(frames::GrabArgs),
+    /// Record raw sweeps from the daemon into a file.
+    Record(frames::RecordArgs),
+    /// Run a recording through the daemon's depth stage into files.
+    Replay(frames::ReplayArgs),
+    /// Check the board, the serial instruments, udev, the group and the daemon.
+    Doctor(doctor::Args),
 }
 
 /// Run the command line; returns the process exit code.
@@ -108,11 +125,21 @@ pub fn main() -> i32 {
         Command::Pulsegen(a) => pulsegen::run(a),
         Command::Board(a) => board::run(a),
         Command::Study(a) => study::run(a),
+        Command::Status(a) => live::status(a),
+        Command::Watch(a) => live::watch(a),
+        Command::Sweep(a) => live::sweep(a),
+        Command::Grab(a) => frames::grab(a),
+        Command::Record(a) => frames::record(a),
+        Command::Replay(a) => frames::replay(a),
+        Command::Doctor(a) => doctor::run(a),
     };
     match result {
         Ok(()) => 0,
         Err(e) => {
-            eprintln!("pptof: {e}");
+            let msg = e.to_string();
+            if !msg.is_empty() {
+                eprintln!("pptof: {msg}");
+            }
             e.exit_code()
         }
     }

@@ -10,6 +10,7 @@ pub mod geometry;
 pub mod matched_filter;
 pub mod ml;
 pub mod parametric;
+pub mod placement;
 pub mod reference;
 
 pub use estimate::{Offset, PixelEstimate, Validity};

@@ -1,0 +1,415 @@
+//! `pptof grab`, `pptof record` and `pptof replay`: depth frames from the daemon (or from a
+//! recording run through the same depth stage) into files.
+//!
+//! A frame set in `--out`: `depth.npy` (float32 N x H x W, z in metres, NaN invalid),
+//! `path.npy` (float32 N x H x W, total path c tau, metres), `amplitude.npy`, `crlb.npy`
+//! (float32 N x H x W, metres), `validity.npy` (uint8 N x H x W, docs/depth.md's codes),
+//! and from the per-pixel median over the N frames `depth.png` (16-bit, millimetres,
+//! 0 = invalid) and `cloud.ply`. With `--truth SCENE` the depth is compared with the scene's
+//! ground truth and the errors printed in the JSON line.
+
+use super::live::{failed, SocketArg};
+use super::{ensure_dir, CliError};
+use crate::client::Frame;
+use crate::depth::placement::Placement;
+use crate::depth::Validity;
+use crate::npy;
+use crate::stage::{DepthOutput, Setup, Stage, Worker};
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+/// Frames collected for writing.
+#[derive(Default)]
+struct FrameSet {
+    width: usize,
+    height: usize,
+    depth: Vec<f32>,
+    path: Vec<f32>,
+    amplitude: Vec<f32>,
+    crlb: Vec<f32>,
+    validity: Vec<u8>,
+    frames: usize,
+    sequences: Vec<u64>,
+}
+
+impl FrameSet {
+    fn push(&mut self, w: usize, h: usize, seq: u64, o: Outputs) -> Result<(), CliError> {
+        if self.frames > 0 && (w, h) != (self.width, self.height) {
+            return Err(CliError::Failed(format!(
+                "frame {seq} is {w}x{h}, the earlier ones {}x{}",
+                self.width, self.height
+            )));
+        }
+        let n = w * h;
+        let check = |name: &str, len: usize| {
+            if len == n {
+                Ok(())
+            } else {
+                Err(CliError::Failed(format!(
+                    "frame {seq}: `{name}` has {len} values for {w}x{h}"
+                )))
+            }
+        };
+        check("depth", o.depth.len())?;
+        check("path", o.path.len())?;
+        check("amplitude", o.amplitude.len())?;
+        check("crlb", o.crlb.len())?;
+        check("validity", o.validity.len())?;
+        self.width = w;
+        self.height = h;
+        self.depth.extend(o.depth);
+        self.path.extend(o.path);
+        self.amplitude.extend(o.amplitude);
+        self.crlb.extend(o.crlb);
+        self.validity.extend(o.validity);
+        self.frames += 1;
+        self.sequences.push(seq);
+        Ok(())
+    }
+
+    /// Per-pixel median over the frames of the valid depths (NaN where none is valid).
+    fn median_depth(&self) -> Vec<f64> {
+        let n = self.width * self.height;
+        let mut v = Vec::with_capacity(self.frames);
+        (0..n)
+            .map(|i| {
+                v.clear();
+                v.extend(
+                    (0..self.frames)
+                        .map(|k| k * n + i)
+                        .filter(|&j| self.validity[j] == Validity::Valid as u8)
+                        .map(|j| self.depth[j] as f64)
+                        .filter(|z| z.is_finite()),
+                );
+                if v.is_empty() {
+                    return f64::NAN;
+                }
+                v.sort_by(f64::total_cmp);
+                v[v.len() / 2]
+            })
+            .collect()
+    }
+
+    fn write(&self, out: &Path, placement: Option<&Placement>) -> Result<(), CliError> {
+        ensure_dir(out)?;
+        let shape = [self.frames, self.height, self.width];
+        let f = |name: &str| out.join(name);
+        npy::write_f32(&f("depth.npy"), &shape, &self.depth)?;
+        npy::write_f32(&f("path.npy"), &shape, &self.path)?;
+        npy::write_f32(&f("amplitude.npy"), &shape, &self.amplitude)?;
+        npy::write_f32(&f("crlb.npy"), &shape, &self.crlb)?;
+        npy::write_u8(&f("validity.npy"), &shape, &self.validity)?;
+        let median = self.median_depth();
+        let io = |e: std::io::Error, name: &str| {
+            CliError::Failed(format!("cannot write {}: {e}", f(name).display()))
+        };
+        crate::export::write_depth_png(&f("depth.png"), self.width, self.height, &median)
+            .map_err(|e| io(e, "depth.png"))?;
+        if let Some(p) = placement {
+            let n = self.width * self.height;
+            let cloud: Vec<_> = median
+                .iter()
+                .enumerate()
+                .filter(|(_, z)| z.is_finite())
+                .map(|(i, &z)| {
+                    let amp = (0..self.frames)
+                        .map(|k| self.amplitude[k * n + i])
+                        .sum::<f32>()
+                        / self.frames as f32;
+                    (p.point_at_depth(i, z), amp)
+                })
+                .collect();
+            crate::export::write_ply(&f("cloud.ply"), &cloud).map_err(|e| io(e, "cloud.ply"))?;
+        }
+        Ok(())
+    }
+
+    /// Errors against a scene's ground truth, as JSON fields.
+    fn compare(&self, truth: &Path) -> Result<serde_json::Value, CliError> {
+        let cfg = hw_sim::scene::SceneConfig::load(truth)?;
+        let world = hw_sim::world::World::new(cfg)?;
+        let px = &world.pixels;
+        if (px.width, px.height) != (self.width, self.height) {
+            return Err(CliError::Input(format!(
+                "{}: the camera is {}x{}, the frames {}x{}",
+                truth.display(),
+                px.width,
+                px.height,
+                self.width,
+                self.height
+            )));
+        }
+        let n = self.width * self.height;
+        let (mut z_err, mut within, mut valid, mut judged) = (Vec::new(), 0usize, 0usize, 0usize);
+        for k in 0..self.frames {
+            for i in 0..n {
+                let j = k * n + i;
+                if self.validity[j] != Validity::Valid as u8 {
+                    continue;
+                }
+                valid += 1;
+                if !px.hit[i] {
+                    continue;
+                }
+                if self.depth[j].is_finite() {
+                    z_err.push((self.depth[j] as f64 - px.truth_depth_m[i]).abs());
+                }
+                let e = (self.path[j] as f64 - px.truth_path_m[i]).abs();
+                if self.crlb[j].is_finite() {
+                    judged += 1;
+                    within += (e <= 3.0 * self.crlb[j] as f64) as usize;
+                }
+            }
+        }
+        z_err.sort_by(f64::total_cmp);
+        let q = |p: f64| {
+            (!z_err.is_empty()).then(|| z_err[((z_err.len() - 1) as f64 * p).round() as usize])
+        };
+        Ok(serde_json::json!({
+            "truth": truth.display().to_string(),
+            "valid_fraction": valid as f64 / (n * self.frames).max(1) as f64,
+            "median_abs_error_m": q(0.5),
+            "p95_abs_error_m": q(0.95),
+            "worst_abs_error_m": q(1.0),
+            "path_within_3crlb": within as f64 / judged.max(1) as f64,
+        }))
+    }
+}
+
+/// One frame's outputs, owned.
+struct Outputs {
+    depth: Vec<f32>,
+    path: Vec<f32>,
+    amplitude: Vec<f32>,
+    crlb: Vec<f32>,
+    validity: Vec<u8>,
+}
+
+fn from_frame(f: &Frame) -> Result<Outputs, CliError> {
+    let bad = |e: crate::wire::WireError| CliError::Failed(format!("a frame from pptofd: {e}"));
+    let get = |name: &str| -> Result<Vec<f32>, CliError> {
+        f.f32s(name)
+            .map_err(bad)?
+            .ok_or_else(|| CliError::Failed(format!("the frame has no `{name}`")))
+    };
+    Ok(Outputs {
+        depth: get("depth")?,
+        path: get("path")?,
+        amplitude: get("amplitude")?,
+        crlb: get("crlb")?,
+        validity: f
+            .validity()
+            .map_err(bad)?
+            .ok_or_else(|| CliError::Failed("the frame has no `validity`".into()))?,
+    })
+}
+
+fn placement_of(setup: &Setup) -> Result<Option<Placement>, CliError> {
+    match &setup.scene_toml {
+        Some(text) => {
+            let cfg = hw_sim::scene::SceneConfig::parse(text, Path::new("the daemon's scene"))?;
+            Ok(Some(Placement::from_scene(
+                &cfg,
+                Some(setup.depth_offset_m),
+            )))
+        }
+        None => Ok(None),
+    }
+}
+
+#[derive(Debug, clap::Args)]
+pub struct GrabArgs {
+    #[command(flatten)]
+    socket: SocketArg,
+    /// Depth frames to grab.
+    #[arg(short = 'n', long, default_value_t = 1)]
+    count: usize,
+    /// Output directory (created if needed).
+    #[arg(long)]
+    out: PathBuf,
+    /// Compare with this scene's ground truth (simulated bench).
+    #[arg(long)]
+    truth: Option<PathBuf>,
+    /// Give up when no frame arrives for this long, s.
+    #[arg(long, default_value_t = 30.0)]
+    timeout: f64,
+}
+
+pub fn grab(a: GrabArgs) -> Result<(), CliError> {
+    if !(1..=10_000).contains(&a.count) {
+        return Err(CliError::Input(format!(
+            "-n {}: allowed: 1 to 10000",
+            a.count
+        )));
+    }
+    if !(a.timeout > 0.0 && a.timeout <= 86_400.0) {
+        return Err(CliError::Input(format!(
+            "--timeout {}: allowed: (0, 86400] s",
+            a.timeout
+        )));
+    }
+    let mut c = a.socket.connect()?;
+    let setup = c.setup().map_err(failed)?;
+    let placement = placement_of(&setup)?;
+    if placement.is_none() {
+        return Err(CliError::Failed(
+            "the daemon has no bench geometry ([scene] file), so no z-depth".into(),
+        ));
+    }
+    c.subscribe(&["depth", "path", "amplitude", "validity", "crlb"])
+        .map_err(failed)?;
+    let mut set = FrameSet::default();
+    let t0 = Instant::now();
+    let mut latency = Vec::new();
+    let mut last_drops = Default::default();
+    let mut sweep = String::new();
+    while set.frames < a.count {
+        let f = c
+            .next_frame(Duration::from_secs_f64(a.timeout))
+            .map_err(failed)?;
+        eprintln!(
+            "pptof: frame {} ({}/{}): sweep {}, {} delays, latency {:.1} ms",
+            f.header.sequence,
+            set.frames + 1,
+            a.count,
+            f.header.sweep,
+            f.header.delays_ps.len(),
+            f.header.latency_ms
+        );
+        latency.push(f.header.latency_ms);
+        last_drops = f.header.drops;
+        sweep.clone_from(&f.header.sweep);
+        let o = from_frame(&f)?;
+        set.push(f.header.width, f.header.height, f.header.sequence, o)?;
+    }
+    let seconds = t0.elapsed().as_secs_f64();
+    set.write(&a.out, placement.as_ref())?;
+    let mut line = serde_json::json!({
+        "frames": set.frames,
+        "sequences": set.sequences,
+        "sweep": sweep,
+        "seconds": seconds,
+        "latency_ms": latency,
+        "drops": last_drops,
+        "client_dropped": c.dropped,
+        "out": a.out.display().to_string(),
+    });
+    if let Some(t) = &a.truth {
+        line["error"] = set.compare(t)?;
+    }
+    println!("{line}");
+    Ok(())
+}
+
+#[derive(Debug, clap::Args)]
+pub struct RecordArgs {
+    #[command(flatten)]
+    socket: SocketArg,
+    /// Raw sweeps to record.
+    #[arg(short = 'n', long, default_value_t = 1)]
+    count: usize,
+    /// The recording (created or replaced).
+    #[arg(long)]
+    out: PathBuf,
+    /// Give up when no sweep arrives for this long, s.
+    #[arg(long, default_value_t = 60.0)]
+    timeout: f64,
+}
+
+pub fn record(a: RecordArgs) -> Result<(), CliError> {
+    if !(1..=100_000).contains(&a.count) {
+        return Err(CliError::Input(format!(
+            "-n {}: allowed: 1 to 100000",
+            a.count
+        )));
+    }
+    let mut c = a.socket.connect()?;
+    let setup = c.setup().map_err(failed)?;
+    let rec_err = |e: crate::record::RecordError| CliError::Failed(e.to_string());
+    let mut rec = crate::record::Recorder::create(&a.out, &setup).map_err(rec_err)?;
+    c.subscribe(&["raw"]).map_err(failed)?;
+    let timeout = Duration::from_secs_f64(a.timeout.clamp(0.1, 86_400.0));
+    while rec.sweeps < a.count {
+        let m = c.next_message(Some(timeout)).map_err(failed)?;
+        match m.kind {
+            crate::wire::Kind::Raw => {
+                rec.write(&m).map_err(rec_err)?;
+                eprintln!("pptof: recorded sweep {}/{}", rec.sweeps, a.count);
+            }
+            crate::wire::Kind::Event => eprintln!("pptof: {}", m.header),
+            _ => {}
+        }
+    }
+    let n = rec.finish().map_err(rec_err)?;
+    println!(
+        "{}",
+        serde_json::json!({"sweeps": n, "client_dropped": c.dropped, "out": a.out.display().to_string()})
+    );
+    Ok(())
+}
+
+#[derive(Debug, clap::Args)]
+pub struct ReplayArgs {
+    /// A recording from `pptof record`.
+    file: PathBuf,
+    /// Output directory (created if needed).
+    #[arg(long)]
+    out: PathBuf,
+    /// Compare with this scene's ground truth.
+    #[arg(long)]
+    truth: Option<PathBuf>,
+}
+
+pub fn replay(a: ReplayArgs) -> Result<(), CliError> {
+    let rec_err = |e: crate::record::RecordError| CliError::Input(e.to_string());
+    let mut rec = crate::record::Recording::open(&a.file).map_err(rec_err)?;
+    let placement = placement_of(&rec.setup)?;
+    let stage = std::sync::Arc::new(
+        Stage::new(rec.setup.clone())
+            .map_err(|e| CliError::Input(format!("{}: {e}", a.file.display())))?,
+    );
+    let mut worker = Worker::new(stage);
+    let mut out = DepthOutput::default();
+    let mut set = FrameSet::default();
+    let t0 = Instant::now();
+    let mut estimate_s = 0.0;
+    while let Some(r) = rec.next_sweep() {
+        let (_, raw) = r.map_err(rec_err)?;
+        worker
+            .process(&raw, placement.is_some(), &mut out)
+            .map_err(|e| CliError::Input(format!("{}: {e}", a.file.display())))?;
+        estimate_s += out.estimate_ms * 1e-3;
+        let n = out.width * out.height;
+        let o = Outputs {
+            depth: if out.depth.is_empty() {
+                vec![f32::NAN; n]
+            } else {
+                out.depth.clone()
+            },
+            path: out.path.clone(),
+            amplitude: out.amplitude.clone(),
+            crlb: out.crlb.clone(),
+            validity: out.validity.clone(),
+        };
+        set.push(out.width, out.height, set.frames as u64, o)?;
+        eprintln!("pptof: replayed sweep {}", set.frames);
+    }
+    if set.frames == 0 {
+        return Err(CliError::Input(format!(
+            "{}: no sweeps recorded",
+            a.file.display()
+        )));
+    }
+    set.write(&a.out, placement.as_ref())?;
+    let mut line = serde_json::json!({
+        "frames": set.frames,
+        "seconds": t0.elapsed().as_secs_f64(),
+        "seconds_in_estimator": estimate_s,
+        "out": a.out.display().to_string(),
+    });
+    if let Some(t) = &a.truth {
+        line["error"] = set.compare(t)?;
+    }
+    println!("{line}");
+    Ok(())
+}

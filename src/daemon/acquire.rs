@@ -1,0 +1,318 @@
+//! The acquisition thread (`pptof-acq`): runs sweeps through the per-delay state machine
+//! (crate::acquisition), hands each raw sweep to the depth stage without ever waiting for
+//! it (a full hand-off drops and counts), and recovers from the bench's faults: an
+//! unplugged board is reopened with backoff, a delayer that timed out or garbled is
+//! reconnected by its driver at the next command. Every fault is counted and reported in
+//! the status; frames lost to it show up as sequence gaps (board drops).
+
+use super::state::{RunState, Shared};
+use crate::acquisition::{AcqError, Acquisition, RawSweep};
+use crate::delay::DelayPs;
+use crate::device::pmd::driver::PmdBoard;
+use crate::device::pmd::link::{UsbError, UsbLink};
+use crate::sweeps::Sweep;
+use crossbeam_channel::{Receiver, RecvTimeoutError, Sender, TrySendError};
+use std::sync::atomic::Ordering;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+/// Commands to the acquisition thread.
+#[derive(Debug, Clone)]
+pub enum Control {
+    /// Run this sweep (replacing the one running).
+    Start(Sweep),
+    /// Abandon the current delay and go idle.
+    Stop,
+    /// Exposure override, µs (takes effect at the next sweep).
+    SetExposure(u32),
+    /// Abandon the current delay, leave the bench safe and end the thread.
+    Shutdown,
+}
+
+/// A raw sweep handed to the depth stage, with the sweep's name.
+#[derive(Debug)]
+pub struct Handoff {
+    pub sweep: String,
+    pub raw: RawSweep,
+}
+
+/// How the acquisition narrows and paces sweeps.
+#[derive(Debug, Clone)]
+pub struct Tuning {
+    pub frame_rate_hz: f64,
+    pub default_exposure_us: u32,
+    pub min_period: Duration,
+    /// How long to keep reopening a lost board before idling with a fault, and the wait
+    /// between two attempts at recovering the delayer.
+    pub reopen: Duration,
+    /// Sample delays of interest (s): a delay outside is not swept (scene economy).
+    pub window_s: Option<(f64, f64)>,
+}
+
+/// The delays of `sweep` inside the window of interest.
+pub fn delays_of_interest(delays: &[DelayPs], window_s: Option<(f64, f64)>) -> Vec<DelayPs> {
+    match window_s {
+        None => delays.to_vec(),
+        Some((lo, hi)) => delays
+            .iter()
+            .copied()
+            .filter(|d| (lo..=hi).contains(&d.seconds()))
+            .collect(),
+    }
+}
+
+/// The fewest delays a sweep may keep after narrowing (three unknowns a, b, tau plus one).
+pub const MIN_DELAYS: usize = 4;
+
+/// The acquisition thread's body.
+pub struct AcqLoop<L: UsbLink> {
+    pub acq: Acquisition<L>,
+    pub connect: Box<dyn FnMut() -> Result<L, UsbError> + Send>,
+    pub shared: Arc<Shared>,
+    pub control: Receiver<Control>,
+    pub to_stage: Sender<Handoff>,
+    /// Raw sweeps handed back by the depth stage, for reuse.
+    pub free: Receiver<RawSweep>,
+    /// Raw sweeps for recorders (only filled while someone records).
+    pub raw_out: tokio::sync::broadcast::Sender<Arc<Handoff>>,
+    pub tuning: Tuning,
+    /// Whether the board is open and configured (false after a board fault).
+    pub board_ok: bool,
+}
+
+struct Running {
+    sweep: Sweep,
+    delays: Vec<DelayPs>,
+    done: u32,
+}
+
+impl<L: UsbLink> AcqLoop<L> {
+    pub fn run(mut self) {
+        let mut running: Option<Running> = None;
+        let mut exposure_override: Option<u32> = None;
+        let mut spare: Option<RawSweep> = None;
+        let mut last_start: Option<Instant> = None;
+        loop {
+            self.shared.beat();
+            let cmd = if running.is_some() {
+                self.control.try_recv().ok()
+            } else {
+                match self.control.recv_timeout(Duration::from_millis(200)) {
+                    Ok(c) => Some(c),
+                    Err(RecvTimeoutError::Timeout) => None,
+                    Err(RecvTimeoutError::Disconnected) => Some(Control::Shutdown),
+                }
+            };
+            if let Some(cmd) = cmd {
+                self.shared.interrupt.store(false, Ordering::Release);
+                match cmd {
+                    Control::Shutdown => break,
+                    Control::Stop => {
+                        running = None;
+                        let _ = self.acq.board.stop();
+                        let mut l = self.shared.live();
+                        if l.state != RunState::Fault {
+                            l.state = RunState::Idle;
+                        }
+                        tracing::info!("acquisition stopped");
+                    }
+                    Control::SetExposure(us) => {
+                        exposure_override = Some(us);
+                        if let Some(r) = &running {
+                            let sweep = r.sweep.clone();
+                            running = self.begin(sweep, exposure_override);
+                        }
+                    }
+                    Control::Start(sweep) => {
+                        if !self.board_ok {
+                            self.board_ok = self.reopen_board();
+                        }
+                        running = if self.board_ok {
+                            self.begin(sweep, exposure_override)
+                        } else {
+                            None
+                        };
+                    }
+                }
+                continue;
+            }
+            let Some(r) = running.as_mut() else {
+                continue;
+            };
+            if !self.board_ok {
+                self.board_ok = self.reopen_board();
+                if self.board_ok {
+                    let sweep = r.sweep.clone();
+                    running = self.begin(sweep, exposure_override);
+                }
+                continue;
+            }
+            if let Some(t) = last_start {
+                let wait = self.tuning.min_period.saturating_sub(t.elapsed());
+                if !wait.is_zero() {
+                    self.pause(wait);
+                    continue;
+                }
+            }
+            last_start = Some(Instant::now());
+            let mut buf = spare
+                .take()
+                .or_else(|| self.free.try_recv().ok())
+                .unwrap_or_else(RawSweep::empty);
+            self.acq.params.frames_per_delay = r.sweep.frames_per_delay;
+            let t0 = Instant::now();
+            match self.acq.sweep_into(&r.delays, &mut buf) {
+                Ok(()) => {
+                    let c = &self.shared.counters;
+                    c.sweeps.fetch_add(1, Ordering::Relaxed);
+                    c.frames.fetch_add(
+                        (r.delays.len() * r.sweep.frames_per_delay) as u64,
+                        Ordering::Relaxed,
+                    );
+                    c.board_drops
+                        .fetch_add(buf.frames_dropped, Ordering::Relaxed);
+                    {
+                        let mut l = self.shared.live();
+                        l.latencies.sweep.push(t0.elapsed().as_secs_f64() * 1e3);
+                        l.state = RunState::Running;
+                        if let Some(f) = l.last_fault.as_mut() {
+                            f.recovered = true;
+                        }
+                    }
+                    if self.shared.raw_subscribers.load(Ordering::Relaxed) > 0 {
+                        let _ = self.raw_out.send(Arc::new(Handoff {
+                            sweep: r.sweep.name.clone(),
+                            raw: buf.clone(),
+                        }));
+                    }
+                    let h = Handoff {
+                        sweep: r.sweep.name.clone(),
+                        raw: buf,
+                    };
+                    match self.to_stage.try_send(h) {
+                        Ok(()) => {}
+                        Err(TrySendError::Full(h)) | Err(TrySendError::Disconnected(h)) => {
+                            c.stage_drops.fetch_add(1, Ordering::Relaxed);
+                            spare = Some(h.raw);
+                        }
+                    }
+                    r.done += 1;
+                    if r.sweep.repeat > 0 && r.done >= r.sweep.repeat {
+                        tracing::info!(sweep = %r.sweep.name, runs = r.done, "sweep finished");
+                        running = None;
+                        self.shared.live().state = RunState::Idle;
+                    }
+                }
+                Err(AcqError::Interrupted) => spare = Some(buf),
+                Err(e) => {
+                    spare = Some(buf);
+                    tracing::warn!(kind = e.kind(), "sweep failed: {e}");
+                    self.shared.fault(e.kind(), e.to_string());
+                    match e {
+                        AcqError::Board(_) | AcqError::FrameSize { .. } => self.board_ok = false,
+                        _ => self.pause(Duration::from_millis(100)),
+                    }
+                }
+            }
+        }
+        self.safe_state();
+    }
+
+    /// Configure the board for `sweep` and start streaming; `None` if it cannot run.
+    fn begin(&mut self, sweep: Sweep, exposure_override: Option<u32>) -> Option<Running> {
+        let delays = delays_of_interest(&sweep.delays, self.tuning.window_s);
+        let exposure = exposure_override.unwrap_or(sweep.exposure_us);
+        {
+            let mut l = self.shared.live();
+            l.sweep = Some(sweep.name.clone());
+            l.delays_ps = delays.iter().map(|d| d.0).collect();
+            l.exposure_us = exposure;
+        }
+        if delays.len() < MIN_DELAYS {
+            self.shared.fault(
+                "sweep",
+                format!(
+                    "sweep `{}`: the depth range of interest leaves {} of its {} delays; at least {MIN_DELAYS} are needed",
+                    sweep.name,
+                    delays.len(),
+                    sweep.delays.len()
+                ),
+            );
+            return None;
+        }
+        let fps = self.tuning.frame_rate_hz.min(1e6 / exposure.max(1) as f64);
+        let setup = self
+            .acq
+            .board
+            .stop()
+            .and_then(|_| self.acq.board.configure(exposure, fps, true))
+            .and_then(|_| self.acq.board.start());
+        if let Err(e) = setup {
+            tracing::warn!("board setup failed: {e}");
+            self.shared.fault("board", e.to_string());
+            self.board_ok = false;
+            return None;
+        }
+        self.acq.resync();
+        self.shared.live().state = RunState::Running;
+        tracing::info!(
+            sweep = %sweep.name,
+            delays = delays.len(),
+            exposure_us = exposure,
+            "sweep started"
+        );
+        Some(Running {
+            sweep,
+            delays,
+            done: 0,
+        })
+    }
+
+    /// Try to reopen the board for up to the configured time; false if it is still gone.
+    fn reopen_board(&mut self) -> bool {
+        let deadline = Instant::now() + self.tuning.reopen;
+        let mut wait = Duration::from_millis(50);
+        loop {
+            self.shared.beat();
+            match (self.connect)()
+                .map_err(crate::device::pmd::driver::BoardError::from)
+                .and_then(PmdBoard::open)
+            {
+                Ok(b) => {
+                    tracing::info!("board reopened");
+                    self.acq.board = b;
+                    return true;
+                }
+                Err(e) => {
+                    if Instant::now() >= deadline || self.stop_requested() {
+                        self.shared.fault("board", format!("board lost: {e}"));
+                        return false;
+                    }
+                }
+            }
+            self.pause(wait);
+            wait = (wait * 2).min(Duration::from_secs(1));
+        }
+    }
+
+    fn stop_requested(&self) -> bool {
+        self.shared.interrupt.load(Ordering::Acquire) || !self.control.is_empty()
+    }
+
+    /// Sleep up to `d`, waking early for a command.
+    fn pause(&self, d: Duration) {
+        let end = Instant::now() + d;
+        while Instant::now() < end && !self.stop_requested() {
+            std::thread::sleep((end - Instant::now()).min(Duration::from_millis(20)));
+        }
+    }
+
+    /// Leave the bench safe: the board stops streaming; the delayer keeps its
+    /// acknowledged delay (a delay is not a hazard, and a restart re-sets it).
+    fn safe_state(&mut self) {
+        match self.acq.board.stop() {
+            Ok(()) => tracing::info!("board stopped"),
+            Err(e) => tracing::warn!("could not stop the board: {e}"),
+        }
+    }
+}

@@ -1,0 +1,98 @@
+//! The depth stage's threads (`pptof-depth-N`): take raw sweeps from the lock-free
+//! hand-off, run the estimator (crate::stage), publish each depth frame to the clients and
+//! hand the raw buffer back to the acquisition. Output frames come from a pool: a frame is
+//! reused once no client holds it, so steady state allocates nothing.
+
+use super::acquire::Handoff;
+use super::state::Shared;
+use crate::acquisition::RawSweep;
+use crate::stage::{DepthOutput, Stage, Worker};
+use crate::wire::Drops;
+use crossbeam_channel::{Receiver, Sender};
+use std::sync::atomic::Ordering;
+use std::sync::Arc;
+use std::time::{SystemTime, UNIX_EPOCH};
+use tokio::sync::broadcast;
+
+/// Nanoseconds since the Unix epoch.
+pub fn now_ns() -> u64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as u64)
+}
+
+/// A pool of output frames shared with the clients through `Arc`s.
+#[derive(Default)]
+struct Pool(Vec<Arc<DepthOutput>>);
+
+impl Pool {
+    /// A frame no client holds any more (or a new one).
+    fn take(&mut self) -> Arc<DepthOutput> {
+        match self.0.iter().position(|a| Arc::strong_count(a) == 1) {
+            Some(i) => self.0.swap_remove(i),
+            None => Arc::new(DepthOutput::default()),
+        }
+    }
+}
+
+/// Start `n` depth workers.
+pub fn spawn(
+    n: usize,
+    stage: Arc<Stage>,
+    input: Receiver<Handoff>,
+    free: Sender<RawSweep>,
+    shared: Arc<Shared>,
+    out: broadcast::Sender<Arc<DepthOutput>>,
+) -> std::io::Result<Vec<std::thread::JoinHandle<()>>> {
+    (0..n)
+        .map(|k| {
+            let (stage, input, free, shared, out) = (
+                stage.clone(),
+                input.clone(),
+                free.clone(),
+                shared.clone(),
+                out.clone(),
+            );
+            std::thread::Builder::new()
+                .name(format!("pptof-depth-{k}"))
+                .spawn(move || work(Worker::new(stage), input, free, shared, out))
+        })
+        .collect()
+}
+
+fn work(
+    mut worker: Worker,
+    input: Receiver<Handoff>,
+    free: Sender<RawSweep>,
+    shared: Arc<Shared>,
+    out: broadcast::Sender<Arc<DepthOutput>>,
+) {
+    let mut pool = Pool::default();
+    for h in input.iter() {
+        let mut frame = pool.take();
+        let f = Arc::get_mut(&mut frame).expect("a pooled frame is unshared");
+        match worker.process(&h.raw, shared.wants_depth(), f) {
+            Ok(()) => {
+                let c = &shared.counters;
+                f.sequence = c.depth_frames.fetch_add(1, Ordering::Relaxed);
+                f.timestamp_ns = now_ns();
+                f.sweep.clone_from(&h.sweep);
+                f.drops = Drops {
+                    board: c.board_drops.load(Ordering::Relaxed),
+                    depth_stage: c.stage_drops.load(Ordering::Relaxed),
+                    client: 0,
+                };
+                shared.live().latencies.estimate.push(f.estimate_ms);
+                // No receiver is not an error: nobody is subscribed.
+                let _ = out.send(frame.clone());
+            }
+            Err(e) => {
+                shared.counters.stage_errors.fetch_add(1, Ordering::Relaxed);
+                tracing::warn!("depth stage: {e}");
+                shared.fault("stage", e.to_string());
+            }
+        }
+        pool.0.push(frame);
+        let _ = free.send(h.raw);
+    }
+}

@@ -1,0 +1,427 @@
+//! The control and data socket (docs/socket-protocol.md): one task per client. A client's
+//! reader parses its requests (garbage or an oversized message gets an error reply and the
+//! connection closed, never more); its writer sends replies and the frames it subscribed
+//! to. Frames reach the writers through a bounded broadcast ring: a client that reads too
+//! slowly loses the oldest frames, is told how many, and never holds up the others or the
+//! acquisition.
+
+use super::acquire::{Control, Handoff};
+use super::state::Shared;
+use crate::stage::{parse_outputs, DepthOutput, Setup, Wanted};
+use crate::wire::{self, Command, ErrorBody, Event, Kind, Prelude, Reply, Request};
+use crossbeam_channel::Sender;
+use std::sync::atomic::Ordering;
+use std::sync::Arc;
+use tokio::io::{AsyncReadExt, AsyncWriteExt};
+use tokio::net::unix::{OwnedReadHalf, OwnedWriteHalf};
+use tokio::net::{UnixListener, UnixStream};
+use tokio::sync::{broadcast, mpsc, watch};
+
+/// What every client task needs.
+pub struct Ctx {
+    pub shared: Arc<Shared>,
+    pub control: Sender<Control>,
+    pub frames: broadcast::Sender<Arc<DepthOutput>>,
+    pub raw: broadcast::Sender<Arc<Handoff>>,
+    pub setup: Setup,
+    pub max_clients: usize,
+    /// The camera's frame rate, Hz (an exposure must fit in one frame).
+    pub frame_rate_hz: f64,
+}
+
+/// What a client subscribed to.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+struct Sub {
+    wanted: Wanted,
+    raw: bool,
+}
+
+/// Accept clients until `stop` turns true.
+pub async fn serve(listener: UnixListener, ctx: Arc<Ctx>, mut stop: watch::Receiver<bool>) {
+    loop {
+        tokio::select! {
+            _ = stop.changed() => break,
+            r = listener.accept() => match r {
+                Ok((stream, _)) => {
+                    let c = &ctx.shared.counters;
+                    if c.clients.load(Ordering::Relaxed) >= ctx.max_clients {
+                        tokio::spawn(refuse(stream, ctx.max_clients));
+                        continue;
+                    }
+                    c.clients.fetch_add(1, Ordering::Relaxed);
+                    c.clients_total.fetch_add(1, Ordering::Relaxed);
+                    let (ctx, stop) = (ctx.clone(), stop.clone());
+                    tokio::spawn(async move {
+                        client(stream, ctx.clone(), stop).await;
+                        ctx.shared.counters.clients.fetch_sub(1, Ordering::Relaxed);
+                    });
+                }
+                Err(e) => {
+                    tracing::warn!("accept: {e}");
+                    tokio::time::sleep(std::time::Duration::from_millis(50)).await;
+                }
+            }
+        }
+    }
+}
+
+fn reply_bytes(r: &Reply) -> Vec<u8> {
+    wire::encode(Kind::Reply, r, &[])
+}
+
+fn error(id: u64, kind: &str, message: String) -> Reply {
+    Reply {
+        id,
+        ok: false,
+        error: Some(ErrorBody {
+            kind: kind.into(),
+            message,
+        }),
+        result: None,
+    }
+}
+
+async fn refuse(mut stream: UnixStream, max: usize) {
+    let r = error(
+        0,
+        "busy",
+        format!("the daemon serves at most {max} clients"),
+    );
+    let _ = stream.write_all(&reply_bytes(&r)).await;
+}
+
+async fn recv_opt<T: Clone>(
+    rx: &mut Option<broadcast::Receiver<T>>,
+) -> Result<T, broadcast::error::RecvError> {
+    match rx {
+        Some(r) => r.recv().await,
+        None => std::future::pending().await,
+    }
+}
+
+/// Count a subscription in or out of the shared per-output counts.
+fn count(shared: &Shared, s: Sub, delta: isize) {
+    for (k, &w) in s.wanted.iter().enumerate() {
+        if w {
+            if delta > 0 {
+                shared.subscribers[k].fetch_add(1, Ordering::Relaxed);
+            } else {
+                shared.subscribers[k].fetch_sub(1, Ordering::Relaxed);
+            }
+        }
+    }
+    if s.raw {
+        if delta > 0 {
+            shared.raw_subscribers.fetch_add(1, Ordering::Relaxed);
+        } else {
+            shared.raw_subscribers.fetch_sub(1, Ordering::Relaxed);
+        }
+    }
+}
+
+async fn client(stream: UnixStream, ctx: Arc<Ctx>, mut stop: watch::Receiver<bool>) {
+    let (rd, mut wr) = stream.into_split();
+    let (reply_tx, mut replies) = mpsc::channel::<Vec<u8>>(16);
+    let (sub_tx, mut subs) = watch::channel(Sub::default());
+    let reader = tokio::spawn(read_loop(rd, ctx.clone(), reply_tx, sub_tx));
+    let mut sub = Sub::default();
+    let mut frames: Option<broadcast::Receiver<Arc<DepthOutput>>> = None;
+    let mut raws: Option<broadcast::Receiver<Arc<Handoff>>> = None;
+    let mut drops = 0u64;
+    let mut buf = Vec::new();
+    loop {
+        let ok = tokio::select! {
+            _ = stop.changed() => {
+                let _ = write_event(&mut wr, &Event::ShuttingDown).await;
+                break;
+            }
+            r = replies.recv() => match r {
+                Some(bytes) => wr.write_all(&bytes).await.is_ok(),
+                None => break,
+            },
+            Ok(()) = subs.changed() => {
+                let new = *subs.borrow_and_update();
+                count(&ctx.shared, sub, -1);
+                count(&ctx.shared, new, 1);
+                frames = new.wanted.iter().any(|&w| w).then(|| ctx.frames.subscribe());
+                let mut ok = true;
+                if new.raw && !sub.raw {
+                    raws = Some(ctx.raw.subscribe());
+                    let setup = wire::encode(Kind::Setup, &ctx.setup, &[]);
+                    ok = wr.write_all(&setup).await.is_ok();
+                } else if !new.raw {
+                    raws = None;
+                }
+                sub = new;
+                ok
+            }
+            f = recv_opt(&mut frames) => match f {
+                Ok(f) => {
+                    buf.clear();
+                    f.encode(&sub.wanted, drops, &mut buf);
+                    let ok = wr.write_all(&buf).await.is_ok();
+                    if let Some(t) = f.completed {
+                        ctx.shared.live().latencies.delivery.push(t.elapsed().as_secs_f64() * 1e3);
+                    }
+                    ok
+                }
+                Err(broadcast::error::RecvError::Lagged(n)) => {
+                    drops += n;
+                    ctx.shared.counters.client_drops.fetch_add(n, Ordering::Relaxed);
+                    write_event(&mut wr, &Event::Dropped { frames: n, total: drops }).await.is_ok()
+                }
+                Err(broadcast::error::RecvError::Closed) => { frames = None; true }
+            },
+            r = recv_opt(&mut raws) => match r {
+                Ok(h) => {
+                    buf.clear();
+                    encode_raw(&h, &ctx.shared, &mut buf);
+                    wr.write_all(&buf).await.is_ok()
+                }
+                Err(broadcast::error::RecvError::Lagged(n)) => {
+                    drops += n;
+                    ctx.shared.counters.client_drops.fetch_add(n, Ordering::Relaxed);
+                    write_event(&mut wr, &Event::Dropped { frames: n, total: drops }).await.is_ok()
+                }
+                Err(broadcast::error::RecvError::Closed) => { raws = None; true }
+            },
+        };
+        if !ok {
+            break;
+        }
+    }
+    reader.abort();
+    count(&ctx.shared, sub, -1);
+}
+
+async fn write_event(wr: &mut OwnedWriteHalf, e: &Event) -> std::io::Result<()> {
+    wr.write_all(&wire::encode(Kind::Event, e, &[])).await
+}
+
+/// A raw sweep as one `Kind::Raw` message: arrays `diff`, `sum` (f32 M x H x W) and
+/// `saturated` (u8 H x W).
+pub fn encode_raw(h: &Handoff, shared: &Shared, out: &mut Vec<u8>) {
+    let r = &h.raw;
+    let (m, n) = (r.delays.len(), r.width * r.height);
+    let plane = vec![m, r.height, r.width];
+    let arrays = vec![
+        wire::ArrayInfo {
+            name: "diff".into(),
+            dtype: wire::DTYPE_F32.into(),
+            shape: plane.clone(),
+            offset: 0,
+            bytes: 4 * m * n,
+        },
+        wire::ArrayInfo {
+            name: "sum".into(),
+            dtype: wire::DTYPE_F32.into(),
+            shape: plane,
+            offset: 4 * m * n,
+            bytes: 4 * m * n,
+        },
+        wire::ArrayInfo {
+            name: "saturated".into(),
+            dtype: wire::DTYPE_U8.into(),
+            shape: vec![r.height, r.width],
+            offset: 8 * m * n,
+            bytes: n,
+        },
+    ];
+    let header = wire::RawHeader {
+        sweep: h.sweep.clone(),
+        timestamp_ns: super::depth::now_ns(),
+        delays_ps: r.delays.iter().map(|d| d.0).collect(),
+        sequences: r.sequences.clone(),
+        width: r.width,
+        height: r.height,
+        frames_dropped: r.frames_dropped,
+        threshold: Some(shared.threshold.clone()),
+        arrays,
+    };
+    let hb = serde_json::to_vec(&header).expect("headers serialise");
+    let payload = 8 * m * n + n;
+    out.extend_from_slice(
+        &Prelude {
+            kind: Kind::Raw,
+            header_len: hb.len() as u32,
+            payload_len: payload as u32,
+        }
+        .to_bytes(),
+    );
+    out.extend_from_slice(&hb);
+    out.reserve(payload);
+    for v in r.diff.iter().chain(&r.sum) {
+        out.extend_from_slice(&v.to_le_bytes());
+    }
+    out.extend(r.saturated.iter().map(|&s| s as u8));
+}
+
+/// Parse a client's requests until it leaves or sends something that breaks the framing.
+async fn read_loop(
+    mut rd: OwnedReadHalf,
+    ctx: Arc<Ctx>,
+    replies: mpsc::Sender<Vec<u8>>,
+    subs: watch::Sender<Sub>,
+) {
+    loop {
+        let mut pre = [0u8; wire::PRELUDE_LEN];
+        if rd.read_exact(&mut pre).await.is_err() {
+            return;
+        }
+        let bad = |e: String| {
+            ctx.shared
+                .counters
+                .bad_messages
+                .fetch_add(1, Ordering::Relaxed);
+            tracing::debug!("client: bad message: {e}");
+            reply_bytes(&error(0, "bad_message", e))
+        };
+        // Requests carry no payload: the limit refuses a client's payload outright.
+        let p = match Prelude::parse(&pre, 0) {
+            Ok(p) if p.kind == Kind::Request => p,
+            Ok(p) => {
+                let _ = replies
+                    .send(bad(format!(
+                        "a client sends requests (kind 1), not kind {}",
+                        p.kind as u8
+                    )))
+                    .await;
+                return;
+            }
+            Err(e) => {
+                let _ = replies.send(bad(e.to_string())).await;
+                return;
+            }
+        };
+        let mut header = vec![0u8; p.header_len as usize];
+        if rd.read_exact(&mut header).await.is_err() {
+            return;
+        }
+        let value = match wire::parse_header(&header) {
+            Ok(v) => v,
+            Err(e) => {
+                if replies.send(bad(e.to_string())).await.is_err() {
+                    return;
+                }
+                continue;
+            }
+        };
+        let id = value.get("id").and_then(|v| v.as_u64()).unwrap_or(0);
+        let reply = match Request::parse(value) {
+            Ok(req) => handle(&ctx, req, &subs),
+            Err(e) => {
+                ctx.shared
+                    .counters
+                    .bad_messages
+                    .fetch_add(1, Ordering::Relaxed);
+                error(id, "bad_request", format!("{e}; commands: status, start, stop, load_sweep, set_exposure, subscribe, unsubscribe, setup"))
+            }
+        };
+        if replies.send(reply_bytes(&reply)).await.is_err() {
+            return;
+        }
+    }
+}
+
+fn ok(id: u64, result: Option<serde_json::Value>) -> Reply {
+    Reply {
+        id,
+        ok: true,
+        error: None,
+        result,
+    }
+}
+
+fn handle(ctx: &Ctx, req: Request, subs: &watch::Sender<Sub>) -> Reply {
+    let id = req.id;
+    let shared = &ctx.shared;
+    let send = |c: Control, interrupt: bool| {
+        if interrupt {
+            shared.interrupt.store(true, Ordering::Release);
+        }
+        ctx.control.send(c).is_ok()
+    };
+    match req.command {
+        Command::Status => ok(
+            id,
+            Some(serde_json::to_value(shared.status()).expect("status serialises")),
+        ),
+        Command::Start { sweep } => {
+            let name = sweep.or_else(|| shared.live().sweep.clone());
+            let lib = shared.library.lock().unwrap_or_else(|p| p.into_inner());
+            let names = lib.keys().cloned().collect::<Vec<_>>().join(", ");
+            let Some(name) = name else {
+                return error(
+                    id,
+                    "unknown_sweep",
+                    format!("no sweep named and none ran yet; loaded: {names}"),
+                );
+            };
+            match lib.get(&name) {
+                Some(s) => {
+                    if send(Control::Start(s.clone()), true) {
+                        ok(id, Some(serde_json::json!({ "sweep": name })))
+                    } else {
+                        error(id, "shutting_down", "the acquisition has ended".into())
+                    }
+                }
+                None => error(
+                    id,
+                    "unknown_sweep",
+                    format!("no sweep `{name}`; loaded: {names}"),
+                ),
+            }
+        }
+        Command::Stop => {
+            if send(Control::Stop, true) {
+                ok(id, None)
+            } else {
+                error(id, "shutting_down", "the acquisition has ended".into())
+            }
+        }
+        Command::LoadSweep { toml, file } => {
+            match crate::sweeps::parse(&toml, std::path::Path::new(&file), shared.max_ps) {
+                Ok(sweeps) => {
+                    let names: Vec<String> = sweeps.iter().map(|s| s.name.clone()).collect();
+                    let mut lib = shared.library.lock().unwrap_or_else(|p| p.into_inner());
+                    for s in sweeps {
+                        lib.insert(s.name.clone(), s);
+                    }
+                    tracing::info!(file = %file, "loaded sweeps {}", names.join(", "));
+                    ok(id, Some(serde_json::json!({ "loaded": names })))
+                }
+                Err(e) => error(id, "invalid_sweep", e.to_string()),
+            }
+        }
+        Command::SetExposure { exposure_us } => {
+            let limit = (1e6 / ctx.frame_rate_hz).min(50_000.0) as u32;
+            if !(1..=limit).contains(&exposure_us) {
+                return error(
+                    id,
+                    "bad_request",
+                    format!("exposure_us {exposure_us}: allowed: 1 to {limit} (at most one frame at {} Hz, and 50000)", ctx.frame_rate_hz),
+                );
+            }
+            if send(Control::SetExposure(exposure_us), false) {
+                ok(id, None)
+            } else {
+                error(id, "shutting_down", "the acquisition has ended".into())
+            }
+        }
+        Command::Subscribe { outputs } => match parse_outputs(&outputs) {
+            Ok((wanted, raw)) => {
+                let _ = subs.send(Sub { wanted, raw });
+                ok(id, Some(serde_json::json!({ "outputs": outputs })))
+            }
+            Err(e) => error(id, "bad_request", e),
+        },
+        Command::Unsubscribe => {
+            let _ = subs.send(Sub::default());
+            ok(id, None)
+        }
+        Command::Setup => ok(
+            id,
+            Some(serde_json::to_value(&ctx.setup).expect("setup serialises")),
+        ),
+    }
+}

@@ -1,0 +1,296 @@
+//! What the daemon's stages share: counters (atomics, written by one stage each), the
+//! sweep library, the state, the last fault and latency histories, and the status report
+//! built from them (the `status` command's result, docs/socket-protocol.md).
+
+use crate::sweeps::Sweep;
+use serde::{Deserialize, Serialize};
+use std::collections::{BTreeMap, VecDeque};
+use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::Instant;
+
+/// Monotonic counters since the daemon started.
+#[derive(Debug, Default)]
+pub struct Counters {
+    /// Sweeps the acquisition completed.
+    pub sweeps: AtomicU64,
+    /// Raw frames captured into sweeps.
+    pub frames: AtomicU64,
+    /// Raw frames lost in the board's stream (sequence gaps: corrupted, stalled, late).
+    pub board_drops: AtomicU64,
+    /// Sweeps dropped because the depth stage was behind.
+    pub stage_drops: AtomicU64,
+    /// Sweeps the depth stage refused (e.g. a delay set the estimator cannot use).
+    pub stage_errors: AtomicU64,
+    /// Depth frames produced.
+    pub depth_frames: AtomicU64,
+    /// Depth frames (or raw sweeps) lost by slow clients, summed over clients.
+    pub client_drops: AtomicU64,
+    /// Faults of the bench (instrument errors), each recovered from or still present.
+    pub faults: AtomicU64,
+    /// Messages from clients refused as malformed.
+    pub bad_messages: AtomicU64,
+    /// Clients connected now, and since the start.
+    pub clients: AtomicUsize,
+    pub clients_total: AtomicU64,
+}
+
+/// A snapshot of [`Counters`].
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct CounterSnapshot {
+    pub sweeps: u64,
+    pub frames: u64,
+    pub board_drops: u64,
+    pub stage_drops: u64,
+    pub stage_errors: u64,
+    pub depth_frames: u64,
+    pub client_drops: u64,
+    pub faults: u64,
+    pub bad_messages: u64,
+    pub clients: usize,
+    pub clients_total: u64,
+}
+
+impl Counters {
+    pub fn snapshot(&self) -> CounterSnapshot {
+        let g = |a: &AtomicU64| a.load(Ordering::Relaxed);
+        CounterSnapshot {
+            sweeps: g(&self.sweeps),
+            frames: g(&self.frames),
+            board_drops: g(&self.board_drops),
+            stage_drops: g(&self.stage_drops),
+            stage_errors: g(&self.stage_errors),
+            depth_frames: g(&self.depth_frames),
+            client_drops: g(&self.client_drops),
+            faults: g(&self.faults),
+            bad_messages: g(&self.bad_messages),
+            clients: self.clients.load(Ordering::Relaxed),
+            clients_total: g(&self.clients_total),
+        }
+    }
+}
+
+/// The last `N` values of one latency, ms.
+#[derive(Debug, Default)]
+pub struct History(VecDeque<f64>);
+
+const HISTORY: usize = 64;
+
+impl History {
+    pub fn push(&mut self, v: f64) {
+        if self.0.len() == HISTORY {
+            self.0.pop_front();
+        }
+        self.0.push_back(v);
+    }
+
+    pub fn summary(&self) -> LatencySummary {
+        let mut v: Vec<f64> = self.0.iter().copied().collect();
+        v.sort_by(f64::total_cmp);
+        LatencySummary {
+            count: v.len(),
+            last_ms: self.0.back().copied(),
+            median_ms: (!v.is_empty()).then(|| v[v.len() / 2]),
+            max_ms: v.last().copied(),
+        }
+    }
+}
+
+/// Last, median and largest of the recent values of a latency.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct LatencySummary {
+    pub count: usize,
+    pub last_ms: Option<f64>,
+    pub median_ms: Option<f64>,
+    pub max_ms: Option<f64>,
+}
+
+/// Recent latencies of each stage.
+#[derive(Debug, Default)]
+pub struct Latencies {
+    /// One whole sweep's acquisition.
+    pub sweep: History,
+    /// The estimator on one sweep.
+    pub estimate: History,
+    /// From a sweep's last raw frame to its depth frame written to a client.
+    pub delivery: History,
+}
+
+/// What the acquisition is doing.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum RunState {
+    Starting,
+    Idle,
+    Running,
+    /// The bench failed; the acquisition is recovering.
+    Fault,
+    Stopping,
+}
+
+/// A fault of the bench, as reported.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Fault {
+    /// delayer, board, threshold, frame_size, stage.
+    pub kind: String,
+    pub message: String,
+    /// Seconds since the daemon started.
+    pub at_s: f64,
+    /// Whether the acquisition recovered (a sweep completed since).
+    pub recovered: bool,
+}
+
+/// The mutable part of the state (behind one short-held lock).
+#[derive(Debug)]
+pub struct Live {
+    pub state: RunState,
+    /// The sweep running or last run.
+    pub sweep: Option<String>,
+    /// Its delays after the depth range of interest, ps.
+    pub delays_ps: Vec<u32>,
+    pub exposure_us: u32,
+    pub last_fault: Option<Fault>,
+    pub latencies: Latencies,
+}
+
+/// Shared by the acquisition, the depth stage and the socket server.
+#[derive(Debug)]
+pub struct Shared {
+    pub started: Instant,
+    pub backend: String,
+    /// The threshold generator's settings, as the operator reads them.
+    pub threshold: String,
+    /// The delayer's maximum delay, ps.
+    pub max_ps: u32,
+    pub counters: Counters,
+    pub live: Mutex<Live>,
+    /// Validated sweeps by name.
+    pub library: Mutex<BTreeMap<String, Sweep>>,
+    /// Set to abandon the current sweep at its next state change.
+    pub interrupt: Arc<AtomicBool>,
+    /// Clients subscribed to each output of `wire::OUTPUTS`, and to raw sweeps.
+    pub subscribers: [AtomicUsize; 5],
+    pub raw_subscribers: AtomicUsize,
+    /// When the acquisition thread last showed life (ms since `started`), for the watchdog.
+    pub heartbeat_ms: AtomicU64,
+}
+
+impl Shared {
+    pub fn new(backend: &str, threshold: String, max_ps: u32, exposure_us: u32) -> Shared {
+        Shared {
+            started: Instant::now(),
+            backend: backend.into(),
+            threshold,
+            max_ps,
+            counters: Counters::default(),
+            live: Mutex::new(Live {
+                state: RunState::Starting,
+                sweep: None,
+                delays_ps: Vec::new(),
+                exposure_us,
+                last_fault: None,
+                latencies: Latencies::default(),
+            }),
+            library: Mutex::new(BTreeMap::new()),
+            interrupt: Arc::new(AtomicBool::new(false)),
+            subscribers: Default::default(),
+            raw_subscribers: AtomicUsize::new(0),
+            heartbeat_ms: AtomicU64::new(0),
+        }
+    }
+
+    pub fn live(&self) -> std::sync::MutexGuard<'_, Live> {
+        self.live.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    pub fn uptime_s(&self) -> f64 {
+        self.started.elapsed().as_secs_f64()
+    }
+
+    pub fn beat(&self) {
+        self.heartbeat_ms
+            .store(self.started.elapsed().as_millis() as u64, Ordering::Relaxed);
+    }
+
+    /// Milliseconds since the acquisition's last heartbeat.
+    pub fn heartbeat_age_ms(&self) -> u64 {
+        (self.started.elapsed().as_millis() as u64)
+            .saturating_sub(self.heartbeat_ms.load(Ordering::Relaxed))
+    }
+
+    /// Record a fault of the bench.
+    pub fn fault(&self, kind: &str, message: String) {
+        self.counters.faults.fetch_add(1, Ordering::Relaxed);
+        let at_s = self.uptime_s();
+        let mut l = self.live();
+        l.state = RunState::Fault;
+        l.last_fault = Some(Fault {
+            kind: kind.into(),
+            message,
+            at_s,
+            recovered: false,
+        });
+    }
+
+    /// Whether anyone wants the z-depth (the geometry runs only then).
+    pub fn wants_depth(&self) -> bool {
+        self.subscribers[0].load(Ordering::Relaxed) > 0
+    }
+
+    /// The `status` command's result.
+    pub fn status(&self) -> Status {
+        let sweeps = self
+            .library
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .keys()
+            .cloned()
+            .collect();
+        let l = self.live();
+        Status {
+            version: env!("CARGO_PKG_VERSION").into(),
+            protocol: crate::wire::VERSION,
+            backend: self.backend.clone(),
+            state: l.state,
+            sweep: l.sweep.clone(),
+            sweeps,
+            delays_ps: l.delays_ps.clone(),
+            exposure_us: l.exposure_us,
+            threshold: self.threshold.clone(),
+            uptime_s: self.uptime_s(),
+            counters: self.counters.snapshot(),
+            latency: StatusLatency {
+                sweep: l.latencies.sweep.summary(),
+                estimate: l.latencies.estimate.summary(),
+                delivery: l.latencies.delivery.summary(),
+            },
+            last_fault: l.last_fault.clone(),
+        }
+    }
+}
+
+/// Recent latencies in a status report.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct StatusLatency {
+    pub sweep: LatencySummary,
+    pub estimate: LatencySummary,
+    pub delivery: LatencySummary,
+}
+
+/// The daemon's status (the `status` command's result).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Status {
+    pub version: String,
+    pub protocol: u8,
+    pub backend: String,
+    pub state: RunState,
+    pub sweep: Option<String>,
+    pub sweeps: Vec<String>,
+    pub delays_ps: Vec<u32>,
+    pub exposure_us: u32,
+    pub threshold: String,
+    pub uptime_s: f64,
+    pub counters: CounterSnapshot,
+    pub latency: StatusLatency,
+    pub last_fault: Option<Fault>,
+}

@@ -1,0 +1,113 @@
+//! Total path -> 3-D point -> z-depth for every pixel of a frame (eqs. 20-22), with the
+//! bench geometry of a scene file: the observation vectors are computed once, d_o is
+//! subtracted first, and a pixel whose geometry is degenerate is flagged, never inf.
+
+use super::frame::DepthFrame;
+use super::geometry::{Bistatic, PixelRays};
+use super::Validity;
+use hw_sim::geometry::Vec3;
+use hw_sim::scene::SceneConfig;
+
+/// The bench geometry of one camera.
+#[derive(Debug, Clone)]
+pub struct Placement {
+    pub width: usize,
+    pub height: usize,
+    rays: PixelRays,
+    geo: Bistatic,
+    /// Unit observation vector of each pixel, row-major.
+    directions: Vec<Vec3>,
+    /// Depth offset d_o of eq. 21, m.
+    pub depth_offset_m: f64,
+}
+
+impl Placement {
+    /// From a scene's camera and emitter; `depth_offset_m` overrides the scene's d_o.
+    pub fn from_scene(cfg: &SceneConfig, depth_offset_m: Option<f64>) -> Placement {
+        let k = &cfg.camera;
+        let cam = cfg.camera();
+        let rays = PixelRays {
+            width: k.width,
+            height: k.height,
+            focal_px: (
+                k.focal_length_m / k.pixel_pitch_m[0],
+                k.focal_length_m / k.pixel_pitch_m[1],
+            ),
+            principal: cam.principal_point,
+            axes: cam.axes,
+        };
+        let directions = (0..k.height)
+            .flat_map(|r| (0..k.width).map(move |c| (c, r)))
+            .map(|(c, r)| rays.direction(c, r))
+            .collect();
+        Placement {
+            width: k.width,
+            height: k.height,
+            geo: Bistatic {
+                emitter: cfg.emitter.position_m,
+                camera: k.position_m,
+            },
+            rays,
+            directions,
+            depth_offset_m: depth_offset_m.unwrap_or(cfg.scene.depth_offset_m),
+        }
+    }
+
+    /// The camera's position R, m.
+    pub fn camera(&self) -> Vec3 {
+        self.geo.camera
+    }
+
+    /// The emitter's position E, m.
+    pub fn emitter(&self) -> Vec3 {
+        self.geo.emitter
+    }
+
+    /// Place every valid pixel of `frame`: `sink(index, point, z)` for each placed pixel.
+    /// Pixels whose path admits no point (eq. 22's degenerate cases) become
+    /// `DegenerateGeometry`, with NaN path and bound.
+    pub fn place(&self, frame: &mut DepthFrame, mut sink: impl FnMut(usize, Vec3, f64)) {
+        assert_eq!((frame.width, frame.height), (self.width, self.height));
+        for (i, &u) in self.directions.iter().enumerate() {
+            if frame.validity[i] != Validity::Valid as u8 {
+                continue;
+            }
+            match self.geo.point(frame.path_m[i] - self.depth_offset_m, u) {
+                Ok(p) => sink(i, p, self.rays.depth(self.geo.camera, p)),
+                Err(_) => {
+                    frame.validity[i] = Validity::DegenerateGeometry as u8;
+                    frame.path_m[i] = f64::NAN;
+                    frame.crlb_m[i] = f64::NAN;
+                }
+            }
+        }
+    }
+
+    /// The 3-D point of pixel `i` at z-depth `z` (m): the inverse of the z projection.
+    pub fn point_at_depth(&self, i: usize, z: f64) -> Vec3 {
+        let u = self.directions[i];
+        self.geo.camera + u * (z / u.dot(self.rays.axes[2]))
+    }
+
+    /// The largest angle between a pixel's ray and the optical axis, rad.
+    pub fn max_off_axis(&self) -> f64 {
+        let axis = self.rays.axes[2];
+        self.directions
+            .iter()
+            .map(|u| u.dot(axis).clamp(-1.0, 1.0).acos())
+            .fold(0.0, f64::max)
+    }
+
+    /// Bounds on the total path (d_o included) of any point whose z-depth is in
+    /// [near, far], m: the camera-to-target range r is between z and z / cos(max
+    /// off-axis angle), and |E - T| between |r - |E - R|| and r + |E - R|, so the path
+    /// r + |E - T| is at least max(|E - R|, 2 r - |E - R|) and at most 2 r + |E - R|.
+    pub fn path_bounds(&self, near: f64, far: f64) -> (f64, f64) {
+        let b = (self.geo.emitter - self.geo.camera).norm();
+        let cos = self.max_off_axis().cos().max(1e-3);
+        let (r_lo, r_hi) = (near, far / cos);
+        let lo = (2.0 * r_lo - b).max(b);
+        let hi = 2.0 * r_hi + b;
+        (lo + self.depth_offset_m, hi + self.depth_offset_m)
+    }
+}

@@ -1,0 +1,200 @@
+//! Recordings of raw sweeps (`pptof record`, `pptof replay`): a file is the daemon's own
+//! messages back to back (docs/socket-protocol.md): one `Setup` (the depth stage: estimator,
+//! reference curve, bench geometry), then one `Raw` per sweep (tagged with its acknowledged
+//! delays, board sequence numbers and the threshold in force). A replay runs them through
+//! the same depth stage as the daemon (crate::stage).
+
+use crate::acquisition::RawSweep;
+use crate::delay::DelayPs;
+use crate::stage::Setup;
+use crate::wire::{self, Kind, Message, RawHeader, WireError};
+use std::fs::File;
+use std::io::{BufReader, BufWriter, Write};
+use std::path::{Path, PathBuf};
+
+/// Why a recording could not be read or written.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum RecordError {
+    #[error("{path}: {source}")]
+    Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("{path}: message {index}: {source}")]
+    Wire {
+        path: PathBuf,
+        index: usize,
+        #[source]
+        source: WireError,
+    },
+    #[error("{path}: {problem}")]
+    Format { path: PathBuf, problem: String },
+}
+
+/// Writes a recording.
+pub struct Recorder {
+    path: PathBuf,
+    out: BufWriter<File>,
+    pub sweeps: usize,
+}
+
+impl Recorder {
+    /// Create `path` and write the setup.
+    pub fn create(path: &Path, setup: &Setup) -> Result<Recorder, RecordError> {
+        let io = |source| RecordError::Io {
+            path: path.to_owned(),
+            source,
+        };
+        let mut out = BufWriter::new(File::create(path).map_err(io)?);
+        out.write_all(&wire::encode(Kind::Setup, setup, &[]))
+            .map_err(io)?;
+        Ok(Recorder {
+            path: path.to_owned(),
+            out,
+            sweeps: 0,
+        })
+    }
+
+    /// Append a raw sweep message as received.
+    pub fn write(&mut self, m: &Message) -> Result<(), RecordError> {
+        debug_assert_eq!(m.kind, Kind::Raw);
+        let bytes = wire::encode(Kind::Raw, &m.header, &m.payload);
+        self.out
+            .write_all(&bytes)
+            .map_err(|source| RecordError::Io {
+                path: self.path.clone(),
+                source,
+            })?;
+        self.sweeps += 1;
+        Ok(())
+    }
+
+    pub fn finish(mut self) -> Result<usize, RecordError> {
+        self.out.flush().map_err(|source| RecordError::Io {
+            path: self.path.clone(),
+            source,
+        })?;
+        Ok(self.sweeps)
+    }
+}
+
+/// A raw sweep message back into the acquisition's type, with its sweep name.
+pub fn raw_sweep(m: &Message) -> Result<(String, RawSweep), WireError> {
+    let h: RawHeader = m.header_as()?;
+    let m_count = h.delays_ps.len();
+    let want = vec![m_count, h.height, h.width];
+    let find = |name: &str| {
+        h.arrays
+            .iter()
+            .find(|a| a.name == name)
+            .ok_or_else(|| WireError::Array {
+                name: name.into(),
+                problem: "missing".into(),
+            })
+    };
+    let (diff, sum, sat) = (find("diff")?, find("sum")?, find("saturated")?);
+    for a in [diff, sum] {
+        if a.shape != want {
+            return Err(WireError::Array {
+                name: a.name.clone(),
+                problem: format!("shape {:?}, the header says {want:?}", a.shape),
+            });
+        }
+    }
+    if sat.shape != want[1..] {
+        return Err(WireError::Array {
+            name: "saturated".into(),
+            problem: format!("shape {:?}, expected {:?}", sat.shape, &want[1..]),
+        });
+    }
+    if h.sequences.len() != m_count {
+        return Err(WireError::Json(format!(
+            "{} sequence lists for {m_count} delays",
+            h.sequences.len()
+        )));
+    }
+    Ok((
+        h.sweep,
+        RawSweep {
+            delays: h.delays_ps.iter().map(|&d| DelayPs(d)).collect(),
+            width: h.width,
+            height: h.height,
+            diff: diff.f32s(&m.payload)?,
+            sum: sum.f32s(&m.payload)?,
+            sequences: h.sequences,
+            saturated: sat.slice(&m.payload)?.iter().map(|&b| b != 0).collect(),
+            frames_dropped: h.frames_dropped,
+            completed: None,
+        },
+    ))
+}
+
+/// Reads a recording.
+pub struct Recording {
+    path: PathBuf,
+    input: BufReader<File>,
+    index: usize,
+    pub setup: Setup,
+}
+
+impl Recording {
+    pub fn open(path: &Path) -> Result<Recording, RecordError> {
+        let file = File::open(path).map_err(|source| RecordError::Io {
+            path: path.to_owned(),
+            source,
+        })?;
+        let mut input = BufReader::new(file);
+        let wire_err = |index, source| RecordError::Wire {
+            path: path.to_owned(),
+            index,
+            source,
+        };
+        let first = wire::read_message(&mut input, wire::MAX_PAYLOAD)
+            .map_err(|e| wire_err(0, e))?
+            .ok_or_else(|| RecordError::Format {
+                path: path.to_owned(),
+                problem: "empty file".into(),
+            })?;
+        if first.kind != Kind::Setup {
+            return Err(RecordError::Format {
+                path: path.to_owned(),
+                problem: format!(
+                    "starts with a message of kind {}, not the setup (6)",
+                    first.kind as u8
+                ),
+            });
+        }
+        let setup = first.header_as().map_err(|e| wire_err(0, e))?;
+        Ok(Recording {
+            path: path.to_owned(),
+            input,
+            index: 1,
+            setup,
+        })
+    }
+
+    /// The next sweep, `None` at the end.
+    pub fn next_sweep(&mut self) -> Option<Result<(String, RawSweep), RecordError>> {
+        let index = self.index;
+        self.index += 1;
+        let wire_err = |source| RecordError::Wire {
+            path: self.path.clone(),
+            index,
+            source,
+        };
+        match wire::read_message(&mut self.input, wire::MAX_PAYLOAD) {
+            Ok(None) => None,
+            Ok(Some(m)) if m.kind == Kind::Raw => Some(raw_sweep(&m).map_err(wire_err)),
+            Ok(Some(m)) => Some(Err(RecordError::Format {
+                path: self.path.clone(),
+                problem: format!(
+                    "message {index} is of kind {}, not a raw sweep (5)",
+                    m.kind as u8
+                ),
+            })),
+            Err(e) => Some(Err(wire_err(e))),
+        }
+    }
+}

@@ -1,0 +1,351 @@
+//! The depth stage: one raw sweep in, one depth frame out (DESIGN.md's data flow). The
+//! daemon's worker threads and `pptof replay` run this same code, so a recorded session
+//! reprocesses to the frames the daemon served.
+//!
+//! A worker keeps its buffers (the estimator's plan and scratch, the f64 frame, the f32
+//! outputs) from sweep to sweep: after the first sweep of a delay set it allocates nothing.
+//! The geometry (eqs. 20-22) runs only when someone wants `depth`.
+
+use crate::acquisition::RawSweep;
+use crate::delay::DelayPs;
+use crate::depth::frame::{DepthFrame, Estimator, Samples, Scratch};
+use crate::depth::matched_filter::PaperPlan;
+use crate::depth::ml::{MlParams, MlPlan};
+use crate::depth::placement::Placement;
+use crate::depth::reference::ReferenceCurve;
+use crate::depth::Offset;
+use crate::wire::{self, ArrayInfo, Drops, FrameHeader};
+use serde::{Deserialize, Serialize};
+use std::sync::Arc;
+use std::time::Instant;
+
+/// The estimator the stage runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum StageEstimator {
+    Ml,
+    Paper,
+}
+
+/// How the stage is set up: what a recording stores so a replay is the same stage.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Setup {
+    pub estimator: StageEstimator,
+    /// true: offset b fixed at 0 (`--offset zero`).
+    pub zero_offset: bool,
+    /// The reference curve, [lag s, value] rows.
+    pub reference: Vec<[f64; 2]>,
+    /// The scene file's text (bench geometry), if depth is placed in 3-D.
+    pub scene_toml: Option<String>,
+    /// Depth offset d_o, m.
+    pub depth_offset_m: f64,
+    /// Threads per frame.
+    pub threads: usize,
+}
+
+/// Why a sweep could not be turned into depth.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum StageError {
+    #[error("reference curve: {0}")]
+    Reference(String),
+    #[error("scene: {0}")]
+    Scene(String),
+    #[error("delay set {delays:?} ps: {message}")]
+    Plan { delays: Vec<u32>, message: String },
+    #[error("the sweep is {got:?} pixels, the bench geometry {want:?}")]
+    Size {
+        want: (usize, usize),
+        got: (usize, usize),
+    },
+}
+
+/// The immutable part of a stage, shared by its workers.
+#[derive(Debug)]
+pub struct Stage {
+    pub setup: Setup,
+    reference: ReferenceCurve,
+    placement: Option<Placement>,
+}
+
+impl Stage {
+    pub fn new(setup: Setup) -> Result<Stage, StageError> {
+        let rows: Vec<f64> = setup.reference.iter().flatten().copied().collect();
+        let reference =
+            ReferenceCurve::from_rows(&rows).map_err(|e| StageError::Reference(e.to_string()))?;
+        let placement = match &setup.scene_toml {
+            Some(text) => {
+                let cfg =
+                    hw_sim::scene::SceneConfig::parse(text, std::path::Path::new("setup scene"))
+                        .map_err(|e| StageError::Scene(e.to_string()))?;
+                Some(Placement::from_scene(&cfg, Some(setup.depth_offset_m)))
+            }
+            None => None,
+        };
+        Ok(Stage {
+            setup,
+            reference,
+            placement,
+        })
+    }
+
+    pub fn reference(&self) -> &ReferenceCurve {
+        &self.reference
+    }
+
+    pub fn placement(&self) -> Option<&Placement> {
+        self.placement.as_ref()
+    }
+}
+
+/// One depth frame's outputs and metadata, reused from frame to frame.
+#[derive(Debug, Clone, Default)]
+pub struct DepthOutput {
+    pub sequence: u64,
+    pub timestamp_ns: u64,
+    pub sweep: String,
+    pub delays_ps: Vec<u32>,
+    pub board_sequences: [u32; 2],
+    pub width: usize,
+    pub height: usize,
+    pub depth_offset_m: f64,
+    /// Board and depth-stage drops at the time of this frame (client drops are per client).
+    pub drops: Drops,
+    /// When the sweep's last raw frame arrived.
+    pub completed: Option<Instant>,
+    /// Milliseconds the estimator took.
+    pub estimate_ms: f64,
+    /// z-depth, m, NaN where invalid; empty when the geometry was not asked for.
+    pub depth: Vec<f32>,
+    /// Total path c tau, m (d_o included), NaN where invalid.
+    pub path: Vec<f32>,
+    pub amplitude: Vec<f32>,
+    /// Validity codes (docs/depth.md).
+    pub validity: Vec<u8>,
+    /// CRLB of the path, m.
+    pub crlb: Vec<f32>,
+}
+
+/// Which outputs a reader wants, in the order of [`wire::OUTPUTS`].
+pub type Wanted = [bool; 5];
+
+/// Parse output names; an unknown one is returned as the error.
+pub fn parse_outputs(names: &[String]) -> Result<(Wanted, bool), String> {
+    let mut w = [false; 5];
+    let mut raw = false;
+    for n in names {
+        match wire::OUTPUTS.iter().position(|o| o == n) {
+            Some(i) => w[i] = true,
+            None if n == "raw" => raw = true,
+            None => {
+                return Err(format!(
+                    "unknown output {n:?}; allowed: {}, raw",
+                    wire::OUTPUTS.join(", ")
+                ))
+            }
+        }
+    }
+    Ok((w, raw))
+}
+
+fn extend_f32(out: &mut Vec<u8>, v: &[f32]) {
+    for x in v {
+        out.extend_from_slice(&x.to_le_bytes());
+    }
+}
+
+impl DepthOutput {
+    /// Encode this frame with the `wanted` outputs as one `Kind::Depth` message appended
+    /// to `out`. An output that was not computed (depth without geometry) is left out.
+    pub fn encode(&self, wanted: &Wanted, client_drops: u64, out: &mut Vec<u8>) {
+        let shape = vec![self.height, self.width];
+        let mut arrays = Vec::new();
+        let mut offset = 0;
+        let planes: [(&str, usize, bool); 5] = [
+            ("depth", 4, !self.depth.is_empty()),
+            ("path", 4, true),
+            ("amplitude", 4, true),
+            ("validity", 1, true),
+            ("crlb", 4, true),
+        ];
+        for (k, (name, elem, have)) in planes.iter().enumerate() {
+            if wanted[k] && *have {
+                let bytes = self.width * self.height * elem;
+                arrays.push(ArrayInfo {
+                    name: name.to_string(),
+                    dtype: if *elem == 1 {
+                        wire::DTYPE_U8
+                    } else {
+                        wire::DTYPE_F32
+                    }
+                    .into(),
+                    shape: shape.clone(),
+                    offset,
+                    bytes,
+                });
+                offset += bytes;
+            }
+        }
+        let header = FrameHeader {
+            sequence: self.sequence,
+            timestamp_ns: self.timestamp_ns,
+            sweep: self.sweep.clone(),
+            delays_ps: self.delays_ps.clone(),
+            board_sequences: self.board_sequences,
+            width: self.width,
+            height: self.height,
+            depth_offset_m: self.depth_offset_m,
+            drops: Drops {
+                client: client_drops,
+                ..self.drops
+            },
+            latency_ms: self
+                .completed
+                .map_or(0.0, |t| t.elapsed().as_secs_f64() * 1e3),
+            arrays,
+        };
+        let h = serde_json::to_vec(&header).expect("headers serialise");
+        let prelude = wire::Prelude {
+            kind: wire::Kind::Depth,
+            header_len: h.len() as u32,
+            payload_len: offset as u32,
+        };
+        out.reserve(wire::PRELUDE_LEN + h.len() + offset);
+        out.extend_from_slice(&prelude.to_bytes());
+        out.extend_from_slice(&h);
+        for (k, (name, _, have)) in planes.iter().enumerate() {
+            if !(wanted[k] && *have) {
+                continue;
+            }
+            match *name {
+                "depth" => extend_f32(out, &self.depth),
+                "path" => extend_f32(out, &self.path),
+                "amplitude" => extend_f32(out, &self.amplitude),
+                "validity" => out.extend_from_slice(&self.validity),
+                _ => extend_f32(out, &self.crlb),
+            }
+        }
+    }
+}
+
+/// A depth worker: the stage plus its own plan, scratch and buffers.
+pub struct Worker {
+    stage: Arc<Stage>,
+    plan: Option<(Vec<DelayPs>, Estimator, Vec<Scratch>)>,
+    frame: DepthFrame,
+}
+
+impl Worker {
+    pub fn new(stage: Arc<Stage>) -> Worker {
+        Worker {
+            stage,
+            plan: None,
+            frame: DepthFrame::new(0, 0),
+        }
+    }
+
+    /// The estimator for this delay set, built once per set.
+    fn plan(&mut self, delays: &[DelayPs]) -> Result<(), StageError> {
+        if self.plan.as_ref().is_some_and(|(d, _, _)| d == delays) {
+            return Ok(());
+        }
+        let s = &self.stage.setup;
+        let secs: Vec<f64> = delays.iter().map(|d| d.seconds()).collect();
+        let offset = if s.zero_offset {
+            Offset::Zero
+        } else {
+            Offset::Free
+        };
+        let fail = |e: crate::depth::ml::PlanError| StageError::Plan {
+            delays: delays.iter().map(|d| d.0).collect(),
+            message: e.to_string(),
+        };
+        let est = match s.estimator {
+            StageEstimator::Ml => Estimator::Ml(
+                MlPlan::new(
+                    &self.stage.reference,
+                    &secs,
+                    &MlParams {
+                        offset,
+                        ..MlParams::default()
+                    },
+                )
+                .map_err(fail)?,
+            ),
+            StageEstimator::Paper => Estimator::Paper(
+                PaperPlan::new(&self.stage.reference, &secs, offset).map_err(fail)?,
+            ),
+        };
+        let threads = if s.threads == 0 {
+            std::thread::available_parallelism().map_or(1, |n| n.get())
+        } else {
+            s.threads
+        };
+        let scratch = (0..threads).map(|_| Scratch::new(&est)).collect();
+        self.plan = Some((delays.to_vec(), est, scratch));
+        Ok(())
+    }
+
+    /// Turn `raw` into depth in `out`; with `want_depth` the z-depth is placed too.
+    pub fn process(
+        &mut self,
+        raw: &RawSweep,
+        want_depth: bool,
+        out: &mut DepthOutput,
+    ) -> Result<(), StageError> {
+        let (w, h) = (raw.width, raw.height);
+        let stage = self.stage.clone();
+        let placement = stage.placement.as_ref().filter(|_| want_depth);
+        if let Some(p) = placement {
+            if (p.width, p.height) != (w, h) {
+                return Err(StageError::Size {
+                    want: (p.width, p.height),
+                    got: (w, h),
+                });
+            }
+        }
+        self.plan(&raw.delays)?;
+        if (self.frame.width, self.frame.height) != (w, h) {
+            self.frame = DepthFrame::new(w, h);
+        }
+        let (_, est, scratch) = self.plan.as_mut().expect("planned");
+        let t0 = Instant::now();
+        est.estimate_frame(
+            Samples::F32(&raw.diff),
+            Some(&raw.saturated),
+            None,
+            scratch,
+            &mut self.frame,
+        );
+        let n = w * h;
+        out.width = w;
+        out.height = h;
+        out.depth_offset_m = self.stage.setup.depth_offset_m;
+        out.delays_ps.clear();
+        out.delays_ps.extend(raw.delays.iter().map(|d| d.0));
+        let first = raw.sequences.first().and_then(|s| s.first()).copied();
+        let last = raw.sequences.last().and_then(|s| s.last()).copied();
+        out.board_sequences = [first.unwrap_or(0), last.unwrap_or(0)];
+        out.completed = raw.completed;
+        let f = &mut self.frame;
+        if let Some(p) = placement {
+            out.depth.clear();
+            out.depth.resize(n, f32::NAN);
+            let depth = &mut out.depth;
+            p.place(f, |i, _, z| depth[i] = z as f32);
+        } else {
+            out.depth.clear();
+        }
+        let to32 = |dst: &mut Vec<f32>, src: &[f64]| {
+            dst.clear();
+            dst.extend(src.iter().map(|&v| v as f32));
+        };
+        to32(&mut out.path, &f.path_m);
+        to32(&mut out.amplitude, &f.amplitude);
+        to32(&mut out.crlb, &f.crlb_m);
+        out.validity.clear();
+        out.validity.extend_from_slice(&f.validity);
+        out.estimate_ms = t0.elapsed().as_secs_f64() * 1e3;
+        Ok(())
+    }
+}
