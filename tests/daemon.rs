@@ -799,3 +799,29 @@ fn the_client_commands_grab_record_and_replay_through_the_process() {
     assert_eq!(out.status.code(), Some(1));
     assert!(String::from_utf8_lossy(&out.stderr).contains("Is pptofd running?"));
 }
+
+#[test]
+fn the_python_example_in_the_docs_reads_a_depth_frame() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = spawn(dir.path(), "");
+    let out = std::process::Command::new("python3")
+        .arg(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/docs/examples/read_depth.py"
+        ))
+        .arg(&d.socket)
+        .arg("--no-numpy")
+        .output()
+        .expect("python3 (Debian's, or the machine's CPython) runs the example");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["shape"], serde_json::json!([30, 80]));
+    assert!(v["valid"].as_u64().unwrap() > 80 * 30 / 2, "{v}");
+    let z = v["median_depth_m"].as_f64().unwrap();
+    assert!((0.2..1.05).contains(&z), "{v}");
+    d.shutdown().unwrap();
+}

@@ -186,12 +186,12 @@ fn open_serial(
         );
     }
     let desc = format!(
-        "{}: {:?} slope, high {:.2} V, low {:.2} V, width {:.1} ns, V_th {:.2} V",
+        "{}: {} slope, high {:.2} V, low {:.2} V, width {:.1} ns, V_th {:.2} V",
         match cfg.threshold.mode {
             ThresholdMode::Manual => "manual (front panel)".to_string(),
             ThresholdMode::Hp8112a => format!("HP 8112A at GPIB {}", cfg.threshold.address),
         },
-        settings.slope,
+        format!("{:?}", settings.slope).to_lowercase(),
         settings.high_v,
         settings.low_v,
         settings.width_s * 1e9,
