@@ -199,6 +199,9 @@ impl DepthOutput {
                 client: client_drops,
                 ..self.drops
             },
+            raw_completed_ns: self.completed.map_or(0, |t| {
+                crate::daemon::depth::now_ns().saturating_sub(t.elapsed().as_nanos() as u64)
+            }),
             latency_ms: self
                 .completed
                 .map_or(0.0, |t| t.elapsed().as_secs_f64() * 1e3),

@@ -331,6 +331,9 @@ pub struct FrameHeader {
     /// Depth offset d_o subtracted before the geometry, m.
     pub depth_offset_m: f64,
     pub drops: Drops,
+    /// When the sweep's last raw frame arrived, ns since the Unix epoch: a client's
+    /// clock minus this is the whole latency from the camera to it.
+    pub raw_completed_ns: u64,
     /// Milliseconds from the sweep's last raw frame to this frame's encoding.
     pub latency_ms: f64,
     pub arrays: Vec<ArrayInfo>,

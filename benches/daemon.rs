@@ -1,0 +1,118 @@
+//! pptofd on the simulated bench at full size (640x240, the LiFiMAX Boehler scene, M = 16):
+//! the latency from a sweep's last raw frame to its depth frame read by a client, with the
+//! depth error of those frames against the scene's ground truth printed beside it; and the
+//! delayer's command overhead per delay at 115200 baud (set + acknowledged read-back
+//! through the simulated unit on a pseudo-terminal, which models the byte time).
+
+use criterion::{criterion_group, criterion_main, Criterion};
+use pptof::client::Client;
+use pptof::daemon::config::Config;
+use pptof::daemon::notify::Notifier;
+use pptof::daemon::{Handle, Options};
+use pptof::delay::DelayPs;
+use pptof::depth::Validity;
+use std::time::{Duration, SystemTime, UNIX_EPOCH};
+
+fn now_ns() -> u64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .unwrap()
+        .as_nanos() as u64
+}
+
+fn daemon(dir: &std::path::Path) -> Handle {
+    let root = env!("CARGO_MANIFEST_DIR");
+    let cfg = format!(
+        "[daemon]\nsocket = \"{}\"\nsocket_group = \"\"\n[camera]\nbackend = \"sim\"\n\
+         [scene]\nfile = \"{root}/config/scenes/lifimax-25cm.toml\"\n\
+         [sweeps]\nfile = \"{root}/config/sweeps/paper.toml\"\nstart = \"lifimax-m16\"\n",
+        dir.join("bench.sock").display()
+    );
+    let path = dir.join("bench.toml");
+    std::fs::write(&path, cfg).unwrap();
+    Handle::spawn(Options {
+        config: Config::load(&path).unwrap(),
+        socket: None,
+        notifier: Notifier::none(),
+        signals: false,
+    })
+    .unwrap()
+}
+
+fn latency(c: &mut Criterion) {
+    let dir = tempfile::tempdir().unwrap();
+    let d = daemon(dir.path());
+    let mut client = Client::connect(&d.socket).unwrap();
+    client
+        .subscribe(&["depth", "path", "amplitude", "validity", "crlb"])
+        .unwrap();
+    // The error these frames are served at, against the scene's ground truth.
+    let scene = hw_sim::scene::SceneConfig::load(std::path::Path::new(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/config/scenes/lifimax-25cm.toml"
+    )))
+    .unwrap();
+    let world = hw_sim::world::World::new(scene).unwrap();
+    let f = client.next_frame(Duration::from_secs(30)).unwrap();
+    let z = f.f32s("depth").unwrap().unwrap();
+    let v = f.validity().unwrap().unwrap();
+    let mut err: Vec<f64> = (0..z.len())
+        .filter(|&i| v[i] == Validity::Valid as u8 && world.pixels.hit[i])
+        .map(|i| (z[i] as f64 - world.pixels.truth_depth_m[i]).abs())
+        .collect();
+    err.sort_by(f64::total_cmp);
+    eprintln!(
+        "daemon frames: {} x {}, M = {}, {:.0} % valid, median |z error| {:.1} mm, p95 {:.1} mm",
+        f.header.width,
+        f.header.height,
+        f.header.delays_ps.len(),
+        100.0 * v.iter().filter(|&&x| x == 0).count() as f64 / v.len() as f64,
+        1e3 * err[err.len() / 2],
+        1e3 * err[err.len() * 95 / 100]
+    );
+    let mut g = c.benchmark_group("daemon");
+    g.sample_size(10);
+    g.bench_function("last raw frame to client, 640x240 M=16", |b| {
+        b.iter_custom(|iters| {
+            let mut total = Duration::ZERO;
+            for _ in 0..iters {
+                let f = client.next_frame(Duration::from_secs(30)).unwrap();
+                let got = now_ns();
+                total += Duration::from_nanos(got.saturating_sub(f.header.raw_completed_ns));
+            }
+            total
+        })
+    });
+    g.finish();
+    let s = client.status().unwrap();
+    eprintln!(
+        "daemon status: estimate median {:?} ms, delivery median {:?} ms, sweep median {:?} ms, drops board {} stage {} client {}",
+        s.latency.estimate.median_ms,
+        s.latency.delivery.median_ms,
+        s.latency.sweep.median_ms,
+        s.counters.board_drops,
+        s.counters.stage_drops,
+        s.counters.client_drops
+    );
+    drop(client);
+    d.shutdown().unwrap();
+}
+
+fn delayer(c: &mut Criterion) {
+    let dir = tempfile::tempdir().unwrap();
+    let sim = hw_sim::instruments::psd::PsdSim::spawn(&dir.path().join("psd"), 115_200).unwrap();
+    let mut psd = pptof::device::psd::Psd::open(sim.path(), 115_200).unwrap();
+    let mut k = 0u32;
+    let mut g = c.benchmark_group("delayer");
+    g.sample_size(20);
+    g.bench_function("set + acknowledge one delay at 115200 baud", |b| {
+        b.iter(|| {
+            k = (k + 1) % 4000;
+            psd.set_delay(DelayPs(10 * k)).unwrap()
+        })
+    });
+    g.finish();
+}
+
+criterion_group!(benches, latency, delayer);
+criterion_main!(benches);
