@@ -29,6 +29,13 @@ start_ns = 17.5
 width_ns = 9.0
 
 [[sweep]]
+name = "wide"
+scheme = "uniform"
+count = 49
+start_ns = 0.0
+width_ns = 48.0
+
+[[sweep]]
 name = "small-8"
 scheme = "uniform"
 count = 8
@@ -346,7 +353,7 @@ fn garbage_oversized_and_unknown_messages_are_refused_without_harm() {
         .unwrap_err();
     assert!(
         e.to_string()
-            .contains("no sweep `nonesuch`; loaded: small-16, small-8"),
+            .contains("no sweep `nonesuch`; loaded: small-16, small-8, wide"),
         "{e}"
     );
     // Unknown outputs and out-of-range exposures are refused with what is allowed.
@@ -823,5 +830,56 @@ fn the_python_example_in_the_docs_reads_a_depth_frame() {
     assert!(v["valid"].as_u64().unwrap() > 80 * 30 / 2, "{v}");
     let z = v["median_depth_m"].as_f64().unwrap();
     assert!((0.2..1.05).contains(&z), "{v}");
+    d.shutdown().unwrap();
+}
+
+#[test]
+fn the_depth_range_of_interest_limits_the_delays_swept() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = spawn(dir.path(), "\n[depth]\nrange_m = [0.2, 0.3]\n");
+    let mut c = Client::connect(&d.socket).unwrap();
+    c.request(
+        Command::Start {
+            sweep: Some("wide".into()),
+        },
+        T,
+    )
+    .unwrap();
+    let s = wait_status(&mut c, "wide running", |s| {
+        s.sweep.as_deref() == Some("wide")
+    });
+    let n = s.delays_ps.len();
+    assert!((4..49).contains(&n), "{n} of 49 delays kept");
+    // Only delays that can see a target 0.2..0.3 m away: near the star's ~22 ns peak.
+    assert!(
+        s.delays_ps.iter().all(|&p| (10_000..36_000).contains(&p)),
+        "{:?}",
+        s.delays_ps
+    );
+    c.subscribe(&["path", "validity", "crlb"]).unwrap();
+    let world = truth(dir.path());
+    let f = loop {
+        let f = c.next_frame(T).unwrap();
+        if f.header.sweep == "wide" {
+            break f;
+        }
+    };
+    assert_eq!(f.header.delays_ps.len(), n);
+    let path = f.f32s("path").unwrap().unwrap();
+    let crlb = f.f32s("crlb").unwrap().unwrap();
+    let v = f.validity().unwrap().unwrap();
+    let star: Vec<usize> = (0..v.len())
+        .filter(|&i| world.pixels.hit[i] && world.pixels.truth_depth_m[i] < 0.3 && v[i] == 0)
+        .collect();
+    assert!(star.len() > 100, "{} star pixels valid", star.len());
+    let within = star
+        .iter()
+        .filter(|&&i| (path[i] as f64 - world.pixels.truth_path_m[i]).abs() <= 3.0 * crlb[i] as f64)
+        .count();
+    assert!(
+        within as f64 >= 0.95 * star.len() as f64,
+        "{within} of {}",
+        star.len()
+    );
     d.shutdown().unwrap();
 }

@@ -185,6 +185,18 @@ impl Estimator {
         let pixels = out.width * out.height;
         assert_eq!(sweep.len(), pixels * self.delays(), "sweep shape");
         let threads = scratch.len().max(1);
+        if threads == 1 {
+            // One thread: no spawn, so a frame allocates nothing.
+            let out = OutputSlices {
+                path_m: &mut out.path_m,
+                amplitude: &mut out.amplitude,
+                offset: &mut out.offset,
+                crlb_m: &mut out.crlb_m,
+                validity: &mut out.validity,
+            };
+            self.estimate_pixels(sweep, pixels, 0, saturated, sigma, &mut scratch[0], out);
+            return;
+        }
         let chunk = pixels.div_ceil(threads);
         std::thread::scope(|s| {
             let parts = out

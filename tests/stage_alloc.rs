@@ -1,0 +1,86 @@
+//! The depth stage allocates nothing per frame in steady state: a counting allocator
+//! around the second and later sweeps through one worker (one thread per frame, so no
+//! thread is spawned).
+
+use pptof::acquisition::RawSweep;
+use pptof::delay::DelayPs;
+use pptof::stage::{DepthOutput, Setup, Stage, StageEstimator, Worker};
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::Arc;
+
+struct Counting;
+static ALLOCS: AtomicUsize = AtomicUsize::new(0);
+
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, l: Layout) -> *mut u8 {
+        ALLOCS.fetch_add(1, Ordering::Relaxed);
+        unsafe { System.alloc(l) }
+    }
+    unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
+        unsafe { System.dealloc(p, l) }
+    }
+    unsafe fn realloc(&self, p: *mut u8, l: Layout, n: usize) -> *mut u8 {
+        ALLOCS.fetch_add(1, Ordering::Relaxed);
+        unsafe { System.realloc(p, l, n) }
+    }
+}
+
+#[global_allocator]
+static A: Counting = Counting;
+
+#[test]
+fn a_worker_allocates_nothing_after_its_first_sweep() {
+    let scene = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/config/scenes/lifimax-25cm.toml"
+    ))
+    .unwrap()
+    .replace("width = 640", "width = 64")
+    .replace("height = 240", "height = 24")
+    .replace(
+        "pixel_pitch_m = [10e-6, 10e-6]",
+        "pixel_pitch_m = [100e-6, 100e-6]",
+    )
+    .replace("transmit_power_w = 0.015", "transmit_power_w = 1.5e-4");
+    let cfg = hw_sim::scene::SceneConfig::parse(&scene, std::path::Path::new("s.toml")).unwrap();
+    let d_o = cfg.scene.depth_offset_m;
+    let world = hw_sim::world::World::new(cfg).unwrap();
+    let delays: Vec<DelayPs> = (0..16).map(|i| DelayPs(17_500 + 600 * i)).collect();
+    let secs: Vec<f64> = delays.iter().map(|d| d.seconds()).collect();
+    let rendered = world.sweep(&secs, hw_sim::world::Noise::Sensor, 3);
+    let (w, h) = (world.pixels.width, world.pixels.height);
+    let raw = RawSweep {
+        delays,
+        width: w,
+        height: h,
+        diff: rendered.diff.clone(),
+        sum: rendered.sum.clone(),
+        sequences: vec![vec![0]; 16],
+        saturated: vec![false; w * h],
+        frames_dropped: 0,
+        completed: None,
+    };
+    let t = world.correlation.table(-50e-9, 25e-12, 4001);
+    let reference = (0..4001).map(|i| [t.lag(i), t.values[i]]).collect();
+    let stage = Stage::new(Setup {
+        estimator: StageEstimator::Ml,
+        zero_offset: false,
+        reference,
+        scene_toml: Some(scene),
+        depth_offset_m: d_o,
+        threads: 1,
+    })
+    .unwrap();
+    let mut worker = Worker::new(Arc::new(stage));
+    let mut out = DepthOutput::default();
+    worker.process(&raw, true, &mut out).unwrap();
+    let valid = out.validity.iter().filter(|&&v| v == 0).count();
+    assert!(valid > w * h / 2, "{valid} valid");
+    for _ in 0..3 {
+        let before = ALLOCS.load(Ordering::Relaxed);
+        worker.process(&raw, true, &mut out).unwrap();
+        let n = ALLOCS.load(Ordering::Relaxed) - before;
+        assert_eq!(n, 0, "allocations in a steady-state sweep");
+    }
+}
