@@ -92,14 +92,6 @@ pub enum Samples<'a> {
 }
 
 impl Samples<'_> {
-    #[inline]
-    fn get(&self, k: usize) -> f64 {
-        match self {
-            Samples::F32(v) => v[k] as f64,
-            Samples::F64(v) => v[k],
-        }
-    }
-
     fn len(&self) -> usize {
         match self {
             Samples::F32(v) => v.len(),
@@ -147,13 +139,25 @@ impl Estimator {
         out: OutputSlices,
     ) {
         let m = self.delays();
+        assert!(sweep.len() >= m * pixels && first + out.path_m.len() <= pixels);
         for k in 0..out.path_m.len() {
             let p = first + k;
             let est = if saturated.is_some_and(|s| s[p]) {
                 PixelEstimate::invalid(Validity::Saturated)
             } else {
-                for (i, v) in scratch.samples.iter_mut().enumerate().take(m) {
-                    *v = sweep.get(i * pixels + p);
+                // One strided gather per pixel; the match is outside the sample loop.
+                let samples = &mut scratch.samples[..m];
+                match sweep {
+                    Samples::F32(v) => {
+                        for (i, s) in samples.iter_mut().enumerate() {
+                            *s = v[i * pixels + p] as f64;
+                        }
+                    }
+                    Samples::F64(v) => {
+                        for (i, s) in samples.iter_mut().enumerate() {
+                            *s = v[i * pixels + p];
+                        }
+                    }
                 }
                 self.estimate(&scratch.samples[..m], sigma, &mut scratch.work)
             };

@@ -263,9 +263,9 @@ impl MlPlan {
 
     /// g and g' (per fine step) at fine point j for the centred measurement `mt`.
     #[inline(always)]
-    fn gd(&self, mt: &[f64], j: usize) -> (f64, f64) {
+    fn gd<K: Kernel>(&self, mt: &[f64], j: usize) -> (f64, f64) {
         let block = &self.fine[j * 2 * self.m..(j + 1) * 2 * self.m];
-        dot2(mt, &block[..self.m], &block[self.m..])
+        K::dot2(mt, &block[..self.m], &block[self.m..])
     }
 
     /// Estimate one pixel from its M samples `m` (the plan's delay order). `sigma` is the
@@ -293,11 +293,20 @@ impl MlPlan {
         sigma: Option<f64>,
         scratch: &mut [f64],
     ) -> PixelEstimate {
-        self.estimate_portable(m, sigma, scratch)
+        self.estimate_with::<Avx2>(m, sigma, scratch)
+    }
+
+    fn estimate_portable(
+        &self,
+        m: &[f64],
+        sigma: Option<f64>,
+        scratch: &mut [f64],
+    ) -> PixelEstimate {
+        self.estimate_with::<Portable>(m, sigma, scratch)
     }
 
     #[inline(always)]
-    fn estimate_portable(
+    fn estimate_with<K: Kernel>(
         &self,
         m: &[f64],
         sigma: Option<f64>,
@@ -323,20 +332,7 @@ impl MlPlan {
         // Coarse search for the global maximum of g: K sums, blocked so each block of
         // candidates accumulates in registers over the M samples.
         let last = self.n_fine - 1;
-        for (block, out) in self
-            .coarse_t
-            .chunks_exact(self.m * COARSE_BLOCK)
-            .zip(acc.chunks_exact_mut(COARSE_BLOCK))
-        {
-            let mut r = [0.0f64; COARSE_BLOCK];
-            for (&v, row) in mt.iter().zip(block.chunks_exact(COARSE_BLOCK)) {
-                let row: &[f64; COARSE_BLOCK] = row.try_into().expect("a block row");
-                for l in 0..COARSE_BLOCK {
-                    r[l] += v * row[l];
-                }
-            }
-            out.copy_from_slice(&r);
-        }
+        K::coarse(mt, &self.coarse_t, acc);
         let kc = self.coarse_index.len();
         let (mut cbest, mut best_g) = (0, f64::NEG_INFINITY);
         for (c, &g) in acc[..kc].iter().enumerate() {
@@ -363,8 +359,8 @@ impl MlPlan {
                 .floor()
                 .clamp(0.0, (last - 1) as f64) as usize;
             for _ in 0..FAST_STEPS {
-                let (g0, d0) = self.gd(mt, j);
-                let (g1, d1) = self.gd(mt, j + 1);
+                let (g0, d0) = self.gd::<K>(mt, j);
+                let (g1, d1) = self.gd::<K>(mt, j + 1);
                 if d0 >= 0.0 && d1 < 0.0 {
                     let t = hermite_argmax(g0, g1, d0, d1);
                     return self.finish(
@@ -393,8 +389,8 @@ impl MlPlan {
         // Bracket a + to - sign change of g' around the coarse maximum.
         let mut lo = best.saturating_sub(self.coarse);
         let mut hi = (best + self.coarse).min(last);
-        let (mut g_lo, mut d_lo) = self.gd(mt, lo);
-        let (mut g_hi, mut d_hi) = self.gd(mt, hi);
+        let (mut g_lo, mut d_lo) = self.gd::<K>(mt, lo);
+        let (mut g_hi, mut d_hi) = self.gd::<K>(mt, hi);
         let mut widen = 0;
         while (d_lo < 0.0 && lo > 0) || (d_hi > 0.0 && hi < last) {
             if widen == 4 {
@@ -403,11 +399,11 @@ impl MlPlan {
             widen += 1;
             if d_lo < 0.0 && lo > 0 {
                 lo = lo.saturating_sub(self.coarse);
-                (g_lo, d_lo) = self.gd(mt, lo);
+                (g_lo, d_lo) = self.gd::<K>(mt, lo);
             }
             if d_hi > 0.0 && hi < last {
                 hi = (hi + self.coarse).min(last);
-                (g_hi, d_hi) = self.gd(mt, hi);
+                (g_hi, d_hi) = self.gd::<K>(mt, hi);
             }
         }
         // At an end of the search range with g still rising: the peak is outside.
@@ -440,7 +436,7 @@ impl MlPlan {
                 let t = hermite_argmax(g_lo, g_hi, d_lo * s, d_hi * s);
                 (lo + (t * s).round() as usize).clamp(lo + 1, hi - 1)
             };
-            let (gj, dj) = self.gd(mt, j);
+            let (gj, dj) = self.gd::<K>(mt, j);
             if dj >= 0.0 {
                 (lo, g_lo, d_lo) = (j, gj, dj);
             } else {
@@ -530,6 +526,159 @@ impl MlPlan {
 const COARSE_BLOCK: usize = 8;
 /// Secant steps the fast path takes before the safeguarded bracket takes over.
 const FAST_STEPS: usize = 4;
+
+/// The two inner loops of the estimator: the coarse search's K sums and the pair of dot
+/// products of each Hermite step; portable, and in AVX2 + FMA intrinsics.
+trait Kernel {
+    /// `acc[c]` = <mt, template c> for every candidate of the blocked table (layout: block
+    /// b, sample i, lane l at ((b M + i) COARSE_BLOCK + l)).
+    fn coarse(mt: &[f64], table: &[f64], acc: &mut [f64]);
+    /// <a, b> and <a, c>.
+    fn dot2(a: &[f64], b: &[f64], c: &[f64]) -> (f64, f64);
+}
+
+struct Portable;
+
+impl Kernel for Portable {
+    #[inline(always)]
+    fn coarse(mt: &[f64], table: &[f64], acc: &mut [f64]) {
+        for (block, out) in table
+            .chunks_exact(mt.len() * COARSE_BLOCK)
+            .zip(acc.chunks_exact_mut(COARSE_BLOCK))
+        {
+            let mut r = [0.0f64; COARSE_BLOCK];
+            for (&v, row) in mt.iter().zip(block.chunks_exact(COARSE_BLOCK)) {
+                let row: &[f64; COARSE_BLOCK] = row.try_into().expect("a block row");
+                for l in 0..COARSE_BLOCK {
+                    r[l] += v * row[l];
+                }
+            }
+            out.copy_from_slice(&r);
+        }
+    }
+
+    #[inline(always)]
+    fn dot2(a: &[f64], b: &[f64], c: &[f64]) -> (f64, f64) {
+        dot2(a, b, c)
+    }
+}
+
+/// The AVX2 + FMA kernels; only reached through `estimate_avx2`, i.e. when the CPU has them.
+struct Avx2;
+
+impl Kernel for Avx2 {
+    #[inline(always)]
+    fn coarse(mt: &[f64], table: &[f64], acc: &mut [f64]) {
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: only called on CPUs with AVX2 and FMA (see `MlPlan::estimate`).
+        unsafe {
+            avx2::coarse(mt, table, acc)
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        Portable::coarse(mt, table, acc)
+    }
+
+    #[inline(always)]
+    fn dot2(a: &[f64], b: &[f64], c: &[f64]) -> (f64, f64) {
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: as above.
+        unsafe {
+            avx2::dot2(a, b, c)
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        dot2(a, b, c)
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+mod avx2 {
+    use super::COARSE_BLOCK;
+    use std::arch::x86_64::*;
+
+    /// Horizontal sum of four lanes.
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn hsum(v: __m256d) -> f64 {
+        let lo = _mm256_castpd256_pd128(v);
+        let hi = _mm256_extractf128_pd::<1>(v);
+        let s = _mm_add_pd(lo, hi);
+        _mm_cvtsd_f64(_mm_add_sd(s, _mm_unpackhi_pd(s, s)))
+    }
+
+    /// The blocked coarse sums, two blocks (four accumulators) at a time so the FMA
+    /// latency is hidden.
+    #[target_feature(enable = "avx2,fma")]
+    pub(super) unsafe fn coarse(mt: &[f64], table: &[f64], acc: &mut [f64]) {
+        let m = mt.len();
+        let blocks = table.len() / (m * COARSE_BLOCK);
+        assert!(acc.len() >= blocks * COARSE_BLOCK && table.len() == blocks * m * COARSE_BLOCK);
+        let t = table.as_ptr();
+        let out = acc.as_mut_ptr();
+        let mut b = 0;
+        while b + 2 <= blocks {
+            let (p, q) = (
+                t.add(b * m * COARSE_BLOCK),
+                t.add((b + 1) * m * COARSE_BLOCK),
+            );
+            let (mut a0, mut a1, mut a2, mut a3) = (
+                _mm256_setzero_pd(),
+                _mm256_setzero_pd(),
+                _mm256_setzero_pd(),
+                _mm256_setzero_pd(),
+            );
+            for (i, &v) in mt.iter().enumerate() {
+                let v = _mm256_set1_pd(v);
+                let r = i * COARSE_BLOCK;
+                a0 = _mm256_fmadd_pd(v, _mm256_loadu_pd(p.add(r)), a0);
+                a1 = _mm256_fmadd_pd(v, _mm256_loadu_pd(p.add(r + 4)), a1);
+                a2 = _mm256_fmadd_pd(v, _mm256_loadu_pd(q.add(r)), a2);
+                a3 = _mm256_fmadd_pd(v, _mm256_loadu_pd(q.add(r + 4)), a3);
+            }
+            let o = out.add(b * COARSE_BLOCK);
+            _mm256_storeu_pd(o, a0);
+            _mm256_storeu_pd(o.add(4), a1);
+            _mm256_storeu_pd(o.add(8), a2);
+            _mm256_storeu_pd(o.add(12), a3);
+            b += 2;
+        }
+        if b < blocks {
+            let p = t.add(b * m * COARSE_BLOCK);
+            let (mut a0, mut a1) = (_mm256_setzero_pd(), _mm256_setzero_pd());
+            for (i, &v) in mt.iter().enumerate() {
+                let v = _mm256_set1_pd(v);
+                let r = i * COARSE_BLOCK;
+                a0 = _mm256_fmadd_pd(v, _mm256_loadu_pd(p.add(r)), a0);
+                a1 = _mm256_fmadd_pd(v, _mm256_loadu_pd(p.add(r + 4)), a1);
+            }
+            let o = out.add(b * COARSE_BLOCK);
+            _mm256_storeu_pd(o, a0);
+            _mm256_storeu_pd(o.add(4), a1);
+        }
+    }
+
+    /// <a, b> and <a, c> in four-lane FMAs, the tail in scalars.
+    #[target_feature(enable = "avx2,fma")]
+    pub(super) unsafe fn dot2(a: &[f64], b: &[f64], c: &[f64]) -> (f64, f64) {
+        let n = a.len();
+        assert!(b.len() == n && c.len() == n);
+        let (pa, pb, pc) = (a.as_ptr(), b.as_ptr(), c.as_ptr());
+        let (mut sb, mut sc) = (_mm256_setzero_pd(), _mm256_setzero_pd());
+        let mut i = 0;
+        while i + 4 <= n {
+            let x = _mm256_loadu_pd(pa.add(i));
+            sb = _mm256_fmadd_pd(x, _mm256_loadu_pd(pb.add(i)), sb);
+            sc = _mm256_fmadd_pd(x, _mm256_loadu_pd(pc.add(i)), sc);
+            i += 4;
+        }
+        let (mut tb, mut tc) = (hsum(sb), hsum(sc));
+        while i < n {
+            tb += a[i] * b[i];
+            tc += a[i] * c[i];
+            i += 1;
+        }
+        (tb, tc)
+    }
+}
 
 /// The dot products <a, b> and <a, c> together, four independent accumulators each (the
 /// compiler vectorises them; a single running sum would serialise on the add latency).
@@ -628,6 +777,45 @@ fn hermite_argmax(g0: f64, g1: f64, d0: f64, d1: f64) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_avx2_kernels_agree_with_the_portable_ones() {
+        if !avx2_available() {
+            eprintln!("this CPU has no AVX2 + FMA: the portable kernels are the only ones");
+            return;
+        }
+        let c = ReferenceCurve::from_fn(-30e-9, 30e-9, 6001, |x| {
+            (-(x / 3e-9).powi(2)).exp() * (1.0 + 0.2 * (x / 2e-9).cos())
+        })
+        .unwrap();
+        let mut rng = hw_sim::rng::Rng::new(11);
+        for m in [4, 5, 8, 13, 16] {
+            let delays: Vec<f64> = (0..m).map(|i| i as f64 * 9e-9 / m as f64).collect();
+            let plan = MlPlan::new(&c, &delays, &MlParams::default()).unwrap();
+            let mut s1 = vec![0.0; plan.scratch_len()];
+            let mut s2 = vec![0.0; plan.scratch_len()];
+            for _ in 0..500 {
+                let tau = -2e-9 + 12e-9 * rng.uniform();
+                let a = 10.0 + 100.0 * rng.uniform();
+                let x: Vec<f64> = delays
+                    .iter()
+                    .map(|&s| a * c.eval(s - tau) + 3.0 + 0.5 * rng.normal())
+                    .collect();
+                // SAFETY: checked above that the CPU has AVX2 and FMA.
+                let fast = unsafe { plan.estimate_avx2(&x, None, &mut s1) };
+                let slow = plan.estimate_portable(&x, None, &mut s2);
+                assert_eq!(fast.validity, slow.validity, "M = {m}, tau = {tau:e}");
+                if fast.validity.is_valid() {
+                    assert!(
+                        (fast.path_m - slow.path_m).abs() < 1e-9,
+                        "M = {m}: {} vs {}",
+                        fast.path_m,
+                        slow.path_m
+                    );
+                }
+            }
+        }
+    }
 
     #[test]
     fn hermite_argmax_finds_the_maximum_of_the_cubic() {
