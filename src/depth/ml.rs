@@ -268,6 +268,13 @@ impl MlPlan {
         K::dot2(mt, &block[..self.m], &block[self.m..])
     }
 
+    /// g and g' at fine points j and j + 1 in one pass over their adjacent rows.
+    #[inline(always)]
+    fn gd2<K: Kernel>(&self, mt: &[f64], j: usize) -> (f64, f64, f64, f64) {
+        let rows = &self.fine[j * 2 * self.m..(j + 2) * 2 * self.m];
+        K::dot4(mt, rows)
+    }
+
     /// Estimate one pixel from its M samples `m` (the plan's delay order). `sigma` is the
     /// noise standard deviation if known; otherwise it is estimated from the residual when
     /// M exceeds the number of unknowns. `scratch` holds at least M values.
@@ -359,8 +366,7 @@ impl MlPlan {
                 .floor()
                 .clamp(0.0, (last - 1) as f64) as usize;
             for _ in 0..FAST_STEPS {
-                let (g0, d0) = self.gd::<K>(mt, j);
-                let (g1, d1) = self.gd::<K>(mt, j + 1);
+                let (g0, d0, g1, d1) = self.gd2::<K>(mt, j);
                 if d0 >= 0.0 && d1 < 0.0 {
                     let t = hermite_argmax(g0, g1, d0, d1);
                     return self.finish(
@@ -535,6 +541,8 @@ trait Kernel {
     fn coarse(mt: &[f64], table: &[f64], acc: &mut [f64]);
     /// <a, b> and <a, c>.
     fn dot2(a: &[f64], b: &[f64], c: &[f64]) -> (f64, f64);
+    /// <a, r_k> for the four consecutive rows r_k of `rows` (each as long as `a`).
+    fn dot4(a: &[f64], rows: &[f64]) -> (f64, f64, f64, f64);
 }
 
 struct Portable;
@@ -560,6 +568,14 @@ impl Kernel for Portable {
     #[inline(always)]
     fn dot2(a: &[f64], b: &[f64], c: &[f64]) -> (f64, f64) {
         dot2(a, b, c)
+    }
+
+    #[inline(always)]
+    fn dot4(a: &[f64], rows: &[f64]) -> (f64, f64, f64, f64) {
+        let m = a.len();
+        let (g0, d0) = dot2(a, &rows[..m], &rows[m..2 * m]);
+        let (g1, d1) = dot2(a, &rows[2 * m..3 * m], &rows[3 * m..4 * m]);
+        (g0, d0, g1, d1)
     }
 }
 
@@ -587,6 +603,17 @@ impl Kernel for Avx2 {
         }
         #[cfg(not(target_arch = "x86_64"))]
         dot2(a, b, c)
+    }
+
+    #[inline(always)]
+    fn dot4(a: &[f64], rows: &[f64]) -> (f64, f64, f64, f64) {
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: as above.
+        unsafe {
+            avx2::dot4(a, rows)
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        Portable::dot4(a, rows)
     }
 }
 
@@ -654,6 +681,37 @@ mod avx2 {
             _mm256_storeu_pd(o, a0);
             _mm256_storeu_pd(o.add(4), a1);
         }
+    }
+
+    /// <a, r_k> for four consecutive rows of `rows`, in four-lane FMAs.
+    #[target_feature(enable = "avx2,fma")]
+    pub(super) unsafe fn dot4(a: &[f64], rows: &[f64]) -> (f64, f64, f64, f64) {
+        let n = a.len();
+        assert!(rows.len() == 4 * n);
+        let (pa, pr) = (a.as_ptr(), rows.as_ptr());
+        let (mut s0, mut s1, mut s2, mut s3) = (
+            _mm256_setzero_pd(),
+            _mm256_setzero_pd(),
+            _mm256_setzero_pd(),
+            _mm256_setzero_pd(),
+        );
+        let mut i = 0;
+        while i + 4 <= n {
+            let x = _mm256_loadu_pd(pa.add(i));
+            s0 = _mm256_fmadd_pd(x, _mm256_loadu_pd(pr.add(i)), s0);
+            s1 = _mm256_fmadd_pd(x, _mm256_loadu_pd(pr.add(n + i)), s1);
+            s2 = _mm256_fmadd_pd(x, _mm256_loadu_pd(pr.add(2 * n + i)), s2);
+            s3 = _mm256_fmadd_pd(x, _mm256_loadu_pd(pr.add(3 * n + i)), s3);
+            i += 4;
+        }
+        let mut t = [hsum(s0), hsum(s1), hsum(s2), hsum(s3)];
+        while i < n {
+            for (k, tk) in t.iter_mut().enumerate() {
+                *tk += a[i] * rows[k * n + i];
+            }
+            i += 1;
+        }
+        (t[0], t[1], t[2], t[3])
     }
 
     /// <a, b> and <a, c> in four-lane FMAs, the tail in scalars.
