@@ -883,3 +883,30 @@ fn the_depth_range_of_interest_limits_the_delays_swept() {
     );
     d.shutdown().unwrap();
 }
+
+#[cfg(not(feature = "v4l2"))]
+#[test]
+fn a_v4l2_bench_without_the_feature_says_how_to_build_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let reference = dir.path().join("reference.npy");
+    pptof::npy::write_f64(&reference, &[3, 2], &[-1e-9, 0.0, 0.0, 1.0, 1e-9, 0.0]).unwrap();
+    let path = dir.path().join("v4l2.toml");
+    std::fs::write(
+        &path,
+        "[camera]\nbackend = \"v4l2\"\n[calibration]\nreference = \"reference.npy\"\n",
+    )
+    .unwrap();
+    let e = Handle::spawn(Options {
+        config: Config::load(&path).unwrap(),
+        socket: Some(dir.path().join("s.sock")),
+        notifier: Notifier::none(),
+        signals: false,
+    })
+    .err()
+    .expect("no V4L2 in this build")
+    .to_string();
+    assert!(
+        e.contains("--features v4l2") && e.contains("v4l2.toml"),
+        "{e}"
+    );
+}

@@ -8,8 +8,8 @@
 //! that was only requested. Sequence gaps in the board's stream are counted as drops.
 
 use crate::delay::DelayPs;
-use crate::device::pmd::driver::{BoardError, PmdBoard};
-use crate::device::pmd::link::UsbLink;
+use crate::device::pmd::camera::Camera;
+use crate::device::pmd::driver::BoardError;
 use crate::device::pmd::protocol::RawFrame;
 use crate::device::psd::{Psd, PsdError};
 use crate::device::pulsegen::PulseSettings;
@@ -128,9 +128,9 @@ impl AcqError {
 }
 
 /// The acquisition over one delayer and one board.
-pub struct Acquisition<L: UsbLink> {
+pub struct Acquisition<C: Camera> {
     pub psd: Psd,
-    pub board: PmdBoard<L>,
+    pub board: C,
     pub params: AcquisitionParams,
     /// What the threshold generator was last set to (tagged on every frame).
     pub threshold: Option<PulseSettings>,
@@ -144,8 +144,8 @@ pub struct Acquisition<L: UsbLink> {
     pub interrupt: Option<Arc<AtomicBool>>,
 }
 
-impl<L: UsbLink> Acquisition<L> {
-    pub fn new(psd: Psd, board: PmdBoard<L>, params: AcquisitionParams) -> Acquisition<L> {
+impl<C: Camera> Acquisition<C> {
+    pub fn new(psd: Psd, board: C, params: AcquisitionParams) -> Acquisition<C> {
         Acquisition {
             psd,
             board,
@@ -189,7 +189,7 @@ impl<L: UsbLink> Acquisition<L> {
     /// Run one sweep into `out`, reusing its buffers (no allocation once they have the
     /// size of this board and delay count).
     pub fn sweep_into(&mut self, delays: &[DelayPs], out: &mut RawSweep) -> Result<(), AcqError> {
-        let (w, h) = (self.board.info.width, self.board.info.height);
+        let (w, h) = self.board.size();
         let n = w * h;
         let m = delays.len();
         out.width = w;

@@ -8,8 +8,8 @@
 use super::state::{RunState, Shared};
 use crate::acquisition::{AcqError, Acquisition, RawSweep};
 use crate::delay::DelayPs;
-use crate::device::pmd::driver::PmdBoard;
-use crate::device::pmd::link::{UsbError, UsbLink};
+use crate::device::pmd::camera::Camera;
+use crate::device::pmd::driver::BoardError;
 use crate::sweeps::Sweep;
 use crossbeam_channel::{Receiver, RecvTimeoutError, Sender, TrySendError};
 use std::sync::atomic::Ordering;
@@ -65,9 +65,10 @@ pub fn delays_of_interest(delays: &[DelayPs], window_s: Option<(f64, f64)>) -> V
 pub const MIN_DELAYS: usize = 4;
 
 /// The acquisition thread's body.
-pub struct AcqLoop<L: UsbLink> {
-    pub acq: Acquisition<L>,
-    pub connect: Box<dyn FnMut() -> Result<L, UsbError> + Send>,
+pub struct AcqLoop<C: Camera> {
+    pub acq: Acquisition<C>,
+    /// Finds and opens the camera again after it was lost.
+    pub connect: Box<dyn FnMut() -> Result<C, BoardError> + Send>,
     pub shared: Arc<Shared>,
     pub control: Receiver<Control>,
     pub to_stage: Sender<Handoff>,
@@ -86,7 +87,7 @@ struct Running {
     done: u32,
 }
 
-impl<L: UsbLink> AcqLoop<L> {
+impl<C: Camera> AcqLoop<C> {
     pub fn run(mut self) {
         let mut running: Option<Running> = None;
         let mut exposure_override: Option<u32> = None;
@@ -245,7 +246,7 @@ impl<L: UsbLink> AcqLoop<L> {
             .acq
             .board
             .stop()
-            .and_then(|_| self.acq.board.configure(exposure, fps, true))
+            .and_then(|_| self.acq.board.configure(exposure, fps))
             .and_then(|_| self.acq.board.start());
         if let Err(e) = setup {
             tracing::warn!("board setup failed: {e}");
@@ -274,10 +275,7 @@ impl<L: UsbLink> AcqLoop<L> {
         let mut wait = Duration::from_millis(50);
         loop {
             self.shared.beat();
-            match (self.connect)()
-                .map_err(crate::device::pmd::driver::BoardError::from)
-                .and_then(PmdBoard::open)
-            {
+            match (self.connect)() {
                 Ok(b) => {
                     tracing::info!("board reopened");
                     self.acq.board = b;

@@ -15,8 +15,8 @@ pub mod server;
 pub mod state;
 
 use crate::acquisition::{Acquisition, AcquisitionParams};
-use crate::device::pmd::driver::{open_with_backoff, PmdBoard};
-use crate::device::pmd::link::{UsbError, UsbLink};
+use crate::device::pmd::camera::Camera;
+use crate::device::pmd::driver::{open_with_backoff, BoardError, PmdBoard};
 use crate::device::prologix::Prologix;
 use crate::device::psd::Psd;
 use crate::device::pulsegen::{PulseSettings, Slope, ThresholdGenerator};
@@ -152,9 +152,9 @@ fn pulse_settings(cfg: &Config) -> PulseSettings {
 }
 
 /// Instruments opened, before the threads start.
-struct Bench<L: UsbLink> {
-    acq: Acquisition<L>,
-    connect: Box<dyn FnMut() -> Result<L, UsbError> + Send>,
+struct Bench<C: Camera> {
+    acq: Acquisition<C>,
+    connect: Box<dyn FnMut() -> Result<C, BoardError> + Send>,
     threshold_note: String,
 }
 
@@ -200,12 +200,12 @@ fn open_serial(
     Ok((psd, settings, desc))
 }
 
-fn acquisition<L: UsbLink>(
+fn acquisition<C: Camera>(
     cfg: &Config,
     psd: Psd,
-    board: PmdBoard<L>,
+    board: C,
     settings: PulseSettings,
-) -> Acquisition<L> {
+) -> Acquisition<C> {
     let mut acq = Acquisition::new(
         psd,
         board,
@@ -249,7 +249,9 @@ fn run_until(
             let bench = Arc::new(Mutex::new(bench));
             let b = Bench {
                 acq: acquisition(cfg, psd, board, settings),
-                connect: Box::new(move || Ok(crate::device::pmd::sim::SimLink(link.clone()))),
+                connect: Box::new(move || {
+                    PmdBoard::open(crate::device::pmd::sim::SimLink(link.clone()))
+                }),
                 threshold_note: note,
             };
             let r = serve(opts, b, Some(world), Some(bench), stop, ready);
@@ -261,23 +263,55 @@ fn run_until(
             let ids = [(cfg.camera.vid, cfg.camera.pid, "configured board")];
             let ctx = crate::device::pmd::usb::context()
                 .map_err(|e| DaemonError::Board(e.to_string()))?;
-            let connect = move || crate::device::pmd::usb::RusbLink::open(&ctx, &ids);
-            let mut connect2 = connect.clone();
-            let board = open_with_backoff(&mut connect2, Duration::from_secs(2))
+            let link = move || crate::device::pmd::usb::RusbLink::open(&ctx, &ids);
+            let board = open_with_backoff(link.clone(), Duration::from_secs(2))
                 .map_err(|e| DaemonError::Board(e.to_string()))?;
             let b = Bench {
                 acq: acquisition(cfg, psd, board, settings),
-                connect: Box::new(connect),
+                connect: Box::new(move || {
+                    link().map_err(BoardError::from).and_then(PmdBoard::open)
+                }),
                 threshold_note: note,
             };
             serve(opts, b, None, None, stop, ready)
         }
-        Backend::V4l2 => Err(DaemonError::Unsupported(format!(
-            "{}: [camera] backend = \"v4l2\": pptofd does not stream from V4L2 yet (the decoder \
-             is in src/device/pmd/uvc.rs); use backend = \"usb\" with the vendor firmware",
-            cfg.origin.display()
-        ))),
+        Backend::V4l2 => v4l2_bench(opts, stop, ready),
     }
+}
+
+/// The UVC firmware variant: frames through V4L2, the same serial instruments.
+#[cfg(feature = "v4l2")]
+fn v4l2_bench(
+    opts: Options,
+    stop: tokio::sync::watch::Receiver<bool>,
+    ready: std::sync::mpsc::Sender<Ready>,
+) -> Result<(), DaemonError> {
+    use crate::device::pmd::v4l2::V4l2Board;
+    let cfg = &opts.config;
+    let (psd, settings, note) = open_serial(cfg, &cfg.delayer.port, &cfg.threshold.port)?;
+    let device = cfg.camera.device.clone();
+    let board = V4l2Board::open(&device).map_err(|e| DaemonError::Board(e.to_string()))?;
+    let b = Bench {
+        acq: acquisition(cfg, psd, board, settings),
+        connect: Box::new(move || {
+            V4l2Board::open(&device).map_err(|e| BoardError::Capture(e.to_string()))
+        }),
+        threshold_note: note,
+    };
+    serve(opts, b, None, None, stop, ready)
+}
+
+#[cfg(not(feature = "v4l2"))]
+fn v4l2_bench(
+    opts: Options,
+    _stop: tokio::sync::watch::Receiver<bool>,
+    _ready: std::sync::mpsc::Sender<Ready>,
+) -> Result<(), DaemonError> {
+    Err(DaemonError::Unsupported(format!(
+        "{}: [camera] backend = \"v4l2\": this pptofd was built without V4L2 support; \
+         rebuild with `cargo build --release --features v4l2` (needs Debian's libclang-dev)",
+        opts.config.origin.display()
+    )))
 }
 
 static SIM_RUNS: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
@@ -390,9 +424,9 @@ fn window_of_interest(cfg: &Config, stage: &Stage) -> Option<(f64, f64)> {
     Some((lo / c + peak - lobe, hi / c + peak + lobe))
 }
 
-fn serve<L: UsbLink + 'static>(
+fn serve<C: Camera + 'static>(
     opts: Options,
-    bench: Bench<L>,
+    bench: Bench<C>,
     world: Option<Arc<hw_sim::world::World>>,
     sim: Option<Arc<Mutex<SimBench>>>,
     mut stop: tokio::sync::watch::Receiver<bool>,

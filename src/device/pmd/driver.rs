@@ -32,6 +32,9 @@ pub enum BoardError {
     },
     #[error("no frame within {0:?}")]
     NoFrame(Duration),
+    /// A capture path other than the vendor protocol failed (V4L2).
+    #[error("{0}")]
+    Capture(String),
 }
 
 /// What the board reports about itself.

@@ -95,3 +95,41 @@ impl V4l2Board {
         )?)
     }
 }
+
+impl super::camera::Camera for V4l2Board {
+    /// The image without the metadata row.
+    fn size(&self) -> (usize, usize) {
+        (self.width, self.rows - 1)
+    }
+
+    /// The UVC firmware runs its own use case (exposure and frame rate are the module's):
+    /// nothing to send; the delays and threshold still come from the serial instruments.
+    fn configure(
+        &mut self,
+        exposure_us: u32,
+        frame_rate_hz: f64,
+    ) -> Result<(), super::driver::BoardError> {
+        tracing::debug!(
+            exposure_us,
+            frame_rate_hz,
+            "V4L2: exposure and frame rate are the firmware's use case"
+        );
+        Ok(())
+    }
+
+    fn start(&mut self) -> Result<(), super::driver::BoardError> {
+        Ok(())
+    }
+
+    fn stop(&mut self) -> Result<(), super::driver::BoardError> {
+        Ok(())
+    }
+
+    /// The next frame; V4L2 blocks until one arrives (the driver's own timeout applies).
+    fn next_frame(
+        &mut self,
+        _timeout: std::time::Duration,
+    ) -> Result<super::protocol::RawFrame, super::driver::BoardError> {
+        V4l2Board::next_frame(self).map_err(|e| super::driver::BoardError::Capture(e.to_string()))
+    }
+}
