@@ -230,6 +230,39 @@ fn faults_mid_sweep_are_reported_counted_and_recovered_from() {
     );
     assert!(s.last_fault.as_ref().unwrap().kind == "delayer", "{s:?}");
 
+    // Replies later than the driver's 300 ms timeout, for a while: timeouts, then recovery.
+    let faults = ctl.status().unwrap().counters.faults;
+    sim.lock()
+        .unwrap()
+        .psd
+        .faults()
+        .late_ms
+        .store(400, Ordering::SeqCst);
+    wait_status(&mut ctl, "late replies", |s| s.counters.faults > faults);
+    sim.lock()
+        .unwrap()
+        .psd
+        .faults()
+        .late_ms
+        .store(0, Ordering::SeqCst);
+    wait_status(&mut ctl, "after late replies", |s| {
+        s.last_fault.as_ref().is_some_and(|f| f.recovered)
+    });
+    // A corrupted frame header: the frame is lost, counted, and the stream resyncs.
+    let drops = ctl.status().unwrap().counters.board_drops;
+    sim.lock()
+        .unwrap()
+        .board
+        .lock()
+        .unwrap()
+        .faults
+        .corrupt_next_header = true;
+    wait_status(&mut ctl, "corrupted header", |s| {
+        s.counters.board_drops > drops
+    });
+    let seen = frames.next_frame(T).unwrap().header.sequence;
+    assert!(frames.next_frame(T).unwrap().header.sequence > seen);
+
     // The delayer unplugged and plugged back.
     sim.lock().unwrap().psd.unplug();
     let s = wait_status(&mut ctl, "delayer unplugged", |s| {
@@ -646,6 +679,29 @@ fn a_bad_value_in_each_section_names_file_line_and_allowed() {
     );
 }
 
+/// A daemon process, killed if the test ends early (a panic must not leave it running).
+struct Reaper(std::process::Child);
+
+impl Drop for Reaper {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+impl std::ops::Deref for Reaper {
+    type Target = std::process::Child;
+    fn deref(&self) -> &Self::Target {
+        &self.0
+    }
+}
+
+impl std::ops::DerefMut for Reaper {
+    fn deref_mut(&mut self) -> &mut Self::Target {
+        &mut self.0
+    }
+}
+
 fn wait_for_socket(p: &Path, child: &mut std::process::Child) {
     let t0 = Instant::now();
     while UnixStream::connect(p).is_err() {
@@ -682,6 +738,7 @@ fn the_process_notifies_systemd_and_stops_on_sigterm_mid_sweep_within_two_second
         .env("WATCHDOG_USEC", "200000")
         .stderr(std::process::Stdio::null())
         .spawn()
+        .map(Reaper)
         .unwrap();
     let mut buf = [0u8; 512];
     let mut got = Vec::new();
@@ -739,6 +796,7 @@ fn the_client_commands_grab_record_and_replay_through_the_process() {
         .arg(&cfg)
         .stderr(std::process::Stdio::null())
         .spawn()
+        .map(Reaper)
         .unwrap();
     wait_for_socket(&socket, &mut child);
     let pptof = |args: &[&str]| {
@@ -778,6 +836,32 @@ fn the_client_commands_grab_record_and_replay_through_the_process() {
     let status: serde_json::Value =
         serde_json::from_str(pptof(&["status", "--json"]).trim()).unwrap();
     assert_eq!(status["backend"], "sim");
+    let watch = pptof(&["watch", "--interval", "0.3", "--count", "2"]);
+    assert_eq!(watch.lines().count(), 3, "{watch}");
+    assert!(watch.lines().nth(2).unwrap().contains("running"), "{watch}");
+    let sweeps = dir.path().join("more.toml");
+    std::fs::write(
+        &sweeps,
+        "[[sweep]]\nname = \"six\"\nscheme = \"uniform\"\ncount = 6\nstart_ns = 18.0\nwidth_ns = 8.0\n",
+    )
+    .unwrap();
+    assert!(pptof(&["sweep", "load", sweeps.to_str().unwrap()]).contains("six"));
+    assert!(pptof(&["sweep", "start", "six"]).contains("six"));
+    let line = pptof(&["grab", "-n", "3", "--out", grab.to_str().unwrap()]);
+    assert!(line.contains("\"sweep\":\"six\""), "{line}");
+    pptof(&["sweep", "stop"]);
+    // The acquisition stops at its next state change.
+    let t0 = Instant::now();
+    loop {
+        let status: serde_json::Value =
+            serde_json::from_str(pptof(&["status", "--json"]).trim()).unwrap();
+        if status["state"] == "idle" {
+            break;
+        }
+        assert!(t0.elapsed() < T, "{status}");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    pptof(&["sweep", "start", "small-16"]);
     let rec = dir.path().join("s.pptof");
     pptof(&["record", "-n", "2", "--out", rec.to_str().unwrap()]);
     signal(&child, "-INT");
@@ -909,4 +993,86 @@ fn a_v4l2_bench_without_the_feature_says_how_to_build_it() {
         e.contains("--features v4l2") && e.contains("v4l2.toml"),
         "{e}"
     );
+}
+
+#[test]
+fn doctor_explains_each_check_against_a_running_daemon() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = spawn(dir.path(), "");
+    let (psd, gpib) = {
+        let b = d.sim.as_ref().unwrap().lock().unwrap();
+        (b.psd_path(), b.gpib_path())
+    };
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_pptof"))
+        .arg("doctor")
+        .arg("--socket")
+        .arg(&d.socket)
+        .arg("--psd")
+        .arg(&psd)
+        .arg("--gpib")
+        .arg(dir.path().join("no-such-gpib"))
+        .arg("--rules")
+        .arg(dir.path().join("no-rules"))
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&out.stdout);
+    // Something failed (at least the missing controller and rules): exit code 1.
+    assert_eq!(out.status.code(), Some(1), "{text}");
+    let line = |prefix: &str, what: &str| {
+        text.lines()
+            .any(|l| l.starts_with(prefix) && l.contains(what))
+    };
+    assert!(line("[ ok ] delayer:", "opens read-write"), "{text}");
+    assert!(line("[FAIL] GPIB controller:", "is not there"), "{text}");
+    assert!(line("[FAIL] udev rules:", "not installed"), "{text}");
+    assert!(line("[ ok ] pptofd 0.1.0", "backend sim"), "{text}");
+    assert!(
+        text.contains("-> sudo install -m 644 udev/70-pptof.rules"),
+        "{text}"
+    );
+    let _ = gpib;
+    d.shutdown().unwrap();
+}
+
+#[test]
+fn the_udev_rules_and_the_unit_grant_group_access_only() {
+    let rules = pptof::cli::doctor_rules();
+    let entries: Vec<&str> = rules
+        .lines()
+        .filter(|l| l.starts_with("SUBSYSTEM=="))
+        .collect();
+    assert!(entries.len() >= 7);
+    for e in &entries {
+        assert!(
+            e.contains("MODE=\"0660\"") && e.contains("GROUP=\"pptof\""),
+            "{e}"
+        );
+        assert!(e.contains("TAG+=\"systemd\""), "{e}");
+        if e.contains("SUBSYSTEM==\"tty\"") {
+            assert!(e.contains("ENV{ID_MM_DEVICE_IGNORE}=\"1\""), "{e}");
+        }
+    }
+    assert!(rules.contains("SYMLINK+=\"pptof-psd\"") && rules.contains("SYMLINK+=\"pptof-gpib\""));
+    let unit = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/systemd/pptofd.service"
+    ))
+    .unwrap();
+    for key in [
+        "Type=notify",
+        "WatchdogSec=",
+        "RuntimeDirectory=pptof",
+        "User=pptof",
+        "Group=pptof",
+        "ProtectSystem=strict",
+        "NoNewPrivileges=yes",
+        "PrivateTmp=yes",
+        "DeviceAllow=char-usb_device rw",
+        "DeviceAllow=char-ttyUSB rw",
+        "Restart=on-failure",
+    ] {
+        assert!(unit.lines().any(|l| l.starts_with(key)), "{key} missing");
+    }
+    // The unit starts the daemon on the config the README installs.
+    assert!(unit.contains("ExecStart=/usr/local/bin/pptofd --config /etc/pptof/pptofd.toml"));
 }

@@ -11,7 +11,7 @@ use std::time::{Duration, Instant};
 #[derive(Debug, Clone, clap::Args)]
 pub struct SocketArg {
     /// The daemon's socket.
-    #[arg(long, default_value = crate::daemon::config::DEFAULT_SOCKET)]
+    #[arg(long, global = true, default_value = crate::daemon::config::DEFAULT_SOCKET)]
     pub socket: PathBuf,
 }
 

@@ -24,6 +24,11 @@ pub const DEFAULT_SCENE: &str = include_str!("../../config/scenes/boehler-25cm.t
 /// How the built-in scene is named in messages.
 pub const DEFAULT_SCENE_NAME: &str = "config/scenes/boehler-25cm.toml (built in)";
 
+/// The udev rules this version ships (udev/70-pptof.rules), as `pptof doctor` compares them.
+pub fn doctor_rules() -> &'static str {
+    doctor::UDEV_RULES
+}
+
 /// A command's failure, with the exit code it maps to.
 #[derive(Debug, thiserror::Error)]
 pub enum CliError {

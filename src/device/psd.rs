@@ -231,7 +231,9 @@ impl Psd {
             match self.exchange(cmd) {
                 Ok(v) => return Ok(v),
                 Err(e @ PsdError::Garbled { .. }) => last = Some(e),
-                Err(e @ PsdError::Disconnected { .. }) => {
+                // A line that went silent may be a stale handle on a replugged adapter
+                // (its new tty has the same name): reopen it at the next command.
+                Err(e @ (PsdError::Disconnected { .. } | PsdError::Timeout { .. })) => {
                     self.line = None;
                     return Err(e);
                 }
