@@ -453,6 +453,10 @@ fn sweeps_load_start_and_stop_over_the_socket() {
         assert!(t0.elapsed() < T);
     };
     assert_eq!(f.header.delays_ps.len(), 10);
+    // An exposure override restarts the sweep with it.
+    c.request(Command::SetExposure { exposure_us: 2000 }, T)
+        .unwrap();
+    wait_status(&mut c, "exposure", |s| s.exposure_us == 2000);
     c.request(Command::Stop, T).unwrap();
     let s = wait_status(&mut c, "stopped", |s| {
         s.state == pptof::daemon::state::RunState::Idle
@@ -1075,4 +1079,59 @@ fn the_udev_rules_and_the_unit_grant_group_access_only() {
     }
     // The unit starts the daemon on the config the README installs.
     assert!(unit.contains("ExecStart=/usr/local/bin/pptofd --config /etc/pptof/pptofd.toml"));
+}
+
+#[test]
+fn a_depth_stage_that_falls_behind_drops_and_counts_without_blocking_acquisition() {
+    // Full-size frames through the slow paper estimator on one thread (about 0.3 s a frame)
+    // behind a four-delay sweep that takes about 0.1 s: the stage cannot keep up.
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = format!(
+        "[daemon]\nsocket = \"{}\"\nsocket_group = \"\"\n[camera]\nbackend = \"sim\"\n\
+         [scene]\nfile = \"{LIFIMAX}\"\n[sweeps]\nfile = \"sweeps.toml\"\nstart = \"four\"\n\
+         [depth]\nestimator = \"paper\"\nthreads = 1\nqueue = 1\n",
+        dir.path().join("s.sock").display()
+    );
+    std::fs::write(
+        dir.path().join("sweeps.toml"),
+        "[[sweep]]\nname = \"four\"\nscheme = \"uniform\"\ncount = 4\nstart_ns = 18.0\nwidth_ns = 8.0\n",
+    )
+    .unwrap();
+    let path = dir.path().join("slow.toml");
+    std::fs::write(&path, cfg).unwrap();
+    let d = Handle::spawn(Options {
+        config: Config::load(&path).unwrap(),
+        socket: None,
+        notifier: Notifier::none(),
+        signals: false,
+    })
+    .unwrap();
+    let mut c = Client::connect(&d.socket).unwrap();
+    let s = wait_status(&mut c, "stage drops", |s| s.counters.stage_drops >= 3);
+    assert!(
+        s.counters.depth_frames >= 1,
+        "the stage still works: {:?}",
+        s.counters
+    );
+    c.request(Command::Stop, T).unwrap();
+    let s = wait_status(&mut c, "stopped", |s| {
+        s.state == pptof::daemon::state::RunState::Idle
+    });
+    // Let the stage finish what it holds, then every sweep is a frame or a counted drop.
+    std::thread::sleep(Duration::from_millis(1500));
+    let s2 = c.status().unwrap();
+    assert_eq!(s2.counters.sweeps, s.counters.sweeps);
+    assert_eq!(
+        s2.counters.sweeps,
+        s2.counters.depth_frames + s2.counters.stage_drops + s2.counters.stage_errors,
+        "{:?}",
+        s2.counters
+    );
+    // The acquisition was not held up by the stage: sweeps ran at their own pace.
+    assert!(
+        s2.counters.sweeps >= 2 * s2.counters.depth_frames,
+        "{:?}",
+        s2.counters
+    );
+    d.shutdown().unwrap();
 }
