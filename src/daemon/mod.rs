@@ -7,26 +7,25 @@
 //! small tokio runtime for the socket, signals and the watchdog (DESIGN.md).
 
 pub mod acquire;
+mod bench;
 pub mod config;
 pub mod depth;
 pub mod logging;
 pub mod notify;
 pub mod server;
+mod setup;
 pub mod state;
 
-use crate::acquisition::{Acquisition, AcquisitionParams};
 use crate::device::pmd::camera::Camera;
-use crate::device::pmd::driver::{open_with_backoff, BoardError, PmdBoard};
-use crate::device::prologix::Prologix;
-use crate::device::psd::Psd;
-use crate::device::pulsegen::{PulseSettings, Slope, ThresholdGenerator};
-use crate::stage::{Setup, Stage, StageEstimator};
+use crate::stage::Stage;
 use acquire::{AcqLoop, Control, Handoff, Tuning};
-use config::{Backend, Config, EstimatorName, OffsetMode, ThresholdMode};
+use bench::{run_until, Bench};
+use config::{Backend, Config};
 use hw_sim::bench::SimBench;
 use notify::Notifier;
+use setup::{locate_start, stage_setup, window_of_interest};
 use state::{RunState, Shared};
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
@@ -136,294 +135,6 @@ pub fn run(opts: Options) -> Result<(), DaemonError> {
     run_until(opts, stop_rx, ready_tx)
 }
 
-/// The threshold generator's settings from the config.
-fn pulse_settings(cfg: &Config) -> PulseSettings {
-    let t = &cfg.threshold;
-    PulseSettings {
-        high_v: t.high_v,
-        low_v: t.low_v,
-        width_s: t.width_ns * 1e-9,
-        slope: if t.slope == "negative" {
-            Slope::Negative
-        } else {
-            Slope::Positive
-        },
-    }
-}
-
-/// Instruments opened, before the threads start.
-struct Bench<C: Camera> {
-    acq: Acquisition<C>,
-    connect: Box<dyn FnMut() -> Result<C, BoardError> + Send>,
-    threshold_note: String,
-}
-
-/// Open the delayer and apply the threshold settings (serial instruments, any backend).
-fn open_serial(
-    cfg: &Config,
-    psd_path: &Path,
-    gpib_path: &Path,
-) -> Result<(Psd, PulseSettings, String), DaemonError> {
-    let psd = Psd::open(psd_path, cfg.delayer.baud)
-        .map_err(|e| DaemonError::Delayer(format!("{}: {e}", psd_path.display())))?;
-    let settings = pulse_settings(cfg);
-    let mut gen = match cfg.threshold.mode {
-        ThresholdMode::Manual => ThresholdGenerator::Manual,
-        ThresholdMode::Hp8112a => ThresholdGenerator::Hp8112a {
-            gpib: Prologix::open(gpib_path, cfg.threshold.baud)
-                .map_err(|e| DaemonError::Threshold(format!("{}: {e}", gpib_path.display())))?,
-            addr: cfg.threshold.address,
-        },
-    };
-    let note = gen
-        .apply(&settings)
-        .map_err(|e| DaemonError::Threshold(e.to_string()))?;
-    tracing::info!("threshold generator: {note}");
-    if cfg.threshold.mode == ThresholdMode::Manual {
-        tracing::warn!(
-            "manual threshold generator: set V_th = {} V on the front panel; {note}",
-            cfg.threshold.threshold_v
-        );
-    }
-    let desc = format!(
-        "{}: {} slope, high {:.2} V, low {:.2} V, width {:.1} ns, V_th {:.2} V",
-        match cfg.threshold.mode {
-            ThresholdMode::Manual => "manual (front panel)".to_string(),
-            ThresholdMode::Hp8112a => format!("HP 8112A at GPIB {}", cfg.threshold.address),
-        },
-        format!("{:?}", settings.slope).to_lowercase(),
-        settings.high_v,
-        settings.low_v,
-        settings.width_s * 1e9,
-        cfg.threshold.threshold_v
-    );
-    Ok((psd, settings, desc))
-}
-
-fn acquisition<C: Camera>(
-    cfg: &Config,
-    psd: Psd,
-    board: C,
-    settings: PulseSettings,
-) -> Acquisition<C> {
-    let mut acq = Acquisition::new(
-        psd,
-        board,
-        AcquisitionParams {
-            frames_per_delay: 1,
-            settle_frames: cfg.camera.settle_frames,
-            frame_timeout: Duration::from_millis(cfg.camera.frame_timeout_ms),
-        },
-    );
-    acq.threshold = Some(settings);
-    acq.keep_trace = false;
-    acq
-}
-
-fn run_until(
-    opts: Options,
-    stop: tokio::sync::watch::Receiver<bool>,
-    ready: std::sync::mpsc::Sender<Ready>,
-) -> Result<(), DaemonError> {
-    let cfg = &opts.config;
-    match cfg.camera.backend {
-        Backend::Sim => {
-            let scene_path = cfg.scene.file.as_ref().expect("checked: sim has a scene");
-            let scene = hw_sim::scene::SceneConfig::load(scene_path)
-                .map_err(|e| DaemonError::Scene(e.to_string()))?;
-            let world =
-                hw_sim::world::World::new(scene).map_err(|e| DaemonError::Scene(e.to_string()))?;
-            let dir = std::env::temp_dir().join(format!(
-                "pptofd-sim-{}-{}",
-                std::process::id(),
-                SIM_RUNS.fetch_add(1, std::sync::atomic::Ordering::Relaxed)
-            ));
-            std::fs::create_dir_all(&dir)?;
-            let bench = SimBench::start(world, &dir, cfg.sim.seed)
-                .map_err(|e| DaemonError::Sim(e.to_string()))?;
-            let (psd, settings, note) = open_serial(cfg, &bench.psd_path(), &bench.gpib_path())?;
-            let link = bench.board.clone();
-            let board = PmdBoard::open(crate::device::pmd::sim::SimLink(link.clone()))
-                .map_err(|e| DaemonError::Board(e.to_string()))?;
-            let world = bench.world.clone();
-            let bench = Arc::new(Mutex::new(bench));
-            let b = Bench {
-                acq: acquisition(cfg, psd, board, settings),
-                connect: Box::new(move || {
-                    PmdBoard::open(crate::device::pmd::sim::SimLink(link.clone()))
-                }),
-                threshold_note: note,
-            };
-            let r = serve(opts, b, Some(world), Some(bench), stop, ready);
-            let _ = std::fs::remove_dir_all(&dir);
-            r
-        }
-        Backend::Usb => {
-            let (psd, settings, note) = open_serial(cfg, &cfg.delayer.port, &cfg.threshold.port)?;
-            let ids = [(cfg.camera.vid, cfg.camera.pid, "configured board")];
-            let ctx = crate::device::pmd::usb::context()
-                .map_err(|e| DaemonError::Board(e.to_string()))?;
-            let link = move || crate::device::pmd::usb::RusbLink::open(&ctx, &ids);
-            let board = open_with_backoff(link.clone(), Duration::from_secs(2))
-                .map_err(|e| DaemonError::Board(e.to_string()))?;
-            let b = Bench {
-                acq: acquisition(cfg, psd, board, settings),
-                connect: Box::new(move || {
-                    link().map_err(BoardError::from).and_then(PmdBoard::open)
-                }),
-                threshold_note: note,
-            };
-            serve(opts, b, None, None, stop, ready)
-        }
-        Backend::V4l2 => v4l2_bench(opts, stop, ready),
-    }
-}
-
-/// The UVC firmware variant: frames through V4L2, the same serial instruments.
-#[cfg(feature = "v4l2")]
-fn v4l2_bench(
-    opts: Options,
-    stop: tokio::sync::watch::Receiver<bool>,
-    ready: std::sync::mpsc::Sender<Ready>,
-) -> Result<(), DaemonError> {
-    use crate::device::pmd::v4l2::V4l2Board;
-    let cfg = &opts.config;
-    let (psd, settings, note) = open_serial(cfg, &cfg.delayer.port, &cfg.threshold.port)?;
-    let device = cfg.camera.device.clone();
-    let board = V4l2Board::open(&device).map_err(|e| DaemonError::Board(e.to_string()))?;
-    let b = Bench {
-        acq: acquisition(cfg, psd, board, settings),
-        connect: Box::new(move || {
-            V4l2Board::open(&device).map_err(|e| BoardError::Capture(e.to_string()))
-        }),
-        threshold_note: note,
-    };
-    serve(opts, b, None, None, stop, ready)
-}
-
-#[cfg(not(feature = "v4l2"))]
-fn v4l2_bench(
-    opts: Options,
-    _stop: tokio::sync::watch::Receiver<bool>,
-    _ready: std::sync::mpsc::Sender<Ready>,
-) -> Result<(), DaemonError> {
-    Err(DaemonError::Unsupported(format!(
-        "{}: [camera] backend = \"v4l2\": this pptofd was built without V4L2 support; \
-         rebuild with `cargo build --release --features v4l2` (needs Debian's libclang-dev)",
-        opts.config.origin.display()
-    )))
-}
-
-static SIM_RUNS: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
-
-/// The stage's setup from the config (and the simulated world's own curve on the sim).
-fn stage_setup(cfg: &Config, world: Option<&hw_sim::world::World>) -> Result<Setup, DaemonError> {
-    let reference: Vec<[f64; 2]> = match (&cfg.calibration.reference, world) {
-        (Some(p), _) => {
-            let a = crate::npy::read(p).map_err(|e| DaemonError::Scene(e.to_string()))?;
-            if a.shape.len() != 2 || a.shape[1] != 2 {
-                return Err(DaemonError::Scene(format!(
-                    "{}: shape {:?}; allowed: N x 2 (lag s, value)",
-                    p.display(),
-                    a.shape
-                )));
-            }
-            a.data.chunks_exact(2).map(|c| [c[0], c[1]]).collect()
-        }
-        (None, Some(w)) => {
-            let grid = crate::cli::reference::lag_grid(w.source.default_window(), None)
-                .map_err(|e| DaemonError::Scene(e.to_string()))?;
-            crate::cli::reference::rows(&w.correlation, grid)
-                .chunks_exact(2)
-                .map(|c| [c[0], c[1]])
-                .collect()
-        }
-        (None, None) => unreachable!("checked: a real bench has a reference"),
-    };
-    let (scene_toml, scene_d_o) = match &cfg.scene.file {
-        Some(p) => {
-            let text = std::fs::read_to_string(p)?;
-            let parsed = hw_sim::scene::SceneConfig::parse(&text, p)
-                .map_err(|e| DaemonError::Scene(e.to_string()))?;
-            (Some(text), parsed.scene.depth_offset_m)
-        }
-        None => (None, 0.0),
-    };
-    Ok(Setup {
-        estimator: match cfg.depth.estimator {
-            EstimatorName::Ml => StageEstimator::Ml,
-            EstimatorName::Paper => StageEstimator::Paper,
-        },
-        zero_offset: cfg.depth.offset == OffsetMode::Zero,
-        reference,
-        scene_toml,
-        depth_offset_m: cfg.calibration.depth_offset_m.unwrap_or(scene_d_o),
-        threads: cfg.depth.threads,
-    })
-}
-
-/// The line of `[sweeps] start` in the config file (0 if it cannot be read).
-fn locate_start(cfg: &Config) -> usize {
-    std::fs::read_to_string(&cfg.origin)
-        .map(|t| hw_sim::scene::locate(&t, "sweeps", 0, "start"))
-        .unwrap_or(0)
-}
-
-/// Bind the socket: refuse if another daemon answers on it, replace a stale file.
-fn bind(path: &Path, cfg: &Config) -> Result<tokio::net::UnixListener, DaemonError> {
-    let fail = |message: String| DaemonError::Socket {
-        path: path.to_owned(),
-        message,
-    };
-    if std::os::unix::net::UnixStream::connect(path).is_ok() {
-        return Err(fail("another daemon is listening on it".into()));
-    }
-    if path.exists() {
-        std::fs::remove_file(path)
-            .map_err(|e| fail(format!("cannot remove the stale socket: {e}")))?;
-    }
-    if let Some(dir) = path.parent() {
-        if !dir.as_os_str().is_empty() && !dir.is_dir() {
-            return Err(fail(format!(
-                "its folder {} does not exist (systemd's RuntimeDirectory=pptof makes /run/pptof)",
-                dir.display()
-            )));
-        }
-    }
-    let l = tokio::net::UnixListener::bind(path).map_err(|e| fail(e.to_string()))?;
-    use std::os::unix::fs::PermissionsExt;
-    std::fs::set_permissions(path, std::fs::Permissions::from_mode(cfg.socket_mode()))
-        .map_err(|e| fail(format!("cannot set mode {}: {e}", cfg.daemon.socket_mode)))?;
-    if !cfg.daemon.socket_group.is_empty() {
-        let gid = crate::cli::doctor::group_id(&cfg.daemon.socket_group).ok_or_else(|| {
-            fail(format!(
-                "no group `{}` (create it: groupadd --system {})",
-                cfg.daemon.socket_group, cfg.daemon.socket_group
-            ))
-        })?;
-        std::os::unix::fs::chown(path, None, Some(gid)).map_err(|e| {
-            fail(format!(
-                "cannot give it to group {}: {e}",
-                cfg.daemon.socket_group
-            ))
-        })?;
-    }
-    Ok(l)
-}
-
-/// The sample delays that can see the depth range of interest: the peak of
-/// m(s) = a C(s - tau) + b sits at s = tau + x_peak, and a delay more than one main-lobe
-/// width from every such peak sees no more than the lobe's tail.
-fn window_of_interest(cfg: &Config, stage: &Stage) -> Option<(f64, f64)> {
-    let [near, far] = cfg.depth.range_m?;
-    let p = stage.placement()?;
-    let (lo, hi) = p.path_bounds(near, far);
-    let c = hw_sim::units::SPEED_OF_LIGHT;
-    let r = stage.reference();
-    let (peak, lobe) = (r.peak_lag(), r.main_lobe_width());
-    Some((lo / c + peak - lobe, hi / c + peak + lobe))
-}
-
 fn serve<C: Camera + 'static>(
     opts: Options,
     bench: Bench<C>,
@@ -495,7 +206,7 @@ fn serve<C: Camera + 'static>(
         .build()?;
     let listener = {
         let _g = rt.enter();
-        bind(&socket, cfg)?
+        server::bind(&socket, cfg)?
     };
     let (control_tx, control_rx) = crossbeam_channel::unbounded::<Control>();
     let (stage_tx, stage_rx) = crossbeam_channel::bounded::<Handoff>(cfg.depth.queue);

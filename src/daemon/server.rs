@@ -425,3 +425,48 @@ fn handle(ctx: &Ctx, req: Request, subs: &watch::Sender<Sub>) -> Reply {
         ),
     }
 }
+
+/// Bind the socket: refuse if another daemon answers on it, replace a stale file.
+pub(super) fn bind(
+    path: &std::path::Path,
+    cfg: &super::config::Config,
+) -> Result<tokio::net::UnixListener, super::DaemonError> {
+    let fail = |message: String| super::DaemonError::Socket {
+        path: path.to_owned(),
+        message,
+    };
+    if std::os::unix::net::UnixStream::connect(path).is_ok() {
+        return Err(fail("another daemon is listening on it".into()));
+    }
+    if path.exists() {
+        std::fs::remove_file(path)
+            .map_err(|e| fail(format!("cannot remove the stale socket: {e}")))?;
+    }
+    if let Some(dir) = path.parent() {
+        if !dir.as_os_str().is_empty() && !dir.is_dir() {
+            return Err(fail(format!(
+                "its folder {} does not exist (systemd's RuntimeDirectory=pptof makes /run/pptof)",
+                dir.display()
+            )));
+        }
+    }
+    let l = tokio::net::UnixListener::bind(path).map_err(|e| fail(e.to_string()))?;
+    use std::os::unix::fs::PermissionsExt;
+    std::fs::set_permissions(path, std::fs::Permissions::from_mode(cfg.socket_mode()))
+        .map_err(|e| fail(format!("cannot set mode {}: {e}", cfg.daemon.socket_mode)))?;
+    if !cfg.daemon.socket_group.is_empty() {
+        let gid = crate::cli::doctor::group_id(&cfg.daemon.socket_group).ok_or_else(|| {
+            fail(format!(
+                "no group `{}` (create it: groupadd --system {})",
+                cfg.daemon.socket_group, cfg.daemon.socket_group
+            ))
+        })?;
+        std::os::unix::fs::chown(path, None, Some(gid)).map_err(|e| {
+            fail(format!(
+                "cannot give it to group {}: {e}",
+                cfg.daemon.socket_group
+            ))
+        })?;
+    }
+    Ok(l)
+}

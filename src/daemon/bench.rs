@@ -1,0 +1,197 @@
+//! Opening the bench for each camera backend: the serial instruments (the delayer and the
+//! threshold generator, or the operator's note for a manual one) and the camera (the
+//! simulated board, the vendor USB board, or the UVC firmware through V4L2), into the
+//! acquisition the daemon's thread will run.
+
+use super::config::{Backend, Config, ThresholdMode};
+use super::{serve, DaemonError, Options, Ready};
+use crate::acquisition::{Acquisition, AcquisitionParams};
+use crate::device::pmd::camera::Camera;
+use crate::device::pmd::driver::{open_with_backoff, BoardError, PmdBoard};
+use crate::device::prologix::Prologix;
+use crate::device::psd::Psd;
+use crate::device::pulsegen::{PulseSettings, Slope, ThresholdGenerator};
+use hw_sim::bench::SimBench;
+use std::path::Path;
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+/// The threshold generator's settings from the config.
+fn pulse_settings(cfg: &Config) -> PulseSettings {
+    let t = &cfg.threshold;
+    PulseSettings {
+        high_v: t.high_v,
+        low_v: t.low_v,
+        width_s: t.width_ns * 1e-9,
+        slope: if t.slope == "negative" {
+            Slope::Negative
+        } else {
+            Slope::Positive
+        },
+    }
+}
+
+/// Instruments opened, before the threads start.
+pub(super) struct Bench<C: Camera> {
+    pub(super) acq: Acquisition<C>,
+    pub(super) connect: Box<dyn FnMut() -> Result<C, BoardError> + Send>,
+    pub(super) threshold_note: String,
+}
+
+/// Open the delayer and apply the threshold settings (serial instruments, any backend).
+fn open_serial(
+    cfg: &Config,
+    psd_path: &Path,
+    gpib_path: &Path,
+) -> Result<(Psd, PulseSettings, String), DaemonError> {
+    let psd = Psd::open(psd_path, cfg.delayer.baud)
+        .map_err(|e| DaemonError::Delayer(format!("{}: {e}", psd_path.display())))?;
+    let settings = pulse_settings(cfg);
+    let mut gen = match cfg.threshold.mode {
+        ThresholdMode::Manual => ThresholdGenerator::Manual,
+        ThresholdMode::Hp8112a => ThresholdGenerator::Hp8112a {
+            gpib: Prologix::open(gpib_path, cfg.threshold.baud)
+                .map_err(|e| DaemonError::Threshold(format!("{}: {e}", gpib_path.display())))?,
+            addr: cfg.threshold.address,
+        },
+    };
+    let note = gen
+        .apply(&settings)
+        .map_err(|e| DaemonError::Threshold(e.to_string()))?;
+    tracing::info!("threshold generator: {note}");
+    if cfg.threshold.mode == ThresholdMode::Manual {
+        tracing::warn!(
+            "manual threshold generator: set V_th = {} V on the front panel; {note}",
+            cfg.threshold.threshold_v
+        );
+    }
+    let desc = format!(
+        "{}: {} slope, high {:.2} V, low {:.2} V, width {:.1} ns, V_th {:.2} V",
+        match cfg.threshold.mode {
+            ThresholdMode::Manual => "manual (front panel)".to_string(),
+            ThresholdMode::Hp8112a => format!("HP 8112A at GPIB {}", cfg.threshold.address),
+        },
+        format!("{:?}", settings.slope).to_lowercase(),
+        settings.high_v,
+        settings.low_v,
+        settings.width_s * 1e9,
+        cfg.threshold.threshold_v
+    );
+    Ok((psd, settings, desc))
+}
+
+fn acquisition<C: Camera>(
+    cfg: &Config,
+    psd: Psd,
+    board: C,
+    settings: PulseSettings,
+) -> Acquisition<C> {
+    let mut acq = Acquisition::new(
+        psd,
+        board,
+        AcquisitionParams {
+            frames_per_delay: 1,
+            settle_frames: cfg.camera.settle_frames,
+            frame_timeout: Duration::from_millis(cfg.camera.frame_timeout_ms),
+        },
+    );
+    acq.threshold = Some(settings);
+    acq.keep_trace = false;
+    acq
+}
+
+pub(super) fn run_until(
+    opts: Options,
+    stop: tokio::sync::watch::Receiver<bool>,
+    ready: std::sync::mpsc::Sender<Ready>,
+) -> Result<(), DaemonError> {
+    let cfg = &opts.config;
+    match cfg.camera.backend {
+        Backend::Sim => {
+            let scene_path = cfg.scene.file.as_ref().expect("checked: sim has a scene");
+            let scene = hw_sim::scene::SceneConfig::load(scene_path)
+                .map_err(|e| DaemonError::Scene(e.to_string()))?;
+            let world =
+                hw_sim::world::World::new(scene).map_err(|e| DaemonError::Scene(e.to_string()))?;
+            let dir = std::env::temp_dir().join(format!(
+                "pptofd-sim-{}-{}",
+                std::process::id(),
+                SIM_RUNS.fetch_add(1, std::sync::atomic::Ordering::Relaxed)
+            ));
+            std::fs::create_dir_all(&dir)?;
+            let bench = SimBench::start(world, &dir, cfg.sim.seed)
+                .map_err(|e| DaemonError::Sim(e.to_string()))?;
+            let (psd, settings, note) = open_serial(cfg, &bench.psd_path(), &bench.gpib_path())?;
+            let link = bench.board.clone();
+            let board = PmdBoard::open(crate::device::pmd::sim::SimLink(link.clone()))
+                .map_err(|e| DaemonError::Board(e.to_string()))?;
+            let world = bench.world.clone();
+            let bench = Arc::new(Mutex::new(bench));
+            let b = Bench {
+                acq: acquisition(cfg, psd, board, settings),
+                connect: Box::new(move || {
+                    PmdBoard::open(crate::device::pmd::sim::SimLink(link.clone()))
+                }),
+                threshold_note: note,
+            };
+            let r = serve(opts, b, Some(world), Some(bench), stop, ready);
+            let _ = std::fs::remove_dir_all(&dir);
+            r
+        }
+        Backend::Usb => {
+            let (psd, settings, note) = open_serial(cfg, &cfg.delayer.port, &cfg.threshold.port)?;
+            let ids = [(cfg.camera.vid, cfg.camera.pid, "configured board")];
+            let ctx = crate::device::pmd::usb::context()
+                .map_err(|e| DaemonError::Board(e.to_string()))?;
+            let link = move || crate::device::pmd::usb::RusbLink::open(&ctx, &ids);
+            let board = open_with_backoff(link.clone(), Duration::from_secs(2))
+                .map_err(|e| DaemonError::Board(e.to_string()))?;
+            let b = Bench {
+                acq: acquisition(cfg, psd, board, settings),
+                connect: Box::new(move || {
+                    link().map_err(BoardError::from).and_then(PmdBoard::open)
+                }),
+                threshold_note: note,
+            };
+            serve(opts, b, None, None, stop, ready)
+        }
+        Backend::V4l2 => v4l2_bench(opts, stop, ready),
+    }
+}
+
+/// The UVC firmware variant: frames through V4L2, the same serial instruments.
+#[cfg(feature = "v4l2")]
+fn v4l2_bench(
+    opts: Options,
+    stop: tokio::sync::watch::Receiver<bool>,
+    ready: std::sync::mpsc::Sender<Ready>,
+) -> Result<(), DaemonError> {
+    use crate::device::pmd::v4l2::V4l2Board;
+    let cfg = &opts.config;
+    let (psd, settings, note) = open_serial(cfg, &cfg.delayer.port, &cfg.threshold.port)?;
+    let device = cfg.camera.device.clone();
+    let board = V4l2Board::open(&device).map_err(|e| DaemonError::Board(e.to_string()))?;
+    let b = Bench {
+        acq: acquisition(cfg, psd, board, settings),
+        connect: Box::new(move || {
+            V4l2Board::open(&device).map_err(|e| BoardError::Capture(e.to_string()))
+        }),
+        threshold_note: note,
+    };
+    serve(opts, b, None, None, stop, ready)
+}
+
+#[cfg(not(feature = "v4l2"))]
+fn v4l2_bench(
+    opts: Options,
+    _stop: tokio::sync::watch::Receiver<bool>,
+    _ready: std::sync::mpsc::Sender<Ready>,
+) -> Result<(), DaemonError> {
+    Err(DaemonError::Unsupported(format!(
+        "{}: [camera] backend = \"v4l2\": this pptofd was built without V4L2 support; \
+         rebuild with `cargo build --release --features v4l2` (needs Debian's libclang-dev)",
+        opts.config.origin.display()
+    )))
+}
+
+static SIM_RUNS: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);

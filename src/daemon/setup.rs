@@ -1,0 +1,76 @@
+//! The depth stage's setup from the config: the reference curve (calibrated, or the
+//! simulated world's own), the bench geometry, the estimator; and the sample delays that
+//! can see the configured depth range (scene economy).
+
+use super::config::{Config, EstimatorName, OffsetMode};
+use super::DaemonError;
+use crate::stage::{Setup, Stage, StageEstimator};
+
+/// The stage's setup from the config (and the simulated world's own curve on the sim).
+pub(super) fn stage_setup(
+    cfg: &Config,
+    world: Option<&hw_sim::world::World>,
+) -> Result<Setup, DaemonError> {
+    let reference: Vec<[f64; 2]> = match (&cfg.calibration.reference, world) {
+        (Some(p), _) => {
+            let a = crate::npy::read(p).map_err(|e| DaemonError::Scene(e.to_string()))?;
+            if a.shape.len() != 2 || a.shape[1] != 2 {
+                return Err(DaemonError::Scene(format!(
+                    "{}: shape {:?}; allowed: N x 2 (lag s, value)",
+                    p.display(),
+                    a.shape
+                )));
+            }
+            a.data.chunks_exact(2).map(|c| [c[0], c[1]]).collect()
+        }
+        (None, Some(w)) => {
+            let grid = crate::cli::reference::lag_grid(w.source.default_window(), None)
+                .map_err(|e| DaemonError::Scene(e.to_string()))?;
+            crate::cli::reference::rows(&w.correlation, grid)
+                .chunks_exact(2)
+                .map(|c| [c[0], c[1]])
+                .collect()
+        }
+        (None, None) => unreachable!("checked: a real bench has a reference"),
+    };
+    let (scene_toml, scene_d_o) = match &cfg.scene.file {
+        Some(p) => {
+            let text = std::fs::read_to_string(p)?;
+            let parsed = hw_sim::scene::SceneConfig::parse(&text, p)
+                .map_err(|e| DaemonError::Scene(e.to_string()))?;
+            (Some(text), parsed.scene.depth_offset_m)
+        }
+        None => (None, 0.0),
+    };
+    Ok(Setup {
+        estimator: match cfg.depth.estimator {
+            EstimatorName::Ml => StageEstimator::Ml,
+            EstimatorName::Paper => StageEstimator::Paper,
+        },
+        zero_offset: cfg.depth.offset == OffsetMode::Zero,
+        reference,
+        scene_toml,
+        depth_offset_m: cfg.calibration.depth_offset_m.unwrap_or(scene_d_o),
+        threads: cfg.depth.threads,
+    })
+}
+
+/// The line of `[sweeps] start` in the config file (0 if it cannot be read).
+pub(super) fn locate_start(cfg: &Config) -> usize {
+    std::fs::read_to_string(&cfg.origin)
+        .map(|t| hw_sim::scene::locate(&t, "sweeps", 0, "start"))
+        .unwrap_or(0)
+}
+
+/// The sample delays that can see the depth range of interest: the peak of
+/// m(s) = a C(s - tau) + b sits at s = tau + x_peak, and a delay more than one main-lobe
+/// width from every such peak sees no more than the lobe's tail.
+pub(super) fn window_of_interest(cfg: &Config, stage: &Stage) -> Option<(f64, f64)> {
+    let [near, far] = cfg.depth.range_m?;
+    let p = stage.placement()?;
+    let (lo, hi) = p.path_bounds(near, far);
+    let c = hw_sim::units::SPEED_OF_LIGHT;
+    let r = stage.reference();
+    let (peak, lobe) = (r.peak_lag(), r.main_lobe_width());
+    Some((lo / c + peak - lobe, hi / c + peak + lobe))
+}
