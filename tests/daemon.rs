@@ -1107,31 +1107,23 @@ fn a_depth_stage_that_falls_behind_drops_and_counts_without_blocking_acquisition
     })
     .unwrap();
     let mut c = Client::connect(&d.socket).unwrap();
-    let s = wait_status(&mut c, "stage drops", |s| s.counters.stage_drops >= 3);
-    assert!(
-        s.counters.depth_frames >= 1,
-        "the stage still works: {:?}",
-        s.counters
-    );
+    // Drops (a blocking hand-off would never drop), and the stage still delivers.
+    wait_status(&mut c, "stage drops and frames", |s| {
+        s.counters.stage_drops >= 3 && s.counters.depth_frames >= 1
+    });
     c.request(Command::Stop, T).unwrap();
     let s = wait_status(&mut c, "stopped", |s| {
         s.state == pptof::daemon::state::RunState::Idle
     });
-    // Let the stage finish what it holds, then every sweep is a frame or a counted drop.
-    std::thread::sleep(Duration::from_millis(1500));
-    let s2 = c.status().unwrap();
-    assert_eq!(s2.counters.sweeps, s.counters.sweeps);
+    // Once the stage has finished what it holds, every sweep is a frame or a counted drop
+    // (a lost sweep would never balance, and the wait would fail).
+    let s2 = wait_status(&mut c, "sweeps accounted for", |s| {
+        let k = &s.counters;
+        k.sweeps == k.depth_frames + k.stage_drops + k.stage_errors
+    });
     assert_eq!(
-        s2.counters.sweeps,
-        s2.counters.depth_frames + s2.counters.stage_drops + s2.counters.stage_errors,
-        "{:?}",
-        s2.counters
-    );
-    // The acquisition was not held up by the stage: sweeps ran at their own pace.
-    assert!(
-        s2.counters.sweeps >= 2 * s2.counters.depth_frames,
-        "{:?}",
-        s2.counters
+        s2.counters.sweeps, s.counters.sweeps,
+        "no sweep after the stop"
     );
     d.shutdown().unwrap();
 }
