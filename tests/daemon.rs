@@ -110,6 +110,9 @@ fn depth_frames_match_the_ground_truth_within_three_crlb() {
     let dir = tempfile::tempdir().unwrap();
     let d = spawn(dir.path(), "");
     let world = truth(dir.path());
+    use std::os::unix::fs::PermissionsExt;
+    let mode = std::fs::metadata(&d.socket).unwrap().permissions().mode();
+    assert_eq!(mode & 0o777, 0o660, "the socket is group-only");
     let mut c = Client::connect(&d.socket).unwrap();
     c.subscribe(&ALL).unwrap();
     let (mut judged, mut within, mut valid, mut z_ok) = (0, 0, 0, 0);
@@ -1126,4 +1129,38 @@ fn a_depth_stage_that_falls_behind_drops_and_counts_without_blocking_acquisition
         "no sweep after the stop"
     );
     d.shutdown().unwrap();
+}
+
+#[test]
+fn the_shipped_configs_use_only_known_keys() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    // The simulated bench's config is complete as shipped.
+    let sim = Config::load(&root.join("config/sim.toml")).unwrap();
+    assert_eq!(sim.camera.backend, pptof::daemon::config::Backend::Sim);
+    // The real bench's needs its calibrated reference, which only a lab has: every other
+    // key is known and in range.
+    let printed = std::process::Command::new(env!("CARGO_BIN_EXE_pptofd"))
+        .arg("--print-default-config")
+        .output()
+        .unwrap();
+    assert!(printed.status.success());
+    let text = String::from_utf8(printed.stdout).unwrap();
+    assert_eq!(
+        text,
+        std::fs::read_to_string(root.join("config/pptofd.toml")).unwrap()
+    );
+    let e = Config::parse(&text, &root.join("config/pptofd.toml"))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("[calibration] reference") && e.contains("an existing file"),
+        "{e}"
+    );
+    let with_ref = text.replace(
+        "reference = \"/var/lib/pptof/reference.npy\"",
+        "reference = \"scenes/boehler-25cm.toml\"",
+    );
+    let cfg = Config::parse(&with_ref, &root.join("config/pptofd.toml")).unwrap();
+    assert_eq!(cfg.socket_mode(), 0o660);
+    assert_eq!(cfg.daemon.socket_group, "pptof");
 }
