@@ -14,6 +14,7 @@ pub mod export;
 pub mod npy;
 pub mod record;
 pub mod stage;
+pub mod stage_pool;
 pub mod study;
 pub mod sweeps;
 pub mod wire;

@@ -236,6 +236,8 @@ pub struct Worker {
     stage: Arc<Stage>,
     plan: Option<(Vec<DelayPs>, Estimator, Vec<Scratch>)>,
     frame: DepthFrame,
+    /// Helper threads for the frame's other chunks (none with one thread per frame).
+    pool: Option<crate::stage_pool::Pool>,
 }
 
 impl Worker {
@@ -244,6 +246,7 @@ impl Worker {
             stage,
             plan: None,
             frame: DepthFrame::new(0, 0),
+            pool: None,
         }
     }
 
@@ -286,6 +289,13 @@ impl Worker {
         };
         let scratch = (0..threads).map(|_| Scratch::new(&est)).collect();
         self.plan = Some((delays.to_vec(), est, scratch));
+        if threads > 1 && self.pool.as_ref().is_none_or(|p| p.threads() != threads) {
+            let name = std::thread::current()
+                .name()
+                .unwrap_or("pptof-depth")
+                .to_string();
+            self.pool = crate::stage_pool::Pool::new(threads - 1, &name).ok();
+        }
         Ok(())
     }
 
@@ -313,13 +323,17 @@ impl Worker {
         }
         let (_, est, scratch) = self.plan.as_mut().expect("planned");
         let t0 = Instant::now();
-        est.estimate_frame(
-            Samples::F32(&raw.diff),
-            Some(&raw.saturated),
-            None,
-            scratch,
-            &mut self.frame,
-        );
+        let samples = Samples::F32(&raw.diff);
+        match &self.pool {
+            Some(pool) => pool.run(est, samples, Some(&raw.saturated), scratch, &mut self.frame),
+            None => est.estimate_frame(
+                samples,
+                Some(&raw.saturated),
+                None,
+                &mut scratch[..1],
+                &mut self.frame,
+            ),
+        }
         let n = w * h;
         out.width = w;
         out.height = h;

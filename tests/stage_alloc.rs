@@ -1,6 +1,6 @@
 //! The depth stage allocates nothing per frame in steady state: a counting allocator
-//! around the second and later sweeps through one worker (one thread per frame, so no
-//! thread is spawned).
+//! around the second and later sweeps through one worker, on one thread and split over
+//! three (the worker's persistent helper threads).
 
 use pptof::acquisition::RawSweep;
 use pptof::delay::DelayPs;
@@ -62,25 +62,41 @@ fn a_worker_allocates_nothing_after_its_first_sweep() {
         completed: None,
     };
     let t = world.correlation.table(-50e-9, 25e-12, 4001);
-    let reference = (0..4001).map(|i| [t.lag(i), t.values[i]]).collect();
-    let stage = Stage::new(Setup {
-        estimator: StageEstimator::Ml,
-        zero_offset: false,
-        reference,
-        scene_toml: Some(scene),
-        depth_offset_m: d_o,
-        threads: 1,
-    })
-    .unwrap();
-    let mut worker = Worker::new(Arc::new(stage));
-    let mut out = DepthOutput::default();
-    worker.process(&raw, true, &mut out).unwrap();
-    let valid = out.validity.iter().filter(|&&v| v == 0).count();
-    assert!(valid > w * h / 2, "{valid} valid");
-    for _ in 0..3 {
-        let before = ALLOCS.load(Ordering::Relaxed);
+    let reference: Vec<[f64; 2]> = (0..4001).map(|i| [t.lag(i), t.values[i]]).collect();
+    let mut first: Option<DepthOutput> = None;
+    for threads in [1, 3] {
+        let stage = Stage::new(Setup {
+            estimator: StageEstimator::Ml,
+            zero_offset: false,
+            reference: reference.clone(),
+            scene_toml: Some(scene.clone()),
+            depth_offset_m: d_o,
+            threads,
+        })
+        .unwrap();
+        let mut worker = Worker::new(Arc::new(stage));
+        let mut out = DepthOutput::default();
         worker.process(&raw, true, &mut out).unwrap();
-        let n = ALLOCS.load(Ordering::Relaxed) - before;
-        assert_eq!(n, 0, "allocations in a steady-state sweep");
+        let valid = out.validity.iter().filter(|&&v| v == 0).count();
+        assert!(valid > w * h / 2, "{valid} valid");
+        for _ in 0..3 {
+            let before = ALLOCS.load(Ordering::Relaxed);
+            worker.process(&raw, true, &mut out).unwrap();
+            let n = ALLOCS.load(Ordering::Relaxed) - before;
+            assert_eq!(
+                n, 0,
+                "allocations in a steady-state sweep on {threads} threads"
+            );
+        }
+        // Splitting the frame over threads changes nothing in the result.
+        match &first {
+            None => first = Some(out),
+            Some(f) => {
+                assert_eq!(f.validity, out.validity);
+                for (a, b) in f.path.iter().zip(&out.path) {
+                    assert!(a == b || (a.is_nan() && b.is_nan()));
+                }
+            }
+        }
     }
 }

@@ -1,0 +1,259 @@
+//! Helper threads that split one frame's pixels with a depth worker, kept alive from frame
+//! to frame: unlike scoped threads spawned per frame, handing a frame to them allocates
+//! nothing (a job waits in a mutex-guarded slot, and a condition variable wakes its
+//! helper: futexes, no heap), so a worker on several cores still allocates nothing per
+//! sweep in steady state.
+//!
+//! A job carries raw pointers into the worker's sweep, outputs and scratch; the worker
+//! blocks in [`Pool::run`] until every helper has reported its chunk done, so the pointed-to
+//! data outlives every use, as with `std::thread::scope`.
+
+use crate::depth::frame::{DepthFrame, Estimator, OutputSlices, Samples, Scratch};
+use std::sync::{Arc, Condvar, Mutex};
+
+/// One chunk of a frame, as raw parts (valid until the worker receives its `done`).
+struct Job {
+    est: *const Estimator,
+    sweep_f32: *const f32,
+    sweep_f64: *const f64,
+    sweep_len: usize,
+    pixels: usize,
+    first: usize,
+    len: usize,
+    saturated: *const bool,
+    out_path: *mut f64,
+    out_amp: *mut f64,
+    out_off: *mut f64,
+    out_crlb: *mut f64,
+    out_valid: *mut u8,
+    scratch: *mut Scratch,
+}
+
+// SAFETY: a job's pointers refer to data the sending worker keeps alive and does not touch
+// (beyond its own disjoint chunk) until the helper has answered; each chunk is disjoint.
+unsafe impl Send for Job {}
+
+impl Job {
+    /// Run the chunk.
+    ///
+    /// # Safety
+    /// The pointers must be valid for the lengths given and not aliased elsewhere.
+    unsafe fn run(&self) {
+        let est = &*self.est;
+        let sweep = if self.sweep_f32.is_null() {
+            Samples::F64(std::slice::from_raw_parts(self.sweep_f64, self.sweep_len))
+        } else {
+            Samples::F32(std::slice::from_raw_parts(self.sweep_f32, self.sweep_len))
+        };
+        let saturated = (!self.saturated.is_null())
+            .then(|| std::slice::from_raw_parts(self.saturated, self.pixels));
+        let out = OutputSlices {
+            path_m: std::slice::from_raw_parts_mut(self.out_path, self.len),
+            amplitude: std::slice::from_raw_parts_mut(self.out_amp, self.len),
+            offset: std::slice::from_raw_parts_mut(self.out_off, self.len),
+            crlb_m: std::slice::from_raw_parts_mut(self.out_crlb, self.len),
+            validity: std::slice::from_raw_parts_mut(self.out_valid, self.len),
+        };
+        est.estimate_pixels(
+            sweep,
+            self.pixels,
+            self.first,
+            saturated,
+            None,
+            &mut *self.scratch,
+            out,
+        );
+    }
+}
+
+/// A helper's mailbox: the job to run, or the order to end.
+#[derive(Default)]
+struct Slot {
+    job: Option<Job>,
+    quit: bool,
+}
+
+/// What the helpers tell the worker: chunks finished, and whether one panicked.
+#[derive(Default)]
+struct Done {
+    count: usize,
+    panicked: bool,
+}
+
+struct Shared {
+    slots: Vec<(Mutex<Slot>, Condvar)>,
+    done: (Mutex<Done>, Condvar),
+}
+
+/// The helpers of one worker.
+pub struct Pool {
+    shared: Arc<Shared>,
+    threads: Vec<std::thread::JoinHandle<()>>,
+}
+
+fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+impl Pool {
+    /// `helpers` threads named `{name}-{k}`.
+    pub fn new(helpers: usize, name: &str) -> std::io::Result<Pool> {
+        let shared = Arc::new(Shared {
+            slots: (0..helpers).map(|_| Default::default()).collect(),
+            done: Default::default(),
+        });
+        // Built first, so a failed spawn drops it and its Drop ends the helpers started.
+        let mut pool = Pool {
+            shared: shared.clone(),
+            threads: Vec::new(),
+        };
+        for k in 0..helpers {
+            let sh = shared.clone();
+            pool.threads.push(
+                std::thread::Builder::new()
+                    .name(format!("{name}-{k}"))
+                    .spawn(move || loop {
+                        let job = {
+                            let (m, cv) = &sh.slots[k];
+                            let mut slot = lock(m);
+                            loop {
+                                if slot.quit {
+                                    return;
+                                }
+                                if let Some(j) = slot.job.take() {
+                                    break j;
+                                }
+                                slot = cv.wait(slot).unwrap_or_else(|p| p.into_inner());
+                            }
+                        };
+                        // SAFETY: see `Job`; the worker waits for this answer.
+                        let ok =
+                            std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| unsafe {
+                                job.run()
+                            }))
+                            .is_ok();
+                        let (m, cv) = &sh.done;
+                        let mut d = lock(m);
+                        d.count += 1;
+                        d.panicked |= !ok;
+                        cv.notify_one();
+                    })?,
+            );
+        }
+        Ok(pool)
+    }
+
+    /// Threads a frame is split over: the helpers and the caller.
+    pub fn threads(&self) -> usize {
+        self.shared.slots.len() + 1
+    }
+
+    /// Estimate `out` from `sweep`, the caller's thread taking the first chunk;
+    /// `scratch` holds one per thread.
+    pub fn run(
+        &self,
+        est: &Estimator,
+        sweep: Samples,
+        saturated: Option<&[bool]>,
+        scratch: &mut [Scratch],
+        out: &mut DepthFrame,
+    ) {
+        let pixels = out.width * out.height;
+        let threads = self.threads().min(scratch.len()).max(1);
+        let chunk = pixels.div_ceil(threads);
+        let (f32p, f64p, sweep_len) = match sweep {
+            Samples::F32(v) => (v.as_ptr(), std::ptr::null(), v.len()),
+            Samples::F64(v) => (std::ptr::null(), v.as_ptr(), v.len()),
+        };
+        assert!(sweep_len >= pixels * est.delays(), "sweep shape");
+        assert!(saturated.is_none_or(|s| s.len() >= pixels));
+        let sat = saturated.map_or(std::ptr::null(), |s| s.as_ptr());
+        // Every chunk, the caller's too, is made from these base pointers, so no borrow of
+        // the whole arrays overlaps the helpers' chunks.
+        let base = (
+            out.path_m.as_mut_ptr(),
+            out.amplitude.as_mut_ptr(),
+            out.offset.as_mut_ptr(),
+            out.crlb_m.as_mut_ptr(),
+            out.validity.as_mut_ptr(),
+        );
+        assert!(
+            out.path_m.len() == pixels
+                && out.amplitude.len() == pixels
+                && out.offset.len() == pixels
+                && out.crlb_m.len() == pixels
+                && out.validity.len() == pixels
+        );
+        let (first_scratch, rest) = scratch.split_at_mut(1);
+        let mut sent = 0;
+        for (t, sc) in rest.iter_mut().enumerate().take(threads - 1) {
+            let first = (t + 1) * chunk;
+            if first >= pixels {
+                break;
+            }
+            let len = chunk.min(pixels - first);
+            let job = Job {
+                est,
+                sweep_f32: f32p,
+                sweep_f64: f64p,
+                sweep_len,
+                pixels,
+                first,
+                len,
+                saturated: sat,
+                // SAFETY (of the offsets): first + len <= pixels, the arrays' length.
+                out_path: unsafe { base.0.add(first) },
+                out_amp: unsafe { base.1.add(first) },
+                out_off: unsafe { base.2.add(first) },
+                out_crlb: unsafe { base.3.add(first) },
+                out_valid: unsafe { base.4.add(first) },
+                scratch: sc,
+            };
+            let (m, cv) = &self.shared.slots[t];
+            lock(m).job = Some(job);
+            cv.notify_one();
+            sent += 1;
+        }
+        let len = chunk.min(pixels);
+        // SAFETY: the first chunk, disjoint from every helper's.
+        let mine = unsafe {
+            OutputSlices {
+                path_m: std::slice::from_raw_parts_mut(base.0, len),
+                amplitude: std::slice::from_raw_parts_mut(base.1, len),
+                offset: std::slice::from_raw_parts_mut(base.2, len),
+                crlb_m: std::slice::from_raw_parts_mut(base.3, len),
+                validity: std::slice::from_raw_parts_mut(base.4, len),
+            }
+        };
+        est.estimate_pixels(
+            sweep,
+            pixels,
+            0,
+            saturated,
+            None,
+            &mut first_scratch[0],
+            mine,
+        );
+        let (m, cv) = &self.shared.done;
+        let mut d = lock(m);
+        while d.count < sent {
+            d = cv.wait(d).unwrap_or_else(|p| p.into_inner());
+        }
+        let panicked = d.panicked;
+        *d = Done::default();
+        drop(d);
+        assert!(!panicked, "a depth helper thread panicked");
+    }
+}
+
+impl Drop for Pool {
+    fn drop(&mut self) {
+        for (m, cv) in &self.shared.slots {
+            lock(m).quit = true;
+            cv.notify_one();
+        }
+        for t in self.threads.drain(..) {
+            let _ = t.join();
+        }
+    }
+}
