@@ -14,7 +14,7 @@ use crate::depth::ml::{MlParams, MlPlan};
 use crate::depth::placement::Placement;
 use crate::depth::reference::ReferenceCurve;
 use crate::depth::Offset;
-use crate::wire::{self, ArrayInfo, Drops, FrameHeader};
+use crate::wire::{self, Drops};
 use serde::{Deserialize, Serialize};
 use std::sync::Arc;
 use std::time::Instant;
@@ -154,43 +154,80 @@ fn extend_f32(out: &mut Vec<u8>, v: &[f32]) {
     }
 }
 
+/// Where one array sits in a payload, borrowed for encoding (serialises as [`wire::ArrayInfo`]).
+#[derive(Serialize)]
+struct ArrayRef {
+    name: &'static str,
+    dtype: &'static str,
+    shape: [usize; 2],
+    offset: usize,
+    bytes: usize,
+}
+
+/// The arrays present, as a JSON list, without collecting them.
+struct Arrays<'a>(&'a [Option<ArrayRef>; 5]);
+
+impl Serialize for Arrays<'_> {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.collect_seq(self.0.iter().flatten())
+    }
+}
+
+/// A frame header borrowing the frame's fields (serialises as [`wire::FrameHeader`]), so that
+/// encoding into a reused buffer allocates nothing.
+#[derive(Serialize)]
+struct HeaderRef<'a> {
+    sequence: u64,
+    timestamp_ns: u64,
+    sweep: &'a str,
+    delays_ps: &'a [u32],
+    board_sequences: [u32; 2],
+    width: usize,
+    height: usize,
+    depth_offset_m: f64,
+    drops: Drops,
+    raw_completed_ns: u64,
+    latency_ms: f64,
+    arrays: Arrays<'a>,
+}
+
 impl DepthOutput {
     /// Encode this frame with the `wanted` outputs as one `Kind::Depth` message appended
-    /// to `out`. An output that was not computed (depth without geometry) is left out.
+    /// to `out` (a [`wire::FrameHeader`] and the arrays). An output that was not computed (depth
+    /// without geometry) is left out. Once `out` has grown to a frame's size, this
+    /// allocates nothing.
     pub fn encode(&self, wanted: &Wanted, client_drops: u64, out: &mut Vec<u8>) {
-        let shape = vec![self.height, self.width];
-        let mut arrays = Vec::new();
-        let mut offset = 0;
-        let planes: [(&str, usize, bool); 5] = [
+        let planes: [(&'static str, usize, bool); 5] = [
             ("depth", 4, !self.depth.is_empty()),
             ("path", 4, true),
             ("amplitude", 4, true),
             ("validity", 1, true),
             ("crlb", 4, true),
         ];
-        for (k, (name, elem, have)) in planes.iter().enumerate() {
-            if wanted[k] && *have {
+        let mut arrays: [Option<ArrayRef>; 5] = Default::default();
+        let mut offset = 0;
+        for (k, &(name, elem, have)) in planes.iter().enumerate() {
+            if wanted[k] && have {
                 let bytes = self.width * self.height * elem;
-                arrays.push(ArrayInfo {
-                    name: name.to_string(),
-                    dtype: if *elem == 1 {
+                arrays[k] = Some(ArrayRef {
+                    name,
+                    dtype: if elem == 1 {
                         wire::DTYPE_U8
                     } else {
                         wire::DTYPE_F32
-                    }
-                    .into(),
-                    shape: shape.clone(),
+                    },
+                    shape: [self.height, self.width],
                     offset,
                     bytes,
                 });
                 offset += bytes;
             }
         }
-        let header = FrameHeader {
+        let header = HeaderRef {
             sequence: self.sequence,
             timestamp_ns: self.timestamp_ns,
-            sweep: self.sweep.clone(),
-            delays_ps: self.delays_ps.clone(),
+            sweep: &self.sweep,
+            delays_ps: &self.delays_ps,
             board_sequences: self.board_sequences,
             width: self.width,
             height: self.height,
@@ -205,22 +242,25 @@ impl DepthOutput {
             latency_ms: self
                 .completed
                 .map_or(0.0, |t| t.elapsed().as_secs_f64() * 1e3),
-            arrays,
+            arrays: Arrays(&arrays),
         };
-        let h = serde_json::to_vec(&header).expect("headers serialise");
+        // The prelude's lengths are written once the header's is known.
+        let start = out.len();
+        out.extend_from_slice(&[0u8; wire::PRELUDE_LEN]);
+        serde_json::to_writer(&mut *out, &header).expect("headers serialise");
+        let header_len = out.len() - start - wire::PRELUDE_LEN;
         let prelude = wire::Prelude {
             kind: wire::Kind::Depth,
-            header_len: h.len() as u32,
+            header_len: header_len as u32,
             payload_len: offset as u32,
         };
-        out.reserve(wire::PRELUDE_LEN + h.len() + offset);
-        out.extend_from_slice(&prelude.to_bytes());
-        out.extend_from_slice(&h);
-        for (k, (name, _, have)) in planes.iter().enumerate() {
-            if !(wanted[k] && *have) {
+        out[start..start + wire::PRELUDE_LEN].copy_from_slice(&prelude.to_bytes());
+        out.reserve(offset);
+        for (k, &(name, _, have)) in planes.iter().enumerate() {
+            if !(wanted[k] && have) {
                 continue;
             }
-            match *name {
+            match name {
                 "depth" => extend_f32(out, &self.depth),
                 "path" => extend_f32(out, &self.path),
                 "amplitude" => extend_f32(out, &self.amplitude),

@@ -88,6 +88,33 @@ fn a_worker_allocates_nothing_after_its_first_sweep() {
                 "allocations in a steady-state sweep on {threads} threads"
             );
         }
+        // Encoding for a client into its reused buffer allocates nothing either, and the
+        // message decodes to the frame.
+        let mut buf = Vec::new();
+        out.encode(&[true; 5], 7, &mut buf);
+        let before = ALLOCS.load(Ordering::Relaxed);
+        buf.clear();
+        out.encode(&[true; 5], 7, &mut buf);
+        assert_eq!(
+            ALLOCS.load(Ordering::Relaxed) - before,
+            0,
+            "allocations encoding"
+        );
+        let m = pptof::wire::read_message(&mut &buf[..], pptof::wire::MAX_PAYLOAD)
+            .unwrap()
+            .unwrap();
+        let frame = pptof::client::Frame {
+            header: m.header_as().unwrap(),
+            payload: m.payload,
+        };
+        assert_eq!(frame.header.drops.client, 7);
+        assert_eq!(frame.header.arrays.len(), 5);
+        assert_eq!(frame.validity().unwrap().unwrap(), out.validity);
+        let z = frame.f32s("depth").unwrap().unwrap();
+        assert!(z
+            .iter()
+            .zip(&out.depth)
+            .all(|(a, b)| a == b || (a.is_nan() && b.is_nan())));
         // Splitting the frame over threads changes nothing in the result.
         match &first {
             None => first = Some(out),
