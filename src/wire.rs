@@ -318,7 +318,7 @@ pub struct Drops {
 pub struct FrameHeader {
     /// Depth frames produced by the daemon, counting from 0.
     pub sequence: u64,
-    /// When the sweep's last raw frame arrived, ns since the Unix epoch.
+    /// When the depth frame was made, ns since the Unix epoch.
     pub timestamp_ns: u64,
     /// The sweep's name.
     pub sweep: String,

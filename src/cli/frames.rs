@@ -323,12 +323,18 @@ pub fn record(a: RecordArgs) -> Result<(), CliError> {
             a.count
         )));
     }
+    if !(a.timeout > 0.0 && a.timeout <= 86_400.0) {
+        return Err(CliError::Input(format!(
+            "--timeout {}: allowed: (0, 86400] s",
+            a.timeout
+        )));
+    }
     let mut c = a.socket.connect()?;
     let setup = c.setup().map_err(failed)?;
     let rec_err = |e: crate::record::RecordError| CliError::Failed(e.to_string());
     let mut rec = crate::record::Recorder::create(&a.out, &setup).map_err(rec_err)?;
     c.subscribe(&["raw"]).map_err(failed)?;
-    let timeout = Duration::from_secs_f64(a.timeout.clamp(0.1, 86_400.0));
+    let timeout = Duration::from_secs_f64(a.timeout);
     while rec.sweeps < a.count {
         let m = c.next_message(Some(timeout)).map_err(failed)?;
         match m.kind {
