@@ -76,8 +76,8 @@ fn uvc_board_streams_frames_through_v4l2() {
         return;
     };
     let mut board = pptof::device::pmd::v4l2::V4l2Board::open(&path).unwrap();
-    let a = board.next_frame().unwrap();
-    let b = board.next_frame().unwrap();
+    let a = board.next_frame(std::time::Duration::from_secs(2)).unwrap();
+    let b = board.next_frame(std::time::Duration::from_secs(2)).unwrap();
     assert_eq!((a.width, a.height), (640, 240));
     assert!(b.sequence > a.sequence);
 }

@@ -76,8 +76,12 @@ impl V4l2Board {
         })
     }
 
-    /// The next frame.
-    pub fn next_frame(&mut self) -> Result<RawFrame, V4l2Error> {
+    /// The next frame, waiting at most `timeout` (a poll on the device).
+    pub fn next_frame(&mut self, timeout: std::time::Duration) -> Result<RawFrame, V4l2Error> {
+        self.stream.set_timeout(timeout.clamp(
+            std::time::Duration::from_millis(1),
+            std::time::Duration::from_secs(3600),
+        ));
         let (buf, meta) = self.stream.next().map_err(|source| V4l2Error::Io {
             path: self.path.clone(),
             source,
@@ -125,11 +129,12 @@ impl super::camera::Camera for V4l2Board {
         Ok(())
     }
 
-    /// The next frame; V4L2 blocks until one arrives (the driver's own timeout applies).
+    /// The next frame within `timeout`.
     fn next_frame(
         &mut self,
-        _timeout: std::time::Duration,
+        timeout: std::time::Duration,
     ) -> Result<super::protocol::RawFrame, super::driver::BoardError> {
-        V4l2Board::next_frame(self).map_err(|e| super::driver::BoardError::Capture(e.to_string()))
+        V4l2Board::next_frame(self, timeout)
+            .map_err(|e| super::driver::BoardError::Capture(e.to_string()))
     }
 }
