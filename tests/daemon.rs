@@ -1030,6 +1030,11 @@ fn doctor_explains_each_check_against_a_running_daemon() {
             .any(|l| l.starts_with(prefix) && l.contains(what))
     };
     assert!(line("[ ok ] delayer:", "opens read-write"), "{text}");
+    // The simulated delayer's pty is not in group pptof: the rules were not applied to it.
+    assert!(
+        line("[warn] delayer:", "udev rules were not applied"),
+        "{text}"
+    );
     assert!(line("[FAIL] GPIB controller:", "is not there"), "{text}");
     assert!(line("[FAIL] udev rules:", "not installed"), "{text}");
     assert!(line("[ ok ] pptofd 0.1.0", "backend sim"), "{text}");

@@ -134,6 +134,12 @@ fn device(r: &mut Report, label: &str, path: &Path, group: &str) {
         group_name(meta.gid()),
         meta.mode() & 0o777
     );
+    if group_name(meta.gid()) != group {
+        r.warn(
+            format!("{desc}: not in group {group}, so the udev rules were not applied to it"),
+            "sudo udevadm control --reload && sudo udevadm trigger (or replug it)",
+        );
+    }
     if meta.mode() & 0o002 != 0 {
         r.warn(
             desc.clone(),
