@@ -217,6 +217,19 @@ fn placement_of(setup: &Setup) -> Result<Option<Placement>, CliError> {
     }
 }
 
+/// `-n` within 1..=`max` and `--timeout` within (0, 86400] s.
+fn check_count_and_timeout(count: usize, max: usize, timeout: f64) -> Result<(), CliError> {
+    if !(1..=max).contains(&count) {
+        return Err(CliError::Input(format!("-n {count}: allowed: 1 to {max}")));
+    }
+    if !(timeout > 0.0 && timeout <= 86_400.0) {
+        return Err(CliError::Input(format!(
+            "--timeout {timeout}: allowed: (0, 86400] s"
+        )));
+    }
+    Ok(())
+}
+
 #[derive(Debug, clap::Args)]
 pub struct GrabArgs {
     #[command(flatten)]
@@ -236,18 +249,7 @@ pub struct GrabArgs {
 }
 
 pub fn grab(a: GrabArgs) -> Result<(), CliError> {
-    if !(1..=10_000).contains(&a.count) {
-        return Err(CliError::Input(format!(
-            "-n {}: allowed: 1 to 10000",
-            a.count
-        )));
-    }
-    if !(a.timeout > 0.0 && a.timeout <= 86_400.0) {
-        return Err(CliError::Input(format!(
-            "--timeout {}: allowed: (0, 86400] s",
-            a.timeout
-        )));
-    }
+    check_count_and_timeout(a.count, 10_000, a.timeout)?;
     let mut c = a.socket.connect()?;
     let setup = c.setup().map_err(failed)?;
     let placement = placement_of(&setup)?;
@@ -317,18 +319,7 @@ pub struct RecordArgs {
 }
 
 pub fn record(a: RecordArgs) -> Result<(), CliError> {
-    if !(1..=100_000).contains(&a.count) {
-        return Err(CliError::Input(format!(
-            "-n {}: allowed: 1 to 100000",
-            a.count
-        )));
-    }
-    if !(a.timeout > 0.0 && a.timeout <= 86_400.0) {
-        return Err(CliError::Input(format!(
-            "--timeout {}: allowed: (0, 86400] s",
-            a.timeout
-        )));
-    }
+    check_count_and_timeout(a.count, 100_000, a.timeout)?;
     let mut c = a.socket.connect()?;
     let setup = c.setup().map_err(failed)?;
     let rec_err = |e: crate::record::RecordError| CliError::Failed(e.to_string());

@@ -99,23 +99,21 @@ async fn recv_opt<T: Clone>(
     }
 }
 
-/// Count a subscription in or out of the shared per-output counts.
+/// Count a subscription in or out of the counts the other stages read: clients wanting
+/// the z-depth (the geometry runs only for them) and clients recording raw sweeps.
 fn count(shared: &Shared, s: Sub, delta: isize) {
-    for (k, &w) in s.wanted.iter().enumerate() {
-        if w {
-            if delta > 0 {
-                shared.subscribers[k].fetch_add(1, Ordering::Relaxed);
-            } else {
-                shared.subscribers[k].fetch_sub(1, Ordering::Relaxed);
-            }
+    let add = |c: &std::sync::atomic::AtomicUsize| {
+        if delta > 0 {
+            c.fetch_add(1, Ordering::Relaxed);
+        } else {
+            c.fetch_sub(1, Ordering::Relaxed);
         }
+    };
+    if s.wanted[0] {
+        add(&shared.depth_subscribers);
     }
     if s.raw {
-        if delta > 0 {
-            shared.raw_subscribers.fetch_add(1, Ordering::Relaxed);
-        } else {
-            shared.raw_subscribers.fetch_sub(1, Ordering::Relaxed);
-        }
+        add(&shared.raw_subscribers);
     }
 }
 

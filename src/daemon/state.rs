@@ -168,8 +168,8 @@ pub struct Shared {
     pub library: Mutex<BTreeMap<String, Sweep>>,
     /// Set to abandon the current sweep at its next state change.
     pub interrupt: Arc<AtomicBool>,
-    /// Clients subscribed to each output of `wire::OUTPUTS`, and to raw sweeps.
-    pub subscribers: [AtomicUsize; 5],
+    /// Clients subscribed to the z-depth, and to raw sweeps.
+    pub depth_subscribers: AtomicUsize,
     pub raw_subscribers: AtomicUsize,
     /// When the acquisition thread last showed life (ms since `started`), for the watchdog.
     pub heartbeat_ms: AtomicU64,
@@ -193,7 +193,7 @@ impl Shared {
             }),
             library: Mutex::new(BTreeMap::new()),
             interrupt: Arc::new(AtomicBool::new(false)),
-            subscribers: Default::default(),
+            depth_subscribers: AtomicUsize::new(0),
             raw_subscribers: AtomicUsize::new(0),
             heartbeat_ms: AtomicU64::new(0),
         }
@@ -234,7 +234,7 @@ impl Shared {
 
     /// Whether anyone wants the z-depth (the geometry runs only then).
     pub fn wants_depth(&self) -> bool {
-        self.subscribers[0].load(Ordering::Relaxed) > 0
+        self.depth_subscribers.load(Ordering::Relaxed) > 0
     }
 
     /// The `status` command's result.
