@@ -159,3 +159,58 @@ fn breakdown_snr_per_source_m_and_delay_set() {
         }
     }
 }
+
+/// With the noise unknown, the bound each pixel reports uses the noise estimated from its
+/// fit's residual; through the frame path (four pixels per call) it must match the true
+/// bound at every SNR, 100 dB included, where |m~|^2 - g^2 would be rounding noise.
+#[test]
+fn reported_bound_with_unknown_noise_matches_the_true_bound_up_to_100_db() {
+    use pptof::depth::frame::{DepthFrame, Estimator, Samples, Scratch};
+    let reference = lifimax();
+    let delays: Vec<f64> = delay_set(&Scheme::Uniform, 16, 0.0, 10e-9, 1e-6)
+        .unwrap()
+        .iter()
+        .map(|d| d.seconds())
+        .collect();
+    let est = Estimator::Ml(MlPlan::new(&reference, &delays, &MlParams::default()).unwrap());
+    let (w, h) = (64, 32);
+    let n = w * h;
+    for snr_db in [20.0, 60.0, 100.0] {
+        let mut rng = Rng::new(3 + snr_db as u64);
+        let mut sweep = vec![0.0f64; 16 * n];
+        let (mut truth, mut bound) = (vec![0.0; n], vec![0.0; n]);
+        for p in 0..n {
+            let tau = -reference.peak_lag() + (0.1 + 0.8 * rng.uniform()) * 10e-9;
+            let a = 100.0 * (1.0 + rng.uniform());
+            let clean: Vec<f64> = delays
+                .iter()
+                .map(|&s| a * reference.eval(s - tau) + 20.0)
+                .collect();
+            let power = clean.iter().map(|v| v * v).sum::<f64>() / 16.0;
+            let sigma = (power / 10f64.powf(snr_db / 10.0)).sqrt();
+            for (i, c) in clean.iter().enumerate() {
+                sweep[i * n + p] = c + sigma * rng.normal();
+            }
+            truth[p] = tau * SPEED_OF_LIGHT;
+            bound[p] = crlb_tau(&reference, &delays, tau, a, sigma, Offset::Free).unwrap()
+                * SPEED_OF_LIGHT;
+        }
+        let mut out = DepthFrame::new(w, h);
+        let mut scratch = vec![Scratch::new(&est)];
+        est.estimate_frame(Samples::F64(&sweep), None, None, &mut scratch, &mut out);
+        assert_eq!(out.valid_fraction(), 1.0, "{snr_db} dB");
+        let mut ratio: Vec<f64> = (0..n).map(|p| out.crlb_m[p] / bound[p]).collect();
+        ratio.sort_by(f64::total_cmp);
+        let median = ratio[n / 2];
+        let se: f64 = (0..n).map(|p| (out.path_m[p] - truth[p]).powi(2)).sum();
+        let cb: f64 = bound.iter().map(|b| b * b).sum();
+        let rmse_over_crlb = (se / cb).sqrt();
+        println!(
+            "{snr_db} dB: median reported/true bound {median:.3}, RMSE/CRLB {rmse_over_crlb:.3}"
+        );
+        // The noise estimate from 13 degrees of freedom is unbiased in variance; its median
+        // sits a few per cent low.
+        assert!((0.85..=1.1).contains(&median), "{snr_db} dB: {median}");
+        assert!(rmse_over_crlb <= 1.1, "{snr_db} dB: {rmse_over_crlb}");
+    }
+}

@@ -6,7 +6,7 @@
 
 use super::estimate::{PixelEstimate, Validity};
 use super::matched_filter::PaperPlan;
-use super::ml::MlPlan;
+use super::ml::{MlPlan, LANES};
 
 /// A per-pixel estimator ready for one delay set.
 #[derive(Debug, Clone)]
@@ -58,6 +58,24 @@ impl DepthFrame {
     }
 }
 
+/// Store pixel k's estimate: path and bound NaN unless valid.
+#[inline(always)]
+fn write(out: &mut OutputSlices, k: usize, est: PixelEstimate) {
+    out.path_m[k] = if est.validity.is_valid() {
+        est.path_m
+    } else {
+        f64::NAN
+    };
+    out.amplitude[k] = est.amplitude;
+    out.offset[k] = est.offset;
+    out.crlb_m[k] = if est.validity.is_valid() {
+        est.crlb_path_m.unwrap_or(f64::NAN)
+    } else {
+        f64::NAN
+    };
+    out.validity[k] = est.validity as u8;
+}
+
 /// Mutable views of the outputs for a range of pixels.
 pub struct OutputSlices<'a> {
     pub path_m: &'a mut [f64],
@@ -67,19 +85,22 @@ pub struct OutputSlices<'a> {
     pub validity: &'a mut [u8],
 }
 
-/// Per-thread scratch for one estimator: its M samples and its work space.
+/// Per-thread scratch for one estimator: the samples of [`LANES`] pixels and its work
+/// space.
 #[derive(Debug, Clone)]
 pub struct Scratch {
     samples: Vec<f64>,
     work: Vec<f64>,
+    lanes: [PixelEstimate; LANES],
 }
 
 impl Scratch {
     /// Scratch sized for `estimator`.
     pub fn new(estimator: &Estimator) -> Scratch {
         Scratch {
-            samples: vec![0.0; estimator.delays()],
+            samples: vec![0.0; estimator.delays() * LANES],
             work: vec![0.0; estimator.scratch_len()],
+            lanes: [PixelEstimate::invalid(Validity::NoSignal); LANES],
         }
     }
 }
@@ -136,11 +157,46 @@ impl Estimator {
         saturated: Option<&[bool]>,
         sigma: Option<f64>,
         scratch: &mut Scratch,
-        out: OutputSlices,
+        mut out: OutputSlices,
     ) {
         let m = self.delays();
-        assert!(sweep.len() >= m * pixels && first + out.path_m.len() <= pixels);
-        for k in 0..out.path_m.len() {
+        let n = out.path_m.len();
+        assert!(sweep.len() >= m * pixels && first + n <= pixels);
+        let mut k = 0;
+        // `ml` takes LANES pixels at a time: their samples lane-major, each plane's run of
+        // LANES pixels read (and converted) together.
+        if let Estimator::Ml(plan) = self {
+            while k + LANES <= n {
+                let p = first + k;
+                let samples = &mut scratch.samples[..m * LANES];
+                match sweep {
+                    Samples::F32(v) => {
+                        for (i, s) in samples.chunks_exact_mut(LANES).enumerate() {
+                            let src = &v[i * pixels + p..i * pixels + p + LANES];
+                            for (d, &x) in s.iter_mut().zip(src) {
+                                *d = x as f64;
+                            }
+                        }
+                    }
+                    Samples::F64(v) => {
+                        for (i, s) in samples.chunks_exact_mut(LANES).enumerate() {
+                            s.copy_from_slice(&v[i * pixels + p..i * pixels + p + LANES]);
+                        }
+                    }
+                }
+                plan.estimate_lanes(samples, sigma, &mut scratch.work, &mut scratch.lanes);
+                for l in 0..LANES {
+                    let est = if saturated.is_some_and(|s| s[p + l]) {
+                        PixelEstimate::invalid(Validity::Saturated)
+                    } else {
+                        scratch.lanes[l]
+                    };
+                    write(&mut out, k + l, est);
+                }
+                k += LANES;
+            }
+        }
+        for k in k..n {
             let p = first + k;
             let est = if saturated.is_some_and(|s| s[p]) {
                 PixelEstimate::invalid(Validity::Saturated)
@@ -161,19 +217,7 @@ impl Estimator {
                 }
                 self.estimate(&scratch.samples[..m], sigma, &mut scratch.work)
             };
-            out.path_m[k] = if est.validity.is_valid() {
-                est.path_m
-            } else {
-                f64::NAN
-            };
-            out.amplitude[k] = est.amplitude;
-            out.offset[k] = est.offset;
-            out.crlb_m[k] = if est.validity.is_valid() {
-                est.crlb_path_m.unwrap_or(f64::NAN)
-            } else {
-                f64::NAN
-            };
-            out.validity[k] = est.validity as u8;
+            write(&mut out, k, est);
         }
     }
 

@@ -23,9 +23,14 @@
 //! The Cramér–Rao bound is tabulated too: var(tau) >= sigma^2 / (a^2 h(tau)) with
 //! h = |P_perp u'|^2 ([`crate::depth::crlb`]).
 
+mod kernel;
+mod lanes;
+
 use super::estimate::{Offset, PixelEstimate, Validity};
 use super::reference::ReferenceCurve;
 use hw_sim::units::SPEED_OF_LIGHT;
+use kernel::{avx2_available, Avx2, Kernel, Portable};
+pub use lanes::LANES;
 
 /// Tuning of the `ml` estimator.
 #[derive(Debug, Clone, PartialEq)]
@@ -101,6 +106,9 @@ pub enum PlanError {
 #[derive(Debug, Clone)]
 pub struct MlPlan {
     m: usize,
+    /// M rounded up to a multiple of four: the stride of the fine table's rows, whose
+    /// padding is zero, so the vector kernels need no tails.
+    mp: usize,
     offset: Offset,
     min_snr: f64,
     /// First fine-grid delay and step, seconds.
@@ -108,8 +116,9 @@ pub struct MlPlan {
     step: f64,
     n_fine: usize,
     coarse: usize,
-    /// Per fine point j, 2 M values: c^(tau_j) then dc^/dtau (tau_j) times the fine step,
-    /// so one pixel's g and g' at j come from one contiguous block.
+    /// Per fine point j, 2 Mp values: c^(tau_j) then dc^/dtau (tau_j) times the fine step,
+    /// each zero-padded from M to Mp, so one pixel's g and g' at j come from one
+    /// contiguous block.
     fine: Vec<f64>,
     /// The coarse search's c^ values in blocks of candidates (block, sample, lane), so the
     /// search is K independent sums vectorised across candidates; and their fine indices.
@@ -117,10 +126,9 @@ pub struct MlPlan {
     coarse_index: Vec<usize>,
     /// Candidates in `coarse_t` including the zero padding.
     coarse_padded: usize,
-    /// |u~| (or |u|), mean(u) and h = |P_perp u'|^2 per fine point.
-    norm: Vec<f64>,
-    mean_u: Vec<f64>,
-    info: Vec<f64>,
+    /// Per fine point: |u~| (or |u|), mean(u), h = |P_perp u'|^2 and a zero, packed so the
+    /// lanes' interpolation loads one vector per point.
+    aux: Vec<[f64; 4]>,
     /// Delays tau for which the correlation peak lies inside the swept window.
     inside: (f64, f64),
     /// Path spread of a guess uniform over the swept window, (s_max - s_min) c / sqrt 12.
@@ -167,21 +175,21 @@ impl MlPlan {
         }
         let n_fine = ((range.1 - range.0) / step).floor() as usize + 1;
         let coarse = ((lobe / params.coarse_per_lobe) / step).floor().max(1.0) as usize;
+        let mp = m.div_ceil(4) * 4;
         let mut plan = MlPlan {
             m,
+            mp,
             offset: params.offset,
             min_snr: params.min_snr,
             tau0: range.0,
             step,
             n_fine,
             coarse,
-            fine: vec![0.0; n_fine * 2 * m],
+            fine: vec![0.0; n_fine * 2 * mp],
             coarse_t: Vec::new(),
             coarse_index: Vec::new(),
             coarse_padded: 0,
-            norm: vec![0.0; n_fine],
-            mean_u: vec![0.0; n_fine],
-            info: vec![0.0; n_fine],
+            aux: vec![[0.0; 4]; n_fine],
             inside,
             uninformative_m: (smax - smin) * SPEED_OF_LIGHT / 12f64.sqrt(),
             avx2: avx2_available(),
@@ -200,22 +208,22 @@ impl MlPlan {
                 Offset::Zero => (0.0, 0.0),
             };
             let n = u.iter().map(|v| (v - mu).powi(2)).sum::<f64>().sqrt();
-            plan.norm[j] = n;
-            plan.mean_u[j] = mean(&u);
+            plan.aux[j][AUX_NORM] = n;
+            plan.aux[j][AUX_MEAN_U] = mean(&u);
             if n == 0.0 {
                 continue;
             }
-            let row = j * 2 * m;
+            let row = j * 2 * mp;
             let proj: f64 = (0..m).map(|i| (u[i] - mu) / n * (du[i] - mdu)).sum();
             let mut dd = 0.0;
             for i in 0..m {
                 let c = (u[i] - mu) / n;
                 let d = du[i] - mdu;
                 plan.fine[row + i] = c;
-                plan.fine[row + m + i] = (d - c * proj) / n * step;
+                plan.fine[row + mp + i] = (d - c * proj) / n * step;
                 dd += d * d;
             }
-            plan.info[j] = (dd - proj * proj).max(0.0);
+            plan.aux[j][AUX_INFO] = (dd - proj * proj).max(0.0);
         }
         let mut j = 0;
         loop {
@@ -234,7 +242,7 @@ impl MlPlan {
         for (c, &j) in plan.coarse_index.iter().enumerate() {
             let (b, l) = (c / COARSE_BLOCK, c % COARSE_BLOCK);
             for i in 0..m {
-                plan.coarse_t[(b * m + i) * COARSE_BLOCK + l] = plan.fine[j * 2 * m + i];
+                plan.coarse_t[(b * m + i) * COARSE_BLOCK + l] = plan.fine[j * 2 * mp + i];
             }
         }
         plan.coarse_padded = k;
@@ -256,28 +264,35 @@ impl MlPlan {
         (self.tau0, self.tau0 + (self.n_fine - 1) as f64 * self.step)
     }
 
-    /// Length of the scratch [`MlPlan::estimate`] needs: M + the (padded) coarse points.
+    /// Length of the scratch [`MlPlan::estimate`] and [`MlPlan::estimate_lanes`] need:
+    /// per lane Mp + the (padded) coarse points, and M more.
     pub fn scratch_len(&self) -> usize {
-        self.m + self.coarse_padded
+        LANES * self.pixel_scratch_len() + self.m
+    }
+
+    /// The scratch one pixel uses: its centred samples (Mp, zero-padded) and its coarse
+    /// sums.
+    fn pixel_scratch_len(&self) -> usize {
+        self.mp + self.coarse_padded
     }
 
     /// g and g' (per fine step) at fine point j for the centred measurement `mt`.
     #[inline(always)]
     fn gd<K: Kernel>(&self, mt: &[f64], j: usize) -> (f64, f64) {
-        let block = &self.fine[j * 2 * self.m..(j + 1) * 2 * self.m];
-        K::dot2(mt, &block[..self.m], &block[self.m..])
+        let block = &self.fine[j * 2 * self.mp..(j + 1) * 2 * self.mp];
+        K::dot2(mt, &block[..self.mp], &block[self.mp..])
     }
 
     /// g and g' at fine points j and j + 1 in one pass over their adjacent rows.
     #[inline(always)]
     fn gd2<K: Kernel>(&self, mt: &[f64], j: usize) -> (f64, f64, f64, f64) {
-        let rows = &self.fine[j * 2 * self.m..(j + 2) * 2 * self.m];
+        let rows = &self.fine[j * 2 * self.mp..(j + 2) * 2 * self.mp];
         K::dot4(mt, rows)
     }
 
     /// Estimate one pixel from its M samples `m` (the plan's delay order). `sigma` is the
     /// noise standard deviation if known; otherwise it is estimated from the residual when
-    /// M exceeds the number of unknowns. `scratch` holds at least M values.
+    /// M exceeds the number of unknowns. `scratch` holds at least [`MlPlan::scratch_len`] values.
     ///
     /// On x86-64 machines with AVX2 and FMA the same code runs compiled for them (chosen at
     /// run time); elsewhere the portable build runs. Results agree to rounding.
@@ -323,7 +338,7 @@ impl MlPlan {
         if m.iter().any(|v| !v.is_finite()) {
             return PixelEstimate::invalid(Validity::NanInput);
         }
-        let (mt, acc) = scratch[..self.scratch_len()].split_at_mut(self.m);
+        let (mt, acc) = scratch[..self.pixel_scratch_len()].split_at_mut(self.mp);
         let mean_m = match self.offset {
             Offset::Free => mean(m),
             Offset::Zero => 0.0,
@@ -331,6 +346,7 @@ impl MlPlan {
         for (t, &v) in mt.iter_mut().zip(m) {
             *t = v - mean_m;
         }
+        mt[self.m..].fill(0.0);
         let mt = &*mt;
         let energy: f64 = mt.iter().map(|v| v * v).sum();
         if energy == 0.0 {
@@ -339,7 +355,7 @@ impl MlPlan {
         // Coarse search for the global maximum of g: K sums, blocked so each block of
         // candidates accumulates in registers over the M samples.
         let last = self.n_fine - 1;
-        K::coarse(mt, &self.coarse_t, acc);
+        K::coarse(&mt[..self.m], &self.coarse_t, acc);
         let kc = self.coarse_index.len();
         let (mut cbest, mut best_g) = (0, f64::NEG_INFINITY);
         for (c, &g) in acc[..kc].iter().enumerate() {
@@ -369,15 +385,7 @@ impl MlPlan {
                 let (g0, d0, g1, d1) = self.gd2::<K>(mt, j);
                 if d0 >= 0.0 && d1 < 0.0 {
                     let t = hermite_argmax(g0, g1, d0, d1);
-                    return self.finish(
-                        energy,
-                        mean_m,
-                        j,
-                        t,
-                        (g0, g1, d0, d1),
-                        sigma,
-                        Validity::Valid,
-                    );
+                    return self.finish(mt, mean_m, j, t, (g0, g1, d0, d1), sigma, Validity::Valid);
                 }
                 let slope = d1 - d0;
                 if slope >= 0.0 {
@@ -420,7 +428,7 @@ impl MlPlan {
                 (hi, g_hi, d_hi)
             };
             return self.finish(
-                energy,
+                mt,
                 mean_m,
                 j,
                 0.0,
@@ -452,7 +460,7 @@ impl MlPlan {
         }
         let t = hermite_argmax(g_lo, g_hi, d_lo, d_hi);
         self.finish(
-            energy,
+            mt,
             mean_m,
             lo,
             t,
@@ -462,13 +470,31 @@ impl MlPlan {
         )
     }
 
+    /// |m~ - g c^(tau)|^2 at tau = tau0 + (j + t) step, with c^(tau) the cubic Hermite
+    /// interpolant of the tabulated templates and slopes at fine points j and j + 1 (so
+    /// that <m~, c^(tau)> is exactly the interpolated g).
+    fn residual(&self, mt: &[f64], j: usize, t: f64, g: f64) -> f64 {
+        let k = (j + 1).min(self.n_fine - 1);
+        let [h00, h10, h01, h11] = hermite_weights(t);
+        let (rj, rk) = (
+            &self.fine[j * 2 * self.mp..(j + 1) * 2 * self.mp],
+            &self.fine[k * 2 * self.mp..(k + 1) * 2 * self.mp],
+        );
+        (0..self.m)
+            .map(|i| {
+                let c = h00 * rj[i] + h10 * rj[self.mp + i] + h01 * rk[i] + h11 * rk[self.mp + i];
+                (mt[i] - g * c).powi(2)
+            })
+            .sum()
+    }
+
     /// Gain, offset, bound and checks at tau = tau0 + (j + t) step, given g and g' (per
     /// fine step) at fine points j and j + 1.
     #[allow(clippy::too_many_arguments)]
     #[inline(always)]
     fn finish(
         &self,
-        energy: f64,
+        mt: &[f64],
         mean_m: f64,
         j: usize,
         t: f64,
@@ -477,21 +503,23 @@ impl MlPlan {
         mut validity: Validity,
     ) -> PixelEstimate {
         let k = (j + 1).min(self.n_fine - 1);
-        let lerp = |v: &[f64]| v[j] + t * (v[k] - v[j]);
+        let lerp = |q: usize| self.aux[j][q] + t * (self.aux[k][q] - self.aux[j][q]);
         let g = hermite(g0, g1, d0, d1, t);
         let tau = self.tau0 + (j as f64 + t) * self.step;
-        let norm = lerp(&self.norm);
+        let norm = lerp(AUX_NORM);
         if !(g > 0.0 && norm > 0.0) {
             return PixelEstimate::invalid(Validity::NoSignal);
         }
         let a = g / norm;
         let b = match self.offset {
-            Offset::Free => mean_m - a * lerp(&self.mean_u),
+            Offset::Free => mean_m - a * lerp(AUX_MEAN_U),
             Offset::Zero => 0.0,
         };
         let dof = self.m - self.offset.unknowns();
+        // Unknown noise: from the residual of the fit, computed directly (|m~|^2 - g^2 would
+        // cancel to rounding at high SNR).
         let sigma =
-            sigma.or_else(|| (dof > 0).then(|| ((energy - g * g).max(0.0) / dof as f64).sqrt()));
+            sigma.or_else(|| (dof > 0).then(|| (self.residual(mt, j, t, g) / dof as f64).sqrt()));
         if let Some(s) = sigma {
             if g < self.min_snr * s {
                 return PixelEstimate::invalid(Validity::NoSignal);
@@ -509,7 +537,7 @@ impl MlPlan {
                 validity,
             };
         }
-        let info = lerp(&self.info);
+        let info = lerp(AUX_INFO);
         let crlb = sigma
             .map(|s| s / (a * info.sqrt()) * SPEED_OF_LIGHT)
             .filter(|c| c.is_finite());
@@ -528,259 +556,15 @@ impl MlPlan {
     }
 }
 
+/// Columns of [`MlPlan::aux`].
+const AUX_NORM: usize = 0;
+const AUX_MEAN_U: usize = 1;
+const AUX_INFO: usize = 2;
+
 /// Candidates per register block of the coarse search.
 const COARSE_BLOCK: usize = 8;
 /// Secant steps the fast path takes before the safeguarded bracket takes over.
 const FAST_STEPS: usize = 4;
-
-/// The two inner loops of the estimator: the coarse search's K sums and the pair of dot
-/// products of each Hermite step; portable, and in AVX2 + FMA intrinsics.
-trait Kernel {
-    /// `acc[c]` = <mt, template c> for every candidate of the blocked table (layout: block
-    /// b, sample i, lane l at ((b M + i) COARSE_BLOCK + l)).
-    fn coarse(mt: &[f64], table: &[f64], acc: &mut [f64]);
-    /// <a, b> and <a, c>.
-    fn dot2(a: &[f64], b: &[f64], c: &[f64]) -> (f64, f64);
-    /// <a, r_k> for the four consecutive rows r_k of `rows` (each as long as `a`).
-    fn dot4(a: &[f64], rows: &[f64]) -> (f64, f64, f64, f64);
-}
-
-struct Portable;
-
-impl Kernel for Portable {
-    #[inline(always)]
-    fn coarse(mt: &[f64], table: &[f64], acc: &mut [f64]) {
-        for (block, out) in table
-            .chunks_exact(mt.len() * COARSE_BLOCK)
-            .zip(acc.chunks_exact_mut(COARSE_BLOCK))
-        {
-            let mut r = [0.0f64; COARSE_BLOCK];
-            for (&v, row) in mt.iter().zip(block.chunks_exact(COARSE_BLOCK)) {
-                let row: &[f64; COARSE_BLOCK] = row.try_into().expect("a block row");
-                for l in 0..COARSE_BLOCK {
-                    r[l] += v * row[l];
-                }
-            }
-            out.copy_from_slice(&r);
-        }
-    }
-
-    #[inline(always)]
-    fn dot2(a: &[f64], b: &[f64], c: &[f64]) -> (f64, f64) {
-        dot2(a, b, c)
-    }
-
-    #[inline(always)]
-    fn dot4(a: &[f64], rows: &[f64]) -> (f64, f64, f64, f64) {
-        let m = a.len();
-        let (g0, d0) = dot2(a, &rows[..m], &rows[m..2 * m]);
-        let (g1, d1) = dot2(a, &rows[2 * m..3 * m], &rows[3 * m..4 * m]);
-        (g0, d0, g1, d1)
-    }
-}
-
-/// The AVX2 + FMA kernels; only reached through `estimate_avx2`, i.e. when the CPU has them.
-struct Avx2;
-
-impl Kernel for Avx2 {
-    #[inline(always)]
-    fn coarse(mt: &[f64], table: &[f64], acc: &mut [f64]) {
-        #[cfg(target_arch = "x86_64")]
-        // SAFETY: only called on CPUs with AVX2 and FMA (see `MlPlan::estimate`).
-        unsafe {
-            avx2::coarse(mt, table, acc)
-        }
-        #[cfg(not(target_arch = "x86_64"))]
-        Portable::coarse(mt, table, acc)
-    }
-
-    #[inline(always)]
-    fn dot2(a: &[f64], b: &[f64], c: &[f64]) -> (f64, f64) {
-        #[cfg(target_arch = "x86_64")]
-        // SAFETY: as above.
-        unsafe {
-            avx2::dot2(a, b, c)
-        }
-        #[cfg(not(target_arch = "x86_64"))]
-        dot2(a, b, c)
-    }
-
-    #[inline(always)]
-    fn dot4(a: &[f64], rows: &[f64]) -> (f64, f64, f64, f64) {
-        #[cfg(target_arch = "x86_64")]
-        // SAFETY: as above.
-        unsafe {
-            avx2::dot4(a, rows)
-        }
-        #[cfg(not(target_arch = "x86_64"))]
-        Portable::dot4(a, rows)
-    }
-}
-
-#[cfg(target_arch = "x86_64")]
-mod avx2 {
-    use super::COARSE_BLOCK;
-    use std::arch::x86_64::*;
-
-    /// Horizontal sum of four lanes.
-    #[inline]
-    #[target_feature(enable = "avx2,fma")]
-    unsafe fn hsum(v: __m256d) -> f64 {
-        let lo = _mm256_castpd256_pd128(v);
-        let hi = _mm256_extractf128_pd::<1>(v);
-        let s = _mm_add_pd(lo, hi);
-        _mm_cvtsd_f64(_mm_add_sd(s, _mm_unpackhi_pd(s, s)))
-    }
-
-    /// The blocked coarse sums, two blocks (four accumulators) at a time so the FMA
-    /// latency is hidden.
-    #[target_feature(enable = "avx2,fma")]
-    pub(super) unsafe fn coarse(mt: &[f64], table: &[f64], acc: &mut [f64]) {
-        let m = mt.len();
-        let blocks = table.len() / (m * COARSE_BLOCK);
-        assert!(acc.len() >= blocks * COARSE_BLOCK && table.len() == blocks * m * COARSE_BLOCK);
-        let t = table.as_ptr();
-        let out = acc.as_mut_ptr();
-        let mut b = 0;
-        while b + 2 <= blocks {
-            let (p, q) = (
-                t.add(b * m * COARSE_BLOCK),
-                t.add((b + 1) * m * COARSE_BLOCK),
-            );
-            let (mut a0, mut a1, mut a2, mut a3) = (
-                _mm256_setzero_pd(),
-                _mm256_setzero_pd(),
-                _mm256_setzero_pd(),
-                _mm256_setzero_pd(),
-            );
-            for (i, &v) in mt.iter().enumerate() {
-                let v = _mm256_set1_pd(v);
-                let r = i * COARSE_BLOCK;
-                a0 = _mm256_fmadd_pd(v, _mm256_loadu_pd(p.add(r)), a0);
-                a1 = _mm256_fmadd_pd(v, _mm256_loadu_pd(p.add(r + 4)), a1);
-                a2 = _mm256_fmadd_pd(v, _mm256_loadu_pd(q.add(r)), a2);
-                a3 = _mm256_fmadd_pd(v, _mm256_loadu_pd(q.add(r + 4)), a3);
-            }
-            let o = out.add(b * COARSE_BLOCK);
-            _mm256_storeu_pd(o, a0);
-            _mm256_storeu_pd(o.add(4), a1);
-            _mm256_storeu_pd(o.add(8), a2);
-            _mm256_storeu_pd(o.add(12), a3);
-            b += 2;
-        }
-        if b < blocks {
-            let p = t.add(b * m * COARSE_BLOCK);
-            let (mut a0, mut a1) = (_mm256_setzero_pd(), _mm256_setzero_pd());
-            for (i, &v) in mt.iter().enumerate() {
-                let v = _mm256_set1_pd(v);
-                let r = i * COARSE_BLOCK;
-                a0 = _mm256_fmadd_pd(v, _mm256_loadu_pd(p.add(r)), a0);
-                a1 = _mm256_fmadd_pd(v, _mm256_loadu_pd(p.add(r + 4)), a1);
-            }
-            let o = out.add(b * COARSE_BLOCK);
-            _mm256_storeu_pd(o, a0);
-            _mm256_storeu_pd(o.add(4), a1);
-        }
-    }
-
-    /// <a, r_k> for four consecutive rows of `rows`, in four-lane FMAs.
-    #[target_feature(enable = "avx2,fma")]
-    pub(super) unsafe fn dot4(a: &[f64], rows: &[f64]) -> (f64, f64, f64, f64) {
-        let n = a.len();
-        assert!(rows.len() == 4 * n);
-        let (pa, pr) = (a.as_ptr(), rows.as_ptr());
-        let (mut s0, mut s1, mut s2, mut s3) = (
-            _mm256_setzero_pd(),
-            _mm256_setzero_pd(),
-            _mm256_setzero_pd(),
-            _mm256_setzero_pd(),
-        );
-        let mut i = 0;
-        while i + 4 <= n {
-            let x = _mm256_loadu_pd(pa.add(i));
-            s0 = _mm256_fmadd_pd(x, _mm256_loadu_pd(pr.add(i)), s0);
-            s1 = _mm256_fmadd_pd(x, _mm256_loadu_pd(pr.add(n + i)), s1);
-            s2 = _mm256_fmadd_pd(x, _mm256_loadu_pd(pr.add(2 * n + i)), s2);
-            s3 = _mm256_fmadd_pd(x, _mm256_loadu_pd(pr.add(3 * n + i)), s3);
-            i += 4;
-        }
-        let mut t = [hsum(s0), hsum(s1), hsum(s2), hsum(s3)];
-        while i < n {
-            for (k, tk) in t.iter_mut().enumerate() {
-                *tk += a[i] * rows[k * n + i];
-            }
-            i += 1;
-        }
-        (t[0], t[1], t[2], t[3])
-    }
-
-    /// <a, b> and <a, c> in four-lane FMAs, the tail in scalars.
-    #[target_feature(enable = "avx2,fma")]
-    pub(super) unsafe fn dot2(a: &[f64], b: &[f64], c: &[f64]) -> (f64, f64) {
-        let n = a.len();
-        assert!(b.len() == n && c.len() == n);
-        let (pa, pb, pc) = (a.as_ptr(), b.as_ptr(), c.as_ptr());
-        let (mut sb, mut sc) = (_mm256_setzero_pd(), _mm256_setzero_pd());
-        let mut i = 0;
-        while i + 4 <= n {
-            let x = _mm256_loadu_pd(pa.add(i));
-            sb = _mm256_fmadd_pd(x, _mm256_loadu_pd(pb.add(i)), sb);
-            sc = _mm256_fmadd_pd(x, _mm256_loadu_pd(pc.add(i)), sc);
-            i += 4;
-        }
-        let (mut tb, mut tc) = (hsum(sb), hsum(sc));
-        while i < n {
-            tb += a[i] * b[i];
-            tc += a[i] * c[i];
-            i += 1;
-        }
-        (tb, tc)
-    }
-}
-
-/// The dot products <a, b> and <a, c> together, four independent accumulators each (the
-/// compiler vectorises them; a single running sum would serialise on the add latency).
-#[inline(always)]
-fn dot2(a: &[f64], b: &[f64], c: &[f64]) -> (f64, f64) {
-    let (mut sb, mut sc) = ([0.0f64; 4], [0.0f64; 4]);
-    let (ac, bc, cc) = (a.chunks_exact(4), b.chunks_exact(4), c.chunks_exact(4));
-    let mut tb = 0.0;
-    let mut tc = 0.0;
-    for ((x, y), z) in ac
-        .remainder()
-        .iter()
-        .zip(bc.remainder())
-        .zip(cc.remainder())
-    {
-        tb += x * y;
-        tc += x * z;
-    }
-    for ((x, y), z) in ac.zip(bc).zip(cc) {
-        let x: &[f64; 4] = x.try_into().unwrap();
-        let y: &[f64; 4] = y.try_into().unwrap();
-        let z: &[f64; 4] = z.try_into().unwrap();
-        for l in 0..4 {
-            sb[l] += x[l] * y[l];
-            sc[l] += x[l] * z[l];
-        }
-    }
-    (
-        (sb[0] + sb[1]) + (sb[2] + sb[3]) + tb,
-        (sc[0] + sc[1]) + (sc[2] + sc[3]) + tc,
-    )
-}
-
-/// Whether this CPU has AVX2 and FMA.
-fn avx2_available() -> bool {
-    #[cfg(target_arch = "x86_64")]
-    {
-        std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma")
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    {
-        false
-    }
-}
 
 #[inline(always)]
 fn mean(v: &[f64]) -> f64 {
@@ -790,12 +574,21 @@ fn mean(v: &[f64]) -> f64 {
 /// The cubic Hermite interpolant on [0, 1] with values g0, g1 and slopes d0, d1 (per unit t).
 #[inline]
 fn hermite(g0: f64, g1: f64, d0: f64, d1: f64, t: f64) -> f64 {
+    let [h00, h10, h01, h11] = hermite_weights(t);
+    h00 * g0 + h10 * d0 + h01 * g1 + h11 * d1
+}
+
+/// The cubic Hermite basis at t: the weights of g0, d0, g1 and d1.
+#[inline(always)]
+fn hermite_weights(t: f64) -> [f64; 4] {
     let t2 = t * t;
     let t3 = t2 * t;
-    (2.0 * t3 - 3.0 * t2 + 1.0) * g0
-        + (t3 - 2.0 * t2 + t) * d0
-        + (-2.0 * t3 + 3.0 * t2) * g1
-        + (t3 - t2) * d1
+    [
+        2.0 * t3 - 3.0 * t2 + 1.0,
+        t3 - 2.0 * t2 + t,
+        -2.0 * t3 + 3.0 * t2,
+        t3 - t2,
+    ]
 }
 
 /// The t in [0, 1] maximising the Hermite cubic, given d0 >= 0 >= d1: the root of its

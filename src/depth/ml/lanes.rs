@@ -1,0 +1,706 @@
+//! Four pixels estimated side by side: the same maximum-likelihood search as
+//! [`MlPlan::estimate`], with the pixels in the lanes of AVX2 vectors.
+//!
+//! One pixel's search is a chain of dependent steps (coarse maximum, parabola, up to four
+//! secant steps on g', the Hermite maximum, the finish), each waiting on a dot product, a
+//! division or a branch, so a core runs it far below its throughput. Four pixels in
+//! lockstep give it four independent chains and no data-dependent branches: every step
+//! runs for all lanes, the lanes that have found their cell keep it, and the decisions are
+//! masks. A lane that leaves the fast path (its coarse maximum at an end of the search
+//! range, g not concave, or no cell after four steps) is finished by the per-pixel
+//! estimator, so the results are those of [`MlPlan::estimate`] to rounding.
+
+use super::kernel::{Avx2, Kernel};
+use super::{MlPlan, Offset, PixelEstimate, Validity};
+
+/// Pixels per call of [`MlPlan::estimate_lanes`].
+pub const LANES: usize = 4;
+
+/// What a lane still needs: nothing (decided), the vector fast path, or the per-pixel
+/// estimator.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Lane {
+    Done,
+    Fast,
+    Fallback,
+}
+
+impl MlPlan {
+    /// Estimate [`LANES`] pixels at once. `m` holds their samples lane-major: `m[i * LANES
+    /// + l]` is sample i (the plan's delay order) of pixel l. `sigma` and the results are
+    /// as for [`MlPlan::estimate`]; `scratch` holds at least [`MlPlan::scratch_len`] values.
+    ///
+    /// On x86-64 machines with AVX2 and FMA the lanes run in vectors; elsewhere one after
+    /// the other through [`MlPlan::estimate`].
+    pub fn estimate_lanes(
+        &self,
+        m: &[f64],
+        sigma: Option<f64>,
+        scratch: &mut [f64],
+        out: &mut [PixelEstimate; LANES],
+    ) {
+        assert_eq!(m.len(), self.m * LANES, "samples of {LANES} pixels");
+        assert!(scratch.len() >= self.scratch_len(), "scratch too short");
+        #[cfg(target_arch = "x86_64")]
+        {
+            if self.avx2 {
+                // SAFETY: `avx2` is set only when the CPU reports AVX2 and FMA.
+                unsafe { self.estimate_lanes_avx2(m, sigma, scratch, out) };
+                return;
+            }
+        }
+        for (l, o) in out.iter_mut().enumerate() {
+            *o = self.estimate_lane(m, l, sigma, scratch);
+        }
+    }
+
+    /// Lane `l` of lane-major samples through the per-pixel estimator.
+    fn estimate_lane(
+        &self,
+        m: &[f64],
+        l: usize,
+        sigma: Option<f64>,
+        scratch: &mut [f64],
+    ) -> PixelEstimate {
+        let (work, samples) = scratch.split_at_mut(LANES * self.pixel_scratch_len());
+        let samples = &mut samples[..self.m];
+        for (i, s) in samples.iter_mut().enumerate() {
+            *s = m[i * LANES + l];
+        }
+        self.estimate(samples, sigma, work)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn estimate_lanes_avx2(
+        &self,
+        m: &[f64],
+        sigma: Option<f64>,
+        scratch: &mut [f64],
+        out: &mut [PixelEstimate; LANES],
+    ) {
+        use super::FAST_STEPS;
+        use std::arch::x86_64::*;
+        use v::*;
+
+        let (n, mp, ps) = (self.m, self.mp, self.pixel_scratch_len());
+        let last = (self.n_fine - 1) as f64;
+        let mut lane = [Lane::Fast; LANES];
+
+        // Samples: non-finite lanes are flagged and zeroed; mean and centring as the
+        // per-pixel estimator does them (same operations, same order).
+        let mut sum = _mm256_setzero_pd();
+        let mut bad = _mm256_setzero_pd();
+        for i in 0..n {
+            let x = _mm256_loadu_pd(m[i * LANES..].as_ptr());
+            let z = _mm256_sub_pd(x, x);
+            bad = _mm256_or_pd(bad, _mm256_cmp_pd::<_CMP_UNORD_Q>(z, z));
+            sum = _mm256_add_pd(sum, x);
+        }
+        let mean = match self.offset {
+            Offset::Free => _mm256_div_pd(sum, _mm256_set1_pd(n as f64)),
+            Offset::Zero => _mm256_setzero_pd(),
+        };
+        // Centred samples, pixel-major into each lane's scratch (zero-padded to Mp), four
+        // samples at a time through a 4x4 transpose; the energy per lane on the way.
+        let (lanes_buf, _) = scratch.split_at_mut(LANES * ps);
+        let mut energy = _mm256_setzero_pd();
+        let mut i = 0;
+        while i < mp {
+            let mut r = [_mm256_setzero_pd(); 4];
+            for (k, rk) in r.iter_mut().enumerate() {
+                if i + k < n {
+                    let x = _mm256_loadu_pd(m[(i + k) * LANES..].as_ptr());
+                    let t = _mm256_andnot_pd(bad, _mm256_sub_pd(x, mean));
+                    energy = _mm256_add_pd(energy, _mm256_mul_pd(t, t));
+                    *rk = t;
+                }
+            }
+            let c = transpose(r);
+            for (l, cl) in c.iter().enumerate() {
+                _mm256_storeu_pd(lanes_buf[l * ps + i..l * ps + i + 4].as_mut_ptr(), *cl);
+            }
+            i += 4;
+        }
+        let bad_bits = _mm256_movemask_pd(bad);
+        let energy_a = to_array(energy);
+
+        // Coarse search per lane and its maximum (the first of equal values, as the
+        // per-pixel loop finds it), without branches on the data.
+        let kc = self.coarse_index.len();
+        let (mut gm, mut g0, mut gp, mut best) =
+            ([0.0; LANES], [0.0; LANES], [0.0; LANES], [0.0; LANES]);
+        for (l, buf) in lanes_buf.chunks_exact_mut(ps).enumerate() {
+            if bad_bits & (1 << l) != 0 {
+                out[l] = PixelEstimate::invalid(Validity::NanInput);
+                lane[l] = Lane::Done;
+                continue;
+            }
+            if energy_a[l] == 0.0 {
+                out[l] = PixelEstimate::invalid(Validity::NoSignal);
+                lane[l] = Lane::Done;
+                continue;
+            }
+            let (mt, acc) = buf.split_at_mut(mp);
+            Avx2::coarse(&mt[..n], &self.coarse_t, acc);
+            let (c, g) = first_max(&acc[..self.coarse_padded]);
+            if g <= 0.0 {
+                out[l] = PixelEstimate::invalid(Validity::NoSignal);
+                lane[l] = Lane::Done;
+            } else if c > 0 && c + 2 < kc {
+                (gm[l], g0[l], gp[l]) = (acc[c - 1], acc[c], acc[c + 1]);
+                best[l] = self.coarse_index[c] as f64;
+            } else {
+                lane[l] = Lane::Fallback;
+            }
+        }
+        let fast = |lane: &[Lane; LANES]| {
+            _mm256_castsi256_pd(_mm256_set_epi64x(
+                -((lane[3] == Lane::Fast) as i64),
+                -((lane[2] == Lane::Fast) as i64),
+                -((lane[1] == Lane::Fast) as i64),
+                -((lane[0] == Lane::Fast) as i64),
+            ))
+        };
+        let mut active = fast(&lane);
+
+        if _mm256_movemask_pd(active) != 0 {
+            // The parabola through the three coarse values predicts the fine cell.
+            let (gm, g0, gp) = (load(&gm), load(&g0), load(&gp));
+            let curv = _mm256_add_pd(_mm256_sub_pd(gm, _mm256_mul_pd(splat(2.0), g0)), gp);
+            let concave = _mm256_cmp_pd::<_CMP_LT_OQ>(curv, _mm256_setzero_pd());
+            let off = clamp(
+                _mm256_div_pd(_mm256_mul_pd(splat(0.5), _mm256_sub_pd(gm, gp)), curv),
+                -1.0,
+                1.0,
+            );
+            let off = _mm256_and_pd(concave, off);
+            let mut j = clamp(
+                _mm256_floor_pd(_mm256_add_pd(
+                    load(&best),
+                    _mm256_mul_pd(off, splat(self.coarse as f64)),
+                )),
+                0.0,
+                last - 1.0,
+            );
+            j = _mm256_and_pd(active, j);
+            // Secant steps on g' in lockstep until every lane has its cell (d0 >= 0 > d1).
+            let mut found = _mm256_setzero_pd();
+            let mut q = [_mm256_setzero_pd(); 4];
+            for _ in 0..FAST_STEPS {
+                q = self.gd2_lanes(lanes_buf, j);
+                let [gj0, dj0, _, dj1] = q;
+                let _ = gj0;
+                let cell = _mm256_and_pd(
+                    _mm256_cmp_pd::<_CMP_GE_OQ>(dj0, _mm256_setzero_pd()),
+                    _mm256_cmp_pd::<_CMP_LT_OQ>(dj1, _mm256_setzero_pd()),
+                );
+                found = _mm256_or_pd(found, _mm256_and_pd(active, cell));
+                let still = _mm256_andnot_pd(cell, active);
+                let slope = _mm256_sub_pd(dj1, dj0);
+                let convex = _mm256_cmp_pd::<_CMP_GE_OQ>(slope, _mm256_setzero_pd());
+                let next = clamp(
+                    _mm256_floor_pd(_mm256_sub_pd(j, _mm256_div_pd(dj0, slope))),
+                    0.0,
+                    last - 1.0,
+                );
+                let stuck = _mm256_cmp_pd::<_CMP_EQ_OQ>(next, j);
+                active = _mm256_andnot_pd(_mm256_or_pd(convex, stuck), still);
+                j = _mm256_blendv_pd(j, next, active);
+                if _mm256_movemask_pd(active) == 0 {
+                    break;
+                }
+            }
+            let found_bits = _mm256_movemask_pd(found);
+            for (l, s) in lane.iter_mut().enumerate() {
+                if *s == Lane::Fast && found_bits & (1 << l) == 0 {
+                    *s = Lane::Fallback;
+                }
+            }
+            if found_bits != 0 {
+                self.finish_lanes(q, j, mean, lanes_buf, sigma, &lane, out);
+            }
+        }
+        for l in 0..LANES {
+            if lane[l] == Lane::Fallback {
+                let (work, samples) = scratch.split_at_mut(LANES * ps);
+                let samples = &mut samples[..n];
+                for (i, s) in samples.iter_mut().enumerate() {
+                    *s = m[i * LANES + l];
+                }
+                out[l] = self.estimate_avx2(samples, sigma, work);
+            }
+        }
+    }
+
+    /// g and g' (per fine step) at fine points j and j + 1 for each lane's centred samples
+    /// (in `lanes_buf`, a stride of [`MlPlan::pixel_scratch_len`] apart): [g(j), g'(j),
+    /// g(j + 1), g'(j + 1)], each across the lanes.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    #[inline]
+    unsafe fn gd2_lanes(
+        &self,
+        lanes_buf: &[f64],
+        j: std::arch::x86_64::__m256d,
+    ) -> [std::arch::x86_64::__m256d; 4] {
+        use std::arch::x86_64::*;
+        let (mp, ps) = (self.mp, self.pixel_scratch_len());
+        let mut idx = [0.0; 4];
+        _mm256_storeu_pd(idx.as_mut_ptr(), j);
+        let stride = 2 * mp;
+        // Partial sums per lane and quantity: acc[l][q], q = c(j), c'(j), c(j+1), c'(j+1).
+        let mut acc = [[_mm256_setzero_pd(); 4]; LANES];
+        for (l, a) in acc.iter_mut().enumerate() {
+            let row = idx[l] as usize * stride;
+            let rows = &self.fine[row..row + 2 * stride];
+            let mt = &lanes_buf[l * ps..l * ps + mp];
+            let (pr, pm) = (rows.as_ptr(), mt.as_ptr());
+            let mut i = 0;
+            while i < mp {
+                let x = _mm256_loadu_pd(pm.add(i));
+                a[0] = _mm256_fmadd_pd(x, _mm256_loadu_pd(pr.add(i)), a[0]);
+                a[1] = _mm256_fmadd_pd(x, _mm256_loadu_pd(pr.add(mp + i)), a[1]);
+                a[2] = _mm256_fmadd_pd(x, _mm256_loadu_pd(pr.add(2 * mp + i)), a[2]);
+                a[3] = _mm256_fmadd_pd(x, _mm256_loadu_pd(pr.add(3 * mp + i)), a[3]);
+                i += 4;
+            }
+        }
+        let h = |q: usize| v::hsum4([acc[0][q], acc[1][q], acc[2][q], acc[3][q]]);
+        [h(0), h(1), h(2), h(3)]
+    }
+
+    /// [`MlPlan::residual`] per lane: |m~ - g c^(tau)|^2 with the Hermite-interpolated
+    /// template in each lane's cell (`j` its first fine point, `t` the position in it).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn residual_lanes(
+        &self,
+        lanes_buf: &[f64],
+        j: &[f64; 4],
+        t: std::arch::x86_64::__m256d,
+        g: std::arch::x86_64::__m256d,
+    ) -> std::arch::x86_64::__m256d {
+        use std::arch::x86_64::*;
+        let (mp, ps) = (self.mp, self.pixel_scratch_len());
+        let w = v::hermite_weights(t).map(|x| v::to_array(x));
+        let ga = v::to_array(g);
+        let mut acc = [_mm256_setzero_pd(); LANES];
+        for (l, a) in acc.iter_mut().enumerate() {
+            let row = j[l] as usize * 2 * mp;
+            let rows = &self.fine[row..row + 4 * mp];
+            let mt = &lanes_buf[l * ps..l * ps + mp];
+            let [h00, h10, h01, h11] = [0, 1, 2, 3].map(|q| v::splat(w[q][l]));
+            let gl = v::splat(ga[l]);
+            let (pr, pm) = (rows.as_ptr(), mt.as_ptr());
+            let mut i = 0;
+            while i < mp {
+                let c = _mm256_add_pd(
+                    _mm256_add_pd(
+                        _mm256_add_pd(
+                            _mm256_mul_pd(h00, _mm256_loadu_pd(pr.add(i))),
+                            _mm256_mul_pd(h10, _mm256_loadu_pd(pr.add(mp + i))),
+                        ),
+                        _mm256_mul_pd(h01, _mm256_loadu_pd(pr.add(2 * mp + i))),
+                    ),
+                    _mm256_mul_pd(h11, _mm256_loadu_pd(pr.add(3 * mp + i))),
+                );
+                let r = _mm256_sub_pd(_mm256_loadu_pd(pm.add(i)), _mm256_mul_pd(gl, c));
+                *a = _mm256_add_pd(*a, _mm256_mul_pd(r, r));
+                i += 4;
+            }
+        }
+        v::hsum4(acc)
+    }
+
+    /// The Hermite maximum in each lane's cell and what [`MlPlan::finish`] derives from it,
+    /// for the lanes marked fast.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    #[allow(clippy::too_many_arguments)]
+    unsafe fn finish_lanes(
+        &self,
+        [g0, d0, g1, d1]: [std::arch::x86_64::__m256d; 4],
+        j: std::arch::x86_64::__m256d,
+        mean: std::arch::x86_64::__m256d,
+        lanes_buf: &[f64],
+        sigma: Option<f64>,
+        lane: &[Lane; LANES],
+        out: &mut [PixelEstimate; LANES],
+    ) {
+        use hw_sim::units::SPEED_OF_LIGHT;
+        use std::arch::x86_64::*;
+        use v::*;
+        let zero = _mm256_setzero_pd();
+        let t = hermite_argmax(g0, g1, d0, d1);
+        // |u~|, mean(u) and h interpolated at each lane's delay: one row of `aux` per end
+        // of the cell, then columns to quantities.
+        let (ja, ta) = (to_array(j), to_array(t));
+        let mut rows = [zero; 4];
+        for (l, r) in rows.iter_mut().enumerate() {
+            let k = ja[l] as usize;
+            let lo = _mm256_loadu_pd(self.aux[k].as_ptr());
+            let hi = _mm256_loadu_pd(self.aux[k + 1].as_ptr());
+            *r = _mm256_add_pd(lo, _mm256_mul_pd(splat(ta[l]), _mm256_sub_pd(hi, lo)));
+        }
+        let [norm, mean_u, info, _] = transpose(rows);
+        let g = hermite(g0, g1, d0, d1, t);
+        let tau = _mm256_add_pd(
+            splat(self.tau0),
+            _mm256_mul_pd(_mm256_add_pd(j, t), splat(self.step)),
+        );
+        let positive = _mm256_and_pd(
+            _mm256_cmp_pd::<_CMP_GT_OQ>(g, zero),
+            _mm256_cmp_pd::<_CMP_GT_OQ>(norm, zero),
+        );
+        let mut no_signal = _mm256_xor_pd(positive, _mm256_castsi256_pd(_mm256_set1_epi64x(-1)));
+        let a = _mm256_div_pd(g, norm);
+        let b = match self.offset {
+            Offset::Free => _mm256_sub_pd(mean, _mm256_mul_pd(a, mean_u)),
+            Offset::Zero => zero,
+        };
+        let dof = self.m - self.offset.unknowns();
+        let s = match sigma {
+            Some(s) => Some(splat(s)),
+            None if dof > 0 => Some(_mm256_sqrt_pd(_mm256_div_pd(
+                self.residual_lanes(lanes_buf, &ja, t, g),
+                splat(dof as f64),
+            ))),
+            None => None,
+        };
+        let (crlb, crlb_known) = match s {
+            Some(s) => {
+                no_signal = _mm256_or_pd(
+                    no_signal,
+                    _mm256_cmp_pd::<_CMP_LT_OQ>(g, _mm256_mul_pd(splat(self.min_snr), s)),
+                );
+                let crlb = _mm256_mul_pd(
+                    _mm256_div_pd(s, _mm256_mul_pd(a, _mm256_sqrt_pd(info))),
+                    splat(SPEED_OF_LIGHT),
+                );
+                let z = _mm256_sub_pd(crlb, crlb);
+                let finite = _mm256_cmp_pd::<_CMP_EQ_OQ>(z, z);
+                // A bound wider than a guess spread over the window: no usable signal.
+                no_signal = _mm256_or_pd(
+                    no_signal,
+                    _mm256_and_pd(
+                        finite,
+                        _mm256_cmp_pd::<_CMP_GT_OQ>(crlb, splat(self.uninformative_m)),
+                    ),
+                );
+                (crlb, _mm256_movemask_pd(finite))
+            }
+            None => (zero, 0),
+        };
+        let outside = _mm256_movemask_pd(_mm256_or_pd(
+            _mm256_cmp_pd::<_CMP_LT_OQ>(tau, splat(self.inside.0)),
+            _mm256_cmp_pd::<_CMP_GT_OQ>(tau, splat(self.inside.1)),
+        ));
+        let no_signal = _mm256_movemask_pd(no_signal);
+        let (tau, a, b, crlb) = (to_array(tau), to_array(a), to_array(b), to_array(crlb));
+        for l in 0..LANES {
+            if lane[l] != Lane::Fast {
+                continue;
+            }
+            let bit = 1 << l;
+            out[l] = if no_signal & bit != 0 {
+                PixelEstimate::invalid(Validity::NoSignal)
+            } else {
+                PixelEstimate {
+                    path_m: tau[l] * SPEED_OF_LIGHT,
+                    amplitude: a[l],
+                    offset: b[l],
+                    crlb_path_m: (crlb_known & bit != 0).then_some(crlb[l]),
+                    validity: if outside & bit != 0 {
+                        Validity::PeakOutsideWindow
+                    } else {
+                        Validity::Valid
+                    },
+                }
+            };
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+/// Vector helpers; every function here needs AVX2 and FMA.
+mod v {
+    use std::arch::x86_64::*;
+
+    #[inline(always)]
+    pub unsafe fn splat(x: f64) -> __m256d {
+        _mm256_set1_pd(x)
+    }
+
+    #[inline(always)]
+    pub unsafe fn load(a: &[f64; 4]) -> __m256d {
+        _mm256_loadu_pd(a.as_ptr())
+    }
+
+    #[inline(always)]
+    pub unsafe fn to_array(x: __m256d) -> [f64; 4] {
+        let mut a = [0.0; 4];
+        _mm256_storeu_pd(a.as_mut_ptr(), x);
+        a
+    }
+
+    #[inline(always)]
+    pub unsafe fn clamp(x: __m256d, lo: f64, hi: f64) -> __m256d {
+        _mm256_max_pd(_mm256_min_pd(x, splat(hi)), splat(lo))
+    }
+
+    /// Rows to columns of a 4x4 block.
+    #[inline(always)]
+    pub unsafe fn transpose(r: [__m256d; 4]) -> [__m256d; 4] {
+        let t0 = _mm256_unpacklo_pd(r[0], r[1]);
+        let t1 = _mm256_unpackhi_pd(r[0], r[1]);
+        let t2 = _mm256_unpacklo_pd(r[2], r[3]);
+        let t3 = _mm256_unpackhi_pd(r[2], r[3]);
+        [
+            _mm256_permute2f128_pd::<0x20>(t0, t2),
+            _mm256_permute2f128_pd::<0x20>(t1, t3),
+            _mm256_permute2f128_pd::<0x31>(t0, t2),
+            _mm256_permute2f128_pd::<0x31>(t1, t3),
+        ]
+    }
+
+    /// The horizontal sums of four vectors, one per lane: (sum s0, .., sum s3).
+    #[inline(always)]
+    pub unsafe fn hsum4(s: [__m256d; 4]) -> __m256d {
+        let a = _mm256_hadd_pd(s[0], s[1]);
+        let b = _mm256_hadd_pd(s[2], s[3]);
+        _mm256_add_pd(
+            _mm256_permute2f128_pd::<0x20>(a, b),
+            _mm256_permute2f128_pd::<0x31>(a, b),
+        )
+    }
+
+    /// Index and value of the first maximum of `acc` (its length a multiple of 4).
+    #[inline(always)]
+    pub unsafe fn first_max(acc: &[f64]) -> (usize, f64) {
+        let p = acc.as_ptr();
+        let nv = acc.len() / 4;
+        let mut mx = _mm256_loadu_pd(p);
+        for v in 1..nv {
+            mx = _mm256_max_pd(mx, _mm256_loadu_pd(p.add(4 * v)));
+        }
+        let mx = _mm256_max_pd(mx, _mm256_permute2f128_pd::<1>(mx, mx));
+        let mx = _mm256_max_pd(mx, _mm256_permute_pd::<0b0101>(mx));
+        // 16 vectors per 64-bit mask; the first non-empty mask has the index.
+        let mut base = 0;
+        while base < nv {
+            let mut bits = 0u64;
+            for v in base..nv.min(base + 16) {
+                let eq = _mm256_cmp_pd::<_CMP_EQ_OQ>(_mm256_loadu_pd(p.add(4 * v)), mx);
+                bits |= (_mm256_movemask_pd(eq) as u64) << (4 * (v - base));
+            }
+            if bits != 0 {
+                return (
+                    4 * base + bits.trailing_zeros() as usize,
+                    _mm256_cvtsd_f64(mx),
+                );
+            }
+            base += 16;
+        }
+        (0, _mm256_cvtsd_f64(mx))
+    }
+
+    /// The cubic Hermite interpolant on [0, 1] per lane (as [`super::hermite`], same
+    /// operations in the same order).
+    #[inline(always)]
+    pub unsafe fn hermite(
+        g0: __m256d,
+        g1: __m256d,
+        d0: __m256d,
+        d1: __m256d,
+        t: __m256d,
+    ) -> __m256d {
+        let [h00, h10, h01, h11] = hermite_weights(t);
+        _mm256_add_pd(
+            _mm256_add_pd(
+                _mm256_add_pd(_mm256_mul_pd(h00, g0), _mm256_mul_pd(h10, d0)),
+                _mm256_mul_pd(h01, g1),
+            ),
+            _mm256_mul_pd(h11, d1),
+        )
+    }
+
+    /// The cubic Hermite basis at t per lane (as [`super::hermite_weights`]).
+    #[inline(always)]
+    pub unsafe fn hermite_weights(t: __m256d) -> [__m256d; 4] {
+        let t2 = _mm256_mul_pd(t, t);
+        let t3 = _mm256_mul_pd(t2, t);
+        [
+            _mm256_add_pd(
+                _mm256_sub_pd(_mm256_mul_pd(splat(2.0), t3), _mm256_mul_pd(splat(3.0), t2)),
+                splat(1.0),
+            ),
+            _mm256_add_pd(_mm256_sub_pd(t3, _mm256_mul_pd(splat(2.0), t2)), t),
+            _mm256_add_pd(
+                _mm256_mul_pd(splat(-2.0), t3),
+                _mm256_mul_pd(splat(3.0), t2),
+            ),
+            _mm256_sub_pd(t3, t2),
+        ]
+    }
+
+    /// The maximising t in [0, 1] of the Hermite cubic per lane (as
+    /// [`super::hermite_argmax`]: the root choices become blends).
+    #[inline(always)]
+    pub unsafe fn hermite_argmax(g0: __m256d, g1: __m256d, d0: __m256d, d1: __m256d) -> __m256d {
+        let zero = _mm256_setzero_pd();
+        let sign_bit = splat(-0.0);
+        let abs = |x| _mm256_andnot_pd(sign_bit, x);
+        let mul = |k: f64, x| _mm256_mul_pd(splat(k), x);
+        let a = _mm256_add_pd(
+            _mm256_sub_pd(_mm256_add_pd(mul(6.0, g0), mul(3.0, d0)), mul(6.0, g1)),
+            mul(3.0, d1),
+        );
+        let b = _mm256_sub_pd(
+            _mm256_add_pd(_mm256_sub_pd(mul(-6.0, g0), mul(4.0, d0)), mul(6.0, g1)),
+            mul(2.0, d1),
+        );
+        let c = d0;
+        let linear = _mm256_cmp_pd::<_CMP_LE_OQ>(abs(a), mul(1e-12, _mm256_add_pd(abs(b), abs(c))));
+        let t_linear = _mm256_blendv_pd(
+            splat(0.5),
+            _mm256_div_pd(_mm256_xor_pd(c, sign_bit), b),
+            _mm256_cmp_pd::<_CMP_NEQ_UQ>(b, zero),
+        );
+        let disc = _mm256_max_pd(
+            _mm256_sub_pd(_mm256_mul_pd(b, b), _mm256_mul_pd(mul(4.0, a), c)),
+            zero,
+        );
+        let sign_b = _mm256_or_pd(_mm256_and_pd(b, sign_bit), splat(1.0));
+        let q = mul(
+            -0.5,
+            _mm256_add_pd(b, _mm256_mul_pd(sign_b, _mm256_sqrt_pd(disc))),
+        );
+        let r1 = _mm256_div_pd(q, a);
+        let r2 = _mm256_blendv_pd(
+            r1,
+            _mm256_div_pd(c, q),
+            _mm256_cmp_pd::<_CMP_NEQ_UQ>(q, zero),
+        );
+        let unit = |r| {
+            _mm256_and_pd(
+                _mm256_cmp_pd::<_CMP_GE_OQ>(r, zero),
+                _mm256_cmp_pd::<_CMP_LE_OQ>(r, splat(1.0)),
+            )
+        };
+        let falling =
+            |r| _mm256_cmp_pd::<_CMP_LE_OQ>(_mm256_add_pd(_mm256_mul_pd(mul(2.0, a), r), b), zero);
+        let mut t = _mm256_blendv_pd(r2, r1, unit(r1));
+        t = _mm256_blendv_pd(t, r2, _mm256_and_pd(unit(r2), falling(r2)));
+        t = _mm256_blendv_pd(t, r1, _mm256_and_pd(unit(r1), falling(r1)));
+        t = _mm256_blendv_pd(t, t_linear, linear);
+        clamp(t, 0.0, 1.0)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::depth::ml::MlParams;
+    use crate::depth::reference::ReferenceCurve;
+
+    /// Pixels of every kind side by side: clean, noisy, low SNR, negative gain, peaks at and
+    /// beyond the window's ends, dark, NaN and infinite samples.
+    fn pixel(
+        kind: usize,
+        delays: &[f64],
+        c: &ReferenceCurve,
+        rng: &mut hw_sim::rng::Rng,
+    ) -> Vec<f64> {
+        let u = rng.uniform();
+        let (tau, a, noise) = match kind % 8 {
+            0 => (-2e-9 + 12e-9 * u, 50.0 + 100.0 * rng.uniform(), 0.5),
+            1 => (1e-9 + 6e-9 * u, 100.0, 1e-6),
+            2 => (-2e-9 + 12e-9 * u, 2.0, 1.0),
+            3 => (4e-9, -30.0, 0.5),
+            4 => (-6e-9 + 3e-9 * u, 80.0, 0.5),
+            5 => (11e-9 + 3e-9 * u, 80.0, 0.5),
+            6 => (0.0, 0.0, 0.0),
+            _ => (3e-9, 60.0, 0.5),
+        };
+        let mut x: Vec<f64> = delays
+            .iter()
+            .map(|&s| a * c.eval(s - tau) + 3.0 + noise * rng.normal())
+            .collect();
+        if kind % 8 == 6 {
+            x.fill(7.0);
+        }
+        if kind % 8 == 7 {
+            let i = (rng.uniform() * x.len() as f64) as usize % x.len();
+            x[i] = if rng.uniform() < 0.5 {
+                f64::NAN
+            } else {
+                f64::INFINITY
+            };
+        }
+        x
+    }
+
+    #[test]
+    fn lanes_agree_with_the_per_pixel_estimator() {
+        let c = ReferenceCurve::from_fn(-30e-9, 30e-9, 6001, |x| {
+            (-(x / 3e-9).powi(2)).exp() * (1.0 + 0.2 * (x / 2e-9).cos())
+        })
+        .unwrap();
+        let mut rng = hw_sim::rng::Rng::new(5);
+        let mut fast_lanes = 0;
+        for m in [3, 4, 5, 8, 13, 16] {
+            for offset in [Offset::Free, Offset::Zero] {
+                if m < offset.unknowns() {
+                    continue;
+                }
+                let delays: Vec<f64> = (0..m).map(|i| i as f64 * 9e-9 / m as f64).collect();
+                let params = MlParams {
+                    offset,
+                    ..MlParams::default()
+                };
+                let plan = MlPlan::new(&c, &delays, &params).unwrap();
+                let mut s1 = vec![0.0; plan.scratch_len()];
+                let mut s2 = vec![0.0; plan.scratch_len()];
+                let mut out = [PixelEstimate::invalid(Validity::Valid); LANES];
+                for round in 0..400 {
+                    let px: Vec<Vec<f64>> = (0..LANES)
+                        .map(|l| {
+                            let kind = if round % 2 == 0 { 0 } else { round * 7 + l * 3 };
+                            pixel(kind, &delays, &c, &mut rng)
+                        })
+                        .collect();
+                    let mut lane_major = vec![0.0; m * LANES];
+                    for (l, p) in px.iter().enumerate() {
+                        for i in 0..m {
+                            lane_major[i * LANES + l] = p[i];
+                        }
+                    }
+                    let sigma = (round % 3 == 0).then_some(0.5);
+                    plan.estimate_lanes(&lane_major, sigma, &mut s1, &mut out);
+                    for (l, p) in px.iter().enumerate() {
+                        let one = plan.estimate(p, sigma, &mut s2);
+                        let got = out[l];
+                        assert_eq!(got.validity, one.validity, "M = {m}, {offset:?}, {p:?}");
+                        let close = |x: f64, y: f64| (x - y).abs() <= 1e-9 * (1.0 + y.abs());
+                        assert!(
+                            close(got.path_m, one.path_m)
+                                && close(got.amplitude, one.amplitude)
+                                && close(got.offset, one.offset),
+                            "M = {m}, {offset:?}: {got:?} vs {one:?}"
+                        );
+                        match (got.crlb_path_m, one.crlb_path_m) {
+                            (Some(x), Some(y)) => assert!(close(x, y), "{x} vs {y}"),
+                            (x, y) => assert_eq!(x, y),
+                        }
+                        fast_lanes += usize::from(got.validity == Validity::Valid);
+                    }
+                }
+            }
+        }
+        assert!(
+            fast_lanes > 4000,
+            "too few valid pixels compared: {fast_lanes}"
+        );
+    }
+}
