@@ -6,7 +6,7 @@
 
 use super::estimate::{PixelEstimate, Validity};
 use super::matched_filter::PaperPlan;
-use super::ml::{MlPlan, LANES};
+use super::ml::{gather_lanes_f32, MlPlan, LANES};
 
 /// A per-pixel estimator ready for one delay set.
 #[derive(Debug, Clone)]
@@ -88,9 +88,10 @@ pub struct OutputSlices<'a> {
 /// Per-thread scratch for one estimator: the samples of [`LANES`] pixels and its work
 /// space.
 #[derive(Debug, Clone)]
+#[repr(align(128))]
 pub struct Scratch {
-    samples: Vec<f64>,
-    work: Vec<f64>,
+    samples: Lines,
+    work: Lines,
     lanes: [PixelEstimate; LANES],
 }
 
@@ -98,10 +99,33 @@ impl Scratch {
     /// Scratch sized for `estimator`.
     pub fn new(estimator: &Estimator) -> Scratch {
         Scratch {
-            samples: vec![0.0; estimator.delays() * LANES],
-            work: vec![0.0; estimator.scratch_len()],
+            samples: Lines::new(estimator.delays() * LANES),
+            work: Lines::new(estimator.scratch_len()),
             lanes: [PixelEstimate::invalid(Validity::NoSignal); LANES],
         }
+    }
+}
+
+/// f64 storage in whole 128-byte lines (two cache lines, the unit the adjacent-line
+/// prefetcher fetches), so the scratch of two threads never shares one: written every
+/// few pixels, a shared line would bounce between the cores.
+#[derive(Debug, Clone)]
+struct Lines(Vec<Line>);
+
+#[derive(Debug, Clone, Copy)]
+#[repr(C, align(128))]
+struct Line([f64; 16]);
+
+impl Lines {
+    fn new(n: usize) -> Lines {
+        Lines(vec![Line([0.0; 16]); n.div_ceil(16).max(1)])
+    }
+
+    fn as_mut(&mut self) -> &mut [f64] {
+        let n = self.0.len() * 16;
+        // SAFETY: `Line` is 16 f64 with no padding (repr(C), 128 bytes, align 128), so the
+        // lines are n contiguous f64, borrowed mutably through `self`.
+        unsafe { std::slice::from_raw_parts_mut(self.0.as_mut_ptr().cast::<f64>(), n) }
     }
 }
 
@@ -168,23 +192,16 @@ impl Estimator {
         if let Estimator::Ml(plan) = self {
             while k + LANES <= n {
                 let p = first + k;
-                let samples = &mut scratch.samples[..m * LANES];
+                let samples = &mut scratch.samples.as_mut()[..m * LANES];
                 match sweep {
-                    Samples::F32(v) => {
-                        for (i, s) in samples.chunks_exact_mut(LANES).enumerate() {
-                            let src = &v[i * pixels + p..i * pixels + p + LANES];
-                            for (d, &x) in s.iter_mut().zip(src) {
-                                *d = x as f64;
-                            }
-                        }
-                    }
+                    Samples::F32(v) => gather_lanes_f32(v, pixels, p, samples),
                     Samples::F64(v) => {
                         for (i, s) in samples.chunks_exact_mut(LANES).enumerate() {
                             s.copy_from_slice(&v[i * pixels + p..i * pixels + p + LANES]);
                         }
                     }
                 }
-                plan.estimate_lanes(samples, sigma, &mut scratch.work, &mut scratch.lanes);
+                plan.estimate_lanes(samples, sigma, scratch.work.as_mut(), &mut scratch.lanes);
                 for l in 0..LANES {
                     let est = if saturated.is_some_and(|s| s[p + l]) {
                         PixelEstimate::invalid(Validity::Saturated)
@@ -202,7 +219,7 @@ impl Estimator {
                 PixelEstimate::invalid(Validity::Saturated)
             } else {
                 // One strided gather per pixel; the match is outside the sample loop.
-                let samples = &mut scratch.samples[..m];
+                let samples = &mut scratch.samples.as_mut()[..m];
                 match sweep {
                     Samples::F32(v) => {
                         for (i, s) in samples.iter_mut().enumerate() {
@@ -215,7 +232,7 @@ impl Estimator {
                         }
                     }
                 }
-                self.estimate(&scratch.samples[..m], sigma, &mut scratch.work)
+                self.estimate(&scratch.samples.as_mut()[..m], sigma, scratch.work.as_mut())
             };
             write(&mut out, k, est);
         }

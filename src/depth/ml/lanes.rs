@@ -10,11 +10,42 @@
 //! range, g not concave, or no cell after four steps) is finished by the per-pixel
 //! estimator, so the results are those of [`MlPlan::estimate`] to rounding.
 
-use super::kernel::{Avx2, Kernel};
 use super::{MlPlan, Offset, PixelEstimate, Validity};
 
 /// Pixels per call of [`MlPlan::estimate_lanes`].
 pub const LANES: usize = 4;
+
+/// Lane-major samples of [`LANES`] consecutive pixels from p of a sweep of single-precision
+/// planes, `pixels` values each: `dst[i * LANES + l]` = `planes[i * pixels + p + l]` for
+/// every sample i of `dst.len() / LANES`.
+pub fn gather_lanes_f32(planes: &[f32], pixels: usize, p: usize, dst: &mut [f64]) {
+    let m = dst.len() / LANES;
+    assert!(p + LANES <= pixels && planes.len() >= m * pixels);
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::is_x86_feature_detected!("avx") {
+            // SAFETY: AVX is present; the reads are planes[i pixels + p..][..LANES] for i < m,
+            // inside `planes` by the assertion, and the writes are inside `dst`.
+            unsafe { gather_lanes_f32_avx(planes, pixels, p, dst) };
+            return;
+        }
+    }
+    for (i, d) in dst.chunks_exact_mut(LANES).enumerate() {
+        let src: &[f32; LANES] = planes[i * pixels + p..][..LANES].try_into().expect("lanes");
+        d.copy_from_slice(&src.map(f64::from));
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx")]
+unsafe fn gather_lanes_f32_avx(planes: &[f32], pixels: usize, p: usize, dst: &mut [f64]) {
+    use std::arch::x86_64::*;
+    let (src, out) = (planes.as_ptr().add(p), dst.as_mut_ptr());
+    for i in 0..dst.len() / LANES {
+        let x = _mm256_cvtps_pd(_mm_loadu_ps(src.add(i * pixels)));
+        _mm256_storeu_pd(out.add(i * LANES), x);
+    }
+}
 
 /// What a lane still needs: nothing (decided), the vector fast path, or the per-pixel
 /// estimator.
@@ -45,7 +76,20 @@ impl MlPlan {
         {
             if self.avx2 {
                 // SAFETY: `avx2` is set only when the CPU reports AVX2 and FMA.
-                unsafe { self.estimate_lanes_avx2(m, sigma, scratch, out) };
+                unsafe {
+                    // Common sizes compiled with M known (M = Mp), so the loops over the
+                    // samples unroll; any other M runs the same code with M read at run time.
+                    match self.m {
+                        4 => self.estimate_lanes_avx2::<4>(m, sigma, scratch, out),
+                        8 => self.estimate_lanes_avx2::<8>(m, sigma, scratch, out),
+                        12 => self.estimate_lanes_avx2::<12>(m, sigma, scratch, out),
+                        16 => self.estimate_lanes_avx2::<16>(m, sigma, scratch, out),
+                        20 => self.estimate_lanes_avx2::<20>(m, sigma, scratch, out),
+                        24 => self.estimate_lanes_avx2::<24>(m, sigma, scratch, out),
+                        32 => self.estimate_lanes_avx2::<32>(m, sigma, scratch, out),
+                        _ => self.estimate_lanes_avx2::<0>(m, sigma, scratch, out),
+                    }
+                };
                 return;
             }
         }
@@ -72,7 +116,7 @@ impl MlPlan {
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma")]
-    unsafe fn estimate_lanes_avx2(
+    unsafe fn estimate_lanes_avx2<const MP: usize>(
         &self,
         m: &[f64],
         sigma: Option<f64>,
@@ -83,7 +127,10 @@ impl MlPlan {
         use std::arch::x86_64::*;
         use v::*;
 
-        let (n, mp, ps) = (self.m, self.mp, self.pixel_scratch_len());
+        // M = Mp known at compile time (MP), or MP = 0: both taken from the plan.
+        let mp = self.padded::<MP>();
+        let n = if MP == 0 { self.m } else { MP };
+        let ps = self.pixel_scratch_len();
         let last = (self.n_fine - 1) as f64;
         let mut lane = [Lane::Fast; LANES];
 
@@ -106,19 +153,22 @@ impl MlPlan {
         let (lanes_buf, _) = scratch.split_at_mut(LANES * ps);
         let mut energy = _mm256_setzero_pd();
         let mut i = 0;
+        let (pm, pb) = (m.as_ptr(), lanes_buf.as_mut_ptr());
         while i < mp {
             let mut r = [_mm256_setzero_pd(); 4];
-            for (k, rk) in r.iter_mut().enumerate() {
-                if i + k < n {
-                    let x = _mm256_loadu_pd(m[(i + k) * LANES..].as_ptr());
-                    let t = _mm256_andnot_pd(bad, _mm256_sub_pd(x, mean));
-                    energy = _mm256_add_pd(energy, _mm256_mul_pd(t, t));
-                    *rk = t;
-                }
+            for (k, rk) in r.iter_mut().enumerate().take(n - i) {
+                // SAFETY: sample i + k < M of four lanes: inside `m` (asserted length).
+                let x = _mm256_loadu_pd(pm.add((i + k) * LANES));
+                let t = _mm256_andnot_pd(bad, _mm256_sub_pd(x, mean));
+                energy = _mm256_add_pd(energy, _mm256_mul_pd(t, t));
+                *rk = t;
             }
-            let c = transpose(r);
-            for (l, cl) in c.iter().enumerate() {
-                _mm256_storeu_pd(lanes_buf[l * ps + i..l * ps + i + 4].as_mut_ptr(), *cl);
+            for (l, cl) in transpose(r).iter().enumerate() {
+                // SAFETY: i + 4 <= Mp: inside lane l's centred samples (Mp values at l ps)
+                // and its single-precision copy (Mp values at l ps + Mp + Kp).
+                _mm256_storeu_pd(pb.add(l * ps + i), *cl);
+                let single = pb.add(l * ps + ps - mp / 2).cast::<f32>();
+                _mm_storeu_ps(single.add(i), _mm256_cvtpd_ps(*cl));
             }
             i += 4;
         }
@@ -141,14 +191,15 @@ impl MlPlan {
                 lane[l] = Lane::Done;
                 continue;
             }
-            let (mt, acc) = buf.split_at_mut(mp);
-            Avx2::coarse(&mt[..n], &self.coarse_t, acc);
-            let (c, g) = first_max(&acc[..self.coarse_padded]);
+            let (acc, single) = buf[mp..].split_at_mut(self.coarse_padded);
+            let acc = &mut as_f32(acc)[..self.coarse_padded];
+            coarse_f32(&as_f32(single)[..mp], &self.coarse_t32, acc);
+            let (c, g) = first_max_f32(acc);
             if g <= 0.0 {
                 out[l] = PixelEstimate::invalid(Validity::NoSignal);
                 lane[l] = Lane::Done;
             } else if c > 0 && c + 2 < kc {
-                (gm[l], g0[l], gp[l]) = (acc[c - 1], acc[c], acc[c + 1]);
+                (gm[l], g0[l], gp[l]) = (acc[c - 1] as f64, acc[c] as f64, acc[c + 1] as f64);
                 best[l] = self.coarse_index[c] as f64;
             } else {
                 lane[l] = Lane::Fallback;
@@ -188,7 +239,7 @@ impl MlPlan {
             let mut found = _mm256_setzero_pd();
             let mut q = [_mm256_setzero_pd(); 4];
             for _ in 0..FAST_STEPS {
-                q = self.gd2_lanes(lanes_buf, j);
+                q = self.gd2_lanes::<MP>(lanes_buf, j);
                 let [gj0, dj0, _, dj1] = q;
                 let _ = gj0;
                 let cell = _mm256_and_pd(
@@ -218,7 +269,7 @@ impl MlPlan {
                 }
             }
             if found_bits != 0 {
-                self.finish_lanes(q, j, mean, lanes_buf, sigma, &lane, out);
+                self.finish_lanes::<MP>(q, j, mean, lanes_buf, sigma, &lane, out);
             }
         }
         for l in 0..LANES {
@@ -233,29 +284,41 @@ impl MlPlan {
         }
     }
 
+    /// Mp: the compile-time `MP` when it is not 0 (then M = Mp = MP), else the plan's.
+    #[inline(always)]
+    fn padded<const MP: usize>(&self) -> usize {
+        if MP == 0 {
+            self.mp
+        } else {
+            debug_assert!(MP == self.mp && MP == self.m);
+            MP
+        }
+    }
+
     /// g and g' (per fine step) at fine points j and j + 1 for each lane's centred samples
     /// (in `lanes_buf`, a stride of [`MlPlan::pixel_scratch_len`] apart): [g(j), g'(j),
     /// g(j + 1), g'(j + 1)], each across the lanes.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma")]
     #[inline]
-    unsafe fn gd2_lanes(
+    unsafe fn gd2_lanes<const MP: usize>(
         &self,
         lanes_buf: &[f64],
         j: std::arch::x86_64::__m256d,
     ) -> [std::arch::x86_64::__m256d; 4] {
         use std::arch::x86_64::*;
-        let (mp, ps) = (self.mp, self.pixel_scratch_len());
-        let mut idx = [0.0; 4];
-        _mm256_storeu_pd(idx.as_mut_ptr(), j);
+        let (mp, ps) = (self.padded::<MP>(), self.pixel_scratch_len());
+        let idx = v::indices(j);
         let stride = 2 * mp;
+        assert!(lanes_buf.len() >= LANES * ps && self.fine.len() == self.n_fine * stride);
         // Partial sums per lane and quantity: acc[l][q], q = c(j), c'(j), c(j+1), c'(j+1).
         let mut acc = [[_mm256_setzero_pd(); 4]; LANES];
         for (l, a) in acc.iter_mut().enumerate() {
-            let row = idx[l] as usize * stride;
-            let rows = &self.fine[row..row + 2 * stride];
-            let mt = &lanes_buf[l * ps..l * ps + mp];
-            let (pr, pm) = (rows.as_ptr(), mt.as_ptr());
+            // SAFETY: every lane's j is in 0..=n_fine - 2 (clamped by the caller), so rows j
+            // and j + 1 are inside the table; the lane's samples are inside `lanes_buf`.
+            debug_assert!(idx[l] + 1 < self.n_fine);
+            let pr = self.fine.as_ptr().add(idx[l] * stride);
+            let pm = lanes_buf.as_ptr().add(l * ps);
             let mut i = 0;
             while i < mp {
                 let x = _mm256_loadu_pd(pm.add(i));
@@ -274,20 +337,20 @@ impl MlPlan {
     /// template in each lane's cell (`j` its first fine point, `t` the position in it).
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma")]
-    unsafe fn residual_lanes(
+    unsafe fn residual_lanes<const MP: usize>(
         &self,
         lanes_buf: &[f64],
-        j: &[f64; 4],
+        j: &[usize; 4],
         t: std::arch::x86_64::__m256d,
         g: std::arch::x86_64::__m256d,
     ) -> std::arch::x86_64::__m256d {
         use std::arch::x86_64::*;
-        let (mp, ps) = (self.mp, self.pixel_scratch_len());
+        let (mp, ps) = (self.padded::<MP>(), self.pixel_scratch_len());
         let w = v::hermite_weights(t).map(|x| v::to_array(x));
         let ga = v::to_array(g);
         let mut acc = [_mm256_setzero_pd(); LANES];
         for (l, a) in acc.iter_mut().enumerate() {
-            let row = j[l] as usize * 2 * mp;
+            let row = j[l] * 2 * mp;
             let rows = &self.fine[row..row + 4 * mp];
             let mt = &lanes_buf[l * ps..l * ps + mp];
             let [h00, h10, h01, h11] = [0, 1, 2, 3].map(|q| v::splat(w[q][l]));
@@ -318,7 +381,7 @@ impl MlPlan {
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma")]
     #[allow(clippy::too_many_arguments)]
-    unsafe fn finish_lanes(
+    unsafe fn finish_lanes<const MP: usize>(
         &self,
         [g0, d0, g1, d1]: [std::arch::x86_64::__m256d; 4],
         j: std::arch::x86_64::__m256d,
@@ -335,10 +398,10 @@ impl MlPlan {
         let t = hermite_argmax(g0, g1, d0, d1);
         // |u~|, mean(u) and h interpolated at each lane's delay: one row of `aux` per end
         // of the cell, then columns to quantities.
-        let (ja, ta) = (to_array(j), to_array(t));
+        let (ja, ta) = (indices(j), to_array(t));
         let mut rows = [zero; 4];
         for (l, r) in rows.iter_mut().enumerate() {
-            let k = ja[l] as usize;
+            let k = ja[l];
             let lo = _mm256_loadu_pd(self.aux[k].as_ptr());
             let hi = _mm256_loadu_pd(self.aux[k + 1].as_ptr());
             *r = _mm256_add_pd(lo, _mm256_mul_pd(splat(ta[l]), _mm256_sub_pd(hi, lo)));
@@ -363,7 +426,7 @@ impl MlPlan {
         let s = match sigma {
             Some(s) => Some(splat(s)),
             None if dof > 0 => Some(_mm256_sqrt_pd(_mm256_div_pd(
-                self.residual_lanes(lanes_buf, &ja, t, g),
+                self.residual_lanes::<MP>(lanes_buf, &ja, t, g),
                 splat(dof as f64),
             ))),
             None => None,
@@ -475,34 +538,92 @@ mod v {
         )
     }
 
-    /// Index and value of the first maximum of `acc` (its length a multiple of 4).
+    /// A double-precision scratch region reused for single-precision values.
     #[inline(always)]
-    pub unsafe fn first_max(acc: &[f64]) -> (usize, f64) {
-        let p = acc.as_ptr();
-        let nv = acc.len() / 4;
-        let mut mx = _mm256_loadu_pd(p);
-        for v in 1..nv {
-            mx = _mm256_max_pd(mx, _mm256_loadu_pd(p.add(4 * v)));
+    pub fn as_f32(buf: &mut [f64]) -> &mut [f32] {
+        // SAFETY: f64's alignment is a multiple of f32's, every bit pattern is a valid f32,
+        // and the new slice covers exactly the bytes of `buf`, which it borrows.
+        unsafe { std::slice::from_raw_parts_mut(buf.as_mut_ptr().cast::<f32>(), 2 * buf.len()) }
+    }
+
+    /// `acc[c]` = <mt, template c> in single precision over the blocked table (layout as
+    /// the double-precision one: block b, sample i, lane l at ((b M + i) 8 + l)), up to
+    /// four blocks per pass.
+    #[inline(always)]
+    pub unsafe fn coarse_f32(mt: &[f32], table: &[f32], acc: &mut [f32]) {
+        let m = mt.len();
+        let blocks = table.len() / (m * B);
+        assert!(acc.len() >= blocks * B && table.len() == blocks * m * B);
+        let (t, out) = (table.as_ptr(), acc.as_mut_ptr());
+        let mut b = 0;
+        while b + 4 <= blocks {
+            coarse_pass::<4>(mt, t.add(b * m * B), out.add(b * B));
+            b += 4;
         }
-        let mx = _mm256_max_pd(mx, _mm256_permute2f128_pd::<1>(mx, mx));
-        let mx = _mm256_max_pd(mx, _mm256_permute_pd::<0b0101>(mx));
-        // 16 vectors per 64-bit mask; the first non-empty mask has the index.
+        match blocks - b {
+            1 => coarse_pass::<1>(mt, t.add(b * m * B), out.add(b * B)),
+            2 => coarse_pass::<2>(mt, t.add(b * m * B), out.add(b * B)),
+            3 => coarse_pass::<3>(mt, t.add(b * m * B), out.add(b * B)),
+            _ => {}
+        }
+    }
+
+    /// Candidates per coarse block.
+    const B: usize = crate::depth::ml::COARSE_BLOCK;
+
+    /// NB consecutive blocks of the coarse table from `t`, their sums to `out`.
+    #[inline(always)]
+    unsafe fn coarse_pass<const NB: usize>(mt: &[f32], t: *const f32, out: *mut f32) {
+        let m = mt.len();
+        let mut a = [_mm256_setzero_ps(); NB];
+        for (i, &v) in mt.iter().enumerate() {
+            let v = _mm256_set1_ps(v);
+            for (k, ak) in a.iter_mut().enumerate() {
+                *ak = _mm256_fmadd_ps(v, _mm256_loadu_ps(t.add((k * m + i) * B)), *ak);
+            }
+        }
+        for (k, ak) in a.iter().enumerate() {
+            _mm256_storeu_ps(out.add(k * B), *ak);
+        }
+    }
+
+    /// The lanes' fine indices (exact non-negative integers held as f64).
+    #[inline(always)]
+    pub unsafe fn indices(j: __m256d) -> [usize; 4] {
+        let mut k = [0i32; 4];
+        _mm_storeu_si128(k.as_mut_ptr().cast(), _mm256_cvttpd_epi32(j));
+        k.map(|x| x as usize)
+    }
+
+    /// Index and value of the first maximum of `acc` (its length a multiple of 8).
+    #[inline(always)]
+    pub unsafe fn first_max_f32(acc: &[f32]) -> (usize, f32) {
+        let p = acc.as_ptr();
+        let nv = acc.len() / 8;
+        let mut mx = _mm256_loadu_ps(p);
+        for v in 1..nv {
+            mx = _mm256_max_ps(mx, _mm256_loadu_ps(p.add(8 * v)));
+        }
+        let mx = _mm256_max_ps(mx, _mm256_permute2f128_ps::<1>(mx, mx));
+        let mx = _mm256_max_ps(mx, _mm256_permute_ps::<0b0100_1110>(mx));
+        let mx = _mm256_max_ps(mx, _mm256_permute_ps::<0b1011_0001>(mx));
+        // Eight vectors per 64-bit mask; the first non-empty mask has the index.
         let mut base = 0;
         while base < nv {
             let mut bits = 0u64;
-            for v in base..nv.min(base + 16) {
-                let eq = _mm256_cmp_pd::<_CMP_EQ_OQ>(_mm256_loadu_pd(p.add(4 * v)), mx);
-                bits |= (_mm256_movemask_pd(eq) as u64) << (4 * (v - base));
+            for v in base..nv.min(base + 8) {
+                let eq = _mm256_cmp_ps::<_CMP_EQ_OQ>(_mm256_loadu_ps(p.add(8 * v)), mx);
+                bits |= (_mm256_movemask_ps(eq) as u64) << (8 * (v - base));
             }
             if bits != 0 {
                 return (
-                    4 * base + bits.trailing_zeros() as usize,
-                    _mm256_cvtsd_f64(mx),
+                    8 * base + bits.trailing_zeros() as usize,
+                    _mm256_cvtss_f32(mx),
                 );
             }
-            base += 16;
+            base += 8;
         }
-        (0, _mm256_cvtsd_f64(mx))
+        (0, _mm256_cvtss_f32(mx))
     }
 
     /// The cubic Hermite interpolant on [0, 1] per lane (as [`super::hermite`], same

@@ -30,7 +30,7 @@ use super::estimate::{Offset, PixelEstimate, Validity};
 use super::reference::ReferenceCurve;
 use hw_sim::units::SPEED_OF_LIGHT;
 use kernel::{avx2_available, Avx2, Kernel, Portable};
-pub use lanes::LANES;
+pub use lanes::{gather_lanes_f32, LANES};
 
 /// Tuning of the `ml` estimator.
 #[derive(Debug, Clone, PartialEq)]
@@ -123,6 +123,10 @@ pub struct MlPlan {
     /// The coarse search's c^ values in blocks of candidates (block, sample, lane), so the
     /// search is K independent sums vectorised across candidates; and their fine indices.
     coarse_t: Vec<f64>,
+    /// The same in single precision with Mp samples per block (zero beyond M), for the
+    /// lanes' coarse search: it only picks the starting cell, which the double-precision
+    /// refinement then moves to the maximum.
+    coarse_t32: Vec<f32>,
     coarse_index: Vec<usize>,
     /// Candidates in `coarse_t` including the zero padding.
     coarse_padded: usize,
@@ -187,6 +191,7 @@ impl MlPlan {
             coarse,
             fine: vec![0.0; n_fine * 2 * mp],
             coarse_t: Vec::new(),
+            coarse_t32: Vec::new(),
             coarse_index: Vec::new(),
             coarse_padded: 0,
             aux: vec![[0.0; 4]; n_fine],
@@ -245,6 +250,13 @@ impl MlPlan {
                 plan.coarse_t[(b * m + i) * COARSE_BLOCK + l] = plan.fine[j * 2 * mp + i];
             }
         }
+        plan.coarse_t32 = vec![0.0; mp * k];
+        for (b, block) in plan.coarse_t.chunks_exact(m * COARSE_BLOCK).enumerate() {
+            let to = &mut plan.coarse_t32[b * mp * COARSE_BLOCK..][..m * COARSE_BLOCK];
+            for (t, &v) in to.iter_mut().zip(block) {
+                *t = v as f32;
+            }
+        }
         plan.coarse_padded = k;
         Ok(plan)
     }
@@ -271,9 +283,9 @@ impl MlPlan {
     }
 
     /// The scratch one pixel uses: its centred samples (Mp, zero-padded) and its coarse
-    /// sums.
+    /// sums, then (lanes only) the samples in single precision, Mp / 2 more.
     fn pixel_scratch_len(&self) -> usize {
-        self.mp + self.coarse_padded
+        self.mp + self.coarse_padded + self.mp / 2
     }
 
     /// g and g' (per fine step) at fine point j for the centred measurement `mt`.
