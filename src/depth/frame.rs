@@ -7,6 +7,7 @@
 use super::estimate::{PixelEstimate, Validity};
 use super::matched_filter::PaperPlan;
 use super::ml::{gather_lanes_f32, MlPlan, LANES};
+use std::sync::{Mutex, PoisonError};
 
 /// A per-pixel estimator ready for one delay set.
 #[derive(Debug, Clone)]
@@ -262,29 +263,119 @@ impl Estimator {
             self.estimate_pixels(sweep, pixels, 0, saturated, sigma, &mut scratch[0], out);
             return;
         }
-        let chunk = pixels.div_ceil(threads);
+        // Blocks handed out one at a time to whichever thread is free: a core slowed by
+        // other work (acquisition, another process, the hypervisor) then takes fewer
+        // blocks instead of holding the frame up.
+        let blocks = Mutex::new(
+            out.path_m
+                .chunks_mut(FRAME_BLOCK)
+                .zip(out.amplitude.chunks_mut(FRAME_BLOCK))
+                .zip(out.offset.chunks_mut(FRAME_BLOCK))
+                .zip(out.crlb_m.chunks_mut(FRAME_BLOCK))
+                .zip(out.validity.chunks_mut(FRAME_BLOCK))
+                .enumerate(),
+        );
+        let work = |sc: &mut Scratch| loop {
+            let next = blocks.lock().unwrap_or_else(PoisonError::into_inner).next();
+            let Some((b, ((((path_m, amplitude), offset), crlb_m), validity))) = next else {
+                break;
+            };
+            let out = OutputSlices {
+                path_m,
+                amplitude,
+                offset,
+                crlb_m,
+                validity,
+            };
+            self.estimate_pixels(sweep, pixels, b * FRAME_BLOCK, saturated, sigma, sc, out);
+        };
+        let (mine, others) = scratch.split_first_mut().expect("one scratch at least");
         std::thread::scope(|s| {
-            let parts = out
-                .path_m
-                .chunks_mut(chunk)
-                .zip(out.amplitude.chunks_mut(chunk))
-                .zip(out.offset.chunks_mut(chunk))
-                .zip(out.crlb_m.chunks_mut(chunk))
-                .zip(out.validity.chunks_mut(chunk))
-                .zip(scratch.iter_mut())
-                .enumerate();
-            for (t, (((((path_m, amplitude), offset), crlb_m), validity), sc)) in parts {
-                s.spawn(move || {
-                    let out = OutputSlices {
-                        path_m,
-                        amplitude,
-                        offset,
-                        crlb_m,
-                        validity,
-                    };
-                    self.estimate_pixels(sweep, pixels, t * chunk, saturated, sigma, sc, out);
-                });
+            for sc in others {
+                s.spawn(|| work(sc));
             }
+            work(mine);
         });
+    }
+}
+
+/// Pixels per block of a frame split over threads: a multiple of [`LANES`], 19 blocks
+/// in a 640x240 frame.
+pub const FRAME_BLOCK: usize = 8192;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::depth::ml::MlParams;
+    use crate::depth::reference::ReferenceCurve;
+
+    /// Any split over threads and blocks, the lanes and the tail give what the per-pixel
+    /// estimator gives, pixel by pixel, on a frame of an awkward size with bad pixels.
+    #[test]
+    fn frames_match_the_per_pixel_estimator_on_any_number_of_threads() {
+        let c =
+            ReferenceCurve::from_fn(-30e-9, 30e-9, 6001, |x| (-(x / 3e-9).powi(2)).exp()).unwrap();
+        let delays: Vec<f64> = (0..16).map(|i| i as f64 * 0.6e-9).collect();
+        let est = Estimator::Ml(MlPlan::new(&c, &delays, &MlParams::default()).unwrap());
+        let (w, h) = (101, 83);
+        let n = w * h;
+        let mut rng = hw_sim::rng::Rng::new(9);
+        let mut sweep = vec![0f32; 16 * n];
+        let mut pixels = Vec::with_capacity(n);
+        for p in 0..n {
+            let tau = -2e-9 + 12e-9 * rng.uniform();
+            let mut x: Vec<f64> = delays
+                .iter()
+                .map(|&s| 80.0 * c.eval(s - tau) + 4.0 + 0.3 * rng.normal())
+                .collect();
+            if p % 97 == 0 {
+                x[p % 16] = f64::NAN;
+            }
+            if p % 89 == 0 {
+                x.fill(2.0);
+            }
+            for (i, v) in x.iter().enumerate() {
+                sweep[i * n + p] = *v as f32;
+            }
+            pixels.push(x.iter().map(|&v| v as f32 as f64).collect::<Vec<f64>>());
+        }
+        let saturated: Vec<bool> = (0..n).map(|p| p % 101 == 7).collect();
+        let mut work = vec![0.0; est.scratch_len()];
+        let one: Vec<PixelEstimate> = pixels
+            .iter()
+            .enumerate()
+            .map(|(p, x)| {
+                if saturated[p] {
+                    PixelEstimate::invalid(Validity::Saturated)
+                } else {
+                    est.estimate(x, None, &mut work)
+                }
+            })
+            .collect();
+        for threads in [1, 2, 3] {
+            let mut scratch: Vec<Scratch> = (0..threads).map(|_| Scratch::new(&est)).collect();
+            let mut out = DepthFrame::new(w, h);
+            est.estimate_frame(
+                Samples::F32(&sweep),
+                Some(&saturated),
+                None,
+                &mut scratch,
+                &mut out,
+            );
+            for (p, e) in one.iter().enumerate() {
+                assert_eq!(
+                    out.validity[p], e.validity as u8,
+                    "{threads} threads, pixel {p}"
+                );
+                if e.validity.is_valid() {
+                    assert!((out.path_m[p] - e.path_m).abs() < 1e-9, "pixel {p}");
+                    let crlb = e.crlb_path_m.unwrap();
+                    assert!((out.crlb_m[p] - crlb).abs() <= 1e-9 * crlb, "pixel {p}");
+                } else {
+                    assert!(out.path_m[p].is_nan() && out.crlb_m[p].is_nan());
+                }
+            }
+            assert!(out.valid_fraction() > 0.6, "{}", out.valid_fraction());
+        }
     }
 }

@@ -175,8 +175,10 @@ impl MlPlan {
         let bad_bits = _mm256_movemask_pd(bad);
         let energy_a = to_array(energy);
 
-        // Coarse search per lane and its maximum (the first of equal values, as the
-        // per-pixel loop finds it), without branches on the data.
+        // Coarse search for all lanes together (each table row loaded once for the four),
+        // then each lane's maximum (the first of equal values, as the per-pixel loop finds
+        // it), without branches on the data.
+        self.coarse_lanes::<MP>(lanes_buf);
         let kc = self.coarse_index.len();
         let (mut gm, mut g0, mut gp, mut best) =
             ([0.0; LANES], [0.0; LANES], [0.0; LANES], [0.0; LANES]);
@@ -191,9 +193,7 @@ impl MlPlan {
                 lane[l] = Lane::Done;
                 continue;
             }
-            let (acc, single) = buf[mp..].split_at_mut(self.coarse_padded);
-            let acc = &mut as_f32(acc)[..self.coarse_padded];
-            coarse_f32(&as_f32(single)[..mp], &self.coarse_t32, acc);
+            let acc = &as_f32(&mut buf[mp..mp + self.coarse_padded])[..self.coarse_padded];
             let (c, g) = first_max_f32(acc);
             if g <= 0.0 {
                 out[l] = PixelEstimate::invalid(Validity::NoSignal);
@@ -284,6 +284,39 @@ impl MlPlan {
         }
     }
 
+    /// The coarse sums of every lane in single precision: lane l's sums (Kp values) into
+    /// its scratch after its centred samples, from its single-precision samples (Mp values
+    /// at the end of its scratch). Up to three blocks of eight candidates per pass, for all
+    /// four lanes: 12 accumulators, each table vector loaded once.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn coarse_lanes<const MP: usize>(&self, lanes_buf: &mut [f64]) {
+        let (mp, ps) = (self.padded::<MP>(), self.pixel_scratch_len());
+        let blocks = self.coarse_padded / v::B;
+        assert!(
+            lanes_buf.len() >= LANES * ps && self.coarse_t32.len() == blocks * mp * v::B,
+            "coarse table and scratch sizes"
+        );
+        // SAFETY: lane l's single-precision samples are the last Mp / 2 f64 of its scratch,
+        // its sums the Kp values after its Mp centred samples (see `pixel_scratch_len`);
+        // block b of the table is Mp rows of eight at b Mp 8.
+        let pb = lanes_buf.as_mut_ptr();
+        let mt: [*const f32; LANES] =
+            std::array::from_fn(|l| pb.add(l * ps + ps - mp / 2).cast::<f32>().cast_const());
+        let acc: [*mut f32; LANES] = std::array::from_fn(|l| pb.add(l * ps + mp).cast::<f32>());
+        let t = self.coarse_t32.as_ptr();
+        let mut b = 0;
+        while b < blocks {
+            let (t, acc) = (t.add(b * mp * v::B), acc.map(|a| a.add(b * v::B)));
+            if blocks - b == 1 {
+                v::coarse_pass::<1>(mp, mt, t, acc);
+            } else {
+                v::coarse_pass::<2>(mp, mt, t, acc);
+            }
+            b += 2;
+        }
+    }
+
     /// Mp: the compile-time `MP` when it is not 0 (then M = Mp = MP), else the plan's.
     #[inline(always)]
     fn padded<const MP: usize>(&self) -> usize {
@@ -350,26 +383,21 @@ impl MlPlan {
         let ga = v::to_array(g);
         let mut acc = [_mm256_setzero_pd(); LANES];
         for (l, a) in acc.iter_mut().enumerate() {
-            let row = j[l] * 2 * mp;
-            let rows = &self.fine[row..row + 4 * mp];
-            let mt = &lanes_buf[l * ps..l * ps + mp];
+            // SAFETY: j is in 0..=n_fine - 2 (as for `gd2_lanes`): rows j and j + 1 are inside
+            // the table; the lane's samples are inside `lanes_buf`.
+            debug_assert!(j[l] + 1 < self.n_fine && lanes_buf.len() >= LANES * ps);
+            let pr = self.fine.as_ptr().add(j[l] * 2 * mp);
+            let pm = lanes_buf.as_ptr().add(l * ps);
             let [h00, h10, h01, h11] = [0, 1, 2, 3].map(|q| v::splat(w[q][l]));
             let gl = v::splat(ga[l]);
-            let (pr, pm) = (rows.as_ptr(), mt.as_ptr());
             let mut i = 0;
             while i < mp {
-                let c = _mm256_add_pd(
-                    _mm256_add_pd(
-                        _mm256_add_pd(
-                            _mm256_mul_pd(h00, _mm256_loadu_pd(pr.add(i))),
-                            _mm256_mul_pd(h10, _mm256_loadu_pd(pr.add(mp + i))),
-                        ),
-                        _mm256_mul_pd(h01, _mm256_loadu_pd(pr.add(2 * mp + i))),
-                    ),
-                    _mm256_mul_pd(h11, _mm256_loadu_pd(pr.add(3 * mp + i))),
-                );
-                let r = _mm256_sub_pd(_mm256_loadu_pd(pm.add(i)), _mm256_mul_pd(gl, c));
-                *a = _mm256_add_pd(*a, _mm256_mul_pd(r, r));
+                let c = _mm256_mul_pd(h00, _mm256_loadu_pd(pr.add(i)));
+                let c = _mm256_fmadd_pd(h10, _mm256_loadu_pd(pr.add(mp + i)), c);
+                let c = _mm256_fmadd_pd(h01, _mm256_loadu_pd(pr.add(2 * mp + i)), c);
+                let c = _mm256_fmadd_pd(h11, _mm256_loadu_pd(pr.add(3 * mp + i)), c);
+                let r = _mm256_fnmadd_pd(gl, c, _mm256_loadu_pd(pm.add(i)));
+                *a = _mm256_fmadd_pd(r, r, *a);
                 i += 4;
             }
         }
@@ -488,6 +516,7 @@ impl MlPlan {
 #[cfg(target_arch = "x86_64")]
 /// Vector helpers; every function here needs AVX2 and FMA.
 mod v {
+    use super::LANES;
     use std::arch::x86_64::*;
 
     #[inline(always)]
@@ -546,44 +575,33 @@ mod v {
         unsafe { std::slice::from_raw_parts_mut(buf.as_mut_ptr().cast::<f32>(), 2 * buf.len()) }
     }
 
-    /// `acc[c]` = <mt, template c> in single precision over the blocked table (layout as
-    /// the double-precision one: block b, sample i, lane l at ((b M + i) 8 + l)), up to
-    /// four blocks per pass.
-    #[inline(always)]
-    pub unsafe fn coarse_f32(mt: &[f32], table: &[f32], acc: &mut [f32]) {
-        let m = mt.len();
-        let blocks = table.len() / (m * B);
-        assert!(acc.len() >= blocks * B && table.len() == blocks * m * B);
-        let (t, out) = (table.as_ptr(), acc.as_mut_ptr());
-        let mut b = 0;
-        while b + 4 <= blocks {
-            coarse_pass::<4>(mt, t.add(b * m * B), out.add(b * B));
-            b += 4;
-        }
-        match blocks - b {
-            1 => coarse_pass::<1>(mt, t.add(b * m * B), out.add(b * B)),
-            2 => coarse_pass::<2>(mt, t.add(b * m * B), out.add(b * B)),
-            3 => coarse_pass::<3>(mt, t.add(b * m * B), out.add(b * B)),
-            _ => {}
-        }
-    }
-
     /// Candidates per coarse block.
-    const B: usize = crate::depth::ml::COARSE_BLOCK;
+    pub const B: usize = crate::depth::ml::COARSE_BLOCK;
 
-    /// NB consecutive blocks of the coarse table from `t`, their sums to `out`.
+    /// NB consecutive blocks of the coarse table from `t` (Mp rows of eight each) against
+    /// the four lanes' samples `mt` (Mp each), the sums to each lane's `out`.
     #[inline(always)]
-    unsafe fn coarse_pass<const NB: usize>(mt: &[f32], t: *const f32, out: *mut f32) {
-        let m = mt.len();
-        let mut a = [_mm256_setzero_ps(); NB];
-        for (i, &v) in mt.iter().enumerate() {
-            let v = _mm256_set1_ps(v);
-            for (k, ak) in a.iter_mut().enumerate() {
-                *ak = _mm256_fmadd_ps(v, _mm256_loadu_ps(t.add((k * m + i) * B)), *ak);
+    pub unsafe fn coarse_pass<const NB: usize>(
+        mp: usize,
+        mt: [*const f32; LANES],
+        t: *const f32,
+        out: [*mut f32; LANES],
+    ) {
+        let mut a = [[_mm256_setzero_ps(); NB]; LANES];
+        for i in 0..mp {
+            let row: [__m256; NB] =
+                std::array::from_fn(|k| _mm256_loadu_ps(t.add((k * mp + i) * B)));
+            for (l, al) in a.iter_mut().enumerate() {
+                let x = _mm256_broadcast_ss(&*mt[l].add(i));
+                for (ak, rk) in al.iter_mut().zip(&row) {
+                    *ak = _mm256_fmadd_ps(x, *rk, *ak);
+                }
             }
         }
-        for (k, ak) in a.iter().enumerate() {
-            _mm256_storeu_ps(out.add(k * B), *ak);
+        for (al, o) in a.iter().zip(out) {
+            for (k, ak) in al.iter().enumerate() {
+                _mm256_storeu_ps(o.add(k * B), *ak);
+            }
         }
     }
 
