@@ -4,21 +4,26 @@
 //! helper: futexes, no heap), so a worker on several cores still allocates nothing per
 //! sweep in steady state.
 //!
+//! The frame is cut in blocks of [`FRAME_BLOCK`] pixels that the worker and its helpers
+//! claim one at a time from a shared counter, so a thread slowed by other work on its core
+//! takes fewer blocks instead of holding the frame up.
+//!
 //! A job carries raw pointers into the worker's sweep, outputs and scratch; the worker
-//! blocks in [`Pool::run`] until every helper has reported its chunk done, so the pointed-to
+//! blocks in [`Pool::run`] until every helper has reported its job done, so the pointed-to
 //! data outlives every use, as with `std::thread::scope`.
 
-use crate::depth::frame::{DepthFrame, Estimator, OutputSlices, Samples, Scratch};
+use crate::depth::frame::{DepthFrame, Estimator, OutputSlices, Samples, Scratch, FRAME_BLOCK};
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::{Arc, Condvar, Mutex};
 
-/// One chunk of a frame, as raw parts (valid until the worker receives its `done`).
+/// One thread's share of a frame, as raw parts (valid until the worker receives its
+/// `done`): the blocks it claims from `next`.
 struct Job {
     est: *const Estimator,
     sweep_f32: *const f32,
     sweep_f64: *const f64,
     sweep_len: usize,
     pixels: usize,
-    first: usize,
     len: usize,
     saturated: *const bool,
     out_path: *mut f64,
@@ -27,6 +32,8 @@ struct Job {
     out_crlb: *mut f64,
     out_valid: *mut u8,
     scratch: *mut Scratch,
+    /// The frame's next unclaimed block.
+    next: *const AtomicUsize,
 }
 
 // SAFETY: a job's pointers refer to data the sending worker keeps alive and does not touch
@@ -34,11 +41,27 @@ struct Job {
 unsafe impl Send for Job {}
 
 impl Job {
-    /// Run the chunk.
+    /// Claim blocks of the frame and estimate them until none is left.
     ///
     /// # Safety
-    /// The pointers must be valid for the lengths given and not aliased elsewhere.
+    /// The pointers must be valid for the lengths given, and every thread running a job on
+    /// the same outputs must claim its blocks from the same counter (so no block is
+    /// written twice).
     unsafe fn run(&self) {
+        loop {
+            let start = (*self.next).fetch_add(1, Ordering::Relaxed) * FRAME_BLOCK;
+            if start >= self.len {
+                return;
+            }
+            self.run_block(start, FRAME_BLOCK.min(self.len - start));
+        }
+    }
+
+    /// Estimate pixels `start..start + len`.
+    ///
+    /// # Safety
+    /// As [`Job::run`]; the block is this thread's alone.
+    unsafe fn run_block(&self, start: usize, len: usize) {
         let est = &*self.est;
         let sweep = if self.sweep_f32.is_null() {
             Samples::F64(std::slice::from_raw_parts(self.sweep_f64, self.sweep_len))
@@ -48,16 +71,16 @@ impl Job {
         let saturated = (!self.saturated.is_null())
             .then(|| std::slice::from_raw_parts(self.saturated, self.pixels));
         let out = OutputSlices {
-            path_m: std::slice::from_raw_parts_mut(self.out_path, self.len),
-            amplitude: std::slice::from_raw_parts_mut(self.out_amp, self.len),
-            offset: std::slice::from_raw_parts_mut(self.out_off, self.len),
-            crlb_m: std::slice::from_raw_parts_mut(self.out_crlb, self.len),
-            validity: std::slice::from_raw_parts_mut(self.out_valid, self.len),
+            path_m: std::slice::from_raw_parts_mut(self.out_path.add(start), len),
+            amplitude: std::slice::from_raw_parts_mut(self.out_amp.add(start), len),
+            offset: std::slice::from_raw_parts_mut(self.out_off.add(start), len),
+            crlb_m: std::slice::from_raw_parts_mut(self.out_crlb.add(start), len),
+            validity: std::slice::from_raw_parts_mut(self.out_valid.add(start), len),
         };
         est.estimate_pixels(
             sweep,
             self.pixels,
-            self.first,
+            start,
             saturated,
             None,
             &mut *self.scratch,
@@ -83,6 +106,8 @@ struct Done {
 struct Shared {
     slots: Vec<(Mutex<Slot>, Condvar)>,
     done: (Mutex<Done>, Condvar),
+    /// The running frame's next unclaimed block.
+    next: AtomicUsize,
 }
 
 /// The helpers of one worker.
@@ -101,6 +126,7 @@ impl Pool {
         let shared = Arc::new(Shared {
             slots: (0..helpers).map(|_| Default::default()).collect(),
             done: Default::default(),
+            next: AtomicUsize::new(0),
         });
         // Built first, so a failed spawn drops it and its Drop ends the helpers started.
         let mut pool = Pool {
@@ -148,8 +174,8 @@ impl Pool {
         self.shared.slots.len() + 1
     }
 
-    /// Estimate `out` from `sweep`, the caller's thread taking the first chunk;
-    /// `scratch` holds one per thread.
+    /// Estimate `out` from `sweep` on the caller's thread and the helpers; `scratch` holds
+    /// one per thread.
     pub fn run(
         &self,
         est: &Estimator,
@@ -160,23 +186,12 @@ impl Pool {
     ) {
         let pixels = out.width * out.height;
         let threads = self.threads().min(scratch.len()).max(1);
-        let chunk = pixels.div_ceil(threads);
         let (f32p, f64p, sweep_len) = match sweep {
             Samples::F32(v) => (v.as_ptr(), std::ptr::null(), v.len()),
             Samples::F64(v) => (std::ptr::null(), v.as_ptr(), v.len()),
         };
         assert!(sweep_len >= pixels * est.delays(), "sweep shape");
         assert!(saturated.is_none_or(|s| s.len() >= pixels));
-        let sat = saturated.map_or(std::ptr::null(), |s| s.as_ptr());
-        // Every chunk, the caller's too, is made from these base pointers, so no borrow of
-        // the whole arrays overlaps the helpers' chunks.
-        let base = (
-            out.path_m.as_mut_ptr(),
-            out.amplitude.as_mut_ptr(),
-            out.offset.as_mut_ptr(),
-            out.crlb_m.as_mut_ptr(),
-            out.validity.as_mut_ptr(),
-        );
         assert!(
             out.path_m.len() == pixels
                 && out.amplitude.len() == pixels
@@ -184,56 +199,43 @@ impl Pool {
                 && out.crlb_m.len() == pixels
                 && out.validity.len() == pixels
         );
-        let (first_scratch, rest) = scratch.split_at_mut(1);
+        self.shared.next.store(0, Ordering::Relaxed);
+        // Every block, the caller's too, is made from these base pointers, so no borrow of
+        // the whole arrays overlaps the helpers' blocks.
+        let base = (
+            out.path_m.as_mut_ptr(),
+            out.amplitude.as_mut_ptr(),
+            out.offset.as_mut_ptr(),
+            out.crlb_m.as_mut_ptr(),
+            out.validity.as_mut_ptr(),
+        );
+        let job = |sc: &mut Scratch| Job {
+            est,
+            sweep_f32: f32p,
+            sweep_f64: f64p,
+            sweep_len,
+            pixels,
+            len: pixels,
+            saturated: saturated.map_or(std::ptr::null(), |s| s.as_ptr()),
+            out_path: base.0,
+            out_amp: base.1,
+            out_off: base.2,
+            out_crlb: base.3,
+            out_valid: base.4,
+            scratch: sc,
+            next: &self.shared.next,
+        };
+        let (mine, rest) = scratch.split_at_mut(1);
         let mut sent = 0;
         for (t, sc) in rest.iter_mut().enumerate().take(threads - 1) {
-            let first = (t + 1) * chunk;
-            if first >= pixels {
-                break;
-            }
-            let len = chunk.min(pixels - first);
-            let job = Job {
-                est,
-                sweep_f32: f32p,
-                sweep_f64: f64p,
-                sweep_len,
-                pixels,
-                first,
-                len,
-                saturated: sat,
-                // SAFETY (of the offsets): first + len <= pixels, the arrays' length.
-                out_path: unsafe { base.0.add(first) },
-                out_amp: unsafe { base.1.add(first) },
-                out_off: unsafe { base.2.add(first) },
-                out_crlb: unsafe { base.3.add(first) },
-                out_valid: unsafe { base.4.add(first) },
-                scratch: sc,
-            };
             let (m, cv) = &self.shared.slots[t];
-            lock(m).job = Some(job);
+            lock(m).job = Some(job(sc));
             cv.notify_one();
             sent += 1;
         }
-        let len = chunk.min(pixels);
-        // SAFETY: the first chunk, disjoint from every helper's.
-        let mine = unsafe {
-            OutputSlices {
-                path_m: std::slice::from_raw_parts_mut(base.0, len),
-                amplitude: std::slice::from_raw_parts_mut(base.1, len),
-                offset: std::slice::from_raw_parts_mut(base.2, len),
-                crlb_m: std::slice::from_raw_parts_mut(base.3, len),
-                validity: std::slice::from_raw_parts_mut(base.4, len),
-            }
-        };
-        est.estimate_pixels(
-            sweep,
-            pixels,
-            0,
-            saturated,
-            None,
-            &mut first_scratch[0],
-            mine,
-        );
+        // SAFETY: every job claims its blocks from `self.shared.next`, reset above; the
+        // arrays are `pixels` long (asserted) and outlive the helpers' jobs (awaited below).
+        unsafe { job(&mut mine[0]).run() };
         let (m, cv) = &self.shared.done;
         let mut d = lock(m);
         while d.count < sent {
