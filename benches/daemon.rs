@@ -1,6 +1,10 @@
 //! pptofd on the simulated bench at full size (640x240, the LiFiMAX Boehler scene, M = 16):
 //! the latency from a sweep's last raw frame to its depth frame read by a client, with the
-//! depth error of those frames against the scene's ground truth printed beside it; and the
+//! depth error of those frames against the scene's ground truth printed beside it, twice:
+//! with sweeps back to back, where the simulator renders the next sweep on the same two
+//! cores while the depth stage works, and with sweeps a second apart, where the depth stage
+//! has the cores as on a real bench (there the acquisition thread waits on USB transfers
+//! and uses little CPU); and the
 //! delayer's command overhead per delay at 115200 baud (set + acknowledged read-back
 //! through the simulated unit on a pseudo-terminal, which models the byte time).
 
@@ -20,12 +24,13 @@ fn now_ns() -> u64 {
         .as_nanos() as u64
 }
 
-fn daemon(dir: &std::path::Path) -> Handle {
+fn daemon(dir: &std::path::Path, min_period_ms: u64) -> Handle {
     let root = env!("CARGO_MANIFEST_DIR");
     let cfg = format!(
         "[daemon]\nsocket = \"{}\"\nsocket_group = \"\"\n[camera]\nbackend = \"sim\"\n\
          [scene]\nfile = \"{root}/config/scenes/lifimax-25cm.toml\"\n\
-         [sweeps]\nfile = \"{root}/config/sweeps/paper.toml\"\nstart = \"lifimax-m16\"\n",
+         [sweeps]\nfile = \"{root}/config/sweeps/paper.toml\"\nstart = \"lifimax-m16\"\n\
+         min_period_ms = {min_period_ms}\n",
         dir.join("bench.sock").display()
     );
     let path = dir.join("bench.toml");
@@ -40,8 +45,13 @@ fn daemon(dir: &std::path::Path) -> Handle {
 }
 
 fn latency(c: &mut Criterion) {
+    latency_with(c, "back to back", 0);
+    latency_with(c, "sweeps 1 s apart", 1000);
+}
+
+fn latency_with(c: &mut Criterion, pacing: &str, min_period_ms: u64) {
     let dir = tempfile::tempdir().unwrap();
-    let d = daemon(dir.path());
+    let d = daemon(dir.path(), min_period_ms);
     let mut client = Client::connect(&d.socket).unwrap();
     client
         .subscribe(&["depth", "path", "amplitude", "validity", "crlb"])
@@ -72,21 +82,24 @@ fn latency(c: &mut Criterion) {
     );
     let mut g = c.benchmark_group("daemon");
     g.sample_size(10);
-    g.bench_function("last raw frame to client, 640x240 M=16", |b| {
-        b.iter_custom(|iters| {
-            let mut total = Duration::ZERO;
-            for _ in 0..iters {
-                let f = client.next_frame(Duration::from_secs(30)).unwrap();
-                let got = now_ns();
-                total += Duration::from_nanos(got.saturating_sub(f.header.raw_completed_ns));
-            }
-            total
-        })
-    });
+    g.bench_function(
+        format!("last raw frame to client, 640x240 M=16, {pacing}"),
+        |b| {
+            b.iter_custom(|iters| {
+                let mut total = Duration::ZERO;
+                for _ in 0..iters {
+                    let f = client.next_frame(Duration::from_secs(30)).unwrap();
+                    let got = now_ns();
+                    total += Duration::from_nanos(got.saturating_sub(f.header.raw_completed_ns));
+                }
+                total
+            })
+        },
+    );
     g.finish();
     let s = client.status().unwrap();
     eprintln!(
-        "daemon status: estimate median {:?} ms, delivery median {:?} ms, sweep median {:?} ms, drops board {} stage {} client {}",
+        "daemon status ({pacing}): estimate median {:?} ms, delivery median {:?} ms, sweep median {:?} ms, drops board {} stage {} client {}",
         s.latency.estimate.median_ms,
         s.latency.delivery.median_ms,
         s.latency.sweep.median_ms,

@@ -49,22 +49,73 @@ pub struct Bistatic {
 /// Relative tolerance for "the ray points at the emitter".
 const PARALLEL_TOLERANCE: f64 = 1e-9;
 
+/// What eq. 22 needs of one ray, computed once per pixel: a frame places the same rays
+/// sweep after sweep.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RayTerms {
+    /// C . u, m.
+    cu: f64,
+    /// Set when nothing can be placed on the ray whatever the path: u not finite, or u
+    /// pointing at the emitter.
+    flag: Option<GeometryFlag>,
+}
+
+/// |E - R|^2 and |E - R|, m^2 and m.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Baseline {
+    d_er2: f64,
+    d_er: f64,
+}
+
 impl Bistatic {
     /// The receiver-to-target distance d_RT for path `d` (offset removed) along unit `u`.
     pub fn range(&self, d: f64, u: Vec3) -> Result<f64, GeometryFlag> {
-        if !d.is_finite() || !u.is_finite() {
-            return Err(GeometryFlag::NotFinite);
-        }
+        self.range_on(d, self.ray_terms(u), self.baseline())
+    }
+
+    /// The emitter-camera distance terms of eq. 22.
+    pub fn baseline(&self) -> Baseline {
         let c = self.emitter - self.camera;
         let d_er2 = c.dot(c);
-        let d_er = d_er2.sqrt();
+        Baseline {
+            d_er2,
+            d_er: d_er2.sqrt(),
+        }
+    }
+
+    /// The per-ray terms of eq. 22 for unit `u`.
+    pub fn ray_terms(&self, u: Vec3) -> RayTerms {
+        if !u.is_finite() {
+            return RayTerms {
+                cu: 0.0,
+                flag: Some(GeometryFlag::NotFinite),
+            };
+        }
+        let c = self.emitter - self.camera;
+        let d_er = self.baseline().d_er;
+        let cu = c.dot(u);
+        let at_emitter = d_er > 0.0 && c.cross(u).norm() <= PARALLEL_TOLERANCE * d_er && cu > 0.0;
+        RayTerms {
+            cu,
+            flag: at_emitter.then_some(GeometryFlag::RayThroughEmitter),
+        }
+    }
+
+    /// d_RT for path `d` (offset removed) on a ray given by its terms: [`Bistatic::range`]
+    /// with the per-ray and per-bench work done beforehand.
+    #[inline]
+    pub fn range_on(&self, d: f64, ray: RayTerms, base: Baseline) -> Result<f64, GeometryFlag> {
+        if !d.is_finite() || ray.flag == Some(GeometryFlag::NotFinite) {
+            return Err(GeometryFlag::NotFinite);
+        }
+        let Baseline { d_er2, d_er } = base;
         if d <= d_er {
             return Err(GeometryFlag::PathTooShort);
         }
-        let cu = c.dot(u);
-        if d_er > 0.0 && c.cross(u).norm() <= PARALLEL_TOLERANCE * d_er && cu > 0.0 {
-            return Err(GeometryFlag::RayThroughEmitter);
+        if let Some(f) = ray.flag {
+            return Err(f);
         }
+        let cu = ray.cu;
         let den = 2.0 * (cu - d);
         if den == 0.0 {
             return Err(GeometryFlag::ZeroDenominator);

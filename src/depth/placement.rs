@@ -3,7 +3,7 @@
 //! subtracted first, and a pixel whose geometry is degenerate is flagged, never inf.
 
 use super::frame::DepthFrame;
-use super::geometry::{Bistatic, PixelRays};
+use super::geometry::{Bistatic, PixelRays, RayTerms};
 use super::Validity;
 use hw_sim::geometry::Vec3;
 use hw_sim::scene::SceneConfig;
@@ -17,6 +17,9 @@ pub struct Placement {
     geo: Bistatic,
     /// Unit observation vector of each pixel, row-major.
     directions: Vec<Vec3>,
+    /// Each pixel's terms of eq. 22 and the z component of its direction (u . forward).
+    terms: Vec<RayTerms>,
+    forward: Vec<f64>,
     /// Depth offset d_o of eq. 21, m.
     pub depth_offset_m: f64,
 }
@@ -36,17 +39,20 @@ impl Placement {
             principal: cam.principal_point,
             axes: cam.axes,
         };
-        let directions = (0..k.height)
+        let directions: Vec<Vec3> = (0..k.height)
             .flat_map(|r| (0..k.width).map(move |c| (c, r)))
             .map(|(c, r)| rays.direction(c, r))
             .collect();
+        let geo = Bistatic {
+            emitter: cfg.emitter.position_m,
+            camera: k.position_m,
+        };
         Placement {
             width: k.width,
             height: k.height,
-            geo: Bistatic {
-                emitter: cfg.emitter.position_m,
-                camera: k.position_m,
-            },
+            terms: directions.iter().map(|&u| geo.ray_terms(u)).collect(),
+            forward: directions.iter().map(|&u| u.dot(rays.axes[2])).collect(),
+            geo,
             rays,
             directions,
             depth_offset_m: depth_offset_m.unwrap_or(cfg.scene.depth_offset_m),
@@ -68,12 +74,17 @@ impl Placement {
     /// `DegenerateGeometry`, with NaN path and bound.
     pub fn place(&self, frame: &mut DepthFrame, mut sink: impl FnMut(usize, Vec3, f64)) {
         assert_eq!((frame.width, frame.height), (self.width, self.height));
+        let base = self.geo.baseline();
         for (i, &u) in self.directions.iter().enumerate() {
             if frame.validity[i] != Validity::Valid as u8 {
                 continue;
             }
-            match self.geo.point(frame.path_m[i] - self.depth_offset_m, u) {
-                Ok(p) => sink(i, p, self.rays.depth(self.geo.camera, p)),
+            match self
+                .geo
+                .range_on(frame.path_m[i] - self.depth_offset_m, self.terms[i], base)
+            {
+                // T = R + u d_RT (eq. 20); its z-depth is d_RT (u . forward).
+                Ok(r) => sink(i, self.geo.camera + u * r, r * self.forward[i]),
                 Err(_) => {
                     frame.validity[i] = Validity::DegenerateGeometry as u8;
                     frame.path_m[i] = f64::NAN;
