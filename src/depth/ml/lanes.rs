@@ -10,6 +10,8 @@
 //! range, g not concave, or no cell after four steps) is finished by the per-pixel
 //! estimator, so the results are those of [`MlPlan::estimate`] to rounding.
 
+#[cfg(target_arch = "x86_64")]
+use super::kernel::Avx2;
 use super::{MlPlan, Offset, PixelEstimate, Validity};
 
 /// Pixels per call of [`MlPlan::estimate_lanes`].
@@ -182,6 +184,7 @@ impl MlPlan {
         let kc = self.coarse_index.len();
         let (mut gm, mut g0, mut gp, mut best) =
             ([0.0; LANES], [0.0; LANES], [0.0; LANES], [0.0; LANES]);
+        let mut start = [0usize; LANES];
         for (l, buf) in lanes_buf.chunks_exact_mut(ps).enumerate() {
             if bad_bits & (1 << l) != 0 {
                 out[l] = PixelEstimate::invalid(Validity::NanInput);
@@ -198,9 +201,13 @@ impl MlPlan {
             if g <= 0.0 {
                 out[l] = PixelEstimate::invalid(Validity::NoSignal);
                 lane[l] = Lane::Done;
-            } else if c > 0 && c + 2 < kc {
+                continue;
+            }
+            // g > 0: the maximum is a real candidate, not the zero padding.
+            start[l] = self.coarse_index[c];
+            if c > 0 && c + 2 < kc {
                 (gm[l], g0[l], gp[l]) = (acc[c - 1] as f64, acc[c] as f64, acc[c + 1] as f64);
-                best[l] = self.coarse_index[c] as f64;
+                best[l] = start[l] as f64;
             } else {
                 lane[l] = Lane::Fallback;
             }
@@ -272,14 +279,13 @@ impl MlPlan {
                 self.finish_lanes::<MP>(q, j, mean, lanes_buf, sigma, &lane, out);
             }
         }
+        // The lanes off the fast path take the per-pixel estimator's safeguarded search
+        // from their coarse maximum, on the samples already centred.
+        let mean = to_array(mean);
         for l in 0..LANES {
             if lane[l] == Lane::Fallback {
-                let (work, samples) = scratch.split_at_mut(LANES * ps);
-                let samples = &mut samples[..n];
-                for (i, s) in samples.iter_mut().enumerate() {
-                    *s = m[i * LANES + l];
-                }
-                out[l] = self.estimate_avx2(samples, sigma, work);
+                let mt = &lanes_buf[l * ps..l * ps + mp];
+                out[l] = self.bracketed::<Avx2>(mt, mean[l], start[l], sigma);
             }
         }
     }

@@ -412,6 +412,22 @@ impl MlPlan {
                 j = next;
             }
         }
+        self.bracketed::<K>(mt, mean_m, best, sigma)
+    }
+
+    /// The safeguarded search from fine point `best` (the coarse maximum) for the pixel's
+    /// centred samples `mt` (Mp, zero-padded): bracket the + to - sign change of g', then
+    /// shrink the bracket to one fine cell. The path a pixel takes when the fast secant
+    /// steps cannot (its coarse maximum at an end of the search range, or no cell found).
+    #[inline(always)]
+    fn bracketed<K: Kernel>(
+        &self,
+        mt: &[f64],
+        mean_m: f64,
+        best: usize,
+        sigma: Option<f64>,
+    ) -> PixelEstimate {
+        let last = self.n_fine - 1;
         // Bracket a + to - sign change of g' around the coarse maximum.
         let mut lo = best.saturating_sub(self.coarse);
         let mut hi = (best + self.coarse).min(last);
