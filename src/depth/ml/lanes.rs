@@ -20,6 +20,7 @@ pub const LANES: usize = 4;
 /// Lane-major samples of [`LANES`] consecutive pixels from p of a sweep of single-precision
 /// planes, `pixels` values each: `dst[i * LANES + l]` = `planes[i * pixels + p + l]` for
 /// every sample i of `dst.len() / LANES`.
+#[inline]
 pub fn gather_lanes_f32(planes: &[f32], pixels: usize, p: usize, dst: &mut [f64]) {
     let m = dst.len() / LANES;
     assert!(p + LANES <= pixels && planes.len() >= m * pixels);
@@ -206,7 +207,9 @@ impl MlPlan {
             // g > 0: the maximum is a real candidate, not the zero padding.
             start[l] = self.coarse_index[c];
             if c > 0 && c + 2 < kc {
-                (gm[l], g0[l], gp[l]) = (acc[c - 1] as f64, acc[c] as f64, acc[c + 1] as f64);
+                // SAFETY: 0 < c and c + 1 < kc <= Kp = acc.len().
+                let g = |k: usize| *acc.get_unchecked(k) as f64;
+                (gm[l], g0[l], gp[l]) = (g(c - 1), g(c), g(c + 1));
                 best[l] = start[l] as f64;
             } else {
                 lane[l] = Lane::Fallback;
