@@ -74,6 +74,23 @@ pub struct PixelEstimate {
 }
 
 impl PixelEstimate {
+    /// The values a frame stores (path, amplitude, offset, bound, code): path and bound
+    /// NaN unless the pixel is valid.
+    #[inline]
+    pub fn stored(&self) -> (f64, f64, f64, f64, u8) {
+        let valid = self.validity.is_valid();
+        (
+            if valid { self.path_m } else { f64::NAN },
+            self.amplitude,
+            self.offset,
+            match self.crlb_path_m {
+                Some(c) if valid => c,
+                _ => f64::NAN,
+            },
+            self.validity as u8,
+        )
+    }
+
     /// An invalid result with no numbers.
     pub fn invalid(validity: Validity) -> PixelEstimate {
         PixelEstimate {

@@ -6,7 +6,7 @@
 
 use super::estimate::{PixelEstimate, Validity};
 use super::matched_filter::PaperPlan;
-use super::ml::{gather_lanes_f32, MlPlan, LANES};
+use super::ml::{gather_lanes_f32, LaneResults, MlPlan, LANES};
 use std::sync::{Mutex, PoisonError};
 
 /// A per-pixel estimator ready for one delay set.
@@ -62,19 +62,13 @@ impl DepthFrame {
 /// Store pixel k's estimate: path and bound NaN unless valid.
 #[inline(always)]
 fn write(out: &mut OutputSlices, k: usize, est: PixelEstimate) {
-    out.path_m[k] = if est.validity.is_valid() {
-        est.path_m
-    } else {
-        f64::NAN
-    };
-    out.amplitude[k] = est.amplitude;
-    out.offset[k] = est.offset;
-    out.crlb_m[k] = if est.validity.is_valid() {
-        est.crlb_path_m.unwrap_or(f64::NAN)
-    } else {
-        f64::NAN
-    };
-    out.validity[k] = est.validity as u8;
+    (
+        out.path_m[k],
+        out.amplitude[k],
+        out.offset[k],
+        out.crlb_m[k],
+        out.validity[k],
+    ) = est.stored();
 }
 
 /// Mutable views of the outputs for a range of pixels.
@@ -93,7 +87,7 @@ pub struct OutputSlices<'a> {
 pub struct Scratch {
     samples: Lines,
     work: Lines,
-    lanes: [PixelEstimate; LANES],
+    lanes: LaneResults,
 }
 
 impl Scratch {
@@ -102,7 +96,7 @@ impl Scratch {
         Scratch {
             samples: Lines::new(estimator.delays() * LANES),
             work: Lines::new(estimator.scratch_len()),
-            lanes: [PixelEstimate::invalid(Validity::NoSignal); LANES],
+            lanes: LaneResults::default(),
         }
     }
 }
@@ -202,15 +196,19 @@ impl Estimator {
                         }
                     }
                 }
-                plan.estimate_lanes(samples, sigma, scratch.work.as_mut(), &mut scratch.lanes);
-                for l in 0..LANES {
-                    let est = if saturated.is_some_and(|s| s[p + l]) {
-                        PixelEstimate::invalid(Validity::Saturated)
-                    } else {
-                        scratch.lanes[l]
-                    };
-                    write(&mut out, k + l, est);
+                let r = &mut scratch.lanes;
+                plan.estimate_lanes(samples, sigma, scratch.work.as_mut(), r);
+                if let Some(s) = saturated {
+                    for l in (0..LANES).filter(|&l| s[p + l]) {
+                        r.set(l, PixelEstimate::invalid(Validity::Saturated));
+                    }
                 }
+                let to = k..k + LANES;
+                out.path_m[to.clone()].copy_from_slice(&r.path_m);
+                out.amplitude[to.clone()].copy_from_slice(&r.amplitude);
+                out.offset[to.clone()].copy_from_slice(&r.offset);
+                out.crlb_m[to.clone()].copy_from_slice(&r.crlb_m);
+                out.validity[to].copy_from_slice(&r.validity);
                 k += LANES;
             }
         }

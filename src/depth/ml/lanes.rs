@@ -50,6 +50,46 @@ unsafe fn gather_lanes_f32_avx(planes: &[f32], pixels: usize, p: usize, dst: &mu
     }
 }
 
+/// [`LANES`] pixels' results as a frame stores them: path and bound NaN unless the pixel
+/// is valid (see [`crate::depth::frame::DepthFrame`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LaneResults {
+    /// Total path, metres.
+    pub path_m: [f64; LANES],
+    pub amplitude: [f64; LANES],
+    pub offset: [f64; LANES],
+    /// CRLB of the path, metres.
+    pub crlb_m: [f64; LANES],
+    /// [`Validity`] codes.
+    pub validity: [u8; LANES],
+}
+
+impl Default for LaneResults {
+    fn default() -> Self {
+        LaneResults {
+            path_m: [f64::NAN; LANES],
+            amplitude: [0.0; LANES],
+            offset: [0.0; LANES],
+            crlb_m: [f64::NAN; LANES],
+            validity: [Validity::NoSignal as u8; LANES],
+        }
+    }
+}
+
+impl LaneResults {
+    /// Store lane l's estimate.
+    #[inline]
+    pub fn set(&mut self, l: usize, e: PixelEstimate) {
+        (
+            self.path_m[l],
+            self.amplitude[l],
+            self.offset[l],
+            self.crlb_m[l],
+            self.validity[l],
+        ) = e.stored();
+    }
+}
+
 /// What a lane still needs: nothing (decided), the vector fast path, or the per-pixel
 /// estimator.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -71,7 +111,7 @@ impl MlPlan {
         m: &[f64],
         sigma: Option<f64>,
         scratch: &mut [f64],
-        out: &mut [PixelEstimate; LANES],
+        out: &mut LaneResults,
     ) {
         assert_eq!(m.len(), self.m * LANES, "samples of {LANES} pixels");
         assert!(scratch.len() >= self.scratch_len(), "scratch too short");
@@ -96,8 +136,9 @@ impl MlPlan {
                 return;
             }
         }
-        for (l, o) in out.iter_mut().enumerate() {
-            *o = self.estimate_lane(m, l, sigma, scratch);
+        for l in 0..LANES {
+            let e = self.estimate_lane(m, l, sigma, scratch);
+            out.set(l, e);
         }
     }
 
@@ -124,7 +165,7 @@ impl MlPlan {
         m: &[f64],
         sigma: Option<f64>,
         scratch: &mut [f64],
-        out: &mut [PixelEstimate; LANES],
+        out: &mut LaneResults,
     ) {
         use super::FAST_STEPS;
         use std::arch::x86_64::*;
@@ -136,6 +177,8 @@ impl MlPlan {
         let ps = self.pixel_scratch_len();
         let last = (self.n_fine - 1) as f64;
         let mut lane = [Lane::Fast; LANES];
+        // The results of lanes decided before the fast path's vectors are written.
+        let mut early = [PixelEstimate::invalid(Validity::NoSignal); LANES];
 
         // Samples: non-finite lanes are flagged and zeroed; mean and centring as the
         // per-pixel estimator does them (same operations, same order).
@@ -188,19 +231,19 @@ impl MlPlan {
         let mut start = [0usize; LANES];
         for (l, buf) in lanes_buf.chunks_exact_mut(ps).enumerate() {
             if bad_bits & (1 << l) != 0 {
-                out[l] = PixelEstimate::invalid(Validity::NanInput);
+                early[l] = PixelEstimate::invalid(Validity::NanInput);
                 lane[l] = Lane::Done;
                 continue;
             }
             if energy_a[l] == 0.0 {
-                out[l] = PixelEstimate::invalid(Validity::NoSignal);
+                early[l] = PixelEstimate::invalid(Validity::NoSignal);
                 lane[l] = Lane::Done;
                 continue;
             }
             let acc = &as_f32(&mut buf[mp..mp + self.coarse_padded])[..self.coarse_padded];
             let (c, g) = first_max_f32(acc);
             if g <= 0.0 {
-                out[l] = PixelEstimate::invalid(Validity::NoSignal);
+                early[l] = PixelEstimate::invalid(Validity::NoSignal);
                 lane[l] = Lane::Done;
                 continue;
             }
@@ -279,16 +322,21 @@ impl MlPlan {
                 }
             }
             if found_bits != 0 {
-                self.finish_lanes::<MP>(q, j, mean, lanes_buf, sigma, &lane, out);
+                self.finish_lanes::<MP>(q, j, mean, lanes_buf, sigma, out);
             }
         }
         // The lanes off the fast path take the per-pixel estimator's safeguarded search
         // from their coarse maximum, on the samples already centred.
         let mean = to_array(mean);
         for l in 0..LANES {
-            if lane[l] == Lane::Fallback {
-                let mt = &lanes_buf[l * ps..l * ps + mp];
-                out[l] = self.bracketed::<Avx2>(mt, mean[l], start[l], sigma);
+            match lane[l] {
+                Lane::Fast => {}
+                Lane::Done => out.set(l, early[l]),
+                Lane::Fallback => {
+                    let mt = &lanes_buf[l * ps..l * ps + mp];
+                    let e = self.bracketed::<Avx2>(mt, mean[l], start[l], sigma);
+                    out.set(l, e);
+                }
             }
         }
     }
@@ -414,7 +462,7 @@ impl MlPlan {
     }
 
     /// The Hermite maximum in each lane's cell and what [`MlPlan::finish`] derives from it,
-    /// for the lanes marked fast.
+    /// stored for every lane (the caller then overwrites the lanes not on the fast path).
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma")]
     #[allow(clippy::too_many_arguments)]
@@ -425,8 +473,7 @@ impl MlPlan {
         mean: std::arch::x86_64::__m256d,
         lanes_buf: &[f64],
         sigma: Option<f64>,
-        lane: &[Lane; LANES],
-        out: &mut [PixelEstimate; LANES],
+        out: &mut LaneResults,
     ) {
         use hw_sim::units::SPEED_OF_LIGHT;
         use std::arch::x86_64::*;
@@ -453,7 +500,7 @@ impl MlPlan {
             _mm256_cmp_pd::<_CMP_GT_OQ>(g, zero),
             _mm256_cmp_pd::<_CMP_GT_OQ>(norm, zero),
         );
-        let mut no_signal = _mm256_xor_pd(positive, _mm256_castsi256_pd(_mm256_set1_epi64x(-1)));
+        let mut no_signal = _mm256_xor_pd(positive, all_lanes());
         let a = _mm256_div_pd(g, norm);
         let b = match self.offset {
             Offset::Free => _mm256_sub_pd(mean, _mm256_mul_pd(a, mean_u)),
@@ -488,35 +535,32 @@ impl MlPlan {
                         _mm256_cmp_pd::<_CMP_GT_OQ>(crlb, splat(self.uninformative_m)),
                     ),
                 );
-                (crlb, _mm256_movemask_pd(finite))
+                (crlb, finite)
             }
-            None => (zero, 0),
+            None => (zero, zero),
         };
-        let outside = _mm256_movemask_pd(_mm256_or_pd(
+        let outside = _mm256_or_pd(
             _mm256_cmp_pd::<_CMP_LT_OQ>(tau, splat(self.inside.0)),
             _mm256_cmp_pd::<_CMP_GT_OQ>(tau, splat(self.inside.1)),
-        ));
-        let no_signal = _mm256_movemask_pd(no_signal);
-        let (tau, a, b, crlb) = (to_array(tau), to_array(a), to_array(b), to_array(crlb));
-        for l in 0..LANES {
-            if lane[l] != Lane::Fast {
-                continue;
-            }
-            let bit = 1 << l;
-            out[l] = if no_signal & bit != 0 {
-                PixelEstimate::invalid(Validity::NoSignal)
+        );
+        // The frame's conventions (`LaneResults::set`): a pixel without signal has gain and
+        // offset 0; path and bound are NaN unless the pixel is valid.
+        let nan = splat(f64::NAN);
+        let valid = _mm256_andnot_pd(_mm256_or_pd(no_signal, outside), all_lanes());
+        let crlb = _mm256_blendv_pd(nan, crlb, _mm256_and_pd(valid, crlb_known));
+        let path = _mm256_blendv_pd(nan, _mm256_mul_pd(tau, splat(SPEED_OF_LIGHT)), valid);
+        _mm256_storeu_pd(out.path_m.as_mut_ptr(), path);
+        _mm256_storeu_pd(out.amplitude.as_mut_ptr(), _mm256_andnot_pd(no_signal, a));
+        _mm256_storeu_pd(out.offset.as_mut_ptr(), _mm256_andnot_pd(no_signal, b));
+        _mm256_storeu_pd(out.crlb_m.as_mut_ptr(), crlb);
+        let (no_signal, outside) = (_mm256_movemask_pd(no_signal), _mm256_movemask_pd(outside));
+        for (l, v) in out.validity.iter_mut().enumerate() {
+            *v = if no_signal & (1 << l) != 0 {
+                Validity::NoSignal as u8
+            } else if outside & (1 << l) != 0 {
+                Validity::PeakOutsideWindow as u8
             } else {
-                PixelEstimate {
-                    path_m: tau[l] * SPEED_OF_LIGHT,
-                    amplitude: a[l],
-                    offset: b[l],
-                    crlb_path_m: (crlb_known & bit != 0).then_some(crlb[l]),
-                    validity: if outside & bit != 0 {
-                        Validity::PeakOutsideWindow
-                    } else {
-                        Validity::Valid
-                    },
-                }
+                Validity::Valid as u8
             };
         }
     }
@@ -531,6 +575,12 @@ mod v {
     #[inline(always)]
     pub unsafe fn splat(x: f64) -> __m256d {
         _mm256_set1_pd(x)
+    }
+
+    /// All lanes' mask bits set.
+    #[inline(always)]
+    pub unsafe fn all_lanes() -> __m256d {
+        _mm256_castsi256_pd(_mm256_set1_epi64x(-1))
     }
 
     #[inline(always)]
@@ -810,7 +860,7 @@ mod tests {
                 let plan = MlPlan::new(&c, &delays, &params).unwrap();
                 let mut s1 = vec![0.0; plan.scratch_len()];
                 let mut s2 = vec![0.0; plan.scratch_len()];
-                let mut out = [PixelEstimate::invalid(Validity::Valid); LANES];
+                let mut out = LaneResults::default();
                 for round in 0..400 {
                     let px: Vec<Vec<f64>> = (0..LANES)
                         .map(|l| {
@@ -828,20 +878,19 @@ mod tests {
                     plan.estimate_lanes(&lane_major, sigma, &mut s1, &mut out);
                     for (l, p) in px.iter().enumerate() {
                         let one = plan.estimate(p, sigma, &mut s2);
-                        let got = out[l];
-                        assert_eq!(got.validity, one.validity, "M = {m}, {offset:?}, {p:?}");
-                        let close = |x: f64, y: f64| (x - y).abs() <= 1e-9 * (1.0 + y.abs());
+                        let (path, amp, off, crlb, code) = one.stored();
+                        assert_eq!(out.validity[l], code, "M = {m}, {offset:?}, {p:?}");
+                        let close = |x: f64, y: f64| {
+                            (x.is_nan() && y.is_nan()) || (x - y).abs() <= 1e-9 * (1.0 + y.abs())
+                        };
                         assert!(
-                            close(got.path_m, one.path_m)
-                                && close(got.amplitude, one.amplitude)
-                                && close(got.offset, one.offset),
-                            "M = {m}, {offset:?}: {got:?} vs {one:?}"
+                            close(out.path_m[l], path)
+                                && close(out.amplitude[l], amp)
+                                && close(out.offset[l], off)
+                                && close(out.crlb_m[l], crlb),
+                            "M = {m}, {offset:?}: lane {l} of {out:?} vs {one:?}"
                         );
-                        match (got.crlb_path_m, one.crlb_path_m) {
-                            (Some(x), Some(y)) => assert!(close(x, y), "{x} vs {y}"),
-                            (x, y) => assert_eq!(x, y),
-                        }
-                        fast_lanes += usize::from(got.validity == Validity::Valid);
+                        fast_lanes += usize::from(one.validity == Validity::Valid);
                     }
                 }
             }

@@ -30,7 +30,7 @@ use super::estimate::{Offset, PixelEstimate, Validity};
 use super::reference::ReferenceCurve;
 use hw_sim::units::SPEED_OF_LIGHT;
 use kernel::{avx2_available, Avx2, Kernel, Portable};
-pub use lanes::{gather_lanes_f32, LANES};
+pub use lanes::{gather_lanes_f32, LaneResults, LANES};
 
 /// Tuning of the `ml` estimator.
 #[derive(Debug, Clone, PartialEq)]
