@@ -677,6 +677,29 @@ mod v {
     pub unsafe fn first_max_f32(acc: &[f32]) -> (usize, f32) {
         let p = acc.as_ptr();
         let nv = acc.len() / 8;
+        if nv <= 4 {
+            // Up to 32 candidates (a window up to three main lobes wide at eight candidates
+            // per lobe): four vectors, the missing ones -inf, no loops left after unrolling.
+            let vs: [__m256; 4] = std::array::from_fn(|v| {
+                if v < nv {
+                    _mm256_loadu_ps(p.add(8 * v))
+                } else {
+                    _mm256_set1_ps(f32::NEG_INFINITY)
+                }
+            });
+            let mx = _mm256_max_ps(_mm256_max_ps(vs[0], vs[1]), _mm256_max_ps(vs[2], vs[3]));
+            let mx = _mm256_max_ps(mx, _mm256_permute2f128_ps::<1>(mx, mx));
+            let mx = _mm256_max_ps(mx, _mm256_permute_ps::<0b0100_1110>(mx));
+            let mx = _mm256_max_ps(mx, _mm256_permute_ps::<0b1011_0001>(mx));
+            let bits = vs.iter().enumerate().fold(0u32, |b, (v, x)| {
+                b | ((_mm256_movemask_ps(_mm256_cmp_ps::<_CMP_EQ_OQ>(*x, mx)) as u32) << (8 * v))
+            });
+            // The sums are finite, so the maximum is one of them: bits != 0.
+            return (
+                (bits.trailing_zeros() as usize).min(acc.len() - 1),
+                _mm256_cvtss_f32(mx),
+            );
+        }
         let mut mx = _mm256_loadu_ps(p);
         for v in 1..nv {
             mx = _mm256_max_ps(mx, _mm256_loadu_ps(p.add(8 * v)));
@@ -841,23 +864,30 @@ mod tests {
 
     #[test]
     fn lanes_agree_with_the_per_pixel_estimator() {
-        let c = ReferenceCurve::from_fn(-30e-9, 30e-9, 6001, |x| {
+        let c = ReferenceCurve::from_fn(-60e-9, 60e-9, 12001, |x| {
             (-(x / 3e-9).powi(2)).exp() * (1.0 + 0.2 * (x / 2e-9).cos())
         })
         .unwrap();
         let mut rng = hw_sim::rng::Rng::new(5);
         let mut fast_lanes = 0;
-        for m in [3, 4, 5, 8, 13, 16] {
+        // A 9 ns window (24 coarse candidates) and a 40 ns one (more than 32: the general
+        // path of the coarse maximum).
+        let cases = [3, 4, 5, 8, 13, 16]
+            .map(|m| (m, 9e-9))
+            .into_iter()
+            .chain([(16, 40e-9)]);
+        for (m, window) in cases {
             for offset in [Offset::Free, Offset::Zero] {
                 if m < offset.unknowns() {
                     continue;
                 }
-                let delays: Vec<f64> = (0..m).map(|i| i as f64 * 9e-9 / m as f64).collect();
+                let delays: Vec<f64> = (0..m).map(|i| i as f64 * window / m as f64).collect();
                 let params = MlParams {
                     offset,
                     ..MlParams::default()
                 };
                 let plan = MlPlan::new(&c, &delays, &params).unwrap();
+                assert!(window < 10e-9 || plan.grid_sizes().0 > 32);
                 let mut s1 = vec![0.0; plan.scratch_len()];
                 let mut s2 = vec![0.0; plan.scratch_len()];
                 let mut out = LaneResults::default();
