@@ -24,7 +24,6 @@ struct Job {
     sweep_f64: *const f64,
     sweep_len: usize,
     pixels: usize,
-    len: usize,
     saturated: *const bool,
     out_path: *mut f64,
     out_amp: *mut f64,
@@ -50,10 +49,10 @@ impl Job {
     unsafe fn run(&self) {
         loop {
             let start = (*self.next).fetch_add(1, Ordering::Relaxed) * FRAME_BLOCK;
-            if start >= self.len {
+            if start >= self.pixels {
                 return;
             }
-            self.run_block(start, FRAME_BLOCK.min(self.len - start));
+            self.run_block(start, FRAME_BLOCK.min(self.pixels - start));
         }
     }
 
@@ -215,7 +214,6 @@ impl Pool {
             sweep_f64: f64p,
             sweep_len,
             pixels,
-            len: pixels,
             saturated: saturated.map_or(std::ptr::null(), |s| s.as_ptr()),
             out_path: base.0,
             out_amp: base.1,

@@ -80,8 +80,9 @@ pub struct OutputSlices<'a> {
     pub validity: &'a mut [u8],
 }
 
-/// Per-thread scratch for one estimator: the samples of [`LANES`] pixels and its work
-/// space.
+/// Per-thread scratch for one estimator: the samples of [`LANES`] pixels, its work space
+/// and the lanes' results. Aligned to 128 bytes, like the lines its buffers live on, so
+/// the scratch of two threads (often adjacent in one `Vec`) never shares a cache line.
 #[derive(Debug, Clone)]
 #[repr(align(128))]
 pub struct Scratch {

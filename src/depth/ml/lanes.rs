@@ -258,15 +258,8 @@ impl MlPlan {
                 lane[l] = Lane::Fallback;
             }
         }
-        let fast = |lane: &[Lane; LANES]| {
-            _mm256_castsi256_pd(_mm256_set_epi64x(
-                -((lane[3] == Lane::Fast) as i64),
-                -((lane[2] == Lane::Fast) as i64),
-                -((lane[1] == Lane::Fast) as i64),
-                -((lane[0] == Lane::Fast) as i64),
-            ))
-        };
-        let mut active = fast(&lane);
+        let fast = |l: usize| -i64::from(lane[l] == Lane::Fast);
+        let mut active = _mm256_castsi256_pd(_mm256_set_epi64x(fast(3), fast(2), fast(1), fast(0)));
 
         if _mm256_movemask_pd(active) != 0 {
             // The parabola through the three coarse values predicts the fine cell.
@@ -293,8 +286,7 @@ impl MlPlan {
             let mut q = [_mm256_setzero_pd(); 4];
             for _ in 0..FAST_STEPS {
                 q = self.gd2_lanes::<MP>(lanes_buf, j);
-                let [gj0, dj0, _, dj1] = q;
-                let _ = gj0;
+                let [_, dj0, _, dj1] = q;
                 let cell = _mm256_and_pd(
                     _mm256_cmp_pd::<_CMP_GE_OQ>(dj0, _mm256_setzero_pd()),
                     _mm256_cmp_pd::<_CMP_LT_OQ>(dj1, _mm256_setzero_pd()),
