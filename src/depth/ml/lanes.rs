@@ -475,11 +475,14 @@ impl MlPlan {
         // |u~|, mean(u) and h interpolated at each lane's delay: one row of `aux` per end
         // of the cell, then columns to quantities.
         let (ja, ta) = (indices(j), to_array(t));
+        assert_eq!(self.aux.len(), self.n_fine);
         let mut rows = [zero; 4];
         for (l, r) in rows.iter_mut().enumerate() {
-            let k = ja[l];
-            let lo = _mm256_loadu_pd(self.aux[k].as_ptr());
-            let hi = _mm256_loadu_pd(self.aux[k + 1].as_ptr());
+            // SAFETY: j is in 0..=n_fine - 2 (clamped by the caller): rows j and j + 1 of
+            // `aux` (n_fine rows, asserted) exist.
+            debug_assert!(ja[l] + 1 < self.n_fine);
+            let p = self.aux.as_ptr().add(ja[l]).cast::<f64>();
+            let (lo, hi) = (_mm256_loadu_pd(p), _mm256_loadu_pd(p.add(4)));
             *r = _mm256_add_pd(lo, _mm256_mul_pd(splat(ta[l]), _mm256_sub_pd(hi, lo)));
         }
         let [norm, mean_u, info, _] = transpose(rows);
