@@ -117,6 +117,9 @@ pub struct DepthOutput {
     pub estimate_ms: f64,
     /// z-depth, m, NaN where invalid; empty when the geometry was not asked for.
     pub depth: Vec<f32>,
+    /// The stage can place points but nobody wanted them when this sweep was processed:
+    /// `depth` is empty although a scene is configured.
+    pub depth_left_out: bool,
     /// Total path c tau, m (d_o included), NaN where invalid.
     pub path: Vec<f32>,
     pub amplitude: Vec<f32>,
@@ -349,6 +352,7 @@ impl Worker {
         let (w, h) = (raw.width, raw.height);
         let stage = self.stage.clone();
         let placement = stage.placement.as_ref().filter(|_| want_depth);
+        out.depth_left_out = stage.placement.is_some() && !want_depth;
         if let Some(p) = placement {
             if (p.width, p.height) != (w, h) {
                 return Err(StageError::Size {

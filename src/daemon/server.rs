@@ -154,6 +154,9 @@ async fn client(stream: UnixStream, ctx: Arc<Ctx>, mut stop: watch::Receiver<boo
                 ok
             }
             f = recv_opt(&mut frames) => match f {
+                // Processed before this client asked for the z-depth (the geometry runs
+                // only for its subscribers): its first frame is the next sweep's.
+                Ok(f) if sub.wanted[0] && f.depth_left_out => true,
                 Ok(f) => {
                     buf.clear();
                     f.encode(&sub.wanted, drops, &mut buf);
