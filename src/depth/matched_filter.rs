@@ -12,7 +12,7 @@
 
 use super::crlb::crlb_path;
 use super::estimate::{Offset, PixelEstimate, Validity};
-use super::ml::PlanError;
+use super::ml::{PlanError, SearchRange};
 use super::reference::ReferenceCurve;
 use hw_sim::units::SPEED_OF_LIGHT;
 
@@ -64,17 +64,16 @@ impl PaperPlan {
         }
         let lags = reference.lags();
         let step = (lags[lags.len() - 1] - lags[0]) / (lags.len() - 1) as f64;
-        let smin = delays.iter().copied().fold(f64::INFINITY, f64::min);
-        let smax = delays.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-        let (lo, hi) = reference.domain();
-        let peak = reference.peak_lag();
+        let SearchRange {
+            inside,
+            range: (a, b),
+            smin,
+            smax,
+        } = SearchRange::new(reference, delays)?;
         let lobe = reference.main_lobe_width();
-        let inside = (smin - peak, smax - peak);
-        let want = (inside.0 - 0.5 * lobe, inside.1 + 0.5 * lobe);
-        let feasible = (smax - hi, smin - lo);
-        let (a, b) = (want.0.max(feasible.0), want.1.min(feasible.1));
         let (u0, u1) = ((a / step).ceil() as i64, (b / step).floor() as i64);
         if u1 < u0 {
+            let (lo, hi) = reference.domain();
             return Err(PlanError::ReferenceTooShort { lo, hi, smin, smax });
         }
         let taus: Vec<f64> = (u0..=u1).map(|u| u as f64 * step).collect();

@@ -83,6 +83,41 @@ pub enum PlanError {
     },
 }
 
+/// The delays tau a plan searches, seconds, for finite `delays` against `reference`.
+pub(crate) struct SearchRange {
+    /// tau for which the correlation peak s = tau + peak lies in [smin, smax].
+    pub inside: (f64, f64),
+    /// `inside` widened by half a main lobe on each side (so a peak just outside is seen
+    /// as such), cut to the tau that keep every s_i - tau in the reference's domain.
+    pub range: (f64, f64),
+    /// The first and last delay.
+    pub smin: f64,
+    pub smax: f64,
+}
+
+impl SearchRange {
+    pub(crate) fn new(reference: &ReferenceCurve, delays: &[f64]) -> Result<Self, PlanError> {
+        let smin = delays.iter().copied().fold(f64::INFINITY, f64::min);
+        let smax = delays.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        let (lo, hi) = reference.domain();
+        let lobe = reference.main_lobe_width();
+        let peak = reference.peak_lag();
+        let inside = (smin - peak, smax - peak);
+        let want = (inside.0 - 0.5 * lobe, inside.1 + 0.5 * lobe);
+        let feasible = (smax - hi, smin - lo);
+        let range = (want.0.max(feasible.0), want.1.min(feasible.1));
+        if range.1.is_nan() || range.0.is_nan() || range.1 <= range.0 {
+            return Err(PlanError::ReferenceTooShort { lo, hi, smin, smax });
+        }
+        Ok(SearchRange {
+            inside,
+            range,
+            smin,
+            smax,
+        })
+    }
+}
+
 /// Precomputed templates for one delay set and reference.
 ///
 /// ```
@@ -156,21 +191,13 @@ impl MlPlan {
         if let Some(&d) = delays.iter().find(|d| !d.is_finite()) {
             return Err(PlanError::BadDelay(d));
         }
-        let smin = delays.iter().copied().fold(f64::INFINITY, f64::min);
-        let smax = delays.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-        let (lo, hi) = reference.domain();
+        let SearchRange {
+            inside,
+            range,
+            smin,
+            smax,
+        } = SearchRange::new(reference, delays)?;
         let lobe = reference.main_lobe_width();
-        let peak = reference.peak_lag();
-        // tau for which the peak s = tau + peak is inside [smin, smax], plus half a lobe on
-        // each side so a peak just outside is seen as such.
-        let inside = (smin - peak, smax - peak);
-        let want = (inside.0 - 0.5 * lobe, inside.1 + 0.5 * lobe);
-        // Every s_i - tau must stay in the reference's domain.
-        let feasible = (smax - hi, smin - lo);
-        let range = (want.0.max(feasible.0), want.1.min(feasible.1));
-        if range.1.is_nan() || range.0.is_nan() || range.1 <= range.0 {
-            return Err(PlanError::ReferenceTooShort { lo, hi, smin, smax });
-        }
         // The spline's third derivative jumps at its knots, so the Hermite steps must also
         // be finer than the reference's sampling.
         let mut step = (lobe / params.fine_per_lobe).min(0.5 * reference.min_spacing());
