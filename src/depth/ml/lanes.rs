@@ -242,7 +242,7 @@ impl MlPlan {
             }
             let acc = &as_f32(&mut buf[mp..mp + self.coarse_padded])[..self.coarse_padded];
             let (c, g) = first_max_f32(acc);
-            if g <= 0.0 {
+            if g <= 0.0 || self.surely_no_signal(g as f64, energy_a[l], sigma) {
                 early[l] = PixelEstimate::invalid(Validity::NoSignal);
                 lane[l] = Lane::Done;
                 continue;

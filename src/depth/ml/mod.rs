@@ -172,6 +172,12 @@ pub struct MlPlan {
     inside: (f64, f64),
     /// Path spread of a guess uniform over the swept window, (s_max - s_min) c / sqrt 12.
     uninformative_m: f64,
+    /// How far the continuous maximum of g can lie above the best coarse candidate, per
+    /// unit |m~| (see [`MlPlan::surely_no_signal`]).
+    coarse_slack: f64,
+    /// With the noise unknown: the g / |m~| below which the fit's own residual puts g
+    /// under the detection threshold (None when no residual is left, M = unknowns).
+    no_signal_ratio: Option<f64>,
     /// Whether the CPU runs the AVX2 + FMA build of the kernel.
     avx2: bool,
 }
@@ -224,6 +230,8 @@ impl MlPlan {
             aux: vec![[0.0; 4]; n_fine],
             inside,
             uninformative_m: (smax - smin) * SPEED_OF_LIGHT / 12f64.sqrt(),
+            coarse_slack: f64::INFINITY,
+            no_signal_ratio: no_signal_ratio(params.min_snr, m - p),
             avx2: avx2_available(),
         };
         let mut u = vec![0.0; m];
@@ -257,6 +265,7 @@ impl MlPlan {
             }
             plan.aux[j][AUX_INFO] = (dd - proj * proj).max(0.0);
         }
+        plan.coarse_slack = plan.coarse_slack();
         let mut j = 0;
         loop {
             plan.coarse_index.push(j);
@@ -286,6 +295,51 @@ impl MlPlan {
         }
         plan.coarse_padded = k;
         Ok(plan)
+    }
+
+    /// The bound behind [`MlPlan::surely_no_signal`]: g's global maximum tau* either is a
+    /// coarse candidate (an end of the range) or has g'(tau*) = 0, and the nearest
+    /// candidate tc lies within half a coarse spacing h of it, so by Taylor
+    /// g(tc) >= g(tau*) - (h / 2)^2 / 2 max|g''| and |g''| = |<m~, c^''>| <= |m~| max|c^''|.
+    /// Returns (h^2 / 8) max|c^''|, with c^'' from the tabulated slopes' differences (10 %
+    /// added for the maximum between fine points) and 1e-5 for the single-precision
+    /// coarse sums of the lanes. Infinite (the test never fires) when there is no table.
+    fn coarse_slack(&self) -> f64 {
+        let mp = self.mp;
+        let mut max_dd: f64 = 0.0;
+        for j in 0..self.n_fine.saturating_sub(1) {
+            let d0 = &self.fine[j * 2 * mp + mp..][..self.m];
+            let d1 = &self.fine[(j + 1) * 2 * mp + mp..][..self.m];
+            let dd: f64 = d0.iter().zip(d1).map(|(a, b)| (b - a).powi(2)).sum();
+            max_dd = max_dd.max(dd);
+        }
+        // The rows hold dc^/dtau times the fine step, so their difference is c'' step^2
+        // and (h^2 / 8) |c''| = (coarse^2 / 8) |difference| with h = coarse steps.
+        let slack = (self.coarse * self.coarse) as f64 / 8.0 * max_dd.sqrt() * 1.1 + 1e-5;
+        if self.n_fine > 1 && slack.is_finite() {
+            slack
+        } else {
+            f64::INFINITY
+        }
+    }
+
+    /// Whether a pixel whose best coarse g is `g_coarse` and whose centred samples have
+    /// energy |m~|^2 = `energy` is below the detection threshold wherever the refinement
+    /// would take it: then it is "no signal" without the refinement. g's maximum is at
+    /// most g_coarse + slack |m~| (see `coarse_slack`). With sigma known the threshold is
+    /// g < min_snr sigma. With sigma estimated from the residual |m~|^2 - g^2 (to rounding,
+    /// since <m~, c^> = g and |c^| = 1), g < min_snr sqrt(residual / dof) holds exactly when
+    /// g / |m~| < min_snr / sqrt(dof + min_snr^2), the ratio `no_signal_ratio` keeps (a
+    /// little lower, for rounding). The test is only ever sufficient: a pixel it passes is
+    /// refined and judged by [`MlPlan::finish`], so its answer never changes a result.
+    #[inline(always)]
+    fn surely_no_signal(&self, g_coarse: f64, energy: f64, sigma: Option<f64>) -> bool {
+        let norm = energy.sqrt();
+        let bound = g_coarse + self.coarse_slack * norm;
+        match sigma {
+            Some(s) => bound < self.min_snr * s,
+            None => self.no_signal_ratio.is_some_and(|r| bound < r * norm),
+        }
     }
 
     /// Number of delays M.
@@ -403,7 +457,7 @@ impl MlPlan {
                 cbest = c;
             }
         }
-        if best_g <= 0.0 {
+        if best_g <= 0.0 || self.surely_no_signal(best_g, energy, sigma) {
             return PixelEstimate::invalid(Validity::NoSignal);
         }
         let best = self.coarse_index[cbest];
@@ -621,6 +675,14 @@ const COARSE_BLOCK: usize = 8;
 /// Secant steps the fast path takes before the safeguarded bracket takes over.
 const FAST_STEPS: usize = 4;
 
+/// See [`MlPlan::surely_no_signal`]: min_snr / sqrt(dof + min_snr^2), lowered by 1e-6
+/// relative for |c^|^2 = 1 to rounding; None without residual degrees of freedom.
+fn no_signal_ratio(min_snr: f64, dof: usize) -> Option<f64> {
+    let k2 = min_snr * min_snr;
+    (dof > 0 && min_snr > 0.0)
+        .then(|| (k2 / (dof as f64 + k2 * (1.0 + 1e-6))).sqrt() * (1.0 - 1e-6))
+}
+
 #[inline(always)]
 fn mean(v: &[f64]) -> f64 {
     v.iter().sum::<f64>() / v.len() as f64
@@ -721,6 +783,116 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// Samples straddling the detection threshold: pure noise, and peaks whose g / sigma
+    /// runs from 0 to about 3 min_snr.
+    fn weak_pixel(delays: &[f64], c: &ReferenceCurve, rng: &mut hw_sim::rng::Rng) -> Vec<f64> {
+        let tau = -2e-9 + 12e-9 * rng.uniform();
+        let a = if rng.uniform() < 0.3 {
+            0.0
+        } else {
+            6.0 * rng.uniform()
+        };
+        delays
+            .iter()
+            .map(|&s| a * c.eval(s - tau) + 3.0 + rng.normal())
+            .collect()
+    }
+
+    /// The best coarse g (double precision) and |m~|^2 of a pixel, as the estimator sees them.
+    fn coarse_best(plan: &MlPlan, m: &[f64]) -> (f64, f64, Vec<f64>) {
+        let mu = match plan.offset {
+            Offset::Free => mean(m),
+            Offset::Zero => 0.0,
+        };
+        let mt: Vec<f64> = m.iter().map(|v| v - mu).collect();
+        let g = |j: usize| -> f64 {
+            let row = &plan.fine[j * 2 * plan.mp..][..plan.m];
+            row.iter().zip(&mt).map(|(a, b)| a * b).sum()
+        };
+        let gc = plan
+            .coarse_index
+            .iter()
+            .map(|&j| g(j))
+            .fold(f64::NEG_INFINITY, f64::max);
+        let all: Vec<f64> = (0..plan.n_fine).map(g).collect();
+        (gc, mt.iter().map(|v| v * v).sum(), all)
+    }
+
+    #[test]
+    fn the_no_signal_shortcut_is_sound_and_changes_no_result() {
+        let gauss = ReferenceCurve::from_fn(-30e-9, 30e-9, 6001, |x| {
+            (-(x / 3e-9).powi(2)).exp() * (1.0 + 0.2 * (x / 2e-9).cos())
+        })
+        .unwrap();
+        let lifi = crate::study::common::Source::LiFiMax.model().0;
+        let mut rng = hw_sim::rng::Rng::new(23);
+        let (mut fired, mut pixels) = (0, 0);
+        for (name, c) in [("gaussian", &gauss), ("LiFiMAX", &lifi)] {
+            for m in [4, 8, 16] {
+                for offset in [Offset::Free, Offset::Zero] {
+                    let delays: Vec<f64> = (0..m).map(|i| i as f64 * 9e-9 / m as f64).collect();
+                    let params = MlParams {
+                        offset,
+                        ..MlParams::default()
+                    };
+                    let plan = MlPlan::new(c, &delays, &params).unwrap();
+                    let slack = plan.coarse_slack;
+                    assert!(slack > 0.0 && slack < 0.2, "{name} M = {m}: slack {slack}");
+                    // The same plan without the shortcut: every pixel refined.
+                    let mut full = plan.clone();
+                    full.coarse_slack = f64::INFINITY;
+                    let mut s1 = vec![0.0; plan.scratch_len()];
+                    let mut s2 = vec![0.0; plan.scratch_len()];
+                    let (mut o1, mut o2) = (LaneResults::default(), LaneResults::default());
+                    for round in 0..300 {
+                        let sigma = (round % 2 == 0).then_some(1.0);
+                        let px: Vec<Vec<f64>> = (0..LANES)
+                            .map(|_| weak_pixel(&delays, c, &mut rng))
+                            .collect();
+                        for p in &px {
+                            // The bound: g nowhere above the coarse best by more than the slack.
+                            let (gc, energy, all) = coarse_best(&plan, p);
+                            let top = all.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+                            assert!(top <= gc + slack * energy.sqrt(), "{name} M = {m}");
+                            let shortcut = gc > 0.0 && plan.surely_no_signal(gc, energy, sigma);
+                            let with = plan.estimate(p, sigma, &mut s1);
+                            let without = full.estimate(p, sigma, &mut s2);
+                            assert_eq!(with, without, "{name} M = {m} {offset:?} {sigma:?} {p:?}");
+                            if shortcut {
+                                assert_eq!(without.validity, Validity::NoSignal);
+                                fired += 1;
+                            }
+                            pixels += 1;
+                        }
+                        let mut lane_major = vec![0.0; m * LANES];
+                        for (l, p) in px.iter().enumerate() {
+                            for i in 0..m {
+                                lane_major[i * LANES + l] = p[i];
+                            }
+                        }
+                        plan.estimate_lanes(&lane_major, sigma, &mut s1, &mut o1);
+                        full.estimate_lanes(&lane_major, sigma, &mut s2, &mut o2);
+                        assert_eq!(o1.validity, o2.validity, "{name} M = {m} {offset:?}");
+                        for l in 0..LANES {
+                            let same = |x: f64, y: f64| x == y || (x.is_nan() && y.is_nan());
+                            assert!(
+                                same(o1.path_m[l], o2.path_m[l])
+                                    && same(o1.amplitude[l], o2.amplitude[l])
+                                    && same(o1.crlb_m[l], o2.crlb_m[l]),
+                                "{name} M = {m}: {o1:?} vs {o2:?}"
+                            );
+                        }
+                    }
+                }
+            }
+        }
+        // The shortcut is not dead code: it decides a good part of these weak pixels.
+        assert!(
+            fired * 5 > pixels,
+            "the shortcut decided {fired} of {pixels} pixels"
+        );
     }
 
     #[test]
