@@ -8,7 +8,7 @@
 
 use crate::acquisition::RawSweep;
 use crate::delay::DelayPs;
-use crate::depth::frame::{DepthFrame, Estimator, Samples, Scratch};
+use crate::depth::frame::{DepthFrame, Estimator, OutputSlices, Samples, Scratch};
 use crate::depth::matched_filter::PaperPlan;
 use crate::depth::ml::{MlParams, MlPlan};
 use crate::depth::placement::Placement;
@@ -129,6 +129,52 @@ pub struct DepthOutput {
     pub crlb: Vec<f32>,
 }
 
+/// Base pointers of a [`DepthOutput`]'s per-pixel arrays, for the threads that finish a
+/// frame's blocks (`depth` null when the z-depth is not asked for).
+struct WireArrays {
+    depth: *mut f32,
+    path: *mut f32,
+    amplitude: *mut f32,
+    crlb: *mut f32,
+    validity: *mut u8,
+}
+
+// SAFETY: the threads given a `WireArrays` write disjoint blocks of the arrays, which the
+// worker that owns them keeps alive and does not touch until every block is finished.
+unsafe impl Sync for WireArrays {}
+
+/// One block's slices of the wire arrays: depth, path, amplitude, CRLB, validity.
+type WireBlock<'a> = (
+    &'a mut [f32],
+    &'a mut [f32],
+    &'a mut [f32],
+    &'a mut [f32],
+    &'a mut [u8],
+);
+
+impl WireArrays {
+    /// Pixels `first..first + len` of each array (depth empty when null).
+    ///
+    /// # Safety
+    /// The arrays must hold `first + len` elements (depth: or be null), and no other live
+    /// slice may overlap the block.
+    #[allow(clippy::mut_from_ref)]
+    unsafe fn block(&self, first: usize, len: usize) -> WireBlock<'_> {
+        let part = |p: *mut f32| std::slice::from_raw_parts_mut(p.add(first), len);
+        (
+            if self.depth.is_null() {
+                &mut []
+            } else {
+                part(self.depth)
+            },
+            part(self.path),
+            part(self.amplitude),
+            part(self.crlb),
+            std::slice::from_raw_parts_mut(self.validity.add(first), len),
+        )
+    }
+}
+
 /// Which outputs a reader wants, in the order of [`wire::OUTPUTS`].
 pub type Wanted = [bool; 5];
 
@@ -152,8 +198,62 @@ pub fn parse_outputs(names: &[String]) -> Result<(Wanted, bool), String> {
 }
 
 fn extend_f32(out: &mut Vec<u8>, v: &[f32]) {
-    for x in v {
-        out.extend_from_slice(&x.to_le_bytes());
+    match le_bytes(v) {
+        Some(b) => out.extend_from_slice(b),
+        None => {
+            for x in v {
+                out.extend_from_slice(&x.to_le_bytes());
+            }
+        }
+    }
+}
+
+/// `v`'s memory as the wire's little-endian bytes, where it already is that (on
+/// little-endian machines); None elsewhere.
+fn le_bytes(v: &[f32]) -> Option<&[u8]> {
+    // SAFETY: any f32 is four initialised bytes, u8 has alignment 1, and the slice covers
+    // exactly `v`'s bytes for `v`'s lifetime.
+    cfg!(target_endian = "little")
+        .then(|| unsafe { std::slice::from_raw_parts(v.as_ptr().cast::<u8>(), 4 * v.len()) })
+}
+
+/// One array of a depth message's payload, borrowed from its frame.
+#[derive(Debug, Clone, Copy)]
+pub enum PayloadPart<'a> {
+    F32(&'a [f32]),
+    U8(&'a [u8]),
+}
+
+impl<'a> PayloadPart<'a> {
+    /// Bytes of the part on the wire.
+    pub fn len(&self) -> usize {
+        match self {
+            PayloadPart::U8(v) => v.len(),
+            PayloadPart::F32(v) => 4 * v.len(),
+        }
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// The part's bytes on the wire: the frame's own memory on little-endian machines;
+    /// elsewhere converted into `scratch` (cleared first).
+    pub fn bytes<'b>(&self, scratch: &'b mut Vec<u8>) -> &'b [u8]
+    where
+        'a: 'b,
+    {
+        match *self {
+            PayloadPart::U8(v) => v,
+            PayloadPart::F32(v) => match le_bytes(v) {
+                Some(b) => b,
+                None => {
+                    scratch.clear();
+                    extend_f32(scratch, v);
+                    scratch
+                }
+            },
+        }
     }
 }
 
@@ -200,6 +300,27 @@ impl DepthOutput {
     /// without geometry) is left out. Once `out` has grown to a frame's size, this
     /// allocates nothing.
     pub fn encode(&self, wanted: &Wanted, client_drops: u64, out: &mut Vec<u8>) {
+        for part in self
+            .encode_header(wanted, client_drops, out)
+            .into_iter()
+            .flatten()
+        {
+            match part {
+                PayloadPart::F32(v) => extend_f32(out, v),
+                PayloadPart::U8(v) => out.extend_from_slice(v),
+            }
+        }
+    }
+
+    /// The message of [`DepthOutput::encode`] without copying its arrays: its prelude and
+    /// header are appended to `out`, and the payload is the returned parts in order,
+    /// borrowed from the frame (a server writes them straight from it).
+    pub fn encode_header(
+        &self,
+        wanted: &Wanted,
+        client_drops: u64,
+        out: &mut Vec<u8>,
+    ) -> [Option<PayloadPart<'_>>; 5] {
         let planes: [(&'static str, usize, bool); 5] = [
             ("depth", 4, !self.depth.is_empty()),
             ("path", 4, true),
@@ -258,19 +379,19 @@ impl DepthOutput {
             payload_len: offset as u32,
         };
         out[start..start + wire::PRELUDE_LEN].copy_from_slice(&prelude.to_bytes());
-        out.reserve(offset);
+        let mut parts = [None; 5];
         for (k, &(name, _, have)) in planes.iter().enumerate() {
-            if !(wanted[k] && have) {
-                continue;
-            }
-            match name {
-                "depth" => extend_f32(out, &self.depth),
-                "path" => extend_f32(out, &self.path),
-                "amplitude" => extend_f32(out, &self.amplitude),
-                "validity" => out.extend_from_slice(&self.validity),
-                _ => extend_f32(out, &self.crlb),
+            if wanted[k] && have {
+                parts[k] = Some(match name {
+                    "depth" => PayloadPart::F32(&self.depth),
+                    "path" => PayloadPart::F32(&self.path),
+                    "amplitude" => PayloadPart::F32(&self.amplitude),
+                    "validity" => PayloadPart::U8(&self.validity),
+                    _ => PayloadPart::F32(&self.crlb),
+                });
             }
         }
+        parts
     }
 }
 
@@ -367,18 +488,67 @@ impl Worker {
         }
         let (_, est, scratch) = self.plan.as_mut().expect("planned");
         let t0 = Instant::now();
+        let n = w * h;
+        // Every element is overwritten below; sized without a pass over them (and without
+        // allocating once the buffers have grown to the frame).
+        for v in [&mut out.path, &mut out.amplitude, &mut out.crlb] {
+            v.resize(n, f32::NAN);
+        }
+        out.validity.resize(n, 0);
+        out.depth
+            .resize(if placement.is_some() { n } else { 0 }, f32::NAN);
+        let wire = WireArrays {
+            depth: match placement {
+                Some(_) => out.depth.as_mut_ptr(),
+                None => std::ptr::null_mut(),
+            },
+            path: out.path.as_mut_ptr(),
+            amplitude: out.amplitude.as_mut_ptr(),
+            crlb: out.crlb.as_mut_ptr(),
+            validity: out.validity.as_mut_ptr(),
+        };
+        // A block's z-depth (with `want_depth`) and its wire arrays, on the thread that
+        // estimated it.
+        let finish = |first: usize, o: &mut OutputSlices| {
+            // SAFETY: the arrays are n long (sized above) and blocks are disjoint, so this
+            // block's parts are written by this call alone.
+            let (depth, path, amplitude, crlb, validity) =
+                unsafe { wire.block(first, o.path_m.len()) };
+            if let Some(p) = placement {
+                depth.fill(f32::NAN);
+                p.place_block(first, o, |i, _, z| depth[i - first] = z as f32);
+            }
+            let to32 = |dst: &mut [f32], src: &[f64]| {
+                for (d, &v) in dst.iter_mut().zip(src) {
+                    *d = v as f32;
+                }
+            };
+            to32(path, o.path_m);
+            to32(amplitude, o.amplitude);
+            to32(crlb, o.crlb_m);
+            validity.copy_from_slice(o.validity);
+        };
         let samples = Samples::F32(&raw.diff);
         match &self.pool {
-            Some(pool) => pool.run(est, samples, Some(&raw.saturated), scratch, &mut self.frame),
-            None => est.estimate_frame(
+            Some(pool) => pool.run(
+                est,
                 samples,
                 Some(&raw.saturated),
-                None,
-                &mut scratch[..1],
+                scratch,
                 &mut self.frame,
+                &finish,
             ),
+            None => {
+                est.estimate_frame(
+                    samples,
+                    Some(&raw.saturated),
+                    None,
+                    &mut scratch[..1],
+                    &mut self.frame,
+                );
+                finish(0, &mut self.frame.slices());
+            }
         }
-        let n = w * h;
         out.width = w;
         out.height = h;
         out.depth_offset_m = self.stage.setup.depth_offset_m;
@@ -388,24 +558,6 @@ impl Worker {
         let last = raw.sequences.last().and_then(|s| s.last()).copied();
         out.board_sequences = [first.unwrap_or(0), last.unwrap_or(0)];
         out.completed = raw.completed;
-        let f = &mut self.frame;
-        if let Some(p) = placement {
-            out.depth.clear();
-            out.depth.resize(n, f32::NAN);
-            let depth = &mut out.depth;
-            p.place(f, |i, _, z| depth[i] = z as f32);
-        } else {
-            out.depth.clear();
-        }
-        let to32 = |dst: &mut Vec<f32>, src: &[f64]| {
-            dst.clear();
-            dst.extend(src.iter().map(|&v| v as f32));
-        };
-        to32(&mut out.path, &f.path_m);
-        to32(&mut out.amplitude, &f.amplitude);
-        to32(&mut out.crlb, &f.crlb_m);
-        out.validity.clear();
-        out.validity.extend_from_slice(&f.validity);
         out.estimate_ms = t0.elapsed().as_secs_f64() * 1e3;
         Ok(())
     }

@@ -8,6 +8,10 @@
 //! claim one at a time from a shared counter, so a thread slowed by other work on its core
 //! takes fewer blocks instead of holding the frame up.
 //!
+//! A thread that has estimated a block also finishes it (the caller's `finish`: the depth
+//! stage converts it to the wire's arrays and places its points), while the block is still
+//! in its cache, instead of one thread going over the whole frame afterwards.
+//!
 //! A job carries raw pointers into the worker's sweep, outputs and scratch; the worker
 //! blocks in [`Pool::run`] until every helper has reported its job done, so the pointed-to
 //! data outlives every use, as with `std::thread::scope`.
@@ -33,6 +37,22 @@ struct Job {
     scratch: *mut Scratch,
     /// The frame's next unclaimed block.
     next: *const AtomicUsize,
+    /// The caller's finish for a block (see [`Pool::run`]): a monomorphised trampoline and
+    /// the closure it calls.
+    finish: (Trampoline, *const ()),
+}
+
+/// Calls the closure behind the data pointer with a block's first pixel and outputs.
+type Trampoline = for<'a> unsafe fn(*const (), usize, &mut OutputSlices<'a>);
+
+/// # Safety
+/// `data` must point to a live `F`.
+unsafe fn trampoline<F: Fn(usize, &mut OutputSlices) + Sync>(
+    data: *const (),
+    first: usize,
+    out: &mut OutputSlices,
+) {
+    (*data.cast::<F>())(first, out)
 }
 
 // SAFETY: a job's pointers refer to data the sending worker keeps alive and does not touch
@@ -56,7 +76,21 @@ impl Job {
         }
     }
 
-    /// Estimate pixels `start..start + len`.
+    /// This job's outputs for pixels `start..start + len`.
+    ///
+    /// # Safety
+    /// As [`Job::run`]; the block is this thread's alone.
+    unsafe fn outputs(&self, start: usize, len: usize) -> OutputSlices<'_> {
+        OutputSlices {
+            path_m: std::slice::from_raw_parts_mut(self.out_path.add(start), len),
+            amplitude: std::slice::from_raw_parts_mut(self.out_amp.add(start), len),
+            offset: std::slice::from_raw_parts_mut(self.out_off.add(start), len),
+            crlb_m: std::slice::from_raw_parts_mut(self.out_crlb.add(start), len),
+            validity: std::slice::from_raw_parts_mut(self.out_valid.add(start), len),
+        }
+    }
+
+    /// Estimate pixels `start..start + len`, then finish them.
     ///
     /// # Safety
     /// As [`Job::run`]; the block is this thread's alone.
@@ -69,13 +103,6 @@ impl Job {
         };
         let saturated = (!self.saturated.is_null())
             .then(|| std::slice::from_raw_parts(self.saturated, self.pixels));
-        let out = OutputSlices {
-            path_m: std::slice::from_raw_parts_mut(self.out_path.add(start), len),
-            amplitude: std::slice::from_raw_parts_mut(self.out_amp.add(start), len),
-            offset: std::slice::from_raw_parts_mut(self.out_off.add(start), len),
-            crlb_m: std::slice::from_raw_parts_mut(self.out_crlb.add(start), len),
-            validity: std::slice::from_raw_parts_mut(self.out_valid.add(start), len),
-        };
         est.estimate_pixels(
             sweep,
             self.pixels,
@@ -83,8 +110,10 @@ impl Job {
             saturated,
             None,
             &mut *self.scratch,
-            out,
+            self.outputs(start, len),
         );
+        let (call, data) = self.finish;
+        call(data, start, &mut self.outputs(start, len));
     }
 }
 
@@ -174,14 +203,17 @@ impl Pool {
     }
 
     /// Estimate `out` from `sweep` on the caller's thread and the helpers; `scratch` holds
-    /// one per thread.
-    pub fn run(
+    /// one per thread. Each block is then passed to `finish(first pixel, its outputs)` on
+    /// the thread that estimated it; blocks are disjoint, so `finish` may write the matching
+    /// parts of other per-pixel arrays.
+    pub fn run<F: Fn(usize, &mut OutputSlices) + Sync>(
         &self,
         est: &Estimator,
         sweep: Samples,
         saturated: Option<&[bool]>,
         scratch: &mut [Scratch],
         out: &mut DepthFrame,
+        finish: &F,
     ) {
         let pixels = out.width * out.height;
         let threads = self.threads().min(scratch.len()).max(1);
@@ -222,6 +254,7 @@ impl Pool {
             out_valid: base.4,
             scratch: sc,
             next: &self.shared.next,
+            finish: (trampoline::<F> as Trampoline, (finish as *const F).cast()),
         };
         let (mine, rest) = scratch.split_at_mut(1);
         let mut sent = 0;

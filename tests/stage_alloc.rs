@@ -100,6 +100,15 @@ fn a_worker_allocates_nothing_after_its_first_sweep() {
             0,
             "allocations encoding"
         );
+        // The server's way, the header encoded and the arrays written from the frame,
+        // puts the same bytes on the wire.
+        let mut parts_buf = Vec::new();
+        let parts = out.encode_header(&[true; 5], 7, &mut parts_buf);
+        let mut scratch = Vec::new();
+        for p in parts.iter().flatten() {
+            parts_buf.extend_from_slice(p.bytes(&mut scratch));
+        }
+        assert!(parts_buf == buf, "header + parts differ from the encoded message");
         let m = pptof::wire::read_message(&mut &buf[..], pptof::wire::MAX_PAYLOAD)
             .unwrap()
             .unwrap();
@@ -115,14 +124,21 @@ fn a_worker_allocates_nothing_after_its_first_sweep() {
             .iter()
             .zip(&out.depth)
             .all(|(a, b)| a == b || (a.is_nan() && b.is_nan())));
-        // Splitting the frame over threads changes nothing in the result.
+        // Splitting the frame over threads (each finishing the blocks it estimated:
+        // wire arrays and placement) changes nothing in the result.
         match &first {
             None => first = Some(out),
             Some(f) => {
                 assert_eq!(f.validity, out.validity);
-                for (a, b) in f.path.iter().zip(&out.path) {
-                    assert!(a == b || (a.is_nan() && b.is_nan()));
-                }
+                let same = |x: &[f32], y: &[f32]| {
+                    x.len() == y.len()
+                        && x.iter()
+                            .zip(y)
+                            .all(|(a, b)| a == b || (a.is_nan() && b.is_nan()))
+                };
+                assert!(same(&f.path, &out.path), "path on {threads} threads");
+                assert!(same(&f.depth, &out.depth), "depth on {threads} threads");
+                assert!(same(&f.amplitude, &out.amplitude) && same(&f.crlb, &out.crlb));
             }
         }
     }

@@ -127,6 +127,8 @@ async fn client(stream: UnixStream, ctx: Arc<Ctx>, mut stop: watch::Receiver<boo
     let mut raws: Option<broadcast::Receiver<Arc<Handoff>>> = None;
     let mut drops = 0u64;
     let mut buf = Vec::new();
+    let mut converted = Vec::new();
+    let mut send_buffer = 0;
     loop {
         let ok = tokio::select! {
             _ = stop.changed() => {
@@ -158,9 +160,19 @@ async fn client(stream: UnixStream, ctx: Arc<Ctx>, mut stop: watch::Receiver<boo
                 // only for its subscribers): its first frame is the next sweep's.
                 Ok(f) if sub.wanted[0] && f.depth_left_out => true,
                 Ok(f) => {
+                    // The header from the client's buffer, the arrays straight from the
+                    // shared frame (no copy on little-endian machines).
                     buf.clear();
-                    f.encode(&sub.wanted, drops, &mut buf);
-                    let ok = wr.write_all(&buf).await.is_ok();
+                    let parts = f.encode_header(&sub.wanted, drops, &mut buf);
+                    let len = buf.len() + parts.iter().flatten().map(|p| p.len()).sum::<usize>();
+                    if len > send_buffer {
+                        grow_send_buffer(&wr, len);
+                        send_buffer = len;
+                    }
+                    let mut ok = wr.write_all(&buf).await.is_ok();
+                    for p in parts.iter().flatten() {
+                        ok = ok && wr.write_all(p.bytes(&mut converted)).await.is_ok();
+                    }
                     if let Some(t) = f.completed {
                         ctx.shared.live().latencies.delivery.push(t.elapsed().as_secs_f64() * 1e3);
                     }
@@ -193,6 +205,34 @@ async fn client(stream: UnixStream, ctx: Arc<Ctx>, mut stop: watch::Receiver<boo
     }
     reader.abort();
     count(&ctx.shared, sub, -1);
+}
+
+/// Most a client's socket may hold in the kernel, bytes: one 640x240 frame with every
+/// output is 2.6 MB. The kernel caps it at net.core.wmem_max.
+const MAX_SEND_BUFFER: usize = 4 << 20;
+
+/// Let the kernel hold a whole message of `len` bytes for the client (up to
+/// [`MAX_SEND_BUFFER`]), so a frame is written in one go instead of in the default buffer's
+/// 200 kB steps, each waiting for the client to read. A client that does not read holds
+/// at most that much. A refusal only costs speed.
+fn grow_send_buffer(wr: &OwnedWriteHalf, len: usize) {
+    use std::os::fd::AsRawFd;
+    let want = len.min(MAX_SEND_BUFFER);
+    let size = want as libc::c_int;
+    // SAFETY: a valid socket descriptor owned by `wr`, and a c_int option value of the
+    // length given.
+    let rc = unsafe {
+        libc::setsockopt(
+            wr.as_ref().as_raw_fd(),
+            libc::SOL_SOCKET,
+            libc::SO_SNDBUF,
+            (&size as *const libc::c_int).cast(),
+            std::mem::size_of::<libc::c_int>() as libc::socklen_t,
+        )
+    };
+    if rc != 0 {
+        tracing::debug!("SO_SNDBUF {want}: {}", std::io::Error::last_os_error());
+    }
 }
 
 async fn write_event(wr: &mut OwnedWriteHalf, e: &Event) -> std::io::Result<()> {

@@ -34,6 +34,17 @@ pub struct DepthFrame {
 }
 
 impl DepthFrame {
+    /// Every pixel's outputs as slices.
+    pub fn slices(&mut self) -> OutputSlices<'_> {
+        OutputSlices {
+            path_m: &mut self.path_m,
+            amplitude: &mut self.amplitude,
+            offset: &mut self.offset,
+            crlb_m: &mut self.crlb_m,
+            validity: &mut self.validity,
+        }
+    }
+
     /// An empty frame of the given size (every pixel "no signal").
     pub fn new(width: usize, height: usize) -> DepthFrame {
         let n = width * height;
@@ -252,13 +263,7 @@ impl Estimator {
         let threads = scratch.len().max(1);
         if threads == 1 {
             // One thread: no spawn, so a frame allocates nothing.
-            let out = OutputSlices {
-                path_m: &mut out.path_m,
-                amplitude: &mut out.amplitude,
-                offset: &mut out.offset,
-                crlb_m: &mut out.crlb_m,
-                validity: &mut out.validity,
-            };
+            let out = out.slices();
             self.estimate_pixels(sweep, pixels, 0, saturated, sigma, &mut scratch[0], out);
             return;
         }

@@ -2,7 +2,7 @@
 //! bench geometry of a scene file: the observation vectors are computed once, d_o is
 //! subtracted first, and a pixel whose geometry is degenerate is flagged, never inf.
 
-use super::frame::DepthFrame;
+use super::frame::{DepthFrame, OutputSlices};
 use super::geometry::{Bistatic, PixelRays, RayTerms};
 use super::Validity;
 use hw_sim::geometry::Vec3;
@@ -72,23 +72,42 @@ impl Placement {
     /// Place every valid pixel of `frame`: `sink(index, point, z)` for each placed pixel.
     /// Pixels whose path admits no point (eq. 22's degenerate cases) become
     /// `DegenerateGeometry`, with NaN path and bound.
-    pub fn place(&self, frame: &mut DepthFrame, mut sink: impl FnMut(usize, Vec3, f64)) {
+    pub fn place(&self, frame: &mut DepthFrame, sink: impl FnMut(usize, Vec3, f64)) {
         assert_eq!((frame.width, frame.height), (self.width, self.height));
+        self.place_block(0, &mut frame.slices(), sink);
+    }
+
+    /// [`Placement::place`] for the pixels `first..first + out.path_m.len()` of a frame
+    /// (`out` their slices), so the threads that estimated a frame's blocks can place them;
+    /// `sink` gets frame indices.
+    pub fn place_block(
+        &self,
+        first: usize,
+        out: &mut OutputSlices,
+        mut sink: impl FnMut(usize, Vec3, f64),
+    ) {
+        let n = out.path_m.len();
+        assert!(first + n <= self.directions.len(), "block inside the frame");
         let base = self.geo.baseline();
-        for (i, &u) in self.directions.iter().enumerate() {
-            if frame.validity[i] != Validity::Valid as u8 {
+        let range = first..first + n;
+        let pixels = self.directions[range.clone()]
+            .iter()
+            .zip(&self.terms[range.clone()])
+            .zip(&self.forward[range]);
+        for (k, ((&u, &terms), &forward)) in pixels.enumerate() {
+            if out.validity[k] != Validity::Valid as u8 {
                 continue;
             }
             match self
                 .geo
-                .range_on(frame.path_m[i] - self.depth_offset_m, self.terms[i], base)
+                .range_on(out.path_m[k] - self.depth_offset_m, terms, base)
             {
                 // T = R + u d_RT (eq. 20); its z-depth is d_RT (u . forward).
-                Ok(r) => sink(i, self.geo.camera + u * r, r * self.forward[i]),
+                Ok(r) => sink(first + k, self.geo.camera + u * r, r * forward),
                 Err(_) => {
-                    frame.validity[i] = Validity::DegenerateGeometry as u8;
-                    frame.path_m[i] = f64::NAN;
-                    frame.crlb_m[i] = f64::NAN;
+                    out.validity[k] = Validity::DegenerateGeometry as u8;
+                    out.path_m[k] = f64::NAN;
+                    out.crlb_m[k] = f64::NAN;
                 }
             }
         }
