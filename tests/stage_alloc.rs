@@ -108,7 +108,10 @@ fn a_worker_allocates_nothing_after_its_first_sweep() {
         for p in parts.iter().flatten() {
             parts_buf.extend_from_slice(p.bytes(&mut scratch));
         }
-        assert!(parts_buf == buf, "header + parts differ from the encoded message");
+        assert!(
+            parts_buf == buf,
+            "header + parts differ from the encoded message"
+        );
         let m = pptof::wire::read_message(&mut &buf[..], pptof::wire::MAX_PAYLOAD)
             .unwrap()
             .unwrap();

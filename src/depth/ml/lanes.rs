@@ -220,6 +220,7 @@ impl MlPlan {
         }
         let bad_bits = _mm256_movemask_pd(bad);
         let energy_a = to_array(energy);
+        let norm_a = to_array(_mm256_sqrt_pd(energy));
 
         // Coarse search for all lanes together (each table row loaded once for the four),
         // then each lane's maximum (the first of equal values, as the per-pixel loop finds
@@ -242,7 +243,7 @@ impl MlPlan {
             }
             let acc = &as_f32(&mut buf[mp..mp + self.coarse_padded])[..self.coarse_padded];
             let (c, g) = first_max_f32(acc);
-            if g <= 0.0 || self.surely_no_signal(g as f64, energy_a[l], sigma) {
+            if g <= 0.0 || self.surely_no_signal(g as f64, norm_a[l], sigma) {
                 early[l] = PixelEstimate::invalid(Validity::NoSignal);
                 lane[l] = Lane::Done;
                 continue;

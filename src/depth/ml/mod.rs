@@ -324,7 +324,7 @@ impl MlPlan {
     }
 
     /// Whether a pixel whose best coarse g is `g_coarse` and whose centred samples have
-    /// energy |m~|^2 = `energy` is below the detection threshold wherever the refinement
+    /// norm |m~| = `norm` is below the detection threshold wherever the refinement
     /// would take it: then it is "no signal" without the refinement. g's maximum is at
     /// most g_coarse + slack |m~| (see `coarse_slack`). With sigma known the threshold is
     /// g < min_snr sigma. With sigma estimated from the residual |m~|^2 - g^2 (to rounding,
@@ -333,8 +333,7 @@ impl MlPlan {
     /// little lower, for rounding). The test is only ever sufficient: a pixel it passes is
     /// refined and judged by [`MlPlan::finish`], so its answer never changes a result.
     #[inline(always)]
-    fn surely_no_signal(&self, g_coarse: f64, energy: f64, sigma: Option<f64>) -> bool {
-        let norm = energy.sqrt();
+    fn surely_no_signal(&self, g_coarse: f64, norm: f64, sigma: Option<f64>) -> bool {
         let bound = g_coarse + self.coarse_slack * norm;
         match sigma {
             Some(s) => bound < self.min_snr * s,
@@ -457,7 +456,7 @@ impl MlPlan {
                 cbest = c;
             }
         }
-        if best_g <= 0.0 || self.surely_no_signal(best_g, energy, sigma) {
+        if best_g <= 0.0 || self.surely_no_signal(best_g, energy.sqrt(), sigma) {
             return PixelEstimate::invalid(Validity::NoSignal);
         }
         let best = self.coarse_index[cbest];
@@ -856,7 +855,8 @@ mod tests {
                             let (gc, energy, all) = coarse_best(&plan, p);
                             let top = all.iter().copied().fold(f64::NEG_INFINITY, f64::max);
                             assert!(top <= gc + slack * energy.sqrt(), "{name} M = {m}");
-                            let shortcut = gc > 0.0 && plan.surely_no_signal(gc, energy, sigma);
+                            let shortcut =
+                                gc > 0.0 && plan.surely_no_signal(gc, energy.sqrt(), sigma);
                             let with = plan.estimate(p, sigma, &mut s1);
                             let without = full.estimate(p, sigma, &mut s2);
                             assert_eq!(with, without, "{name} M = {m} {offset:?} {sigma:?} {p:?}");
