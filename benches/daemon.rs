@@ -82,6 +82,9 @@ fn latency_with(c: &mut Criterion, pacing: &str, min_period_ms: u64) {
     );
     let mut g = c.benchmark_group("daemon");
     g.sample_size(10);
+    // Every frame's latency, for the median (criterion reports the mean, which one frame
+    // delayed by this machine's host can move by milliseconds).
+    let mut each = Vec::new();
     g.bench_function(
         format!("last raw frame to client, 640x240 M=16, {pacing}"),
         |b| {
@@ -90,13 +93,24 @@ fn latency_with(c: &mut Criterion, pacing: &str, min_period_ms: u64) {
                 for _ in 0..iters {
                     let f = client.next_frame(Duration::from_secs(30)).unwrap();
                     let got = now_ns();
-                    total += Duration::from_nanos(got.saturating_sub(f.header.raw_completed_ns));
+                    let latency =
+                        Duration::from_nanos(got.saturating_sub(f.header.raw_completed_ns));
+                    each.push(latency.as_secs_f64() * 1e3);
+                    total += latency;
                 }
                 total
             })
         },
     );
     g.finish();
+    each.sort_by(f64::total_cmp);
+    eprintln!(
+        "daemon latency ({pacing}): {} frames, median {:.2} ms, p10 {:.2} ms, p90 {:.2} ms",
+        each.len(),
+        each[each.len() / 2],
+        each[each.len() / 10],
+        each[each.len() * 9 / 10]
+    );
     let s = client.status().unwrap();
     eprintln!(
         "daemon status ({pacing}): estimate median {:?} ms, delivery median {:?} ms, sweep median {:?} ms, drops board {} stage {} client {}",
