@@ -62,7 +62,9 @@ impl DelayPs {
         }
         let rounded = ps.round();
         // Decimal input like 12.34 ns is 12340.000000000002 ps in binary: allow that much.
-        if (ps - rounded).abs() > 1e-6 * ps.max(1.0) || rounded as u64 % GRID_PS as u64 != 0 {
+        if (ps - rounded).abs() > 1e-6 * ps.max(1.0)
+            || !(rounded as u64).is_multiple_of(GRID_PS as u64)
+        {
             let below = (ps / GRID_PS as f64).floor() as u64 * GRID_PS as u64;
             return Err(DelayError::OffGrid {
                 given: text.to_string(),

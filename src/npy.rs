@@ -279,7 +279,7 @@ mod tests {
         // np.save of np.array([1.5, -2.0], dtype='>f8'), header as numpy writes it.
         let mut bytes = b"\x93NUMPY\x01\x00".to_vec();
         let mut dict = "{'descr': '>f8', 'fortran_order': False, 'shape': (2,), }".to_string();
-        while (10 + dict.len() + 1) % 64 != 0 {
+        while !(10 + dict.len() + 1).is_multiple_of(64) {
             dict.push(' ');
         }
         dict.push('\n');

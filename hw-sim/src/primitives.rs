@@ -156,7 +156,7 @@ impl BoehlerStar {
             .atan2(local.dot(u))
             .rem_euclid(std::f64::consts::TAU);
         let sector = (theta / (std::f64::consts::PI / self.spokes as f64)) as u64;
-        sector % 2 == 0
+        sector.is_multiple_of(2)
     }
 
     pub fn intersect(&self, ray: &Ray) -> Option<Hit> {

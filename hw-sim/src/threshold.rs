@@ -177,7 +177,13 @@ mod tests {
 
     fn square(n_per_half: usize, halves: usize) -> Waveform {
         let samples = (0..n_per_half * halves)
-            .map(|i| if (i / n_per_half) % 2 == 0 { 2.0 } else { 0.0 })
+            .map(|i| {
+                if (i / n_per_half).is_multiple_of(2) {
+                    2.0
+                } else {
+                    0.0
+                }
+            })
             .collect();
         Waveform { dt: 1e-9, samples }
     }

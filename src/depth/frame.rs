@@ -6,7 +6,7 @@
 
 use super::estimate::{PixelEstimate, Validity};
 use super::matched_filter::PaperPlan;
-use super::ml::{gather_lanes_f32, LaneResults, MlPlan, LANES};
+use super::ml::{gather_lanes_f32, LaneResults, MlPlan, PixelResults, WideResults, LANES, WIDE};
 use std::sync::{Mutex, PoisonError};
 
 /// A per-pixel estimator ready for one delay set.
@@ -70,6 +70,27 @@ impl DepthFrame {
     }
 }
 
+/// Store N pixels' results at k..k + N of `out`, those flagged in `saturated` (the same N
+/// pixels) as saturated.
+fn store<const N: usize>(
+    out: &mut OutputSlices,
+    k: usize,
+    r: &mut PixelResults<N>,
+    saturated: Option<&[bool]>,
+) {
+    if let Some(s) = saturated {
+        for l in (0..N).filter(|&l| s[l]) {
+            r.set(l, PixelEstimate::invalid(Validity::Saturated));
+        }
+    }
+    let to = k..k + N;
+    out.path_m[to.clone()].copy_from_slice(&r.path_m);
+    out.amplitude[to.clone()].copy_from_slice(&r.amplitude);
+    out.offset[to.clone()].copy_from_slice(&r.offset);
+    out.crlb_m[to.clone()].copy_from_slice(&r.crlb_m);
+    out.validity[to].copy_from_slice(&r.validity);
+}
+
 /// Store pixel k's estimate: path and bound NaN unless valid.
 #[inline(always)]
 fn write(out: &mut OutputSlices, k: usize, est: PixelEstimate) {
@@ -100,6 +121,7 @@ pub struct Scratch {
     samples: Lines,
     work: Lines,
     lanes: LaneResults,
+    wide: WideResults,
 }
 
 impl Scratch {
@@ -109,6 +131,7 @@ impl Scratch {
             samples: Lines::new(estimator.delays() * LANES),
             work: Lines::new(estimator.scratch_len()),
             lanes: LaneResults::default(),
+            wide: WideResults::default(),
         }
     }
 }
@@ -197,6 +220,17 @@ impl Estimator {
         // `ml` takes LANES pixels at a time: their samples lane-major, each plane's run of
         // LANES pixels read (and converted) together.
         if let Estimator::Ml(plan) = self {
+            // Single-precision planes on an AVX-512 machine: WIDE pixels at a time, read
+            // from the planes in place.
+            if let (Samples::F32(v), true) = (sweep, plan.wide_in_vectors()) {
+                while k + WIDE <= n {
+                    let p = first + k;
+                    let r = &mut scratch.wide;
+                    plan.estimate_wide(v, pixels, p, sigma, scratch.work.as_mut(), r);
+                    store(&mut out, k, r, saturated.map(|s| &s[p..p + WIDE]));
+                    k += WIDE;
+                }
+            }
             while k + LANES <= n {
                 let p = first + k;
                 let samples = &mut scratch.samples.as_mut()[..m * LANES];
@@ -210,17 +244,7 @@ impl Estimator {
                 }
                 let r = &mut scratch.lanes;
                 plan.estimate_lanes(samples, sigma, scratch.work.as_mut(), r);
-                if let Some(s) = saturated {
-                    for l in (0..LANES).filter(|&l| s[p + l]) {
-                        r.set(l, PixelEstimate::invalid(Validity::Saturated));
-                    }
-                }
-                let to = k..k + LANES;
-                out.path_m[to.clone()].copy_from_slice(&r.path_m);
-                out.amplitude[to.clone()].copy_from_slice(&r.amplitude);
-                out.offset[to.clone()].copy_from_slice(&r.offset);
-                out.crlb_m[to.clone()].copy_from_slice(&r.crlb_m);
-                out.validity[to].copy_from_slice(&r.validity);
+                store(&mut out, k, r, saturated.map(|s| &s[p..p + LANES]));
                 k += LANES;
             }
         }

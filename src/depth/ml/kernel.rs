@@ -251,3 +251,18 @@ pub(super) fn avx2_available() -> bool {
         false
     }
 }
+
+/// Whether this CPU has AVX-512F besides AVX2 and FMA (for [`super::MlPlan::estimate_wide`]).
+/// `PPTOF_NO_AVX512` set in the environment turns it off, to run the four-lane path.
+pub(super) fn avx512_available() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        avx2_available()
+            && std::is_x86_feature_detected!("avx512f")
+            && std::env::var_os("PPTOF_NO_AVX512").is_none()
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}

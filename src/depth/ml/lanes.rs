@@ -50,34 +50,37 @@ unsafe fn gather_lanes_f32_avx(planes: &[f32], pixels: usize, p: usize, dst: &mu
     }
 }
 
-/// [`LANES`] pixels' results as a frame stores them: path and bound NaN unless the pixel
-/// is valid (see [`crate::depth::frame::DepthFrame`]).
+/// N pixels' results as a frame stores them: path and bound NaN unless the pixel is
+/// valid (see [`crate::depth::frame::DepthFrame`]).
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct LaneResults {
+pub struct PixelResults<const N: usize> {
     /// Total path, metres.
-    pub path_m: [f64; LANES],
-    pub amplitude: [f64; LANES],
-    pub offset: [f64; LANES],
+    pub path_m: [f64; N],
+    pub amplitude: [f64; N],
+    pub offset: [f64; N],
     /// CRLB of the path, metres.
-    pub crlb_m: [f64; LANES],
+    pub crlb_m: [f64; N],
     /// [`Validity`] codes.
-    pub validity: [u8; LANES],
+    pub validity: [u8; N],
 }
 
-impl Default for LaneResults {
+/// The results of [`MlPlan::estimate_lanes`].
+pub type LaneResults = PixelResults<LANES>;
+
+impl<const N: usize> Default for PixelResults<N> {
     fn default() -> Self {
-        LaneResults {
-            path_m: [f64::NAN; LANES],
-            amplitude: [0.0; LANES],
-            offset: [0.0; LANES],
-            crlb_m: [f64::NAN; LANES],
-            validity: [Validity::NoSignal as u8; LANES],
+        PixelResults {
+            path_m: [f64::NAN; N],
+            amplitude: [0.0; N],
+            offset: [0.0; N],
+            crlb_m: [f64::NAN; N],
+            validity: [Validity::NoSignal as u8; N],
         }
     }
 }
 
-impl LaneResults {
-    /// Store lane l's estimate.
+impl<const N: usize> PixelResults<N> {
+    /// Store pixel l's estimate.
     #[inline]
     pub fn set(&mut self, l: usize, e: PixelEstimate) {
         (
@@ -93,10 +96,25 @@ impl LaneResults {
 /// What a lane still needs: nothing (decided), the vector fast path, or the per-pixel
 /// estimator.
 #[derive(Debug, Clone, Copy, PartialEq)]
-enum Lane {
+pub(super) enum Lane {
     Done,
     Fast,
     Fallback,
+}
+
+/// Four lanes' coarse search results, where the fine search ([`MlPlan::fine_lanes`])
+/// starts: each lane's state, the result of a lane already decided, and for the others
+/// the coarse g at the best candidate and its two neighbours, that candidate's fine index
+/// (`start`, and as f64 in `best`).
+#[derive(Debug, Clone, Copy)]
+pub(super) struct LaneStart {
+    pub lane: [Lane; LANES],
+    pub early: [PixelEstimate; LANES],
+    pub gm: [f64; LANES],
+    pub g0: [f64; LANES],
+    pub gp: [f64; LANES],
+    pub best: [f64; LANES],
+    pub start: [usize; LANES],
 }
 
 impl MlPlan {
@@ -114,7 +132,10 @@ impl MlPlan {
         out: &mut LaneResults,
     ) {
         assert_eq!(m.len(), self.m * LANES, "samples of {LANES} pixels");
-        assert!(scratch.len() >= self.scratch_len(), "scratch too short");
+        assert!(
+            scratch.len() >= self.lanes_scratch_len(),
+            "scratch too short"
+        );
         #[cfg(target_arch = "x86_64")]
         {
             if self.avx2 {
@@ -167,7 +188,6 @@ impl MlPlan {
         scratch: &mut [f64],
         out: &mut LaneResults,
     ) {
-        use super::FAST_STEPS;
         use std::arch::x86_64::*;
         use v::*;
 
@@ -175,7 +195,6 @@ impl MlPlan {
         let mp = self.padded::<MP>();
         let n = if MP == 0 { self.m } else { MP };
         let ps = self.pixel_scratch_len();
-        let last = (self.n_fine - 1) as f64;
         let mut lane = [Lane::Fast; LANES];
         // The results of lanes decided before the fast path's vectors are written.
         let mut early = [PixelEstimate::invalid(Validity::NoSignal); LANES];
@@ -259,6 +278,47 @@ impl MlPlan {
                 lane[l] = Lane::Fallback;
             }
         }
+        let start = LaneStart {
+            lane,
+            early,
+            gm,
+            g0,
+            gp,
+            best,
+            start,
+        };
+        self.fine_lanes::<MP>(&start, mean, lanes_buf, sigma, out);
+    }
+
+    /// The fine search of four lanes from their coarse maxima (`s`), on their centred
+    /// samples (each lane's first Mp values of `lanes_buf`, a stride of
+    /// [`MlPlan::pixel_scratch_len`] apart) with means `mean`: the lanes on the fast path in
+    /// vectors, the others through the per-pixel estimator's safeguarded search; every
+    /// lane's result to `out` (a [`Lane::Done`] lane gets its `early` result).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    pub(super) unsafe fn fine_lanes<const MP: usize>(
+        &self,
+        s: &LaneStart,
+        mean: std::arch::x86_64::__m256d,
+        lanes_buf: &mut [f64],
+        sigma: Option<f64>,
+        out: &mut LaneResults,
+    ) {
+        use super::FAST_STEPS;
+        use std::arch::x86_64::*;
+        use v::*;
+        let (mp, ps) = (self.padded::<MP>(), self.pixel_scratch_len());
+        let last = (self.n_fine - 1) as f64;
+        let LaneStart {
+            mut lane,
+            early,
+            gm,
+            g0,
+            gp,
+            best,
+            start,
+        } = *s;
         let fast = |l: usize| -i64::from(lane[l] == Lane::Fast);
         let mut active = _mm256_castsi256_pd(_mm256_set_epi64x(fast(3), fast(2), fast(1), fast(0)));
 
@@ -369,7 +429,7 @@ impl MlPlan {
 
     /// Mp: the compile-time `MP` when it is not 0 (then M = Mp = MP), else the plan's.
     #[inline(always)]
-    fn padded<const MP: usize>(&self) -> usize {
+    pub(super) fn padded<const MP: usize>(&self) -> usize {
         if MP == 0 {
             self.mp
         } else {
@@ -816,14 +876,14 @@ mod v {
 }
 
 #[cfg(test)]
-mod tests {
+pub(super) mod tests {
     use super::*;
     use crate::depth::ml::MlParams;
     use crate::depth::reference::ReferenceCurve;
 
     /// Pixels of every kind side by side: clean, noisy, low SNR, negative gain, peaks at and
     /// beyond the window's ends, dark, NaN and infinite samples.
-    fn pixel(
+    pub(in crate::depth::ml) fn pixel(
         kind: usize,
         delays: &[f64],
         c: &ReferenceCurve,
@@ -858,20 +918,21 @@ mod tests {
         x
     }
 
-    #[test]
-    fn lanes_agree_with_the_per_pixel_estimator() {
-        let c = ReferenceCurve::from_fn(-60e-9, 60e-9, 12001, |x| {
+    /// The reference of the lanes' tests: a 3 ns lobe with a ripple.
+    pub(in crate::depth::ml) fn reference() -> ReferenceCurve {
+        ReferenceCurve::from_fn(-60e-9, 60e-9, 12001, |x| {
             (-(x / 3e-9).powi(2)).exp() * (1.0 + 0.2 * (x / 2e-9).cos())
         })
-        .unwrap();
-        let mut rng = hw_sim::rng::Rng::new(5);
-        let mut fast_lanes = 0;
-        // A 9 ns window (24 coarse candidates) and a 40 ns one (more than 32: the general
-        // path of the coarse maximum).
-        let cases = [3, 4, 5, 8, 13, 16]
-            .map(|m| (m, 9e-9))
-            .into_iter()
-            .chain([(16, 40e-9)]);
+        .unwrap()
+    }
+
+    /// A plan per case (M uniform delays over a window, seconds) and offset model:
+    /// (M, window, offset, delays, plan).
+    pub(in crate::depth::ml) fn plans(
+        c: &ReferenceCurve,
+        cases: impl IntoIterator<Item = (usize, f64)>,
+    ) -> Vec<(usize, f64, Offset, Vec<f64>, MlPlan)> {
+        let mut out = Vec::new();
         for (m, window) in cases {
             for offset in [Offset::Free, Offset::Zero] {
                 if m < offset.unknowns() {
@@ -882,42 +943,64 @@ mod tests {
                     offset,
                     ..MlParams::default()
                 };
-                let plan = MlPlan::new(&c, &delays, &params).unwrap();
-                assert!(window < 10e-9 || plan.grid_sizes().0 > 32);
-                let mut s1 = vec![0.0; plan.scratch_len()];
-                let mut s2 = vec![0.0; plan.scratch_len()];
-                let mut out = LaneResults::default();
-                for round in 0..400 {
-                    let px: Vec<Vec<f64>> = (0..LANES)
-                        .map(|l| {
-                            let kind = if round % 2 == 0 { 0 } else { round * 7 + l * 3 };
-                            pixel(kind, &delays, &c, &mut rng)
-                        })
-                        .collect();
-                    let mut lane_major = vec![0.0; m * LANES];
-                    for (l, p) in px.iter().enumerate() {
-                        for i in 0..m {
-                            lane_major[i * LANES + l] = p[i];
-                        }
+                let plan = MlPlan::new(c, &delays, &params).unwrap();
+                out.push((m, window, offset, delays, plan));
+            }
+        }
+        out
+    }
+
+    /// Whether result l of `r` is `one` to rounding (NaN where it is NaN).
+    pub(in crate::depth::ml) fn agrees<const N: usize>(
+        r: &PixelResults<N>,
+        l: usize,
+        one: &PixelEstimate,
+    ) -> bool {
+        let (path, amp, off, crlb, code) = one.stored();
+        let close =
+            |x: f64, y: f64| (x.is_nan() && y.is_nan()) || (x - y).abs() <= 1e-9 * (1.0 + y.abs());
+        r.validity[l] == code
+            && close(r.path_m[l], path)
+            && close(r.amplitude[l], amp)
+            && close(r.offset[l], off)
+            && close(r.crlb_m[l], crlb)
+    }
+
+    #[test]
+    fn lanes_agree_with_the_per_pixel_estimator() {
+        let c = reference();
+        let mut rng = hw_sim::rng::Rng::new(5);
+        let mut fast_lanes = 0;
+        // A 9 ns window (24 coarse candidates) and a 40 ns one (more than 32: the general
+        // path of the coarse maximum).
+        let cases = [3, 4, 5, 8, 13, 16].map(|m| (m, 9e-9));
+        for (m, window, offset, delays, plan) in plans(&c, cases.into_iter().chain([(16, 40e-9)])) {
+            assert!(window < 10e-9 || plan.grid_sizes().0 > 32);
+            let mut s1 = vec![0.0; plan.scratch_len()];
+            let mut s2 = vec![0.0; plan.scratch_len()];
+            let mut out = LaneResults::default();
+            for round in 0..400 {
+                let px: Vec<Vec<f64>> = (0..LANES)
+                    .map(|l| {
+                        let kind = if round % 2 == 0 { 0 } else { round * 7 + l * 3 };
+                        pixel(kind, &delays, &c, &mut rng)
+                    })
+                    .collect();
+                let mut lane_major = vec![0.0; m * LANES];
+                for (l, p) in px.iter().enumerate() {
+                    for i in 0..m {
+                        lane_major[i * LANES + l] = p[i];
                     }
-                    let sigma = (round % 3 == 0).then_some(0.5);
-                    plan.estimate_lanes(&lane_major, sigma, &mut s1, &mut out);
-                    for (l, p) in px.iter().enumerate() {
-                        let one = plan.estimate(p, sigma, &mut s2);
-                        let (path, amp, off, crlb, code) = one.stored();
-                        assert_eq!(out.validity[l], code, "M = {m}, {offset:?}, {p:?}");
-                        let close = |x: f64, y: f64| {
-                            (x.is_nan() && y.is_nan()) || (x - y).abs() <= 1e-9 * (1.0 + y.abs())
-                        };
-                        assert!(
-                            close(out.path_m[l], path)
-                                && close(out.amplitude[l], amp)
-                                && close(out.offset[l], off)
-                                && close(out.crlb_m[l], crlb),
-                            "M = {m}, {offset:?}: lane {l} of {out:?} vs {one:?}"
-                        );
-                        fast_lanes += usize::from(one.validity == Validity::Valid);
-                    }
+                }
+                let sigma = (round % 3 == 0).then_some(0.5);
+                plan.estimate_lanes(&lane_major, sigma, &mut s1, &mut out);
+                for (l, p) in px.iter().enumerate() {
+                    let one = plan.estimate(p, sigma, &mut s2);
+                    assert!(
+                        agrees(&out, l, &one),
+                        "M = {m}, {offset:?}: lane {l} of {out:?} vs {one:?} from {p:?}"
+                    );
+                    fast_lanes += usize::from(one.validity == Validity::Valid);
                 }
             }
         }

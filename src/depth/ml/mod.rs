@@ -25,12 +25,14 @@
 
 mod kernel;
 mod lanes;
+mod wide;
 
 use super::estimate::{Offset, PixelEstimate, Validity};
 use super::reference::ReferenceCurve;
 use hw_sim::units::SPEED_OF_LIGHT;
-use kernel::{avx2_available, Avx2, Kernel, Portable};
-pub use lanes::{gather_lanes_f32, LaneResults, LANES};
+use kernel::{avx2_available, avx512_available, Avx2, Kernel, Portable};
+pub use lanes::{gather_lanes_f32, LaneResults, PixelResults, LANES};
+pub use wide::{WideResults, WIDE};
 
 /// Tuning of the `ml` estimator.
 #[derive(Debug, Clone, PartialEq)]
@@ -180,6 +182,8 @@ pub struct MlPlan {
     no_signal_ratio: Option<f64>,
     /// Whether the CPU runs the AVX2 + FMA build of the kernel.
     avx2: bool,
+    /// Whether [`MlPlan::estimate_wide`] runs its AVX-512 build.
+    avx512: bool,
 }
 
 impl MlPlan {
@@ -233,6 +237,7 @@ impl MlPlan {
             coarse_slack: f64::INFINITY,
             no_signal_ratio: no_signal_ratio(params.min_snr, m - p),
             avx2: avx2_available(),
+            avx512: avx512_available(),
         };
         let mut u = vec![0.0; m];
         let mut du = vec![0.0; m];
@@ -356,9 +361,15 @@ impl MlPlan {
         (self.tau0, self.tau0 + (self.n_fine - 1) as f64 * self.step)
     }
 
-    /// Length of the scratch [`MlPlan::estimate`] and [`MlPlan::estimate_lanes`] need:
-    /// per lane Mp + the (padded) coarse points, and M more.
+    /// Length of the scratch [`MlPlan::estimate`], [`MlPlan::estimate_lanes`] and
+    /// [`MlPlan::estimate_wide`] need: per lane Mp + the (padded) coarse points, M more, and
+    /// the sixteen pixels' rows of the wide search.
     pub fn scratch_len(&self) -> usize {
+        self.lanes_scratch_len() + self.wide_scratch_len()
+    }
+
+    /// The part of the scratch [`MlPlan::estimate_lanes`] uses.
+    fn lanes_scratch_len(&self) -> usize {
         LANES * self.pixel_scratch_len() + self.m
     }
 
