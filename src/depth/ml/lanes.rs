@@ -102,19 +102,47 @@ pub(super) enum Lane {
     Fallback,
 }
 
-/// Four lanes' coarse search results, where the fine search ([`MlPlan::fine_lanes`])
-/// starts: each lane's state, the result of a lane already decided, and for the others
-/// the coarse g at the best candidate and its two neighbours, that candidate's fine index
-/// (`start`, and as f64 in `best`).
+/// N lanes' coarse search results, where the fine search ([`MlPlan::fine_lanes`]) starts:
+/// each lane's state, the result of a lane already decided, and for the others the coarse
+/// g at the best candidate and its two neighbours, that candidate's fine index (`start`,
+/// and as f64 in `best`).
 #[derive(Debug, Clone, Copy)]
-pub(super) struct LaneStart {
-    pub lane: [Lane; LANES],
-    pub early: [PixelEstimate; LANES],
-    pub gm: [f64; LANES],
-    pub g0: [f64; LANES],
-    pub gp: [f64; LANES],
-    pub best: [f64; LANES],
-    pub start: [usize; LANES],
+pub(super) struct LaneStart<const N: usize> {
+    pub lane: [Lane; N],
+    pub early: [PixelEstimate; N],
+    pub gm: [f64; N],
+    pub g0: [f64; N],
+    pub gp: [f64; N],
+    pub best: [f64; N],
+    pub start: [usize; N],
+}
+
+impl<const N: usize> LaneStart<N> {
+    /// Every lane done (unused) until set.
+    pub fn unused() -> Self {
+        LaneStart {
+            lane: [Lane::Done; N],
+            early: [PixelEstimate::invalid(Validity::NoSignal); N],
+            gm: [0.0; N],
+            g0: [0.0; N],
+            gp: [0.0; N],
+            best: [0.0; N],
+            start: [0; N],
+        }
+    }
+
+    /// The first K lanes (K <= N).
+    pub fn first<const K: usize>(&self) -> LaneStart<K> {
+        LaneStart {
+            lane: std::array::from_fn(|q| self.lane[q]),
+            early: std::array::from_fn(|q| self.early[q]),
+            gm: std::array::from_fn(|q| self.gm[q]),
+            g0: std::array::from_fn(|q| self.g0[q]),
+            gp: std::array::from_fn(|q| self.gp[q]),
+            best: std::array::from_fn(|q| self.best[q]),
+            start: std::array::from_fn(|q| self.start[q]),
+        }
+    }
 }
 
 impl MlPlan {
@@ -299,7 +327,7 @@ impl MlPlan {
     #[target_feature(enable = "avx2,fma")]
     pub(super) unsafe fn fine_lanes<const MP: usize>(
         &self,
-        s: &LaneStart,
+        s: &LaneStart<LANES>,
         mean: std::arch::x86_64::__m256d,
         lanes_buf: &mut [f64],
         sigma: Option<f64>,
@@ -624,7 +652,7 @@ impl MlPlan {
 
 #[cfg(target_arch = "x86_64")]
 /// Vector helpers; every function here needs AVX2 and FMA.
-mod v {
+pub(super) mod v {
     use super::LANES;
     use std::arch::x86_64::*;
 

@@ -23,6 +23,7 @@
 //! The Cramér–Rao bound is tabulated too: var(tau) >= sigma^2 / (a^2 h(tau)) with
 //! h = |P_perp u'|^2 ([`crate::depth::crlb`]).
 
+mod fine8;
 mod kernel;
 mod lanes;
 mod wide;

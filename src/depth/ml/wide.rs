@@ -15,10 +15,12 @@
 //! centring and energy in double precision), so the results are those of the four-lane
 //! path bit for bit, and those of [`MlPlan::estimate`] to rounding.
 
+#[cfg(target_arch = "x86_64")]
+use super::fine8::LANES8;
 use super::lanes::{gather_lanes_f32, LaneResults, PixelResults, LANES};
 #[cfg(target_arch = "x86_64")]
 use super::lanes::{Lane, LaneStart};
-use super::{MlPlan, PixelEstimate, Validity};
+use super::{MlPlan, Validity};
 
 /// Pixels per call of [`MlPlan::estimate_wide`].
 pub const WIDE: usize = 16;
@@ -29,7 +31,7 @@ pub type WideResults = PixelResults<WIDE>;
 impl WideResults {
     /// Store lane `q` of `lanes` as pixel `k`.
     #[inline(always)]
-    fn set_from(&mut self, k: usize, lanes: &LaneResults, q: usize) {
+    fn set_from<const N: usize>(&mut self, k: usize, lanes: &PixelResults<N>, q: usize) {
         self.path_m[k] = lanes.path_m[q];
         self.amplitude[k] = lanes.amplitude[q];
         self.offset[k] = lanes.offset[q];
@@ -54,9 +56,9 @@ impl MlPlan {
 
     /// The scratch [`MlPlan::estimate_wide`] uses beyond the lanes': sixteen pixels'
     /// centred samples (Mp rows, double precision), the same in single precision (Mp
-    /// rows) and their coarse sums (Kp rows).
+    /// rows), their coarse sums (Kp rows), and eight lanes' scratch for the fine search.
     pub(super) fn wide_scratch_len(&self) -> usize {
-        WIDE * self.mp + WIDE / 2 * (self.mp + self.coarse_padded)
+        WIDE * self.mp + WIDE / 2 * (self.mp + self.coarse_padded) + 8 * self.pixel_scratch_len()
     }
 
     /// Estimate the [`WIDE`] pixels `p..p + WIDE` of a sweep of single-precision planes
@@ -137,9 +139,8 @@ impl MlPlan {
             self.coarse_padded,
             self.coarse_index.len(),
         );
-        let (lanes_buf, rest) = scratch.split_at_mut(self.lanes_scratch_len());
-        let lanes_buf = &mut lanes_buf[..LANES * ps];
-        let wide = &mut rest[..self.wide_scratch_len()];
+        let wide = &mut scratch[self.lanes_scratch_len()..][..self.wide_scratch_len()];
+        let (lanes_buf, wide) = wide.split_at_mut(LANES8 * ps);
         // t64: row i = sample i of the sixteen pixels (double precision, Mp rows); t32: the
         // same in single precision; sums: row k = candidate k's g of the sixteen.
         let (t64, wide) = wide.split_at_mut(WIDE * mp);
@@ -268,8 +269,9 @@ impl MlPlan {
             return;
         }
 
-        // The rest, four at a time: each pixel's centred samples gathered from its column
-        // of t64 into a lane's scratch, its coarse maximum into the lanes' start.
+        // The rest, eight at a time (four for the last few): each pixel's centred samples
+        // gathered from its column of t64 into a lane's scratch, its coarse maximum into
+        // the lanes' start.
         let mut g_best = [0f32; WIDE];
         let (mut g_below, mut g_above) = ([0f32; WIDE], [0f32; WIDE]);
         let mut idx = [0i32; WIDE];
@@ -282,25 +284,16 @@ impl MlPlan {
         _mm512_storeu_pd(mean.as_mut_ptr().add(8), mean1);
         let column = _mm256_setr_epi32(0, 16, 32, 48, 64, 80, 96, 112);
         let pb = lanes_buf.as_mut_ptr();
-        let mut lane_out = LaneResults::default();
         while left != 0 {
-            let mut start = LaneStart {
-                lane: [Lane::Done; LANES],
-                early: [PixelEstimate::invalid(Validity::NoSignal); LANES],
-                gm: [0.0; LANES],
-                g0: [0.0; LANES],
-                gp: [0.0; LANES],
-                best: [0.0; LANES],
-                start: [0; LANES],
-            };
-            let mut pixel = [0usize; LANES];
-            let mut lane_mean = [0f64; LANES];
+            let mut start = LaneStart::<LANES8>::unused();
+            let mut pixel = [0usize; LANES8];
+            let mut lane_mean = [0f64; LANES8];
             let mut used = 0;
-            while left != 0 && used < LANES {
+            while left != 0 && used < LANES8 {
                 let k = left.trailing_zeros() as usize;
                 left &= left - 1;
                 // SAFETY: rows 0..Mp of column k of t64 (WIDE Mp values) and the first Mp
-                // values of lane `used`'s scratch; Mp is a multiple of four.
+                // values of lane `used`'s scratch (LANES8 lanes); Mp is a multiple of four.
                 let col = t64.add(k);
                 let to = pb.add(used * ps);
                 let mut i = 0;
@@ -329,10 +322,21 @@ impl MlPlan {
                 lane_mean[used] = mean[k];
                 used += 1;
             }
-            let lane_mean = _mm256_loadu_pd(lane_mean.as_ptr());
-            self.fine_lanes::<MP>(&start, lane_mean, lanes_buf, sigma, &mut lane_out);
-            for (q, &k) in pixel.iter().enumerate().take(used) {
-                out.set_from(k, &lane_out, q);
+            if used > LANES {
+                let mut lane_out = PixelResults::<LANES8>::default();
+                let lane_mean = _mm512_loadu_pd(lane_mean.as_ptr());
+                self.fine_lanes8::<MP>(&start, lane_mean, lanes_buf, sigma, &mut lane_out);
+                for (q, &k) in pixel.iter().enumerate().take(used) {
+                    out.set_from(k, &lane_out, q);
+                }
+            } else {
+                let mut lane_out = LaneResults::default();
+                let four = start.first::<LANES>();
+                let lane_mean = _mm256_loadu_pd(lane_mean.as_ptr());
+                self.fine_lanes::<MP>(&four, lane_mean, lanes_buf, sigma, &mut lane_out);
+                for (q, &k) in pixel.iter().enumerate().take(used) {
+                    out.set_from(k, &lane_out, q);
+                }
             }
         }
     }

@@ -1,0 +1,442 @@
+//! Eight pixels' fine search in AVX-512 vectors: [`MlPlan::fine_lanes`] with twice the
+//! lanes, for the wide path ([`MlPlan::estimate_wide`]).
+//!
+//! The fine search is a chain of dependent steps per pixel (a dot product, a division, a
+//! comparison, the next row), so four lanes leave a core waiting on latencies; eight give
+//! it twice the independent work per step, and each step's decisions cost the same
+//! instructions for eight pixels as for four. Each pixel's dot products are still summed
+//! four samples to a vector in sample order and reduced as the lanes reduce them, and
+//! every other operation is the lanes' own, so the results are the four-lane path's bit
+//! for bit.
+
+#![cfg(target_arch = "x86_64")]
+
+use super::kernel::Avx2;
+use super::lanes::{v, Lane, LaneStart, PixelResults};
+use super::{MlPlan, Offset, Validity};
+use std::arch::x86_64::*;
+
+/// Lanes of the eight-pixel fine search.
+pub(super) const LANES8: usize = 8;
+
+impl MlPlan {
+    /// The fine search of eight lanes from their coarse maxima (`s`), on their centred
+    /// samples (each lane's first Mp values of `lanes_buf`, a stride of
+    /// [`MlPlan::pixel_scratch_len`] apart) with means `mean`; as [`MlPlan::fine_lanes`].
+    #[target_feature(enable = "avx512f,avx2,fma")]
+    pub(super) unsafe fn fine_lanes8<const MP: usize>(
+        &self,
+        s: &LaneStart<LANES8>,
+        mean: __m512d,
+        lanes_buf: &mut [f64],
+        sigma: Option<f64>,
+        out: &mut PixelResults<LANES8>,
+    ) {
+        use super::FAST_STEPS;
+        use w::*;
+        let (mp, ps) = (self.padded::<MP>(), self.pixel_scratch_len());
+        assert!(lanes_buf.len() >= LANES8 * ps);
+        let last = (self.n_fine - 1) as f64;
+        let LaneStart {
+            mut lane,
+            early,
+            gm,
+            g0,
+            gp,
+            best,
+            start,
+        } = *s;
+        let mut active: __mmask8 = 0;
+        for (l, s) in lane.iter().enumerate() {
+            active |= u8::from(*s == Lane::Fast) << l;
+        }
+        if active != 0 {
+            // The parabola through the three coarse values predicts the fine cell.
+            let zero = _mm512_setzero_pd();
+            let (gm, g0, gp) = (load(&gm), load(&g0), load(&gp));
+            let curv = _mm512_add_pd(_mm512_sub_pd(gm, _mm512_mul_pd(splat(2.0), g0)), gp);
+            let concave = _mm512_cmp_pd_mask::<_CMP_LT_OQ>(curv, zero);
+            let off = clamp(
+                _mm512_div_pd(_mm512_mul_pd(splat(0.5), _mm512_sub_pd(gm, gp)), curv),
+                -1.0,
+                1.0,
+            );
+            let off = _mm512_maskz_mov_pd(concave, off);
+            let mut j = clamp(
+                floor(_mm512_add_pd(
+                    load(&best),
+                    _mm512_mul_pd(off, splat(self.coarse as f64)),
+                )),
+                0.0,
+                last - 1.0,
+            );
+            j = _mm512_maskz_mov_pd(active, j);
+            // Secant steps on g' in lockstep until every lane has its cell (d0 >= 0 > d1).
+            let mut found: __mmask8 = 0;
+            let mut q = [zero; 4];
+            for _ in 0..FAST_STEPS {
+                q = self.gd2_lanes8::<MP>(lanes_buf, j);
+                let [_, dj0, _, dj1] = q;
+                let cell = _mm512_cmp_pd_mask::<_CMP_GE_OQ>(dj0, zero)
+                    & _mm512_cmp_pd_mask::<_CMP_LT_OQ>(dj1, zero);
+                found |= active & cell;
+                let still = !cell & active;
+                let slope = _mm512_sub_pd(dj1, dj0);
+                let convex = _mm512_cmp_pd_mask::<_CMP_GE_OQ>(slope, zero);
+                let next = clamp(
+                    floor(_mm512_sub_pd(j, _mm512_div_pd(dj0, slope))),
+                    0.0,
+                    last - 1.0,
+                );
+                let stuck = _mm512_cmp_pd_mask::<_CMP_EQ_OQ>(next, j);
+                active = !(convex | stuck) & still;
+                j = _mm512_mask_blend_pd(active, j, next);
+                if active == 0 {
+                    break;
+                }
+            }
+            for (l, s) in lane.iter_mut().enumerate() {
+                if *s == Lane::Fast && found & (1 << l) == 0 {
+                    *s = Lane::Fallback;
+                }
+            }
+            if found != 0 {
+                self.finish_lanes8::<MP>(q, j, mean, lanes_buf, sigma, out);
+            }
+        }
+        // The lanes off the fast path take the per-pixel estimator's safeguarded search.
+        let mean = to_array(mean);
+        for l in 0..LANES8 {
+            match lane[l] {
+                Lane::Fast => {}
+                Lane::Done => out.set(l, early[l]),
+                Lane::Fallback => {
+                    let mt = &lanes_buf[l * ps..l * ps + mp];
+                    let e = self.bracketed::<Avx2>(mt, mean[l], start[l], sigma);
+                    out.set(l, e);
+                }
+            }
+        }
+    }
+
+    /// g and g' (per fine step) at fine points j and j + 1 of each lane, as
+    /// [`MlPlan::gd2_lanes`] sums them: [g(j), g'(j), g(j + 1), g'(j + 1)] across the lanes.
+    #[target_feature(enable = "avx512f,avx2,fma")]
+    #[inline]
+    unsafe fn gd2_lanes8<const MP: usize>(&self, lanes_buf: &[f64], j: __m512d) -> [__m512d; 4] {
+        let (mp, ps) = (self.padded::<MP>(), self.pixel_scratch_len());
+        let idx = w::indices(j);
+        let stride = 2 * mp;
+        assert!(lanes_buf.len() >= LANES8 * ps && self.fine.len() == self.n_fine * stride);
+        let mut acc = [[_mm256_setzero_pd(); 4]; LANES8];
+        for (l, a) in acc.iter_mut().enumerate() {
+            // SAFETY: every lane's j is in 0..=n_fine - 2 (clamped by the caller), so rows j
+            // and j + 1 are inside the table; the lane's samples are inside `lanes_buf`.
+            debug_assert!(idx[l] + 1 < self.n_fine);
+            let pr = self.fine.as_ptr().add(idx[l] * stride);
+            let pm = lanes_buf.as_ptr().add(l * ps);
+            let mut i = 0;
+            while i < mp {
+                let x = _mm256_loadu_pd(pm.add(i));
+                a[0] = _mm256_fmadd_pd(x, _mm256_loadu_pd(pr.add(i)), a[0]);
+                a[1] = _mm256_fmadd_pd(x, _mm256_loadu_pd(pr.add(mp + i)), a[1]);
+                a[2] = _mm256_fmadd_pd(x, _mm256_loadu_pd(pr.add(2 * mp + i)), a[2]);
+                a[3] = _mm256_fmadd_pd(x, _mm256_loadu_pd(pr.add(3 * mp + i)), a[3]);
+                i += 4;
+            }
+        }
+        let h = |q: usize| {
+            w::join(
+                v::hsum4([acc[0][q], acc[1][q], acc[2][q], acc[3][q]]),
+                v::hsum4([acc[4][q], acc[5][q], acc[6][q], acc[7][q]]),
+            )
+        };
+        [h(0), h(1), h(2), h(3)]
+    }
+
+    /// [`MlPlan::residual_lanes`] for eight lanes.
+    #[target_feature(enable = "avx512f,avx2,fma")]
+    unsafe fn residual_lanes8<const MP: usize>(
+        &self,
+        lanes_buf: &[f64],
+        j: &[usize; LANES8],
+        t: __m512d,
+        g: __m512d,
+    ) -> __m512d {
+        let (mp, ps) = (self.padded::<MP>(), self.pixel_scratch_len());
+        let wt = w::hermite_weights(t).map(|x| w::to_array(x));
+        let ga = w::to_array(g);
+        let mut acc = [_mm256_setzero_pd(); LANES8];
+        for (l, a) in acc.iter_mut().enumerate() {
+            // SAFETY: as for `gd2_lanes8`.
+            debug_assert!(j[l] + 1 < self.n_fine && lanes_buf.len() >= LANES8 * ps);
+            let pr = self.fine.as_ptr().add(j[l] * 2 * mp);
+            let pm = lanes_buf.as_ptr().add(l * ps);
+            let [h00, h10, h01, h11] = [0, 1, 2, 3].map(|q| v::splat(wt[q][l]));
+            let gl = v::splat(ga[l]);
+            let mut i = 0;
+            while i < mp {
+                let c = _mm256_mul_pd(h00, _mm256_loadu_pd(pr.add(i)));
+                let c = _mm256_fmadd_pd(h10, _mm256_loadu_pd(pr.add(mp + i)), c);
+                let c = _mm256_fmadd_pd(h01, _mm256_loadu_pd(pr.add(2 * mp + i)), c);
+                let c = _mm256_fmadd_pd(h11, _mm256_loadu_pd(pr.add(3 * mp + i)), c);
+                let r = _mm256_fnmadd_pd(gl, c, _mm256_loadu_pd(pm.add(i)));
+                *a = _mm256_fmadd_pd(r, r, *a);
+                i += 4;
+            }
+        }
+        w::join(
+            v::hsum4([acc[0], acc[1], acc[2], acc[3]]),
+            v::hsum4([acc[4], acc[5], acc[6], acc[7]]),
+        )
+    }
+
+    /// [`MlPlan::finish_lanes`] for eight lanes.
+    #[target_feature(enable = "avx512f,avx2,fma")]
+    #[allow(clippy::too_many_arguments)]
+    unsafe fn finish_lanes8<const MP: usize>(
+        &self,
+        [g0, d0, g1, d1]: [__m512d; 4],
+        j: __m512d,
+        mean: __m512d,
+        lanes_buf: &[f64],
+        sigma: Option<f64>,
+        out: &mut PixelResults<LANES8>,
+    ) {
+        use hw_sim::units::SPEED_OF_LIGHT;
+        use w::*;
+        let zero = _mm512_setzero_pd();
+        let t = hermite_argmax(g0, g1, d0, d1);
+        // |u~|, mean(u) and h interpolated at each lane's delay, as the lanes do it.
+        let (ja, ta) = (indices(j), to_array(t));
+        assert_eq!(self.aux.len(), self.n_fine);
+        let mut rows = [_mm256_setzero_pd(); LANES8];
+        for (l, r) in rows.iter_mut().enumerate() {
+            // SAFETY: j is in 0..=n_fine - 2 (clamped by the caller): rows j and j + 1 of
+            // `aux` (n_fine rows, asserted) exist.
+            debug_assert!(ja[l] + 1 < self.n_fine);
+            let p = self.aux.as_ptr().add(ja[l]).cast::<f64>();
+            let (lo, hi) = (_mm256_loadu_pd(p), _mm256_loadu_pd(p.add(4)));
+            *r = _mm256_add_pd(lo, _mm256_mul_pd(v::splat(ta[l]), _mm256_sub_pd(hi, lo)));
+        }
+        let [n0, u0, i0, _] = v::transpose([rows[0], rows[1], rows[2], rows[3]]);
+        let [n1, u1, i1, _] = v::transpose([rows[4], rows[5], rows[6], rows[7]]);
+        let (norm, mean_u, info) = (join(n0, n1), join(u0, u1), join(i0, i1));
+        let g = hermite(g0, g1, d0, d1, t);
+        let tau = _mm512_add_pd(
+            splat(self.tau0),
+            _mm512_mul_pd(_mm512_add_pd(j, t), splat(self.step)),
+        );
+        let positive = _mm512_cmp_pd_mask::<_CMP_GT_OQ>(g, zero)
+            & _mm512_cmp_pd_mask::<_CMP_GT_OQ>(norm, zero);
+        let mut no_signal = !positive;
+        let a = _mm512_div_pd(g, norm);
+        let b = match self.offset {
+            Offset::Free => _mm512_sub_pd(mean, _mm512_mul_pd(a, mean_u)),
+            Offset::Zero => zero,
+        };
+        let dof = self.m - self.offset.unknowns();
+        let s = match sigma {
+            Some(s) => Some(splat(s)),
+            None if dof > 0 => Some(_mm512_sqrt_pd(_mm512_div_pd(
+                self.residual_lanes8::<MP>(lanes_buf, &ja, t, g),
+                splat(dof as f64),
+            ))),
+            None => None,
+        };
+        let (crlb, crlb_known) = match s {
+            Some(s) => {
+                no_signal |=
+                    _mm512_cmp_pd_mask::<_CMP_LT_OQ>(g, _mm512_mul_pd(splat(self.min_snr), s));
+                let crlb = _mm512_mul_pd(
+                    _mm512_div_pd(s, _mm512_mul_pd(a, _mm512_sqrt_pd(info))),
+                    splat(SPEED_OF_LIGHT),
+                );
+                let z = _mm512_sub_pd(crlb, crlb);
+                let finite = _mm512_cmp_pd_mask::<_CMP_EQ_OQ>(z, z);
+                // A bound wider than a guess spread over the window: no usable signal.
+                no_signal |=
+                    finite & _mm512_cmp_pd_mask::<_CMP_GT_OQ>(crlb, splat(self.uninformative_m));
+                (crlb, finite)
+            }
+            None => (zero, 0),
+        };
+        let outside = _mm512_cmp_pd_mask::<_CMP_LT_OQ>(tau, splat(self.inside.0))
+            | _mm512_cmp_pd_mask::<_CMP_GT_OQ>(tau, splat(self.inside.1));
+        let nan = splat(f64::NAN);
+        let valid = !(no_signal | outside);
+        let crlb = _mm512_mask_blend_pd(valid & crlb_known, nan, crlb);
+        let path = _mm512_mask_blend_pd(valid, nan, _mm512_mul_pd(tau, splat(SPEED_OF_LIGHT)));
+        _mm512_storeu_pd(out.path_m.as_mut_ptr(), path);
+        _mm512_storeu_pd(
+            out.amplitude.as_mut_ptr(),
+            _mm512_maskz_mov_pd(!no_signal, a),
+        );
+        _mm512_storeu_pd(out.offset.as_mut_ptr(), _mm512_maskz_mov_pd(!no_signal, b));
+        _mm512_storeu_pd(out.crlb_m.as_mut_ptr(), crlb);
+        for (l, v) in out.validity.iter_mut().enumerate() {
+            *v = if no_signal & (1 << l) != 0 {
+                Validity::NoSignal as u8
+            } else if outside & (1 << l) != 0 {
+                Validity::PeakOutsideWindow as u8
+            } else {
+                Validity::Valid as u8
+            };
+        }
+    }
+}
+
+/// Eight-lane helpers; every function here needs AVX-512F. Each is the lanes' helper of the
+/// same name (`super::lanes::v`) with masks for vector masks: the same arithmetic.
+pub(super) mod w {
+    use super::LANES8;
+    use std::arch::x86_64::*;
+
+    #[inline(always)]
+    pub unsafe fn splat(x: f64) -> __m512d {
+        _mm512_set1_pd(x)
+    }
+
+    #[inline(always)]
+    pub unsafe fn load(a: &[f64; LANES8]) -> __m512d {
+        _mm512_loadu_pd(a.as_ptr())
+    }
+
+    #[inline(always)]
+    pub unsafe fn to_array(x: __m512d) -> [f64; LANES8] {
+        let mut a = [0.0; LANES8];
+        _mm512_storeu_pd(a.as_mut_ptr(), x);
+        a
+    }
+
+    /// Four lanes and four more as one vector.
+    #[inline(always)]
+    pub unsafe fn join(lo: __m256d, hi: __m256d) -> __m512d {
+        _mm512_insertf64x4::<1>(_mm512_castpd256_pd512(lo), hi)
+    }
+
+    #[inline(always)]
+    pub unsafe fn clamp(x: __m512d, lo: f64, hi: f64) -> __m512d {
+        _mm512_max_pd(_mm512_min_pd(x, splat(hi)), splat(lo))
+    }
+
+    /// Round towards minus infinity (`_mm256_floor_pd`'s rounding, no exceptions).
+    #[inline(always)]
+    pub unsafe fn floor(x: __m512d) -> __m512d {
+        _mm512_roundscale_pd::<{ _MM_FROUND_TO_NEG_INF | _MM_FROUND_NO_EXC }>(x)
+    }
+
+    /// x with its sign flipped (a bit operation, so -0 for 0).
+    #[inline(always)]
+    pub unsafe fn negate(x: __m512d) -> __m512d {
+        _mm512_castsi512_pd(_mm512_xor_si512(
+            _mm512_castpd_si512(x),
+            _mm512_set1_epi64(i64::MIN),
+        ))
+    }
+
+    /// The sign of x on 1.
+    #[inline(always)]
+    pub unsafe fn sign_one(x: __m512d) -> __m512d {
+        _mm512_castsi512_pd(_mm512_or_si512(
+            _mm512_and_si512(_mm512_castpd_si512(x), _mm512_set1_epi64(i64::MIN)),
+            _mm512_castpd_si512(splat(1.0)),
+        ))
+    }
+
+    /// The lanes' fine indices (exact non-negative integers held as f64).
+    #[inline(always)]
+    pub unsafe fn indices(j: __m512d) -> [usize; LANES8] {
+        let mut k = [0i32; LANES8];
+        _mm256_storeu_si256(k.as_mut_ptr().cast(), _mm512_cvttpd_epi32(j));
+        k.map(|x| x as usize)
+    }
+
+    /// The cubic Hermite interpolant on [0, 1] per lane.
+    #[inline(always)]
+    pub unsafe fn hermite(
+        g0: __m512d,
+        g1: __m512d,
+        d0: __m512d,
+        d1: __m512d,
+        t: __m512d,
+    ) -> __m512d {
+        let [h00, h10, h01, h11] = hermite_weights(t);
+        _mm512_add_pd(
+            _mm512_add_pd(
+                _mm512_add_pd(_mm512_mul_pd(h00, g0), _mm512_mul_pd(h10, d0)),
+                _mm512_mul_pd(h01, g1),
+            ),
+            _mm512_mul_pd(h11, d1),
+        )
+    }
+
+    /// The cubic Hermite basis at t per lane.
+    #[inline(always)]
+    pub unsafe fn hermite_weights(t: __m512d) -> [__m512d; 4] {
+        let t2 = _mm512_mul_pd(t, t);
+        let t3 = _mm512_mul_pd(t2, t);
+        [
+            _mm512_add_pd(
+                _mm512_sub_pd(_mm512_mul_pd(splat(2.0), t3), _mm512_mul_pd(splat(3.0), t2)),
+                splat(1.0),
+            ),
+            _mm512_add_pd(_mm512_sub_pd(t3, _mm512_mul_pd(splat(2.0), t2)), t),
+            _mm512_add_pd(
+                _mm512_mul_pd(splat(-2.0), t3),
+                _mm512_mul_pd(splat(3.0), t2),
+            ),
+            _mm512_sub_pd(t3, t2),
+        ]
+    }
+
+    /// The maximising t in [0, 1] of the Hermite cubic per lane.
+    #[inline(always)]
+    pub unsafe fn hermite_argmax(g0: __m512d, g1: __m512d, d0: __m512d, d1: __m512d) -> __m512d {
+        let zero = _mm512_setzero_pd();
+        let abs = |x| _mm512_abs_pd(x);
+        let mul = |k: f64, x| _mm512_mul_pd(splat(k), x);
+        let a = _mm512_add_pd(
+            _mm512_sub_pd(_mm512_add_pd(mul(6.0, g0), mul(3.0, d0)), mul(6.0, g1)),
+            mul(3.0, d1),
+        );
+        let b = _mm512_sub_pd(
+            _mm512_add_pd(_mm512_sub_pd(mul(-6.0, g0), mul(4.0, d0)), mul(6.0, g1)),
+            mul(2.0, d1),
+        );
+        let c = d0;
+        let linear =
+            _mm512_cmp_pd_mask::<_CMP_LE_OQ>(abs(a), mul(1e-12, _mm512_add_pd(abs(b), abs(c))));
+        let t_linear = _mm512_mask_blend_pd(
+            _mm512_cmp_pd_mask::<_CMP_NEQ_UQ>(b, zero),
+            splat(0.5),
+            _mm512_div_pd(negate(c), b),
+        );
+        let disc = _mm512_max_pd(
+            _mm512_sub_pd(_mm512_mul_pd(b, b), _mm512_mul_pd(mul(4.0, a), c)),
+            zero,
+        );
+        let q = mul(
+            -0.5,
+            _mm512_add_pd(b, _mm512_mul_pd(sign_one(b), _mm512_sqrt_pd(disc))),
+        );
+        let r1 = _mm512_div_pd(q, a);
+        let r2 = _mm512_mask_blend_pd(
+            _mm512_cmp_pd_mask::<_CMP_NEQ_UQ>(q, zero),
+            r1,
+            _mm512_div_pd(c, q),
+        );
+        let unit = |r| {
+            _mm512_cmp_pd_mask::<_CMP_GE_OQ>(r, zero)
+                & _mm512_cmp_pd_mask::<_CMP_LE_OQ>(r, splat(1.0))
+        };
+        let falling = |r| {
+            _mm512_cmp_pd_mask::<_CMP_LE_OQ>(_mm512_add_pd(_mm512_mul_pd(mul(2.0, a), r), b), zero)
+        };
+        let mut t = _mm512_mask_blend_pd(unit(r1), r2, r1);
+        t = _mm512_mask_blend_pd(unit(r2) & falling(r2), t, r2);
+        t = _mm512_mask_blend_pd(unit(r1) & falling(r1), t, r1);
+        t = _mm512_mask_blend_pd(linear, t, t_linear);
+        clamp(t, 0.0, 1.0)
+    }
+}
