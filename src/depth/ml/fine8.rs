@@ -45,6 +45,7 @@ impl MlPlan {
             gp,
             best,
             start,
+            cand,
         } = *s;
         let mut active: __mmask8 = 0;
         for (l, s) in lane.iter().enumerate() {
@@ -61,7 +62,7 @@ impl MlPlan {
                 -1.0,
                 1.0,
             );
-            let off = _mm512_maskz_mov_pd(concave, off);
+            let off = _mm512_maskz_mov_pd(concave, self.fix_offset_lanes8(&cand, off));
             let mut j = clamp(
                 floor(_mm512_add_pd(
                     load(&best),
@@ -117,6 +118,20 @@ impl MlPlan {
                 }
             }
         }
+    }
+
+    /// [`MlPlan::fix_offset`] per lane, for lane l's candidate `cand[l]`.
+    #[target_feature(enable = "avx512f,avx2,fma")]
+    #[inline]
+    pub(super) unsafe fn fix_offset_lanes8(&self, cand: &[usize; LANES8], x: __m512d) -> __m512d {
+        let rows = cand.map(|c| _mm256_loadu_pd(self.start_fit[c].as_ptr()));
+        let [a0, a1, a2, a3] = v::transpose([rows[0], rows[1], rows[2], rows[3]]);
+        let [b0, b1, b2, b3] = v::transpose([rows[4], rows[5], rows[6], rows[7]]);
+        let [a0, a1, a2, a3] = [(a0, b0), (a1, b1), (a2, b2), (a3, b3)].map(|(a, b)| w::join(a, b));
+        let p = _mm512_add_pd(a2, _mm512_mul_pd(x, a3));
+        let p = _mm512_add_pd(a1, _mm512_mul_pd(x, p));
+        let p = _mm512_add_pd(a0, _mm512_mul_pd(x, p));
+        w::clamp(p, -1.0, 1.0)
     }
 
     /// g and g' (per fine step) at fine points j and j + 1 of each lane, as

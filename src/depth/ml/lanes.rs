@@ -115,6 +115,8 @@ pub(super) struct LaneStart<const N: usize> {
     pub gp: [f64; N],
     pub best: [f64; N],
     pub start: [usize; N],
+    /// The best coarse candidate.
+    pub cand: [usize; N],
 }
 
 impl<const N: usize> LaneStart<N> {
@@ -128,6 +130,7 @@ impl<const N: usize> LaneStart<N> {
             gp: [0.0; N],
             best: [0.0; N],
             start: [0; N],
+            cand: [0; N],
         }
     }
 
@@ -141,6 +144,7 @@ impl<const N: usize> LaneStart<N> {
             gp: std::array::from_fn(|q| self.gp[q]),
             best: std::array::from_fn(|q| self.best[q]),
             start: std::array::from_fn(|q| self.start[q]),
+            cand: std::array::from_fn(|q| self.cand[q]),
         }
     }
 }
@@ -276,7 +280,7 @@ impl MlPlan {
         let kc = self.coarse_index.len();
         let (mut gm, mut g0, mut gp, mut best) =
             ([0.0; LANES], [0.0; LANES], [0.0; LANES], [0.0; LANES]);
-        let mut start = [0usize; LANES];
+        let (mut start, mut cand) = ([0usize; LANES], [0usize; LANES]);
         for (l, buf) in lanes_buf.chunks_exact_mut(ps).enumerate() {
             if bad_bits & (1 << l) != 0 {
                 early[l] = PixelEstimate::invalid(Validity::NanInput);
@@ -297,6 +301,7 @@ impl MlPlan {
             }
             // g > 0: the maximum is a real candidate, not the zero padding.
             start[l] = self.coarse_index[c];
+            cand[l] = c;
             if c > 0 && c + 2 < kc {
                 // SAFETY: 0 < c and c + 1 < kc <= Kp = acc.len().
                 let g = |k: usize| *acc.get_unchecked(k) as f64;
@@ -314,6 +319,7 @@ impl MlPlan {
             gp,
             best,
             start,
+            cand,
         };
         self.fine_lanes::<MP>(&start, mean, lanes_buf, sigma, out);
     }
@@ -346,6 +352,7 @@ impl MlPlan {
             gp,
             best,
             start,
+            cand,
         } = *s;
         let fast = |l: usize| -i64::from(lane[l] == Lane::Fast);
         let mut active = _mm256_castsi256_pd(_mm256_set_epi64x(fast(3), fast(2), fast(1), fast(0)));
@@ -360,7 +367,7 @@ impl MlPlan {
                 -1.0,
                 1.0,
             );
-            let off = _mm256_and_pd(concave, off);
+            let off = _mm256_and_pd(concave, self.fix_offset_lanes(&cand, off));
             let mut j = clamp(
                 _mm256_floor_pd(_mm256_add_pd(
                     load(&best),
@@ -420,6 +427,24 @@ impl MlPlan {
                 }
             }
         }
+    }
+
+    /// [`MlPlan::fix_offset`] per lane, for lane l's candidate `cand[l]`.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    #[inline]
+    pub(super) unsafe fn fix_offset_lanes(
+        &self,
+        cand: &[usize; LANES],
+        x: std::arch::x86_64::__m256d,
+    ) -> std::arch::x86_64::__m256d {
+        use std::arch::x86_64::*;
+        let [a0, a1, a2, a3] =
+            v::transpose(cand.map(|c| _mm256_loadu_pd(self.start_fit[c].as_ptr())));
+        let p = _mm256_add_pd(a2, _mm256_mul_pd(x, a3));
+        let p = _mm256_add_pd(a1, _mm256_mul_pd(x, p));
+        let p = _mm256_add_pd(a0, _mm256_mul_pd(x, p));
+        v::clamp(p, -1.0, 1.0)
     }
 
     /// The coarse sums of every lane in single precision: lane l's sums (Kp values) into

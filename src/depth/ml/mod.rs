@@ -181,6 +181,9 @@ pub struct MlPlan {
     /// With the noise unknown: the g / |m~| below which the fit's own residual puts g
     /// under the detection threshold (None when no residual is left, M = unknowns).
     no_signal_ratio: Option<f64>,
+    /// Per coarse candidate, the cubic in the parabola's offset that predicts where the
+    /// peak is (see `start_fit`).
+    start_fit: Vec<[f64; 4]>,
     /// Whether the CPU runs the AVX2 + FMA build of the kernel.
     avx2: bool,
     /// Whether [`MlPlan::estimate_wide`] runs its AVX-512 build.
@@ -236,6 +239,7 @@ impl MlPlan {
             inside,
             uninformative_m: (smax - smin) * SPEED_OF_LIGHT / 12f64.sqrt(),
             coarse_slack: f64::INFINITY,
+            start_fit: Vec::new(),
             no_signal_ratio: no_signal_ratio(params.min_snr, m - p),
             avx2: avx2_available(),
             avx512: avx512_available(),
@@ -300,7 +304,74 @@ impl MlPlan {
             }
         }
         plan.coarse_padded = k;
+        plan.start_fit = plan.start_fit();
         Ok(plan)
+    }
+
+    /// Where the fine search starts. The parabola through the best coarse candidate c and
+    /// its neighbours puts the peak at x in [-1, 1] coarse steps from c, but g's peak is
+    /// not a parabola and its shape changes along the window (the templates are sampled at
+    /// the M delays, so their shape repeats with the delay spacing): x is off by 9-16 fine
+    /// points for half the pixels of a LiFi sweep, and each fine point of error costs
+    /// secant steps. The error is the templates', so it is fitted once per plan: for
+    /// noiseless pixels at fine points j* (m~ = c^(tau_j*), at least 16 per candidate),
+    /// per candidate c, the true offset (j* - index c) / coarse as a cubic in x, by least
+    /// squares. The search ends in the cell where g' changes sign wherever it starts, so
+    /// the fit only saves steps; a candidate with fewer than 8 points or a fit that is not
+    /// finite keeps x.
+    fn start_fit(&self) -> Vec<[f64; 4]> {
+        let (mp, kc) = (self.mp, self.coarse_index.len());
+        let row = |j: usize| &self.fine[j * 2 * mp..j * 2 * mp + self.m];
+        let g = |c: usize, t: &[f64]| -> f64 {
+            row(self.coarse_index[c])
+                .iter()
+                .zip(t)
+                .map(|(a, b)| a * b)
+                .sum()
+        };
+        let mut sums = vec![([[0.0f64; 4]; 4], [0.0f64; 4], 0usize); kc];
+        let stride = (self.coarse / 16).max(1);
+        for js in (0..self.n_fine).step_by(stride) {
+            let t = row(js);
+            // The best candidate near j*, as the coarse search finds it for this pixel.
+            let near = ((js as f64 / self.coarse as f64).round() as usize).min(kc - 1);
+            let (lo, hi) = (near.saturating_sub(1), (near + 1).min(kc - 1));
+            let c = (lo..=hi).fold(lo, |b, c| if g(c, t) > g(b, t) { c } else { b });
+            if c == 0 || c + 2 >= kc {
+                continue;
+            }
+            let (gm, g0, gp) = (g(c - 1, t), g(c, t), g(c + 1, t));
+            let curv = gm - 2.0 * g0 + gp;
+            if curv.is_nan() || curv >= 0.0 {
+                continue;
+            }
+            let x = (0.5 * (gm - gp) / curv).clamp(-1.0, 1.0);
+            let truth = (js as f64 - self.coarse_index[c] as f64) / self.coarse as f64;
+            let phi = [1.0, x, x * x, x * x * x];
+            let (a, r, n) = &mut sums[c];
+            for p in 0..4 {
+                for q in 0..4 {
+                    a[p][q] += phi[p] * phi[q];
+                }
+                r[p] += phi[p] * truth;
+            }
+            *n += 1;
+        }
+        sums.into_iter()
+            .map(|(a, r, n)| match solve(a, r) {
+                Some(f) if n >= 8 && f.iter().all(|v| v.is_finite()) => f,
+                _ => [0.0, 1.0, 0.0, 0.0],
+            })
+            .collect()
+    }
+
+    /// The start offset for candidate c whose parabola puts the peak at x (see
+    /// `start_fit`), in [-1, 1] coarse steps. The lanes do the same operations in the
+    /// same order.
+    #[inline(always)]
+    fn fix_offset(&self, c: usize, x: f64) -> f64 {
+        let [a0, a1, a2, a3] = self.start_fit[c];
+        (a0 + x * (a1 + x * (a2 + x * a3))).clamp(-1.0, 1.0)
     }
 
     /// The bound behind [`MlPlan::surely_no_signal`]: g's global maximum tau* either is a
@@ -478,7 +549,7 @@ impl MlPlan {
             let (gm, g0, gp) = (acc[cbest - 1], acc[cbest], acc[cbest + 1]);
             let curv = gm - 2.0 * g0 + gp;
             let offset = if curv < 0.0 {
-                (0.5 * (gm - gp) / curv).clamp(-1.0, 1.0)
+                self.fix_offset(cbest, (0.5 * (gm - gp) / curv).clamp(-1.0, 1.0))
             } else {
                 0.0
             };
@@ -695,6 +766,32 @@ fn no_signal_ratio(min_snr: f64, dof: usize) -> Option<f64> {
 }
 
 #[inline(always)]
+/// The solution of the N x N system a x = r by elimination with partial pivoting; None
+/// when a is singular.
+fn solve<const N: usize>(mut a: [[f64; N]; N], mut r: [f64; N]) -> Option<[f64; N]> {
+    for k in 0..N {
+        let p = (k..N).max_by(|&i, &j| a[i][k].abs().total_cmp(&a[j][k].abs()))?;
+        a.swap(k, p);
+        r.swap(k, p);
+        if a[k][k].abs() <= 1e-300 {
+            return None;
+        }
+        for i in k + 1..N {
+            let (f, pivot) = (a[i][k] / a[k][k], a[k]);
+            for (x, p) in a[i].iter_mut().zip(pivot).skip(k) {
+                *x -= f * p;
+            }
+            r[i] -= f * r[k];
+        }
+    }
+    let mut x = [0.0; N];
+    for k in (0..N).rev() {
+        let s: f64 = (k + 1..N).map(|j| a[k][j] * x[j]).sum();
+        x[k] = (r[k] - s) / a[k][k];
+    }
+    Some(x)
+}
+
 fn mean(v: &[f64]) -> f64 {
     v.iter().sum::<f64>() / v.len() as f64
 }
@@ -905,6 +1002,138 @@ mod tests {
             fired * 5 > pixels,
             "the shortcut decided {fired} of {pixels} pixels"
         );
+    }
+
+    #[test]
+    fn solve_finds_the_solution_and_refuses_a_singular_system() {
+        let a = [
+            [4.0, 1.0, 0.0, 2.0],
+            [1.0, 3.0, 1.0, 0.0],
+            [0.0, 1.0, 5.0, 1.0],
+            [2.0, 0.0, 1.0, 6.0],
+        ];
+        let x = [1.0, -2.0, 0.5, 3.0];
+        let r: [f64; 4] = std::array::from_fn(|i| (0..4).map(|j| a[i][j] * x[j]).sum());
+        let got = solve(a, r).unwrap();
+        assert!(
+            got.iter().zip(x).all(|(g, x)| (g - x).abs() < 1e-12),
+            "{got:?}"
+        );
+        // A zero first pivot needs the row swap.
+        let got = solve([[0.0, 1.0], [1.0, 0.0]], [2.0, 3.0]).unwrap();
+        assert_eq!(got, [3.0, 2.0]);
+        assert_eq!(solve([[1.0, 2.0], [2.0, 4.0]], [1.0, 2.0]), None);
+    }
+
+    /// Noiseless pixels at every fine point: the fitted start (`fix_offset`) puts the
+    /// search in the peak's cell or next to it for nearly all, where the parabola alone
+    /// (on the LiFi reference) misses by more for most; for both references, uniform and
+    /// sparse delays.
+    #[test]
+    fn the_fitted_start_lands_next_to_the_peak() {
+        let lifi = crate::study::common::Source::LiFiMax.model().0;
+        let gauss = ReferenceCurve::from_fn(-30e-9, 30e-9, 6001, |x| {
+            (-(x / 3e-9).powi(2)).exp() * (1.0 + 0.2 * (x / 2e-9).cos())
+        })
+        .unwrap();
+        let uniform =
+            |m: usize| -> Vec<f64> { (0..m).map(|i| i as f64 * 10e-9 / m as f64).collect() };
+        let sparse: Vec<f64> = [0.0, 1.0, 4.0, 6.0, 13.0, 17.0, 20.0, 23.0]
+            .iter()
+            .map(|k| k * 10e-9 / 23.0)
+            .collect();
+        for (name, c) in [("LiFi", &lifi), ("Gaussian", &gauss)] {
+            for delays in [uniform(16), uniform(8), sparse.clone()] {
+                let plan = MlPlan::new(c, &delays, &MlParams::default()).unwrap();
+                let (mp, kc) = (plan.mp, plan.coarse_index.len());
+                let row = |j: usize| &plan.fine[j * 2 * mp..j * 2 * mp + plan.m];
+                let (mut fit, mut parabola, mut n) = (0, 0, 0);
+                for js in 0..plan.n_fine {
+                    let t = row(js);
+                    let g: Vec<f64> = (0..kc)
+                        .map(|c| {
+                            row(plan.coarse_index[c])
+                                .iter()
+                                .zip(t)
+                                .map(|(a, b)| a * b)
+                                .sum()
+                        })
+                        .collect();
+                    let c = (0..kc).fold(0, |b, c| if g[c] > g[b] { c } else { b });
+                    let curv = if c > 0 && c + 2 < kc {
+                        g[c - 1] - 2.0 * g[c] + g[c + 1]
+                    } else {
+                        0.0
+                    };
+                    if curv >= 0.0 {
+                        continue;
+                    }
+                    let x = (0.5 * (g[c - 1] - g[c + 1]) / curv).clamp(-1.0, 1.0);
+                    let best = plan.coarse_index[c] as f64;
+                    let start = |off: f64| (best + off * plan.coarse as f64).floor();
+                    let near = |j: f64| (j - js as f64).abs() <= 1.0;
+                    fit += usize::from(near(start(plan.fix_offset(c, x))));
+                    parabola += usize::from(near(start(x)));
+                    n += 1;
+                }
+                let (fit, parabola) = (fit as f64 / n as f64, parabola as f64 / n as f64);
+                assert!(
+                    n > 500,
+                    "{name}, {} delays: {n} interior points",
+                    delays.len()
+                );
+                assert!(
+                    fit >= 0.9 && fit >= parabola,
+                    "{name}, {} delays: fitted start next to the peak for {fit:.3} of the points, \
+                     the parabola's for {parabola:.3}",
+                    delays.len()
+                );
+                if name == "LiFi" && delays.len() == 16 {
+                    assert!(parabola < 0.5, "the parabola alone: {parabola:.3}");
+                }
+            }
+        }
+    }
+
+    /// The lanes' start offsets are the per-pixel ones, bit for bit.
+    #[test]
+    fn the_lanes_fix_the_start_as_one_pixel_does() {
+        if !avx2_available() {
+            eprintln!("this CPU has no AVX2 + FMA: no lanes to compare");
+            return;
+        }
+        let lifi = crate::study::common::Source::LiFiMax.model().0;
+        let delays: Vec<f64> = (0..16).map(|i| i as f64 * 10e-9 / 16.0).collect();
+        let plan = MlPlan::new(&lifi, &delays, &MlParams::default()).unwrap();
+        let kc = plan.coarse_index.len();
+        let mut rng = hw_sim::rng::Rng::new(3);
+        for _ in 0..200 {
+            let cand: [usize; 8] =
+                std::array::from_fn(|_| (rng.uniform() * kc as f64) as usize % kc);
+            let x: [f64; 8] = std::array::from_fn(|_| 2.0 * rng.uniform() - 1.0);
+            let one: [f64; 8] = std::array::from_fn(|l| plan.fix_offset(cand[l], x[l]));
+            // SAFETY: AVX2 and FMA checked above, AVX-512F where it is used.
+            let four = unsafe {
+                let c4 = [cand[0], cand[1], cand[2], cand[3]];
+                lanes::v::to_array(
+                    plan.fix_offset_lanes(&c4, std::arch::x86_64::_mm256_loadu_pd(x.as_ptr())),
+                )
+            };
+            assert_eq!(
+                four.map(f64::to_bits),
+                [0, 1, 2, 3].map(|l| one[l].to_bits())
+            );
+            if avx512_available() {
+                let eight =
+                    unsafe {
+                        fine8::w::to_array(plan.fix_offset_lanes8(
+                            &cand,
+                            std::arch::x86_64::_mm512_loadu_pd(x.as_ptr()),
+                        ))
+                    };
+                assert_eq!(eight.map(f64::to_bits), one.map(f64::to_bits));
+            }
+        }
     }
 
     #[test]

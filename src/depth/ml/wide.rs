@@ -309,6 +309,7 @@ impl MlPlan {
                 }
                 let c = idx[k] as usize;
                 start.start[used] = self.coarse_index[c];
+                start.cand[used] = c;
                 if c > 0 && c + 2 < kc {
                     start.lane[used] = Lane::Fast;
                     start.gm[used] = g_below[k] as f64;
