@@ -1089,6 +1089,35 @@ fn the_udev_rules_and_the_unit_grant_group_access_only() {
     assert!(unit.contains("ExecStart=/usr/local/bin/pptofd --config /etc/pptof/pptofd.toml"));
 }
 
+/// The unit as systemd reads it: `systemd-analyze verify` (Debian's systemd, which
+/// scripts/setup-debian installs) on a copy whose ExecStart names an executable that exists
+/// here, since the daemon is not installed, prints nothing: no unknown key, no value it
+/// ignores (it reports those on stderr and still exits 0).
+#[test]
+fn systemd_reads_the_unit_without_a_complaint() {
+    let unit = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/systemd/pptofd.service"
+    ))
+    .unwrap();
+    let copy = unit.replace("ExecStart=/usr/local/bin/pptofd", "ExecStart=/bin/true");
+    assert_ne!(copy, unit, "the unit's ExecStart moved");
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("pptofd.service");
+    std::fs::write(&path, copy).unwrap();
+    let out = std::process::Command::new("systemd-analyze")
+        .arg("verify")
+        .arg(&path)
+        .output()
+        .expect("systemd-analyze (Debian's systemd package; scripts/setup-debian installs it)");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        out.status.success() && stderr.trim().is_empty(),
+        "systemd-analyze verify: {}\n{stderr}",
+        out.status
+    );
+}
+
 #[test]
 fn a_depth_stage_that_falls_behind_drops_and_counts_without_blocking_acquisition() {
     // Full-size frames through the slow paper estimator on one thread (about 0.3 s a frame)
