@@ -1096,6 +1096,7 @@ mod tests {
     }
 
     /// The lanes' start offsets are the per-pixel ones, bit for bit.
+    #[cfg(target_arch = "x86_64")]
     #[test]
     fn the_lanes_fix_the_start_as_one_pixel_does() {
         if !avx2_available() {
