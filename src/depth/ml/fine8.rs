@@ -13,6 +13,7 @@
 
 use super::kernel::Avx2;
 use super::lanes::{v, Lane, LaneStart, PixelResults};
+use super::simd;
 use super::{MlPlan, Offset, Validity};
 use std::arch::x86_64::*;
 
@@ -179,7 +180,7 @@ impl MlPlan {
         g: __m512d,
     ) -> __m512d {
         let (mp, ps) = (self.padded::<MP>(), self.pixel_scratch_len());
-        let wt = w::hermite_weights(t).map(|x| w::to_array(x));
+        let wt = simd::hermite_weights(t).map(|x| w::to_array(x));
         let ga = w::to_array(g);
         let mut acc = [_mm256_setzero_pd(); LANES8];
         for (l, a) in acc.iter_mut().enumerate() {
@@ -221,7 +222,7 @@ impl MlPlan {
         use hw_sim::units::SPEED_OF_LIGHT;
         use w::*;
         let zero = _mm512_setzero_pd();
-        let t = hermite_argmax(g0, g1, d0, d1);
+        let t = simd::hermite_argmax(g0, g1, d0, d1);
         // |u~|, mean(u) and h interpolated at each lane's delay, as the lanes do it.
         let (ja, ta) = (indices(j), to_array(t));
         assert_eq!(self.aux.len(), self.n_fine);
@@ -237,7 +238,7 @@ impl MlPlan {
         let [n0, u0, i0, _] = v::transpose([rows[0], rows[1], rows[2], rows[3]]);
         let [n1, u1, i1, _] = v::transpose([rows[4], rows[5], rows[6], rows[7]]);
         let (norm, mean_u, info) = (join(n0, n1), join(u0, u1), join(i0, i1));
-        let g = hermite(g0, g1, d0, d1, t);
+        let g = simd::hermite(g0, g1, d0, d1, t);
         let tau = _mm512_add_pd(
             splat(self.tau0),
             _mm512_mul_pd(_mm512_add_pd(j, t), splat(self.step)),
@@ -302,7 +303,8 @@ impl MlPlan {
 }
 
 /// Eight-lane helpers; every function here needs AVX-512F. Each is the lanes' helper of the
-/// same name (`super::lanes::v`) with masks for vector masks: the same arithmetic.
+/// same name (`super::lanes::v`) at twice the width; the Hermite step shared by both widths
+/// is in `super::simd`.
 pub(super) mod w {
     use super::LANES8;
     use std::arch::x86_64::*;
@@ -341,117 +343,11 @@ pub(super) mod w {
         _mm512_roundscale_pd::<{ _MM_FROUND_TO_NEG_INF | _MM_FROUND_NO_EXC }>(x)
     }
 
-    /// x with its sign flipped (a bit operation, so -0 for 0).
-    #[inline(always)]
-    pub unsafe fn negate(x: __m512d) -> __m512d {
-        _mm512_castsi512_pd(_mm512_xor_si512(
-            _mm512_castpd_si512(x),
-            _mm512_set1_epi64(i64::MIN),
-        ))
-    }
-
-    /// The sign of x on 1.
-    #[inline(always)]
-    pub unsafe fn sign_one(x: __m512d) -> __m512d {
-        _mm512_castsi512_pd(_mm512_or_si512(
-            _mm512_and_si512(_mm512_castpd_si512(x), _mm512_set1_epi64(i64::MIN)),
-            _mm512_castpd_si512(splat(1.0)),
-        ))
-    }
-
     /// The lanes' fine indices (exact non-negative integers held as f64).
     #[inline(always)]
     pub unsafe fn indices(j: __m512d) -> [usize; LANES8] {
         let mut k = [0i32; LANES8];
         _mm256_storeu_si256(k.as_mut_ptr().cast(), _mm512_cvttpd_epi32(j));
         k.map(|x| x as usize)
-    }
-
-    /// The cubic Hermite interpolant on [0, 1] per lane.
-    #[inline(always)]
-    pub unsafe fn hermite(
-        g0: __m512d,
-        g1: __m512d,
-        d0: __m512d,
-        d1: __m512d,
-        t: __m512d,
-    ) -> __m512d {
-        let [h00, h10, h01, h11] = hermite_weights(t);
-        _mm512_add_pd(
-            _mm512_add_pd(
-                _mm512_add_pd(_mm512_mul_pd(h00, g0), _mm512_mul_pd(h10, d0)),
-                _mm512_mul_pd(h01, g1),
-            ),
-            _mm512_mul_pd(h11, d1),
-        )
-    }
-
-    /// The cubic Hermite basis at t per lane.
-    #[inline(always)]
-    pub unsafe fn hermite_weights(t: __m512d) -> [__m512d; 4] {
-        let t2 = _mm512_mul_pd(t, t);
-        let t3 = _mm512_mul_pd(t2, t);
-        [
-            _mm512_add_pd(
-                _mm512_sub_pd(_mm512_mul_pd(splat(2.0), t3), _mm512_mul_pd(splat(3.0), t2)),
-                splat(1.0),
-            ),
-            _mm512_add_pd(_mm512_sub_pd(t3, _mm512_mul_pd(splat(2.0), t2)), t),
-            _mm512_add_pd(
-                _mm512_mul_pd(splat(-2.0), t3),
-                _mm512_mul_pd(splat(3.0), t2),
-            ),
-            _mm512_sub_pd(t3, t2),
-        ]
-    }
-
-    /// The maximising t in [0, 1] of the Hermite cubic per lane.
-    #[inline(always)]
-    pub unsafe fn hermite_argmax(g0: __m512d, g1: __m512d, d0: __m512d, d1: __m512d) -> __m512d {
-        let zero = _mm512_setzero_pd();
-        let abs = |x| _mm512_abs_pd(x);
-        let mul = |k: f64, x| _mm512_mul_pd(splat(k), x);
-        let a = _mm512_add_pd(
-            _mm512_sub_pd(_mm512_add_pd(mul(6.0, g0), mul(3.0, d0)), mul(6.0, g1)),
-            mul(3.0, d1),
-        );
-        let b = _mm512_sub_pd(
-            _mm512_add_pd(_mm512_sub_pd(mul(-6.0, g0), mul(4.0, d0)), mul(6.0, g1)),
-            mul(2.0, d1),
-        );
-        let c = d0;
-        let linear =
-            _mm512_cmp_pd_mask::<_CMP_LE_OQ>(abs(a), mul(1e-12, _mm512_add_pd(abs(b), abs(c))));
-        let t_linear = _mm512_mask_blend_pd(
-            _mm512_cmp_pd_mask::<_CMP_NEQ_UQ>(b, zero),
-            splat(0.5),
-            _mm512_div_pd(negate(c), b),
-        );
-        let disc = _mm512_max_pd(
-            _mm512_sub_pd(_mm512_mul_pd(b, b), _mm512_mul_pd(mul(4.0, a), c)),
-            zero,
-        );
-        let q = mul(
-            -0.5,
-            _mm512_add_pd(b, _mm512_mul_pd(sign_one(b), _mm512_sqrt_pd(disc))),
-        );
-        let r1 = _mm512_div_pd(q, a);
-        let r2 = _mm512_mask_blend_pd(
-            _mm512_cmp_pd_mask::<_CMP_NEQ_UQ>(q, zero),
-            r1,
-            _mm512_div_pd(c, q),
-        );
-        let unit = |r| {
-            _mm512_cmp_pd_mask::<_CMP_GE_OQ>(r, zero)
-                & _mm512_cmp_pd_mask::<_CMP_LE_OQ>(r, splat(1.0))
-        };
-        let falling = |r| {
-            _mm512_cmp_pd_mask::<_CMP_LE_OQ>(_mm512_add_pd(_mm512_mul_pd(mul(2.0, a), r), b), zero)
-        };
-        let mut t = _mm512_mask_blend_pd(unit(r1), r2, r1);
-        t = _mm512_mask_blend_pd(unit(r2) & falling(r2), t, r2);
-        t = _mm512_mask_blend_pd(unit(r1) & falling(r1), t, r1);
-        t = _mm512_mask_blend_pd(linear, t, t_linear);
-        clamp(t, 0.0, 1.0)
     }
 }

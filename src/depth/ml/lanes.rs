@@ -12,6 +12,8 @@
 
 #[cfg(target_arch = "x86_64")]
 use super::kernel::Avx2;
+#[cfg(target_arch = "x86_64")]
+use super::simd;
 use super::{MlPlan, Offset, PixelEstimate, Validity};
 
 /// Pixels per call of [`MlPlan::estimate_lanes`].
@@ -542,7 +544,7 @@ impl MlPlan {
     ) -> std::arch::x86_64::__m256d {
         use std::arch::x86_64::*;
         let (mp, ps) = (self.padded::<MP>(), self.pixel_scratch_len());
-        let w = v::hermite_weights(t).map(|x| v::to_array(x));
+        let w = simd::hermite_weights(t).map(|x| v::to_array(x));
         let ga = v::to_array(g);
         let mut acc = [_mm256_setzero_pd(); LANES];
         for (l, a) in acc.iter_mut().enumerate() {
@@ -585,7 +587,7 @@ impl MlPlan {
         use std::arch::x86_64::*;
         use v::*;
         let zero = _mm256_setzero_pd();
-        let t = hermite_argmax(g0, g1, d0, d1);
+        let t = simd::hermite_argmax(g0, g1, d0, d1);
         // |u~|, mean(u) and h interpolated at each lane's delay: one row of `aux` per end
         // of the cell, then columns to quantities.
         let (ja, ta) = (indices(j), to_array(t));
@@ -600,7 +602,7 @@ impl MlPlan {
             *r = _mm256_add_pd(lo, _mm256_mul_pd(splat(ta[l]), _mm256_sub_pd(hi, lo)));
         }
         let [norm, mean_u, info, _] = transpose(rows);
-        let g = hermite(g0, g1, d0, d1, t);
+        let g = simd::hermite(g0, g1, d0, d1, t);
         let tau = _mm256_add_pd(
             splat(self.tau0),
             _mm256_mul_pd(_mm256_add_pd(j, t), splat(self.step)),
@@ -833,98 +835,6 @@ pub(super) mod v {
             base += 8;
         }
         (0, _mm256_cvtss_f32(mx))
-    }
-
-    /// The cubic Hermite interpolant on [0, 1] per lane (as [`super::hermite`], same
-    /// operations in the same order).
-    #[inline(always)]
-    pub unsafe fn hermite(
-        g0: __m256d,
-        g1: __m256d,
-        d0: __m256d,
-        d1: __m256d,
-        t: __m256d,
-    ) -> __m256d {
-        let [h00, h10, h01, h11] = hermite_weights(t);
-        _mm256_add_pd(
-            _mm256_add_pd(
-                _mm256_add_pd(_mm256_mul_pd(h00, g0), _mm256_mul_pd(h10, d0)),
-                _mm256_mul_pd(h01, g1),
-            ),
-            _mm256_mul_pd(h11, d1),
-        )
-    }
-
-    /// The cubic Hermite basis at t per lane (as [`super::hermite_weights`]).
-    #[inline(always)]
-    pub unsafe fn hermite_weights(t: __m256d) -> [__m256d; 4] {
-        let t2 = _mm256_mul_pd(t, t);
-        let t3 = _mm256_mul_pd(t2, t);
-        [
-            _mm256_add_pd(
-                _mm256_sub_pd(_mm256_mul_pd(splat(2.0), t3), _mm256_mul_pd(splat(3.0), t2)),
-                splat(1.0),
-            ),
-            _mm256_add_pd(_mm256_sub_pd(t3, _mm256_mul_pd(splat(2.0), t2)), t),
-            _mm256_add_pd(
-                _mm256_mul_pd(splat(-2.0), t3),
-                _mm256_mul_pd(splat(3.0), t2),
-            ),
-            _mm256_sub_pd(t3, t2),
-        ]
-    }
-
-    /// The maximising t in [0, 1] of the Hermite cubic per lane (as
-    /// [`super::hermite_argmax`]: the root choices become blends).
-    #[inline(always)]
-    pub unsafe fn hermite_argmax(g0: __m256d, g1: __m256d, d0: __m256d, d1: __m256d) -> __m256d {
-        let zero = _mm256_setzero_pd();
-        let sign_bit = splat(-0.0);
-        let abs = |x| _mm256_andnot_pd(sign_bit, x);
-        let mul = |k: f64, x| _mm256_mul_pd(splat(k), x);
-        let a = _mm256_add_pd(
-            _mm256_sub_pd(_mm256_add_pd(mul(6.0, g0), mul(3.0, d0)), mul(6.0, g1)),
-            mul(3.0, d1),
-        );
-        let b = _mm256_sub_pd(
-            _mm256_add_pd(_mm256_sub_pd(mul(-6.0, g0), mul(4.0, d0)), mul(6.0, g1)),
-            mul(2.0, d1),
-        );
-        let c = d0;
-        let linear = _mm256_cmp_pd::<_CMP_LE_OQ>(abs(a), mul(1e-12, _mm256_add_pd(abs(b), abs(c))));
-        let t_linear = _mm256_blendv_pd(
-            splat(0.5),
-            _mm256_div_pd(_mm256_xor_pd(c, sign_bit), b),
-            _mm256_cmp_pd::<_CMP_NEQ_UQ>(b, zero),
-        );
-        let disc = _mm256_max_pd(
-            _mm256_sub_pd(_mm256_mul_pd(b, b), _mm256_mul_pd(mul(4.0, a), c)),
-            zero,
-        );
-        let sign_b = _mm256_or_pd(_mm256_and_pd(b, sign_bit), splat(1.0));
-        let q = mul(
-            -0.5,
-            _mm256_add_pd(b, _mm256_mul_pd(sign_b, _mm256_sqrt_pd(disc))),
-        );
-        let r1 = _mm256_div_pd(q, a);
-        let r2 = _mm256_blendv_pd(
-            r1,
-            _mm256_div_pd(c, q),
-            _mm256_cmp_pd::<_CMP_NEQ_UQ>(q, zero),
-        );
-        let unit = |r| {
-            _mm256_and_pd(
-                _mm256_cmp_pd::<_CMP_GE_OQ>(r, zero),
-                _mm256_cmp_pd::<_CMP_LE_OQ>(r, splat(1.0)),
-            )
-        };
-        let falling =
-            |r| _mm256_cmp_pd::<_CMP_LE_OQ>(_mm256_add_pd(_mm256_mul_pd(mul(2.0, a), r), b), zero);
-        let mut t = _mm256_blendv_pd(r2, r1, unit(r1));
-        t = _mm256_blendv_pd(t, r2, _mm256_and_pd(unit(r2), falling(r2)));
-        t = _mm256_blendv_pd(t, r1, _mm256_and_pd(unit(r1), falling(r1)));
-        t = _mm256_blendv_pd(t, t_linear, linear);
-        clamp(t, 0.0, 1.0)
     }
 }
 

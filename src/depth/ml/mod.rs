@@ -26,6 +26,7 @@
 mod fine8;
 mod kernel;
 mod lanes;
+mod simd;
 mod wide;
 
 use super::estimate::{Offset, PixelEstimate, Validity};
