@@ -11,7 +11,6 @@
 
 #![cfg(target_arch = "x86_64")]
 
-use super::kernel::Avx2;
 use super::lanes::{v, Lane, LaneStart, PixelResults};
 use super::simd;
 use super::{MlPlan, Offset, Validity};
@@ -39,7 +38,7 @@ impl MlPlan {
         assert!(lanes_buf.len() >= LANES8 * ps);
         let last = (self.n_fine - 1) as f64;
         let LaneStart {
-            mut lane,
+            lane,
             early,
             gm,
             g0,
@@ -48,6 +47,7 @@ impl MlPlan {
             start,
             cand,
         } = *s;
+        let mut found_bits = 0u32;
         let mut active: __mmask8 = 0;
         for (l, s) in lane.iter().enumerate() {
             active |= u8::from(*s == Lane::Fast) << l;
@@ -97,28 +97,22 @@ impl MlPlan {
                     break;
                 }
             }
-            for (l, s) in lane.iter_mut().enumerate() {
-                if *s == Lane::Fast && found & (1 << l) == 0 {
-                    *s = Lane::Fallback;
-                }
-            }
+            found_bits = found as u32;
             if found != 0 {
                 self.finish_lanes8::<MP>(q, j, mean, lanes_buf, sigma, out);
             }
         }
-        // The lanes off the fast path take the per-pixel estimator's safeguarded search.
-        let mean = to_array(mean);
-        for l in 0..LANES8 {
-            match lane[l] {
-                Lane::Fast => {}
-                Lane::Done => out.set(l, early[l]),
-                Lane::Fallback => {
-                    let mt = &lanes_buf[l * ps..l * ps + mp];
-                    let e = self.bracketed::<Avx2>(mt, mean[l], start[l], sigma);
-                    out.set(l, e);
-                }
-            }
-        }
+        self.off_path_lanes(
+            &lane,
+            found_bits,
+            &early,
+            &start,
+            to_array(mean),
+            lanes_buf,
+            mp,
+            sigma,
+            out,
+        );
     }
 
     /// [`MlPlan::fix_offset`] per lane, for lane l's candidate `cand[l]`.

@@ -344,10 +344,10 @@ impl MlPlan {
         use super::FAST_STEPS;
         use std::arch::x86_64::*;
         use v::*;
-        let (mp, ps) = (self.padded::<MP>(), self.pixel_scratch_len());
+        let mp = self.padded::<MP>();
         let last = (self.n_fine - 1) as f64;
         let LaneStart {
-            mut lane,
+            lane,
             early,
             gm,
             g0,
@@ -356,6 +356,7 @@ impl MlPlan {
             start,
             cand,
         } = *s;
+        let mut found_bits = 0u32;
         let fast = |l: usize| -i64::from(lane[l] == Lane::Fast);
         let mut active = _mm256_castsi256_pd(_mm256_set_epi64x(fast(3), fast(2), fast(1), fast(0)));
 
@@ -405,24 +406,50 @@ impl MlPlan {
                     break;
                 }
             }
-            let found_bits = _mm256_movemask_pd(found);
-            for (l, s) in lane.iter_mut().enumerate() {
-                if *s == Lane::Fast && found_bits & (1 << l) == 0 {
-                    *s = Lane::Fallback;
-                }
-            }
+            found_bits = _mm256_movemask_pd(found) as u32;
             if found_bits != 0 {
                 self.finish_lanes::<MP>(q, j, mean, lanes_buf, sigma, out);
             }
         }
-        // The lanes off the fast path take the per-pixel estimator's safeguarded search
-        // from their coarse maximum, on the samples already centred.
-        let mean = to_array(mean);
-        for l in 0..LANES {
+        self.off_path_lanes(
+            &lane,
+            found_bits,
+            &early,
+            &start,
+            to_array(mean),
+            lanes_buf,
+            mp,
+            sigma,
+            out,
+        );
+    }
+
+    /// The lanes the fast path did not finish: a lane that found no cell (its bit in
+    /// `found` clear) and every [`Lane::Fallback`] lane take the per-pixel estimator's
+    /// safeguarded search from their coarse maximum, on the samples already centred; a
+    /// [`Lane::Done`] lane gets its `early` result.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    #[inline]
+    #[allow(clippy::too_many_arguments)]
+    pub(super) unsafe fn off_path_lanes<const N: usize>(
+        &self,
+        lane: &[Lane; N],
+        found: u32,
+        early: &[PixelEstimate; N],
+        start: &[usize; N],
+        mean: [f64; N],
+        lanes_buf: &[f64],
+        mp: usize,
+        sigma: Option<f64>,
+        out: &mut PixelResults<N>,
+    ) {
+        let ps = self.pixel_scratch_len();
+        for l in 0..N {
             match lane[l] {
-                Lane::Fast => {}
+                Lane::Fast if found & (1 << l) != 0 => {}
                 Lane::Done => out.set(l, early[l]),
-                Lane::Fallback => {
+                Lane::Fast | Lane::Fallback => {
                     let mt = &lanes_buf[l * ps..l * ps + mp];
                     let e = self.bracketed::<Avx2>(mt, mean[l], start[l], sigma);
                     out.set(l, e);
