@@ -402,6 +402,8 @@ pub struct Worker {
     frame: DepthFrame,
     /// Helper threads for the frame's other chunks (none with one thread per frame).
     pool: Option<crate::stage_pool::Pool>,
+    /// Estimators built so far (one per new delay set).
+    plans_built: u64,
 }
 
 impl Worker {
@@ -411,7 +413,20 @@ impl Worker {
             plan: None,
             frame: DepthFrame::new(0, 0),
             pool: None,
+            plans_built: 0,
         }
+    }
+
+    /// Build the estimator (and start the helper threads) for sweeps with these
+    /// acknowledged delays ahead of the first one, so its depth frame does not wait for
+    /// the plan. A sweep with other delays still gets its own plan when it arrives.
+    pub fn prepare(&mut self, delays: &[DelayPs]) -> Result<(), StageError> {
+        self.plan(delays)
+    }
+
+    /// How many estimators this worker has built (one per new delay set).
+    pub fn plans_built(&self) -> u64 {
+        self.plans_built
     }
 
     /// The estimator for this delay set, built once per set.
@@ -453,6 +468,7 @@ impl Worker {
         };
         let scratch = (0..threads).map(|_| Scratch::new(&est)).collect();
         self.plan = Some((delays.to_vec(), est, scratch));
+        self.plans_built += 1;
         if threads > 1 && self.pool.as_ref().is_none_or(|p| p.threads() != threads) {
             let name = std::thread::current()
                 .name()

@@ -29,8 +29,16 @@ unsafe impl GlobalAlloc for Counting {
 #[global_allocator]
 static A: Counting = Counting;
 
-#[test]
-fn a_worker_allocates_nothing_after_its_first_sweep() {
+/// A small LiFiMAX Boehler bench: its scene file, one raw sweep of it (M = 16) and the
+/// reference curve and depth offset a stage needs.
+struct Small {
+    scene: String,
+    raw: RawSweep,
+    reference: Vec<[f64; 2]>,
+    depth_offset_m: f64,
+}
+
+fn small() -> Small {
     let scene = std::fs::read_to_string(concat!(
         env!("CARGO_MANIFEST_DIR"),
         "/config/scenes/lifimax-25cm.toml"
@@ -63,25 +71,41 @@ fn a_worker_allocates_nothing_after_its_first_sweep() {
     };
     let t = world.correlation.table(-50e-9, 25e-12, 4001);
     let reference: Vec<[f64; 2]> = (0..4001).map(|i| [t.lag(i), t.values[i]]).collect();
+    Small {
+        scene,
+        raw,
+        reference,
+        depth_offset_m: d_o,
+    }
+}
+
+fn worker(b: &Small, threads: usize) -> Worker {
+    let stage = Stage::new(Setup {
+        estimator: StageEstimator::Ml,
+        zero_offset: false,
+        reference: b.reference.clone(),
+        scene_toml: Some(b.scene.clone()),
+        depth_offset_m: b.depth_offset_m,
+        threads,
+    })
+    .unwrap();
+    Worker::new(Arc::new(stage))
+}
+
+#[test]
+fn a_worker_allocates_nothing_after_its_first_sweep() {
+    let b = small();
+    let (raw, w, h) = (&b.raw, b.raw.width, b.raw.height);
     let mut first: Option<DepthOutput> = None;
     for threads in [1, 3] {
-        let stage = Stage::new(Setup {
-            estimator: StageEstimator::Ml,
-            zero_offset: false,
-            reference: reference.clone(),
-            scene_toml: Some(scene.clone()),
-            depth_offset_m: d_o,
-            threads,
-        })
-        .unwrap();
-        let mut worker = Worker::new(Arc::new(stage));
+        let mut worker = worker(&b, threads);
         let mut out = DepthOutput::default();
-        worker.process(&raw, true, &mut out).unwrap();
+        worker.process(raw, true, &mut out).unwrap();
         let valid = out.validity.iter().filter(|&&v| v == 0).count();
         assert!(valid > w * h / 2, "{valid} valid");
         for _ in 0..3 {
             let before = ALLOCS.load(Ordering::Relaxed);
-            worker.process(&raw, true, &mut out).unwrap();
+            worker.process(raw, true, &mut out).unwrap();
             let n = ALLOCS.load(Ordering::Relaxed) - before;
             assert_eq!(
                 n, 0,
@@ -145,4 +169,30 @@ fn a_worker_allocates_nothing_after_its_first_sweep() {
             }
         }
     }
+}
+
+#[test]
+fn a_worker_prepared_for_the_delays_builds_no_plan_when_their_sweep_arrives() {
+    let b = small();
+    let mut ahead = worker(&b, 3);
+    ahead.prepare(&b.raw.delays).unwrap();
+    assert_eq!(ahead.plans_built(), 1);
+    let mut out = DepthOutput::default();
+    ahead.process(&b.raw, true, &mut out).unwrap();
+    assert_eq!(ahead.plans_built(), 1, "the sweep re-planned");
+    // The same frame as a worker that planned at the sweep.
+    let mut late = worker(&b, 3);
+    let mut want = DepthOutput::default();
+    late.process(&b.raw, true, &mut want).unwrap();
+    assert_eq!(late.plans_built(), 1);
+    assert_eq!(out.validity, want.validity);
+    let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+    assert_eq!(bits(&out.path), bits(&want.path));
+    assert_eq!(bits(&out.depth), bits(&want.depth));
+    // A sweep whose acknowledged delays differ from the prepared ones gets its own plan.
+    let mut moved = b.raw.clone();
+    moved.delays[15] = DelayPs(moved.delays[15].0 + 10);
+    ahead.process(&moved, true, &mut out).unwrap();
+    assert_eq!(ahead.plans_built(), 2);
+    assert_eq!(out.delays_ps.last(), Some(&moved.delays[15].0));
 }

@@ -11,7 +11,7 @@ use crate::delay::DelayPs;
 use crate::device::pmd::camera::Camera;
 use crate::device::pmd::driver::BoardError;
 use crate::sweeps::Sweep;
-use crossbeam_channel::{Receiver, RecvTimeoutError, Sender, TrySendError};
+use crossbeam_channel::{Receiver, RecvTimeoutError, Sender};
 use std::sync::atomic::Ordering;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -27,6 +27,19 @@ pub enum Control {
     SetExposure(u32),
     /// Abandon the current delay, leave the bench safe and end the thread.
     Shutdown,
+}
+
+/// What the acquisition sends the depth stage.
+#[derive(Debug)]
+pub enum ToStage {
+    /// A raw sweep to estimate.
+    Sweep(Handoff),
+    /// The delays of the sweep just started: the depth worker that takes it builds its
+    /// estimator and helper threads for them while the first sweep is acquired, instead
+    /// of after that sweep's last frame (the plan took 7.7-9.1 ms at M = 16 here, which
+    /// the first depth frame would otherwise wait for). With several workers the others
+    /// still plan at their first sweep.
+    Prepare(Vec<DelayPs>),
 }
 
 /// A raw sweep handed to the depth stage, with the sweep's name.
@@ -71,7 +84,7 @@ pub struct AcqLoop<C: Camera> {
     pub connect: Box<dyn FnMut() -> Result<C, BoardError> + Send>,
     pub shared: Arc<Shared>,
     pub control: Receiver<Control>,
-    pub to_stage: Sender<Handoff>,
+    pub to_stage: Sender<ToStage>,
     /// Raw sweeps handed back by the depth stage, for reuse.
     pub free: Receiver<RawSweep>,
     /// Raw sweeps for recorders (only filled while someone records).
@@ -190,10 +203,9 @@ impl<C: Camera> AcqLoop<C> {
                         sweep: r.sweep.name.clone(),
                         raw: buf,
                     };
-                    match self.to_stage.try_send(h) {
-                        Ok(()) => {}
-                        Err(TrySendError::Full(h)) | Err(TrySendError::Disconnected(h)) => {
-                            c.stage_drops.fetch_add(1, Ordering::Relaxed);
+                    if let Err(e) = self.to_stage.try_send(ToStage::Sweep(h)) {
+                        c.stage_drops.fetch_add(1, Ordering::Relaxed);
+                        if let ToStage::Sweep(h) = e.into_inner() {
                             spare = Some(h.raw);
                         }
                     }
@@ -255,6 +267,10 @@ impl<C: Camera> AcqLoop<C> {
             return None;
         }
         self.acq.resync();
+        // The acknowledged delays the sweeps will carry are these (validated on the
+        // delayer's grid), so the stage can plan for them now. A full hand-off means the
+        // stage is busy: it then plans at the first sweep, as it would without this.
+        let _ = self.to_stage.try_send(ToStage::Prepare(delays.clone()));
         self.shared.live().state = RunState::Running;
         tracing::info!(
             sweep = %sweep.name,

@@ -3,7 +3,7 @@
 //! hand the raw buffer back to the acquisition. Output frames come from a pool: a frame is
 //! reused once no client holds it, so steady state allocates nothing.
 
-use super::acquire::Handoff;
+use super::acquire::ToStage;
 use super::state::Shared;
 use crate::acquisition::RawSweep;
 use crate::stage::{DepthOutput, Stage, Worker};
@@ -39,7 +39,7 @@ impl Pool {
 pub fn spawn(
     n: usize,
     stage: Arc<Stage>,
-    input: Receiver<Handoff>,
+    input: Receiver<ToStage>,
     free: Sender<RawSweep>,
     shared: Arc<Shared>,
     out: broadcast::Sender<Arc<DepthOutput>>,
@@ -62,13 +62,23 @@ pub fn spawn(
 
 fn work(
     mut worker: Worker,
-    input: Receiver<Handoff>,
+    input: Receiver<ToStage>,
     free: Sender<RawSweep>,
     shared: Arc<Shared>,
     out: broadcast::Sender<Arc<DepthOutput>>,
 ) {
     let mut pool = Pool::default();
-    for h in input.iter() {
+    for job in input.iter() {
+        let h = match job {
+            ToStage::Sweep(h) => h,
+            ToStage::Prepare(delays) => {
+                // A failure here recurs with the sweep itself, which reports it.
+                if let Err(e) = worker.prepare(&delays) {
+                    tracing::debug!("depth stage: planning ahead: {e}");
+                }
+                continue;
+            }
+        };
         let mut frame = pool.take();
         let f = Arc::get_mut(&mut frame).expect("a pooled frame is unshared");
         match worker.process(&h.raw, shared.wants_depth(), f) {

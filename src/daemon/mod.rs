@@ -18,7 +18,7 @@ pub mod state;
 
 use crate::device::pmd::camera::Camera;
 use crate::stage::Stage;
-use acquire::{AcqLoop, Control, Handoff, Tuning};
+use acquire::{AcqLoop, Control, ToStage, Tuning};
 use bench::{run_until, Bench};
 use config::{Backend, Config};
 use hw_sim::bench::SimBench;
@@ -209,7 +209,7 @@ fn serve<C: Camera + 'static>(
         server::bind(&socket, cfg)?
     };
     let (control_tx, control_rx) = crossbeam_channel::unbounded::<Control>();
-    let (stage_tx, stage_rx) = crossbeam_channel::bounded::<Handoff>(cfg.depth.queue);
+    let (stage_tx, stage_rx) = crossbeam_channel::bounded::<ToStage>(cfg.depth.queue);
     let (free_tx, free_rx) = crossbeam_channel::unbounded();
     let (frames_tx, _) = tokio::sync::broadcast::channel(cfg.daemon.client_queue);
     let (raw_tx, _) = tokio::sync::broadcast::channel(cfg.daemon.client_queue);
