@@ -103,6 +103,12 @@ fn latency_with(c: &mut Criterion, pacing: &str, min_period_ms: u64) {
         },
     );
     g.finish();
+    if each.is_empty() {
+        // Filtered out on the command line: nothing was timed.
+        drop(client);
+        d.shutdown().unwrap();
+        return;
+    }
     each.sort_by(f64::total_cmp);
     eprintln!(
         "daemon latency ({pacing}): {} frames, median {:.2} ms, p10 {:.2} ms, p90 {:.2} ms",
