@@ -161,6 +161,42 @@ fn simulate_then_depth_recovers_the_scene_within_its_bounds() {
         dir.path().join("z").to_str().unwrap(),
     ]);
     assert!(o.status.success(), "{}", stderr(&o));
+    // The simulator writes float32; the same sweep as float64 takes the double-precision
+    // kernel, the float32 one the kernel reading single-precision planes: the same frame.
+    let sweep = npy::read(&sim.join("sweep.npy")).unwrap();
+    assert_eq!(sweep.dtype, npy::Dtype::F32);
+    let sim64 = dir.path().join("sim64");
+    std::fs::create_dir(&sim64).unwrap();
+    for f in std::fs::read_dir(&sim).unwrap() {
+        let f = f.unwrap().path();
+        std::fs::copy(&f, sim64.join(f.file_name().unwrap())).unwrap();
+    }
+    npy::write_f64(&sim64.join("sweep.npy"), &sweep.shape, &sweep.data).unwrap();
+    let out64 = dir.path().join("depth64");
+    let o = pptof(&[
+        "depth",
+        "--in",
+        sim64.to_str().unwrap(),
+        "--geometry",
+        &s,
+        "--out",
+        out64.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    for f in [
+        "path.npy",
+        "amplitude.npy",
+        "crlb.npy",
+        "validity.npy",
+        "depth.npy",
+    ] {
+        let (a, b) = (
+            npy::read(&out.join(f)).unwrap(),
+            npy::read(&out64.join(f)).unwrap(),
+        );
+        let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        assert!(bits(&a.data) == bits(&b.data), "{f} differs");
+    }
 }
 
 #[test]

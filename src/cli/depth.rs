@@ -146,8 +146,16 @@ pub fn run(a: Args) -> Result<(), CliError> {
         .max(1);
     let mut scratch: Vec<Scratch> = (0..threads).map(|_| Scratch::new(&estimator)).collect();
     let mut frame = DepthFrame::new(w, h);
-    // The reader widens float32 to float64 exactly, so one kernel serves both.
-    let view = Samples::F64(&sweep.data);
+    // The reader widened float32 exactly; narrowed back, such a sweep takes the kernel
+    // that reads single-precision planes in place (on AVX-512 machines sixteen pixels at
+    // a time), which gives the double-precision kernel's results bit for bit.
+    let narrowed: Vec<f32>;
+    let view = if sweep.dtype == Dtype::F32 {
+        narrowed = sweep.data.iter().map(|&v| v as f32).collect();
+        Samples::F32(&narrowed)
+    } else {
+        Samples::F64(&sweep.data)
+    };
     let start = Instant::now();
     estimator.estimate_frame(
         view,
