@@ -1,10 +1,11 @@
 //! pptofd on the simulated bench at full size (640x240, the LiFiMAX Boehler scene, M = 16):
 //! the latency from a sweep's last raw frame to its depth frame read by a client, with the
-//! depth error of those frames against the scene's ground truth printed beside it, twice:
-//! with sweeps back to back, where the simulator renders the next sweep on the same two
-//! cores while the depth stage works, and with sweeps a second apart, where the depth stage
-//! has the cores as on a real bench (there the acquisition thread waits on USB transfers
-//! and uses little CPU); and the
+//! depth error of those frames against the scene's ground truth printed beside it, three
+//! times: a client subscribed to every output (2.6 MB a frame) with sweeps back to back,
+//! where the simulator renders the next sweep on the same two cores while the depth stage
+//! works, and with sweeps a second apart, where the depth stage has the cores as on a real
+//! bench (there the acquisition thread waits on USB transfers and uses little CPU); and a
+//! client subscribed to the z-depth and validity only (0.77 MB), back to back. Then the
 //! delayer's command overhead per delay at 115200 baud (set + acknowledged read-back
 //! through the simulated unit on a pseudo-terminal, which models the byte time).
 
@@ -44,18 +45,22 @@ fn daemon(dir: &std::path::Path, min_period_ms: u64) -> Handle {
     .unwrap()
 }
 
+/// Every output a client can subscribe to (17 bytes a pixel, 2.6 MB a frame).
+const EVERY: &[&str] = &["depth", "path", "amplitude", "validity", "crlb"];
+/// What a client placing points needs: z-depth and validity (5 bytes a pixel).
+const DEPTH: &[&str] = &["depth", "validity"];
+
 fn latency(c: &mut Criterion) {
-    latency_with(c, "back to back", 0);
-    latency_with(c, "sweeps 1 s apart", 1000);
+    latency_with(c, "back to back", 0, EVERY);
+    latency_with(c, "sweeps 1 s apart", 1000, EVERY);
+    latency_with(c, "back to back, depth + validity", 0, DEPTH);
 }
 
-fn latency_with(c: &mut Criterion, pacing: &str, min_period_ms: u64) {
+fn latency_with(c: &mut Criterion, pacing: &str, min_period_ms: u64, outputs: &[&str]) {
     let dir = tempfile::tempdir().unwrap();
     let d = daemon(dir.path(), min_period_ms);
     let mut client = Client::connect(&d.socket).unwrap();
-    client
-        .subscribe(&["depth", "path", "amplitude", "validity", "crlb"])
-        .unwrap();
+    client.subscribe(outputs).unwrap();
     // The error these frames are served at, against the scene's ground truth.
     let scene = hw_sim::scene::SceneConfig::load(std::path::Path::new(concat!(
         env!("CARGO_MANIFEST_DIR"),
