@@ -22,12 +22,14 @@ pub(super) const LANES8: usize = 8;
 impl MlPlan {
     /// The fine search of eight lanes from their coarse maxima (`s`), on their centred
     /// samples (each lane's first Mp values of `lanes_buf`, a stride of
-    /// [`MlPlan::pixel_scratch_len`] apart) with means `mean`; as [`MlPlan::fine_lanes`].
+    /// [`MlPlan::pixel_scratch_len`] apart) with means `mean` and energies `energy`; as
+    /// [`MlPlan::fine_lanes`].
     #[target_feature(enable = "avx512f,avx2,fma")]
     pub(super) unsafe fn fine_lanes8<const MP: usize>(
         &self,
         s: &LaneStart<LANES8>,
         mean: __m512d,
+        energy: __m512d,
         lanes_buf: &mut [f64],
         sigma: Option<f64>,
         out: &mut PixelResults<LANES8>,
@@ -99,7 +101,7 @@ impl MlPlan {
             }
             found_bits = found as u32;
             if found != 0 {
-                self.finish_lanes8::<MP>(q, j, mean, lanes_buf, sigma, out);
+                self.finish_lanes8::<MP>(q, j, (mean, energy, found), lanes_buf, sigma, out);
             }
         }
         self.off_path_lanes(
@@ -201,6 +203,42 @@ impl MlPlan {
         )
     }
 
+    /// [`MlPlan::gram_lanes`] for eight lanes.
+    #[target_feature(enable = "avx512f,avx2,fma")]
+    #[inline]
+    unsafe fn gram_lanes8(&self, ja: &[usize; LANES8]) -> [__m512d; 10] {
+        let lo = self.gram_lanes(&[ja[0], ja[1], ja[2], ja[3]]);
+        let hi = self.gram_lanes(&[ja[4], ja[5], ja[6], ja[7]]);
+        std::array::from_fn(|e| w::join(lo[e], hi[e]))
+    }
+
+    /// [`MlPlan::residual_of_fit_lanes`] for eight lanes.
+    #[target_feature(enable = "avx512f,avx2,fma")]
+    #[inline]
+    unsafe fn residual_of_fit_lanes8<const MP: usize>(
+        &self,
+        lanes_buf: &[f64],
+        (ja, t, g): (&[usize; LANES8], __m512d, __m512d),
+        energy: __m512d,
+        found: __mmask8,
+    ) -> __m512d {
+        let w = simd::hermite_weights(t);
+        let closed = simd::residual_closed(energy, g, w, self.gram_lanes8(ja));
+        let ok = _mm512_cmp_pd_mask::<_CMP_GE_OQ>(
+            closed,
+            _mm512_mul_pd(w::splat(super::CLOSED_MIN), energy),
+        );
+        let direct = !ok & found;
+        if direct == 0 {
+            return closed;
+        }
+        _mm512_mask_blend_pd(
+            direct,
+            closed,
+            self.residual_lanes8::<MP>(lanes_buf, ja, t, g),
+        )
+    }
+
     /// [`MlPlan::finish_lanes`] for eight lanes.
     #[target_feature(enable = "avx512f,avx2,fma")]
     #[allow(clippy::too_many_arguments)]
@@ -208,7 +246,7 @@ impl MlPlan {
         &self,
         [g0, d0, g1, d1]: [__m512d; 4],
         j: __m512d,
-        mean: __m512d,
+        (mean, energy, found): (__m512d, __m512d, __mmask8),
         lanes_buf: &[f64],
         sigma: Option<f64>,
         out: &mut PixelResults<LANES8>,
@@ -249,7 +287,7 @@ impl MlPlan {
         let s = match sigma {
             Some(s) => Some(splat(s)),
             None if dof > 0 => Some(_mm512_sqrt_pd(_mm512_div_pd(
-                self.residual_lanes8::<MP>(lanes_buf, &ja, t, g),
+                self.residual_of_fit_lanes8::<MP>(lanes_buf, (&ja, t, g), energy, found),
                 splat(dof as f64),
             ))),
             None => None,

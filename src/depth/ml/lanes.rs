@@ -323,12 +323,13 @@ impl MlPlan {
             start,
             cand,
         };
-        self.fine_lanes::<MP>(&start, mean, lanes_buf, sigma, out);
+        self.fine_lanes::<MP>(&start, mean, energy, lanes_buf, sigma, out);
     }
 
     /// The fine search of four lanes from their coarse maxima (`s`), on their centred
     /// samples (each lane's first Mp values of `lanes_buf`, a stride of
-    /// [`MlPlan::pixel_scratch_len`] apart) with means `mean`: the lanes on the fast path in
+    /// [`MlPlan::pixel_scratch_len`] apart) with means `mean` and energies `energy` (their
+    /// centred samples' sums of squares): the lanes on the fast path in
     /// vectors, the others through the per-pixel estimator's safeguarded search; every
     /// lane's result to `out` (a [`Lane::Done`] lane gets its `early` result).
     #[cfg(target_arch = "x86_64")]
@@ -337,6 +338,7 @@ impl MlPlan {
         &self,
         s: &LaneStart<LANES>,
         mean: std::arch::x86_64::__m256d,
+        energy: std::arch::x86_64::__m256d,
         lanes_buf: &mut [f64],
         sigma: Option<f64>,
         out: &mut LaneResults,
@@ -408,7 +410,8 @@ impl MlPlan {
             }
             found_bits = _mm256_movemask_pd(found) as u32;
             if found_bits != 0 {
-                self.finish_lanes::<MP>(q, j, mean, lanes_buf, sigma, out);
+                let lanes = (mean, energy, found);
+                self.finish_lanes::<MP>(q, j, lanes, lanes_buf, sigma, out);
             }
         }
         self.off_path_lanes(
@@ -596,6 +599,53 @@ impl MlPlan {
         v::hsum4(acc)
     }
 
+    /// The ten entries of [`MlPlan::gram`] at each lane's fine point, entry by entry.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    #[inline]
+    pub(super) unsafe fn gram_lanes(&self, ja: &[usize; 4]) -> [std::arch::x86_64::__m256d; 10] {
+        use std::arch::x86_64::*;
+        // SAFETY: every index is a fine point (below n_fine = gram.len()), and each entry
+        // holds twelve values.
+        let rows = |o: usize| ja.map(|j| _mm256_loadu_pd(self.gram[j].as_ptr().add(o)));
+        let [a0, a1, a2, a3] = v::transpose(rows(0));
+        let [b0, b1, b2, b3] = v::transpose(rows(4));
+        let [c0, c1, _, _] = v::transpose(rows(8));
+        [a0, a1, a2, a3, b0, b1, b2, b3, c0, c1]
+    }
+
+    /// [`MlPlan::residual_of_fit`] per lane: closed-form, and summed over the samples for
+    /// the lanes in `found` where the closed form would lose accuracy.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    #[inline]
+    unsafe fn residual_of_fit_lanes<const MP: usize>(
+        &self,
+        lanes_buf: &[f64],
+        (ja, t, g): (
+            &[usize; 4],
+            std::arch::x86_64::__m256d,
+            std::arch::x86_64::__m256d,
+        ),
+        energy: std::arch::x86_64::__m256d,
+        found: std::arch::x86_64::__m256d,
+    ) -> std::arch::x86_64::__m256d {
+        use std::arch::x86_64::*;
+        let w = simd::hermite_weights(t);
+        let closed = simd::residual_closed(energy, g, w, self.gram_lanes(ja));
+        let ok =
+            _mm256_cmp_pd::<_CMP_GE_OQ>(closed, _mm256_mul_pd(v::splat(super::CLOSED_MIN), energy));
+        let direct = _mm256_andnot_pd(ok, found);
+        if _mm256_movemask_pd(direct) == 0 {
+            return closed;
+        }
+        _mm256_blendv_pd(
+            closed,
+            self.residual_lanes::<MP>(lanes_buf, ja, t, g),
+            direct,
+        )
+    }
+
     /// The Hermite maximum in each lane's cell and what [`MlPlan::finish`] derives from it,
     /// stored for every lane (the caller then overwrites the lanes not on the fast path).
     #[cfg(target_arch = "x86_64")]
@@ -605,7 +655,11 @@ impl MlPlan {
         &self,
         [g0, d0, g1, d1]: [std::arch::x86_64::__m256d; 4],
         j: std::arch::x86_64::__m256d,
-        mean: std::arch::x86_64::__m256d,
+        (mean, energy, found): (
+            std::arch::x86_64::__m256d,
+            std::arch::x86_64::__m256d,
+            std::arch::x86_64::__m256d,
+        ),
         lanes_buf: &[f64],
         sigma: Option<f64>,
         out: &mut LaneResults,
@@ -648,7 +702,7 @@ impl MlPlan {
         let s = match sigma {
             Some(s) => Some(splat(s)),
             None if dof > 0 => Some(_mm256_sqrt_pd(_mm256_div_pd(
-                self.residual_lanes::<MP>(lanes_buf, &ja, t, g),
+                self.residual_of_fit_lanes::<MP>(lanes_buf, (&ja, t, g), energy, found),
                 splat(dof as f64),
             ))),
             None => None,

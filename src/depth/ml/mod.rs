@@ -172,6 +172,11 @@ pub struct MlPlan {
     /// Per fine point: |u~| (or |u|), mean(u), h = |P_perp u'|^2 and a zero, packed so the
     /// lanes' interpolation loads one vector per point.
     aux: Vec<[f64; 4]>,
+    /// Per fine point j: the Gram matrix of the cell's Hermite basis (c^ and its scaled
+    /// slope at j, then at j + 1, or at j again for the last point), its ten distinct
+    /// entries row by row (00 01 02 03 11 12 13 22 23 33) and two zeros, so the residual
+    /// of a fit in the cell is closed-form ([`MlPlan::residual_of_fit`]).
+    gram: Vec<[f64; 12]>,
     /// Delays tau for which the correlation peak lies inside the swept window.
     inside: (f64, f64),
     /// Path spread of a guess uniform over the swept window, (s_max - s_min) c / sqrt 12.
@@ -237,6 +242,7 @@ impl MlPlan {
             coarse_index: Vec::new(),
             coarse_padded: 0,
             aux: vec![[0.0; 4]; n_fine],
+            gram: Vec::new(),
             inside,
             uninformative_m: (smax - smin) * SPEED_OF_LIGHT / 12f64.sqrt(),
             coarse_slack: f64::INFINITY,
@@ -276,6 +282,7 @@ impl MlPlan {
             }
             plan.aux[j][AUX_INFO] = (dd - proj * proj).max(0.0);
         }
+        plan.gram = (0..n_fine).map(|j| plan.gram_at(j)).collect();
         plan.coarse_slack = plan.coarse_slack();
         let mut j = 0;
         loop {
@@ -662,6 +669,42 @@ impl MlPlan {
         )
     }
 
+    /// Entry [`MlPlan::gram`] for fine point j.
+    fn gram_at(&self, j: usize) -> [f64; 12] {
+        let k = (j + 1).min(self.n_fine - 1);
+        let row = |r: usize, slope: bool| {
+            let at = r * 2 * self.mp + if slope { self.mp } else { 0 };
+            &self.fine[at..at + self.m]
+        };
+        let basis = [row(j, false), row(j, true), row(k, false), row(k, true)];
+        let dot =
+            |a: usize, b: usize| -> f64 { basis[a].iter().zip(basis[b]).map(|(x, y)| x * y).sum() };
+        let mut g = [0.0; 12];
+        let mut e = 0;
+        for a in 0..4 {
+            for b in a..4 {
+                g[e] = dot(a, b);
+                e += 1;
+            }
+        }
+        g
+    }
+
+    /// The residual |m~ - g c^(tau)|^2 of the fit in cell j at t, for a pixel of energy
+    /// |m~|^2 = `energy`: in closed form ([`residual_closed`]) where that keeps its
+    /// accuracy, else summed over the samples ([`MlPlan::residual`]). The closed form
+    /// cancels: its error is a few ulps of the energy, so it is used only while the
+    /// residual is at least [`CLOSED_MIN`] of the energy (a relative error of at most
+    /// ~1e-10 there); for a smaller residual (SNR above ~50 dB) the direct sum is taken.
+    fn residual_of_fit(&self, mt: &[f64], energy: f64, j: usize, t: f64, g: f64) -> f64 {
+        let closed = residual_closed(energy, g, hermite_weights(t), &self.gram[j]);
+        if closed >= CLOSED_MIN * energy {
+            closed
+        } else {
+            self.residual(mt, j, t, g)
+        }
+    }
+
     /// |m~ - g c^(tau)|^2 at tau = tau0 + (j + t) step, with c^(tau) the cubic Hermite
     /// interpolant of the tabulated templates and slopes at fine points j and j + 1 (so
     /// that <m~, c^(tau)> is exactly the interpolated g).
@@ -708,10 +751,13 @@ impl MlPlan {
             Offset::Zero => 0.0,
         };
         let dof = self.m - self.offset.unknowns();
-        // Unknown noise: from the residual of the fit, computed directly (|m~|^2 - g^2 would
-        // cancel to rounding at high SNR).
-        let sigma =
-            sigma.or_else(|| (dof > 0).then(|| (self.residual(mt, j, t, g) / dof as f64).sqrt()));
+        // Unknown noise: from the residual of the fit.
+        let sigma = sigma.or_else(|| {
+            (dof > 0).then(|| {
+                let energy: f64 = mt[..self.m].iter().map(|v| v * v).sum();
+                (self.residual_of_fit(mt, energy, j, t, g) / dof as f64).sqrt()
+            })
+        });
         if let Some(s) = sigma {
             if g < self.min_snr * s {
                 return PixelEstimate::invalid(Validity::NoSignal);
@@ -746,6 +792,25 @@ impl MlPlan {
             validity,
         }
     }
+}
+
+/// The smallest residual, as a fraction of the pixel's energy, taken in closed form.
+const CLOSED_MIN: f64 = 1e-5;
+
+/// |m~ - g c^(tau)|^2 = |m~|^2 - g^2 (2 - w'Gw): with w the Hermite weights at t and G the
+/// Gram matrix of the cell's basis (`gram`, as [`MlPlan::gram`]), |c^(tau)|^2 = w'Gw, and
+/// <m~, c^(tau)> = g exactly (the interpolated g is the same combination of the four dot
+/// products). `simd::residual_closed` does the same operations per lane.
+#[inline(always)]
+fn residual_closed(energy: f64, g: f64, w: [f64; 4], gram: &[f64; 12]) -> f64 {
+    let [g00, g01, g02, g03, g11, g12, g13, g22, g23, g33, _, _] = *gram;
+    let [w0, w1, w2, w3] = w;
+    let gw0 = g00 * w0 + g01 * w1 + g02 * w2 + g03 * w3;
+    let gw1 = g01 * w0 + g11 * w1 + g12 * w2 + g13 * w3;
+    let gw2 = g02 * w0 + g12 * w1 + g22 * w2 + g23 * w3;
+    let gw3 = g03 * w0 + g13 * w1 + g23 * w2 + g33 * w3;
+    let q = w0 * gw0 + w1 * gw1 + w2 * gw2 + w3 * gw3;
+    energy - g * g * (2.0 - q)
 }
 
 /// Columns of [`MlPlan::aux`].
@@ -1136,6 +1201,65 @@ mod tests {
                 assert_eq!(eight.map(f64::to_bits), one.map(f64::to_bits));
             }
         }
+    }
+
+    /// Where the closed form is taken (residual >= CLOSED_MIN of the energy) it is the
+    /// summed residual to 2e-10 (9e-11 seen); elsewhere the sum itself is taken. Pixels of every SNR
+    /// from -30 to 120 dB, in every kind of cell, so both branches occur.
+    #[test]
+    fn the_closed_form_residual_is_the_summed_one_where_it_is_used() {
+        let lifi = crate::study::common::Source::LiFiMax.model().0;
+        let mut rng = hw_sim::rng::Rng::new(5);
+        let (mut closed_used, mut summed) = (0, 0);
+        for m in [3, 4, 8, 13, 16] {
+            let delays: Vec<f64> = (0..m).map(|i| i as f64 * 10e-9 / m as f64).collect();
+            for offset in [Offset::Free, Offset::Zero] {
+                let params = MlParams {
+                    offset,
+                    ..MlParams::default()
+                };
+                let plan = MlPlan::new(&lifi, &delays, &params).unwrap();
+                let n = plan.n_fine;
+                let row = |r: usize, slope: bool| {
+                    &plan.fine[r * 2 * plan.mp + if slope { plan.mp } else { 0 }..][..m]
+                };
+                let dot = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| x * y).sum::<f64>();
+                for _ in 0..400 {
+                    let j = rng.below(n as u64) as usize;
+                    let k = (j + 1).min(n - 1);
+                    let t = rng.uniform();
+                    let snr_db = -30.0 + 150.0 * rng.uniform();
+                    let sigma = 10f64.powf(-snr_db / 20.0);
+                    let a = 0.5 + rng.uniform();
+                    let mt: Vec<f64> = row(j, false)
+                        .iter()
+                        .map(|c| a * c + sigma * rng.normal())
+                        .collect();
+                    let (g0, d0) = (dot(&mt, row(j, false)), dot(&mt, row(j, true)));
+                    let (g1, d1) = (dot(&mt, row(k, false)), dot(&mt, row(k, true)));
+                    let g = hermite(g0, g1, d0, d1, t);
+                    let energy = dot(&mt, &mt);
+                    let sum = plan.residual(&mt, j, t, g);
+                    let closed = residual_closed(energy, g, hermite_weights(t), &plan.gram[j]);
+                    let taken = plan.residual_of_fit(&mt, energy, j, t, g);
+                    if closed >= CLOSED_MIN * energy {
+                        closed_used += 1;
+                        assert_eq!(taken.to_bits(), closed.to_bits());
+                        assert!(
+                            (closed - sum).abs() <= 2e-10 * sum,
+                            "M = {m}, {snr_db:.0} dB: closed {closed:e}, summed {sum:e}"
+                        );
+                    } else {
+                        summed += 1;
+                        assert_eq!(taken.to_bits(), sum.to_bits());
+                    }
+                }
+            }
+        }
+        assert!(
+            closed_used > 1000 && summed > 500,
+            "{closed_used} closed, {summed} summed"
+        );
     }
 
     #[test]

@@ -210,6 +210,27 @@ pub(super) unsafe fn hermite_weights<V: Lanes>(t: V) -> [V; 4] {
     ]
 }
 
+/// The fit's residual in closed form per lane (as `super::residual_closed`, the same
+/// operations), from each lane's energy, g, Hermite weights and Gram entries.
+#[inline(always)]
+pub(super) unsafe fn residual_closed<V: Lanes>(energy: V, g: V, w: [V; 4], gram: [V; 10]) -> V {
+    let [g00, g01, g02, g03, g11, g12, g13, g22, g23, g33] = gram;
+    let [w0, w1, w2, w3] = w;
+    let row = |a: V, b: V, c: V, d: V| a.mul(w0).add(b.mul(w1)).add(c.mul(w2)).add(d.mul(w3));
+    let (gw0, gw1, gw2, gw3) = (
+        row(g00, g01, g02, g03),
+        row(g01, g11, g12, g13),
+        row(g02, g12, g22, g23),
+        row(g03, g13, g23, g33),
+    );
+    let q = w0
+        .mul(gw0)
+        .add(w1.mul(gw1))
+        .add(w2.mul(gw2))
+        .add(w3.mul(gw3));
+    energy.sub(g.mul(g).mul(V::splat(2.0).sub(q)))
+}
+
 /// The maximising t in [0, 1] of the Hermite cubic per lane (as `super::hermite_argmax`:
 /// the root choices become selections).
 #[inline(always)]

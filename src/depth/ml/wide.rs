@@ -279,15 +279,17 @@ impl MlPlan {
         _mm512_storeu_ps(g_below.as_mut_ptr(), below);
         _mm512_storeu_ps(g_above.as_mut_ptr(), above);
         _mm512_storeu_epi32(idx.as_mut_ptr(), index);
-        let mut mean = [0f64; WIDE];
+        let (mut mean, mut energy) = ([0f64; WIDE], [0f64; WIDE]);
         _mm512_storeu_pd(mean.as_mut_ptr(), mean0);
         _mm512_storeu_pd(mean.as_mut_ptr().add(8), mean1);
+        _mm512_storeu_pd(energy.as_mut_ptr(), e0);
+        _mm512_storeu_pd(energy.as_mut_ptr().add(8), e1);
         let column = _mm256_setr_epi32(0, 16, 32, 48, 64, 80, 96, 112);
         let pb = lanes_buf.as_mut_ptr();
         while left != 0 {
             let mut start = LaneStart::<LANES8>::unused();
             let mut pixel = [0usize; LANES8];
-            let mut lane_mean = [0f64; LANES8];
+            let (mut lane_mean, mut lane_energy) = ([0f64; LANES8], [0f64; LANES8]);
             let mut used = 0;
             while left != 0 && used < LANES8 {
                 let k = left.trailing_zeros() as usize;
@@ -321,12 +323,21 @@ impl MlPlan {
                 }
                 pixel[used] = k;
                 lane_mean[used] = mean[k];
+                lane_energy[used] = energy[k];
                 used += 1;
             }
             if used > LANES {
                 let mut lane_out = PixelResults::<LANES8>::default();
                 let lane_mean = _mm512_loadu_pd(lane_mean.as_ptr());
-                self.fine_lanes8::<MP>(&start, lane_mean, lanes_buf, sigma, &mut lane_out);
+                let lane_energy = _mm512_loadu_pd(lane_energy.as_ptr());
+                self.fine_lanes8::<MP>(
+                    &start,
+                    lane_mean,
+                    lane_energy,
+                    lanes_buf,
+                    sigma,
+                    &mut lane_out,
+                );
                 for (q, &k) in pixel.iter().enumerate().take(used) {
                     out.set_from(k, &lane_out, q);
                 }
@@ -334,7 +345,15 @@ impl MlPlan {
                 let mut lane_out = LaneResults::default();
                 let four = start.first::<LANES>();
                 let lane_mean = _mm256_loadu_pd(lane_mean.as_ptr());
-                self.fine_lanes::<MP>(&four, lane_mean, lanes_buf, sigma, &mut lane_out);
+                let lane_energy = _mm256_loadu_pd(lane_energy.as_ptr());
+                self.fine_lanes::<MP>(
+                    &four,
+                    lane_mean,
+                    lane_energy,
+                    lanes_buf,
+                    sigma,
+                    &mut lane_out,
+                );
                 for (q, &k) in pixel.iter().enumerate().take(used) {
                     out.set_from(k, &lane_out, q);
                 }
