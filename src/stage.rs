@@ -395,6 +395,17 @@ impl DepthOutput {
     }
 }
 
+/// Size `out`'s per-pixel arrays for `n` pixels (the z-depth only `with_depth`). Every
+/// element is overwritten by the frame that follows, so this makes no pass over them once
+/// the buffers have grown to the frame, and allocates nothing then.
+fn size_output(out: &mut DepthOutput, n: usize, with_depth: bool) {
+    for v in [&mut out.path, &mut out.amplitude, &mut out.crlb] {
+        v.resize(n, f32::NAN);
+    }
+    out.validity.resize(n, 0);
+    out.depth.resize(if with_depth { n } else { 0 }, f32::NAN);
+}
+
 /// A depth worker: the stage plus its own plan, scratch and buffers.
 pub struct Worker {
     stage: Arc<Stage>,
@@ -418,10 +429,25 @@ impl Worker {
     }
 
     /// Build the estimator (and start the helper threads) for sweeps with these
-    /// acknowledged delays ahead of the first one, so its depth frame does not wait for
-    /// the plan. A sweep with other delays still gets its own plan when it arrives.
-    pub fn prepare(&mut self, delays: &[DelayPs]) -> Result<(), StageError> {
-        self.plan(delays)
+    /// acknowledged delays and frames of `width` x `height`, and size the worker's frame
+    /// and `out` for them, ahead of the first sweep, so its depth frame waits neither for
+    /// the plan nor for fresh memory. A sweep with other delays or another size still gets
+    /// its own when it arrives.
+    pub fn prepare(
+        &mut self,
+        delays: &[DelayPs],
+        (width, height): (usize, usize),
+        want_depth: bool,
+        out: &mut DepthOutput,
+    ) -> Result<(), StageError> {
+        self.plan(delays)?;
+        if (self.frame.width, self.frame.height) != (width, height) {
+            self.frame = DepthFrame::new(width, height);
+        }
+        let with_depth = want_depth && self.stage.placement.is_some();
+        size_output(out, width * height, with_depth);
+        out.delays_ps.reserve(delays.len());
+        Ok(())
     }
 
     /// How many estimators this worker has built (one per new delay set).
@@ -505,14 +531,7 @@ impl Worker {
         let (_, est, scratch) = self.plan.as_mut().expect("planned");
         let t0 = Instant::now();
         let n = w * h;
-        // Every element is overwritten below; sized without a pass over them (and without
-        // allocating once the buffers have grown to the frame).
-        for v in [&mut out.path, &mut out.amplitude, &mut out.crlb] {
-            v.resize(n, f32::NAN);
-        }
-        out.validity.resize(n, 0);
-        out.depth
-            .resize(if placement.is_some() { n } else { 0 }, f32::NAN);
+        size_output(out, n, placement.is_some());
         let wire = WireArrays {
             depth: match placement {
                 Some(_) => out.depth.as_mut_ptr(),

@@ -148,8 +148,36 @@ fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
     m.lock().unwrap_or_else(|p| p.into_inner())
 }
 
+/// Helper `k`'s life: wait for a job in its slot, run it, report it done; until told to
+/// quit.
+fn helper(sh: &Shared, k: usize) {
+    loop {
+        let job = {
+            let (m, cv) = &sh.slots[k];
+            let mut slot = lock(m);
+            loop {
+                if slot.quit {
+                    return;
+                }
+                if let Some(j) = slot.job.take() {
+                    break j;
+                }
+                slot = cv.wait(slot).unwrap_or_else(|p| p.into_inner());
+            }
+        };
+        // SAFETY: see `Job`; the worker waits for this answer.
+        let ok =
+            std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| unsafe { job.run() })).is_ok();
+        let (m, cv) = &sh.done;
+        let mut d = lock(m);
+        d.count += 1;
+        d.panicked |= !ok;
+        cv.notify_one();
+    }
+}
+
 impl Pool {
-    /// `helpers` threads named `{name}-{k}`.
+    /// `helpers` threads named `{name}-{k}`, all running when this returns.
     pub fn new(helpers: usize, name: &str) -> std::io::Result<Pool> {
         let shared = Arc::new(Shared {
             slots: (0..helpers).map(|_| Default::default()).collect(),
@@ -166,34 +194,26 @@ impl Pool {
             pool.threads.push(
                 std::thread::Builder::new()
                     .name(format!("{name}-{k}"))
-                    .spawn(move || loop {
-                        let job = {
-                            let (m, cv) = &sh.slots[k];
-                            let mut slot = lock(m);
-                            loop {
-                                if slot.quit {
-                                    return;
-                                }
-                                if let Some(j) = slot.job.take() {
-                                    break j;
-                                }
-                                slot = cv.wait(slot).unwrap_or_else(|p| p.into_inner());
-                            }
-                        };
-                        // SAFETY: see `Job`; the worker waits for this answer.
-                        let ok =
-                            std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| unsafe {
-                                job.run()
-                            }))
-                            .is_ok();
-                        let (m, cv) = &sh.done;
-                        let mut d = lock(m);
-                        d.count += 1;
-                        d.panicked |= !ok;
-                        cv.notify_one();
+                    .spawn(move || {
+                        // Running: tell `new`, which waits for every helper.
+                        {
+                            let (m, cv) = &sh.done;
+                            lock(m).count += 1;
+                            cv.notify_one();
+                        }
+                        helper(&sh, k)
                     })?,
             );
         }
+        // Every helper has started (and made its thread's one-off allocations) before the
+        // pool takes a frame, so the first frame waits for none and allocates nothing.
+        let (m, cv) = &shared.done;
+        let mut d = lock(m);
+        while d.count < helpers {
+            d = cv.wait(d).unwrap_or_else(|p| p.into_inner());
+        }
+        *d = Done::default();
+        drop(d);
         Ok(pool)
     }
 

@@ -172,13 +172,21 @@ fn a_worker_allocates_nothing_after_its_first_sweep() {
 }
 
 #[test]
-fn a_worker_prepared_for_the_delays_builds_no_plan_when_their_sweep_arrives() {
+fn a_worker_prepared_for_a_sweep_neither_plans_nor_allocates_when_it_arrives() {
     let b = small();
     let mut ahead = worker(&b, 3);
-    ahead.prepare(&b.raw.delays).unwrap();
-    assert_eq!(ahead.plans_built(), 1);
     let mut out = DepthOutput::default();
+    let size = (b.raw.width, b.raw.height);
+    ahead.prepare(&b.raw.delays, size, true, &mut out).unwrap();
+    assert_eq!(ahead.plans_built(), 1);
+    // Its first sweep then allocates nothing: plan, helpers, frame and output are ready.
+    let before = ALLOCS.load(Ordering::Relaxed);
     ahead.process(&b.raw, true, &mut out).unwrap();
+    assert_eq!(
+        ALLOCS.load(Ordering::Relaxed) - before,
+        0,
+        "the first sweep allocated"
+    );
     assert_eq!(ahead.plans_built(), 1, "the sweep re-planned");
     // The same frame as a worker that planned at the sweep.
     let mut late = worker(&b, 3);

@@ -34,12 +34,13 @@ pub enum Control {
 pub enum ToStage {
     /// A raw sweep to estimate.
     Sweep(Handoff),
-    /// The delays of the sweep just started: the depth worker that takes it builds its
-    /// estimator and helper threads for them while the first sweep is acquired, instead
-    /// of after that sweep's last frame (the plan took 7.7-9.1 ms at M = 16 here, which
-    /// the first depth frame would otherwise wait for). With several workers the others
-    /// still plan at their first sweep.
-    Prepare(Vec<DelayPs>),
+    /// The delays and the board's frame size (width, height) of the sweep just started:
+    /// the depth worker that takes it builds its estimator and helper threads and sizes
+    /// its buffers while the first sweep is acquired, instead of after that sweep's last
+    /// frame (the plan took 7.7-9.1 ms at M = 16 here, which the first depth frame would
+    /// otherwise wait for). With several workers the others still plan at their first
+    /// sweep.
+    Prepare(Vec<DelayPs>, (usize, usize)),
 }
 
 /// A raw sweep handed to the depth stage, with the sweep's name.
@@ -270,7 +271,10 @@ impl<C: Camera> AcqLoop<C> {
         // The acknowledged delays the sweeps will carry are these (validated on the
         // delayer's grid), so the stage can plan for them now. A full hand-off means the
         // stage is busy: it then plans at the first sweep, as it would without this.
-        let _ = self.to_stage.try_send(ToStage::Prepare(delays.clone()));
+        let size = self.acq.board.size();
+        let _ = self
+            .to_stage
+            .try_send(ToStage::Prepare(delays.clone(), size));
         self.shared.live().state = RunState::Running;
         tracing::info!(
             sweep = %sweep.name,

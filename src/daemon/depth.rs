@@ -71,11 +71,16 @@ fn work(
     for job in input.iter() {
         let h = match job {
             ToStage::Sweep(h) => h,
-            ToStage::Prepare(delays) => {
-                // A failure here recurs with the sweep itself, which reports it.
-                if let Err(e) = worker.prepare(&delays) {
-                    tracing::debug!("depth stage: planning ahead: {e}");
+            ToStage::Prepare(delays, size) => {
+                // The first sweep's output frame, sized now.
+                let mut frame = pool.take();
+                if let Some(f) = Arc::get_mut(&mut frame) {
+                    // A failure here recurs with the sweep itself, which reports it.
+                    if let Err(e) = worker.prepare(&delays, size, shared.wants_depth(), f) {
+                        tracing::debug!("depth stage: planning ahead: {e}");
+                    }
                 }
+                pool.0.push(frame);
                 continue;
             }
         };
