@@ -395,9 +395,10 @@ impl DepthOutput {
     }
 }
 
-/// Size `out`'s per-pixel arrays for `n` pixels (the z-depth only `with_depth`). Every
-/// element is overwritten by the frame that follows, so this makes no pass over them once
-/// the buffers have grown to the frame, and allocates nothing then.
+/// Size `out`'s per-pixel arrays for `n` pixels (the z-depth only `with_depth`; without,
+/// it keeps its capacity). Every element is overwritten by the frame that follows, so this
+/// makes no pass over them once the buffers have grown to the frame, and allocates nothing
+/// then.
 fn size_output(out: &mut DepthOutput, n: usize, with_depth: bool) {
     for v in [&mut out.path, &mut out.amplitude, &mut out.crlb] {
         v.resize(n, f32::NAN);
@@ -430,22 +431,21 @@ impl Worker {
 
     /// Build the estimator (and start the helper threads) for sweeps with these
     /// acknowledged delays and frames of `width` x `height`, and size the worker's frame
-    /// and `out` for them, ahead of the first sweep, so its depth frame waits neither for
-    /// the plan nor for fresh memory. A sweep with other delays or another size still gets
-    /// its own when it arrives.
+    /// and `out` for them (the z-depth too wherever a scene is configured, since a client
+    /// may ask for it), ahead of the first sweep, so its depth frame waits neither for the
+    /// plan nor for fresh memory. A sweep with other delays or another size still gets its
+    /// own when it arrives.
     pub fn prepare(
         &mut self,
         delays: &[DelayPs],
         (width, height): (usize, usize),
-        want_depth: bool,
         out: &mut DepthOutput,
     ) -> Result<(), StageError> {
         self.plan(delays)?;
         if (self.frame.width, self.frame.height) != (width, height) {
             self.frame = DepthFrame::new(width, height);
         }
-        let with_depth = want_depth && self.stage.placement.is_some();
-        size_output(out, width * height, with_depth);
+        size_output(out, width * height, self.stage.placement.is_some());
         out.delays_ps.reserve(delays.len());
         Ok(())
     }

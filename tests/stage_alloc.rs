@@ -177,15 +177,18 @@ fn a_worker_prepared_for_a_sweep_neither_plans_nor_allocates_when_it_arrives() {
     let mut ahead = worker(&b, 3);
     let mut out = DepthOutput::default();
     let size = (b.raw.width, b.raw.height);
-    ahead.prepare(&b.raw.delays, size, true, &mut out).unwrap();
+    ahead.prepare(&b.raw.delays, size, &mut out).unwrap();
     assert_eq!(ahead.plans_built(), 1);
-    // Its first sweep then allocates nothing: plan, helpers, frame and output are ready.
+    // Its first sweeps then allocate nothing: plan, helpers, frame and output are ready,
+    // the z-depth's array too, before anyone asks for it (as at a daemon's start) and after.
     let before = ALLOCS.load(Ordering::Relaxed);
+    ahead.process(&b.raw, false, &mut out).unwrap();
+    assert!(out.depth.is_empty() && out.depth_left_out);
     ahead.process(&b.raw, true, &mut out).unwrap();
     assert_eq!(
         ALLOCS.load(Ordering::Relaxed) - before,
         0,
-        "the first sweep allocated"
+        "the first sweeps allocated"
     );
     assert_eq!(ahead.plans_built(), 1, "the sweep re-planned");
     // The same frame as a worker that planned at the sweep.

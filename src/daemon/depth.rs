@@ -76,7 +76,7 @@ fn work(
                 let mut frame = pool.take();
                 if let Some(f) = Arc::get_mut(&mut frame) {
                     // A failure here recurs with the sweep itself, which reports it.
-                    if let Err(e) = worker.prepare(&delays, size, shared.wants_depth(), f) {
+                    if let Err(e) = worker.prepare(&delays, size, f) {
                         tracing::debug!("depth stage: planning ahead: {e}");
                     }
                 }
