@@ -11,6 +11,19 @@ fn pptof(args: &[&str]) -> Output {
         .expect("run pptof")
 }
 
+/// `pptof depth` on the sweep in `input`, placing points with the scene `geometry`.
+fn depth_placed(input: &Path, geometry: &str, out: &Path) -> Output {
+    pptof(&[
+        "depth",
+        "--in",
+        input.to_str().unwrap(),
+        "--geometry",
+        geometry,
+        "--out",
+        out.to_str().unwrap(),
+    ])
+}
+
 fn stderr(o: &Output) -> String {
     String::from_utf8_lossy(&o.stderr).to_string()
 }
@@ -81,15 +94,7 @@ fn simulate_then_depth_recovers_the_scene_within_its_bounds() {
     ]);
     assert!(o.status.success(), "{}", stderr(&o));
     let out = dir.path().join("depth");
-    let o = pptof(&[
-        "depth",
-        "--in",
-        sim.to_str().unwrap(),
-        "--geometry",
-        &s,
-        "--out",
-        out.to_str().unwrap(),
-    ]);
+    let o = depth_placed(&sim, &s, &out);
     assert!(o.status.success(), "{}", stderr(&o));
     let line = String::from_utf8(o.stdout).unwrap();
     assert!(
@@ -173,15 +178,7 @@ fn simulate_then_depth_recovers_the_scene_within_its_bounds() {
     }
     npy::write_f64(&sim64.join("sweep.npy"), &sweep.shape, &sweep.data).unwrap();
     let out64 = dir.path().join("depth64");
-    let o = pptof(&[
-        "depth",
-        "--in",
-        sim64.to_str().unwrap(),
-        "--geometry",
-        &s,
-        "--out",
-        out64.to_str().unwrap(),
-    ]);
+    let o = depth_placed(&sim64, &s, &out64);
     assert!(o.status.success(), "{}", stderr(&o));
     for f in [
         "path.npy",
