@@ -25,6 +25,10 @@ use super::{MlPlan, Validity};
 /// Pixels per call of [`MlPlan::estimate_wide`].
 pub const WIDE: usize = 16;
 
+/// How far ahead in a plane the wide search prefetches, samples: four blocks of [`WIDE`]
+/// (one 64-byte line of each plane per block).
+const PREFETCH_AHEAD: usize = 4 * WIDE;
+
 /// The results of [`MlPlan::estimate_wide`].
 pub type WideResults = PixelResults<WIDE>;
 
@@ -159,6 +163,9 @@ impl MlPlan {
         let (mut bad0, mut bad1): (__mmask8, __mmask8) = (0, 0);
         for i in 0..n {
             let row = src.add(i * pixels);
+            // A later block's line of this plane, requested now: sixteen planes a frame
+            // apart are more streams than the hardware prefetchers follow ahead.
+            _mm_prefetch::<_MM_HINT_T0>(row.wrapping_add(PREFETCH_AHEAD).cast::<i8>());
             let x0 = _mm512_cvtps_pd(_mm256_loadu_ps(row));
             let x1 = _mm512_cvtps_pd(_mm256_loadu_ps(row.add(8)));
             bad0 |= _mm512_cmp_pd_mask::<_CMP_UNORD_Q>(_mm512_sub_pd(x0, x0), zero);
