@@ -154,7 +154,8 @@ impl CorrelationTable {
     #[inline]
     pub fn eval(&self, x: f64) -> f64 {
         let n = self.values.len();
-        let pos = (x - self.x0) / self.h;
+        // By the reciprocal, which a loop over pixels computes once.
+        let pos = (x - self.x0) * (1.0 / self.h);
         if pos.is_nan() || pos <= 0.0 {
             return self.values[0];
         }

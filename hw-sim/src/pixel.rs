@@ -69,25 +69,50 @@ impl Sensor {
     }
 
     /// One tap's reading in DN (black level included) for `mean_e` expected electrons.
+    ///
+    /// Above [`POISSON_EXACT_BELOW`] the shot noise's Gaussian limit and the read noise are
+    /// independent normals, so their sum is drawn as one normal of the summed variance
+    /// (mean_e + read_noise_e^2): the same law for half the draws.
     #[inline]
     pub fn read_tap(&self, mean_e: f64, rng: &mut Rng) -> f64 {
-        let mut e = mean_e;
-        if self.shot_noise {
-            e = if mean_e < POISSON_EXACT_BELOW {
+        let read_var = if self.read_noise_e > 0.0 {
+            self.read_noise_e * self.read_noise_e
+        } else {
+            0.0
+        };
+        let e = if self.shot_noise && mean_e >= POISSON_EXACT_BELOW {
+            mean_e + (mean_e + read_var).sqrt() * rng.normal()
+        } else {
+            let shot = if self.shot_noise {
                 poisson(mean_e, rng)
             } else {
-                mean_e + mean_e.sqrt() * rng.normal()
+                mean_e
             };
-        }
-        if self.read_noise_e > 0.0 {
-            e += self.read_noise_e * rng.normal();
-        }
+            if read_var > 0.0 {
+                shot + self.read_noise_e * rng.normal()
+            } else {
+                shot
+            }
+        };
         let dn = e / self.electrons_per_dn + self.black_level_dn;
         if self.quantize {
-            dn.round().clamp(0.0, self.full_scale_dn)
+            round_clamped(dn, self.full_scale_dn)
         } else {
             dn
         }
+    }
+}
+
+/// `dn` rounded half away from zero and clipped to [0, full_scale] (NaN stays NaN). Clipped
+/// first, then rounded by truncating dn + 1/2, which is the same there and, unlike
+/// `f64::round`, needs no library call on baseline x86-64.
+#[inline]
+fn round_clamped(dn: f64, full_scale: f64) -> f64 {
+    let c = dn.clamp(0.0, full_scale);
+    if c.is_nan() {
+        c
+    } else {
+        (c + 0.5) as u64 as f64
     }
 }
 
@@ -142,6 +167,54 @@ mod tests {
             );
             assert!((var / lambda - 1.0).abs() < 0.03, "{lambda}: var {var}");
         }
+    }
+
+    #[test]
+    fn shot_and_read_noise_add_their_variances_in_both_regimes() {
+        // Below the Poisson limit the two are drawn apart, above it as one normal: either
+        // way the variance is mean + read^2 electrons^2 and the mean is unbiased.
+        let read = 7.0;
+        let s = Sensor {
+            read_noise_e: read,
+            quantize: false,
+            black_level_dn: 0.0,
+            electrons_per_dn: 1.0,
+            ..sensor()
+        };
+        let mut rng = Rng::new(9);
+        for lambda in [5.0, 29.0, 30.0, 800.0] {
+            let n = 200_000;
+            let xs: Vec<f64> = (0..n).map(|_| s.read_tap(lambda, &mut rng)).collect();
+            let mean = xs.iter().sum::<f64>() / n as f64;
+            let var = xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n as f64;
+            let want = lambda + read * read;
+            assert!(
+                (mean - lambda).abs() < 4.0 * (want / n as f64).sqrt(),
+                "{lambda}: mean {mean}"
+            );
+            // The variance's standard error is sqrt(2 / n) = 0.3 % of it.
+            assert!(
+                (var / want - 1.0).abs() < 0.015,
+                "{lambda}: var {var}, want {want}"
+            );
+        }
+    }
+
+    #[test]
+    fn rounding_is_half_away_from_zero_inside_the_clip() {
+        for (dn, want) in [
+            (0.49, 0.0),
+            (0.5, 1.0),
+            (2.5, 3.0),
+            (3.5, 4.0),
+            (-0.4, 0.0),
+            (-7.0, 0.0),
+            (4094.6, 4095.0),
+            (5000.0, 4095.0),
+        ] {
+            assert_eq!(round_clamped(dn, 4095.0), want, "{dn}");
+        }
+        assert!(round_clamped(f64::NAN, 4095.0).is_nan());
     }
 
     #[test]
