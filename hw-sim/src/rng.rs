@@ -65,8 +65,8 @@ impl Rng {
     /// A standard normal deviate: the ziggurat of Marsaglia & Tsang (2000) in Doornik's
     /// form (2005, "An improved ziggurat method to generate normal random samples"), whose
     /// layer and abscissa come from disjoint bits of one draw. Nearly every call costs one
-    /// draw, one comparison and one multiplication (the rectangles cover 98.8 % of the
-    /// area); the simulated camera draws a normal for each tap of every pixel of every
+    /// draw, one comparison and one multiplication (97 % of draws land inside a layer's
+    /// sure part); the simulated camera draws a normal for each tap of every pixel of every
     /// frame, and Box–Muller's logarithm and sine were most of a frame's rendering time.
     pub fn normal(&mut self) -> f64 {
         let z = ziggurat();
