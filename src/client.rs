@@ -64,6 +64,8 @@ pub struct Client {
     pending: VecDeque<Message>,
     /// Frames this client lost by reading slowly, as the daemon told it.
     pub dropped: u64,
+    /// A payload buffer handed back by [`Client::recycle`], for the next message.
+    spare: Vec<u8>,
 }
 
 impl Client {
@@ -87,6 +89,7 @@ impl Client {
             next_id: 1,
             pending: VecDeque::new(),
             dropped: 0,
+            spare: Vec::new(),
         })
     }
 
@@ -107,8 +110,15 @@ impl Client {
         self.stream
             .set_read_timeout(left)
             .map_err(WireError::from)?;
-        match wire::read_message(&mut self.stream, wire::MAX_PAYLOAD) {
-            Ok(Some(m)) => Ok(m),
+        let buf = std::mem::take(&mut self.spare);
+        match wire::read_message_into(&mut self.stream, wire::MAX_PAYLOAD, buf) {
+            Ok(Some(mut m)) => {
+                // A message without payload (a reply, an event) leaves the buffer spare.
+                if m.payload.is_empty() {
+                    self.spare = std::mem::take(&mut m.payload);
+                }
+                Ok(m)
+            }
             Ok(None) => Err(ClientError::Closed("")),
             Err(WireError::Io(e))
                 if matches!(
@@ -221,6 +231,14 @@ impl Client {
                     payload: m.payload,
                 });
             }
+        }
+    }
+
+    /// Hand a frame's payload back for the next message to be read into, so a client
+    /// reading frames at rate does not allocate (and fault in) megabytes for each.
+    pub fn recycle(&mut self, frame: Frame) {
+        if frame.payload.capacity() > self.spare.capacity() {
+            self.spare = frame.payload;
         }
     }
 

@@ -216,6 +216,16 @@ pub fn parse_header(bytes: &[u8]) -> Result<serde_json::Value, WireError> {
 
 /// Read one message; `Ok(None)` at a clean end of stream before a message began.
 pub fn read_message(r: &mut impl Read, max_payload: u32) -> Result<Option<Message>, WireError> {
+    read_message_into(r, max_payload, Vec::new())
+}
+
+/// [`read_message`] with the payload read into `buf` (its old contents overwritten, its
+/// memory reused when large enough), so a reader of frames at rate allocates nothing.
+pub fn read_message_into(
+    r: &mut impl Read,
+    max_payload: u32,
+    mut buf: Vec<u8>,
+) -> Result<Option<Message>, WireError> {
     let mut pre = [0u8; PRELUDE_LEN];
     let mut got = 0;
     while got < PRELUDE_LEN {
@@ -230,12 +240,14 @@ pub fn read_message(r: &mut impl Read, max_payload: u32) -> Result<Option<Messag
     let p = Prelude::parse(&pre, max_payload)?;
     let mut header = vec![0u8; p.header_len as usize];
     r.read_exact(&mut header)?;
-    let mut payload = vec![0u8; p.payload_len as usize];
-    r.read_exact(&mut payload)?;
+    // Resized only when the length differs: bytes kept from the last message are
+    // overwritten by the read, so a buffer of the right size is not zeroed again.
+    buf.resize(p.payload_len as usize, 0);
+    r.read_exact(&mut buf)?;
     Ok(Some(Message {
         kind: p.kind,
         header: parse_header(&header)?,
-        payload,
+        payload: buf,
     }))
 }
 
@@ -471,6 +483,52 @@ mod tests {
             serde_json::to_string(&req).unwrap(),
             r#"{"id":7,"cmd":"start","sweep":"paper-4"}"#
         );
+    }
+
+    #[test]
+    fn a_payload_is_read_into_the_buffer_given_whatever_it_held() {
+        let ev = Event::Dropped {
+            frames: 1,
+            total: 2,
+        };
+        let long: Vec<u8> = (0..5000u32).map(|i| (i % 251) as u8).collect();
+        let short = vec![9u8; 40];
+        let mut bytes = encode(Kind::Event, &ev, &long);
+        bytes.extend(encode(
+            Kind::Event,
+            &ev,
+            &long.iter().rev().copied().collect::<Vec<_>>(),
+        ));
+        bytes.extend(encode(Kind::Event, &ev, &short));
+        bytes.extend(encode(Kind::Event, &ev, &long));
+        let mut r = &bytes[..];
+        // A buffer of a capacity no fresh allocation for these messages would have: each
+        // message must come back in it.
+        let big = 1 << 16;
+        let first = read_message_into(&mut r, MAX_PAYLOAD, Vec::with_capacity(big))
+            .unwrap()
+            .unwrap();
+        assert_eq!(first.payload, long);
+        assert!(first.payload.capacity() >= big);
+        // Same length: every byte rewritten.
+        let second = read_message_into(&mut r, MAX_PAYLOAD, first.payload)
+            .unwrap()
+            .unwrap();
+        assert!(second.payload.iter().eq(long.iter().rev()));
+        // Shorter, then longer again: exactly the message's bytes, nothing left over.
+        let third = read_message_into(&mut r, MAX_PAYLOAD, second.payload)
+            .unwrap()
+            .unwrap();
+        assert_eq!(third.payload, short);
+        let fourth = read_message_into(&mut r, MAX_PAYLOAD, third.payload)
+            .unwrap()
+            .unwrap();
+        assert_eq!(fourth.payload, long);
+        assert!(fourth.payload.capacity() >= big);
+        assert_eq!(fourth.header_as::<Event>().unwrap(), ev);
+        assert!(read_message_into(&mut r, MAX_PAYLOAD, fourth.payload)
+            .unwrap()
+            .is_none());
     }
 
     #[test]

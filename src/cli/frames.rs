@@ -283,6 +283,7 @@ pub fn grab(a: GrabArgs) -> Result<(), CliError> {
         sweep.clone_from(&f.header.sweep);
         let o = from_frame(&f)?;
         set.push(f.header.width, f.header.height, f.header.sequence, o)?;
+        c.recycle(f);
     }
     let seconds = t0.elapsed().as_secs_f64();
     set.write(&a.out, placement.as_ref())?;
