@@ -24,8 +24,11 @@ const LIFIMAX: &str = concat!(
 );
 
 fn bench(dir: &Path) -> SimBench {
-    let text = std::fs::read_to_string(LIFIMAX)
-        .unwrap()
+    bench_from(dir, std::fs::read_to_string(LIFIMAX).unwrap())
+}
+
+fn bench_from(dir: &Path, scene: String) -> SimBench {
+    let text = scene
         .replace("width = 640", "width = 80")
         .replace("height = 240", "height = 30")
         .replace(
@@ -127,6 +130,69 @@ fn a_sweep_on_the_simulated_bench_gives_depth_within_its_bounds() {
     println!("valid {valid} of 2400, within 3 CRLB {within}");
     assert!(valid > 1500, "{valid}");
     assert!(within as f64 >= 0.97 * valid as f64, "{within} of {valid}");
+}
+
+#[test]
+fn a_reused_sweep_buffer_holds_only_the_new_sweep_and_averages_right() {
+    // A noiseless sensor, so every frame at one delay is the same and sweeps can be
+    // compared bit for bit whichever frames they took.
+    let dir = tempfile::tempdir().unwrap();
+    let scene = std::fs::read_to_string(LIFIMAX)
+        .unwrap()
+        .replace("read_noise_e = 5.0", "read_noise_e = 0.0")
+        .replace("shot_noise = true", "shot_noise = false");
+    let bench = bench_from(dir.path(), scene);
+    let mut generator = ThresholdGenerator::Hp8112a {
+        gpib: Prologix::open(&bench.gpib_path(), BAUD).unwrap(),
+        addr: GENERATOR_ADDR,
+    };
+    generator.apply(&THRESHOLD).unwrap();
+    let psd = Psd::open(&bench.psd_path(), BAUD).unwrap();
+    let mut board = PmdBoard::open(SimLink(bench.board.clone())).unwrap();
+    board.configure(5000, 5.0, true).unwrap();
+    board.start().unwrap();
+    let params = AcquisitionParams {
+        settle_frames: 0,
+        ..AcquisitionParams::default()
+    };
+    let mut acq = Acquisition::new(psd, board, params);
+    let first: Vec<DelayPs> = (0..6).map(|i| DelayPs(17_500 + 1_500 * i)).collect();
+    let second: Vec<DelayPs> = (0..3).map(|i| DelayPs(20_100 + 900 * i)).collect();
+    let fresh = acq.sweep(&second).unwrap();
+    assert!(
+        fresh.diff.iter().any(|&v| v != 0.0),
+        "the scene gives signal"
+    );
+    // Three frames a delay into a buffer, then one a delay over fewer delays into it.
+    acq.params.frames_per_delay = 3;
+    let mut buf = acq.sweep(&first).unwrap();
+    acq.params.frames_per_delay = 1;
+    acq.sweep_into(&second, &mut buf).unwrap();
+    assert_eq!(buf.delays, second);
+    // The first differing value, if any (a whole plane in a failure message is unreadable).
+    let differ = |a: &[f32], b: &[f32]| {
+        assert_eq!(a.len(), b.len());
+        a.iter()
+            .zip(b)
+            .position(|(x, y)| x.to_bits() != y.to_bits())
+    };
+    assert_eq!(
+        differ(&buf.diff, &fresh.diff),
+        None,
+        "nothing of the first sweep left"
+    );
+    assert_eq!(differ(&buf.sum, &fresh.sum), None);
+    assert_eq!(buf.saturated, fresh.saturated);
+    // Two identical frames averaged are the frame itself, exactly.
+    acq.params.frames_per_delay = 2;
+    acq.sweep_into(&second, &mut buf).unwrap();
+    assert_eq!(
+        differ(&buf.diff, &fresh.diff),
+        None,
+        "the mean of two equal frames"
+    );
+    assert_eq!(differ(&buf.sum, &fresh.sum), None);
+    assert!(buf.sequences.iter().all(|s| s.len() == 2));
 }
 
 #[test]

@@ -33,7 +33,7 @@ pub enum State {
 /// Tuning of the acquisition.
 #[derive(Debug, Clone, PartialEq)]
 pub struct AcquisitionParams {
-    /// Frames averaged per delay.
+    /// Frames averaged per delay (0 counts as 1).
     pub frames_per_delay: usize,
     /// Frames discarded after each acknowledged delay change.
     pub settle_frames: usize,
@@ -195,9 +195,10 @@ impl<C: Camera> Acquisition<C> {
         out.width = w;
         out.height = h;
         out.delays.clear();
-        out.diff.clear();
+        // Not zeroed: each delay's first frame overwrites its planes (zeroing both, 20 MB at
+        // 640x240 and M = 16, at the start of a sweep cost a core and the memory bus just
+        // when the depth stage works on the sweep before).
         out.diff.resize(m * n, 0.0);
-        out.sum.clear();
         out.sum.resize(m * n, 0.0);
         out.saturated.clear();
         out.saturated.resize(n, false);
@@ -232,7 +233,8 @@ impl<C: Camera> Acquisition<C> {
                         State::Capture
                     }
                     State::Capture => {
-                        for _ in 0..self.params.frames_per_delay {
+                        let frames = self.params.frames_per_delay.max(1);
+                        for k in 0..frames {
                             let f = self.frame(&mut dropped)?;
                             if (f.width, f.height) != (w, h) {
                                 return Err(AcqError::FrameSize {
@@ -247,18 +249,21 @@ impl<C: Camera> Acquisition<C> {
                             };
                             accumulate(
                                 &tagged,
+                                k == 0,
                                 &mut out.diff[j * n..(j + 1) * n],
                                 &mut out.sum[j * n..(j + 1) * n],
                                 &mut out.saturated,
                             );
                             out.sequences[j].push(tagged.frame.sequence);
                         }
-                        let k = self.params.frames_per_delay.max(1) as f32;
-                        for v in out.diff[j * n..(j + 1) * n]
-                            .iter_mut()
-                            .chain(out.sum[j * n..(j + 1) * n].iter_mut())
-                        {
-                            *v /= k;
+                        if frames > 1 {
+                            let k = frames as f32;
+                            for v in out.diff[j * n..(j + 1) * n]
+                                .iter_mut()
+                                .chain(out.sum[j * n..(j + 1) * n].iter_mut())
+                            {
+                                *v /= k;
+                            }
                         }
                         State::Done
                     }
@@ -276,12 +281,25 @@ impl<C: Camera> Acquisition<C> {
     }
 }
 
-/// Add one frame's A - B and A + B to a delay's planes.
-/// Add one frame's A - B and A + B to a delay's planes, flagging saturated taps.
-fn accumulate(t: &TaggedFrame, diff: &mut [f32], sum: &mut [f32], saturated: &mut [bool]) {
-    for (i, (&a, &b)) in t.frame.tap_a.iter().zip(&t.frame.tap_b).enumerate() {
-        diff[i] += a as f32 - b as f32;
-        sum[i] += a as f32 + b as f32;
+/// One frame's A - B and A + B into a delay's planes: written over whatever they held for
+/// the delay's `first` frame, added for the others; saturated taps flagged.
+fn accumulate(
+    t: &TaggedFrame,
+    first: bool,
+    diff: &mut [f32],
+    sum: &mut [f32],
+    saturated: &mut [bool],
+) {
+    let taps = t.frame.tap_a.iter().zip(&t.frame.tap_b);
+    for (i, (&a, &b)) in taps.enumerate() {
+        let (d, s) = (a as f32 - b as f32, a as f32 + b as f32);
+        if first {
+            diff[i] = d;
+            sum[i] = s;
+        } else {
+            diff[i] += d;
+            sum[i] += s;
+        }
         saturated[i] |= a >= TAP_FULL_SCALE || b >= TAP_FULL_SCALE;
     }
 }
