@@ -102,7 +102,7 @@ fn latency_with(c: &mut Criterion, pacing: &str, min_period_ms: u64, outputs: &[
                         Duration::from_nanos(got.saturating_sub(f.header.raw_completed_ns));
                     each.push(latency.as_secs_f64() * 1e3);
                     total += latency;
-                    client.recycle(f);
+                    client.recycle(f.payload);
                 }
                 total
             })

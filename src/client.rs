@@ -234,11 +234,12 @@ impl Client {
         }
     }
 
-    /// Hand a frame's payload back for the next message to be read into, so a client
-    /// reading frames at rate does not allocate (and fault in) megabytes for each.
-    pub fn recycle(&mut self, frame: Frame) {
-        if frame.payload.capacity() > self.spare.capacity() {
-            self.spare = frame.payload;
+    /// Hand a frame's or a message's payload back (`frame.payload`, `message.payload`)
+    /// for the next message to be read into, so a client reading frames or raw sweeps at
+    /// rate does not allocate (and fault in) megabytes for each.
+    pub fn recycle(&mut self, payload: Vec<u8>) {
+        if payload.capacity() > self.spare.capacity() {
+            self.spare = payload;
         }
     }
 

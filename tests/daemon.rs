@@ -142,7 +142,7 @@ fn depth_frames_match_the_ground_truth_within_three_crlb() {
             z_ok += (ez <= 3.0 * crlb[i] as f64) as usize;
         }
         // The next frame is read into this one's buffer: it must be judged the same.
-        c.recycle(f);
+        c.recycle(f.payload);
     }
     assert!(valid > 3 * 80 * 30 / 2, "{valid} valid pixels in 3 frames");
     let frac = within as f64 / judged as f64;

@@ -283,7 +283,7 @@ pub fn grab(a: GrabArgs) -> Result<(), CliError> {
         sweep.clone_from(&f.header.sweep);
         let o = from_frame(&f)?;
         set.push(f.header.width, f.header.height, f.header.sequence, o)?;
-        c.recycle(f);
+        c.recycle(f.payload);
     }
     let seconds = t0.elapsed().as_secs_f64();
     set.write(&a.out, placement.as_ref())?;
@@ -333,6 +333,7 @@ pub fn record(a: RecordArgs) -> Result<(), CliError> {
             crate::wire::Kind::Raw => {
                 rec.write(&m).map_err(rec_err)?;
                 eprintln!("pptof: recorded sweep {}/{}", rec.sweeps, a.count);
+                c.recycle(m.payload);
             }
             crate::wire::Kind::Event => eprintln!("pptof: {}", m.header),
             _ => {}
