@@ -29,6 +29,14 @@ unsafe impl GlobalAlloc for Counting {
 #[global_allocator]
 static A: Counting = Counting;
 
+/// The count is the whole process's, so the tests here take turns: one test's set-up
+/// (rendering a sweep spawns threads, which allocate) must not land in another's count.
+static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn alone() -> std::sync::MutexGuard<'static, ()> {
+    ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner())
+}
+
 /// A small LiFiMAX Boehler bench: its scene file, one raw sweep of it (M = 16) and the
 /// reference curve and depth offset a stage needs.
 struct Small {
@@ -94,6 +102,7 @@ fn worker(b: &Small, threads: usize) -> Worker {
 
 #[test]
 fn a_worker_allocates_nothing_after_its_first_sweep() {
+    let _turn = alone();
     let b = small();
     let (raw, w, h) = (&b.raw, b.raw.width, b.raw.height);
     let mut first: Option<DepthOutput> = None;
@@ -173,6 +182,7 @@ fn a_worker_allocates_nothing_after_its_first_sweep() {
 
 #[test]
 fn a_worker_prepared_for_a_sweep_neither_plans_nor_allocates_when_it_arrives() {
+    let _turn = alone();
     let b = small();
     let mut ahead = worker(&b, 3);
     let mut out = DepthOutput::default();
