@@ -48,21 +48,37 @@ const THRESHOLD: PulseSettings = PulseSettings {
     slope: Slope::Positive,
 };
 
-#[test]
-fn a_sweep_on_the_simulated_bench_gives_depth_within_its_bounds() {
-    let dir = tempfile::tempdir().unwrap();
-    let bench = bench(dir.path());
-    let mut generator = ThresholdGenerator::Hp8112a {
-        gpib: Prologix::open(&bench.gpib_path(), BAUD).unwrap(),
-        addr: GENERATOR_ADDR,
-    };
-    generator.apply(&THRESHOLD).unwrap();
+/// The bench's delayer and board opened, the board streaming (5 ms exposure, 5 fps, the
+/// external reference), after the threshold generator is set to [`THRESHOLD`] if
+/// `with_generator` (which the frames are then tagged with).
+fn acquisition(
+    bench: &SimBench,
+    with_generator: bool,
+    params: AcquisitionParams,
+) -> Acquisition<PmdBoard<SimLink>> {
+    if with_generator {
+        let mut generator = ThresholdGenerator::Hp8112a {
+            gpib: Prologix::open(&bench.gpib_path(), BAUD).unwrap(),
+            addr: GENERATOR_ADDR,
+        };
+        generator.apply(&THRESHOLD).unwrap();
+    }
     let psd = Psd::open(&bench.psd_path(), BAUD).unwrap();
     let mut board = PmdBoard::open(SimLink(bench.board.clone())).unwrap();
     board.configure(5000, 5.0, true).unwrap();
     board.start().unwrap();
-    let mut acq = Acquisition::new(psd, board, AcquisitionParams::default());
-    acq.threshold = Some(THRESHOLD);
+    let mut acq = Acquisition::new(psd, board, params);
+    if with_generator {
+        acq.threshold = Some(THRESHOLD);
+    }
+    acq
+}
+
+#[test]
+fn a_sweep_on_the_simulated_bench_gives_depth_within_its_bounds() {
+    let dir = tempfile::tempdir().unwrap();
+    let bench = bench(dir.path());
+    let mut acq = acquisition(&bench, true, AcquisitionParams::default());
     let delays: Vec<DelayPs> = (0..16).map(|i| DelayPs(17_500 + 600 * i)).collect();
     // A frame corrupted on the wire mid-sweep is dropped, counted and replaced.
     let sweep = {
@@ -142,20 +158,11 @@ fn a_reused_sweep_buffer_holds_only_the_new_sweep_and_averages_right() {
         .replace("read_noise_e = 5.0", "read_noise_e = 0.0")
         .replace("shot_noise = true", "shot_noise = false");
     let bench = bench_from(dir.path(), scene);
-    let mut generator = ThresholdGenerator::Hp8112a {
-        gpib: Prologix::open(&bench.gpib_path(), BAUD).unwrap(),
-        addr: GENERATOR_ADDR,
-    };
-    generator.apply(&THRESHOLD).unwrap();
-    let psd = Psd::open(&bench.psd_path(), BAUD).unwrap();
-    let mut board = PmdBoard::open(SimLink(bench.board.clone())).unwrap();
-    board.configure(5000, 5.0, true).unwrap();
-    board.start().unwrap();
     let params = AcquisitionParams {
         settle_frames: 0,
         ..AcquisitionParams::default()
     };
-    let mut acq = Acquisition::new(psd, board, params);
+    let mut acq = acquisition(&bench, true, params);
     let first: Vec<DelayPs> = (0..6).map(|i| DelayPs(17_500 + 1_500 * i)).collect();
     let second: Vec<DelayPs> = (0..3).map(|i| DelayPs(20_100 + 900 * i)).collect();
     let fresh = acq.sweep(&second).unwrap();
@@ -199,11 +206,7 @@ fn a_reused_sweep_buffer_holds_only_the_new_sweep_and_averages_right() {
 fn without_the_generator_the_board_sees_no_reference_and_depth_says_no_signal() {
     let dir = tempfile::tempdir().unwrap();
     let bench = bench(dir.path());
-    let psd = Psd::open(&bench.psd_path(), BAUD).unwrap();
-    let mut board = PmdBoard::open(SimLink(bench.board.clone())).unwrap();
-    board.configure(5000, 5.0, true).unwrap();
-    board.start().unwrap();
-    let mut acq = Acquisition::new(psd, board, AcquisitionParams::default());
+    let mut acq = acquisition(&bench, false, AcquisitionParams::default());
     let delays: Vec<DelayPs> = (0..8).map(|i| DelayPs(17_500 + 1_200 * i)).collect();
     let sweep = acq.sweep(&delays).unwrap();
     let table = bench.world.correlation.table(-60e-9, 10e-12, 12_001);
