@@ -410,6 +410,26 @@ impl Checker<'_> {
         ))
     }
 
+    /// `v` must be an integer within [lo, hi].
+    fn int_range<T: PartialOrd + std::fmt::Display>(
+        &self,
+        (table, index, key): (&str, usize, &str),
+        v: T,
+        lo: T,
+        hi: T,
+    ) -> Result<(), SceneError> {
+        if v >= lo && v <= hi {
+            return Ok(());
+        }
+        Err(self.fail(
+            table,
+            index,
+            key,
+            v.to_string(),
+            &format!("allowed: an integer in [{lo}, {hi}]"),
+        ))
+    }
+
     fn finite_vec(&self, table: &str, index: usize, key: &str, v: Vec3) -> Result<(), SceneError> {
         if v.is_finite() {
             Ok(())
@@ -541,15 +561,7 @@ impl SceneConfig {
             }
         }
         if let Some(v) = s.bits {
-            if !(8..=1_000_000).contains(&v) {
-                return Err(c.fail(
-                    "source",
-                    0,
-                    "bits",
-                    v.to_string(),
-                    "allowed: an integer in [8, 1000000]",
-                ));
-            }
+            c.int_range(("source", 0, "bits"), v, 8, 1_000_000)?;
         }
         if let Some(v) = s.symbol_rate_hz {
             c.range(("source", 0, "symbol_rate_hz"), v, 1.0, 1e10, false)?;
@@ -575,26 +587,10 @@ impl SceneConfig {
             }
         }
         if let Some(v) = s.samples_per_symbol {
-            if !(4..=100_000).contains(&v) {
-                return Err(c.fail(
-                    "source",
-                    0,
-                    "samples_per_symbol",
-                    v.to_string(),
-                    "allowed: an integer in [4, 100000]",
-                ));
-            }
+            c.int_range(("source", 0, "samples_per_symbol"), v, 4, 100_000)?;
         }
         if let Some(v) = s.symbols {
-            if !(16..=1_000_000).contains(&v) {
-                return Err(c.fail(
-                    "source",
-                    0,
-                    "symbols",
-                    v.to_string(),
-                    "allowed: an integer in [16, 1000000]",
-                ));
-            }
+            c.int_range(("source", 0, "symbols"), v, 16, 1_000_000)?;
         }
 
         let e = &self.emitter;
@@ -669,15 +665,7 @@ impl SceneConfig {
             ));
         }
         for (key, v) in [("width", k.width), ("height", k.height)] {
-            if !(1..=8192).contains(&v) {
-                return Err(c.fail(
-                    "camera",
-                    0,
-                    key,
-                    v.to_string(),
-                    "allowed: an integer in [1, 8192]",
-                ));
-            }
+            c.int_range(("camera", 0, key), v, 1, 8192)?;
         }
         c.range(
             ("camera", 0, "focal_length_m"),
@@ -725,15 +713,7 @@ impl SceneConfig {
             1e6,
             true,
         )?;
-        if !(1..=16).contains(&n.adc_bits) {
-            return Err(c.fail(
-                "sensor",
-                0,
-                "adc_bits",
-                n.adc_bits.to_string(),
-                "allowed: an integer in [1, 16]",
-            ));
-        }
+        c.int_range(("sensor", 0, "adc_bits"), n.adc_bits, 1, 16)?;
         let full = ((1u64 << n.adc_bits) - 1) as f64;
         c.range(
             ("sensor", 0, "black_level_dn"),
@@ -837,15 +817,7 @@ impl SceneConfig {
                         *radius_m,
                         false,
                     )?;
-                    if !(2..=360).contains(spokes) {
-                        return Err(c.fail(
-                            "object",
-                            i,
-                            "spokes",
-                            spokes.to_string(),
-                            "allowed: an integer in [2, 360]",
-                        ));
-                    }
+                    c.int_range(("object", i, "spokes"), *spokes, 2, 360)?;
                     c.range(("object", i, "step_m"), *step_m, 0.0, 100.0, true)?;
                     c.range(
                         ("object", i, "reflectivity"),
@@ -1010,6 +982,58 @@ normal = [0, 0, -1]
             "{e}"
         );
         assert!(e.contains("[-1.5e0, 1.5e0]"), "{e}");
+    }
+
+    #[test]
+    fn integer_keys_outside_their_range_name_line_key_and_range() {
+        let cases = [
+            (
+                "[camera]",
+                "[camera]\nwidth = 0",
+                "width",
+                "camera.width",
+                "[1, 8192]",
+            ),
+            (
+                "[camera]",
+                "[camera]\nwidth = 8193",
+                "width",
+                "camera.width",
+                "[1, 8192]",
+            ),
+            (
+                "kind = \"openvlc\"",
+                "kind = \"openvlc\"\nbits = 7",
+                "bits",
+                "source.bits",
+                "[8, 1000000]",
+            ),
+            (
+                "[camera]",
+                "[sensor]\nadc_bits = 17\n\n[camera]",
+                "adc_bits",
+                "sensor.adc_bits",
+                "[1, 16]",
+            ),
+        ];
+        for (from, to, key, full, allowed) in cases {
+            let text = MINIMAL.replace(from, to);
+            let line = 1 + text.lines().position(|l| l.starts_with(key)).unwrap();
+            let e = SceneConfig::parse(&text, Path::new("i.toml")).unwrap_err();
+            assert_eq!(e.kind(), "invalid");
+            let e = e.to_string();
+            assert!(e.starts_with(&format!("i.toml:{line}: `{full}` = ")), "{e}");
+            assert!(e.contains(&format!("an integer in {allowed}")), "{e}");
+        }
+        // The ends of each range are allowed.
+        for (from, to) in [
+            ("[camera]", "[camera]\nwidth = 1\nheight = 1"),
+            ("kind = \"openvlc\"", "kind = \"openvlc\"\nbits = 8"),
+            ("[camera]", "[sensor]\nadc_bits = 16\n\n[camera]"),
+        ] {
+            let text = MINIMAL.replace(from, to);
+            SceneConfig::parse(&text, Path::new("i.toml")).unwrap();
+        }
     }
 
     #[test]
