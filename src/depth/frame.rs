@@ -52,8 +52,8 @@ impl DepthFrame {
             width,
             height,
             path_m: vec![f64::NAN; n],
-            amplitude: vec![0.0; n],
-            offset: vec![0.0; n],
+            amplitude: written(n, 0.0),
+            offset: written(n, 0.0),
             crlb_m: vec![f64::NAN; n],
             validity: vec![Validity::NoSignal as u8; n],
         }
@@ -68,6 +68,17 @@ impl DepthFrame {
             .count() as f64
             / n as f64
     }
+}
+
+/// `n` copies of `v`, every one written now. `vec![0.0; n]` takes zeroed pages from the
+/// system, which are mapped only when first written, so a frame's first estimate would
+/// take those page faults (600 for a 640x240 frame's two arrays). The value goes through
+/// `black_box` because the compiler turns an allocation filled with zeros back into a
+/// zeroed allocation.
+fn written(n: usize, v: f64) -> Vec<f64> {
+    let mut a = Vec::with_capacity(n);
+    a.resize(n, std::hint::black_box(v));
+    a
 }
 
 /// Store N pixels' results at k..k + N of `out`, those flagged in `saturated` (the same N
@@ -336,6 +347,37 @@ mod tests {
     use super::*;
     use crate::depth::ml::MlParams;
     use crate::depth::reference::ReferenceCurve;
+
+    /// Minor page faults of the calling thread so far.
+    fn minor_faults() -> i64 {
+        let mut u = std::mem::MaybeUninit::<libc::rusage>::zeroed();
+        // SAFETY: getrusage fills the struct it is given; RUSAGE_THREAD is Linux's.
+        let r = unsafe { libc::getrusage(libc::RUSAGE_THREAD, u.as_mut_ptr()) };
+        assert_eq!(r, 0);
+        // SAFETY: initialised above (zeroed, then filled).
+        unsafe { u.assume_init() }.ru_minflt
+    }
+
+    /// A frame's memory is mapped when the frame is made (a worker makes its frame when
+    /// it plans ahead), not on the first estimate's writes: a 640x240 frame written whole
+    /// right after it was made takes no page faults.
+    #[test]
+    fn a_new_frame_is_mapped_when_made_not_when_first_written() {
+        let (w, h) = (640, 240);
+        let mut f = DepthFrame::new(w, h);
+        let before = minor_faults();
+        f.path_m.fill(1.0);
+        f.amplitude.fill(2.0);
+        f.offset.fill(3.0);
+        f.crlb_m.fill(4.0);
+        f.validity.fill(Validity::Valid as u8);
+        let faults = minor_faults() - before;
+        std::hint::black_box(&f);
+        // Four 1.2 MB arrays and one of 150 kB: some 1240 pages of 4 kB, had they been
+        // left to the first write.
+        assert!(faults < 20, "{faults} page faults writing a new frame");
+        assert_eq!(f.valid_fraction(), 1.0);
+    }
 
     /// Any split over threads and blocks, the lanes and the tail give what the per-pixel
     /// estimator gives, pixel by pixel, on a frame of an awkward size with bad pixels.
