@@ -4,11 +4,13 @@
 //! integrates the reflected light r(t) into tap A while q(t - s) is high and into tap B
 //! while it is low. For one echo r(t) = Gamma p(t - tau) (eqs. 12-13):
 //!
+//! ```text
 //! A - B = Gamma T_exp * C(s - tau),   A + B = Gamma T_exp,
 //!
 //! C(x) = <p(u) (2 q(u - x) - 1)> / <p>                                (eq. 15)
+//! ```
 //!
-//! where <.> is the average over the (periodic) record. C is the demodulation contrast, in
+//! where `<.>` is the average over the (periodic) record. C is the demodulation contrast, in
 //! [-1, 1]. **This is the contract the estimator relies on: a pixel whose total path
 //! (emitter -> target -> camera, plus the fixed offset d_o) takes tau measures
 //! m(s) = a C(s - tau) + b.** The exposure (5 ms) spans thousands of code periods, so the

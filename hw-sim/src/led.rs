@@ -5,9 +5,11 @@
 //! (zero-order hold), for which the filter has an exact discrete form (exponential
 //! integrator):
 //!
+//! ```text
 //! y[n] = a y[n-1] + (1 - a) x[n],  a = e^(-h/tau),
+//! ```
 //!
-//! where y[n] is the light at the end of sample interval n. This is exact for every
+//! where `y[n]` is the light at the end of sample interval n. This is exact for every
 //! tau > 0, so it neither blows up when tau << h (it returns the input) nor stalls when
 //! tau >> h (the state barely moves, as it should). `1 - a` is computed as `-expm1(-h/tau)`
 //! so that it keeps full relative precision when tau >> h.

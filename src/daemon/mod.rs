@@ -121,7 +121,7 @@ impl Drop for Handle {
     }
 }
 
-/// What [`run_until`] reports once ready.
+/// What `run_until` reports once ready.
 pub struct Ready {
     pub socket: PathBuf,
     pub shared: Arc<Shared>,
