@@ -8,6 +8,10 @@
 //! client subscribed to the z-depth and validity only (0.77 MB), back to back. Then the
 //! delayer's command overhead per delay at 115200 baud (set + acknowledged read-back
 //! through the simulated unit on a pseudo-terminal, which models the byte time).
+//!
+//! After each latency run the depth stage alone is timed on one of that run's raw sweeps,
+//! sweep after sweep: this virtual machine's speed moves by up to 2x from hour to hour,
+//! and that line tells a slow host from a slow daemon.
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use pptof::client::Client;
@@ -134,7 +138,51 @@ fn latency_with(c: &mut Criterion, pacing: &str, min_period_ms: u64, outputs: &[
         s.counters.client_drops
     );
     drop(client);
+    let (setup, raw) = one_raw_sweep(&d.socket);
     d.shutdown().unwrap();
+    host_speed(pacing, setup, &raw, outputs.contains(&"depth"));
+}
+
+/// The daemon's depth-stage setup and one raw sweep, as a recording client gets them.
+fn one_raw_sweep(socket: &std::path::Path) -> (pptof::stage::Setup, pptof::acquisition::RawSweep) {
+    let mut c = Client::connect(socket).unwrap();
+    let setup = c.setup().unwrap();
+    c.subscribe(&["raw"]).unwrap();
+    loop {
+        let m = c.next_message(Some(Duration::from_secs(30))).unwrap();
+        if m.kind == pptof::wire::Kind::Raw {
+            return (setup, pptof::record::raw_sweep(&m).unwrap().1);
+        }
+    }
+}
+
+/// The depth stage alone on `raw`, sweep after sweep with the daemon stopped: how fast the
+/// host runs the estimator at this moment, for reading the latency beside it (this
+/// machine's speed moves by up to 2x from hour to hour).
+fn host_speed(
+    pacing: &str,
+    setup: pptof::stage::Setup,
+    raw: &pptof::acquisition::RawSweep,
+    depth: bool,
+) {
+    let stage = std::sync::Arc::new(pptof::stage::Stage::new(setup).unwrap());
+    let mut worker = pptof::stage::Worker::new(stage);
+    let mut out = pptof::stage::DepthOutput::default();
+    worker.process(raw, depth, &mut out).unwrap();
+    let mut ms: Vec<f64> = (0..21)
+        .map(|_| {
+            worker.process(raw, depth, &mut out).unwrap();
+            out.estimate_ms
+        })
+        .collect();
+    ms.sort_by(f64::total_cmp);
+    eprintln!(
+        "depth stage alone ({pacing}), sweep after sweep: median {:.2} ms, p10 {:.2} ms, p90 {:.2} ms over {}",
+        ms[ms.len() / 2],
+        ms[ms.len() / 10],
+        ms[ms.len() * 9 / 10],
+        ms.len()
+    );
 }
 
 fn delayer(c: &mut Criterion) {
