@@ -1,0 +1,93 @@
+//! The small simulated bench the daemon tests run (80 x 30 pixels of the LiFiMAX Boehler
+//! scene, with the same field of view) and an in-process daemon on it. Shared by several
+//! test crates, each of which uses part of it.
+#![allow(dead_code)]
+
+use pptof::daemon::config::Config;
+use pptof::daemon::notify::Notifier;
+use pptof::daemon::{Handle, Options};
+use std::path::{Path, PathBuf};
+
+pub const LIFIMAX: &str = concat!(
+    env!("CARGO_MANIFEST_DIR"),
+    "/config/scenes/lifimax-25cm.toml"
+);
+
+pub const SWEEPS: &str = r#"
+[[sweep]]
+name = "small-16"
+scheme = "uniform"
+count = 16
+start_ns = 17.5
+width_ns = 9.0
+
+[[sweep]]
+name = "wide"
+scheme = "uniform"
+count = 49
+start_ns = 0.0
+width_ns = 48.0
+
+[[sweep]]
+name = "small-8"
+scheme = "uniform"
+count = 8
+start_ns = 18.0
+width_ns = 8.0
+"#;
+
+/// A small LiFiMAX bench (80 x 30 pixels, the same field of view) and its config.
+pub fn bench_files(dir: &Path, extra: &str) -> PathBuf {
+    let scene = std::fs::read_to_string(LIFIMAX)
+        .unwrap()
+        .replace("width = 640", "width = 80")
+        .replace("height = 240", "height = 30")
+        .replace(
+            "pixel_pitch_m = [10e-6, 10e-6]",
+            "pixel_pitch_m = [80e-6, 80e-6]",
+        )
+        .replace("transmit_power_w = 0.015", "transmit_power_w = 2.5e-4");
+    std::fs::write(dir.join("scene.toml"), scene).unwrap();
+    std::fs::write(dir.join("sweeps.toml"), SWEEPS).unwrap();
+    let cfg = format!(
+        r#"
+[daemon]
+socket = "{}"
+socket_group = ""
+client_queue = 2
+
+[camera]
+backend = "sim"
+frame_timeout_ms = 1000
+reopen_s = 5.0
+
+[scene]
+file = "scene.toml"
+
+[sweeps]
+file = "sweeps.toml"
+start = "small-16"
+{extra}
+"#,
+        dir.join("pptof.sock").display()
+    );
+    let path = dir.join("pptofd.toml");
+    std::fs::write(&path, cfg).unwrap();
+    path
+}
+
+pub fn spawn(dir: &Path, extra: &str) -> Handle {
+    let cfg = Config::load(&bench_files(dir, extra)).unwrap();
+    Handle::spawn(Options {
+        config: cfg,
+        socket: None,
+        notifier: Notifier::none(),
+        signals: false,
+    })
+    .unwrap()
+}
+
+pub fn truth(dir: &Path) -> hw_sim::world::World {
+    let cfg = hw_sim::scene::SceneConfig::load(&dir.join("scene.toml")).unwrap();
+    hw_sim::world::World::new(cfg).unwrap()
+}
