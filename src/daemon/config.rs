@@ -199,6 +199,10 @@ pub struct DepthSection {
     pub queue: usize,
     /// Depth range of interest [near, far], m: delays that cannot see it are not swept.
     pub range_m: Option<[f64; 2]>,
+    /// `SCHED_FIFO` priority of the depth threads, 1-99; 0 keeps the ordinary scheduler
+    /// (`super::realtime`). Refused without the right (`LimitRTPRIO=`), the threads run
+    /// at the ordinary priority and the log says so.
+    pub realtime_priority: u8,
 }
 
 impl Default for DepthSection {
@@ -210,6 +214,7 @@ impl Default for DepthSection {
             threads: 0,
             queue: 2,
             range_m: None,
+            realtime_priority: 10,
         }
     }
 }
@@ -476,6 +481,7 @@ impl Check<'_> {
         self.range("depth", "workers", p.workers, 1, 64)?;
         self.range("depth", "threads", p.threads, 0, 256)?;
         self.range("depth", "queue", p.queue, 1, 64)?;
+        self.range("depth", "realtime_priority", p.realtime_priority, 0, 99)?;
         if let Some([near, far]) = p.range_m {
             if !(near.is_finite() && far.is_finite() && 0.0 <= near && near < far && far <= 1e3) {
                 return Err(self.fail(
@@ -542,6 +548,24 @@ mod tests {
         );
         let e = parse("[camera]\nbackend = \"gige\"\n").unwrap_err();
         assert!(e.to_string().contains("`sim`, `usb`"), "{e}");
+        let e = parse("[depth]\nqueue = 2\nrealtime_priority = 100\n").unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "/nonexistent/pptofd.toml:3: [depth] realtime_priority = 100: allowed: 0 to 99"
+        );
+        let e = parse("[depth]\nrealtime_priority = -1\n").unwrap_err();
+        assert!(e.to_string().contains("line 2"), "{e}");
+    }
+
+    #[test]
+    fn the_depth_threads_ask_for_real_time_priority_10_unless_told() {
+        assert_eq!(DepthSection::default().realtime_priority, 10);
+        // The shipped config says so too (and tests/realtime.rs runs 0 and 7).
+        let line = DEFAULT_CONFIG
+            .lines()
+            .find(|l| l.starts_with("realtime_priority"))
+            .unwrap();
+        assert!(line.starts_with("realtime_priority = 10 "), "{line}");
     }
 
     #[test]

@@ -35,9 +35,11 @@ impl Pool {
     }
 }
 
-/// Start `n` depth workers.
+/// Start `n` depth workers, under `SCHED_FIFO` at `priority` where allowed (0: the
+/// ordinary scheduler); their helper threads inherit it.
 pub fn spawn(
     n: usize,
+    priority: u8,
     stage: Arc<Stage>,
     input: Receiver<ToStage>,
     free: Sender<RawSweep>,
@@ -55,9 +57,29 @@ pub fn spawn(
             );
             std::thread::Builder::new()
                 .name(format!("pptof-depth-{k}"))
-                .spawn(move || work(Worker::new(stage), input, free, shared, out))
+                .spawn(move || {
+                    scheduling(priority);
+                    work(Worker::new(stage), input, free, shared, out)
+                })
         })
         .collect()
+}
+
+/// The calling depth thread under `SCHED_FIFO` at `priority` (0: left as it is), or a
+/// warning that says why not and how to allow it.
+fn scheduling(priority: u8) {
+    if priority == 0 {
+        return;
+    }
+    match super::realtime::set_current_thread(priority) {
+        Ok(()) => tracing::info!("depth stage: SCHED_FIFO priority {priority}"),
+        Err(e) => tracing::warn!(
+            "depth stage: real-time priority {priority} refused ({e}); running at the \
+             ordinary priority, where other work on these cores can hold a frame up by \
+             milliseconds. Allow it with LimitRTPRIO={priority} in the systemd unit or \
+             `ulimit -r {priority}`, or set [depth] realtime_priority = 0"
+        ),
+    }
 }
 
 fn work(

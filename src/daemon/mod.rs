@@ -12,6 +12,7 @@ pub mod config;
 pub mod depth;
 pub mod logging;
 pub mod notify;
+pub mod realtime;
 pub mod server;
 mod setup;
 pub mod state;
@@ -235,6 +236,7 @@ fn serve<C: Camera + 'static>(
         .spawn(move || acq.run())?;
     let workers = depth::spawn(
         cfg.depth.workers,
+        cfg.depth.realtime_priority,
         stage.clone(),
         stage_rx,
         free_tx,
