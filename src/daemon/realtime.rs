@@ -1,11 +1,11 @@
 //! Real-time scheduling for the depth stage's threads.
 //!
 //! Under the ordinary scheduler a depth thread shares the cores with whatever else runs:
-//! the simulated board rendering the next sweep, a compiler, a browser. Two things then
-//! hold a frame up by milliseconds (measured on the simulated bench, docs/socket-protocol.md):
-//! the woken helper thread is placed on the worker's own core and preempts it, and the
-//! worker waits for the load balancer to move it to the other core, which another thread
-//! holds. Under `SCHED_FIFO` a woken depth thread goes to a core running ordinary work and
+//! the simulated board rendering the next sweep, a compiler, a browser. On the simulated
+//! bench a frame's estimate then lost milliseconds waiting for a core (the worker's CPU
+//! time half its wall time; docs/socket-protocol.md), most likely because the woken helper
+//! was placed on the worker's own core and preempted it while another thread held the
+//! other core. Under `SCHED_FIFO` a woken depth thread goes to a core running ordinary work and
 //! takes it at once, and no ordinary thread preempts it; a sweep's estimate is a few
 //! milliseconds of work, after which the threads block again, and the kernel's real-time
 //! throttling (95 % of each second by default) bounds it in any case.
