@@ -1,6 +1,7 @@
 //! The depth stage's threads under `SCHED_FIFO` ([depth] realtime_priority): the worker and
 //! the helper it starts run at the configured priority where the process may use it, and
-//! at the ordinary one where it may not or with 0, serving frames either way. A test crate
+//! at the ordinary one where it may not or with 0, serving frames either way, and the
+//! status says which. A test crate
 //! of its own, since the threads are found by name in the process and another test's
 //! daemon would have the same names.
 
@@ -65,6 +66,16 @@ fn depth_threads_run_under_the_configured_real_time_priority() {
                 want,
                 "{name} at realtime_priority = {priority} (SCHED_FIFO allowed here: {allowed})"
             );
+        }
+        // The status says the same.
+        let said = c.status().unwrap().depth_scheduling;
+        match (allowed, priority) {
+            (_, 0) => assert_eq!(said, "ordinary"),
+            (true, p) => assert_eq!(said, format!("SCHED_FIFO priority {p}")),
+            (false, p) => assert!(
+                said.starts_with(&format!("ordinary: real-time priority {p} refused (")),
+                "{said}"
+            ),
         }
         drop(c);
         d.shutdown().unwrap();

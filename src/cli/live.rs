@@ -60,6 +60,9 @@ pub fn status(a: StatusArgs) -> Result<(), CliError> {
         s.exposure_us
     );
     println!("threshold: {}", s.threshold);
+    if !s.depth_scheduling.is_empty() {
+        println!("depth threads: {}", s.depth_scheduling);
+    }
     println!("sweeps loaded: {}", s.sweeps.join(", "));
     println!(
         "sweeps {}, raw frames {}, depth frames {}, clients {} ({} since start)",

@@ -58,7 +58,7 @@ pub fn spawn(
             std::thread::Builder::new()
                 .name(format!("pptof-depth-{k}"))
                 .spawn(move || {
-                    scheduling(priority);
+                    scheduling(priority, &shared);
                     work(Worker::new(stage), input, free, shared, out)
                 })
         })
@@ -66,12 +66,17 @@ pub fn spawn(
 }
 
 /// The calling depth thread under `SCHED_FIFO` at `priority` (0: left as it is), or a
-/// warning that says why not and how to allow it.
-fn scheduling(priority: u8) {
+/// warning that says why not and how to allow it; either way the status says which.
+fn scheduling(priority: u8, shared: &Shared) {
     if priority == 0 {
         return;
     }
-    match super::realtime::set_current_thread(priority) {
+    let result = super::realtime::set_current_thread(priority);
+    shared.live().depth_scheduling = match &result {
+        Ok(()) => format!("SCHED_FIFO priority {priority}"),
+        Err(e) => format!("ordinary: real-time priority {priority} refused ({e})"),
+    };
+    match result {
         Ok(()) => tracing::info!("depth stage: SCHED_FIFO priority {priority}"),
         Err(e) => tracing::warn!(
             "depth stage: real-time priority {priority} refused ({e}); running at the \

@@ -151,6 +151,9 @@ pub struct Live {
     pub exposure_us: u32,
     pub last_fault: Option<Fault>,
     pub latencies: Latencies,
+    /// How the depth threads are scheduled: "SCHED_FIFO priority 10", or "ordinary" and
+    /// why (`super::realtime`).
+    pub depth_scheduling: String,
 }
 
 /// Shared by the acquisition, the depth stage and the socket server.
@@ -190,6 +193,7 @@ impl Shared {
                 exposure_us,
                 last_fault: None,
                 latencies: Latencies::default(),
+                depth_scheduling: "ordinary".into(),
             }),
             library: Mutex::new(BTreeMap::new()),
             interrupt: Arc::new(AtomicBool::new(false)),
@@ -265,6 +269,7 @@ impl Shared {
                 delivery: l.latencies.delivery.summary(),
             },
             last_fault: l.last_fault.clone(),
+            depth_scheduling: l.depth_scheduling.clone(),
         }
     }
 }
@@ -293,4 +298,9 @@ pub struct Status {
     pub counters: CounterSnapshot,
     pub latency: StatusLatency,
     pub last_fault: Option<Fault>,
+    /// How the depth threads are scheduled (`[depth] realtime_priority`): "SCHED_FIFO
+    /// priority 10", "ordinary", or "ordinary: real-time priority 10 refused (...)". Empty
+    /// from a daemon that predates it.
+    #[serde(default)]
+    pub depth_scheduling: String,
 }
