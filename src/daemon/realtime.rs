@@ -3,12 +3,12 @@
 //! Under the ordinary scheduler a depth thread shares the cores with whatever else runs:
 //! the simulated board rendering the next sweep, a compiler, a browser. On the simulated
 //! bench a frame's estimate then lost milliseconds waiting for a core (the worker's CPU
-//! time half its wall time; docs/socket-protocol.md), most likely because the woken helper
-//! was placed on the worker's own core and preempted it while another thread held the
-//! other core. Under `SCHED_FIFO` a woken depth thread goes to a core running ordinary work and
-//! takes it at once, and no ordinary thread preempts it; a sweep's estimate is a few
-//! milliseconds of work, after which the threads block again, and the kernel's real-time
-//! throttling (95 % of each second by default) bounds it in any case.
+//! time half its wall time; docs/socket-protocol.md), most likely because the woken
+//! helper was placed on the worker's own core and preempted it while another thread held
+//! the other core. Under `SCHED_FIFO` a woken depth thread goes to a core running ordinary
+//! work and takes it at once, and no ordinary thread preempts it; a sweep's estimate is a
+//! few milliseconds of work, after which the threads block again, and the kernel's
+//! real-time throttling (95 % of each second by default) bounds it in any case.
 //!
 //! Threads inherit their creator's policy, so a worker that sets it before it starts its
 //! helper threads (`crate::stage_pool`) has them under it too.
@@ -37,12 +37,13 @@ pub fn set_current_thread(priority: u8) -> std::io::Result<()> {
 /// The policy and priority of thread `tid` (a kernel thread id, as under
 /// `/proc/self/task`): `(libc::SCHED_FIFO, 10)`, `(libc::SCHED_OTHER, 0)`, ...
 pub fn of_thread(tid: i32) -> std::io::Result<(i32, i32)> {
-    // SAFETY: plain queries of another thread's scheduling; `param` is written by the call.
+    // SAFETY: a plain query of a thread's scheduling policy.
     let policy = unsafe { libc::sched_getscheduler(tid) };
     if policy < 0 {
         return Err(std::io::Error::last_os_error());
     }
     let mut param = libc::sched_param { sched_priority: 0 };
+    // SAFETY: as above; the kernel writes `param`, a valid sched_param.
     if unsafe { libc::sched_getparam(tid, &mut param) } != 0 {
         return Err(std::io::Error::last_os_error());
     }
