@@ -3,8 +3,9 @@
 //! workers, serves the Unix socket, tells systemd it is ready, and on SIGTERM or SIGINT
 //! abandons the current delay, leaves the bench safe, removes its socket and exits.
 //!
-//! Threads: `pptof-acq` (blocking instrument I/O), `pptof-depth-N` (compute), and a
-//! small tokio runtime for the socket, signals and the watchdog (DESIGN.md).
+//! Threads: `pptof-acq` (blocking instrument I/O), `pptof-depth-N` and their helpers
+//! `pptof-depth-N-K` (compute, under `SCHED_FIFO` where allowed: `realtime`), and a small
+//! tokio runtime for the socket, signals and the watchdog (DESIGN.md).
 
 pub mod acquire;
 mod bench;
