@@ -18,24 +18,15 @@ use pptof::device::psd::Psd;
 use pptof::device::pulsegen::{PulseSettings, Slope, ThresholdGenerator};
 use std::path::Path;
 
-const LIFIMAX: &str = concat!(
-    env!("CARGO_MANIFEST_DIR"),
-    "/config/scenes/lifimax-25cm.toml"
-);
+mod bench;
+use bench::LIFIMAX;
 
 fn bench(dir: &Path) -> SimBench {
     bench_from(dir, std::fs::read_to_string(LIFIMAX).unwrap())
 }
 
 fn bench_from(dir: &Path, scene: String) -> SimBench {
-    let text = scene
-        .replace("width = 640", "width = 80")
-        .replace("height = 240", "height = 30")
-        .replace(
-            "pixel_pitch_m = [10e-6, 10e-6]",
-            "pixel_pitch_m = [80e-6, 80e-6]",
-        )
-        .replace("transmit_power_w = 0.015", "transmit_power_w = 2.5e-4");
+    let text = bench::small_scene(&scene);
     let world =
         World::new(SceneConfig::parse(&text, Path::new("lifimax-small.toml")).unwrap()).unwrap();
     SimBench::start(world, dir, 5).unwrap()

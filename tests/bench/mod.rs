@@ -1,5 +1,5 @@
-//! The small simulated bench the daemon tests run (80 x 30 pixels of the LiFiMAX Boehler
-//! scene, with the same field of view) and an in-process daemon on it. Shared by several
+//! The small simulated bench the daemon and acquisition tests run (80 x 30 pixels of the
+//! LiFiMAX Boehler scene, with the same field of view) and an in-process daemon on it.
 //! test crates, each of which uses part of it.
 #![allow(dead_code)]
 
@@ -36,17 +36,22 @@ start_ns = 18.0
 width_ns = 8.0
 "#;
 
-/// A small LiFiMAX bench (80 x 30 pixels, the same field of view) and its config.
-pub fn bench_files(dir: &Path, extra: &str) -> PathBuf {
-    let scene = std::fs::read_to_string(LIFIMAX)
-        .unwrap()
+/// The LiFiMAX scene text `scene` at 80 x 30 pixels with the same field of view (the pitch
+/// scaled with the size) and the lamp dimmed to suit the larger pixels.
+pub fn small_scene(scene: &str) -> String {
+    scene
         .replace("width = 640", "width = 80")
         .replace("height = 240", "height = 30")
         .replace(
             "pixel_pitch_m = [10e-6, 10e-6]",
             "pixel_pitch_m = [80e-6, 80e-6]",
         )
-        .replace("transmit_power_w = 0.015", "transmit_power_w = 2.5e-4");
+        .replace("transmit_power_w = 0.015", "transmit_power_w = 2.5e-4")
+}
+
+/// A small LiFiMAX bench (80 x 30 pixels, the same field of view) and its config.
+pub fn bench_files(dir: &Path, extra: &str) -> PathBuf {
+    let scene = small_scene(&std::fs::read_to_string(LIFIMAX).unwrap());
     std::fs::write(dir.join("scene.toml"), scene).unwrap();
     std::fs::write(dir.join("sweeps.toml"), SWEEPS).unwrap();
     let cfg = format!(
