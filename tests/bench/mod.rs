@@ -1,6 +1,6 @@
 //! The small simulated bench the daemon and acquisition tests run (80 x 30 pixels of the
 //! LiFiMAX Boehler scene, with the same field of view) and an in-process daemon on it.
-//! test crates, each of which uses part of it.
+//! Shared by several test crates, each of which uses part of it.
 #![allow(dead_code)]
 
 use pptof::daemon::config::Config;
