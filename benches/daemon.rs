@@ -14,12 +14,12 @@
 //! and that line tells a slow host from a slow daemon.
 
 use criterion::{criterion_group, criterion_main, Criterion};
-use pptof::client::Client;
 use pptof::daemon::config::Config;
 use pptof::daemon::notify::Notifier;
 use pptof::daemon::{Handle, Options};
-use pptof::delay::DelayPs;
 use pptof::depth::Validity;
+use pptof::device::delay::DelayPs;
+use pptof::socket::client::Client;
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
 fn now_ns() -> u64 {
@@ -150,8 +150,8 @@ fn one_raw_sweep(socket: &std::path::Path) -> (pptof::stage::Setup, pptof::acqui
     c.subscribe(&["raw"]).unwrap();
     loop {
         let m = c.next_message(Some(Duration::from_secs(30))).unwrap();
-        if m.kind == pptof::wire::Kind::Raw {
-            return (setup, pptof::record::raw_sweep(&m).unwrap().1);
+        if m.kind == pptof::socket::wire::Kind::Raw {
+            return (setup, pptof::io::recording::raw_sweep(&m).unwrap().1);
         }
     }
 }

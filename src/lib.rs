@@ -1,20 +1,17 @@
 //! pptof: pseudo-passive time-of-flight imaging.
 //!
-//! The near side of every wire: delays on the delayer's grid, NPY files, and the `pptof`
-//! command line. The simulated world it runs against lives in the `hw-sim` crate.
+//! The near side of every wire: the drivers of the bench's instruments, the acquisition,
+//! the depth estimators, the depth stage, the daemon and its socket, the files, the
+//! studies and the `pptof` command line. The simulated world it runs against lives in the
+//! `hw-sim` crate. ARCHITECTURE.md maps the folders and the order in which they may import
+//! each other.
 
 pub mod acquisition;
 pub mod cli;
-pub mod client;
 pub mod daemon;
-pub mod delay;
 pub mod depth;
 pub mod device;
-pub mod export;
-pub mod npy;
-pub mod record;
+pub mod io;
+pub mod socket;
 pub mod stage;
-pub mod stage_pool;
 pub mod study;
-pub mod sweeps;
-pub mod wire;

@@ -1,6 +1,6 @@
 //! The `pptof` binary as a user runs it: files written, errors and exit codes.
 
-use pptof::npy;
+use pptof::io::npy;
 use std::path::Path;
 use std::process::{Command, Output};
 

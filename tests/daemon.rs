@@ -3,12 +3,12 @@
 //! malformed, oversized and unknown messages; 50 clients at once; slow clients; record and
 //! replay; the systemd notifications.
 
-use pptof::client::Client;
 use pptof::daemon::config::Config;
 use pptof::daemon::notify::Notifier;
 use pptof::daemon::{Handle, Options};
 use pptof::depth::Validity;
-use pptof::wire::{self, Command, Kind};
+use pptof::socket::client::Client;
+use pptof::socket::wire::{self, Command, Kind};
 use std::io::{Read, Write};
 use std::os::unix::net::{UnixDatagram, UnixStream};
 use std::path::Path;
@@ -467,12 +467,12 @@ fn a_recording_replays_to_the_frames_the_daemon_served() {
         assert!(t0.elapsed() < 2 * T);
     }
     let file = dir.path().join("session.pptof");
-    let mut rec = pptof::record::Recorder::create(&file, &setup).unwrap();
+    let mut rec = pptof::io::recording::Recorder::create(&file, &setup).unwrap();
     for m in &raws {
         rec.write(m).unwrap();
     }
     assert_eq!(rec.finish().unwrap(), raws.len());
-    let mut replay = pptof::record::Recording::open(&file).unwrap();
+    let mut replay = pptof::io::recording::Recording::open(&file).unwrap();
     let stage = std::sync::Arc::new(pptof::stage::Stage::new(replay.setup.clone()).unwrap());
     let mut worker = pptof::stage::Worker::new(stage);
     let mut matched = 0;
@@ -487,7 +487,7 @@ fn a_recording_replays_to_the_frames_the_daemon_served() {
         for m in &served {
             let h: wire::FrameHeader = m.header_as().unwrap();
             if h.board_sequences == seqs {
-                let f = pptof::client::Frame {
+                let f = pptof::socket::client::Frame {
                     header: h,
                     payload: m.payload.clone(),
                 };
@@ -756,7 +756,7 @@ fn the_client_commands_grab_record_and_replay_through_the_process() {
     assert_eq!(v["frames"], 2);
     let median = v["error"]["median_abs_error_m"].as_f64().unwrap();
     assert!(median < 0.05, "{line}");
-    let depth = pptof::npy::read(&grab.join("depth.npy")).unwrap();
+    let depth = pptof::io::npy::read(&grab.join("depth.npy")).unwrap();
     assert_eq!(depth.shape, vec![2, 30, 80]);
     for f in ["depth.png", "cloud.ply", "amplitude.npy", "validity.npy"] {
         assert!(grab.join(f).exists(), "{f}");
@@ -901,7 +901,7 @@ fn the_depth_range_of_interest_limits_the_delays_swept() {
 fn a_v4l2_bench_without_the_feature_says_how_to_build_it() {
     let dir = tempfile::tempdir().unwrap();
     let reference = dir.path().join("reference.npy");
-    pptof::npy::write_f64(&reference, &[3, 2], &[-1e-9, 0.0, 0.0, 1.0, 1e-9, 0.0]).unwrap();
+    pptof::io::npy::write_f64(&reference, &[3, 2], &[-1e-9, 0.0, 0.0, 1.0, 1e-9, 0.0]).unwrap();
     let path = dir.path().join("v4l2.toml");
     std::fs::write(
         &path,

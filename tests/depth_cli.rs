@@ -1,6 +1,6 @@
 //! `pptof depth` as scripts use it: the simulate -> depth round trip, outputs, and errors.
 
-use pptof::npy;
+use pptof::io::npy;
 use std::path::Path;
 use std::process::{Command, Output};
 

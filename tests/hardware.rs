@@ -5,7 +5,7 @@
 //! (the UVC firmware's capture device, e.g. /dev/video0).
 #![cfg(feature = "hardware-tests")]
 
-use pptof::delay::DelayPs;
+use pptof::device::delay::DelayPs;
 
 fn var(name: &str) -> Option<String> {
     let v = std::env::var(name).ok().filter(|v| !v.is_empty());

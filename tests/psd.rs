@@ -2,7 +2,7 @@
 //! command it sends and every fault the simulator injects.
 
 use hw_sim::instruments::psd::PsdSim;
-use pptof::delay::DelayPs;
+use pptof::device::delay::DelayPs;
 use pptof::device::psd::{ErrorKind, Psd, BAUD, REPLY_TIMEOUT};
 use std::sync::atomic::Ordering;
 use std::time::Instant;

@@ -7,8 +7,8 @@
 
 mod bench;
 
-use pptof::client::Client;
 use pptof::daemon::realtime;
+use pptof::socket::client::Client;
 use std::time::Duration;
 
 /// The threads of this process whose names start with `pptof-depth-`, with their kernel

@@ -3,7 +3,7 @@
 //! three (the worker's persistent helper threads).
 
 use pptof::acquisition::RawSweep;
-use pptof::delay::DelayPs;
+use pptof::device::delay::DelayPs;
 use pptof::stage::{DepthOutput, Setup, Stage, StageEstimator, Worker};
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -145,10 +145,10 @@ fn a_worker_allocates_nothing_after_its_first_sweep() {
             parts_buf == buf,
             "header + parts differ from the encoded message"
         );
-        let m = pptof::wire::read_message(&mut &buf[..], pptof::wire::MAX_PAYLOAD)
+        let m = pptof::socket::wire::read_message(&mut &buf[..], pptof::socket::wire::MAX_PAYLOAD)
             .unwrap()
             .unwrap();
-        let frame = pptof::client::Frame {
+        let frame = pptof::socket::client::Frame {
             header: m.header_as().unwrap(),
             payload: m.payload,
         };

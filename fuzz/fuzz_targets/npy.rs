@@ -3,5 +3,5 @@
 use libfuzzer_sys::fuzz_target;
 
 fuzz_target!(|data: &[u8]| {
-    let _ = pptof::npy::parse(data, std::path::Path::new("fuzz.npy"));
+    let _ = pptof::io::npy::parse(data, std::path::Path::new("fuzz.npy"));
 });

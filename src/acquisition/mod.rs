@@ -7,7 +7,7 @@
 //! delay the delayer acknowledged and the threshold in force. A frame never carries a delay
 //! that was only requested. Sequence gaps in the board's stream are counted as drops.
 
-use crate::delay::DelayPs;
+use crate::device::delay::DelayPs;
 use crate::device::pmd::camera::Camera;
 use crate::device::pmd::driver::BoardError;
 use crate::device::pmd::protocol::RawFrame;

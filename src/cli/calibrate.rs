@@ -10,7 +10,7 @@
 
 use super::{ensure_dir, CliError};
 use crate::depth::calibration::calibrate;
-use crate::npy::{self, Dtype};
+use crate::io::npy::{self, Dtype};
 use hw_sim::primitives::first_hit;
 use hw_sim::scene::SceneConfig;
 use std::path::PathBuf;

@@ -16,7 +16,7 @@ use crate::depth::parametric::{fit, Model};
 use crate::depth::placement::Placement;
 use crate::depth::reference::ReferenceCurve;
 use crate::depth::{Offset, Validity};
-use crate::npy::{self, Dtype};
+use crate::io::npy::{self, Dtype};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -300,8 +300,8 @@ fn place(
     let io = |e: std::io::Error, f: &str| {
         CliError::Failed(format!("cannot write {}: {e}", out(f).display()))
     };
-    crate::export::write_depth_png(&out("depth.png"), frame.width, frame.height, &depth)
+    crate::io::depth_png::write_depth_png(&out("depth.png"), frame.width, frame.height, &depth)
         .map_err(|e| io(e, "depth.png"))?;
-    crate::export::write_ply(&out("cloud.ply"), &cloud).map_err(|e| io(e, "cloud.ply"))?;
+    crate::io::ply::write_ply(&out("cloud.ply"), &cloud).map_err(|e| io(e, "cloud.ply"))?;
     Ok(())
 }

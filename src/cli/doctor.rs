@@ -4,6 +4,7 @@
 //! failure says what to do. Exit code 0 when nothing failed, 1 otherwise.
 
 use super::CliError;
+use crate::daemon::groups::groups;
 use std::os::unix::fs::MetadataExt;
 use std::path::{Path, PathBuf};
 
@@ -28,35 +29,6 @@ pub struct Args {
 
 /// The udev rules this version ships (udev/70-pptof.rules).
 pub const UDEV_RULES: &str = include_str!("../../udev/70-pptof.rules");
-
-/// The numeric id of a group, from /etc/group.
-pub fn group_id(name: &str) -> Option<u32> {
-    groups()
-        .into_iter()
-        .find(|(n, _, _)| n == name)
-        .map(|g| g.1)
-}
-
-/// /etc/group as (name, gid, members).
-fn groups() -> Vec<(String, u32, Vec<String>)> {
-    std::fs::read_to_string("/etc/group")
-        .unwrap_or_default()
-        .lines()
-        .filter_map(|l| {
-            let f: Vec<&str> = l.split(':').collect();
-            (f.len() >= 4).then(|| {
-                (
-                    f[0].to_string(),
-                    f[2].parse().unwrap_or(u32::MAX),
-                    f[3].split(',')
-                        .filter(|s| !s.is_empty())
-                        .map(String::from)
-                        .collect(),
-                )
-            })
-        })
-        .collect()
-}
 
 fn group_name(gid: u32) -> String {
     groups()
@@ -228,7 +200,7 @@ pub fn run(a: Args) -> Result<(), CliError> {
         }
     }
     // The daemon.
-    match crate::client::Client::connect(&a.socket).and_then(|mut c| c.status()) {
+    match crate::socket::client::Client::connect(&a.socket).and_then(|mut c| c.status()) {
         Ok(s) => {
             r.ok(format!(
                 "pptofd {} on {}: backend {}, {:?}, sweep {}, {} depth frames, {} drops (board {}, stage {}, clients {})",

@@ -10,10 +10,10 @@
 
 use super::live::{failed, SocketArg};
 use super::{ensure_dir, CliError};
-use crate::client::Frame;
 use crate::depth::placement::Placement;
 use crate::depth::Validity;
-use crate::npy;
+use crate::io::npy;
+use crate::socket::client::Frame;
 use crate::stage::{DepthOutput, Setup, Stage, Worker};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
@@ -103,7 +103,7 @@ impl FrameSet {
         let io = |e: std::io::Error, name: &str| {
             CliError::Failed(format!("cannot write {}: {e}", f(name).display()))
         };
-        crate::export::write_depth_png(&f("depth.png"), self.width, self.height, &median)
+        crate::io::depth_png::write_depth_png(&f("depth.png"), self.width, self.height, &median)
             .map_err(|e| io(e, "depth.png"))?;
         if let Some(p) = placement {
             let n = self.width * self.height;
@@ -119,7 +119,7 @@ impl FrameSet {
                     (p.point_at_depth(i, z), amp)
                 })
                 .collect();
-            crate::export::write_ply(&f("cloud.ply"), &cloud).map_err(|e| io(e, "cloud.ply"))?;
+            crate::io::ply::write_ply(&f("cloud.ply"), &cloud).map_err(|e| io(e, "cloud.ply"))?;
         }
         Ok(())
     }
@@ -186,7 +186,8 @@ struct Outputs {
 }
 
 fn from_frame(f: &Frame) -> Result<Outputs, CliError> {
-    let bad = |e: crate::wire::WireError| CliError::Failed(format!("a frame from pptofd: {e}"));
+    let bad =
+        |e: crate::socket::wire::WireError| CliError::Failed(format!("a frame from pptofd: {e}"));
     let get = |name: &str| -> Result<Vec<f32>, CliError> {
         f.f32s(name)
             .map_err(bad)?
@@ -323,19 +324,19 @@ pub fn record(a: RecordArgs) -> Result<(), CliError> {
     check_count_and_timeout(a.count, 100_000, a.timeout)?;
     let mut c = a.socket.connect()?;
     let setup = c.setup().map_err(failed)?;
-    let rec_err = |e: crate::record::RecordError| CliError::Failed(e.to_string());
-    let mut rec = crate::record::Recorder::create(&a.out, &setup).map_err(rec_err)?;
+    let rec_err = |e: crate::io::recording::RecordError| CliError::Failed(e.to_string());
+    let mut rec = crate::io::recording::Recorder::create(&a.out, &setup).map_err(rec_err)?;
     c.subscribe(&["raw"]).map_err(failed)?;
     let timeout = Duration::from_secs_f64(a.timeout);
     while rec.sweeps < a.count {
         let m = c.next_message(Some(timeout)).map_err(failed)?;
         match m.kind {
-            crate::wire::Kind::Raw => {
+            crate::socket::wire::Kind::Raw => {
                 rec.write(&m).map_err(rec_err)?;
                 eprintln!("pptof: recorded sweep {}/{}", rec.sweeps, a.count);
                 c.recycle(m.payload);
             }
-            crate::wire::Kind::Event => eprintln!("pptof: {}", m.header),
+            crate::socket::wire::Kind::Event => eprintln!("pptof: {}", m.header),
             _ => {}
         }
     }
@@ -360,8 +361,8 @@ pub struct ReplayArgs {
 }
 
 pub fn replay(a: ReplayArgs) -> Result<(), CliError> {
-    let rec_err = |e: crate::record::RecordError| CliError::Input(e.to_string());
-    let mut rec = crate::record::Recording::open(&a.file).map_err(rec_err)?;
+    let rec_err = |e: crate::io::recording::RecordError| CliError::Input(e.to_string());
+    let mut rec = crate::io::recording::Recording::open(&a.file).map_err(rec_err)?;
     let placement = placement_of(&rec.setup)?;
     let stage = std::sync::Arc::new(
         Stage::new(rec.setup.clone())

@@ -55,10 +55,10 @@ impl From<hw_sim::scene::SceneError> for CliError {
     }
 }
 
-impl From<crate::npy::NpyError> for CliError {
-    fn from(e: crate::npy::NpyError) -> Self {
+impl From<crate::io::npy::NpyError> for CliError {
+    fn from(e: crate::io::npy::NpyError) -> Self {
         match e {
-            crate::npy::NpyError::Io {
+            crate::io::npy::NpyError::Io {
                 action: "write", ..
             } => CliError::Failed(e.to_string()),
             _ => CliError::Input(e.to_string()),

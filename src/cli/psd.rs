@@ -1,7 +1,7 @@
 //! `pptof psd`: talk to the picosecond delayer for lab debugging.
 
 use super::CliError;
-use crate::delay::DelayPs;
+use crate::device::delay::DelayPs;
 use crate::device::psd::{Psd, BAUD};
 use std::path::PathBuf;
 

@@ -1,6 +1,7 @@
 //! `pptof reference`: a source's correlation curve C(x), the estimator's reference.
 
 use super::CliError;
+use crate::depth::reference::{centred_lag_grid, correlation_rows, default_lag_grid, LagGrid};
 use hw_sim::correlation::Correlation;
 use hw_sim::source::Source;
 use hw_sim::threshold::{ThresholdCircuit, REFERENCE_HIGH_V};
@@ -26,9 +27,6 @@ pub struct Args {
     out: PathBuf,
 }
 
-/// Most rows the default step gives.
-const DEFAULT_MAX_ROWS: f64 = 20_000.0;
-
 /// Parse `--source`.
 pub fn parse_source(text: &str, seed: u64) -> Result<Source, CliError> {
     match text {
@@ -50,32 +48,25 @@ pub fn parse_source(text: &str, seed: u64) -> Result<Source, CliError> {
     }
 }
 
-/// The lag grid (first lag, step, count) for a window and optional step, seconds.
-pub fn lag_grid(window_s: f64, step_ps: Option<f64>) -> Result<(f64, f64, usize), CliError> {
+/// The lag grid (first lag, step, count) for a window and optional step, seconds, with
+/// both checked as the command's arguments.
+pub fn lag_grid(window_s: f64, step_ps: Option<f64>) -> Result<LagGrid, CliError> {
     if !(window_s > 0.0 && window_s <= 1e-3) {
         return Err(CliError::Input(format!(
             "--window-ns {}: allowed: a width in (0, 1e6] ns",
             window_s * 1e9
         )));
     }
-    let step = match step_ps {
-        Some(p) if p > 0.0 && p.is_finite() && p <= window_s * 1e12 => p * 1e-12,
-        Some(p) => {
-            return Err(CliError::Input(format!(
-                "--step-ps {p}: allowed: a step in (0, {}] ps",
-                window_s * 1e12
-            )))
+    match step_ps {
+        Some(p) if p > 0.0 && p.is_finite() && p <= window_s * 1e12 => {
+            Ok(centred_lag_grid(window_s, p * 1e-12))
         }
-        None => ((window_s / DEFAULT_MAX_ROWS / 10e-12).ceil().max(1.0)) * 10e-12,
-    };
-    let half = (0.5 * window_s / step).floor() as usize;
-    Ok((-(half as f64) * step, step, 2 * half + 1))
-}
-
-/// Rows of (lag, C) for a correlation on a lag grid.
-pub fn rows(c: &Correlation, grid: (f64, f64, usize)) -> Vec<f64> {
-    let t = c.table(grid.0, grid.1, grid.2);
-    (0..grid.2).flat_map(|i| [t.lag(i), t.values[i]]).collect()
+        Some(p) => Err(CliError::Input(format!(
+            "--step-ps {p}: allowed: a step in (0, {}] ps",
+            window_s * 1e12
+        ))),
+        None => Ok(default_lag_grid(window_s)),
+    }
 }
 
 pub fn run(a: Args) -> Result<(), CliError> {
@@ -101,8 +92,8 @@ pub fn run(a: Args) -> Result<(), CliError> {
         )));
     }
     let c = Correlation::new(&light, &reference);
-    let data = rows(&c, grid);
-    crate::npy::write_f64(&a.out, &[grid.2, 2], &data)?;
+    let data = correlation_rows(&c, grid);
+    crate::io::npy::write_f64(&a.out, &[grid.2, 2], &data)?;
     eprintln!(
         "pptof: wrote {} rows, lags {:.3} ns to {:.3} ns in {:.0} ps steps, to {}",
         grid.2,

@@ -8,8 +8,8 @@
 //! truth arrays hold 0 elsewhere).
 
 use super::{ensure_dir, load_scene, CliError};
-use crate::delay::{DelayPs, DEFAULT_MAX_PS};
-use crate::npy;
+use crate::device::delay::{DelayPs, DEFAULT_MAX_PS};
+use crate::io::npy;
 use hw_sim::world::{Noise, World};
 use std::path::PathBuf;
 use std::time::Instant;
@@ -65,7 +65,7 @@ pub fn run(a: Args) -> Result<(), CliError> {
     npy::write_f32(&out("intensity.npy"), &[m, h, w], &sweep.sum)?;
     npy::write_f64(&out("delays.npy"), &[m], &delays_s)?;
     let grid = super::reference::lag_grid(world.source.default_window(), None)?;
-    let rows = super::reference::rows(&world.correlation, grid);
+    let rows = crate::depth::reference::correlation_rows(&world.correlation, grid);
     npy::write_f64(&out("reference.npy"), &[grid.2, 2], &rows)?;
     npy::write_f64(&out("truth_path.npy"), &[h, w], &world.pixels.truth_path_m)?;
     npy::write_f64(

@@ -7,10 +7,10 @@
 
 use super::state::{RunState, Shared};
 use crate::acquisition::{AcqError, Acquisition, RawSweep};
-use crate::delay::DelayPs;
+use crate::daemon::sweeps::Sweep;
+use crate::device::delay::DelayPs;
 use crate::device::pmd::camera::Camera;
 use crate::device::pmd::driver::BoardError;
-use crate::sweeps::Sweep;
 use crossbeam_channel::{Receiver, RecvTimeoutError, Sender};
 use std::sync::atomic::Ordering;
 use std::sync::Arc;

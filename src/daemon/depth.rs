@@ -6,20 +6,12 @@
 use super::acquire::ToStage;
 use super::state::Shared;
 use crate::acquisition::RawSweep;
+use crate::socket::wire::Drops;
 use crate::stage::{DepthOutput, Stage, Worker};
-use crate::wire::Drops;
 use crossbeam_channel::{Receiver, Sender};
 use std::sync::atomic::Ordering;
 use std::sync::Arc;
-use std::time::{SystemTime, UNIX_EPOCH};
 use tokio::sync::broadcast;
-
-/// Nanoseconds since the Unix epoch.
-pub fn now_ns() -> u64 {
-    SystemTime::now()
-        .duration_since(UNIX_EPOCH)
-        .map_or(0, |d| d.as_nanos() as u64)
-}
 
 /// A pool of output frames shared with the clients through `Arc`s.
 #[derive(Default)]
@@ -117,7 +109,7 @@ fn work(
             Ok(()) => {
                 let c = &shared.counters;
                 f.sequence = c.depth_frames.fetch_add(1, Ordering::Relaxed);
-                f.timestamp_ns = now_ns();
+                f.timestamp_ns = crate::stage::clock::now_ns();
                 f.sweep.clone_from(&h.sweep);
                 f.drops = Drops {
                     board: c.board_drops.load(Ordering::Relaxed),

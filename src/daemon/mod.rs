@@ -11,12 +11,14 @@ pub mod acquire;
 mod bench;
 pub mod config;
 pub mod depth;
+pub mod groups;
 pub mod logging;
 pub mod notify;
 pub mod realtime;
 pub mod server;
 mod setup;
 pub mod state;
+pub mod sweeps;
 
 use crate::device::pmd::camera::Camera;
 use crate::stage::Stage;
@@ -38,7 +40,7 @@ pub enum DaemonError {
     #[error("{0}")]
     Config(#[from] config::ConfigError),
     #[error("{0}")]
-    Sweeps(#[from] crate::sweeps::SweepError),
+    Sweeps(#[from] crate::daemon::sweeps::SweepError),
     #[error("scene: {0}")]
     Scene(String),
     #[error("the simulated bench: {0}")]
@@ -160,7 +162,7 @@ fn serve<C: Camera + 'static>(
         cfg.camera.exposure_us,
     ));
     if let Some(f) = &cfg.sweeps.file {
-        let sweeps = crate::sweeps::load(f, max_ps)?;
+        let sweeps = crate::daemon::sweeps::load(f, max_ps)?;
         let mut lib = shared.library.lock().expect("fresh");
         for s in sweeps {
             lib.insert(s.name.clone(), s);

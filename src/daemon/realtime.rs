@@ -11,7 +11,7 @@
 //! real-time throttling (95 % of each second by default) bounds it in any case.
 //!
 //! Threads inherit their creator's policy, so a worker that sets it before it starts its
-//! helper threads (`crate::stage_pool`) has them under it too.
+//! helper threads (`crate::stage::pool`) has them under it too.
 
 /// Put the calling thread under `SCHED_FIFO` at `priority` (1..=99), or, with 0, under
 /// the ordinary policy (`SCHED_OTHER`).

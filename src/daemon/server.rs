@@ -7,8 +7,8 @@
 
 use super::acquire::{Control, Handoff};
 use super::state::Shared;
+use crate::socket::wire::{self, Command, ErrorBody, Event, Kind, Prelude, Reply, Request};
 use crate::stage::{parse_outputs, DepthOutput, Setup, Wanted};
-use crate::wire::{self, Command, ErrorBody, Event, Kind, Prelude, Reply, Request};
 use crossbeam_channel::Sender;
 use std::sync::atomic::Ordering;
 use std::sync::Arc;
@@ -270,7 +270,7 @@ pub fn encode_raw(h: &Handoff, shared: &Shared, out: &mut Vec<u8>) {
     ];
     let header = wire::RawHeader {
         sweep: h.sweep.clone(),
-        timestamp_ns: super::depth::now_ns(),
+        timestamp_ns: crate::stage::clock::now_ns(),
         delays_ps: r.delays.iter().map(|d| d.0).collect(),
         sequences: r.sequences.clone(),
         width: r.width,
@@ -421,7 +421,7 @@ fn handle(ctx: &Ctx, req: Request, subs: &watch::Sender<Sub>) -> Reply {
             }
         }
         Command::LoadSweep { toml, file } => {
-            match crate::sweeps::parse(&toml, std::path::Path::new(&file), shared.max_ps) {
+            match crate::daemon::sweeps::parse(&toml, std::path::Path::new(&file), shared.max_ps) {
                 Ok(sweeps) => {
                     let names: Vec<String> = sweeps.iter().map(|s| s.name.clone()).collect();
                     let mut lib = shared.library.lock().unwrap_or_else(|p| p.into_inner());
@@ -496,7 +496,7 @@ pub(super) fn bind(
     std::fs::set_permissions(path, std::fs::Permissions::from_mode(cfg.socket_mode()))
         .map_err(|e| fail(format!("cannot set mode {}: {e}", cfg.daemon.socket_mode)))?;
     if !cfg.daemon.socket_group.is_empty() {
-        let gid = crate::cli::doctor::group_id(&cfg.daemon.socket_group).ok_or_else(|| {
+        let gid = super::groups::group_id(&cfg.daemon.socket_group).ok_or_else(|| {
             fail(format!(
                 "no group `{}` (create it: groupadd --system {})",
                 cfg.daemon.socket_group, cfg.daemon.socket_group

@@ -4,6 +4,7 @@
 
 use super::config::{Config, EstimatorName, OffsetMode};
 use super::DaemonError;
+use crate::depth::reference::{correlation_rows, default_lag_grid};
 use crate::stage::{Setup, Stage, StageEstimator};
 
 /// The stage's setup from the config (and the simulated world's own curve on the sim).
@@ -13,7 +14,7 @@ pub(super) fn stage_setup(
 ) -> Result<Setup, DaemonError> {
     let reference: Vec<[f64; 2]> = match (&cfg.calibration.reference, world) {
         (Some(p), _) => {
-            let a = crate::npy::read(p).map_err(|e| DaemonError::Scene(e.to_string()))?;
+            let a = crate::io::npy::read(p).map_err(|e| DaemonError::Scene(e.to_string()))?;
             if a.shape.len() != 2 || a.shape[1] != 2 {
                 return Err(DaemonError::Scene(format!(
                     "{}: shape {:?}; allowed: N x 2 (lag s, value)",
@@ -24,9 +25,8 @@ pub(super) fn stage_setup(
             a.data.chunks_exact(2).map(|c| [c[0], c[1]]).collect()
         }
         (None, Some(w)) => {
-            let grid = crate::cli::reference::lag_grid(w.source.default_window(), None)
-                .map_err(|e| DaemonError::Scene(e.to_string()))?;
-            crate::cli::reference::rows(&w.correlation, grid)
+            let grid = default_lag_grid(w.source.default_window());
+            correlation_rows(&w.correlation, grid)
                 .chunks_exact(2)
                 .map(|c| [c[0], c[1]])
                 .collect()

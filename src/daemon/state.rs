@@ -2,7 +2,7 @@
 //! sweep library, the state, the last fault and latency histories, and the status report
 //! built from them (the `status` command's result, docs/socket-protocol.md).
 
-use crate::sweeps::Sweep;
+use crate::daemon::sweeps::Sweep;
 use serde::{Deserialize, Serialize};
 use std::collections::{BTreeMap, VecDeque};
 use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
@@ -253,7 +253,7 @@ impl Shared {
         let l = self.live();
         Status {
             version: env!("CARGO_PKG_VERSION").into(),
-            protocol: crate::wire::VERSION,
+            protocol: crate::socket::wire::VERSION,
             backend: self.backend.clone(),
             state: l.state,
             sweep: l.sweep.clone(),

@@ -6,7 +6,7 @@
 //! grid, and the snapped value is what the estimator uses: the paper's off-grid mismatch
 //! (section IV-B.3) is removed at its root.
 
-use crate::delay::{DelayPs, GRID_PS};
+use crate::device::delay::{DelayPs, GRID_PS};
 use hw_sim::rng::Rng;
 
 /// Minimal (optimal) sparse rulers for small M: M marks measuring every distance 0..=L

@@ -9,6 +9,7 @@ pub mod frame;
 pub mod geometry;
 pub mod matched_filter;
 pub mod ml;
+pub mod model_curves;
 pub mod parametric;
 pub mod placement;
 pub mod reference;

@@ -221,6 +221,32 @@ fn natural_spline_second_derivatives(x: &[f64], y: &[f64]) -> Vec<f64> {
     m
 }
 
+/// A lag grid: first lag (s), step (s), number of lags.
+pub type LagGrid = (f64, f64, usize);
+
+/// Most rows [`default_lag_grid`] gives.
+const DEFAULT_MAX_ROWS: f64 = 20_000.0;
+
+/// The lag grid centred on zero lag over `window_s` (full width, s) in steps of `step_s`.
+pub fn centred_lag_grid(window_s: f64, step_s: f64) -> LagGrid {
+    let half = (0.5 * window_s / step_s).floor() as usize;
+    (-(half as f64) * step_s, step_s, 2 * half + 1)
+}
+
+/// The reference's default lag grid over `window_s`: the delayer's 10 ps step, made coarser
+/// in 10 ps steps where that keeps the curve to at most 20 001 rows.
+pub fn default_lag_grid(window_s: f64) -> LagGrid {
+    let step = ((window_s / DEFAULT_MAX_ROWS / 10e-12).ceil().max(1.0)) * 10e-12;
+    centred_lag_grid(window_s, step)
+}
+
+/// Rows of (lag s, C) of a correlation on a lag grid, flattened: the layout of
+/// `reference.npy` and of [`ReferenceCurve::from_rows`].
+pub fn correlation_rows(c: &hw_sim::correlation::Correlation, grid: LagGrid) -> Vec<f64> {
+    let t = c.table(grid.0, grid.1, grid.2);
+    (0..grid.2).flat_map(|i| [t.lag(i), t.values[i]]).collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

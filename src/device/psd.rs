@@ -7,7 +7,7 @@
 //! acknowledged is what the driver returns.
 
 use super::serial::{SerialLine, Transport};
-use crate::delay::{DelayPs, GRID_PS};
+use crate::device::delay::{DelayPs, GRID_PS};
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
@@ -193,7 +193,7 @@ impl Psd {
             path: path.to_owned(),
             baud,
             line: None,
-            max_ps: crate::delay::DEFAULT_MAX_PS,
+            max_ps: crate::device::delay::DEFAULT_MAX_PS,
             timeout: REPLY_TIMEOUT,
         };
         psd.connect()?;

@@ -167,7 +167,7 @@ pub fn run(out: &Path, size: Size, seed: u64) -> Result<String, OutputError> {
             h,
             &err,
         )?;
-        crate::export::write_ply(&out.join(format!("cloud_{tag}.ply")), &cloud).map_err(|e| {
+        crate::io::ply::write_ply(&out.join(format!("cloud_{tag}.ply")), &cloud).map_err(|e| {
             OutputError {
                 path: out.join(format!("cloud_{tag}.ply")),
                 detail: e.to_string(),

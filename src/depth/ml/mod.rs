@@ -1000,7 +1000,7 @@ mod tests {
             (-(x / 3e-9).powi(2)).exp() * (1.0 + 0.2 * (x / 2e-9).cos())
         })
         .unwrap();
-        let lifi = crate::study::common::Source::LiFiMax.model().0;
+        let lifi = crate::depth::model_curves::Source::LiFiMax.model().0;
         let mut rng = hw_sim::rng::Rng::new(23);
         let (mut fired, mut pixels) = (0, 0);
         for (name, c) in [("gaussian", &gauss), ("LiFiMAX", &lifi)] {
@@ -1097,7 +1097,7 @@ mod tests {
     /// sparse delays.
     #[test]
     fn the_fitted_start_lands_next_to_the_peak() {
-        let lifi = crate::study::common::Source::LiFiMax.model().0;
+        let lifi = crate::depth::model_curves::Source::LiFiMax.model().0;
         let gauss = ReferenceCurve::from_fn(-30e-9, 30e-9, 6001, |x| {
             (-(x / 3e-9).powi(2)).exp() * (1.0 + 0.2 * (x / 2e-9).cos())
         })
@@ -1169,7 +1169,7 @@ mod tests {
             eprintln!("this CPU has no AVX2 + FMA: no lanes to compare");
             return;
         }
-        let lifi = crate::study::common::Source::LiFiMax.model().0;
+        let lifi = crate::depth::model_curves::Source::LiFiMax.model().0;
         let delays: Vec<f64> = (0..16).map(|i| i as f64 * 10e-9 / 16.0).collect();
         let plan = MlPlan::new(&lifi, &delays, &MlParams::default()).unwrap();
         let kc = plan.coarse_index.len();
@@ -1208,7 +1208,7 @@ mod tests {
     /// from -30 to 120 dB, in every kind of cell, so both branches occur.
     #[test]
     fn the_closed_form_residual_is_the_summed_one_where_it_is_used() {
-        let lifi = crate::study::common::Source::LiFiMax.model().0;
+        let lifi = crate::depth::model_curves::Source::LiFiMax.model().0;
         let mut rng = hw_sim::rng::Rng::new(5);
         let (mut closed_used, mut summed) = (0, 0);
         for m in [3, 4, 8, 13, 16] {

@@ -6,15 +6,18 @@
 //! outputs) from sweep to sweep: after the first sweep of a delay set it allocates nothing.
 //! The geometry (eqs. 20-22) runs only when someone wants `depth`.
 
+pub mod clock;
+pub mod pool;
+
 use crate::acquisition::RawSweep;
-use crate::delay::DelayPs;
 use crate::depth::frame::{DepthFrame, Estimator, OutputSlices, Samples, Scratch};
 use crate::depth::matched_filter::PaperPlan;
 use crate::depth::ml::{MlParams, MlPlan};
 use crate::depth::placement::Placement;
 use crate::depth::reference::ReferenceCurve;
 use crate::depth::Offset;
-use crate::wire::{self, Drops};
+use crate::device::delay::DelayPs;
+use crate::socket::wire::{self, Drops};
 use serde::{Deserialize, Serialize};
 use std::sync::Arc;
 use std::time::Instant;
@@ -361,7 +364,7 @@ impl DepthOutput {
                 ..self.drops
             },
             raw_completed_ns: self.completed.map_or(0, |t| {
-                crate::daemon::depth::now_ns().saturating_sub(t.elapsed().as_nanos() as u64)
+                clock::now_ns().saturating_sub(t.elapsed().as_nanos() as u64)
             }),
             latency_ms: self
                 .completed
@@ -413,7 +416,7 @@ pub struct Worker {
     plan: Option<(Vec<DelayPs>, Estimator, Vec<Scratch>)>,
     frame: DepthFrame,
     /// Helper threads for the frame's other chunks (none with one thread per frame).
-    pool: Option<crate::stage_pool::Pool>,
+    pool: Option<pool::Pool>,
     /// Estimators built so far (one per new delay set).
     plans_built: u64,
 }
@@ -500,7 +503,7 @@ impl Worker {
                 .name()
                 .unwrap_or("pptof-depth")
                 .to_string();
-            self.pool = crate::stage_pool::Pool::new(threads - 1, &name).ok();
+            self.pool = pool::Pool::new(threads - 1, &name).ok();
         }
         Ok(())
     }

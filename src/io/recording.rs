@@ -5,9 +5,9 @@
 //! the same depth stage as the daemon (crate::stage).
 
 use crate::acquisition::RawSweep;
-use crate::delay::DelayPs;
+use crate::device::delay::DelayPs;
+use crate::socket::wire::{self, Kind, Message, RawHeader, WireError};
 use crate::stage::Setup;
-use crate::wire::{self, Kind, Message, RawHeader, WireError};
 use std::fs::File;
 use std::io::{BufReader, BufWriter, Write};
 use std::path::{Path, PathBuf};

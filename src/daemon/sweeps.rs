@@ -16,8 +16,8 @@
 //! repeat = 0              # 0: until stopped
 //! ```
 
-use crate::delay::DelayPs;
 use crate::depth::delay_set::{delay_set, DelaySetError, Scheme};
+use crate::device::delay::DelayPs;
 use hw_sim::scene::locate;
 use serde::Deserialize;
 use std::path::{Path, PathBuf};
@@ -241,7 +241,7 @@ pub fn parse(text: &str, path: &Path, max_ps: u32) -> Result<Vec<Sweep>, SweepEr
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::delay::DEFAULT_MAX_PS;
+    use crate::device::delay::DEFAULT_MAX_PS;
 
     const FILE: &str = r#"
 [[sweep]]

@@ -2,7 +2,9 @@
 //! commands and for tests. Messages that arrive while waiting for a reply (frames, events)
 //! are kept, in order, for the next read.
 
-use crate::wire::{self, Command, Event, FrameHeader, Kind, Message, Reply, Request, WireError};
+use crate::socket::wire::{
+    self, Command, Event, FrameHeader, Kind, Message, Reply, Request, WireError,
+};
 use std::collections::VecDeque;
 use std::os::unix::net::UnixStream;
 use std::path::{Path, PathBuf};

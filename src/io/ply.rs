@@ -1,0 +1,48 @@
+//! Point clouds for other tools: binary little-endian PLY, metres.
+
+use hw_sim::geometry::Vec3;
+use std::io::Write;
+use std::path::Path;
+
+/// Write points (metres) with an intensity as a binary little-endian PLY.
+pub fn write_ply(path: &Path, points: &[(Vec3, f32)]) -> std::io::Result<()> {
+    let mut f = std::io::BufWriter::new(std::fs::File::create(path)?);
+    write!(
+        f,
+        "ply\nformat binary_little_endian 1.0\ncomment pptof point cloud, metres\nelement vertex {}\n\
+         property float x\nproperty float y\nproperty float z\nproperty float intensity\nend_header\n",
+        points.len()
+    )?;
+    for (p, i) in points {
+        for v in [p.x as f32, p.y as f32, p.z as f32, *i] {
+            f.write_all(&v.to_le_bytes())?;
+        }
+    }
+    f.flush()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn ply_header_counts_the_points() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("c.ply");
+        write_ply(
+            &p,
+            &[
+                (Vec3::new(1.0, 2.0, 3.0), 0.5),
+                (Vec3::new(0.0, 0.0, 0.25), 1.0),
+            ],
+        )
+        .unwrap();
+        let bytes = std::fs::read(&p).unwrap();
+        let text = String::from_utf8_lossy(&bytes);
+        assert!(text.starts_with("ply\nformat binary_little_endian 1.0\n"));
+        assert!(text.contains("element vertex 2\n"));
+        let body = &bytes[text.find("end_header\n").unwrap() + 11..];
+        assert_eq!(body.len(), 2 * 4 * 4);
+        assert_eq!(f32::from_le_bytes(body[8..12].try_into().unwrap()), 3.0);
+    }
+}
