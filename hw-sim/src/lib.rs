@@ -3,7 +3,7 @@
 //! The far side of every wire: the light sources (OpenVLC, LiFiMAX, oscilloscope captures),
 //! the LED, the line-of-sight channel, the reference photodiode and threshold circuit, the
 //! scene and the two-tap PMD pixels. SI units throughout; equation numbers refer to the
-//! paper in `shared/reference/paper.txt`. This crate knows nothing of the estimator or the
+//! paper, Ahmed et al., "Pseudo-Passive Time-of-Flight Imaging". This crate knows nothing of the estimator or the
 //! drivers in `pptof`.
 
 pub mod bench;

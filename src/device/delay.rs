@@ -1,6 +1,6 @@
 //! Delays at the delayer: integer picoseconds on its 10 ps grid.
 //!
-//! The MPD picosecond delayer sets 0-50 ns in 10 ps steps (shared/reference/hardware.md).
+//! The MPD picosecond delayer sets 0-50 ns in 10 ps steps (docs/hardware.md).
 //! Every delay that reaches the estimator is one the delayer can hold, so the paper's
 //! off-grid mismatch (section IV-B.3) never arises on the measurement side.
 

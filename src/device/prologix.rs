@@ -1,6 +1,6 @@
 //! The Prologix GPIB-USB controller: a serial line carrying GPIB messages.
 //!
-//! (shared/reference/hardware.md; docs/gpib-protocol.md.) On connecting the driver sends
+//! (docs/hardware.md; docs/gpib-protocol.md.) On connecting the driver sends
 //! pyvisa-py's init sequence (`++mode 1`, `++auto 0`, `++read_tmo_ms 50`, `++eos 3`,
 //! `++eoi 1`, `++eot_enable 0`), sends `++addr N` only when the address changes, escapes CR,
 //! LF, ESC and `+` in data with ESC, and reads a reply with `++read eoi` up to its line end,

@@ -1,6 +1,6 @@
 //! The MPD picosecond delayer (PSD): protocol, driver, errors.
 //!
-//! Protocol (shared/reference/hardware.md; our choices in docs/psd-protocol.md): commands
+//! Protocol (docs/hardware.md; our choices in docs/psd-protocol.md): commands
 //! end in `#`; in echo mode (the unit's power-up default, and what the driver keeps) a
 //! reply is `<command>#<value>#`, an error `<command>#ERR<n>#`; CR/LF around replies are
 //! tolerated. Every delay set is verified by reading it back, and the delay the unit

@@ -1,5 +1,5 @@
 //! A simulated HP 8112A-style pulse generator (pre-SCPI HP-IB mnemonics), the programmable
-//! sibling of the bench's HP 8082A threshold generator (shared/reference/hardware.md).
+//! sibling of the bench's HP 8082A threshold generator (docs/hardware.md).
 //!
 //! A message holds settings separated by commas: mode `M1`..`M5`, trigger slope
 //! `T0`..`T3`, complement `C0`/`C1`, output `D0` (enabled) / `D1` (disabled), and

@@ -1,5 +1,5 @@
 //! A simulated Prologix GPIB-USB controller on a pseudo-terminal, with an HP 8112A-style
-//! generator on its bus (shared/reference/hardware.md, docs/gpib-protocol.md).
+//! generator on its bus (docs/hardware.md, docs/gpib-protocol.md).
 //!
 //! Host lines end in CR or LF. A line starting with an unescaped `++` is a controller
 //! command; anything else is data for the instrument at the current address, with ESC

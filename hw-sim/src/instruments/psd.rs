@@ -1,6 +1,6 @@
 //! The simulated MPD picosecond delayer (PSD), answering the same bytes as the unit.
 //!
-//! Protocol (shared/reference/hardware.md and docs/psd-protocol.md): commands end in `#`
+//! Protocol (docs/hardware.md and docs/psd-protocol.md): commands end in `#`
 //! (a trailing CR/LF is ignored); in echo mode (on at power-up) the reply is
 //! `<command>#<value>#`, otherwise `<value>#`; errors are `ERR<n>#` in place of the value.
 //! Our choices where the manual is silent: replies end in CR LF; a delay off the 10 ps grid

@@ -1,11 +1,12 @@
 //! The real board over libusb (rusb), with our own `rusb::Context`, never the global one
-//! (which panics and stays poisoned where USB is unavailable: shared/reference/crates.md).
+//! (whose functions panic, and stay poisoned, where the machine has no usbfs and libusb
+//! cannot start).
 
 use super::link::{UsbError, UsbLink};
 use rusb::UsbContext;
 use std::time::Duration;
 
-/// pmd's USB ids (their udev rules; shared/reference/hardware.md).
+/// pmd's USB ids (their udev rules; docs/hardware.md).
 pub const KNOWN_IDS: [(u16, u16, &str); 5] = [
     (0x1c28, 0xc040, "pmd Module 2877"),
     (0x1c28, 0xc043, "pmd Module 2877A"),

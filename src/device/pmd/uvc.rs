@@ -2,7 +2,7 @@
 //! the same [`RawFrame`] as the USB path.
 //!
 //! A V4L2 buffer holds 241 rows of 640 pixels (240 image rows plus the metadata row,
-//! shared/reference/hardware.md). Our layout (no public one exists; docs/pmd-usb-protocol.md):
+//! docs/hardware.md). Our layout (no public one exists; docs/pmd-usb-protocol.md):
 //! each row carries the two taps interleaved per pixel, A0 B0 A1 B1 ..., packed MIPI RAW12
 //! style, three bytes per pair: `A[11:4]`, `B[11:4]`, `(B[3:0] << 4) | A[3:0]`. The metadata row
 //! carries 1280 12-bit values of which the first `width` are kept; words 2 and 3 hold the

@@ -1,0 +1,210 @@
+//! Depth frames against the scene's ground truth and the CRLB served with them, the depth
+//! range of interest, a stage that falls behind, record and replay in process.
+
+use super::*;
+
+#[test]
+fn depth_frames_match_the_ground_truth_within_three_crlb() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = spawn(dir.path(), "");
+    let world = truth(dir.path());
+    use std::os::unix::fs::PermissionsExt;
+    let mode = std::fs::metadata(&d.socket).unwrap().permissions().mode();
+    assert_eq!(mode & 0o777, 0o660, "the socket is group-only");
+    let mut c = Client::connect(&d.socket).unwrap();
+    c.subscribe(&ALL).unwrap();
+    let (mut judged, mut within, mut valid, mut z_ok) = (0, 0, 0, 0);
+    for _ in 0..3 {
+        let f = c.next_frame(T).unwrap();
+        assert_eq!(f.header.sweep, "small-16");
+        assert_eq!(f.header.delays_ps.len(), 16);
+        assert_eq!((f.header.width, f.header.height), (80, 30));
+        let path = f.f32s("path").unwrap().unwrap();
+        let crlb = f.f32s("crlb").unwrap().unwrap();
+        let depth = f.f32s("depth").unwrap().unwrap();
+        let v = f.validity().unwrap().unwrap();
+        for i in 0..path.len() {
+            if v[i] != Validity::Valid as u8 {
+                assert!(path[i].is_nan() && depth[i].is_nan(), "invalid is NaN");
+                continue;
+            }
+            valid += 1;
+            assert!(path[i].is_finite() && crlb[i].is_finite() && crlb[i] > 0.0);
+            if !world.pixels.hit[i] {
+                continue;
+            }
+            judged += 1;
+            let e = (path[i] as f64 - world.pixels.truth_path_m[i]).abs();
+            within += (e <= 3.0 * crlb[i] as f64) as usize;
+            let ez = (depth[i] as f64 - world.pixels.truth_depth_m[i]).abs();
+            z_ok += (ez <= 3.0 * crlb[i] as f64) as usize;
+        }
+        // The next frame is read into this one's buffer: it must be judged the same.
+        c.recycle(f.payload);
+    }
+    assert!(valid > 3 * 80 * 30 / 2, "{valid} valid pixels in 3 frames");
+    let frac = within as f64 / judged as f64;
+    // 3 sigma holds for 99.7 % of Gaussian errors; the bound is met, not approached.
+    assert!(frac >= 0.97, "{within} of {judged} paths within 3 CRLB");
+    // z differs from the path's error by the geometry's factor (about 1/2 here).
+    assert!(z_ok as f64 / judged as f64 >= 0.97, "{z_ok} of {judged}");
+    d.shutdown().unwrap();
+    assert!(!dir.path().join("pptof.sock").exists(), "socket removed");
+}
+
+#[test]
+fn the_depth_range_of_interest_limits_the_delays_swept() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = spawn(dir.path(), "\n[depth]\nrange_m = [0.2, 0.3]\n");
+    let mut c = Client::connect(&d.socket).unwrap();
+    c.request(
+        Command::Start {
+            sweep: Some("wide".into()),
+        },
+        T,
+    )
+    .unwrap();
+    let s = wait_status(&mut c, "wide running", |s| {
+        s.sweep.as_deref() == Some("wide")
+    });
+    let n = s.delays_ps.len();
+    assert!((4..49).contains(&n), "{n} of 49 delays kept");
+    // Only delays that can see a target 0.2..0.3 m away: near the star's ~22 ns peak.
+    assert!(
+        s.delays_ps.iter().all(|&p| (10_000..36_000).contains(&p)),
+        "{:?}",
+        s.delays_ps
+    );
+    c.subscribe(&["path", "validity", "crlb"]).unwrap();
+    let world = truth(dir.path());
+    let f = loop {
+        let f = c.next_frame(T).unwrap();
+        if f.header.sweep == "wide" {
+            break f;
+        }
+    };
+    assert_eq!(f.header.delays_ps.len(), n);
+    let path = f.f32s("path").unwrap().unwrap();
+    let crlb = f.f32s("crlb").unwrap().unwrap();
+    let v = f.validity().unwrap().unwrap();
+    let star: Vec<usize> = (0..v.len())
+        .filter(|&i| world.pixels.hit[i] && world.pixels.truth_depth_m[i] < 0.3 && v[i] == 0)
+        .collect();
+    assert!(star.len() > 100, "{} star pixels valid", star.len());
+    let within = star
+        .iter()
+        .filter(|&&i| (path[i] as f64 - world.pixels.truth_path_m[i]).abs() <= 3.0 * crlb[i] as f64)
+        .count();
+    assert!(
+        within as f64 >= 0.95 * star.len() as f64,
+        "{within} of {}",
+        star.len()
+    );
+    d.shutdown().unwrap();
+}
+
+#[test]
+fn a_depth_stage_that_falls_behind_drops_and_counts_without_blocking_acquisition() {
+    // Full-size frames through the slow paper estimator on one thread (about 0.3 s a frame)
+    // behind a four-delay sweep that takes about 0.1 s: the stage cannot keep up.
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = format!(
+        "[daemon]\nsocket = \"{}\"\nsocket_group = \"\"\n[camera]\nbackend = \"sim\"\n\
+         [scene]\nfile = \"{LIFIMAX}\"\n[sweeps]\nfile = \"sweeps.toml\"\nstart = \"four\"\n\
+         [depth]\nestimator = \"paper\"\nthreads = 1\nqueue = 1\n",
+        dir.path().join("s.sock").display()
+    );
+    std::fs::write(
+        dir.path().join("sweeps.toml"),
+        "[[sweep]]\nname = \"four\"\nscheme = \"uniform\"\ncount = 4\nstart_ns = 18.0\nwidth_ns = 8.0\n",
+    )
+    .unwrap();
+    let path = dir.path().join("slow.toml");
+    std::fs::write(&path, cfg).unwrap();
+    let d = Handle::spawn(Options {
+        config: Config::load(&path).unwrap(),
+        socket: None,
+        notifier: Notifier::none(),
+        signals: false,
+    })
+    .unwrap();
+    let mut c = Client::connect(&d.socket).unwrap();
+    // Drops (a blocking hand-off would never drop), and the stage still delivers.
+    wait_status(&mut c, "stage drops and frames", |s| {
+        s.counters.stage_drops >= 3 && s.counters.depth_frames >= 1
+    });
+    c.request(Command::Stop, T).unwrap();
+    let s = wait_status(&mut c, "stopped", |s| {
+        s.state == pptof::daemon::state::RunState::Idle
+    });
+    // Once the stage has finished what it holds, every sweep is a frame or a counted drop
+    // (a lost sweep would never balance, and the wait would fail).
+    let s2 = wait_status(&mut c, "sweeps accounted for", |s| {
+        let k = &s.counters;
+        k.sweeps == k.depth_frames + k.stage_drops + k.stage_errors
+    });
+    assert_eq!(
+        s2.counters.sweeps, s.counters.sweeps,
+        "no sweep after the stop"
+    );
+    d.shutdown().unwrap();
+}
+
+#[test]
+fn a_recording_replays_to_the_frames_the_daemon_served() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = spawn(dir.path(), "");
+    let mut c = Client::connect(&d.socket).unwrap();
+    let setup = c.setup().unwrap();
+    c.subscribe(&["path", "validity", "raw"]).unwrap();
+    let mut raws = Vec::new();
+    let mut served = Vec::new();
+    let t0 = Instant::now();
+    while served.len() < 2 || raws.len() < 3 {
+        let m = c.next_message(Some(T)).unwrap();
+        match m.kind {
+            Kind::Setup => assert_eq!(m.header_as::<pptof::stage::Setup>().unwrap(), setup),
+            Kind::Raw => raws.push(m),
+            Kind::Depth => served.push(m),
+            _ => {}
+        }
+        assert!(t0.elapsed() < 2 * T);
+    }
+    let file = dir.path().join("session.pptof");
+    let mut rec = pptof::io::recording::Recorder::create(&file, &setup).unwrap();
+    for m in &raws {
+        rec.write(m).unwrap();
+    }
+    assert_eq!(rec.finish().unwrap(), raws.len());
+    let mut replay = pptof::io::recording::Recording::open(&file).unwrap();
+    let stage = std::sync::Arc::new(pptof::stage::Stage::new(replay.setup.clone()).unwrap());
+    let mut worker = pptof::stage::Worker::new(stage);
+    let mut matched = 0;
+    while let Some(r) = replay.next_sweep() {
+        let (_, raw) = r.unwrap();
+        let mut out = pptof::stage::DepthOutput::default();
+        worker.process(&raw, false, &mut out).unwrap();
+        let seqs = [
+            raw.sequences[0][0],
+            *raw.sequences.last().unwrap().last().unwrap(),
+        ];
+        for m in &served {
+            let h: wire::FrameHeader = m.header_as().unwrap();
+            if h.board_sequences == seqs {
+                let f = pptof::socket::client::Frame {
+                    header: h,
+                    payload: m.payload.clone(),
+                };
+                let path = f.f32s("path").unwrap().unwrap();
+                assert_eq!(path.len(), out.path.len());
+                for (a, b) in path.iter().zip(&out.path) {
+                    assert!(a == b || (a.is_nan() && b.is_nan()), "{a} vs {b}");
+                }
+                assert_eq!(f.validity().unwrap().unwrap(), out.validity);
+                matched += 1;
+            }
+        }
+    }
+    assert!(matched >= 1, "a served frame matched its replayed sweep");
+    d.shutdown().unwrap();
+}

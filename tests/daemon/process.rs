@@ -1,0 +1,271 @@
+//! pptofd as a process: systemd notifications and SIGTERM mid-sweep, the client commands
+//! (grab, record, replay, doctor), the Python example, a backend not built in.
+
+use super::*;
+
+#[test]
+fn the_process_notifies_systemd_and_stops_on_sigterm_mid_sweep_within_two_seconds() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = bench_files(dir.path(), "");
+    let notify = dir.path().join("notify.sock");
+    let listener = UnixDatagram::bind(&notify).unwrap();
+    listener.set_read_timeout(Some(T)).unwrap();
+    let socket = dir.path().join("other.sock");
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_pptofd"))
+        .arg("--config")
+        .arg(&cfg)
+        .arg("--socket")
+        .arg(&socket)
+        .env("NOTIFY_SOCKET", &notify)
+        .env("WATCHDOG_USEC", "200000")
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .map(Reaper)
+        .unwrap();
+    let mut buf = [0u8; 512];
+    let mut got = Vec::new();
+    let recv = |buf: &mut [u8]| {
+        let n = listener.recv(buf).unwrap();
+        String::from_utf8_lossy(&buf[..n]).into_owned()
+    };
+    while !got.iter().any(|m: &String| m.starts_with("READY=1")) {
+        got.push(recv(&mut buf));
+    }
+    assert!(
+        UnixStream::connect(&socket).is_ok(),
+        "ready means the socket answers"
+    );
+    assert!(
+        !dir.path().join("pptof.sock").exists(),
+        "--socket overrides the config's socket"
+    );
+    while !got.iter().any(|m| m == "WATCHDOG=1") {
+        got.push(recv(&mut buf));
+    }
+    // Mid-sweep: frames are flowing.
+    let mut c = Client::connect(&socket).unwrap();
+    c.subscribe(&["path"]).unwrap();
+    c.next_frame(T).unwrap();
+    let t0 = Instant::now();
+    signal(&child, "-TERM");
+    let status = loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            break s;
+        }
+        assert!(t0.elapsed() < Duration::from_secs(3), "still running");
+        std::thread::sleep(Duration::from_millis(10));
+    };
+    let took = t0.elapsed();
+    assert!(status.success(), "{status}");
+    assert!(took < Duration::from_secs(2), "stopped in {took:?}");
+    assert!(!socket.exists(), "socket removed");
+    listener
+        .set_read_timeout(Some(Duration::from_millis(500)))
+        .unwrap();
+    while let Ok(n) = listener.recv(&mut buf) {
+        got.push(String::from_utf8_lossy(&buf[..n]).into_owned());
+    }
+    assert!(got.iter().any(|m| m.starts_with("STOPPING=1")), "{got:?}");
+}
+
+#[test]
+fn the_client_commands_grab_record_and_replay_through_the_process() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = bench_files(dir.path(), "");
+    let socket = dir.path().join("pptof.sock");
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_pptofd"))
+        .arg("--config")
+        .arg(&cfg)
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .map(Reaper)
+        .unwrap();
+    wait_for_socket(&socket, &mut child);
+    let pptof = |args: &[&str]| {
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_pptof"))
+            .args(args)
+            .arg("--socket")
+            .arg(&socket)
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{args:?}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        String::from_utf8(out.stdout).unwrap()
+    };
+    let grab = dir.path().join("grab");
+    let scene = dir.path().join("scene.toml");
+    let line = pptof(&[
+        "grab",
+        "-n",
+        "2",
+        "--out",
+        grab.to_str().unwrap(),
+        "--truth",
+        scene.to_str().unwrap(),
+    ]);
+    let v: serde_json::Value = serde_json::from_str(line.trim()).unwrap();
+    assert_eq!(v["frames"], 2);
+    let median = v["error"]["median_abs_error_m"].as_f64().unwrap();
+    assert!(median < 0.05, "{line}");
+    let depth = pptof::io::npy::read(&grab.join("depth.npy")).unwrap();
+    assert_eq!(depth.shape, vec![2, 30, 80]);
+    for f in ["depth.png", "cloud.ply", "amplitude.npy", "validity.npy"] {
+        assert!(grab.join(f).exists(), "{f}");
+    }
+    let status: serde_json::Value =
+        serde_json::from_str(pptof(&["status", "--json"]).trim()).unwrap();
+    assert_eq!(status["backend"], "sim");
+    let watch = pptof(&["watch", "--interval", "0.3", "--count", "2"]);
+    assert_eq!(watch.lines().count(), 3, "{watch}");
+    assert!(watch.lines().nth(2).unwrap().contains("running"), "{watch}");
+    let sweeps = dir.path().join("more.toml");
+    std::fs::write(
+        &sweeps,
+        "[[sweep]]\nname = \"six\"\nscheme = \"uniform\"\ncount = 6\nstart_ns = 18.0\nwidth_ns = 8.0\n",
+    )
+    .unwrap();
+    assert!(pptof(&["sweep", "load", sweeps.to_str().unwrap()]).contains("six"));
+    assert!(pptof(&["sweep", "start", "six"]).contains("six"));
+    let line = pptof(&["grab", "-n", "3", "--out", grab.to_str().unwrap()]);
+    assert!(line.contains("\"sweep\":\"six\""), "{line}");
+    pptof(&["sweep", "stop"]);
+    // The acquisition stops at its next state change.
+    let t0 = Instant::now();
+    loop {
+        let status: serde_json::Value =
+            serde_json::from_str(pptof(&["status", "--json"]).trim()).unwrap();
+        if status["state"] == "idle" {
+            break;
+        }
+        assert!(t0.elapsed() < T, "{status}");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    pptof(&["sweep", "start", "small-16"]);
+    let rec = dir.path().join("s.pptof");
+    pptof(&["record", "-n", "2", "--out", rec.to_str().unwrap()]);
+    signal(&child, "-INT");
+    assert!(child.wait().unwrap().success());
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_pptof"))
+        .args(["replay", rec.to_str().unwrap(), "--out"])
+        .arg(dir.path().join("replay"))
+        .arg("--truth")
+        .arg(&scene)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["frames"], 2);
+    assert!(v["error"]["median_abs_error_m"].as_f64().unwrap() < 0.05);
+    // With the daemon gone, the client says what to do.
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_pptof"))
+        .args(["status", "--socket"])
+        .arg(&socket)
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("Is pptofd running?"));
+}
+
+#[test]
+fn the_python_example_in_the_docs_reads_a_depth_frame() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = spawn(dir.path(), "");
+    let out = std::process::Command::new("python3")
+        .arg(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/docs/examples/read_depth.py"
+        ))
+        .arg(&d.socket)
+        .arg("--no-numpy")
+        .output()
+        .expect("python3 (Debian's, or the machine's CPython) runs the example");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["shape"], serde_json::json!([30, 80]));
+    assert!(v["valid"].as_u64().unwrap() > 80 * 30 / 2, "{v}");
+    let z = v["median_depth_m"].as_f64().unwrap();
+    assert!((0.2..1.05).contains(&z), "{v}");
+    d.shutdown().unwrap();
+}
+
+#[cfg(not(feature = "v4l2"))]
+#[test]
+fn a_v4l2_bench_without_the_feature_says_how_to_build_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let reference = dir.path().join("reference.npy");
+    pptof::io::npy::write_f64(&reference, &[3, 2], &[-1e-9, 0.0, 0.0, 1.0, 1e-9, 0.0]).unwrap();
+    let path = dir.path().join("v4l2.toml");
+    std::fs::write(
+        &path,
+        "[camera]\nbackend = \"v4l2\"\n[calibration]\nreference = \"reference.npy\"\n",
+    )
+    .unwrap();
+    let e = Handle::spawn(Options {
+        config: Config::load(&path).unwrap(),
+        socket: Some(dir.path().join("s.sock")),
+        notifier: Notifier::none(),
+        signals: false,
+    })
+    .err()
+    .expect("no V4L2 in this build")
+    .to_string();
+    assert!(
+        e.contains("--features v4l2") && e.contains("v4l2.toml"),
+        "{e}"
+    );
+}
+
+#[test]
+fn doctor_explains_each_check_against_a_running_daemon() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = spawn(dir.path(), "");
+    let (psd, gpib) = {
+        let b = d.sim.as_ref().unwrap().lock().unwrap();
+        (b.psd_path(), b.gpib_path())
+    };
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_pptof"))
+        .arg("doctor")
+        .arg("--socket")
+        .arg(&d.socket)
+        .arg("--psd")
+        .arg(&psd)
+        .arg("--gpib")
+        .arg(dir.path().join("no-such-gpib"))
+        .arg("--rules")
+        .arg(dir.path().join("no-rules"))
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&out.stdout);
+    // Something failed (at least the missing controller and rules): exit code 1.
+    assert_eq!(out.status.code(), Some(1), "{text}");
+    let line = |prefix: &str, what: &str| {
+        text.lines()
+            .any(|l| l.starts_with(prefix) && l.contains(what))
+    };
+    assert!(line("[ ok ] delayer:", "opens read-write"), "{text}");
+    // The simulated delayer's pty is not in group pptof: the rules were not applied to it.
+    assert!(
+        line("[warn] delayer:", "udev rules were not applied"),
+        "{text}"
+    );
+    assert!(line("[FAIL] GPIB controller:", "is not there"), "{text}");
+    assert!(line("[FAIL] udev rules:", "not installed"), "{text}");
+    assert!(line("[ ok ] pptofd 0.1.0", "backend sim"), "{text}");
+    assert!(
+        text.contains("-> sudo install -m 644 udev/70-pptof.rules"),
+        "{text}"
+    );
+    let _ = gpib;
+    d.shutdown().unwrap();
+}

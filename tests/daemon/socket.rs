@@ -1,0 +1,223 @@
+//! The socket as a hostile or busy client meets it: malformed, oversized and unknown
+//! messages; sweeps loaded, started and stopped; fifty clients at once and a slow one.
+
+use super::*;
+
+#[test]
+fn garbage_oversized_and_unknown_messages_are_refused_without_harm() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = spawn(dir.path(), "");
+    let read_reply = |s: &mut UnixStream| -> wire::Message {
+        s.set_read_timeout(Some(T)).unwrap();
+        wire::read_message(s, wire::MAX_PAYLOAD).unwrap().unwrap()
+    };
+    // Not our protocol at all.
+    let mut s = UnixStream::connect(&d.socket).unwrap();
+    s.write_all(b"GET / HTTP/1.1\r\nHost: x\r\n\r\n").unwrap();
+    let m = read_reply(&mut s);
+    assert_eq!(m.kind, Kind::Reply);
+    assert_eq!(m.header["error"]["kind"], "bad_message");
+    let mut rest = Vec::new();
+    let _ = s.read_to_end(&mut rest);
+    assert!(rest.is_empty(), "closed after garbage");
+    // An oversized header is refused before it is read.
+    let mut s = UnixStream::connect(&d.socket).unwrap();
+    let p = wire::Prelude {
+        kind: Kind::Request,
+        header_len: wire::MAX_HEADER + 1,
+        payload_len: 0,
+    };
+    s.write_all(&p.to_bytes()).unwrap();
+    let m = read_reply(&mut s);
+    assert!(m.header["error"]["message"]
+        .as_str()
+        .unwrap()
+        .contains("over the limit"));
+    // A payload from a client is refused.
+    let mut s = UnixStream::connect(&d.socket).unwrap();
+    let p = wire::Prelude {
+        kind: Kind::Request,
+        header_len: 2,
+        payload_len: 1 << 30,
+    };
+    s.write_all(&p.to_bytes()).unwrap();
+    assert_eq!(read_reply(&mut s).header["error"]["kind"], "bad_message");
+    // Well framed but wrong: the connection stays and answers the next request.
+    let mut c = Client::connect(&d.socket).unwrap();
+    let bad = wire::encode(
+        Kind::Request,
+        &serde_json::json!({"id": 5, "cmd": "reboot"}),
+        &[],
+    );
+    c.stream().write_all(&bad).unwrap();
+    let notjson = {
+        let mut v = wire::Prelude {
+            kind: Kind::Request,
+            header_len: 5,
+            payload_len: 0,
+        }
+        .to_bytes()
+        .to_vec();
+        v.extend_from_slice(b"{nope");
+        v
+    };
+    c.stream().write_all(&notjson).unwrap();
+    // Replies arrive in order: the unknown command's (with its id), then the bad JSON's.
+    let first = read_reply(c.stream());
+    assert_eq!(first.header["id"], 5);
+    assert_eq!(first.header["error"]["kind"], "bad_request");
+    assert!(first.header["error"]["message"]
+        .as_str()
+        .unwrap()
+        .contains("reboot"));
+    let second = read_reply(c.stream());
+    assert_eq!(second.header["error"]["kind"], "bad_message");
+    assert!(second.header["error"]["message"]
+        .as_str()
+        .unwrap()
+        .contains("JSON"));
+    let e = c
+        .request(
+            Command::Start {
+                sweep: Some("nonesuch".into()),
+            },
+            T,
+        )
+        .unwrap_err();
+    assert!(
+        e.to_string()
+            .contains("no sweep `nonesuch`; loaded: small-16, small-8, wide"),
+        "{e}"
+    );
+    // Unknown outputs and out-of-range exposures are refused with what is allowed.
+    let e = c
+        .request(
+            Command::Subscribe {
+                outputs: vec!["phase".into()],
+            },
+            T,
+        )
+        .unwrap_err();
+    assert!(e.to_string().contains("allowed: depth, path"), "{e}");
+    let e = c
+        .request(Command::SetExposure { exposure_us: 0 }, T)
+        .unwrap_err();
+    assert!(e.to_string().contains("allowed: 1 to"), "{e}");
+    let s = c.status().unwrap();
+    assert!(s.counters.bad_messages >= 5, "{:?}", s.counters);
+    // And frames still flow.
+    c.subscribe(&["path"]).unwrap();
+    c.next_frame(T).unwrap();
+    d.shutdown().unwrap();
+}
+
+#[test]
+fn sweeps_load_start_and_stop_over_the_socket() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = spawn(dir.path(), "");
+    let mut c = Client::connect(&d.socket).unwrap();
+    let bad = "[[sweep]]\nname = \"far\"\nscheme = \"uniform\"\ncount = 4\nstart_ns = 45.0\nwidth_ns = 10.0\n";
+    let e = c
+        .request(
+            Command::LoadSweep {
+                toml: bad.into(),
+                file: "far.toml".into(),
+            },
+            T,
+        )
+        .unwrap_err();
+    assert!(e.to_string().contains("far.toml:"), "{e}");
+    let good = "[[sweep]]\nname = \"ten\"\nscheme = \"random\"\ncount = 10\nstart_ns = 17.5\nwidth_ns = 9.0\nseed = 3\n";
+    c.request(
+        Command::LoadSweep {
+            toml: good.into(),
+            file: "ten.toml".into(),
+        },
+        T,
+    )
+    .unwrap();
+    c.request(
+        Command::Start {
+            sweep: Some("ten".into()),
+        },
+        T,
+    )
+    .unwrap();
+    c.subscribe(&["path", "validity"]).unwrap();
+    let t0 = Instant::now();
+    let f = loop {
+        let f = c.next_frame(T).unwrap();
+        if f.header.sweep == "ten" {
+            break f;
+        }
+        assert!(t0.elapsed() < T);
+    };
+    assert_eq!(f.header.delays_ps.len(), 10);
+    // An exposure override restarts the sweep with it.
+    c.request(Command::SetExposure { exposure_us: 2000 }, T)
+        .unwrap();
+    wait_status(&mut c, "exposure", |s| s.exposure_us == 2000);
+    c.request(Command::Stop, T).unwrap();
+    let s = wait_status(&mut c, "stopped", |s| {
+        s.state == pptof::daemon::state::RunState::Idle
+    });
+    let n = s.counters.sweeps;
+    std::thread::sleep(Duration::from_millis(600));
+    assert_eq!(
+        c.status().unwrap().counters.sweeps,
+        n,
+        "no sweep while stopped"
+    );
+    d.shutdown().unwrap();
+}
+
+#[test]
+fn fifty_clients_at_once_and_a_slow_one_does_not_stall_them() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = spawn(dir.path(), "");
+    // A client that subscribes and never reads.
+    let mut stuck = Client::connect(&d.socket).unwrap();
+    stuck.subscribe(&ALL).unwrap();
+    // A slow one: reads one frame, then sleeps while frames pass.
+    let mut slow = Client::connect(&d.socket).unwrap();
+    slow.subscribe(&ALL).unwrap();
+    slow.next_frame(T).unwrap();
+    let socket = d.socket.clone();
+    let threads: Vec<_> = (0..50)
+        .map(|_| {
+            let socket = socket.clone();
+            std::thread::spawn(move || {
+                let mut c = Client::connect(&socket).unwrap();
+                c.subscribe(&["path", "validity"]).unwrap();
+                let a = c.next_frame(T).unwrap().header.sequence;
+                let b = c.next_frame(T).unwrap().header.sequence;
+                assert!(b > a);
+                c.status().unwrap().counters.clients
+            })
+        })
+        .collect();
+    let most = threads
+        .into_iter()
+        .map(|t| t.join().unwrap())
+        .max()
+        .unwrap();
+    assert!(most >= 20, "clients connected at once: {most}");
+    // Frames passed while the slow client slept: it is told how many it lost.
+    let t0 = Instant::now();
+    let produced = d.shared.counters.depth_frames.load(Ordering::Relaxed);
+    // More frames than its socket buffer and its queue hold together (40 kB each).
+    while d.shared.counters.depth_frames.load(Ordering::Relaxed) < produced + 30 {
+        assert!(t0.elapsed() < 3 * T);
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let mut read = 0;
+    while slow.dropped == 0 {
+        slow.next_frame(T).unwrap();
+        read += 1;
+        assert!(read < 30, "the slow client was never told of its losses");
+    }
+    assert!(d.shared.counters.client_drops.load(Ordering::Relaxed) >= slow.dropped);
+    // The limit on clients is a clear refusal.
+    drop(stuck);
+    d.shutdown().unwrap();
+}
