@@ -40,10 +40,9 @@ fn check_pngs(dir: &Path) -> usize {
     for e in std::fs::read_dir(dir).unwrap() {
         let p = e.unwrap().path();
         if p.extension().is_some_and(|x| x == "png") {
-            let dec = png::Decoder::new(std::fs::File::open(&p).unwrap());
-            let info = dec.read_info().unwrap();
+            let img = image::open(&p).unwrap();
             assert_eq!(
-                (info.info().width, info.info().height),
+                (img.width(), img.height()),
                 pptof::study::output::PLOT_SIZE,
                 "{}",
                 p.display()

@@ -7,8 +7,9 @@
 //!   `TIME,CH1` header, then `time,volts[,...]`;
 //! - Keysight/Agilent: `x-axis,1` / `second,Volt` lines, then `time,volts`.
 //!
-//! One rule reads all three: on each line, the trailing run of non-empty numeric fields
-//! (split on `,`, `;` or tab) is data if it has at least two members; its first member is
+//! One rule reads all three: the `csv` crate splits each line on the capture's separator
+//! (whichever of `,`, `;` or tab the most lines hold), and the trailing run of non-empty
+//! numeric fields of a line is data if it has at least two members; its first member is
 //! the time and its second the first channel. Other lines are headers and are skipped.
 //! Samples must be strictly increasing in time on a uniform grid (within 1 % of the mean
 //! step); anything else is an error naming the line.
@@ -49,11 +50,28 @@ fn numeric(field: &str) -> Option<f64> {
     v.is_finite().then_some(v)
 }
 
+/// The separator of a capture: whichever of `,`, `;` and tab the most lines hold (a comma
+/// where they tie).
+fn separator(text: &str) -> u8 {
+    let lines_with = |c: u8| text.lines().filter(|l| l.contains(c as char)).count();
+    [b',', b';', b'\t']
+        .into_iter()
+        .max_by_key(|&c| (lines_with(c), c == b','))
+        .unwrap_or(b',')
+}
+
 /// Parse CSV text into (line number, time, volts) data rows.
 pub fn parse_rows(text: &str) -> Vec<(usize, f64, f64)> {
+    let mut reader = csv::ReaderBuilder::new()
+        .has_headers(false)
+        .flexible(true)
+        .delimiter(separator(text))
+        .from_reader(text.as_bytes());
     let mut rows = Vec::new();
-    for (i, line) in text.lines().enumerate() {
-        let fields: Vec<&str> = line.split([',', ';', '\t']).collect();
+    let mut record = csv::StringRecord::new();
+    // The text is UTF-8 and records may have any length, so reading cannot fail.
+    while let Ok(true) = reader.read_record(&mut record) {
+        let fields: Vec<&str> = record.iter().collect();
         // Drop trailing empty fields, then take the trailing numeric run.
         let mut end = fields.len();
         while end > 0 && fields[end - 1].trim().is_empty() {
@@ -65,7 +83,8 @@ pub fn parse_rows(text: &str) -> Vec<(usize, f64, f64)> {
         }
         if end - start >= 2 {
             if let (Some(t), Some(v)) = (numeric(fields[start]), numeric(fields[start + 1])) {
-                rows.push((i + 1, t, v));
+                let line = record.position().map_or(0, |p| p.line() as usize);
+                rows.push((line, t, v));
             }
         }
     }
@@ -180,6 +199,22 @@ mod tests {
         assert_eq!(a.samples.len(), 64);
         assert_eq!(a, b, "same samples whatever the header");
         assert!((a.mean() - 1.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn reads_semicolon_and_tab_separated_captures_alike() {
+        let mut comma = String::from("TIME,CH1\n");
+        let mut semi = String::from("TIME;CH1\n");
+        let mut tab = String::from("TIME\tCH1\n");
+        for (t, v) in sine_rows(32, 1e-9) {
+            comma.push_str(&format!("{t:e},{v}\n"));
+            semi.push_str(&format!("{t:e};{v}\n"));
+            tab.push_str(&format!("{t:e}\t{v}\n"));
+        }
+        let c = from_text(&comma, Path::new("c.csv")).unwrap();
+        assert_eq!(c.samples.len(), 32);
+        assert_eq!(from_text(&semi, Path::new("s.csv")).unwrap(), c);
+        assert_eq!(from_text(&tab, Path::new("t.csv")).unwrap(), c);
     }
 
     #[test]

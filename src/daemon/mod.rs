@@ -26,7 +26,7 @@ use acquire::{AcqLoop, Control, ToStage, Tuning};
 use bench::{run_until, Bench};
 use config::{Backend, Config};
 use hw_sim::bench::SimBench;
-use notify::Notifier;
+use notify::{Notifier, NotifyState};
 use setup::{locate_start, stage_setup, window_of_interest};
 use state::{RunState, Shared};
 use std::path::PathBuf;
@@ -273,16 +273,14 @@ fn serve<C: Camera + 'static>(
                     t.tick().await;
                     // Only a live acquisition thread keeps the watchdog fed.
                     if sh.heartbeat_age_ms() < 2 * period.as_millis() as u64 + 5_000 {
-                        let _ = n.notify("WATCHDOG=1");
+                        let _ = n.notify(&[NotifyState::Watchdog]);
                     }
                 }
             });
         }
         tracing::info!(socket = %socket_for_log.display(), "pptofd ready");
-        let _ = notifier.notify(&format!(
-            "READY=1\nSTATUS=serving on {}",
-            socket_for_log.display()
-        ));
+        let status = format!("serving on {}", socket_for_log.display());
+        let _ = notifier.notify(&[NotifyState::Ready, NotifyState::Status(&status)]);
         let _ = ready.send(Ready {
             socket: socket_for_log.clone(),
             shared: shared.clone(),
@@ -290,7 +288,7 @@ fn serve<C: Camera + 'static>(
         });
         let why = wait_for_stop(&mut stop, signals).await;
         tracing::info!("stopping ({why})");
-        let _ = notifier.notify("STOPPING=1\nSTATUS=stopping");
+        let _ = notifier.notify(&[NotifyState::Stopping, NotifyState::Status("stopping")]);
         shared.live().state = RunState::Stopping;
         shared
             .interrupt

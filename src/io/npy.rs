@@ -4,6 +4,14 @@
 //! exchange is an NPY file: little-endian, C order. See the format description in numpy's
 //! `numpy.lib.format`: magic `\x93NUMPY`, version, header length, a Python-dict header
 //! padded with spaces to a multiple of 64 bytes and ending in `\n`, then the raw data.
+//!
+//! Written here rather than taken from the `npyz` crate, for two measured reasons. npyz
+//! 0.8.4 writes a shape as `(3, 4, )` where `np.save` writes `(3, 4)` and `(5,)`, so its
+//! files are not byte for byte numpy's (`header_is_aligned_and_numpy_shaped` checks ours
+//! are). And it parses the header through `py_literal`, which brings the pest parser
+//! generator, num-bigint and a C build (psm): npyz and its dependencies alone took
+//! 34.5 s (55.6 s of CPU) to build in release on this 2-core machine, a quarter of the
+//! whole project's clean build (131 s), where this module costs a few hundred lines.
 
 use std::io::Write;
 use std::path::{Path, PathBuf};

@@ -2,7 +2,7 @@
 //! legend) and a short summary.md; and a progress bar on a terminal.
 
 use plotters::prelude::*;
-use std::io::{IsTerminal, Write};
+use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 
 /// Size of every plot, pixels.
@@ -53,38 +53,14 @@ impl Csv {
         self.rows.push(row);
     }
 
+    /// Write the table (cells quoted where they need it, by the `csv` crate).
     pub fn write(&self, path: &Path) -> Result<(), OutputError> {
-        let mut f =
-            std::io::BufWriter::new(std::fs::File::create(path).map_err(|e| io_err(path, e))?);
-        let line = |cells: &[String]| {
-            cells
-                .iter()
-                .map(|c| {
-                    if c.contains(',') {
-                        format!("\"{c}\"")
-                    } else {
-                        c.clone()
-                    }
-                })
-                .collect::<Vec<_>>()
-                .join(",")
-        };
-        writeln!(
-            f,
-            "{}",
-            line(
-                &self
-                    .header
-                    .iter()
-                    .map(|h| h.to_string())
-                    .collect::<Vec<_>>()
-            )
-        )
-        .map_err(|e| io_err(path, e))?;
+        let mut w = csv::Writer::from_path(path).map_err(|e| io_err(path, e))?;
+        w.write_record(&self.header).map_err(|e| io_err(path, e))?;
         for r in &self.rows {
-            writeln!(f, "{}", line(r)).map_err(|e| io_err(path, e))?;
+            w.write_record(r).map_err(|e| io_err(path, e))?;
         }
-        f.flush().map_err(|e| io_err(path, e))
+        w.flush().map_err(|e| io_err(path, e))
     }
 }
 
@@ -117,12 +93,15 @@ const PALETTE: [RGBColor; 8] = [
 ];
 
 fn save_png(path: &Path, buf: &[u8]) -> Result<(), OutputError> {
-    let f = std::fs::File::create(path).map_err(|e| io_err(path, e))?;
-    let mut enc = png::Encoder::new(std::io::BufWriter::new(f), PLOT_SIZE.0, PLOT_SIZE.1);
-    enc.set_color(png::ColorType::Rgb);
-    enc.set_depth(png::BitDepth::Eight);
-    let mut w = enc.write_header().map_err(|e| io_err(path, e))?;
-    w.write_image_data(buf).map_err(|e| io_err(path, e))
+    image::save_buffer_with_format(
+        path,
+        buf,
+        PLOT_SIZE.0,
+        PLOT_SIZE.1,
+        image::ExtendedColorType::Rgb8,
+        image::ImageFormat::Png,
+    )
+    .map_err(|e| io_err(path, e))
 }
 
 /// Finite range of values with a margin; a degenerate range is widened.
