@@ -140,8 +140,12 @@ pub struct Acquisition<C: Camera> {
     pub trace: Vec<(DelayPs, State)>,
     /// Whether `trace` is kept.
     pub keep_trace: bool,
-    /// Set by another thread to abandon the sweep at the next state change.
+    /// Set by another thread to abandon the sweep: checked at every state change and
+    /// before every frame, so a sweep stops within one frame (or one frame timeout).
     pub interrupt: Option<Arc<AtomicBool>>,
+    /// Called at every state change and every frame: the sign of life a supervisor (the
+    /// daemon's watchdog) reads, so a long sweep counts as alive and a stuck one does not.
+    pub progress: Option<Box<dyn FnMut() + Send>>,
 }
 
 impl<C: Camera> Acquisition<C> {
@@ -155,6 +159,7 @@ impl<C: Camera> Acquisition<C> {
             trace: Vec::new(),
             keep_trace: true,
             interrupt: None,
+            progress: None,
         }
     }
 
@@ -169,9 +174,21 @@ impl<C: Camera> Acquisition<C> {
             .is_some_and(|f| f.load(Ordering::Acquire))
     }
 
-    /// The next frame, counting any sequence gap before it.
+    fn beat(&mut self) {
+        if let Some(p) = self.progress.as_mut() {
+            p();
+        }
+    }
+
+    /// The next frame, counting any sequence gap before it; an interrupt asked for before
+    /// the wait abandons the sweep instead.
     fn frame(&mut self, dropped: &mut u64) -> Result<RawFrame, AcqError> {
-        let f = self.board.next_frame(self.params.frame_timeout)?;
+        if self.interrupted() {
+            return Err(AcqError::Interrupted);
+        }
+        let f = self.board.next_frame(self.params.frame_timeout);
+        self.beat();
+        let f = f?;
         if let Some(last) = self.last_sequence {
             *dropped += f.sequence.wrapping_sub(last).wrapping_sub(1) as u64;
         }
@@ -214,6 +231,7 @@ impl<C: Camera> Acquisition<C> {
                 if self.interrupted() {
                     return Err(AcqError::Interrupted);
                 }
+                self.beat();
                 if self.keep_trace {
                     self.trace.push((wanted, state));
                 }

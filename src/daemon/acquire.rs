@@ -103,6 +103,11 @@ struct Running {
 
 impl<C: Camera> AcqLoop<C> {
     pub fn run(mut self) {
+        // Stop, start and shutdown set the shared flag before they queue their command, so
+        // the sweep in progress ends within a frame; every frame shows the watchdog life.
+        self.acq.interrupt = Some(self.shared.interrupt.clone());
+        let shared = self.shared.clone();
+        self.acq.progress = Some(Box::new(move || shared.beat()));
         let mut running: Option<Running> = None;
         let mut exposure_override: Option<u32> = None;
         let mut spare: Option<RawSweep> = None;

@@ -161,35 +161,7 @@ fn serve<C: Camera + 'static>(
         max_ps,
         cfg.camera.exposure_us,
     ));
-    if let Some(f) = &cfg.sweeps.file {
-        let sweeps = crate::daemon::sweeps::load(f, max_ps)?;
-        let mut lib = shared.library.lock().expect("fresh");
-        for s in sweeps {
-            lib.insert(s.name.clone(), s);
-        }
-    }
-    let first = if cfg.sweeps.start.is_empty() {
-        None
-    } else {
-        let lib = shared.library.lock().expect("fresh");
-        Some(lib.get(&cfg.sweeps.start).cloned().ok_or_else(|| {
-            config::ConfigError::Invalid(Box::new(config::Located {
-                path: cfg.origin.clone(),
-                line: locate_start(cfg),
-                table: "sweeps".into(),
-                key: "start".into(),
-                value: format!("{:?}", cfg.sweeps.start),
-                allowed: format!(
-                    "a sweep of {}: {}",
-                    cfg.sweeps
-                        .file
-                        .as_ref()
-                        .map_or(String::new(), |f| f.display().to_string()),
-                    lib.keys().cloned().collect::<Vec<_>>().join(", ")
-                ),
-            }))
-        })?)
-    };
+    let first = load_sweeps(cfg, &shared, max_ps)?;
     let window = window_of_interest(cfg, &stage);
     if let Some((lo, hi)) = window {
         tracing::info!(
@@ -261,22 +233,18 @@ fn serve<C: Camera + 'static>(
     });
     let notifier = opts.notifier.clone();
     let signals = opts.signals;
+    let frame_timeout = Duration::from_millis(cfg.camera.frame_timeout_ms);
     let (clients_stop, clients_stop_rx) = tokio::sync::watch::channel(false);
     let socket_for_log = socket.clone();
     rt.block_on(async move {
         tokio::spawn(server::serve(listener, ctx, clients_stop_rx));
         if let Some(period) = notifier.watchdog_period() {
-            let (n, sh) = (notifier.clone(), shared.clone());
-            tokio::spawn(async move {
-                let mut t = tokio::time::interval(period);
-                loop {
-                    t.tick().await;
-                    // Only a live acquisition thread keeps the watchdog fed.
-                    if sh.heartbeat_age_ms() < 2 * period.as_millis() as u64 + 5_000 {
-                        let _ = n.notify(&[NotifyState::Watchdog]);
-                    }
-                }
-            });
+            tokio::spawn(feed_watchdog(
+                notifier.clone(),
+                shared.clone(),
+                period,
+                frame_timeout,
+            ));
         }
         tracing::info!(socket = %socket_for_log.display(), "pptofd ready");
         let status = format!("serving on {}", socket_for_log.display());
@@ -311,6 +279,71 @@ fn serve<C: Camera + 'static>(
     let _ = std::fs::remove_file(&socket);
     tracing::info!("pptofd stopped");
     Ok(())
+}
+
+/// Load the sweeps file into the daemon's library and find the sweep to start with
+/// (`[sweeps] start`; None when it is empty), naming the config's line if it is unknown.
+fn load_sweeps(
+    cfg: &Config,
+    shared: &Shared,
+    max_ps: u32,
+) -> Result<Option<crate::daemon::sweeps::Sweep>, DaemonError> {
+    if let Some(f) = &cfg.sweeps.file {
+        let sweeps = crate::daemon::sweeps::load(f, max_ps)?;
+        let mut lib = shared.library.lock().expect("fresh");
+        for s in sweeps {
+            lib.insert(s.name.clone(), s);
+        }
+    }
+    Ok(if cfg.sweeps.start.is_empty() {
+        None
+    } else {
+        let lib = shared.library.lock().expect("fresh");
+        Some(lib.get(&cfg.sweeps.start).cloned().ok_or_else(|| {
+            config::ConfigError::Invalid(Box::new(config::Located {
+                path: cfg.origin.clone(),
+                line: locate_start(cfg),
+                table: "sweeps".into(),
+                key: "start".into(),
+                value: format!("{:?}", cfg.sweeps.start),
+                allowed: format!(
+                    "a sweep of {}: {}",
+                    cfg.sweeps
+                        .file
+                        .as_ref()
+                        .map_or(String::new(), |f| f.display().to_string()),
+                    lib.keys().cloned().collect::<Vec<_>>().join(", ")
+                ),
+            }))
+        })?)
+    })
+}
+
+/// Send `WATCHDOG=1` every `period` while the acquisition shows progress: it beats at
+/// every frame and every state change of a sweep, so a long sweep keeps the watchdog fed
+/// and a stuck acquisition (no sign of life for [`stuck_after`]) lets systemd restart us.
+async fn feed_watchdog(
+    notifier: Notifier,
+    shared: Arc<Shared>,
+    period: Duration,
+    frame_timeout: Duration,
+) {
+    let alive_ms = stuck_after(frame_timeout).as_millis() as u64;
+    let mut t = tokio::time::interval(period);
+    t.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    loop {
+        t.tick().await;
+        if shared.heartbeat_age_ms() < alive_ms {
+            let _ = notifier.notify(&[NotifyState::Watchdog]);
+        }
+    }
+}
+
+/// How long the acquisition may show no progress before it counts as stuck and the
+/// watchdog goes unfed: a live one beats at least once per frame timeout (a frame, or the
+/// timeout's fault), idle or between sweeps every 200 ms; one second of slack.
+pub fn stuck_after(frame_timeout: Duration) -> Duration {
+    frame_timeout + Duration::from_secs(1)
 }
 
 /// Wait for the external stop, or SIGTERM / SIGINT; returns what it was.

@@ -30,9 +30,11 @@ impl Notifier {
         }
     }
 
-    /// How often to send `WATCHDOG=1`: half the watchdog interval, if one is set.
+    /// How often to send `WATCHDOG=1`, if a watchdog is set: a quarter of its interval, so
+    /// that two notifications are never half the interval apart even when the timer
+    /// fires late (sd_watchdog_enabled(3) asks for at least every half).
     pub fn watchdog_period(&self) -> Option<Duration> {
-        self.watchdog.map(|w| w / 2)
+        self.watchdog.map(|w| w / 4)
     }
 
     /// Send one notification; errors are returned but a daemon should only log them: a

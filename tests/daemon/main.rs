@@ -89,5 +89,6 @@ mod config;
 mod depth;
 mod faults;
 mod install;
+mod interrupt;
 mod process;
 mod socket;

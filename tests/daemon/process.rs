@@ -26,7 +26,8 @@ fn the_process_notifies_systemd_and_stops_on_sigterm_mid_sweep_within_two_second
     let mut got = Vec::new();
     let recv = |buf: &mut [u8]| {
         let n = listener.recv(buf).unwrap();
-        String::from_utf8_lossy(&buf[..n]).into_owned()
+        // sd_notify(3) allows a closing newline; the crate sends one.
+        String::from_utf8_lossy(&buf[..n]).trim_end().to_string()
     };
     while !got.iter().any(|m: &String| m.starts_with("READY=1")) {
         got.push(recv(&mut buf));
