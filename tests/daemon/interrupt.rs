@@ -50,6 +50,17 @@ fn wait_mid_sweep(c: &mut Client) -> pptof::daemon::state::Status {
     s
 }
 
+/// Run `cmd` (pptofd) on the config `cfg` of [`long_bench`] and wait until its long
+/// sweep is acquiring; the process and a client of it.
+fn start_mid_sweep(mut cmd: std::process::Command, cfg: &Path) -> (Reaper, Client) {
+    let mut child = cmd.arg("--config").arg(cfg).spawn().map(Reaper).unwrap();
+    let socket = cfg.parent().unwrap().join("pptof.sock");
+    wait_for_socket(&socket, &mut child);
+    let mut c = Client::connect(&socket).unwrap();
+    wait_mid_sweep(&mut c);
+    (child, c)
+}
+
 #[test]
 fn sweep_stop_in_the_middle_of_a_long_sweep_reaches_idle_within_a_second() {
     let dir = tempfile::tempdir().unwrap();
@@ -104,17 +115,9 @@ fn sigterm_in_the_middle_of_a_long_sweep_exits_within_two_seconds_with_the_board
         let dir = tempfile::tempdir().unwrap();
         let cfg = long_bench(dir.path(), "long");
         let log = dir.path().join("stderr.log");
-        let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_pptofd"))
-            .arg("--config")
-            .arg(&cfg)
-            .stderr(std::fs::File::create(&log).unwrap())
-            .spawn()
-            .map(Reaper)
-            .unwrap();
-        let socket = dir.path().join("pptof.sock");
-        wait_for_socket(&socket, &mut child);
-        let mut c = Client::connect(&socket).unwrap();
-        wait_mid_sweep(&mut c);
+        let mut cmd = std::process::Command::new(env!("CARGO_BIN_EXE_pptofd"));
+        cmd.stderr(std::fs::File::create(&log).unwrap());
+        let (mut child, c) = start_mid_sweep(cmd, &cfg);
         drop(c);
         let t0 = Instant::now();
         signal(&child, "-TERM");
@@ -147,19 +150,11 @@ fn the_watchdog_is_fed_at_least_every_half_interval_during_a_long_sweep() {
     let listener = UnixDatagram::bind(&notify).unwrap();
     listener.set_read_timeout(Some(T)).unwrap();
     let interval = Duration::from_millis(1000);
-    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_pptofd"))
-        .arg("--config")
-        .arg(&cfg)
-        .env("NOTIFY_SOCKET", &notify)
+    let mut cmd = std::process::Command::new(env!("CARGO_BIN_EXE_pptofd"));
+    cmd.env("NOTIFY_SOCKET", &notify)
         .env("WATCHDOG_USEC", interval.as_micros().to_string())
-        .stderr(std::process::Stdio::null())
-        .spawn()
-        .map(Reaper)
-        .unwrap();
-    let socket = dir.path().join("pptof.sock");
-    wait_for_socket(&socket, &mut child);
-    let mut c = Client::connect(&socket).unwrap();
-    wait_mid_sweep(&mut c);
+        .stderr(std::process::Stdio::null());
+    let (_child, mut c) = start_mid_sweep(cmd, &cfg);
     // Four watchdog intervals of the sweep (the old daemon fed it only between sweeps,
     // and stopped after 2 intervals plus 5 s without one).
     let mut buf = [0u8; 512];
