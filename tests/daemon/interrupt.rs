@@ -13,7 +13,7 @@ scheme = "uniform"
 count = 201
 start_ns = 0.0
 width_ns = 50.0
-frames_per_delay = 10
+frames_per_delay = 40
 repeat = 1
 "#;
 
