@@ -6,8 +6,8 @@
 //! the status; frames lost to it show up as sequence gaps (board drops).
 
 use super::state::{RunState, Shared};
+use super::sweeps::Sweep;
 use crate::acquisition::{AcqError, Acquisition, RawSweep};
-use crate::daemon::sweeps::Sweep;
 use crate::device::delay::DelayPs;
 use crate::device::pmd::camera::Camera;
 use crate::device::pmd::driver::BoardError;

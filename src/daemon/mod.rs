@@ -40,7 +40,7 @@ pub enum DaemonError {
     #[error("{0}")]
     Config(#[from] config::ConfigError),
     #[error("{0}")]
-    Sweeps(#[from] crate::daemon::sweeps::SweepError),
+    Sweeps(#[from] sweeps::SweepError),
     #[error("scene: {0}")]
     Scene(String),
     #[error("the simulated bench: {0}")]
@@ -287,11 +287,11 @@ fn load_sweeps(
     cfg: &Config,
     shared: &Shared,
     max_ps: u32,
-) -> Result<Option<crate::daemon::sweeps::Sweep>, DaemonError> {
+) -> Result<Option<sweeps::Sweep>, DaemonError> {
     if let Some(f) = &cfg.sweeps.file {
-        let sweeps = crate::daemon::sweeps::load(f, max_ps)?;
+        let loaded = sweeps::load(f, max_ps)?;
         let mut lib = shared.library.lock().expect("fresh");
-        for s in sweeps {
+        for s in loaded {
             lib.insert(s.name.clone(), s);
         }
     }

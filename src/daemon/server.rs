@@ -421,7 +421,7 @@ fn handle(ctx: &Ctx, req: Request, subs: &watch::Sender<Sub>) -> Reply {
             }
         }
         Command::LoadSweep { toml, file } => {
-            match crate::daemon::sweeps::parse(&toml, std::path::Path::new(&file), shared.max_ps) {
+            match super::sweeps::parse(&toml, std::path::Path::new(&file), shared.max_ps) {
                 Ok(sweeps) => {
                     let names: Vec<String> = sweeps.iter().map(|s| s.name.clone()).collect();
                     let mut lib = shared.library.lock().unwrap_or_else(|p| p.into_inner());

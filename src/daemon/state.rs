@@ -2,7 +2,7 @@
 //! sweep library, the state, the last fault and latency histories, and the status report
 //! built from them (the `status` command's result, docs/socket-protocol.md).
 
-use crate::daemon::sweeps::Sweep;
+use super::sweeps::Sweep;
 use serde::{Deserialize, Serialize};
 use std::collections::{BTreeMap, VecDeque};
 use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};

@@ -17,8 +17,8 @@ frames_per_delay = 40
 repeat = 1
 "#;
 
-/// The small bench's files with the long sweep added; the daemon starts with `start`.
-fn long_bench(dir: &Path, start: &str) -> std::path::PathBuf {
+/// The small bench's files with the long sweep added, and the daemon starting with it.
+fn long_bench(dir: &Path) -> std::path::PathBuf {
     let cfg = bench_files(dir, "");
     let sweeps = dir.join("sweeps.toml");
     let mut text = std::fs::read_to_string(&sweeps).unwrap();
@@ -26,14 +26,14 @@ fn long_bench(dir: &Path, start: &str) -> std::path::PathBuf {
     std::fs::write(&sweeps, text).unwrap();
     let c = std::fs::read_to_string(&cfg)
         .unwrap()
-        .replace("start = \"small-16\"", &format!("start = \"{start}\""));
+        .replace("start = \"small-16\"", "start = \"long\"");
     std::fs::write(&cfg, c).unwrap();
     cfg
 }
 
-fn in_process(dir: &Path, start: &str) -> Handle {
+fn in_process(dir: &Path) -> Handle {
     Handle::spawn(Options {
-        config: Config::load(&long_bench(dir, start)).unwrap(),
+        config: Config::load(&long_bench(dir)).unwrap(),
         socket: None,
         notifier: Notifier::none(),
         signals: false,
@@ -41,13 +41,12 @@ fn in_process(dir: &Path, start: &str) -> Handle {
     .unwrap()
 }
 
-/// Wait until the long sweep is acquiring (frames counted, no sweep finished).
-fn wait_mid_sweep(c: &mut Client) -> pptof::daemon::state::Status {
-    let s = wait_status(c, "long sweep acquiring", |s| {
-        s.sweep.as_deref() == Some("long") && s.counters.frames == 0 && s.uptime_s > 0.0
+/// Wait until the long sweep has begun (none finished yet), then half a second into it.
+fn wait_mid_sweep(c: &mut Client) {
+    wait_status(c, "long sweep acquiring", |s| {
+        s.sweep.as_deref() == Some("long") && s.counters.sweeps == 0
     });
     std::thread::sleep(Duration::from_millis(500));
-    s
 }
 
 /// Run `cmd` (pptofd) on the config `cfg` of [`long_bench`] and wait until its long
@@ -64,7 +63,7 @@ fn start_mid_sweep(mut cmd: std::process::Command, cfg: &Path) -> (Reaper, Clien
 #[test]
 fn sweep_stop_in_the_middle_of_a_long_sweep_reaches_idle_within_a_second() {
     let dir = tempfile::tempdir().unwrap();
-    let d = in_process(dir.path(), "long");
+    let d = in_process(dir.path());
     let mut c = Client::connect(&d.socket).unwrap();
     wait_mid_sweep(&mut c);
     let t0 = Instant::now();
@@ -84,7 +83,7 @@ fn sweep_stop_in_the_middle_of_a_long_sweep_reaches_idle_within_a_second() {
 #[test]
 fn sweep_start_in_the_middle_of_a_long_sweep_switches_within_a_second() {
     let dir = tempfile::tempdir().unwrap();
-    let d = in_process(dir.path(), "long");
+    let d = in_process(dir.path());
     let mut c = Client::connect(&d.socket).unwrap();
     wait_mid_sweep(&mut c);
     let mut sub = Client::connect(&d.socket).unwrap();
@@ -113,7 +112,7 @@ fn sweep_start_in_the_middle_of_a_long_sweep_switches_within_a_second() {
 fn sigterm_in_the_middle_of_a_long_sweep_exits_within_two_seconds_with_the_board_stopped() {
     for attempt in 0..5 {
         let dir = tempfile::tempdir().unwrap();
-        let cfg = long_bench(dir.path(), "long");
+        let cfg = long_bench(dir.path());
         let log = dir.path().join("stderr.log");
         let mut cmd = std::process::Command::new(env!("CARGO_BIN_EXE_pptofd"));
         cmd.stderr(std::fs::File::create(&log).unwrap());
@@ -145,7 +144,7 @@ fn sigterm_in_the_middle_of_a_long_sweep_exits_within_two_seconds_with_the_board
 #[test]
 fn the_watchdog_is_fed_at_least_every_half_interval_during_a_long_sweep() {
     let dir = tempfile::tempdir().unwrap();
-    let cfg = long_bench(dir.path(), "long");
+    let cfg = long_bench(dir.path());
     let notify = dir.path().join("notify.sock");
     let listener = UnixDatagram::bind(&notify).unwrap();
     listener.set_read_timeout(Some(T)).unwrap();
