@@ -258,19 +258,8 @@ fn serve<C: Camera + 'static>(
         tracing::info!("stopping ({why})");
         let _ = notifier.notify(&[NotifyState::Stopping, NotifyState::Status("stopping")]);
         shared.live().state = RunState::Stopping;
-        shared
-            .interrupt
-            .store(true, std::sync::atomic::Ordering::Release);
-        let _ = control_tx.send(Control::Shutdown);
         let _ = clients_stop.send(true);
-        // Give the acquisition up to 1.5 s to abandon its delay and stop the board.
-        let joined = tokio::task::spawn_blocking(move || acq_thread.join());
-        if tokio::time::timeout(Duration::from_millis(1500), joined)
-            .await
-            .is_err()
-        {
-            tracing::warn!("the acquisition did not stop within 1.5 s; leaving it");
-        }
+        stop_acquisition(&shared, &control_tx, acq_thread).await;
         // Let the clients' tasks send their last event.
         tokio::time::sleep(Duration::from_millis(20)).await;
     });
@@ -336,6 +325,26 @@ async fn feed_watchdog(
         if shared.heartbeat_age_ms() < alive_ms {
             let _ = notifier.notify(&[NotifyState::Watchdog]);
         }
+    }
+}
+
+/// Interrupt the sweep in progress, end the acquisition thread and give it up to 1.5 s
+/// to leave the bench safe (the board stopped); a thread that does not end is left.
+async fn stop_acquisition(
+    shared: &Shared,
+    control: &crossbeam_channel::Sender<Control>,
+    acq_thread: std::thread::JoinHandle<()>,
+) {
+    shared
+        .interrupt
+        .store(true, std::sync::atomic::Ordering::Release);
+    let _ = control.send(Control::Shutdown);
+    let joined = tokio::task::spawn_blocking(move || acq_thread.join());
+    if tokio::time::timeout(Duration::from_millis(1500), joined)
+        .await
+        .is_err()
+    {
+        tracing::warn!("the acquisition did not stop within 1.5 s; leaving it");
     }
 }
 
