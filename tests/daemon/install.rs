@@ -72,3 +72,37 @@ fn systemd_reads_the_unit_without_a_complaint() {
         out.status
     );
 }
+
+/// Most exposure `systemd-analyze security` may rate the unit at (0 safest, 10 least).
+const MAX_EXPOSURE: f64 = 2.0;
+
+/// The unit's own exposure as systemd rates it offline, read from its closing line
+/// ("Overall exposure level for pptofd.service: 1.1 OK").
+#[test]
+fn systemd_rates_the_unit_exposure_at_most_two() {
+    let unit = concat!(env!("CARGO_MANIFEST_DIR"), "/systemd/pptofd.service");
+    let out = std::process::Command::new("systemd-analyze")
+        .args(["security", "--offline=true", "--no-pager", unit])
+        .output()
+        .expect("systemd-analyze (Debian's systemd package; scripts/setup-debian installs it)");
+    let text = String::from_utf8_lossy(&out.stdout);
+    let level: f64 = text
+        .lines()
+        .find_map(|l| l.split("Overall exposure level for pptofd.service:").nth(1))
+        .and_then(|rest| rest.split_whitespace().next())
+        .and_then(|v| v.parse().ok())
+        .unwrap_or_else(|| {
+            panic!(
+                "no exposure level in:\n{text}\n{}",
+                String::from_utf8_lossy(&out.stderr)
+            )
+        });
+    assert!(
+        level <= MAX_EXPOSURE,
+        "exposure {level} > {MAX_EXPOSURE}:\n{text}"
+    );
+    // What the daemon needs stays granted.
+    let unit = std::fs::read_to_string(unit).unwrap();
+    assert!(unit.contains("LimitRTPRIO=10") && !unit.contains("RestrictRealtime=yes"));
+    assert!(!unit.contains("systemd-udev-settle"), "deprecated");
+}
