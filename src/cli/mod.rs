@@ -121,7 +121,54 @@ pub fn main() -> i32 {
             return code;
         }
     };
-    let result = match cli.command {
+    quiet_on_closed_output();
+    let run = std::panic::AssertUnwindSafe(|| run(cli.command));
+    let result = match std::panic::catch_unwind(run) {
+        Ok(r) => r,
+        Err(payload) if closed_output(payload.as_ref()) => return 0,
+        Err(payload) => std::panic::resume_unwind(payload),
+    };
+    match result {
+        Ok(()) => 0,
+        Err(e) => {
+            let msg = e.to_string();
+            if !msg.is_empty() {
+                eprintln!("pptof: {msg}");
+            }
+            e.exit_code()
+        }
+    }
+}
+
+/// Whether a panic is std's print macros finding their reader gone (EPIPE, os error 32):
+/// `pptof watch | head -1` once `head` has its line.
+fn closed_output(payload: &(dyn std::any::Any + Send)) -> bool {
+    let text = payload
+        .downcast_ref::<String>()
+        .map(String::as_str)
+        .or_else(|| payload.downcast_ref::<&str>().copied())
+        .unwrap_or("");
+    closed_output_message(text)
+}
+
+fn closed_output_message(text: &str) -> bool {
+    text.starts_with("failed printing to std") && text.contains("(os error 32)")
+}
+
+/// A closed stdout or stderr ends any command quietly with status 0 (`main` catches the
+/// panic); every other panic is reported as before.
+fn quiet_on_closed_output() {
+    let report = std::panic::take_hook();
+    std::panic::set_hook(Box::new(move |info| {
+        if !info.payload_as_str().is_some_and(closed_output_message) {
+            report(info)
+        }
+    }));
+}
+
+/// Run one subcommand.
+fn run(command: Command) -> Result<(), CliError> {
+    match command {
         Command::Reference(a) => reference::run(a),
         Command::Simulate(a) => simulate::run(a),
         Command::Depth(a) => depth::run(a),
@@ -137,16 +184,6 @@ pub fn main() -> i32 {
         Command::Record(a) => frames::record(a),
         Command::Replay(a) => frames::replay(a),
         Command::Doctor(a) => doctor::run(a),
-    };
-    match result {
-        Ok(()) => 0,
-        Err(e) => {
-            let msg = e.to_string();
-            if !msg.is_empty() {
-                eprintln!("pptof: {msg}");
-            }
-            e.exit_code()
-        }
     }
 }
 

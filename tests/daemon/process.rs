@@ -270,3 +270,38 @@ fn doctor_explains_each_check_against_a_running_daemon() {
     let _ = gpib;
     d.shutdown().unwrap();
 }
+
+#[test]
+fn a_closed_stdout_ends_a_client_command_quietly_with_status_0() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = spawn(dir.path(), "");
+    // `pptof watch | head -1`: the reader goes away while watch still prints.
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_pptof"))
+        .args(["watch", "--interval", "0.05", "--socket"])
+        .arg(&d.socket)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .map(Reaper)
+        .unwrap();
+    let mut first = [0u8; 1];
+    child.stdout.take().unwrap().read_exact(&mut first).unwrap();
+    let t0 = Instant::now();
+    let status = loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            break s;
+        }
+        assert!(t0.elapsed() < T, "watch kept running with nobody reading");
+        std::thread::sleep(Duration::from_millis(10));
+    };
+    let mut err = String::new();
+    child
+        .stderr
+        .take()
+        .unwrap()
+        .read_to_string(&mut err)
+        .unwrap();
+    assert!(status.success(), "{status}: {err}");
+    assert!(err.is_empty(), "{err}");
+    d.shutdown().unwrap();
+}
