@@ -148,10 +148,6 @@ fn closed_output(payload: &(dyn std::any::Any + Send)) -> bool {
         .map(String::as_str)
         .or_else(|| payload.downcast_ref::<&str>().copied())
         .unwrap_or("");
-    closed_output_message(text)
-}
-
-fn closed_output_message(text: &str) -> bool {
     text.starts_with("failed printing to std") && text.contains("(os error 32)")
 }
 
@@ -160,7 +156,7 @@ fn closed_output_message(text: &str) -> bool {
 fn quiet_on_closed_output() {
     let report = std::panic::take_hook();
     std::panic::set_hook(Box::new(move |info| {
-        if !info.payload_as_str().is_some_and(closed_output_message) {
+        if !closed_output(info.payload()) {
             report(info)
         }
     }));
