@@ -468,6 +468,26 @@ fn handle(ctx: &Ctx, req: Request, subs: &watch::Sender<Sub>) -> Reply {
 }
 
 /// Bind the socket: refuse if another daemon answers on it, replace a stale file.
+/// Whether the daemon may take the socket path: nobody listens on it, and whatever is
+/// there is a (stale) socket, never a file of someone's that binding would delete. Checked
+/// before any instrument is opened, so a second daemon touches none of the first's.
+pub(super) fn check_free(path: &std::path::Path) -> Result<(), super::DaemonError> {
+    use std::os::unix::fs::FileTypeExt;
+    let fail = |message: String| super::DaemonError::Socket {
+        path: path.to_owned(),
+        message,
+    };
+    if std::os::unix::net::UnixStream::connect(path).is_ok() {
+        return Err(fail("another daemon is listening on it".into()));
+    }
+    match path.symlink_metadata() {
+        Ok(m) if !m.file_type().is_socket() => Err(fail(
+            "it exists and is not a socket; refusing to replace it (name another path with --socket or [daemon] socket)".into(),
+        )),
+        _ => Ok(()),
+    }
+}
+
 pub(super) fn bind(
     path: &std::path::Path,
     cfg: &super::config::Config,
@@ -476,10 +496,8 @@ pub(super) fn bind(
         path: path.to_owned(),
         message,
     };
-    if std::os::unix::net::UnixStream::connect(path).is_ok() {
-        return Err(fail("another daemon is listening on it".into()));
-    }
-    if path.exists() {
+    check_free(path)?;
+    if path.symlink_metadata().is_ok() {
         std::fs::remove_file(path)
             .map_err(|e| fail(format!("cannot remove the stale socket: {e}")))?;
     }

@@ -305,3 +305,61 @@ fn a_closed_stdout_ends_a_client_command_quietly_with_status_0() {
     assert!(err.is_empty(), "{err}");
     d.shutdown().unwrap();
 }
+
+/// Run pptofd on `cfg` with `--socket socket` until it ends (a panic if it still runs after
+/// `T`); its status and stderr.
+fn pptofd_to_the_end(cfg: &Path, socket: &Path) -> (std::process::ExitStatus, String) {
+    let log = cfg.with_file_name("second.log");
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_pptofd"))
+        .arg("--config")
+        .arg(cfg)
+        .arg("--socket")
+        .arg(socket)
+        .stderr(std::fs::File::create(&log).unwrap())
+        .spawn()
+        .map(Reaper)
+        .unwrap();
+    let t0 = Instant::now();
+    let status = loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            break s;
+        }
+        assert!(
+            t0.elapsed() < T,
+            "pptofd still runs: {}",
+            std::fs::read_to_string(&log).unwrap()
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    (status, std::fs::read_to_string(&log).unwrap())
+}
+
+#[test]
+fn a_socket_path_naming_a_file_is_refused_and_the_file_kept() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = bench_files(dir.path(), "");
+    let file = dir.path().join("notes.txt");
+    std::fs::write(&file, "a user's file").unwrap();
+    let (status, err) = pptofd_to_the_end(&cfg, &file);
+    assert!(!status.success(), "{err}");
+    assert!(err.contains("is not a socket"), "{err}");
+    assert_eq!(std::fs::read_to_string(&file).unwrap(), "a user's file");
+}
+
+#[test]
+fn a_second_daemon_on_a_taken_socket_opens_no_instrument() {
+    let dir = tempfile::tempdir().unwrap();
+    let first = spawn(dir.path(), "");
+    let cfg = dir.path().join("pptofd.toml");
+    let (status, err) = pptofd_to_the_end(&cfg, &first.socket);
+    assert!(!status.success(), "{err}");
+    assert!(err.contains("another daemon is listening"), "{err}");
+    assert!(
+        !err.contains("threshold generator"),
+        "the second daemon programmed the threshold generator: {err}"
+    );
+    // The first still serves.
+    let mut c = Client::connect(&first.socket).unwrap();
+    assert!(c.status().is_ok());
+    first.shutdown().unwrap();
+}
