@@ -234,6 +234,7 @@ fn serve<C: Camera + 'static>(
     let notifier = opts.notifier.clone();
     let signals = opts.signals;
     let frame_timeout = Duration::from_millis(cfg.camera.frame_timeout_ms);
+    let sweeps_file = cfg.sweeps.file.clone();
     let (clients_stop, clients_stop_rx) = tokio::sync::watch::channel(false);
     let socket_for_log = socket.clone();
     rt.block_on(async move {
@@ -254,7 +255,8 @@ fn serve<C: Camera + 'static>(
             shared: shared.clone(),
             sim,
         });
-        let why = wait_for_stop(&mut stop, signals).await;
+        let reload = || reload_sweeps(sweeps_file.as_deref(), &shared);
+        let why = wait_for_stop(&mut stop, signals, reload).await;
         tracing::info!("stopping ({why})");
         let _ = notifier.notify(&[NotifyState::Stopping, NotifyState::Status("stopping")]);
         shared.live().state = RunState::Stopping;
@@ -355,26 +357,58 @@ pub fn stuck_after(frame_timeout: Duration) -> Duration {
     frame_timeout + Duration::from_secs(1)
 }
 
-/// Wait for the external stop, or SIGTERM / SIGINT; returns what it was.
+/// Wait for the external stop, or SIGTERM / SIGINT; returns what it was. SIGHUP calls
+/// `reload` and goes on waiting.
 async fn wait_for_stop(
     stop: &mut tokio::sync::watch::Receiver<bool>,
     signals: bool,
+    reload: impl Fn(),
 ) -> &'static str {
     use tokio::signal::unix::{signal, SignalKind};
     if !signals {
         let _ = stop.wait_for(|&s| s).await;
         return "asked to stop";
     }
-    let (Ok(mut term), Ok(mut int)) = (
+    let (Ok(mut term), Ok(mut int), Ok(mut hup)) = (
         signal(SignalKind::terminate()),
         signal(SignalKind::interrupt()),
+        signal(SignalKind::hangup()),
     ) else {
         let _ = stop.wait_for(|&s| s).await;
         return "asked to stop";
     };
-    tokio::select! {
-        _ = term.recv() => "SIGTERM",
-        _ = int.recv() => "SIGINT",
-        _ = stop.wait_for(|&s| s) => "asked to stop",
+    loop {
+        tokio::select! {
+            _ = term.recv() => return "SIGTERM",
+            _ = int.recv() => return "SIGINT",
+            _ = hup.recv() => reload(),
+            _ = stop.wait_for(|&s| s) => return "asked to stop",
+        }
+    }
+}
+
+/// SIGHUP: read the sweeps file again into the library (a sweep that runs goes on as it
+/// was loaded; a file that no longer parses leaves the library as it was). Everything
+/// else in the config is read at start only, and the log says so.
+fn reload_sweeps(file: Option<&std::path::Path>, shared: &Shared) {
+    let Some(file) = file else {
+        tracing::info!("SIGHUP: no [sweeps] file to reload; the rest of the config is read at start only (restart to change it)");
+        return;
+    };
+    match sweeps::load(file, shared.max_ps) {
+        Ok(loaded) => {
+            let n = loaded.len();
+            let mut lib = shared.library.lock().unwrap_or_else(|p| p.into_inner());
+            for s in loaded {
+                lib.insert(s.name.clone(), s);
+            }
+            tracing::info!(
+                "SIGHUP: reloaded {n} sweeps from {}; the rest of the config is read at start only (restart to change it)",
+                file.display()
+            );
+        }
+        Err(e) => {
+            tracing::warn!("SIGHUP: the sweeps file was not reloaded, the loaded sweeps stay: {e}")
+        }
     }
 }

@@ -363,3 +363,54 @@ fn a_second_daemon_on_a_taken_socket_opens_no_instrument() {
     assert!(c.status().is_ok());
     first.shutdown().unwrap();
 }
+
+#[test]
+fn sighup_reloads_the_sweeps_file_and_keeps_serving() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = bench_files(dir.path(), "");
+    let log = dir.path().join("stderr.log");
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_pptofd"))
+        .arg("--config")
+        .arg(&cfg)
+        .stderr(std::fs::File::create(&log).unwrap())
+        .spawn()
+        .map(Reaper)
+        .unwrap();
+    let socket = dir.path().join("pptof.sock");
+    wait_for_socket(&socket, &mut child);
+    let sweeps = dir.path().join("sweeps.toml");
+    let mut text = std::fs::read_to_string(&sweeps).unwrap();
+    text.push_str(
+        "\n[[sweep]]\nname = \"added\"\nscheme = \"uniform\"\ncount = 8\nstart_ns = 18.0\nwidth_ns = 8.0\n",
+    );
+    std::fs::write(&sweeps, &text).unwrap();
+    signal(&child, "-HUP");
+    let mut c = Client::connect(&socket).unwrap();
+    wait_status(&mut c, "the added sweep loaded", |s| {
+        s.sweeps.iter().any(|n| n == "added")
+    });
+    // A file that no longer parses leaves the library as it was.
+    std::fs::write(&sweeps, "[[sweep]]\nname = \"broken\"\ncount = -1\n").unwrap();
+    signal(&child, "-HUP");
+    let t0 = Instant::now();
+    while !std::fs::read_to_string(&log)
+        .unwrap()
+        .contains("was not reloaded")
+    {
+        assert!(
+            t0.elapsed() < T,
+            "{}",
+            std::fs::read_to_string(&log).unwrap()
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let s = c.status().unwrap();
+    assert!(s.sweeps.iter().any(|n| n == "added"), "{:?}", s.sweeps);
+    assert!(!s.sweeps.iter().any(|n| n == "broken"), "{:?}", s.sweeps);
+    assert!(child.try_wait().unwrap().is_none(), "SIGHUP ended pptofd");
+    signal(&child, "-TERM");
+    let status = child.wait().unwrap();
+    assert!(status.success(), "{status}");
+    let text = std::fs::read_to_string(&log).unwrap();
+    assert!(text.contains("read at start only"), "{text}");
+}
