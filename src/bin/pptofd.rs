@@ -11,7 +11,8 @@ struct Args {
     /// The config file.
     #[arg(long, default_value = daemon::config::DEFAULT_PATH)]
     config: PathBuf,
-    /// Check a config file and exit (0 if it is valid, 2 with the reason if not).
+    /// Check a config file as a start would (its keys and values, the sweeps file and its
+    /// start sweep, the socket's group) and exit: 0 if it is valid, 2 with the reason if not.
     #[arg(long, value_name = "PATH")]
     check_config: Option<PathBuf>,
     /// Print the default config, every key with its meaning, and exit.
@@ -36,8 +37,11 @@ fn main() {
         return;
     }
     if let Some(p) = &args.check_config {
-        match Config::load(p) {
-            Ok(_) => {
+        let checked = Config::load(p)
+            .map_err(|e| e.to_string())
+            .and_then(|c| daemon::check(&c).map_err(|e| e.to_string()));
+        match checked {
+            Ok(()) => {
                 println!("{}: ok", p.display());
                 return;
             }

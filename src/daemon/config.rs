@@ -333,6 +333,9 @@ impl Config {
     }
 }
 
+/// Longest path a Unix socket can bind (sun_path holds 108 bytes with its closing NUL).
+pub const SOCKET_PATH_MAX: usize = 107;
+
 struct Check<'a> {
     text: &'a str,
     path: &'a Path,
@@ -369,6 +372,14 @@ impl Check<'_> {
         let d = &c.daemon;
         if d.socket.as_os_str().is_empty() {
             return Err(self.fail("daemon", "socket", "\"\"".into(), "a file path"));
+        }
+        if d.socket.as_os_str().len() > SOCKET_PATH_MAX {
+            return Err(self.fail(
+                "daemon",
+                "socket",
+                format!("a path of {} bytes", d.socket.as_os_str().len()),
+                &format!("a path of at most {SOCKET_PATH_MAX} bytes (a Unix socket's limit)"),
+            ));
         }
         match u32::from_str_radix(d.socket_mode.trim_start_matches("0o"), 8) {
             Ok(m) if m <= 0o777 && m & 0o002 == 0 => {}

@@ -29,6 +29,7 @@ use hw_sim::bench::SimBench;
 use notify::{Notifier, NotifyState};
 use setup::{locate_start, stage_setup, window_of_interest};
 use state::{RunState, Shared};
+use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
@@ -272,42 +273,76 @@ fn serve<C: Camera + 'static>(
     Ok(())
 }
 
-/// Load the sweeps file into the daemon's library and find the sweep to start with
-/// (`[sweeps] start`; None when it is empty), naming the config's line if it is unknown.
+/// The sweeps of `[sweeps] file` by name (checked against a delayer of `max_ps`), and the
+/// sweep to start with (`[sweeps] start`; None when it is empty), naming the config's line
+/// if it is unknown.
+fn read_sweeps(
+    cfg: &Config,
+    max_ps: u32,
+) -> Result<(BTreeMap<String, sweeps::Sweep>, Option<sweeps::Sweep>), DaemonError> {
+    let mut lib = BTreeMap::new();
+    if let Some(f) = &cfg.sweeps.file {
+        for s in sweeps::load(f, max_ps)? {
+            lib.insert(s.name.clone(), s);
+        }
+    }
+    if cfg.sweeps.start.is_empty() {
+        return Ok((lib, None));
+    }
+    let first = lib.get(&cfg.sweeps.start).cloned().ok_or_else(|| {
+        config::ConfigError::Invalid(Box::new(config::Located {
+            path: cfg.origin.clone(),
+            line: locate_start(cfg),
+            table: "sweeps".into(),
+            key: "start".into(),
+            value: format!("{:?}", cfg.sweeps.start),
+            allowed: format!(
+                "a sweep of {}: {}",
+                cfg.sweeps
+                    .file
+                    .as_ref()
+                    .map_or(String::new(), |f| f.display().to_string()),
+                lib.keys().cloned().collect::<Vec<_>>().join(", ")
+            ),
+        }))
+    })?;
+    Ok((lib, Some(first)))
+}
+
+/// Load the sweeps into the daemon's library; the sweep to start with.
 fn load_sweeps(
     cfg: &Config,
     shared: &Shared,
     max_ps: u32,
 ) -> Result<Option<sweeps::Sweep>, DaemonError> {
-    if let Some(f) = &cfg.sweeps.file {
-        let loaded = sweeps::load(f, max_ps)?;
-        let mut lib = shared.library.lock().expect("fresh");
-        for s in loaded {
-            lib.insert(s.name.clone(), s);
-        }
-    }
-    Ok(if cfg.sweeps.start.is_empty() {
-        None
-    } else {
-        let lib = shared.library.lock().expect("fresh");
-        Some(lib.get(&cfg.sweeps.start).cloned().ok_or_else(|| {
-            config::ConfigError::Invalid(Box::new(config::Located {
+    let (lib, first) = read_sweeps(cfg, max_ps)?;
+    *shared.library.lock().expect("fresh") = lib;
+    Ok(first)
+}
+
+/// What `pptofd --check-config` checks beyond the file itself, as a start would: the sweeps
+/// file and its start sweep (against the delayer's nominal 0-50 ns, as no delayer is asked),
+/// and the socket's group.
+pub fn check(cfg: &Config) -> Result<(), DaemonError> {
+    read_sweeps(cfg, crate::device::delay::DEFAULT_MAX_PS)?;
+    let group = &cfg.daemon.socket_group;
+    if !group.is_empty() && groups::group_id(group).is_none() {
+        return Err(DaemonError::Config(config::ConfigError::Invalid(Box::new(
+            config::Located {
                 path: cfg.origin.clone(),
-                line: locate_start(cfg),
-                table: "sweeps".into(),
-                key: "start".into(),
-                value: format!("{:?}", cfg.sweeps.start),
+                line: std::fs::read_to_string(&cfg.origin)
+                    .map(|t| hw_sim::scene::locate(&t, "daemon", 0, "socket_group"))
+                    .unwrap_or(0),
+                table: "daemon".into(),
+                key: "socket_group".into(),
+                value: format!("{group:?}"),
                 allowed: format!(
-                    "a sweep of {}: {}",
-                    cfg.sweeps
-                        .file
-                        .as_ref()
-                        .map_or(String::new(), |f| f.display().to_string()),
-                    lib.keys().cloned().collect::<Vec<_>>().join(", ")
+                    "a group of this machine (create it: groupadd --system {group}), or \"\" for the daemon's own"
                 ),
-            }))
-        })?)
-    })
+            },
+        ))));
+    }
+    Ok(())
 }
 
 /// Send `WATCHDOG=1` every `period` while the acquisition shows progress: it beats at

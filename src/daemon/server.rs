@@ -477,6 +477,13 @@ pub(super) fn check_free(path: &std::path::Path) -> Result<(), super::DaemonErro
         path: path.to_owned(),
         message,
     };
+    let max = super::config::SOCKET_PATH_MAX;
+    if path.as_os_str().len() > max {
+        return Err(fail(format!(
+            "a path of {} bytes; a Unix socket takes at most {max}",
+            path.as_os_str().len()
+        )));
+    }
     if std::os::unix::net::UnixStream::connect(path).is_ok() {
         return Err(fail("another daemon is listening on it".into()));
     }

@@ -138,3 +138,61 @@ fn the_shipped_configs_use_only_known_keys() {
     assert_eq!(cfg.socket_mode(), 0o660);
     assert_eq!(cfg.daemon.socket_group, "pptof");
 }
+
+/// `pptofd --check-config` on the small bench's config edited by `edit`: exit code, stderr.
+fn check_config(edit: impl Fn(String) -> String) -> (Option<i32>, String) {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = bench_files(dir.path(), "");
+    let text = edit(std::fs::read_to_string(&cfg).unwrap());
+    std::fs::write(&cfg, text).unwrap();
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_pptofd"))
+        .arg("--check-config")
+        .arg(&cfg)
+        .output()
+        .unwrap();
+    (
+        out.status.code(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+#[test]
+fn check_config_checks_what_a_start_would() {
+    // A socket path no Unix socket can take.
+    let (code, err) = check_config(|t| {
+        let long = format!("/tmp/{}.sock", "s".repeat(5000));
+        let line = t
+            .lines()
+            .find(|l| l.starts_with("socket = "))
+            .unwrap()
+            .to_string();
+        t.replace(&line, &format!("socket = \"{long}\""))
+    });
+    assert_eq!(code, Some(2), "{err}");
+    assert!(
+        err.contains("[daemon] socket") && err.contains("at most 107 bytes"),
+        "{err}"
+    );
+    // A start sweep the sweeps file does not have: its line and the sweeps there are.
+    let (code, err) = check_config(|t| t.replace("start = \"small-16\"", "start = \"nope\""));
+    assert_eq!(code, Some(2), "{err}");
+    assert!(
+        err.contains("[sweeps] start") && err.contains("\"nope\"") && err.contains("small-8"),
+        "{err}"
+    );
+    // A group this machine does not have.
+    let (code, err) = check_config(|t| {
+        t.replace(
+            "socket_group = \"\"",
+            "socket_group = \"no-such-group-pptof\"",
+        )
+    });
+    assert_eq!(code, Some(2), "{err}");
+    assert!(
+        err.contains("[daemon] socket_group") && err.contains("groupadd"),
+        "{err}"
+    );
+    // The config as it is passes.
+    let (code, err) = check_config(|t| t);
+    assert_eq!(code, Some(0), "{err}");
+}
