@@ -250,6 +250,34 @@ fn malformed_input_is_exit_2_naming_the_file() {
             "the delay set is empty",
         ),
         (
+            "negative delay",
+            Box::new(|| {
+                npy::write_f64(&d.join("delays.npy"), &[4], &[-1e-9, 1e-9, 2e-9, 3e-9]).unwrap()
+            }),
+            "delay 0: delay -1e-9 s is negative",
+        ),
+        (
+            "repeated delay",
+            Box::new(|| {
+                npy::write_f64(&d.join("delays.npy"), &[4], &[0.0, 1e-9, 1e-9, 3e-9]).unwrap()
+            }),
+            "delays 1 and 2 are both 1 ns",
+        ),
+        (
+            "off-grid delay",
+            Box::new(|| {
+                npy::write_f64(&d.join("delays.npy"), &[4], &[0.0, 1.005e-9, 2e-9, 3e-9]).unwrap()
+            }),
+            "not on the delayer's 10 ps grid",
+        ),
+        (
+            "delay past the delayer's range",
+            Box::new(|| {
+                npy::write_f64(&d.join("delays.npy"), &[4], &[0.0, 1e-9, 2e-9, 60e-9]).unwrap()
+            }),
+            "above the delayer's maximum",
+        ),
+        (
             "float32 delays",
             Box::new(|| npy::write_f32(&d.join("delays.npy"), &[4], &[0.0; 4]).unwrap()),
             "expected float64",

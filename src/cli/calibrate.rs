@@ -65,6 +65,8 @@ pub fn run(a: Args) -> Result<(), CliError> {
             a.input.join("delays.npy").display()
         )));
     }
+    super::depth::check_delays(&delays.data)
+        .map_err(|e| input(format!("{}: {e}", a.input.join("delays.npy").display())))?;
     let scene = SceneConfig::load(&a.plane)?;
     if (scene.camera.width, scene.camera.height) != (w, h) {
         return Err(input(format!(

@@ -16,6 +16,7 @@ use crate::depth::parametric::{fit, Model};
 use crate::depth::placement::Placement;
 use crate::depth::reference::ReferenceCurve;
 use crate::depth::{Offset, Validity};
+use crate::device::delay::{DelayPs, DEFAULT_MAX_PS};
 use crate::io::npy::{self, Dtype};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -61,6 +62,26 @@ pub struct Args {
     /// Output directory.
     #[arg(long)]
     out: PathBuf,
+}
+
+/// The sweep's delays (s) as the delayer could have held them: finite, within its
+/// 0-50 ns, on its 10 ps grid, and each distinct (a repeated delay is a second frame, not
+/// a second sample of the correlation).
+pub(super) fn check_delays(delays: &[f64]) -> Result<(), String> {
+    let mut seen = std::collections::BTreeMap::new();
+    for (i, &d) in delays.iter().enumerate() {
+        if !d.is_finite() {
+            return Err(format!("delay {i} ({d}) is not finite"));
+        }
+        let ps = DelayPs::from_seconds(d, DEFAULT_MAX_PS).map_err(|e| format!("delay {i}: {e}"))?;
+        if let Some(j) = seen.insert(ps, i) {
+            return Err(format!(
+                "delays {j} and {i} are both {} ns; allowed: distinct delays",
+                ps.seconds() * 1e9
+            ));
+        }
+    }
+    Ok(())
 }
 
 fn input(msg: String) -> CliError {
@@ -111,12 +132,7 @@ pub fn run(a: Args) -> Result<(), CliError> {
             delays.shape[0]
         )));
     }
-    if let Some(d) = delays.data.iter().find(|d| !d.is_finite()) {
-        return Err(input(format!(
-            "{}: delay {d} is not finite",
-            name("delays.npy")
-        )));
-    }
+    check_delays(&delays.data).map_err(|e| input(format!("{}: {e}", name("delays.npy"))))?;
     if reference.dtype != Dtype::F64 || reference.shape.len() != 2 || reference.shape[1] != 2 {
         return Err(input(format!(
             "{}: {} of shape {:?}; expected float64 of shape (N, 2): lag in seconds, value",

@@ -56,7 +56,22 @@ impl DelayPs {
         if !v.is_finite() {
             return Err(DelayError::Syntax(text.to_string()));
         }
-        let ps = v * scale;
+        DelayPs::from_picoseconds(v * scale, text, max_ps)
+    }
+
+    /// A delay given in seconds (as `delays.npy` holds them), checked as [`DelayPs::parse`]
+    /// checks text: finite, >= 0, on the grid (to rounding), at most `max_ps`.
+    pub fn from_seconds(s: f64, max_ps: u32) -> Result<DelayPs, DelayError> {
+        let text = format!("{s:e} s");
+        if !s.is_finite() {
+            return Err(DelayError::Syntax(text));
+        }
+        DelayPs::from_picoseconds(s * 1e12, &text, max_ps)
+    }
+
+    /// The checks shared by [`DelayPs::parse`] and [`DelayPs::from_seconds`]; `text` names
+    /// the delay in errors.
+    fn from_picoseconds(ps: f64, text: &str, max_ps: u32) -> Result<DelayPs, DelayError> {
         if ps < 0.0 {
             return Err(DelayError::Negative(text.to_string(), max_ps));
         }
