@@ -428,7 +428,7 @@ fn handle(ctx: &Ctx, req: Request, subs: &watch::Sender<Sub>) -> Reply {
                     for s in sweeps {
                         lib.insert(s.name.clone(), s);
                     }
-                    tracing::info!(file = %file, "loaded sweeps {}", names.join(", "));
+                    tracing::info!(file = ?file, "loaded sweeps {}", names.join(", "));
                     ok(id, Some(serde_json::json!({ "loaded": names })))
                 }
                 Err(e) => error(id, "invalid_sweep", e.to_string()),

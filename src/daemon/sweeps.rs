@@ -120,6 +120,25 @@ pub fn load(path: &Path, max_ps: u32) -> Result<Vec<Sweep>, SweepError> {
     parse(&text, path, max_ps)
 }
 
+/// Longest sweep name, characters: names go into every status reply, log line and frame
+/// header, so they stay short (a client once loaded names of 400 kB).
+pub const MAX_NAME: usize = 64;
+
+/// A sweep's name as an error shows it: control characters escaped, cut to 64 characters,
+/// so a hostile name can neither forge a log line nor flood a reply.
+fn shown_name(name: &str) -> String {
+    let mut shown: String = name
+        .chars()
+        .take(MAX_NAME)
+        .collect::<String>()
+        .escape_debug()
+        .to_string();
+    if name.chars().count() > MAX_NAME {
+        shown.push_str("...");
+    }
+    shown
+}
+
 /// Parse and validate sweeps text; `path` names it in errors.
 pub fn parse(text: &str, path: &Path, max_ps: u32) -> Result<Vec<Sweep>, SweepError> {
     let file: SweepFile = toml::from_str(text).map_err(|e| SweepError::Parse {
@@ -131,12 +150,19 @@ pub fn parse(text: &str, path: &Path, max_ps: u32) -> Result<Vec<Sweep>, SweepEr
         let bad = |key: &str, allowed: String| SweepError::Invalid {
             path: path.to_owned(),
             line: locate(text, "sweep", i, key),
-            sweep: s.name.clone(),
+            sweep: shown_name(&s.name),
             key: key.to_string(),
             allowed,
         };
-        if s.name.trim().is_empty() || out.iter().any(|o| o.name == s.name) {
-            return Err(bad("name", "a non-empty name, unique in the file".into()));
+        if s.name.trim().is_empty()
+            || s.name.chars().count() > MAX_NAME
+            || s.name.chars().any(char::is_control)
+            || out.iter().any(|o| o.name == s.name)
+        {
+            return Err(bad(
+                "name",
+                format!("a non-empty name of at most {MAX_NAME} characters, none a control character, unique in the file"),
+            ));
         }
         let only = |key: &str, present: bool, scheme: &str| -> Result<(), SweepError> {
             if present {
@@ -357,6 +383,18 @@ repeat = 3
         .unwrap_err()
         .to_string();
         assert!(e.contains("unique"), "{e}");
+        // Names too long or with control characters, shown escaped and cut.
+        for name in ["x".repeat(400_000), "a\nINFO forged".to_string()] {
+            let e = parse(
+                &FILE.replace("name = \"ruler\"", &format!("name = {name:?}")),
+                Path::new("s.toml"),
+                DEFAULT_MAX_PS,
+            )
+            .unwrap_err()
+            .to_string();
+            assert!(e.contains("at most 64 characters"), "{e}");
+            assert!(!e.contains('\n') && e.len() < 400, "{e}");
+        }
         // A delayer with a shorter range refuses what a 50 ns one takes.
         let e = parse(FILE, Path::new("s.toml"), 30_000)
             .unwrap_err()

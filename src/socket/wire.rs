@@ -75,6 +75,8 @@ pub enum WireError {
     Version(u8),
     #[error("unknown message kind {0}")]
     Kind(u8),
+    #[error("reserved bytes 6-7 are {0:02x?}; they must be 0")]
+    Reserved([u8; 2]),
     #[error("{what} of {len} bytes is over the limit of {max} bytes")]
     TooLarge {
         what: &'static str,
@@ -94,6 +96,7 @@ impl WireError {
             WireError::Magic(_) => "magic",
             WireError::Version(_) => "version",
             WireError::Kind(_) => "kind",
+            WireError::Reserved(_) => "reserved",
             WireError::TooLarge { .. } => "too_large",
             WireError::Json(_) => "json",
             WireError::Array { .. } => "array",
@@ -120,6 +123,9 @@ impl Prelude {
             return Err(WireError::Version(b[4]));
         }
         let kind = Kind::from_u8(b[5]).ok_or(WireError::Kind(b[5]))?;
+        if b[6..8] != [0, 0] {
+            return Err(WireError::Reserved([b[6], b[7]]));
+        }
         let header_len = u32::from_le_bytes([b[8], b[9], b[10], b[11]]);
         let payload_len = u32::from_le_bytes([b[12], b[13], b[14], b[15]]);
         if header_len > MAX_HEADER {
@@ -563,6 +569,24 @@ mod tests {
         assert!(matches!(Prelude::parse(&p, 0), Err(WireError::Kind(99))));
         p[4] = 2;
         assert!(matches!(Prelude::parse(&p, 0), Err(WireError::Version(2))));
+    }
+
+    #[test]
+    fn nonzero_reserved_bytes_are_refused() {
+        let mut p = Prelude {
+            kind: Kind::Request,
+            header_len: 2,
+            payload_len: 0,
+        }
+        .to_bytes();
+        assert!(Prelude::parse(&p, 0).is_ok());
+        for (i, v) in [(6, 1u8), (7, 0x80)] {
+            p[i] = v;
+            let e = Prelude::parse(&p, 0).unwrap_err();
+            assert_eq!(e.kind(), "reserved");
+            assert!(e.to_string().contains("must be 0"), "{e}");
+            p[i] = 0;
+        }
     }
 
     #[test]
