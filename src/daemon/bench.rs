@@ -114,8 +114,9 @@ pub(super) fn run_until(
                 .map_err(|e| DaemonError::Scene(e.to_string()))?;
             let world =
                 hw_sim::world::World::new(scene).map_err(|e| DaemonError::Scene(e.to_string()))?;
+            remove_stale_sim_dirs(&std::env::temp_dir());
             let dir = std::env::temp_dir().join(format!(
-                "pptofd-sim-{}-{}",
+                "{SIM_DIR_PREFIX}{}-{}",
                 std::process::id(),
                 SIM_RUNS.fetch_add(1, std::sync::atomic::Ordering::Relaxed)
             ));
@@ -196,3 +197,36 @@ fn v4l2_bench(
 }
 
 static SIM_RUNS: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
+
+/// The simulated bench's folders (its pseudo-terminals' names): `pptofd-sim-PID-N` in the
+/// temporary folder, removed when the daemon ends.
+const SIM_DIR_PREFIX: &str = "pptofd-sim-";
+
+/// Remove the simulated-bench folders of daemons that are gone (a kill -9 or a crash
+/// leaves them behind); a folder of a process that still runs is left alone.
+fn remove_stale_sim_dirs(tmp: &std::path::Path) {
+    let Ok(entries) = std::fs::read_dir(tmp) else {
+        return;
+    };
+    for e in entries.flatten() {
+        let name = e.file_name();
+        let Some(pid) = name
+            .to_str()
+            .and_then(|n| n.strip_prefix(SIM_DIR_PREFIX))
+            .and_then(|rest| rest.split('-').next())
+            .and_then(|p| p.parse::<i32>().ok())
+        else {
+            continue;
+        };
+        // SAFETY: signal 0 sends nothing; it only asks whether the process exists.
+        let gone = pid > 0
+            && unsafe { libc::kill(pid, 0) } == -1
+            && std::io::Error::last_os_error().raw_os_error() == Some(libc::ESRCH);
+        if gone && std::fs::remove_dir_all(e.path()).is_ok() {
+            tracing::info!(
+                "removed {} (left by a daemon that is gone)",
+                e.path().display()
+            );
+        }
+    }
+}

@@ -414,3 +414,35 @@ fn sighup_reloads_the_sweeps_file_and_keeps_serving() {
     let text = std::fs::read_to_string(&log).unwrap();
     assert!(text.contains("read at start only"), "{text}");
 }
+
+#[test]
+fn the_simulated_benchs_folders_left_by_a_dead_daemon_are_removed() {
+    let dir = tempfile::tempdir().unwrap();
+    let tmp = dir.path().join("tmp");
+    std::fs::create_dir(&tmp).unwrap();
+    // A process that has ended: its pid names no process now.
+    let mut gone = std::process::Command::new("true").spawn().unwrap();
+    gone.wait().unwrap();
+    let stale = tmp.join(format!("pptofd-sim-{}-0", gone.id()));
+    std::fs::create_dir(&stale).unwrap();
+    // One of a process that still runs (this test) stays.
+    let alive = tmp.join(format!("pptofd-sim-{}-99", std::process::id()));
+    std::fs::create_dir(&alive).unwrap();
+    let cfg = bench_files(dir.path(), "");
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_pptofd"))
+        .arg("--config")
+        .arg(&cfg)
+        .env("TMPDIR", &tmp)
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .map(Reaper)
+        .unwrap();
+    wait_for_socket(&dir.path().join("pptof.sock"), &mut child);
+    assert!(!stale.exists(), "the dead daemon's folder is still there");
+    assert!(alive.exists(), "a live process's folder was removed");
+    let own = tmp.join(format!("pptofd-sim-{}-0", child.id()));
+    assert!(own.is_dir(), "the daemon's own folder");
+    signal(&child, "-TERM");
+    assert!(child.wait().unwrap().success());
+    assert!(!own.exists(), "removed at the end");
+}
