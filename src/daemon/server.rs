@@ -129,15 +129,21 @@ async fn client(stream: UnixStream, ctx: Arc<Ctx>, mut stop: watch::Receiver<boo
     let mut buf = Vec::new();
     let mut converted = Vec::new();
     let mut send_buffer = 0;
+    let mut reading = true;
     loop {
         let ok = tokio::select! {
             _ = stop.changed() => {
                 let _ = write_event(&mut wr, &Event::ShuttingDown).await;
                 break;
             }
-            r = replies.recv() => match r {
+            r = replies.recv(), if reading => match r {
                 Some(bytes) => wr.write_all(&bytes).await.is_ok(),
-                None => break,
+                // The client half-closed: nothing more to answer. A subscriber stays
+                // subscribed (a reader that only listens may close its sending side).
+                None => {
+                    reading = false;
+                    sub.wanted.iter().any(|&w| w) || sub.raw
+                }
             },
             Ok(()) = subs.changed() => {
                 let new = *subs.borrow_and_update();

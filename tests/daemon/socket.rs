@@ -221,3 +221,24 @@ fn fifty_clients_at_once_and_a_slow_one_does_not_stall_them() {
     drop(stuck);
     d.shutdown().unwrap();
 }
+
+#[test]
+fn a_subscriber_that_half_closes_keeps_its_frames() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = spawn(dir.path(), "");
+    let mut c = Client::connect(&d.socket).unwrap();
+    c.subscribe(&["path"]).unwrap();
+    c.stream().shutdown(std::net::Shutdown::Write).unwrap();
+    for _ in 0..2 {
+        let f = c.next_frame(T).unwrap();
+        assert!(f.f32s("path").unwrap().is_some());
+    }
+    // One that half-closes without a subscription is done and let go.
+    let mut idle = UnixStream::connect(&d.socket).unwrap();
+    idle.shutdown(std::net::Shutdown::Write).unwrap();
+    idle.set_read_timeout(Some(T)).unwrap();
+    let mut rest = Vec::new();
+    idle.read_to_end(&mut rest).unwrap();
+    assert!(rest.is_empty());
+    d.shutdown().unwrap();
+}
