@@ -212,12 +212,79 @@ pub fn write_message(
 
 /// Parse a header's bytes as one JSON object.
 pub fn parse_header(bytes: &[u8]) -> Result<serde_json::Value, WireError> {
-    let v: serde_json::Value =
-        serde_json::from_slice(bytes).map_err(|e| WireError::Json(e.to_string()))?;
+    let Strict(v) = serde_json::from_slice(bytes).map_err(|e| WireError::Json(e.to_string()))?;
     if !v.is_object() {
         return Err(WireError::Json("the header is not a JSON object".into()));
     }
     Ok(v)
+}
+
+/// A JSON value whose objects have distinct keys: serde_json keeps the last of repeated
+/// keys, so `{"cmd":"status","cmd":"stop"}` would stop; a header says each thing once.
+struct Strict(serde_json::Value);
+
+impl<'de> Deserialize<'de> for Strict {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Strict, D::Error> {
+        d.deserialize_any(StrictVisitor).map(Strict)
+    }
+}
+
+struct StrictVisitor;
+
+impl<'de> serde::de::Visitor<'de> for StrictVisitor {
+    type Value = serde_json::Value;
+
+    fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+        f.write_str("a JSON value")
+    }
+
+    fn visit_bool<E>(self, v: bool) -> Result<Self::Value, E> {
+        Ok(v.into())
+    }
+
+    fn visit_i64<E>(self, v: i64) -> Result<Self::Value, E> {
+        Ok(v.into())
+    }
+
+    fn visit_u64<E>(self, v: u64) -> Result<Self::Value, E> {
+        Ok(v.into())
+    }
+
+    fn visit_f64<E>(self, v: f64) -> Result<Self::Value, E> {
+        Ok(serde_json::Number::from_f64(v).map_or(serde_json::Value::Null, Into::into))
+    }
+
+    fn visit_str<E>(self, v: &str) -> Result<Self::Value, E> {
+        Ok(v.into())
+    }
+
+    fn visit_string<E>(self, v: String) -> Result<Self::Value, E> {
+        Ok(v.into())
+    }
+
+    fn visit_unit<E>(self) -> Result<Self::Value, E> {
+        Ok(serde_json::Value::Null)
+    }
+
+    fn visit_seq<A: serde::de::SeqAccess<'de>>(self, mut a: A) -> Result<Self::Value, A::Error> {
+        let mut v = Vec::new();
+        while let Some(Strict(x)) = a.next_element()? {
+            v.push(x);
+        }
+        Ok(v.into())
+    }
+
+    fn visit_map<A: serde::de::MapAccess<'de>>(self, mut a: A) -> Result<Self::Value, A::Error> {
+        let mut m = serde_json::Map::new();
+        while let Some(k) = a.next_key::<String>()? {
+            let Strict(v) = a.next_value()?;
+            if m.contains_key(&k) {
+                return Err(serde::de::Error::custom(format!("duplicate key `{k}`")));
+            }
+            m.insert(k, v);
+        }
+        Ok(m.into())
+    }
 }
 
 /// Read one message; `Ok(None)` at a clean end of stream before a message began.
@@ -569,6 +636,21 @@ mod tests {
         assert!(matches!(Prelude::parse(&p, 0), Err(WireError::Kind(99))));
         p[4] = 2;
         assert!(matches!(Prelude::parse(&p, 0), Err(WireError::Version(2))));
+    }
+
+    #[test]
+    fn headers_with_a_repeated_key_are_refused_at_any_depth() {
+        let ok = br#"{"id":1,"cmd":"subscribe","outputs":["path",{"a":1.5,"b":null}]}"#;
+        let v = parse_header(ok).unwrap();
+        assert_eq!(v, serde_json::from_slice::<serde_json::Value>(ok).unwrap());
+        for bad in [
+            &br#"{"cmd":"status","cmd":"stop"}"#[..],
+            br#"{"id":1,"x":{"k":1,"k":2}}"#,
+            br#"{"id":1,"x":[{"k":1,"k":2}]}"#,
+        ] {
+            let e = parse_header(bad).unwrap_err().to_string();
+            assert!(e.contains("duplicate key"), "{e}");
+        }
     }
 
     #[test]
