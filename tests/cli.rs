@@ -241,3 +241,36 @@ fn bad_input_is_exit_2_with_a_message_naming_it() {
         "nothing written on bad input"
     );
 }
+
+#[test]
+fn a_file_size_limit_is_a_message_and_leaves_no_truncated_array() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("sim");
+    // 20 blocks: far less than one 640 x 240 plane.
+    let o = Command::new("bash")
+        .arg("-c")
+        .arg(format!(
+            "ulimit -f 20; exec {} simulate --scene {}/config/scenes/lifimax-25cm.toml --delays-ns 19,21,23,25 --out {}",
+            env!("CARGO_BIN_EXE_pptof"),
+            env!("CARGO_MANIFEST_DIR"),
+            out.display()
+        ))
+        .output()
+        .unwrap();
+    let err = stderr(&o);
+    assert_eq!(
+        o.status.code(),
+        Some(1),
+        "killed by a signal? {:?}: {err}",
+        o.status
+    );
+    assert!(
+        err.contains("cannot write") && err.contains("sweep.npy"),
+        "{err}"
+    );
+    let left: Vec<_> = std::fs::read_dir(&out)
+        .unwrap()
+        .map(|e| e.unwrap().file_name())
+        .collect();
+    assert!(left.is_empty(), "truncated files left: {left:?}");
+}

@@ -122,6 +122,12 @@ pub fn main() -> i32 {
         }
     };
     quiet_on_closed_output();
+    // Past a file-size limit (`ulimit -f`) a write then fails with EFBIG, which names the
+    // file, instead of the process dying silently by SIGXFSZ.
+    // SAFETY: setting a signal's disposition to SIG_IGN, before any thread is started.
+    unsafe {
+        libc::signal(libc::SIGXFSZ, libc::SIG_IGN);
+    }
     let run = std::panic::AssertUnwindSafe(|| run(cli.command));
     let result = match std::panic::catch_unwind(run) {
         Ok(r) => r,

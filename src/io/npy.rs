@@ -111,10 +111,29 @@ fn write_bytes(path: &Path, dtype: Dtype, shape: &[usize], data: &[u8]) -> Resul
         data.len(),
         "shape {shape:?} does not match the data"
     );
-    let mut f = std::io::BufWriter::new(std::fs::File::create(path).map_err(io)?);
-    f.write_all(&header(dtype, shape)).map_err(io)?;
-    f.write_all(data).map_err(io)?;
-    f.flush().map_err(io)
+    // Written beside the target and renamed over it once whole, so a full disk or a
+    // file-size limit leaves the old file (or none), never a truncated array.
+    let part = partial_path(path);
+    let written = (|| {
+        let mut f = std::io::BufWriter::new(std::fs::File::create(&part)?);
+        f.write_all(&header(dtype, shape))?;
+        f.write_all(data)?;
+        f.flush()?;
+        std::fs::rename(&part, path)
+    })();
+    if written.is_err() {
+        let _ = std::fs::remove_file(&part);
+    }
+    written.map_err(io)
+}
+
+/// Where an array is written before it is renamed to `path`: `.NAME.partial` beside it.
+fn partial_path(path: &Path) -> PathBuf {
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy())
+        .unwrap_or_default();
+    path.with_file_name(format!(".{name}.partial"))
 }
 
 /// Write `data` (row-major) as a float64 array of `shape`.
@@ -262,6 +281,25 @@ mod tests {
         }
         let h = String::from_utf8_lossy(&header(Dtype::F64, &[3])[10..]).to_string();
         assert!(h.starts_with("{'descr': '<f8', 'fortran_order': False, 'shape': (3,), }"));
+    }
+
+    #[test]
+    fn a_write_that_fails_leaves_the_old_file_and_no_partial_one() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("a.npy");
+        write_f64(&p, &[2], &[1.0, 2.0]).unwrap();
+        // A folder where the partial file would go makes the write fail part way.
+        std::fs::create_dir(partial_path(&p)).unwrap();
+        let e = write_f64(&p, &[3], &[7.0, 8.0, 9.0])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("cannot write"), "{e}");
+        assert_eq!(read(&p).unwrap().data, vec![1.0, 2.0]);
+        std::fs::remove_dir(partial_path(&p)).unwrap();
+        write_f64(&p, &[3], &[7.0, 8.0, 9.0]).unwrap();
+        assert_eq!(read(&p).unwrap().data, vec![7.0, 8.0, 9.0]);
+        let names: Vec<_> = std::fs::read_dir(dir.path()).unwrap().collect();
+        assert_eq!(names.len(), 1, "only a.npy: {names:?}");
     }
 
     #[test]
