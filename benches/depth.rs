@@ -10,7 +10,7 @@ use hw_sim::rng::Rng;
 use hw_sim::units::SPEED_OF_LIGHT;
 use pptof::depth::crlb::crlb_path;
 use pptof::depth::delay_set::{delay_set, Scheme};
-use pptof::depth::frame::{DepthFrame, Estimator, Samples, Scratch};
+use pptof::depth::frame::{DepthFrame, Estimator, Samples, Scratch, Sigma};
 use pptof::depth::matched_filter::PaperPlan;
 use pptof::depth::ml::{MlParams, MlPlan};
 use pptof::depth::parametric::{fit, Model};
@@ -106,7 +106,13 @@ fn depth(c: &mut Criterion) {
             let mut scratch: Vec<Scratch> = (0..threads).map(|_| Scratch::new(&est)).collect();
             let mut out = DepthFrame::new(W, H);
             let t = std::time::Instant::now();
-            est.estimate_frame(Samples::F32(&f.sweep), None, None, &mut scratch, &mut out);
+            est.estimate_frame(
+                Samples::F32(&f.sweep),
+                None,
+                Sigma::Residual,
+                &mut scratch,
+                &mut out,
+            );
             let secs = t.elapsed().as_secs_f64();
             let (mut se, mut cb, mut valid) = (0.0, 0.0, 0usize);
             for p in 0..W * H {
@@ -125,7 +131,13 @@ fn depth(c: &mut Criterion) {
             ));
             g.bench_function(name, |b| {
                 b.iter(|| {
-                    est.estimate_frame(Samples::F32(&f.sweep), None, None, &mut scratch, &mut out);
+                    est.estimate_frame(
+                        Samples::F32(&f.sweep),
+                        None,
+                        Sigma::Residual,
+                        &mut scratch,
+                        &mut out,
+                    );
                     black_box(&out.path_m);
                 })
             });

@@ -6,7 +6,7 @@ use hw_sim::bench::{SimBench, BAUD, GENERATOR_ADDR};
 use hw_sim::scene::SceneConfig;
 use hw_sim::world::World;
 use pptof::acquisition::{Acquisition, AcquisitionParams, State};
-use pptof::depth::frame::{DepthFrame, Estimator, Samples, Scratch};
+use pptof::depth::frame::{DepthFrame, Estimator, Samples, Scratch, Sigma};
 use pptof::depth::ml::{MlParams, MlPlan};
 use pptof::depth::reference::ReferenceCurve;
 use pptof::depth::Validity;
@@ -120,7 +120,7 @@ fn a_sweep_on_the_simulated_bench_gives_depth_within_its_bounds() {
     est.estimate_frame(
         Samples::F32(&sweep.diff),
         None,
-        None,
+        Sigma::Residual,
         &mut scratch,
         &mut out,
     );
@@ -210,7 +210,7 @@ fn without_the_generator_the_board_sees_no_reference_and_depth_says_no_signal() 
     est.estimate_frame(
         Samples::F32(&sweep.diff),
         None,
-        None,
+        Sigma::Residual,
         &mut scratch,
         &mut out,
     );

@@ -7,7 +7,7 @@ use common::{lifimax, openvlc};
 use hw_sim::rng::Rng;
 use hw_sim::units::SPEED_OF_LIGHT;
 use pptof::depth::crlb::crlb_tau;
-use pptof::depth::frame::{DepthFrame, Estimator, Samples, Scratch};
+use pptof::depth::frame::{DepthFrame, Estimator, Samples, Scratch, Sigma};
 use pptof::depth::matched_filter::PaperPlan;
 use pptof::depth::ml::{MlParams, MlPlan};
 use pptof::depth::parametric::{fit, Model};
@@ -280,7 +280,7 @@ fn frame_of(est: &Estimator, pixels: Vec<Vec<f64>>, saturated: Option<Vec<bool>>
     est.estimate_frame(
         Samples::F64(&sweep),
         saturated.as_deref(),
-        None,
+        Sigma::Residual,
         &mut scratch,
         &mut out,
     );

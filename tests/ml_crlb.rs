@@ -165,7 +165,7 @@ fn breakdown_snr_per_source_m_and_delay_set() {
 /// bound at every SNR, 100 dB included, where |m~|^2 - g^2 would be rounding noise.
 #[test]
 fn reported_bound_with_unknown_noise_matches_the_true_bound_up_to_100_db() {
-    use pptof::depth::frame::{DepthFrame, Estimator, Samples, Scratch};
+    use pptof::depth::frame::{DepthFrame, Estimator, Samples, Scratch, Sigma};
     let reference = lifimax();
     let delays: Vec<f64> = delay_set(&Scheme::Uniform, 16, 0.0, 10e-9, 1e-6)
         .unwrap()
@@ -197,7 +197,13 @@ fn reported_bound_with_unknown_noise_matches_the_true_bound_up_to_100_db() {
         }
         let mut out = DepthFrame::new(w, h);
         let mut scratch = vec![Scratch::new(&est)];
-        est.estimate_frame(Samples::F64(&sweep), None, None, &mut scratch, &mut out);
+        est.estimate_frame(
+            Samples::F64(&sweep),
+            None,
+            Sigma::Residual,
+            &mut scratch,
+            &mut out,
+        );
         assert_eq!(out.valid_fraction(), 1.0, "{snr_db} dB");
         let mut ratio: Vec<f64> = (0..n).map(|p| out.crlb_m[p] / bound[p]).collect();
         ratio.sort_by(f64::total_cmp);

@@ -95,6 +95,10 @@ fn worker(b: &Small, threads: usize) -> Worker {
         scene_toml: Some(b.scene.clone()),
         depth_offset_m: b.depth_offset_m,
         threads,
+        // The noise model's sigma map and light test are part of the steady state.
+        noise: Some(pptof::depth::noise::SensorNoise::default()),
+        false_alarm: 1e-6,
+        modulation_false_alarm: 1e-6,
     })
     .unwrap();
     Worker::new(Arc::new(stage))

@@ -2,16 +2,18 @@
 //!
 //! Reads `DIR/sweep.npy` (float32 or float64, M x H x W), `DIR/delays.npy` (float64 M,
 //! seconds) and `DIR/reference.npy` (float64 N x 2: lag in seconds, value), and if present
-//! `DIR/intensity.npy` (A + B, M x H x W) to flag saturated pixels. Writes into `--out`:
+//! `DIR/intensity.npy` (A + B less the black level, M x H x W) to flag saturated pixels and
+//! to give each pixel its noise from the sensor model (`--noise`). Writes into `--out`:
 //! `path.npy` (float64 H x W, metres, NaN where invalid), `validity.npy` (uint8 codes,
 //! docs/depth.md), `amplitude.npy` (float64), `crlb.npy` (float64, metres, NaN where
 //! unknown), and with `--geometry` `depth.npy` (float64 z, metres, NaN where invalid),
 //! `depth.png` (16-bit millimetres, 0 = invalid) and `cloud.ply`. One line of JSON on stdout.
 
 use super::{ensure_dir, CliError};
-use crate::depth::frame::{DepthFrame, Estimator, Samples, Scratch};
+use crate::depth::frame::{DepthFrame, Estimator, Samples, Scratch, Sigma};
 use crate::depth::matched_filter::PaperPlan;
 use crate::depth::ml::{MlParams, MlPlan};
+use crate::depth::noise::{NoiseSource, SensorNoise};
 use crate::depth::parametric::{fit, Model};
 use crate::depth::placement::Placement;
 use crate::depth::reference::ReferenceCurve;
@@ -36,6 +38,17 @@ pub enum OffsetArg {
     Zero,
 }
 
+/// Where each pixel's noise level comes from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum NoiseArg {
+    /// The sensor model from intensity.npy when it exists, else the residual.
+    Auto,
+    /// The sensor model from intensity.npy (required).
+    Model,
+    /// Each pixel's fit residual.
+    Residual,
+}
+
 #[derive(Debug, clap::Args)]
 pub struct Args {
     /// Directory with sweep.npy, delays.npy, reference.npy (the layout `pptof simulate` writes).
@@ -49,10 +62,41 @@ pub struct Args {
     /// Scene file whose camera, emitter and depth offset place each path in 3-D.
     #[arg(long)]
     geometry: Option<PathBuf>,
-    /// Noise standard deviation of the samples (their units), or estimated from each
-    /// pixel's residual when not given.
+    /// One noise standard deviation for every pixel's samples (their units), instead of
+    /// `--noise`.
     #[arg(long)]
     sigma: Option<f64>,
+    /// Each pixel's noise: the sensor model from its A + B (intensity.npy), or its fit's
+    /// residual with M - 3 degrees of freedom (M - 2 with `--offset zero`).
+    #[arg(long, value_enum, default_value_t = NoiseArg::Auto)]
+    noise: NoiseArg,
+    /// The sensor model's parameters from a file `pptof calibrate noise` wrote, instead of
+    /// the --gain/--read-noise/--dark-offset options.
+    #[arg(long)]
+    noise_file: Option<PathBuf>,
+    /// Conversion gain of the sensor model, electrons per DN (hw-sim's sensor: 1).
+    #[arg(long, default_value_t = 1.0)]
+    gain_e_per_dn: f64,
+    /// Read noise of one tap, electrons RMS (hw-sim's sensor: 5).
+    #[arg(long, default_value_t = 5.0)]
+    read_noise_e: f64,
+    /// What intensity.npy reads without light, DN (0: `pptof simulate` writes A + B less
+    /// the black level).
+    #[arg(long, default_value_t = 0.0)]
+    dark_offset_dn: f64,
+    /// Detection's false-alarm rate per pixel (docs/depth.md): of the light test with the
+    /// sensor model, of the correlation test without it.
+    #[arg(long, default_value_t = 1e-6)]
+    false_alarm: f64,
+    /// With the sensor model, the rate at which a pixel that has light but none of the
+    /// lamp's modulation (ambient light only) passes the correlation test [default:
+    /// --false-alarm].
+    #[arg(long)]
+    modulation_false_alarm: Option<f64>,
+    /// Compare with the truth_*.npy files `pptof simulate` wrote beside the sweep: the
+    /// confidence figures in the JSON line.
+    #[arg(long)]
+    truth: bool,
     /// A + B at or above this flags a pixel saturated (hw-sim's sensor: 2 (4095 - 64)).
     #[arg(long, default_value_t = 8062.0)]
     saturation: f64,
@@ -154,8 +198,31 @@ pub fn run(a: Args) -> Result<(), CliError> {
             )));
         }
     }
-    let estimator = build(a.estimator, &curve, &delays.data, offset)?;
-    let saturated = saturation_mask(&a.input, &sweep.shape, a.saturation)?;
+    if !(a.false_alarm > 0.0 && a.false_alarm < 1.0) {
+        return Err(input(format!(
+            "--false-alarm {}: allowed: above 0 and below 1 (per pixel, e.g. 1e-6)",
+            a.false_alarm
+        )));
+    }
+    let intensity = read_intensity(&a.input, &sweep.shape)?;
+    let saturated = intensity.as_ref().map(|i| saturation_mask(i, a.saturation));
+    let (sigma_map, source) = noise(&a, intensity.as_ref(), w * h)?;
+    let modulation = a.modulation_false_alarm.unwrap_or(a.false_alarm);
+    if !(modulation > 0.0 && modulation < 1.0) {
+        return Err(input(format!(
+            "--modulation-false-alarm {modulation}: allowed: above 0 and below 1"
+        )));
+    }
+    let correlation_rate = match source {
+        NoiseSource::Model => modulation,
+        _ => a.false_alarm,
+    };
+    let estimator = build(a.estimator, &curve, &delays.data, offset, correlation_rate)?;
+    let sigma = match (a.sigma, &sigma_map) {
+        (Some(s), _) => Sigma::Constant(s),
+        (None, Some(map)) => Sigma::PerPixel(map),
+        (None, None) => Sigma::Residual,
+    };
     let threads = a
         .threads
         .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |t| t.get()))
@@ -173,19 +240,17 @@ pub fn run(a: Args) -> Result<(), CliError> {
         Samples::F64(&sweep.data)
     };
     let start = Instant::now();
-    estimator.estimate_frame(
-        view,
-        saturated.as_deref(),
-        a.sigma,
-        &mut scratch,
-        &mut frame,
-    );
+    estimator.estimate_frame(view, saturated.as_deref(), sigma, &mut scratch, &mut frame);
+    if let Some(map) = &sigma_map {
+        crate::depth::frame::mark_no_light(map, &mut frame.validity);
+    }
     let seconds = start.elapsed().as_secs_f64();
     ensure_dir(&a.out)?;
     let out = |f: &str| a.out.join(f);
-    if let Some(scene) = &a.geometry {
-        place(scene, &mut frame, &out)?;
-    }
+    let depth = match &a.geometry {
+        Some(scene) => Some(place(scene, &mut frame, &out)?),
+        None => None,
+    };
     npy::write_f64(&out("path.npy"), &[h, w], &frame.path_m)?;
     npy::write_u8(&out("validity.npy"), &[h, w], &frame.validity)?;
     npy::write_f64(&out("amplitude.npy"), &[h, w], &frame.amplitude)?;
@@ -197,14 +262,112 @@ pub fn run(a: Args) -> Result<(), CliError> {
             format!("\"{}\": {n}", v.reason())
         })
         .collect();
+    let truth = match a.truth {
+        true => format!(
+            ", \"truth\": {}",
+            compare(&a.input, &frame, depth.as_deref())?
+        ),
+        false => String::new(),
+    };
     println!(
-        "{{\"pixels\": {}, \"valid_fraction\": {:.6}, \"estimator_seconds\": {seconds:.6}, \"estimator\": \"{:?}\", \"delays\": {m}, \"threads\": {threads}, \"validity\": {{{}}}}}",
+        "{{\"pixels\": {}, \"valid_fraction\": {:.6}, \"estimator_seconds\": {seconds:.6}, \"estimator\": \"{:?}\", \"delays\": {m}, \"threads\": {threads}, \"noise\": \"{}\", \"validity\": {{{}}}{truth}}}",
         w * h,
         frame.valid_fraction(),
         a.estimator,
+        source.name(),
         counts.join(", ")
     );
     Ok(())
+}
+
+/// Each pixel's sigma as `--noise` and `--sigma` ask, and where it came from.
+fn noise(
+    a: &Args,
+    intensity: Option<&npy::Array>,
+    pixels: usize,
+) -> Result<(Option<Vec<f64>>, NoiseSource), CliError> {
+    if a.sigma.is_some() {
+        return Ok((None, NoiseSource::Given));
+    }
+    let intensity = match (a.noise, intensity) {
+        (NoiseArg::Residual, _) | (NoiseArg::Auto, None) => {
+            return Ok((None, NoiseSource::Residual))
+        }
+        (NoiseArg::Model, None) => {
+            return Err(input(format!(
+                "--noise model: {} is missing; the sensor model needs each pixel's A + B",
+                a.input.join("intensity.npy").display()
+            )))
+        }
+        (_, Some(i)) => i,
+    };
+    let model = match &a.noise_file {
+        Some(p) => SensorNoise::load(p).map_err(input)?,
+        None => {
+            let m = SensorNoise {
+                electrons_per_dn: a.gain_e_per_dn,
+                read_noise_e: a.read_noise_e,
+                dark_offset_dn: a.dark_offset_dn,
+                quantized: true,
+            };
+            m.check().map_err(|e| {
+                let flag = match e.key {
+                    "electrons_per_dn" => "--gain-e-per-dn",
+                    "read_noise_e" => "--read-noise-e",
+                    _ => "--dark-offset-dn",
+                };
+                input(format!("{flag} {}: allowed: {}", e.value, e.allowed))
+            })?;
+            m
+        }
+    };
+    let mut sigma = vec![0.0; pixels];
+    model.light_map(&intensity.data, 1, a.false_alarm, &mut sigma);
+    Ok((Some(sigma), NoiseSource::Model))
+}
+
+/// The confidence figures against the truth files `pptof simulate` wrote into `dir`.
+fn compare(dir: &Path, frame: &DepthFrame, depth: Option<&[f64]>) -> Result<String, CliError> {
+    let n = frame.width * frame.height;
+    let shape = [frame.height, frame.width];
+    let load = |f: &str| -> Result<Vec<f64>, CliError> {
+        let arr = read(dir, f)?;
+        if arr.shape != shape {
+            return Err(input(format!(
+                "{}: shape {:?}; expected {shape:?} as the sweep",
+                dir.join(f).display(),
+                arr.shape
+            )));
+        }
+        Ok(arr.data)
+    };
+    let path = load("truth_path.npy")?;
+    let z = load("truth_depth.npy")?;
+    let flag = |v: Vec<f64>| -> Vec<bool> { v.iter().map(|&x| x != 0.0).collect() };
+    let hit = flag(load("truth_hit.npy")?);
+    let lit = flag(load("truth_lit.npy")?);
+    let mixed = match dir.join("truth_mixed.npy").exists() {
+        true => Some(flag(load("truth_mixed.npy")?)),
+        false => None,
+    };
+    let mut acc = crate::depth::accuracy::Accuracy::default();
+    acc.add(
+        crate::depth::accuracy::Outputs {
+            validity: &frame.validity,
+            path_m: &frame.path_m,
+            crlb_m: &frame.crlb_m,
+            depth_m: depth,
+        },
+        crate::depth::accuracy::Truth {
+            path_m: &path,
+            depth_m: &z,
+            hit: &hit,
+            lit: &lit,
+            mixed: mixed.as_deref(),
+        },
+    );
+    debug_assert_eq!(acc.pixels, n);
+    Ok(acc.to_json().to_string())
 }
 
 /// The estimator named on the command line for this reference and delay set.
@@ -213,9 +376,11 @@ fn build(
     curve: &ReferenceCurve,
     delays: &[f64],
     offset: Offset,
+    false_alarm: f64,
 ) -> Result<Estimator, CliError> {
     let params = MlParams {
         offset,
+        false_alarm,
         ..MlParams::default()
     };
     let plan_err =
@@ -262,8 +427,8 @@ fn build(
     })
 }
 
-/// Pixels with any A + B sample at or above `level`, from `intensity.npy` if it exists.
-fn saturation_mask(dir: &Path, shape: &[usize], level: f64) -> Result<Option<Vec<bool>>, CliError> {
+/// `intensity.npy` (A + B, M x H x W like the sweep) if it exists.
+fn read_intensity(dir: &Path, shape: &[usize]) -> Result<Option<npy::Array>, CliError> {
     let path = dir.join("intensity.npy");
     if !path.exists() {
         return Ok(None);
@@ -276,14 +441,19 @@ fn saturation_mask(dir: &Path, shape: &[usize], level: f64) -> Result<Option<Vec
             a.shape
         )));
     }
-    let pixels = shape[1] * shape[2];
+    Ok(Some(a))
+}
+
+/// Pixels with any A + B sample at or above `level`.
+fn saturation_mask(intensity: &npy::Array, level: f64) -> Vec<bool> {
+    let pixels = intensity.shape[1] * intensity.shape[2];
     let mut mask = vec![false; pixels];
-    for (k, &v) in a.data.iter().enumerate() {
+    for (k, &v) in intensity.data.iter().enumerate() {
         if v >= level {
             mask[k % pixels] = true;
         }
     }
-    Ok(Some(mask))
+    mask
 }
 
 /// Place every valid path in 3-D with the scene's camera and emitter (eqs. 20-22).
@@ -291,7 +461,7 @@ fn place(
     scene: &Path,
     frame: &mut DepthFrame,
     out: &dyn Fn(&str) -> PathBuf,
-) -> Result<(), CliError> {
+) -> Result<Vec<f64>, CliError> {
     let cfg = hw_sim::scene::SceneConfig::load(scene)?;
     let k = &cfg.camera;
     if (k.width, k.height) != (frame.width, frame.height) {
@@ -319,5 +489,5 @@ fn place(
     crate::io::depth_png::write_depth_png(&out("depth.png"), frame.width, frame.height, &depth)
         .map_err(|e| io(e, "depth.png"))?;
     crate::io::ply::write_ply(&out("cloud.ply"), &cloud).map_err(|e| io(e, "cloud.ply"))?;
-    Ok(())
+    Ok(depth)
 }

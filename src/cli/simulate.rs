@@ -4,8 +4,9 @@
 //! (float32 M x H x W, A + B in DN less the black level), `delays.npy` (float64 M, seconds),
 //! `reference.npy` (float64 N x 2, lag in seconds and C), `truth_path.npy` (float64 H x W,
 //! metres, total path including d_o), `truth_depth.npy` (float64 H x W, metres, z in the
-//! camera frame) and `truth_hit.npy` (uint8 H x W, 1 where the ray hits an object; the two
-//! truth arrays hold 0 elsewhere).
+//! camera frame), `truth_hit.npy` (uint8 H x W, 1 where the ray hits an object; the two
+//! truth arrays hold 0 elsewhere) and `truth_lit.npy` (uint8 H x W, 1 where the lamp's
+//! light reaches what the pixel sees: signal electrons above 0).
 
 use super::{ensure_dir, load_scene, CliError};
 use crate::device::delay::{DelayPs, DEFAULT_MAX_PS};
@@ -75,6 +76,13 @@ pub fn run(a: Args) -> Result<(), CliError> {
     )?;
     let hit: Vec<u8> = world.pixels.hit.iter().map(|&b| b as u8).collect();
     npy::write_u8(&out("truth_hit.npy"), &[h, w], &hit)?;
+    let lit: Vec<u8> = world
+        .pixels
+        .signal_e
+        .iter()
+        .map(|&e| (e > 0.0) as u8)
+        .collect();
+    npy::write_u8(&out("truth_lit.npy"), &[h, w], &lit)?;
     println!(
         "{{\"pixels\": {}, \"delays\": {m}, \"noise\": \"{}\", \"seconds\": {:.3}, \"out\": \"{}\"}}",
         w * h,

@@ -52,6 +52,12 @@ pub(super) fn stage_setup(
         scene_toml,
         depth_offset_m: cfg.calibration.depth_offset_m.unwrap_or(scene_d_o),
         threads: cfg.depth.threads,
+        noise: cfg.noise_model,
+        false_alarm: cfg.depth.false_alarm,
+        modulation_false_alarm: cfg
+            .depth
+            .modulation_false_alarm
+            .unwrap_or(cfg.depth.false_alarm),
     })
 }
 

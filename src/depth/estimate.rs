@@ -25,11 +25,14 @@ pub enum Validity {
     NanInput = 5,
     /// Depth only: the path cannot be placed on the pixel's ray (eq. 22 degenerate).
     DegenerateGeometry = 6,
+    /// No light: A + B at the dark level by the sensor model's test
+    /// ([`crate::depth::noise::SensorNoise::light_map`]).
+    NoLight = 7,
 }
 
 impl Validity {
     /// All codes, in order.
-    pub const ALL: [Validity; 7] = [
+    pub const ALL: [Validity; 8] = [
         Validity::Valid,
         Validity::NoSignal,
         Validity::PeakOutsideWindow,
@@ -37,6 +40,7 @@ impl Validity {
         Validity::Saturated,
         Validity::NanInput,
         Validity::DegenerateGeometry,
+        Validity::NoLight,
     ];
 
     /// The reason in words, for logs and documents.
@@ -49,6 +53,7 @@ impl Validity {
             Validity::Saturated => "saturated",
             Validity::NanInput => "NaN input",
             Validity::DegenerateGeometry => "degenerate geometry",
+            Validity::NoLight => "no light",
         }
     }
 

@@ -170,6 +170,42 @@ impl Lines {
     }
 }
 
+/// The noise standard deviation of each pixel's samples, in the sweep's units, or how to
+/// find it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Sigma<'a> {
+    /// From each pixel's own fit residual (when M exceeds the unknowns).
+    Residual,
+    /// The same for every pixel.
+    Constant(f64),
+    /// One per pixel of the frame, row-major H x W (the sensor model's map,
+    /// [`crate::depth::noise::SensorNoise::sigma_map`]).
+    PerPixel(&'a [f64]),
+}
+
+impl Sigma<'_> {
+    /// Pixel p's sigma, None for the residual.
+    #[inline]
+    pub fn at(&self, p: usize) -> Option<f64> {
+        match *self {
+            Sigma::Residual => None,
+            Sigma::Constant(s) => Some(s),
+            Sigma::PerPixel(v) => Some(v[p]),
+        }
+    }
+
+    /// Pixels p..p + N's sigmas into `buf`, which is returned; None for the residual.
+    #[inline]
+    fn lanes<'b, const N: usize>(&self, p: usize, buf: &'b mut [f64; N]) -> Option<&'b [f64]> {
+        match *self {
+            Sigma::Residual => return None,
+            Sigma::Constant(s) => buf.fill(s),
+            Sigma::PerPixel(v) => buf.copy_from_slice(&v[p..p + N]),
+        }
+        Some(&buf[..])
+    }
+}
+
 /// The input sweep: M planes of `pixels` values, f32 or f64.
 #[derive(Debug, Clone, Copy)]
 pub enum Samples<'a> {
@@ -220,13 +256,16 @@ impl Estimator {
         pixels: usize,
         first: usize,
         saturated: Option<&[bool]>,
-        sigma: Option<f64>,
+        sigma: Sigma,
         scratch: &mut Scratch,
         mut out: OutputSlices,
     ) {
         let m = self.delays();
         let n = out.path_m.len();
         assert!(sweep.len() >= m * pixels && first + n <= pixels);
+        if let Sigma::PerPixel(v) = sigma {
+            assert_eq!(v.len(), pixels, "one sigma per pixel");
+        }
         let mut k = 0;
         // `ml` takes LANES pixels at a time: their samples lane-major, each plane's run of
         // LANES pixels read (and converted) together.
@@ -237,6 +276,8 @@ impl Estimator {
                 while k + WIDE <= n {
                     let p = first + k;
                     let r = &mut scratch.wide;
+                    let mut buf = [0.0; WIDE];
+                    let sigma = sigma.lanes(p, &mut buf);
                     plan.estimate_wide(v, pixels, p, sigma, scratch.work.as_mut(), r);
                     store(&mut out, k, r, saturated.map(|s| &s[p..p + WIDE]));
                     k += WIDE;
@@ -254,6 +295,8 @@ impl Estimator {
                     }
                 }
                 let r = &mut scratch.lanes;
+                let mut buf = [0.0; LANES];
+                let sigma = sigma.lanes(p, &mut buf);
                 plan.estimate_lanes(samples, sigma, scratch.work.as_mut(), r);
                 store(&mut out, k, r, saturated.map(|s| &s[p..p + LANES]));
                 k += LANES;
@@ -278,7 +321,8 @@ impl Estimator {
                         }
                     }
                 }
-                self.estimate(&scratch.samples.as_mut()[..m], sigma, scratch.work.as_mut())
+                let s = sigma.at(p);
+                self.estimate(&scratch.samples.as_mut()[..m], s, scratch.work.as_mut())
             };
             write(&mut out, k, est);
         }
@@ -289,7 +333,7 @@ impl Estimator {
         &self,
         sweep: Samples,
         saturated: Option<&[bool]>,
-        sigma: Option<f64>,
+        sigma: Sigma,
         scratch: &mut [Scratch],
         out: &mut DepthFrame,
     ) {
@@ -335,6 +379,17 @@ impl Estimator {
             }
             work(mine);
         });
+    }
+}
+
+/// Mark the pixels the light test found dark (an infinite sigma from
+/// [`crate::depth::noise::SensorNoise::light_map`]) [`Validity::NoLight`]: no detection
+/// passed them, so they are "no signal" until told why.
+pub fn mark_no_light(sigma: &[f64], validity: &mut [u8]) {
+    for (v, s) in validity.iter_mut().zip(sigma) {
+        if *s == f64::INFINITY {
+            *v = Validity::NoLight as u8;
+        }
     }
 }
 
@@ -428,7 +483,7 @@ mod tests {
             est.estimate_frame(
                 Samples::F32(&sweep),
                 Some(&saturated),
-                None,
+                Sigma::Residual,
                 &mut scratch,
                 &mut out,
             );

@@ -1,16 +1,20 @@
 //! Depth from correlation samples: delay sets, the reference curve, the estimators, the
 //! Cramér–Rao bound and the bistatic geometry (paper sections IV and IV-A).
 
+pub mod accuracy;
 pub mod calibration;
 pub mod crlb;
 pub mod delay_set;
+pub mod detection;
 pub mod estimate;
 pub mod frame;
 pub mod geometry;
 pub mod matched_filter;
 pub mod ml;
 pub mod model_curves;
+pub mod noise;
 pub mod parametric;
+pub mod photon_transfer;
 pub mod placement;
 pub mod reference;
 

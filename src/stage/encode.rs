@@ -100,6 +100,7 @@ struct HeaderRef<'a> {
     drops: Drops,
     raw_completed_ns: u64,
     latency_ms: f64,
+    noise: &'static str,
     arrays: Arrays<'a>,
 }
 
@@ -175,6 +176,7 @@ impl DepthOutput {
             latency_ms: self
                 .completed
                 .map_or(0.0, |t| t.elapsed().as_secs_f64() * 1e3),
+            noise: self.noise.map_or("residual", |n| n.name()),
             arrays: Arrays(&arrays),
         };
         // The prelude's lengths are written once the header's is known.

@@ -13,9 +13,12 @@ pub mod pool;
 pub use encode::PayloadPart;
 
 use crate::acquisition::RawSweep;
-use crate::depth::frame::{DepthFrame, Estimator, OutputSlices, Samples, Scratch};
+use crate::depth::frame::{
+    mark_no_light, DepthFrame, Estimator, OutputSlices, Samples, Scratch, Sigma,
+};
 use crate::depth::matched_filter::PaperPlan;
 use crate::depth::ml::{MlParams, MlPlan};
+use crate::depth::noise::{NoiseSource, SensorNoise};
 use crate::depth::placement::Placement;
 use crate::depth::reference::ReferenceCurve;
 use crate::depth::Offset;
@@ -47,6 +50,23 @@ pub struct Setup {
     pub depth_offset_m: f64,
     /// Threads per frame.
     pub threads: usize,
+    /// The sensor's noise model, each pixel's sigma from its A + B; None: each pixel's
+    /// fit residual. (Recordings made before it existed replay with the residual.)
+    #[serde(default)]
+    pub noise: Option<SensorNoise>,
+    /// Detection's false-alarm rate per pixel (see [`crate::depth::noise`]): of the light
+    /// test with the noise model, of the correlation test without it.
+    #[serde(default = "default_false_alarm")]
+    pub false_alarm: f64,
+    /// With the noise model, the rate at which a pixel lit only by unmodulated (ambient)
+    /// light passes the correlation test.
+    #[serde(default = "default_false_alarm")]
+    pub modulation_false_alarm: f64,
+}
+
+/// The false-alarm rate of a setup that names none.
+pub fn default_false_alarm() -> f64 {
+    1e-6
 }
 
 /// Why a sweep could not be turned into depth.
@@ -121,6 +141,8 @@ pub struct DepthOutput {
     pub completed: Option<Instant>,
     /// Milliseconds the estimator took.
     pub estimate_ms: f64,
+    /// Where the frame's noise level (its CRLB and detection) came from.
+    pub noise: Option<NoiseSource>,
     /// z-depth, m, NaN where invalid; empty when the geometry was not asked for.
     pub depth: Vec<f32>,
     /// The stage can place points but nobody wanted them when this sweep was processed:
@@ -224,6 +246,8 @@ pub struct Worker {
     pool: Option<pool::Pool>,
     /// Estimators built so far (one per new delay set).
     plans_built: u64,
+    /// Each pixel's noise from the model, DN (reused frame to frame).
+    sigma: Vec<f64>,
 }
 
 impl Worker {
@@ -234,6 +258,7 @@ impl Worker {
             frame: DepthFrame::new(0, 0),
             pool: None,
             plans_built: 0,
+            sigma: Vec::new(),
         }
     }
 
@@ -255,6 +280,9 @@ impl Worker {
         }
         size_output(out, width * height, self.stage.placement.is_some());
         out.delays_ps.reserve(delays.len());
+        if self.stage.setup.noise.is_some() {
+            self.sigma.resize(width * height, 0.0);
+        }
         Ok(())
     }
 
@@ -286,6 +314,10 @@ impl Worker {
                     &secs,
                     &MlParams {
                         offset,
+                        false_alarm: match s.noise {
+                            Some(_) => s.modulation_false_alarm,
+                            None => s.false_alarm,
+                        },
                         ..MlParams::default()
                     },
                 )
@@ -352,7 +384,25 @@ impl Worker {
         };
         // A block's z-depth (with `want_depth`) and its wire arrays, on the thread that
         // estimated it.
+        // The model's sigma from A + B, averaged over the frames of a delay (the fewest
+        // any delay had, to err on the safe side), with the light test.
+        let sigma = match &stage.setup.noise {
+            Some(model) if raw.sum.len() == raw.diff.len() => {
+                let frames = raw.sequences.iter().map(Vec::len).min().unwrap_or(1);
+                self.sigma.resize(w * h, 0.0);
+                model.light_map(&raw.sum, frames, stage.setup.false_alarm, &mut self.sigma);
+                out.noise = Some(NoiseSource::Model);
+                Sigma::PerPixel(&self.sigma)
+            }
+            _ => {
+                out.noise = Some(NoiseSource::Residual);
+                Sigma::Residual
+            }
+        };
         let finish = |first: usize, o: &mut OutputSlices| {
+            if let Sigma::PerPixel(map) = sigma {
+                mark_no_light(&map[first..first + o.validity.len()], o.validity);
+            }
             // SAFETY: the arrays are n long (sized above) and blocks are disjoint, so this
             // block's parts are written by this call alone.
             let (depth, path, amplitude, crlb, validity) =
@@ -377,6 +427,7 @@ impl Worker {
                 est,
                 samples,
                 Some(&raw.saturated),
+                sigma,
                 scratch,
                 &mut self.frame,
                 &finish,
@@ -385,7 +436,7 @@ impl Worker {
                 est.estimate_frame(
                     samples,
                     Some(&raw.saturated),
-                    None,
+                    sigma,
                     &mut scratch[..1],
                     &mut self.frame,
                 );

@@ -16,7 +16,9 @@
 //! blocks in [`Pool::run`] until every helper has reported its job done, so the pointed-to
 //! data outlives every use, as with `std::thread::scope`.
 
-use crate::depth::frame::{DepthFrame, Estimator, OutputSlices, Samples, Scratch, FRAME_BLOCK};
+use crate::depth::frame::{
+    DepthFrame, Estimator, OutputSlices, Samples, Scratch, Sigma, FRAME_BLOCK,
+};
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::{Arc, Condvar, Mutex};
 
@@ -29,6 +31,10 @@ struct Job {
     sweep_len: usize,
     pixels: usize,
     saturated: *const bool,
+    /// The frame's sigma map (`pixels` values), or null for `sigma_const`.
+    sigma_map: *const f64,
+    /// The noise when there is no map: one for all pixels, or None for the residual.
+    sigma_const: Option<f64>,
     out_path: *mut f64,
     out_amp: *mut f64,
     out_off: *mut f64,
@@ -103,12 +109,17 @@ impl Job {
         };
         let saturated = (!self.saturated.is_null())
             .then(|| std::slice::from_raw_parts(self.saturated, self.pixels));
+        let sigma = match (self.sigma_map.is_null(), self.sigma_const) {
+            (false, _) => Sigma::PerPixel(std::slice::from_raw_parts(self.sigma_map, self.pixels)),
+            (true, Some(s)) => Sigma::Constant(s),
+            (true, None) => Sigma::Residual,
+        };
         est.estimate_pixels(
             sweep,
             self.pixels,
             start,
             saturated,
-            None,
+            sigma,
             &mut *self.scratch,
             self.outputs(start, len),
         );
@@ -226,11 +237,13 @@ impl Pool {
     /// one per thread. Each block is then passed to `finish(first pixel, its outputs)` on
     /// the thread that estimated it; blocks are disjoint, so `finish` may write the matching
     /// parts of other per-pixel arrays.
+    #[allow(clippy::too_many_arguments)]
     pub fn run<F: Fn(usize, &mut OutputSlices) + Sync>(
         &self,
         est: &Estimator,
         sweep: Samples,
         saturated: Option<&[bool]>,
+        sigma: Sigma,
         scratch: &mut [Scratch],
         out: &mut DepthFrame,
         finish: &F,
@@ -243,6 +256,14 @@ impl Pool {
         };
         assert!(sweep_len >= pixels * est.delays(), "sweep shape");
         assert!(saturated.is_none_or(|s| s.len() >= pixels));
+        let (sigma_map, sigma_const) = match sigma {
+            Sigma::PerPixel(v) => {
+                assert_eq!(v.len(), pixels, "one sigma per pixel");
+                (v.as_ptr(), None)
+            }
+            Sigma::Constant(s) => (std::ptr::null(), Some(s)),
+            Sigma::Residual => (std::ptr::null(), None),
+        };
         assert!(
             out.path_m.len() == pixels
                 && out.amplitude.len() == pixels
@@ -267,6 +288,8 @@ impl Pool {
             sweep_len,
             pixels,
             saturated: saturated.map_or(std::ptr::null(), |s| s.as_ptr()),
+            sigma_map,
+            sigma_const,
             out_path: base.0,
             out_amp: base.1,
             out_off: base.2,

@@ -6,7 +6,7 @@ use super::common::{measure, Source};
 use super::output::{line_plot, num, Csv, OutputError, Progress, Series};
 use super::Size;
 use crate::depth::crlb::crlb_path;
-use crate::depth::frame::{DepthFrame, Estimator, Samples, Scratch};
+use crate::depth::frame::{DepthFrame, Estimator, Samples, Scratch, Sigma};
 use crate::depth::matched_filter::PaperPlan;
 use crate::depth::ml::{MlParams, MlPlan};
 use crate::depth::parametric::{fit, Model};
@@ -88,7 +88,13 @@ pub fn run(out: &Path, size: Size, seed: u64) -> Result<String, OutputError> {
             let mut times = Vec::new();
             for _ in 0..3 {
                 let t = std::time::Instant::now();
-                est.estimate_frame(Samples::F32(&sweep), None, None, &mut scratch, &mut frame);
+                est.estimate_frame(
+                    Samples::F32(&sweep),
+                    None,
+                    Sigma::Residual,
+                    &mut scratch,
+                    &mut frame,
+                );
                 times.push(t.elapsed().as_secs_f64());
             }
             times.sort_by(f64::total_cmp);

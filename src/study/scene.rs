@@ -4,7 +4,7 @@
 
 use super::output::{image_plot, num, Csv, OutputError, Progress};
 use super::Size;
-use crate::depth::frame::{DepthFrame, Estimator, Samples, Scratch};
+use crate::depth::frame::{DepthFrame, Estimator, Samples, Scratch, Sigma};
 use crate::depth::geometry::{Bistatic, PixelRays};
 use crate::depth::ml::{MlParams, MlPlan};
 use crate::depth::reference::ReferenceCurve;
@@ -82,7 +82,7 @@ pub fn run(out: &Path, size: Size, seed: u64) -> Result<String, OutputError> {
         est.estimate_frame(
             Samples::F32(&sweep.diff),
             None,
-            None,
+            Sigma::Residual,
             &mut scratch,
             &mut frame,
         );

@@ -31,7 +31,7 @@ impl MlPlan {
         mean: __m512d,
         energy: __m512d,
         lanes_buf: &mut [f64],
-        sigma: Option<f64>,
+        sigma: Option<&[f64]>,
         out: &mut PixelResults<LANES8>,
     ) {
         use super::FAST_STEPS;
@@ -248,7 +248,7 @@ impl MlPlan {
         j: __m512d,
         (mean, energy, found): (__m512d, __m512d, __mmask8),
         lanes_buf: &[f64],
-        sigma: Option<f64>,
+        sigma: Option<&[f64]>,
         out: &mut PixelResults<LANES8>,
     ) {
         use hw_sim::units::SPEED_OF_LIGHT;
@@ -284,18 +284,25 @@ impl MlPlan {
             Offset::Zero => zero,
         };
         let dof = self.m - self.offset.unknowns();
-        let s = match sigma {
-            Some(s) => Some(splat(s)),
-            None if dof > 0 => Some(_mm512_sqrt_pd(_mm512_div_pd(
-                self.residual_of_fit_lanes8::<MP>(lanes_buf, (&ja, t, g), energy, found),
-                splat(dof as f64),
-            ))),
-            None => None,
+        let (s, threshold) = match sigma {
+            Some(s) => (
+                Some(_mm512_loadu_pd(s[..LANES8].as_ptr())),
+                self.known_threshold,
+            ),
+            None if dof > 0 => (
+                Some(_mm512_sqrt_pd(_mm512_div_pd(
+                    self.residual_of_fit_lanes8::<MP>(lanes_buf, (&ja, t, g), energy, found),
+                    splat(dof as f64),
+                ))),
+                self.residual_threshold,
+            ),
+            None => (None, f64::INFINITY),
         };
         let (crlb, crlb_known) = match s {
             Some(s) => {
+                // Not g >= threshold sigma, NaN included, as the per-pixel finish has it.
                 no_signal |=
-                    _mm512_cmp_pd_mask::<_CMP_LT_OQ>(g, _mm512_mul_pd(splat(self.min_snr), s));
+                    _mm512_cmp_pd_mask::<_CMP_NGE_UQ>(g, _mm512_mul_pd(splat(threshold), s));
                 let crlb = _mm512_mul_pd(
                     _mm512_div_pd(s, _mm512_mul_pd(a, _mm512_sqrt_pd(info))),
                     splat(SPEED_OF_LIGHT),

@@ -33,6 +33,7 @@ mod simd;
 mod tests;
 mod wide;
 
+use super::detection;
 use super::estimate::{Offset, PixelEstimate, Validity};
 use super::reference::ReferenceCurve;
 use hw_sim::units::SPEED_OF_LIGHT;
@@ -54,8 +55,10 @@ pub struct MlParams {
     /// derivative jumps at its knots. Then the interpolation error of the delay stays far
     /// below the bound at 100 dB SNR for both sources.
     pub fine_per_lobe: f64,
-    /// A pixel is "no signal" when g / sigma is below this (sigma known or estimated).
-    pub min_snr: f64,
+    /// The probability that a pixel without signal passes detection (see
+    /// [`crate::depth::detection`]): the threshold on g is set from it, for the noise known
+    /// and for the noise estimated from the residual.
+    pub false_alarm: f64,
     /// Upper bound on the fine grid size (memory: 2 M f64 per point).
     pub max_fine_points: usize,
 }
@@ -66,7 +69,7 @@ impl Default for MlParams {
             offset: Offset::Free,
             coarse_per_lobe: 8.0,
             fine_per_lobe: 256.0,
-            min_snr: 3.0,
+            false_alarm: 1e-6,
             max_fine_points: 1 << 18,
         }
     }
@@ -154,7 +157,13 @@ pub struct MlPlan {
     /// padding is zero, so the vector kernels need no tails.
     mp: usize,
     offset: Offset,
-    min_snr: f64,
+    /// Detection with sigma known: "no signal" when g < known_threshold sigma.
+    known_threshold: f64,
+    /// Detection with sigma from the residual (sigma_hat^2 = residual / dof): "no signal"
+    /// when g < residual_threshold sigma_hat; infinite when no residual is left.
+    residual_threshold: f64,
+    /// The length of the templates' curve on the unit sphere, integral |dc^/dtau| dtau.
+    curve_length: f64,
     /// First fine-grid delay and step, seconds.
     tau0: f64,
     step: f64,
@@ -236,7 +245,9 @@ impl MlPlan {
             m,
             mp,
             offset: params.offset,
-            min_snr: params.min_snr,
+            known_threshold: f64::INFINITY,
+            residual_threshold: f64::INFINITY,
+            curve_length: 0.0,
             tau0: range.0,
             step,
             n_fine,
@@ -252,7 +263,7 @@ impl MlPlan {
             uninformative_m: (smax - smin) * SPEED_OF_LIGHT / 12f64.sqrt(),
             coarse_slack: f64::INFINITY,
             start_fit: Vec::new(),
-            no_signal_ratio: no_signal_ratio(params.min_snr, m - p),
+            no_signal_ratio: None,
             avx2: avx2_available(),
             avx512: avx512_available(),
         };
@@ -288,6 +299,7 @@ impl MlPlan {
             plan.aux[j][AUX_INFO] = (dd - proj * proj).max(0.0);
         }
         plan.gram = (0..n_fine).map(|j| plan.gram_at(j)).collect();
+        plan.set_thresholds(params.false_alarm);
         plan.coarse_slack = plan.coarse_slack();
         let mut j = 0;
         loop {
@@ -319,6 +331,47 @@ impl MlPlan {
         plan.coarse_padded = k;
         plan.start_fit = plan.start_fit();
         Ok(plan)
+    }
+
+    /// The detection thresholds for a false-alarm rate `p_fa` (docs in
+    /// [`crate::depth::noise`]): the templates' curve length from the tabulated slopes
+    /// (each row holds dc^/dtau times the fine step), n = M - 1 dimensions with a free
+    /// offset (M with b = 0), dof = n - 2 for the residual.
+    fn set_thresholds(&mut self, p_fa: f64) {
+        let mp = self.mp;
+        self.curve_length = (0..self.n_fine)
+            .map(|j| {
+                let d = &self.fine[j * 2 * mp + mp..][..self.m];
+                d.iter().map(|v| v * v).sum::<f64>().sqrt()
+            })
+            .sum();
+        let n = match self.offset {
+            Offset::Free => self.m - 1,
+            Offset::Zero => self.m,
+        };
+        let p_fa = if p_fa.is_nan() {
+            1e-6
+        } else {
+            p_fa.clamp(1e-300, 1.0)
+        };
+        self.known_threshold = detection::known_threshold(p_fa, self.curve_length, n);
+        let w = detection::residual_threshold(p_fa, self.curve_length, n);
+        self.residual_threshold = w.map_or(f64::INFINITY, |(w, one_less)| {
+            w * ((n - 2) as f64 / one_less.max(1e-300)).sqrt()
+        });
+        // Lowered by 1e-6 relative for |c^|^2 = 1 to rounding.
+        self.no_signal_ratio = w.map(|(w, _)| w * (1.0 - 1e-6));
+    }
+
+    /// The thresholds on g / sigma a pixel must reach: with sigma known, and with sigma
+    /// estimated from the residual (infinite when none is left).
+    pub fn detection_thresholds(&self) -> (f64, f64) {
+        (self.known_threshold, self.residual_threshold)
+    }
+
+    /// The length of the templates' curve on the unit sphere, radians.
+    pub fn curve_length(&self) -> f64 {
+        self.curve_length
     }
 
     /// Where the fine search starts. The parabola through the best coarse candidate c and
@@ -417,16 +470,16 @@ impl MlPlan {
     /// norm |m~| = `norm` is below the detection threshold wherever the refinement
     /// would take it: then it is "no signal" without the refinement. g's maximum is at
     /// most g_coarse + slack |m~| (see `coarse_slack`). With sigma known the threshold is
-    /// g < min_snr sigma. With sigma estimated from the residual |m~|^2 - g^2 (to rounding,
-    /// since <m~, c^> = g and |c^| = 1), g < min_snr sqrt(residual / dof) holds exactly when
-    /// g / |m~| < min_snr / sqrt(dof + min_snr^2), the ratio `no_signal_ratio` keeps (a
-    /// little lower, for rounding). The test is only ever sufficient: a pixel it passes is
+    /// g < u sigma (`known_threshold`). With sigma estimated from the residual |m~|^2 - g^2
+    /// (to rounding, since <m~, c^> = g and |c^| = 1), g < k sqrt(residual / dof) holds
+    /// exactly when g / |m~| < w, k = w sqrt(dof / (1 - w^2)), the ratio `no_signal_ratio`
+    /// keeps (a little lower, for rounding). The test is only ever sufficient: a pixel it passes is
     /// refined and judged by [`MlPlan::finish`], so its answer never changes a result.
     #[inline(always)]
     fn surely_no_signal(&self, g_coarse: f64, norm: f64, sigma: Option<f64>) -> bool {
         let bound = g_coarse + self.coarse_slack * norm;
         match sigma {
-            Some(s) => bound < self.min_snr * s,
+            Some(s) => bound < self.known_threshold * s,
             None => self.no_signal_ratio.is_some_and(|r| bound < r * norm),
         }
     }
@@ -507,11 +560,3 @@ const AUX_INFO: usize = 2;
 const COARSE_BLOCK: usize = 8;
 /// Secant steps the fast path takes before the safeguarded bracket takes over.
 const FAST_STEPS: usize = 4;
-
-/// See [`MlPlan::surely_no_signal`]: min_snr / sqrt(dof + min_snr^2), lowered by 1e-6
-/// relative for |c^|^2 = 1 to rounding; None without residual degrees of freedom.
-fn no_signal_ratio(min_snr: f64, dof: usize) -> Option<f64> {
-    let k2 = min_snr * min_snr;
-    (dof > 0 && min_snr > 0.0)
-        .then(|| (k2 / (dof as f64 + k2 * (1.0 + 1e-6))).sqrt() * (1.0 - 1e-6))
-}

@@ -283,15 +283,19 @@ impl MlPlan {
             Offset::Zero => 0.0,
         };
         let dof = self.m - self.offset.unknowns();
-        // Unknown noise: from the residual of the fit.
-        let sigma = sigma.or_else(|| {
-            (dof > 0).then(|| {
-                let energy: f64 = mt[..self.m].iter().map(|v| v * v).sum();
-                (self.residual_of_fit(mt, energy, j, t, g) / dof as f64).sqrt()
-            })
-        });
+        // Unknown noise: from the residual of the fit, with its own threshold.
+        let (sigma, threshold) = match sigma {
+            Some(s) => (Some(s), self.known_threshold),
+            None => {
+                let s = (dof > 0).then(|| {
+                    let energy: f64 = mt[..self.m].iter().map(|v| v * v).sum();
+                    (self.residual_of_fit(mt, energy, j, t, g) / dof as f64).sqrt()
+                });
+                (s, self.residual_threshold)
+            }
+        };
         if let Some(s) = sigma {
-            if g < self.min_snr * s {
+            if g.partial_cmp(&(threshold * s)).is_none_or(|o| o.is_lt()) {
                 return PixelEstimate::invalid(Validity::NoSignal);
             }
         }

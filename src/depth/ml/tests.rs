@@ -44,13 +44,13 @@ fn the_avx2_kernels_agree_with_the_portable_ones() {
 }
 
 /// Samples straddling the detection threshold: pure noise, and peaks whose g / sigma
-/// runs from 0 to about 3 min_snr.
+/// runs from 0 to about twice the detection threshold (5-6 sigma at 1e-6).
 fn weak_pixel(delays: &[f64], c: &ReferenceCurve, rng: &mut hw_sim::rng::Rng) -> Vec<f64> {
     let tau = -2e-9 + 12e-9 * rng.uniform();
     let a = if rng.uniform() < 0.3 {
         0.0
     } else {
-        6.0 * rng.uniform()
+        12.0 * rng.uniform()
     };
     delays
         .iter()
@@ -130,8 +130,10 @@ fn the_no_signal_shortcut_is_sound_and_changes_no_result() {
                             lane_major[i * LANES + l] = p[i];
                         }
                     }
-                    plan.estimate_lanes(&lane_major, sigma, &mut s1, &mut o1);
-                    full.estimate_lanes(&lane_major, sigma, &mut s2, &mut o2);
+                    let ones = [1.0; LANES];
+                    let lane_sigma = sigma.map(|_| &ones[..]);
+                    plan.estimate_lanes(&lane_major, lane_sigma, &mut s1, &mut o1);
+                    full.estimate_lanes(&lane_major, lane_sigma, &mut s2, &mut o2);
                     assert_eq!(o1.validity, o2.validity, "{name} M = {m} {offset:?}");
                     for l in 0..LANES {
                         let same = |x: f64, y: f64| x == y || (x.is_nan() && y.is_nan());

@@ -73,7 +73,7 @@ impl MlPlan {
         planes: &[f32],
         pixels: usize,
         p: usize,
-        sigma: Option<f64>,
+        sigma: Option<&[f64]>,
         scratch: &mut [f64],
         out: &mut WideResults,
     ) {
@@ -115,6 +115,7 @@ impl MlPlan {
         let mut lanes = LaneResults::default();
         for q in 0..WIDE / LANES {
             gather_lanes_f32(planes, pixels, p + q * LANES, samples);
+            let sigma = sigma.map(|s| &s[q * LANES..(q + 1) * LANES]);
             self.estimate_lanes(samples, sigma, work, &mut lanes);
             for l in 0..LANES {
                 out.set_from(q * LANES + l, &lanes, l);
@@ -129,7 +130,7 @@ impl MlPlan {
         planes: &[f32],
         pixels: usize,
         p: usize,
-        sigma: Option<f64>,
+        sigma: Option<&[f64]>,
         scratch: &mut [f64],
         out: &mut WideResults,
     ) {
@@ -242,14 +243,16 @@ impl MlPlan {
         let g1 = _mm512_cvtps_pd(_mm256_castpd_ps(_mm512_extractf64x4_pd::<1>(
             _mm512_castps_pd(best),
         )));
-        let no_signal = |g: __m512d, e: __m512d| -> __mmask8 {
+        let no_signal = |g: __m512d, e: __m512d, half: usize| -> __mmask8 {
             let norm = _mm512_sqrt_pd(e);
             let dark = _mm512_cmp_pd_mask::<_CMP_EQ_OQ>(e, zero);
             let not_positive = _mm512_cmp_pd_mask::<_CMP_LE_OQ>(g, zero);
             let bound = _mm512_add_pd(g, _mm512_mul_pd(_mm512_set1_pd(self.coarse_slack), norm));
             let below = match sigma {
                 Some(s) => {
-                    _mm512_cmp_pd_mask::<_CMP_LT_OQ>(bound, _mm512_set1_pd(self.min_snr * s))
+                    let s = _mm512_loadu_pd(s[half * 8..half * 8 + 8].as_ptr());
+                    let t = _mm512_mul_pd(_mm512_set1_pd(self.known_threshold), s);
+                    _mm512_cmp_pd_mask::<_CMP_LT_OQ>(bound, t)
                 }
                 None => match self.no_signal_ratio {
                     Some(r) => _mm512_cmp_pd_mask::<_CMP_LT_OQ>(
@@ -262,7 +265,7 @@ impl MlPlan {
             dark | not_positive | below
         };
         let bad = u32::from(bad0) | u32::from(bad1) << 8;
-        let quiet = u32::from(no_signal(g0, e0)) | u32::from(no_signal(g1, e1)) << 8;
+        let quiet = u32::from(no_signal(g0, e0, 0)) | u32::from(no_signal(g1, e1, 1)) << 8;
 
         // Decided pixels: the frame's conventions for results without numbers.
         *out = WideResults::default();
@@ -297,6 +300,7 @@ impl MlPlan {
             let mut start = LaneStart::<LANES8>::unused();
             let mut pixel = [0usize; LANES8];
             let (mut lane_mean, mut lane_energy) = ([0f64; LANES8], [0f64; LANES8]);
+            let mut lane_sigma = [0f64; LANES8];
             let mut used = 0;
             while left != 0 && used < LANES8 {
                 let k = left.trailing_zeros() as usize;
@@ -331,6 +335,9 @@ impl MlPlan {
                 pixel[used] = k;
                 lane_mean[used] = mean[k];
                 lane_energy[used] = energy[k];
+                if let Some(s) = sigma {
+                    lane_sigma[used] = s[k];
+                }
                 used += 1;
             }
             if used > LANES {
@@ -342,7 +349,7 @@ impl MlPlan {
                     lane_mean,
                     lane_energy,
                     lanes_buf,
-                    sigma,
+                    sigma.map(|_| &lane_sigma[..]),
                     &mut lane_out,
                 );
                 for (q, &k) in pixel.iter().enumerate().take(used) {
@@ -358,7 +365,7 @@ impl MlPlan {
                     lane_mean,
                     lane_energy,
                     lanes_buf,
-                    sigma,
+                    sigma.map(|_| &lane_sigma[..]),
                     &mut lane_out,
                 );
                 for (q, &k) in pixel.iter().enumerate().take(used) {
@@ -448,16 +455,18 @@ mod tests {
                     }
                     rows.push(x);
                 }
-                let sigma = (round % 4 == 1).then_some(0.5);
+                // A sigma of each pixel's own (the noise model's), or the residual's.
+                let per_pixel: Vec<f64> = (0..pixels).map(|k| 0.3 + 0.1 * (k % 7) as f64).collect();
                 let mut s1 = vec![0.0; wide.scratch_len()];
                 let mut s2 = vec![0.0; wide.scratch_len()];
                 for p in [0, WIDE, 2 * WIDE, pixels - WIDE] {
                     let (mut a, mut b) = (WideResults::default(), WideResults::default());
+                    let sigma = (round % 4 == 1).then_some(&per_pixel[p..p + WIDE]);
                     wide.estimate_wide(&planes, pixels, p, sigma, &mut s1, &mut a);
                     lanes.estimate_wide(&planes, pixels, p, sigma, &mut s2, &mut b);
                     assert!(same(&a, &b), "M = {m}, {offset:?}: {a:?} vs {b:?}");
                     for k in 0..WIDE {
-                        let one = wide.estimate(&rows[p + k], sigma, &mut s2);
+                        let one = wide.estimate(&rows[p + k], sigma.map(|s| s[k]), &mut s2);
                         assert!(
                             agrees(&a, k, &one),
                             "M = {m}, {offset:?}: pixel {k} of {a:?} vs {one:?}"

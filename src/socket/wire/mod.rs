@@ -358,6 +358,10 @@ pub struct FrameHeader {
     pub raw_completed_ns: u64,
     /// Milliseconds from the sweep's last raw frame to this frame's encoding.
     pub latency_ms: f64,
+    /// Where the noise level behind the frame's CRLB and detection came from: "model"
+    /// (the sensor model from each pixel's A + B) or "residual" (each pixel's fit).
+    #[serde(default)]
+    pub noise: String,
     pub arrays: Vec<ArrayInfo>,
 }
 

@@ -148,7 +148,7 @@ impl MlPlan {
             std::arch::x86_64::__m256d,
         ),
         lanes_buf: &[f64],
-        sigma: Option<f64>,
+        sigma: Option<&[f64]>,
         out: &mut LaneResults,
     ) {
         use hw_sim::units::SPEED_OF_LIGHT;
@@ -186,19 +186,24 @@ impl MlPlan {
             Offset::Zero => zero,
         };
         let dof = self.m - self.offset.unknowns();
-        let s = match sigma {
-            Some(s) => Some(splat(s)),
-            None if dof > 0 => Some(_mm256_sqrt_pd(_mm256_div_pd(
-                self.residual_of_fit_lanes::<MP>(lanes_buf, (&ja, t, g), energy, found),
-                splat(dof as f64),
-            ))),
-            None => None,
+        let (s, threshold) = match sigma {
+            // SAFETY: one sigma per lane, LANES values.
+            Some(s) => (Some(_mm256_loadu_pd(s[..4].as_ptr())), self.known_threshold),
+            None if dof > 0 => (
+                Some(_mm256_sqrt_pd(_mm256_div_pd(
+                    self.residual_of_fit_lanes::<MP>(lanes_buf, (&ja, t, g), energy, found),
+                    splat(dof as f64),
+                ))),
+                self.residual_threshold,
+            ),
+            None => (None, f64::INFINITY),
         };
         let (crlb, crlb_known) = match s {
             Some(s) => {
+                // Not g >= threshold sigma, NaN included, as the per-pixel finish has it.
                 no_signal = _mm256_or_pd(
                     no_signal,
-                    _mm256_cmp_pd::<_CMP_LT_OQ>(g, _mm256_mul_pd(splat(self.min_snr), s)),
+                    _mm256_cmp_pd::<_CMP_NGE_UQ>(g, _mm256_mul_pd(splat(threshold), s)),
                 );
                 let crlb = _mm256_mul_pd(
                     _mm256_div_pd(s, _mm256_mul_pd(a, _mm256_sqrt_pd(info))),

@@ -167,7 +167,7 @@ impl MlPlan {
     pub fn estimate_lanes(
         &self,
         m: &[f64],
-        sigma: Option<f64>,
+        sigma: Option<&[f64]>,
         scratch: &mut [f64],
         out: &mut LaneResults,
     ) {
@@ -198,7 +198,7 @@ impl MlPlan {
             }
         }
         for l in 0..LANES {
-            let e = self.estimate_lane(m, l, sigma, scratch);
+            let e = self.estimate_lane(m, l, sigma.map(|s| s[l]), scratch);
             out.set(l, e);
         }
     }
@@ -224,7 +224,7 @@ impl MlPlan {
     unsafe fn estimate_lanes_avx2<const MP: usize>(
         &self,
         m: &[f64],
-        sigma: Option<f64>,
+        sigma: Option<&[f64]>,
         scratch: &mut [f64],
         out: &mut LaneResults,
     ) {
@@ -302,7 +302,7 @@ impl MlPlan {
             }
             let acc = &as_f32(&mut buf[mp..mp + self.coarse_padded])[..self.coarse_padded];
             let (c, g) = first_max_f32(acc);
-            if g <= 0.0 || self.surely_no_signal(g as f64, norm_a[l], sigma) {
+            if g <= 0.0 || self.surely_no_signal(g as f64, norm_a[l], sigma.map(|s| s[l])) {
                 early[l] = PixelEstimate::invalid(Validity::NoSignal);
                 lane[l] = Lane::Done;
                 continue;
@@ -346,7 +346,7 @@ impl MlPlan {
         mean: std::arch::x86_64::__m256d,
         energy: std::arch::x86_64::__m256d,
         lanes_buf: &mut [f64],
-        sigma: Option<f64>,
+        sigma: Option<&[f64]>,
         out: &mut LaneResults,
     ) {
         use super::FAST_STEPS;
@@ -450,7 +450,7 @@ impl MlPlan {
         mean: [f64; N],
         lanes_buf: &[f64],
         mp: usize,
-        sigma: Option<f64>,
+        sigma: Option<&[f64]>,
         out: &mut PixelResults<N>,
     ) {
         let ps = self.pixel_scratch_len();
@@ -460,7 +460,7 @@ impl MlPlan {
                 Lane::Done => out.set(l, early[l]),
                 Lane::Fast | Lane::Fallback => {
                     let mt = &lanes_buf[l * ps..l * ps + mp];
-                    let e = self.bracketed::<Avx2>(mt, mean[l], start[l], sigma);
+                    let e = self.bracketed::<Avx2>(mt, mean[l], start[l], sigma.map(|s| s[l]));
                     out.set(l, e);
                 }
             }

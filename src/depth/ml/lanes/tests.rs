@@ -115,10 +115,12 @@ fn lanes_agree_with_the_per_pixel_estimator() {
                     lane_major[i * LANES + l] = p[i];
                 }
             }
-            let sigma = (round % 3 == 0).then_some(0.5);
+            // A sigma of each lane's own (the noise model's), or the residual's.
+            let per_lane = [0.5, 0.9, 0.25, 2.0];
+            let sigma = (round % 3 == 0).then_some(&per_lane[..]);
             plan.estimate_lanes(&lane_major, sigma, &mut s1, &mut out);
             for (l, p) in px.iter().enumerate() {
-                let one = plan.estimate(p, sigma, &mut s2);
+                let one = plan.estimate(p, sigma.map(|s| s[l]), &mut s2);
                 assert!(
                     agrees(&out, l, &one),
                     "M = {m}, {offset:?}: lane {l} of {out:?} vs {one:?} from {p:?}"

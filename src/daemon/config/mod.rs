@@ -3,7 +3,9 @@
 //! and a refusal names the file, the line, the key and what is allowed. Relative paths are
 //! relative to the config file's folder.
 
+use crate::depth::noise::SensorNoise;
 use hw_sim::scene::locate;
+pub use sensor::{NoiseMode, SensorSection};
 use serde::Deserialize;
 use std::path::{Path, PathBuf};
 
@@ -203,6 +205,12 @@ pub struct DepthSection {
     /// (`super::realtime`). Refused without the right (`LimitRTPRIO=`), the threads run
     /// at the ordinary priority and the log says so.
     pub realtime_priority: u8,
+    /// Probability per pixel that one without light is marked valid (of one without
+    /// signal, with `[sensor] noise = "residual"`).
+    pub false_alarm: f64,
+    /// With the noise model: the probability that a pixel lit only by unmodulated
+    /// (ambient) light is marked valid [default: false_alarm].
+    pub modulation_false_alarm: Option<f64>,
 }
 
 impl Default for DepthSection {
@@ -215,6 +223,8 @@ impl Default for DepthSection {
             queue: 2,
             range_m: None,
             realtime_priority: 10,
+            false_alarm: 1e-6,
+            modulation_false_alarm: None,
         }
     }
 }
@@ -243,7 +253,12 @@ pub struct Config {
     pub calibration: CalibrationSection,
     pub sweeps: SweepsSection,
     pub depth: DepthSection,
+    pub sensor: SensorSection,
     pub sim: SimSection,
+    /// The noise model in use (`[sensor] file`'s or the keys'), None for the residual;
+    /// set by [`Config::parse`].
+    #[serde(skip)]
+    pub noise_model: Option<SensorNoise>,
     /// The file it came from (for messages), set by [`Config::parse`].
     #[serde(skip)]
     pub origin: PathBuf,
@@ -263,6 +278,9 @@ pub enum ConfigError {
     Parse { path: PathBuf, message: String },
     #[error("{0}")]
     Invalid(Box<Located>),
+    /// `[sensor] file` refused: its own file, line and range.
+    #[error("{0}")]
+    NoiseFile(String),
 }
 
 /// A refused value: where it is, what it is and what is allowed.
@@ -323,7 +341,17 @@ impl Config {
         if let Some(p) = cfg.sweeps.file.as_mut() {
             anchor(p)
         }
+        if let Some(p) = cfg.sensor.file.as_mut() {
+            anchor(p)
+        }
         Check { text, path }.run(&cfg)?;
+        cfg.noise_model = match (cfg.sensor.noise, &cfg.sensor.file) {
+            (NoiseMode::Residual, _) => None,
+            (NoiseMode::Model, Some(p)) => {
+                Some(SensorNoise::load(p).map_err(ConfigError::NoiseFile)?)
+            }
+            (NoiseMode::Model, None) => Some(cfg.sensor.keys_model()),
+        };
         Ok(cfg)
     }
 
@@ -493,6 +521,28 @@ impl Check<'_> {
         self.range("depth", "threads", p.threads, 0, 256)?;
         self.range("depth", "queue", p.queue, 1, 64)?;
         self.range("depth", "realtime_priority", p.realtime_priority, 0, 99)?;
+        if !(p.false_alarm > 0.0 && p.false_alarm <= 0.1) {
+            return Err(self.fail(
+                "depth",
+                "false_alarm",
+                p.false_alarm.to_string(),
+                "above 0, at most 0.1 (per pixel, e.g. 1e-6)",
+            ));
+        }
+        if let Some(r) = p.modulation_false_alarm {
+            if !(r > 0.0 && r < 1.0) {
+                return Err(self.fail(
+                    "depth",
+                    "modulation_false_alarm",
+                    r.to_string(),
+                    "above 0 and below 1",
+                ));
+            }
+        }
+        file_exists("sensor", "file", &c.sensor.file)?;
+        if let Err(e) = c.sensor.keys_model().check() {
+            return Err(self.fail("sensor", e.key, e.value.to_string(), e.allowed));
+        }
         if let Some([near, far]) = p.range_m {
             if !(near.is_finite() && far.is_finite() && 0.0 <= near && near < far && far <= 1e3) {
                 return Err(self.fail(
@@ -524,64 +574,8 @@ impl Check<'_> {
 }
 
 /// The config `--print-default-config` prints: every key, with its default and meaning.
-pub const DEFAULT_CONFIG: &str = include_str!("../../config/pptofd.toml");
+pub const DEFAULT_CONFIG: &str = include_str!("../../../config/pptofd.toml");
 
+mod sensor;
 #[cfg(test)]
-mod tests {
-    use super::*;
-
-    fn parse(text: &str) -> Result<Config, ConfigError> {
-        Config::parse(text, Path::new("/nonexistent/pptofd.toml"))
-    }
-
-    #[test]
-    fn an_unknown_key_names_the_file_line_and_allowed_keys() {
-        let e = parse("[camera]\nbackend = \"usb\"\nexposure = 5\n").unwrap_err();
-        let s = e.to_string();
-        assert!(s.contains("/nonexistent/pptofd.toml"), "{s}");
-        assert!(s.contains("line 3"), "{s}");
-        assert!(s.contains("exposure_us"), "{s}");
-    }
-
-    #[test]
-    fn an_out_of_range_value_names_its_line_and_range() {
-        let e = parse("[daemon]\nmax_clients = 0\n").unwrap_err();
-        assert_eq!(
-            e.to_string(),
-            "/nonexistent/pptofd.toml:2: [daemon] max_clients = 0: allowed: 1 to 1024"
-        );
-        let e = parse("[daemon]\nsocket_mode = \"0666\"\n").unwrap_err();
-        assert!(e.to_string().contains("never world-writable"), "{e}");
-        let e = parse("[depth]\nrange_m = [2.0, 1.0]\n").unwrap_err();
-        assert!(
-            e.to_string().starts_with("/nonexistent/pptofd.toml:2:"),
-            "{e}"
-        );
-        let e = parse("[camera]\nbackend = \"gige\"\n").unwrap_err();
-        assert!(e.to_string().contains("`sim`, `usb`"), "{e}");
-        let e = parse("[depth]\nqueue = 2\nrealtime_priority = 100\n").unwrap_err();
-        assert_eq!(
-            e.to_string(),
-            "/nonexistent/pptofd.toml:3: [depth] realtime_priority = 100: allowed: 0 to 99"
-        );
-        let e = parse("[depth]\nrealtime_priority = -1\n").unwrap_err();
-        assert!(e.to_string().contains("line 2"), "{e}");
-    }
-
-    #[test]
-    fn the_depth_threads_ask_for_real_time_priority_10_unless_told() {
-        assert_eq!(DepthSection::default().realtime_priority, 10);
-        // The shipped config says so too (and tests/realtime.rs runs 0 and 7).
-        let line = DEFAULT_CONFIG
-            .lines()
-            .find(|l| l.starts_with("realtime_priority"))
-            .unwrap();
-        assert!(line.starts_with("realtime_priority = 10 "), "{line}");
-    }
-
-    #[test]
-    fn a_real_bench_needs_a_calibrated_reference() {
-        let e = parse("[camera]\nbackend = \"usb\"\n").unwrap_err();
-        assert!(e.to_string().contains("pptof calibrate"), "{e}");
-    }
-}
+mod tests;

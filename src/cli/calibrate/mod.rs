@@ -7,6 +7,8 @@
 //! `OUT/reference.npy` (float64 N x 2, peak at zero lag) and prints one line of JSON with
 //! d_o and the pixels used. The sweep should be dark-room (no ambient light) and cover the
 //! correlation peak.
+//!
+//! `pptof calibrate noise` measures the sensor's noise model instead (see [`noise`]).
 
 use super::{ensure_dir, CliError};
 use crate::depth::calibration::calibrate;
@@ -15,25 +17,62 @@ use hw_sim::primitives::first_hit;
 use hw_sim::scene::SceneConfig;
 use std::path::PathBuf;
 
+mod noise;
+
 #[derive(Debug, clap::Args)]
+#[command(args_conflicts_with_subcommands = true, subcommand_negates_reqs = true)]
 pub struct Args {
+    #[command(subcommand)]
+    what: Option<What>,
     /// Directory with sweep.npy, intensity.npy and delays.npy of a sweep over the plane.
-    #[arg(long = "in")]
-    input: PathBuf,
+    #[arg(long = "in", required = true)]
+    input: Option<PathBuf>,
     /// Scene file describing the bench and the plane (its camera, emitter and objects).
-    #[arg(long)]
-    plane: PathBuf,
+    #[arg(long, required = true)]
+    plane: Option<PathBuf>,
     /// Lag bin width, ps.
     #[arg(long, default_value_t = 20.0)]
     bin_ps: f64,
     /// A + B range of usable samples, DN: darker or brighter (saturated) pixels are skipped.
     #[arg(long, num_args = 2, default_values_t = [100.0, 8062.0])]
     sum_range: Vec<f64>,
-    #[arg(long)]
+    /// Output directory for reference.npy.
+    #[arg(long, required = true)]
+    out: Option<PathBuf>,
+}
+
+/// What else `pptof calibrate` measures.
+#[derive(Debug, clap::Subcommand)]
+enum What {
+    /// The sensor's noise model (conversion gain, read noise, dark offset) from a dark and
+    /// a flat sweep by the photon-transfer method; writes the file `[sensor] file` and
+    /// `pptof depth --noise-file` read.
+    Noise(noise::Args),
+}
+
+/// The reference calibration's arguments, once clap has checked them.
+struct Reference {
+    input: PathBuf,
+    plane: PathBuf,
+    bin_ps: f64,
+    sum_range: Vec<f64>,
     out: PathBuf,
 }
 
 pub fn run(a: Args) -> Result<(), CliError> {
+    match a.what {
+        Some(What::Noise(n)) => noise::run(n),
+        None => reference(Reference {
+            input: a.input.expect("required by clap"),
+            plane: a.plane.expect("required by clap"),
+            bin_ps: a.bin_ps,
+            sum_range: a.sum_range,
+            out: a.out.expect("required by clap"),
+        }),
+    }
+}
+
+fn reference(a: Reference) -> Result<(), CliError> {
     let input = |m: String| CliError::Input(m);
     if !(a.bin_ps.is_finite() && a.bin_ps > 0.0) {
         return Err(input(format!(

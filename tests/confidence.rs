@@ -1,0 +1,203 @@
+//! The confidence map's promise on the simulated Boehler bench as it ships
+//! (`config/scenes/lifimax-25cm.toml`, seed 1, one 640x240 frame): a pixel marked valid has
+//! light, a lit pixel is marked valid, and valid pixels' path errors follow the CRLB they
+//! report. Run as a user would: `pptof simulate`, then `pptof depth --truth`.
+
+use serde_json::Value;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+const SCENE: &str = concat!(
+    env!("CARGO_MANIFEST_DIR"),
+    "/config/scenes/lifimax-25cm.toml"
+);
+
+fn pptof(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_pptof"))
+        .args(args)
+        .output()
+        .expect("run pptof")
+}
+
+/// Simulate the bench at `delays_ns` into a fresh folder under `root`.
+fn simulate(root: &Path, name: &str, delays_ns: &str) -> PathBuf {
+    let dir = root.join(name);
+    let o = pptof(&[
+        "simulate",
+        "--scene",
+        SCENE,
+        "--delays-ns",
+        delays_ns,
+        "--seed",
+        "1",
+        "--out",
+        dir.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    dir
+}
+
+/// `pptof depth --truth` with `extra` options: its JSON line.
+fn depth(dir: &Path, extra: &[&str]) -> Value {
+    let out = dir.join("out");
+    let mut args = vec![
+        "depth",
+        "--in",
+        dir.to_str().unwrap(),
+        "--geometry",
+        SCENE,
+        "--truth",
+        "--out",
+        out.to_str().unwrap(),
+    ];
+    args.extend_from_slice(extra);
+    let o = pptof(&args);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    serde_json::from_slice(&o.stdout).expect("one JSON line")
+}
+
+fn f(v: &Value, key: &str) -> f64 {
+    v["truth"][key]
+        .as_f64()
+        .unwrap_or_else(|| panic!("{key} in {v}"))
+}
+
+#[test]
+fn sixteen_delays_keep_every_promise() {
+    let tmp = tempfile::tempdir().unwrap();
+    let delays: Vec<String> = (0..16)
+        .map(|i| format!("{:.1}", 17.5 + 0.6 * i as f64))
+        .collect();
+    let dir = simulate(tmp.path(), "m16", &delays.join(","));
+    let v = depth(&dir, &[]);
+    assert_eq!(v["noise"], "model", "{v}");
+    assert!(f(&v, "unlit_valid") <= 2.0, "{v}");
+    assert!(f(&v, "lit_valid_fraction") >= 0.999, "{v}");
+    let w3 = f(&v, "path_within_3crlb");
+    assert!((0.995..=0.999).contains(&w3), "{v}");
+    assert!(f(&v, "path_within_4crlb") >= 0.9997, "{v}");
+    assert_eq!(f(&v, "path_beyond_5crlb"), 0.0, "{v}");
+    assert!(f(&v, "worst_abs_error_m") <= 0.070, "{v}");
+    // The unlit pixels are the light test's: every one of them.
+    let unlit = v["validity"]["no light"].as_f64().unwrap();
+    assert!(unlit > 30_000.0, "{v}");
+
+    // Without A + B the residual decides, with M - 3 degrees of freedom: still no unlit
+    // pixel passes, at the price of some lit ones.
+    let r = depth(&dir, &["--noise", "residual"]);
+    assert_eq!(r["noise"], "residual");
+    assert!(f(&r, "unlit_valid") <= 2.0, "{r}");
+    assert!(f(&r, "lit_valid_fraction") >= 0.99, "{r}");
+}
+
+#[test]
+fn four_delays_keep_their_bound_with_either_offset() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = simulate(tmp.path(), "m4", "19,21,23,25");
+    let free = depth(&dir, &[]);
+    assert!(f(&free, "unlit_valid") <= 2.0, "{free}");
+    assert!(f(&free, "path_within_3crlb") >= 0.995, "{free}");
+    assert!(f(&free, "worst_abs_error_m") <= 0.430, "{free}");
+    let zero = depth(&dir, &["--offset", "zero"]);
+    assert!(f(&zero, "unlit_valid") <= 2.0, "{zero}");
+    assert!(f(&zero, "lit_valid_fraction") >= 0.999, "{zero}");
+    assert!(f(&zero, "path_within_3crlb") >= 0.995, "{zero}");
+    assert!(f(&zero, "worst_abs_error_m") <= 0.160, "{zero}");
+    // With a free offset four delays leave n = 3 dimensions for the correlation, and at
+    // 1e-6 it cannot tell every faint modulation from none: the lit pixels it rejects are
+    // "no signal", never marked valid with a wrong bound. Measured 49.6 %.
+    let lit = f(&free, "lit_valid_fraction");
+    assert!((0.3..0.999).contains(&lit), "{free}");
+    // A room without other light may accept ambient-only pixels more often.
+    let loose = depth(&dir, &["--modulation-false-alarm", "0.1"]);
+    assert!(f(&loose, "lit_valid_fraction") >= 0.999, "{loose}");
+    assert!(f(&loose, "unlit_valid") <= 2.0, "{loose}");
+    assert!(f(&loose, "path_within_3crlb") >= 0.995, "{loose}");
+}
+
+/// `pptof calibrate noise` on a dark sweep (the lamp at 1e-15 W) and a flat one (the bench
+/// itself, with its spread of brightness) gives back the simulated sensor's 1 e-/DN and
+/// 5 e-, and `pptof depth` takes the file it writes.
+#[test]
+fn the_noise_model_is_measured_by_photon_transfer() {
+    let tmp = tempfile::tempdir().unwrap();
+    let text = std::fs::read_to_string(SCENE).unwrap();
+    let dark_text = text.replace("transmit_power_w = 0.015 ", "transmit_power_w = 1e-15 ");
+    assert_ne!(text, dark_text, "the scene's lamp power line moved");
+    let dark_scene = tmp.path().join("dark.toml");
+    std::fs::write(&dark_scene, dark_text).unwrap();
+    let delays = "17.5,18.7,19.9,21.1,22.3,23.5,24.7,25.9";
+    let flat = simulate(tmp.path(), "flat", delays);
+    let dark = tmp.path().join("dark");
+    let o = pptof(&[
+        "simulate",
+        "--scene",
+        dark_scene.to_str().unwrap(),
+        "--delays-ns",
+        delays,
+        "--seed",
+        "3",
+        "--out",
+        dark.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let model = tmp.path().join("noise.toml");
+    let o = pptof(&[
+        "calibrate",
+        "noise",
+        "--dark",
+        dark.to_str().unwrap(),
+        "--flat",
+        flat.to_str().unwrap(),
+        "--out",
+        model.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: Value = serde_json::from_slice(&o.stdout).unwrap();
+    let gain = v["electrons_per_dn"].as_f64().unwrap();
+    let read = v["read_noise_e"].as_f64().unwrap();
+    assert!((gain - 1.0).abs() < 0.03, "{v}");
+    assert!((read / 5.0 - 1.0).abs() < 0.03, "{v}");
+    assert!(v["dark_offset_dn"].as_f64().unwrap().abs() < 0.5, "{v}");
+    let d = depth(&flat, &["--noise-file", model.to_str().unwrap()]);
+    assert_eq!(d["noise"], "model");
+    assert!(
+        f(&d, "unlit_valid") <= 2.0 && f(&d, "lit_valid_fraction") >= 0.999,
+        "{d}"
+    );
+
+    // An impossible model is refused with its file, line and range.
+    let bad = tmp.path().join("bad.toml");
+    std::fs::write(
+        &bad,
+        "electrons_per_dn = 1.0\nread_noise_e = nan\ndark_offset_dn = 0.0\n",
+    )
+    .unwrap();
+    let o = pptof(&[
+        "depth",
+        "--in",
+        flat.to_str().unwrap(),
+        "--noise-file",
+        bad.to_str().unwrap(),
+        "--out",
+        tmp.path().join("x").to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("bad.toml:2: read_noise_e = NaN: allowed: 0 to 1e6 e-"),
+        "{err}"
+    );
+    let o = pptof(&[
+        "depth",
+        "--in",
+        flat.to_str().unwrap(),
+        "--gain-e-per-dn",
+        "0",
+        "--out",
+        tmp.path().join("x").to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("--gain-e-per-dn 0: allowed: above 0"), "{err}");
+}
