@@ -201,3 +201,40 @@ fn the_noise_model_is_measured_by_photon_transfer() {
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(err.contains("--gain-e-per-dn 0: allowed: above 0"), "{err}");
 }
+
+/// With `[camera] subpixels = 4` every pixel integrates 16 sub-rays, so those across the
+/// star's edges mix paths: valid pixels still keep to their bound, and the unmixed lit
+/// ones stay valid.
+#[test]
+fn mixed_pixels_do_not_break_the_bound() {
+    let tmp = tempfile::tempdir().unwrap();
+    let text = std::fs::read_to_string(SCENE).unwrap();
+    let sub = text.replace("[camera]\n", "[camera]\nsubpixels = 4\n");
+    let scene = tmp.path().join("sub4.toml");
+    std::fs::write(&scene, sub).unwrap();
+    let dir = tmp.path().join("s16");
+    let delays: Vec<String> = (0..16)
+        .map(|i| format!("{:.1}", 17.5 + 0.6 * i as f64))
+        .collect();
+    let o = pptof(&[
+        "simulate",
+        "--scene",
+        scene.to_str().unwrap(),
+        "--delays-ns",
+        &delays.join(","),
+        "--seed",
+        "1",
+        "--out",
+        dir.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(dir.join("truth_mixed.npy").exists());
+    let v = depth(&dir, &[]);
+    assert!(
+        f(&v, "mixed_valid") > 100.0,
+        "the render has mixed pixels: {v}"
+    );
+    assert!(f(&v, "beyond_5crlb_fraction_of_valid") <= 5e-4, "{v}");
+    assert!(f(&v, "unmixed_lit_valid_fraction") >= 0.95, "{v}");
+    assert!(f(&v, "unlit_valid") <= 2.0, "{v}");
+}

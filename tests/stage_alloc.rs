@@ -99,6 +99,7 @@ fn worker(b: &Small, threads: usize) -> Worker {
         noise: Some(pptof::depth::noise::SensorNoise::default()),
         false_alarm: 1e-6,
         modulation_false_alarm: 1e-6,
+        mixed_false_alarm: Some(1e-4),
     })
     .unwrap();
     Worker::new(Arc::new(stage))

@@ -42,9 +42,15 @@ impl Camera {
 
     /// Unit direction of pixel (col, row) in the camera frame.
     pub fn direction_camera(&self, col: usize, row: usize) -> Vec3 {
+        self.direction_at(col as f64 + 0.5, row as f64 + 0.5)
+    }
+
+    /// Unit direction through the sensor point (u, v), in pixels from the sensor's
+    /// corner ((col + 0.5, row + 0.5) is a pixel's centre), in the camera frame.
+    pub fn direction_at(&self, u: f64, v: f64) -> Vec3 {
         let (cx, cy) = self.principal_point;
-        let x = (col as f64 + 0.5 - cx) * self.pitch.0 / self.focal_length;
-        let y = (row as f64 + 0.5 - cy) * self.pitch.1 / self.focal_length;
+        let x = (u - cx) * self.pitch.0 / self.focal_length;
+        let y = (v - cy) * self.pitch.1 / self.focal_length;
         Vec3::new(x, y, 1.0) * (1.0 / (x * x + y * y + 1.0).sqrt())
     }
 

@@ -49,6 +49,26 @@ pub struct PixelMap {
     pub truth_depth_m: Vec<f64>,
     /// Whether the pixel's ray hits an object.
     pub hit: Vec<bool>,
+    /// With sub-rays (`[camera] subpixels` > 1): pixel i's echoes are
+    /// `echoes[echo_start[i]..echo_start[i + 1]]`; empty with one ray per pixel.
+    pub echo_start: Vec<u32>,
+    /// (delay s, signal electrons) of each echo: the lit sub-rays, merged where their
+    /// paths lie within [`MERGE_M`].
+    pub echoes: Vec<(f64, f64)>,
+    /// With sub-rays: whether the pixel has more than one echo (its footprint spans
+    /// paths further apart than [`MERGE_M`]: a depth edge). Empty with one ray per pixel.
+    pub mixed: Vec<bool>,
+}
+
+/// Sub-rays whose paths are this close are one echo, metres (3.3 ps).
+pub const MERGE_M: f64 = 1e-3;
+
+/// One ray's first hit, as [`World::trace`] needs it.
+struct Cast {
+    path_m: f64,
+    depth_m: f64,
+    signal_e: f64,
+    ambient_e: f64,
 }
 
 /// How the sweep's samples are made noisy.
@@ -155,6 +175,9 @@ impl World {
                 truth_path_m: vec![],
                 truth_depth_m: vec![],
                 hit: vec![],
+                echo_start: vec![],
+                echoes: vec![],
+                mixed: vec![],
             },
             scene,
             source,
@@ -175,25 +198,12 @@ impl World {
         self.correlation.reference()
     }
 
-    /// Cast every pixel's ray: first hit, path, delay and electrons.
+    /// Cast every pixel's ray: first hit, path, delay and electrons; with `[camera]
+    /// subpixels = N` also its N x N sub-rays, whose lit paths become the pixel's echoes.
     fn trace(&self) -> PixelMap {
         let (w, h) = (self.camera.width, self.camera.height);
         let n = w * h;
-        let e = &self.scene.emitter;
-        let emitter = e.position_m;
-        let aim = (self.scene.emitter_aim() - emitter)
-            .unit()
-            .expect("validated");
-        let cos_half = (0.5 * e.divergence_rad).cos();
-        let illum = LosLink {
-            divergence_rad: e.divergence_rad,
-            aperture_m: 0.0,
-            system_loss: e.system_loss,
-        };
-        let cam = &self.camera;
-        let lens_area = std::f64::consts::PI * cam.aperture_diameter.powi(2) / 4.0;
-        let pixel_area = cam.pitch.0 * cam.pitch.1;
-        let d_o = self.scene.scene.depth_offset_m;
+        let sub = self.scene.camera.subpixels.max(1);
         let ambient = self.scene.scene.ambient_w_per_m2;
         let mut map = PixelMap {
             width: w,
@@ -208,41 +218,127 @@ impl World {
             truth_path_m: vec![0.0; n],
             truth_depth_m: vec![0.0; n],
             hit: vec![false; n],
+            echo_start: Vec::new(),
+            echoes: Vec::new(),
+            mixed: Vec::new(),
         };
+        if sub > 1 {
+            map.echo_start.reserve(n + 1);
+            map.echo_start.push(0);
+            map.mixed = vec![false; n];
+        }
+        let mut lit = Vec::with_capacity(sub * sub);
         for row in 0..h {
             for col in 0..w {
                 let i = row * w + col;
-                let ray = cam.ray(col, row);
-                let Some(hit) = first_hit(&self.objects, &ray) else {
-                    continue;
-                };
-                let t = ray.at(hit.t);
-                let to_e = emitter - t;
-                let d_et = to_e.norm();
-                let d_rt = hit.t;
-                let path = d_et + d_rt + d_o;
-                map.hit[i] = true;
-                map.truth_path_m[i] = path;
-                map.truth_depth_m[i] = cam.depth_of(t);
-                map.tau_s[i] = path / SPEED_OF_LIGHT;
-                let cos_a = cam.cos_off_axis(col, row);
-                // Power on the pixel per unit of radiance, W per (W m^-2 sr^-1).
-                let etendue = lens_area * pixel_area * cos_a.powi(4) / cam.focal_length.powi(2);
-                let rho_over_pi = hit.reflectivity / std::f64::consts::PI;
-                if ambient > 0.0 {
-                    map.ambient_e[i] = self.sensor.electrons(rho_over_pi * ambient * etendue);
+                // The centre ray: the pixel's truth, and its echo with one ray per pixel.
+                let centre = self.cast(col as f64 + 0.5, row as f64 + 0.5, 1.0);
+                if let Some(c) = &centre {
+                    map.hit[i] = true;
+                    map.truth_path_m[i] = c.path_m;
+                    map.truth_depth_m[i] = c.depth_m;
                 }
-                let dir_e = to_e * (1.0 / d_et);
-                let cos_i = hit.normal.dot(dir_e);
-                let in_beam = (-dir_e).dot(aim) >= cos_half;
-                if cos_i <= 0.0 || !in_beam || self.shadowed(t, dir_e, d_et) {
+                if sub == 1 {
+                    if let Some(c) = centre {
+                        map.tau_s[i] = c.path_m / SPEED_OF_LIGHT;
+                        map.signal_e[i] = c.signal_e;
+                        if ambient > 0.0 {
+                            map.ambient_e[i] = c.ambient_e;
+                        }
+                    }
                     continue;
                 }
-                let irradiance = e.transmit_power_w * illum.irradiance_per_watt(d_et) * cos_i;
-                map.signal_e[i] = self.sensor.electrons(rho_over_pi * irradiance * etendue);
+                lit.clear();
+                let share = 1.0 / (sub * sub) as f64;
+                for a in 0..sub {
+                    for b in 0..sub {
+                        let u = col as f64 + (b as f64 + 0.5) / sub as f64;
+                        let v = row as f64 + (a as f64 + 0.5) / sub as f64;
+                        if let Some(c) = self.cast(u, v, share) {
+                            if ambient > 0.0 {
+                                map.ambient_e[i] += c.ambient_e;
+                            }
+                            if c.signal_e > 0.0 {
+                                lit.push((c.path_m, c.signal_e));
+                            }
+                        }
+                    }
+                }
+                // Sub-rays whose paths lie within MERGE_M of a group's first are one echo
+                // at their signal-weighted mean path: closer than any delay can resolve.
+                lit.sort_by(|x, y| x.0.total_cmp(&y.0));
+                let first_echo = map.echoes.len();
+                let mut k = 0;
+                while k < lit.len() {
+                    let start = lit[k].0;
+                    let (mut e, mut pe) = (0.0, 0.0);
+                    while k < lit.len() && lit[k].0 - start <= MERGE_M {
+                        e += lit[k].1;
+                        pe += lit[k].1 * lit[k].0;
+                        k += 1;
+                    }
+                    map.echoes.push((pe / e / SPEED_OF_LIGHT, e));
+                }
+                let mine = &map.echoes[first_echo..];
+                let total: f64 = mine.iter().map(|x| x.1).sum();
+                if total > 0.0 {
+                    map.signal_e[i] = total;
+                    map.tau_s[i] = mine.iter().map(|x| x.0 * x.1).sum::<f64>() / total;
+                }
+                map.mixed[i] = mine.len() > 1;
+                map.echo_start.push(map.echoes.len() as u32);
             }
         }
         map
+    }
+
+    /// The ray through sensor point (u, v) (pixels): its first hit's path (d_o included)
+    /// and depth, and the signal and ambient electrons of `share` of a pixel's area.
+    fn cast(&self, u: f64, v: f64, share: f64) -> Option<Cast> {
+        let cam = &self.camera;
+        let e = &self.scene.emitter;
+        let emitter = e.position_m;
+        let dir_cam = cam.direction_at(u, v);
+        let ray = Ray {
+            origin: cam.position,
+            dir: cam.to_world(dir_cam),
+        };
+        let hit = first_hit(&self.objects, &ray)?;
+        let t = ray.at(hit.t);
+        let to_e = emitter - t;
+        let d_et = to_e.norm();
+        let mut c = Cast {
+            path_m: d_et + hit.t + self.scene.scene.depth_offset_m,
+            depth_m: cam.depth_of(t),
+            signal_e: 0.0,
+            ambient_e: 0.0,
+        };
+        let lens_area = std::f64::consts::PI * cam.aperture_diameter.powi(2) / 4.0;
+        let area = cam.pitch.0 * cam.pitch.1 * share;
+        // Power on the pixel per unit of radiance, W per (W m^-2 sr^-1).
+        let etendue = lens_area * area * dir_cam.z.powi(4) / cam.focal_length.powi(2);
+        let rho_over_pi = hit.reflectivity / std::f64::consts::PI;
+        let ambient = self.scene.scene.ambient_w_per_m2;
+        if ambient > 0.0 {
+            c.ambient_e = self.sensor.electrons(rho_over_pi * ambient * etendue);
+        }
+        let aim = (self.scene.emitter_aim() - emitter)
+            .unit()
+            .expect("validated");
+        let dir_e = to_e * (1.0 / d_et);
+        let cos_i = hit.normal.dot(dir_e);
+        let in_beam = (-dir_e).dot(aim) >= (0.5 * e.divergence_rad).cos();
+        if cos_i <= 0.0 || !in_beam || self.shadowed(t, dir_e, d_et) {
+            return Some(c);
+        }
+        let illum = LosLink {
+            divergence_rad: e.divergence_rad,
+            aperture_m: 0.0,
+            system_loss: e.system_loss,
+        };
+        let irradiance = e.transmit_power_w * illum.irradiance_per_watt(d_et) * cos_i;
+        c.signal_e = self.sensor.electrons(rho_over_pi * irradiance * etendue);
+        Some(c)
     }
 
     /// Whether anything lies between the surface point `p` and the lamp.
@@ -263,6 +359,10 @@ impl World {
                 t_lo = t_lo.min(tau);
                 t_hi = t_hi.max(tau);
             }
+        }
+        for &(tau, _) in &p.echoes {
+            t_lo = t_lo.min(tau);
+            t_hi = t_hi.max(tau);
         }
         if t_lo > t_hi {
             (t_lo, t_hi) = (0.0, 0.0);
@@ -288,7 +388,19 @@ impl World {
         let p = &self.pixels;
         let e0 = p.signal_e[i];
         let (mut a, mut b) = (0.0, 0.0);
-        if e0 > 0.0 {
+        if !p.echo_start.is_empty() {
+            let echoes = &p.echoes[p.echo_start[i] as usize..p.echo_start[i + 1] as usize];
+            for &(tau, e) in echoes {
+                let c = r.table.eval(s - tau);
+                a += 0.5 * e * (1.0 + c);
+                b += 0.5 * e * (1.0 - c);
+                for &(extra, gain) in &self.multipath {
+                    let c = r.table.eval(s - tau - extra);
+                    a += 0.5 * e * gain * (1.0 + c);
+                    b += 0.5 * e * gain * (1.0 - c);
+                }
+            }
+        } else if e0 > 0.0 {
             let c = r.table.eval(s - p.tau_s[i]);
             a += 0.5 * e0 * (1.0 + c);
             b += 0.5 * e0 * (1.0 - c);

@@ -301,3 +301,63 @@ fn a_threshold_outside_the_rpd_swing_is_a_clear_error() {
     );
     assert!(e.contains("never toggle"), "{e}");
 }
+
+/// `[camera] subpixels = N`: each pixel integrates N x N sub-rays. The centre ray still
+/// gives the truth; the light adds up to what one ray per pixel collects; pixels across
+/// the star's edges hold more than one echo and are marked mixed, the others not; one
+/// sub-ray per pixel renders exactly as before.
+#[test]
+fn sub_rays_integrate_the_footprint_and_mark_the_edges_mixed() {
+    // Pixels of 100 um, so the 64x24 frame sees the star's spokes and rim.
+    let wide = |t: String| {
+        t.replace(
+            "pixel_pitch_m = [10e-6, 10e-6]",
+            "pixel_pitch_m = [100e-6, 100e-6]",
+        )
+    };
+    let with = |n: usize| {
+        small_scene(move |t| wide(t).replace("[camera]\n", &format!("[camera]\nsubpixels = {n}\n")))
+    };
+    let (one, four) = (small_scene(wide), with(4));
+    assert_eq!(
+        with(1).pixels,
+        one.pixels,
+        "subpixels = 1 is today's render"
+    );
+    assert!(one.pixels.echoes.is_empty() && one.pixels.mixed.is_empty());
+    let p = &four.pixels;
+    assert_eq!(p.truth_path_m, one.pixels.truth_path_m);
+    assert_eq!(p.echo_start.len(), p.width * p.height + 1);
+    let mixed = p.mixed.iter().filter(|&&m| m).count();
+    assert!(
+        mixed > 20 && mixed < p.mixed.len() / 3,
+        "{mixed} mixed pixels"
+    );
+    let total = |px: &hw_sim::world::PixelMap| px.signal_e.iter().sum::<f64>();
+    let ratio = total(p) / total(&one.pixels);
+    assert!((ratio - 1.0).abs() < 0.05, "light {ratio} of one ray's");
+    for i in 0..p.mixed.len() {
+        let echoes = &p.echoes[p.echo_start[i] as usize..p.echo_start[i + 1] as usize];
+        let e: f64 = echoes.iter().map(|x| x.1).sum();
+        assert!((e - p.signal_e[i]).abs() <= 1e-9 * e.max(1.0));
+        assert_eq!(p.mixed[i], echoes.len() > 1, "pixel {i}");
+        if p.mixed[i] {
+            let (lo, hi) = echoes
+                .iter()
+                .fold((f64::INFINITY, 0f64), |(a, b), x| (a.min(x.0), b.max(x.0)));
+            assert!((hi - lo) * SPEED_OF_LIGHT > hw_sim::world::MERGE_M);
+        }
+    }
+    // A mixed pixel's A - B is its echoes' sum: with two echoes no single delay fits.
+    let r = four.renderer(0.0, 50e-9);
+    let sensor = four.sensor.ideal();
+    let (mut a, mut b) = (vec![0.0; p.mixed.len()], vec![0.0; p.mixed.len()]);
+    four.render_taps(&r, 20e-9, &sensor, 1, &mut a, &mut b);
+    let i = p.mixed.iter().position(|&m| m).unwrap();
+    let echoes = &p.echoes[p.echo_start[i] as usize..p.echo_start[i + 1] as usize];
+    let want: f64 = echoes
+        .iter()
+        .map(|&(tau, e)| e * r.table.eval(20e-9 - tau))
+        .sum();
+    assert!(((a[i] - b[i]) * sensor.electrons_per_dn - want).abs() < 1e-6 * want.abs().max(1.0));
+}

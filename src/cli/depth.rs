@@ -49,6 +49,15 @@ pub enum NoiseArg {
     Residual,
 }
 
+/// Whether mixed pixels are looked for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum MixedArg {
+    /// The fit test, where the noise is known (model or --sigma).
+    Fit,
+    /// None.
+    Off,
+}
+
 #[derive(Debug, clap::Args)]
 pub struct Args {
     /// Directory with sweep.npy, delays.npy, reference.npy (the layout `pptof simulate` writes).
@@ -93,6 +102,13 @@ pub struct Args {
     /// --false-alarm].
     #[arg(long)]
     modulation_false_alarm: Option<f64>,
+    /// The fit test for mixed pixels (flying pixels at depth edges), with the noise known:
+    /// a residual beyond the chi^2 quantile of 1 - --mixed-false-alarm is code 8.
+    #[arg(long, value_enum, default_value_t = MixedArg::Fit)]
+    mixed: MixedArg,
+    /// The rate at which the fit test flags a pixel with a single echo.
+    #[arg(long, default_value_t = 1e-4)]
+    mixed_false_alarm: f64,
     /// Compare with the truth_*.npy files `pptof simulate` wrote beside the sweep: the
     /// confidence figures in the JSON line.
     #[arg(long)]
@@ -217,7 +233,20 @@ pub fn run(a: Args) -> Result<(), CliError> {
         NoiseSource::Model => modulation,
         _ => a.false_alarm,
     };
-    let estimator = build(a.estimator, &curve, &delays.data, offset, correlation_rate)?;
+    if !(a.mixed_false_alarm > 0.0 && a.mixed_false_alarm < 1.0) {
+        return Err(input(format!(
+            "--mixed-false-alarm {}: allowed: above 0 and below 1",
+            a.mixed_false_alarm
+        )));
+    }
+    let fit = (a.mixed == MixedArg::Fit).then_some(a.mixed_false_alarm);
+    let estimator = build(
+        a.estimator,
+        &curve,
+        &delays.data,
+        offset,
+        (correlation_rate, fit),
+    )?;
     let sigma = match (a.sigma, &sigma_map) {
         (Some(s), _) => Sigma::Constant(s),
         (None, Some(map)) => Sigma::PerPixel(map),
@@ -376,11 +405,12 @@ fn build(
     curve: &ReferenceCurve,
     delays: &[f64],
     offset: Offset,
-    false_alarm: f64,
+    (false_alarm, fit_false_alarm): (f64, Option<f64>),
 ) -> Result<Estimator, CliError> {
     let params = MlParams {
         offset,
         false_alarm,
+        fit_false_alarm,
         ..MlParams::default()
     };
     let plan_err =

@@ -140,39 +140,35 @@ impl FrameSet {
             )));
         }
         let n = self.width * self.height;
-        let (mut z_err, mut within, mut valid, mut judged) = (Vec::new(), 0usize, 0usize, 0usize);
+        let lit: Vec<bool> = px.signal_e.iter().map(|&e| e > 0.0).collect();
+        let mut acc = crate::depth::accuracy::Accuracy::default();
+        let wide = |v: &[f32]| -> Vec<f64> { v.iter().map(|&x| x as f64).collect() };
         for k in 0..self.frames {
-            for i in 0..n {
-                let j = k * n + i;
-                if self.validity[j] != Validity::Valid as u8 {
-                    continue;
-                }
-                valid += 1;
-                if !px.hit[i] {
-                    continue;
-                }
-                if self.depth[j].is_finite() {
-                    z_err.push((self.depth[j] as f64 - px.truth_depth_m[i]).abs());
-                }
-                let e = (self.path[j] as f64 - px.truth_path_m[i]).abs();
-                if self.crlb[j].is_finite() {
-                    judged += 1;
-                    within += (e <= 3.0 * self.crlb[j] as f64) as usize;
-                }
-            }
+            let frame = k * n..(k + 1) * n;
+            let (path, crlb) = (
+                wide(&self.path[frame.clone()]),
+                wide(&self.crlb[frame.clone()]),
+            );
+            let depth = (!self.depth.is_empty()).then(|| wide(&self.depth[frame.clone()]));
+            acc.add(
+                crate::depth::accuracy::Outputs {
+                    validity: &self.validity[frame],
+                    path_m: &path,
+                    crlb_m: &crlb,
+                    depth_m: depth.as_deref(),
+                },
+                crate::depth::accuracy::Truth {
+                    path_m: &px.truth_path_m,
+                    depth_m: &px.truth_depth_m,
+                    hit: &px.hit,
+                    lit: &lit,
+                    mixed: (!px.mixed.is_empty()).then_some(&px.mixed[..]),
+                },
+            );
         }
-        z_err.sort_by(f64::total_cmp);
-        let q = |p: f64| {
-            (!z_err.is_empty()).then(|| z_err[((z_err.len() - 1) as f64 * p).round() as usize])
-        };
-        Ok(serde_json::json!({
-            "truth": truth.display().to_string(),
-            "valid_fraction": valid as f64 / (n * self.frames).max(1) as f64,
-            "median_abs_error_m": q(0.5),
-            "p95_abs_error_m": q(0.95),
-            "worst_abs_error_m": q(1.0),
-            "path_within_3crlb": within as f64 / judged.max(1) as f64,
-        }))
+        let mut json = acc.to_json();
+        json["truth"] = serde_json::json!(truth.display().to_string());
+        Ok(json)
     }
 }
 

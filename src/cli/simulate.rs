@@ -6,7 +6,9 @@
 //! metres, total path including d_o), `truth_depth.npy` (float64 H x W, metres, z in the
 //! camera frame), `truth_hit.npy` (uint8 H x W, 1 where the ray hits an object; the two
 //! truth arrays hold 0 elsewhere) and `truth_lit.npy` (uint8 H x W, 1 where the lamp's
-//! light reaches what the pixel sees: signal electrons above 0).
+//! light reaches what the pixel sees: signal electrons above 0), and with `[camera]
+//! subpixels` above 1 `truth_mixed.npy` (uint8 H x W, 1 where the pixel's footprint holds
+//! paths more than 1 mm apart). The truth path and depth are the pixel centre's ray's.
 
 use super::{ensure_dir, load_scene, CliError};
 use crate::device::delay::{DelayPs, DEFAULT_MAX_PS};
@@ -83,6 +85,10 @@ pub fn run(a: Args) -> Result<(), CliError> {
         .map(|&e| (e > 0.0) as u8)
         .collect();
     npy::write_u8(&out("truth_lit.npy"), &[h, w], &lit)?;
+    if !world.pixels.mixed.is_empty() {
+        let mixed: Vec<u8> = world.pixels.mixed.iter().map(|&m| m as u8).collect();
+        npy::write_u8(&out("truth_mixed.npy"), &[h, w], &mixed)?;
+    }
     println!(
         "{{\"pixels\": {}, \"delays\": {m}, \"noise\": \"{}\", \"seconds\": {:.3}, \"out\": \"{}\"}}",
         w * h,

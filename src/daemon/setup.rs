@@ -2,7 +2,7 @@
 //! simulated world's own), the bench geometry, the estimator; and the sample delays that
 //! can see the configured depth range (scene economy).
 
-use super::config::{Config, EstimatorName, OffsetMode};
+use super::config::{Config, EstimatorName, MixedTest, OffsetMode};
 use super::DaemonError;
 use crate::depth::reference::{correlation_rows, default_lag_grid};
 use crate::stage::{Setup, Stage, StageEstimator};
@@ -58,6 +58,10 @@ pub(super) fn stage_setup(
             .depth
             .modulation_false_alarm
             .unwrap_or(cfg.depth.false_alarm),
+        mixed_false_alarm: match cfg.depth.mixed {
+            MixedTest::Fit => Some(cfg.depth.mixed_false_alarm),
+            MixedTest::Off => None,
+        },
     })
 }
 

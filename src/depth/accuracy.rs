@@ -43,6 +43,9 @@ pub struct Accuracy {
     pub unlit_valid: usize,
     pub lit: usize,
     pub lit_valid: usize,
+    /// Lit pixels the truth does not call mixed, and how many of them are valid.
+    pub unmixed_lit: usize,
+    pub unmixed_lit_valid: usize,
     /// Valid pixels that are lit and unmixed with a finite bound: those judged below.
     pub judged: usize,
     pub within_3: usize,
@@ -68,9 +71,11 @@ impl Accuracy {
             let lit = truth.lit[i];
             let mixed = truth.mixed.is_some_and(|m| m[i]);
             self.lit += lit as usize;
+            self.unmixed_lit += (lit && !mixed) as usize;
             if out.validity[i] != Validity::Valid as u8 {
                 continue;
             }
+            self.unmixed_lit_valid += (lit && !mixed) as usize;
             self.valid += 1;
             self.unlit_valid += !lit as usize;
             self.lit_valid += lit as usize;
@@ -130,6 +135,7 @@ impl Accuracy {
             "valid_fraction": Self::ratio(self.valid, self.pixels),
             "unlit_valid": self.unlit_valid,
             "lit_valid_fraction": self.lit_valid_fraction(),
+            "unmixed_lit_valid_fraction": Self::ratio(self.unmixed_lit_valid, self.unmixed_lit),
             "judged": self.judged,
             "path_within_3crlb": w3,
             "path_within_4crlb": w4,

@@ -185,6 +185,18 @@ fn beta_cf(x: f64, a: f64, b: f64) -> f64 {
     h
 }
 
+/// The x with P(chi^2_n >= x) = p (bisection on the tail, to 1e-12 relative).
+pub fn chi2_quantile(n: usize, p: f64) -> f64 {
+    let p = if p.is_nan() {
+        1e-4
+    } else {
+        p.clamp(1e-300, 1.0)
+    };
+    let hi = 100.0 * n as f64 + 2000.0;
+    let t = bisect(-30.0, hi.ln(), |t| chi2_tail(n, t.exp()) > p);
+    t.exp()
+}
+
 /// The false-alarm probability of the known-noise test g >= u sigma for templates tracing
 /// a curve of length `length` (radians) in `n` dimensions (module comment).
 pub fn false_alarm_known(u: f64, length: f64, n: usize) -> f64 {
@@ -274,6 +286,16 @@ mod tests {
             assert!((two - 1.0).abs() < 1e-10, "{x}: {two}");
         }
         assert!((chi2_tail(15, 37.697_3) - 1e-3).abs() < 1e-7);
+        // Quantiles: chi^2_13 at 1 - 1e-4 is 41.06, chi^2_1 at 1 - 0.05 is 3.8415.
+        assert!(
+            (chi2_quantile(13, 1e-4) - 41.0).abs() < 0.2,
+            "{}",
+            chi2_quantile(13, 1e-4)
+        );
+        assert!((chi2_quantile(1, 0.05) - 3.841_46).abs() < 1e-4);
+        for (n, p) in [(1, 1e-6), (13, 1e-4), (61, 1e-3)] {
+            assert!((chi2_tail(n, chi2_quantile(n, p)) / p - 1.0).abs() < 1e-6);
+        }
         // I_x(a, 1) = x^a; I_x(1/2, 1/2) = 2/pi asin sqrt x.
         for x in [0.1, 0.5, 0.93] {
             assert!((incomplete_beta(x, 2.5, 1.0) - x.powf(2.5)).abs() < 1e-12);

@@ -28,11 +28,14 @@ pub enum Validity {
     /// No light: A + B at the dark level by the sensor model's test
     /// ([`crate::depth::noise::SensorNoise::light_map`]).
     NoLight = 7,
+    /// Mixed: no single echo explains the samples within their known noise (the fit
+    /// test): a pixel whose footprint spans a depth edge ("flying pixel").
+    Mixed = 8,
 }
 
 impl Validity {
     /// All codes, in order.
-    pub const ALL: [Validity; 8] = [
+    pub const ALL: [Validity; 9] = [
         Validity::Valid,
         Validity::NoSignal,
         Validity::PeakOutsideWindow,
@@ -41,6 +44,7 @@ impl Validity {
         Validity::NanInput,
         Validity::DegenerateGeometry,
         Validity::NoLight,
+        Validity::Mixed,
     ];
 
     /// The reason in words, for logs and documents.
@@ -54,6 +58,7 @@ impl Validity {
             Validity::NanInput => "NaN input",
             Validity::DegenerateGeometry => "degenerate geometry",
             Validity::NoLight => "no light",
+            Validity::Mixed => "mixed",
         }
     }
 

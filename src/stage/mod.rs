@@ -62,6 +62,10 @@ pub struct Setup {
     /// light passes the correlation test.
     #[serde(default = "default_false_alarm")]
     pub modulation_false_alarm: f64,
+    /// The fit test for mixed pixels with the noise model: its rate of flagging a pixel
+    /// with one echo; None: no test.
+    #[serde(default)]
+    pub mixed_false_alarm: Option<f64>,
 }
 
 /// The false-alarm rate of a setup that names none.
@@ -318,6 +322,7 @@ impl Worker {
                             Some(_) => s.modulation_false_alarm,
                             None => s.false_alarm,
                         },
+                        fit_false_alarm: s.mixed_false_alarm,
                         ..MlParams::default()
                     },
                 )

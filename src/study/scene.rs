@@ -4,9 +4,11 @@
 
 use super::output::{image_plot, num, Csv, OutputError, Progress};
 use super::Size;
-use crate::depth::frame::{DepthFrame, Estimator, Samples, Scratch, Sigma};
+use crate::depth::accuracy::{Accuracy, Outputs, Truth};
+use crate::depth::frame::{mark_no_light, DepthFrame, Estimator, Samples, Scratch, Sigma};
 use crate::depth::geometry::{Bistatic, PixelRays};
 use crate::depth::ml::{MlParams, MlPlan};
+use crate::depth::noise::SensorNoise;
 use crate::depth::reference::ReferenceCurve;
 use crate::depth::Validity;
 use hw_sim::scene::SceneConfig;
@@ -14,7 +16,7 @@ use hw_sim::world::{Noise, World};
 use std::path::Path;
 
 /// Columns of `scene.csv`.
-pub const COLUMNS: [&str; 9] = [
+pub const COLUMNS: [&str; 15] = [
     "lamp",
     "m",
     "delays_ns",
@@ -24,6 +26,12 @@ pub const COLUMNS: [&str; 9] = [
     "p95_abs_error_m",
     "median_crlb_m",
     "paper_worst_m",
+    "unlit_valid",
+    "lit_valid_fraction",
+    "path_within_3crlb",
+    "path_within_4crlb",
+    "path_beyond_5crlb",
+    "p99_abs_error_m",
 ];
 
 const OPENVLC: &str = include_str!("../../config/scenes/boehler-25cm.toml");
@@ -74,18 +82,32 @@ pub fn run(out: &Path, size: Size, seed: u64) -> Result<String, OutputError> {
                     path: out.into(),
                     detail: e.to_string(),
                 })?;
-        let est =
-            Estimator::Ml(MlPlan::new(&reference, &delays, &MlParams::default()).expect("plan"));
+        let params = MlParams {
+            fit_false_alarm: Some(1e-4),
+            ..MlParams::default()
+        };
+        let est = Estimator::Ml(MlPlan::new(&reference, &delays, &params).expect("plan"));
         let (w, h) = (world.pixels.width, world.pixels.height);
         let mut frame = DepthFrame::new(w, h);
         let mut scratch = vec![Scratch::new(&est), Scratch::new(&est)];
+        // The sensor model of the scene's own sensor (its A + B has the black level
+        // removed), with the light test.
+        let model = SensorNoise {
+            electrons_per_dn: world.sensor.electrons_per_dn,
+            read_noise_e: world.sensor.read_noise_e,
+            dark_offset_dn: 0.0,
+            quantized: world.sensor.quantize,
+        };
+        let mut sigma = vec![0.0; w * h];
+        model.light_map(&sweep.sum, 1, 1e-6, &mut sigma);
         est.estimate_frame(
             Samples::F32(&sweep.diff),
             None,
-            Sigma::Residual,
+            Sigma::PerPixel(&sigma),
             &mut scratch,
             &mut frame,
         );
+        mark_no_light(&sigma, &mut frame.validity);
         let cam = world.camera.clone();
         let rays = PixelRays {
             width: w,
@@ -134,6 +156,24 @@ pub fn run(out: &Path, size: Size, seed: u64) -> Result<String, OutputError> {
             .collect();
         crlbs.sort_by(f64::total_cmp);
         let med_crlb = crlbs.get(crlbs.len() / 2).copied().unwrap_or(f64::NAN);
+        let lit: Vec<bool> = world.pixels.signal_e.iter().map(|&e| e > 0.0).collect();
+        let mut acc = Accuracy::default();
+        acc.add(
+            Outputs {
+                validity: &frame.validity,
+                path_m: &frame.path_m,
+                crlb_m: &frame.crlb_m,
+                depth_m: Some(&depth),
+            },
+            Truth {
+                path_m: &world.pixels.truth_path_m,
+                depth_m: &world.pixels.truth_depth_m,
+                hit: &world.pixels.hit,
+                lit: &lit,
+                mixed: None,
+            },
+        );
+        let [w3, w4, b5] = acc.crlb_fractions().map(|f| f.unwrap_or(f64::NAN));
         let tag = format!("{lamp}_m{}", delays.len());
         let valid = errs.len() as f64 / (w * h) as f64;
         csv.push(vec![
@@ -150,6 +190,12 @@ pub fn run(out: &Path, size: Size, seed: u64) -> Result<String, OutputError> {
             num(pick(0.95)),
             num(med_crlb),
             num(0.020),
+            acc.unlit_valid.to_string(),
+            num(acc.lit_valid_fraction().unwrap_or(f64::NAN)),
+            num(w3),
+            num(w4),
+            num(b5),
+            num(acc.quantile(0.99).unwrap_or(f64::NAN)),
         ]);
         image_plot(
             &out.join(format!("depth_{tag}.png")),
@@ -175,13 +221,17 @@ pub fn run(out: &Path, size: Size, seed: u64) -> Result<String, OutputError> {
         })?;
         lines.push_str(&format!(
             "- {lamp}, M = {} ({} ns): {:.0} % valid, median |error| {:.1} mm, 95th percentile {:.1} mm, worst {:.1} mm \
-             (the paper: 20 mm worst case). ![depth_{tag}.png](depth_{tag}.png) ![error_{tag}.png](error_{tag}.png)\n",
+             (the paper: 20 mm worst case); {} unlit pixels valid, {:.2} % of lit pixels valid, {:.2} % of paths within \
+             3 CRLB. ![depth_{tag}.png](depth_{tag}.png) ![error_{tag}.png](error_{tag}.png)\n",
             delays.len(),
             delays_ns.iter().map(|d| format!("{d}")).collect::<Vec<_>>().join(", "),
             100.0 * valid,
             1e3 * pick(0.5),
             1e3 * pick(0.95),
             1e3 * errs.last().copied().unwrap_or(f64::NAN),
+            acc.unlit_valid,
+            100.0 * acc.lit_valid_fraction().unwrap_or(f64::NAN),
+            100.0 * w3,
         ));
         let _ = k;
         progress.tick();
@@ -189,8 +239,9 @@ pub fn run(out: &Path, size: Size, seed: u64) -> Result<String, OutputError> {
     csv.write(&out.join("scene.csv"))?;
     Ok(format!(
         "# scene (Fig. 13)\n\nThe Boehler star 25 cm from the camera on the simulated bench (the paper's geometry), \
-         sensor noise (shot, read, 12-bit ADC), `ml` with the model's reference, depth by eq. 22. Flagged pixels \
-         (no signal: the spokes' shadow, the dim wall, or a lobe too wide for the window) are left out of the \
-         errors and drawn grey. Table: `scene.csv`; point clouds: `cloud_*.ply`.\n\n{lines}"
+         sensor noise (shot, read, 12-bit ADC), `ml` with the model's reference and the sensor noise model \
+         (light test and correlation test at 1e-6 per pixel, fit test at 1e-4), depth by eq. 22. Flagged pixels \
+         (no light: the spokes' shadow; no signal: a modulation too faint or a lobe too wide for the window) are \
+         left out of the errors and drawn grey. Table: `scene.csv`; point clouds: `cloud_*.ply`.\n\n{lines}"
     ))
 }

@@ -148,6 +148,11 @@ pub struct CameraConfig {
     pub principal_point_px: Option<[f64; 2]>,
     #[serde(default = "default_aperture")]
     pub aperture_m: f64,
+    /// Each pixel integrates N x N sub-rays of its footprint, each with its own path and
+    /// shadowing, so a pixel across a depth edge sees both sides ("mixed"); 1 traces the
+    /// pixel's centre only.
+    #[serde(default = "one_usize")]
+    pub subpixels: usize,
 }
 
 /// `[sensor]`: the two-tap pixels and their noise (see [`crate::pixel`]).
@@ -263,6 +268,9 @@ fn one() -> u64 {
 }
 fn one_f() -> f64 {
     1.0
+}
+fn one_usize() -> usize {
+    1
 }
 fn yes() -> bool {
     true

@@ -173,6 +173,7 @@ impl SceneConfig {
         for (key, v) in [("width", k.width), ("height", k.height)] {
             c.int_range(("camera", 0, key), v, 1, 8192)?;
         }
+        c.int_range(("camera", 0, "subpixels"), k.subpixels, 1, 8)?;
         c.range(
             ("camera", 0, "focal_length_m"),
             k.focal_length_m,

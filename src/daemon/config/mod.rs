@@ -4,6 +4,7 @@
 //! relative to the config file's folder.
 
 use crate::depth::noise::SensorNoise;
+pub use depth::{DepthSection, EstimatorName, MixedTest, OffsetMode};
 use hw_sim::scene::locate;
 pub use sensor::{NoiseMode, SensorSection};
 use serde::Deserialize;
@@ -34,20 +35,6 @@ pub enum ThresholdMode {
     Hp8112a,
     /// A front-panel-only HP 8082A: levels logged for the operator, nothing sent.
     Manual,
-}
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum EstimatorName {
-    Ml,
-    Paper,
-}
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum OffsetMode {
-    Free,
-    Zero,
 }
 
 #[derive(Debug, Clone, Deserialize)]
@@ -186,47 +173,6 @@ pub struct SweepsSection {
     pub start: String,
     /// Shortest time between the starts of two sweeps, ms (0: back to back).
     pub min_period_ms: u64,
-}
-
-#[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct DepthSection {
-    pub estimator: EstimatorName,
-    pub offset: OffsetMode,
-    /// Depth worker threads (each takes whole sweeps).
-    pub workers: usize,
-    /// Threads per frame inside one worker (0: the machine's cores).
-    pub threads: usize,
-    /// Sweeps waiting for the depth stage before new ones are dropped.
-    pub queue: usize,
-    /// Depth range of interest [near, far], m: delays that cannot see it are not swept.
-    pub range_m: Option<[f64; 2]>,
-    /// `SCHED_FIFO` priority of the depth threads, 1-99; 0 keeps the ordinary scheduler
-    /// (`super::realtime`). Refused without the right (`LimitRTPRIO=`), the threads run
-    /// at the ordinary priority and the log says so.
-    pub realtime_priority: u8,
-    /// Probability per pixel that one without light is marked valid (of one without
-    /// signal, with `[sensor] noise = "residual"`).
-    pub false_alarm: f64,
-    /// With the noise model: the probability that a pixel lit only by unmodulated
-    /// (ambient) light is marked valid [default: false_alarm].
-    pub modulation_false_alarm: Option<f64>,
-}
-
-impl Default for DepthSection {
-    fn default() -> Self {
-        DepthSection {
-            estimator: EstimatorName::Ml,
-            offset: OffsetMode::Free,
-            workers: 1,
-            threads: 0,
-            queue: 2,
-            range_m: None,
-            realtime_priority: 10,
-            false_alarm: 1e-6,
-            modulation_false_alarm: None,
-        }
-    }
 }
 
 #[derive(Debug, Clone, Deserialize)]
@@ -539,6 +485,14 @@ impl Check<'_> {
                 ));
             }
         }
+        if !(p.mixed_false_alarm > 0.0 && p.mixed_false_alarm < 1.0) {
+            return Err(self.fail(
+                "depth",
+                "mixed_false_alarm",
+                p.mixed_false_alarm.to_string(),
+                "above 0 and below 1",
+            ));
+        }
         file_exists("sensor", "file", &c.sensor.file)?;
         if let Err(e) = c.sensor.keys_model().check() {
             return Err(self.fail("sensor", e.key, e.value.to_string(), e.allowed));
@@ -576,6 +530,7 @@ impl Check<'_> {
 /// The config `--print-default-config` prints: every key, with its default and meaning.
 pub const DEFAULT_CONFIG: &str = include_str!("../../../config/pptofd.toml");
 
+mod depth;
 mod sensor;
 #[cfg(test)]
 mod tests;

@@ -316,10 +316,19 @@ impl MlPlan {
             }
             None => (zero, 0),
         };
+        // The fit test, sigma known, as the lanes make it.
+        let mixed = match (sigma, s) {
+            (Some(_), Some(s)) if self.fit_threshold.is_finite() => {
+                let r = self.residual_of_fit_lanes8::<MP>(lanes_buf, (&ja, t, g), energy, found);
+                let limit = _mm512_mul_pd(splat(self.fit_threshold), _mm512_mul_pd(s, s));
+                !no_signal & _mm512_cmp_pd_mask::<_CMP_GT_OQ>(r, limit)
+            }
+            _ => 0,
+        };
         let outside = _mm512_cmp_pd_mask::<_CMP_LT_OQ>(tau, splat(self.inside.0))
             | _mm512_cmp_pd_mask::<_CMP_GT_OQ>(tau, splat(self.inside.1));
         let nan = splat(f64::NAN);
-        let valid = !(no_signal | outside);
+        let valid = !(no_signal | outside | mixed);
         let crlb = _mm512_mask_blend_pd(valid & crlb_known, nan, crlb);
         let path = _mm512_mask_blend_pd(valid, nan, _mm512_mul_pd(tau, splat(SPEED_OF_LIGHT)));
         _mm512_storeu_pd(out.path_m.as_mut_ptr(), path);
@@ -332,6 +341,8 @@ impl MlPlan {
         for (l, v) in out.validity.iter_mut().enumerate() {
             *v = if no_signal & (1 << l) != 0 {
                 Validity::NoSignal as u8
+            } else if mixed & (1 << l) != 0 {
+                Validity::Mixed as u8
             } else if outside & (1 << l) != 0 {
                 Validity::PeakOutsideWindow as u8
             } else {

@@ -59,6 +59,10 @@ pub struct MlParams {
     /// [`crate::depth::detection`]): the threshold on g is set from it, for the noise known
     /// and for the noise estimated from the residual.
     pub false_alarm: f64,
+    /// The fit test with sigma known: the probability that a pixel with one echo is
+    /// flagged [`Validity::Mixed`] because its residual exceeds the chi^2 quantile of
+    /// 1 - this (M - 3 degrees of freedom, M - 2 with the offset fixed). None: no test.
+    pub fit_false_alarm: Option<f64>,
     /// Upper bound on the fine grid size (memory: 2 M f64 per point).
     pub max_fine_points: usize,
 }
@@ -70,6 +74,7 @@ impl Default for MlParams {
             coarse_per_lobe: 8.0,
             fine_per_lobe: 256.0,
             false_alarm: 1e-6,
+            fit_false_alarm: None,
             max_fine_points: 1 << 18,
         }
     }
@@ -164,6 +169,9 @@ pub struct MlPlan {
     residual_threshold: f64,
     /// The length of the templates' curve on the unit sphere, integral |dc^/dtau| dtau.
     curve_length: f64,
+    /// The fit test (sigma known): "mixed" when the residual exceeds this times sigma^2;
+    /// infinite without the test.
+    fit_threshold: f64,
     /// First fine-grid delay and step, seconds.
     tau0: f64,
     step: f64,
@@ -248,6 +256,10 @@ impl MlPlan {
             known_threshold: f64::INFINITY,
             residual_threshold: f64::INFINITY,
             curve_length: 0.0,
+            fit_threshold: match params.fit_false_alarm {
+                Some(rate) if m > p => detection::chi2_quantile(m - p, rate),
+                _ => f64::INFINITY,
+            },
             tau0: range.0,
             step,
             n_fine,

@@ -283,6 +283,7 @@ impl MlPlan {
             Offset::Zero => 0.0,
         };
         let dof = self.m - self.offset.unknowns();
+        let known = sigma.is_some();
         // Unknown noise: from the residual of the fit, with its own threshold.
         let (sigma, threshold) = match sigma {
             Some(s) => (Some(s), self.known_threshold),
@@ -319,6 +320,19 @@ impl MlPlan {
         // not determine the delay: no usable signal.
         if crlb.is_some_and(|c| c > self.uninformative_m) {
             return PixelEstimate::invalid(Validity::NoSignal);
+        }
+        // The fit test, sigma known: a residual no single echo leaves.
+        if let (true, Some(s)) = (known && self.fit_threshold.is_finite(), sigma) {
+            let energy: f64 = mt[..self.m].iter().map(|v| v * v).sum();
+            if self.residual_of_fit(mt, energy, j, t, g) > self.fit_threshold * s * s {
+                return PixelEstimate {
+                    path_m: 0.0,
+                    amplitude: a,
+                    offset: b,
+                    crlb_path_m: None,
+                    validity: Validity::Mixed,
+                };
+            }
         }
         PixelEstimate {
             path_m: tau * SPEED_OF_LIGHT,

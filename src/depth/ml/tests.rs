@@ -353,3 +353,61 @@ fn hermite_argmax_finds_the_maximum_of_the_cubic() {
     assert!((t - 1.0 / 3f64.sqrt()).abs() < 1e-12, "{t}");
     assert!((hermite(0.0, 0.0, 1.0, -2.0, 0.5) - (0.5 - 0.125)).abs() < 1e-15);
 }
+
+/// The fit test: with sigma known, a pixel holding two echoes far apart (a footprint
+/// across a depth edge) leaves a residual no single echo explains and is `Mixed`; a pixel
+/// with one echo is flagged at the rate asked, and the test changes nothing without it.
+#[test]
+fn the_fit_test_flags_two_echoes_and_spares_one() {
+    let c = ReferenceCurve::from_fn(-40e-9, 40e-9, 8001, |x| (-(x / 3e-9).powi(2)).exp()).unwrap();
+    let delays: Vec<f64> = (0..16).map(|i| i as f64 * 0.8e-9).collect();
+    let rate = 1e-2;
+    let with = MlPlan::new(
+        &c,
+        &delays,
+        &MlParams {
+            fit_false_alarm: Some(rate),
+            ..MlParams::default()
+        },
+    )
+    .unwrap();
+    let without = MlPlan::new(&c, &delays, &MlParams::default()).unwrap();
+    let mut s = vec![0.0; with.scratch_len()];
+    let mut rng = hw_sim::rng::Rng::new(8);
+    let trials = 4000;
+    let (mut single_flagged, mut double_flagged) = (0, 0);
+    for _ in 0..trials {
+        let tau = 3e-9 + 6e-9 * rng.uniform();
+        let one: Vec<f64> = delays
+            .iter()
+            .map(|&d| 50.0 * c.eval(d - tau) + 2.0 + rng.normal())
+            .collect();
+        // Two echoes 2.5 ns apart, 60/40.
+        let two: Vec<f64> = delays
+            .iter()
+            .map(|&d| 30.0 * c.eval(d - tau) + 20.0 * c.eval(d - tau - 2.5e-9) + 2.0 + rng.normal())
+            .collect();
+        let e1 = with.estimate(&one, Some(1.0), &mut s);
+        single_flagged += (e1.validity == Validity::Mixed) as usize;
+        let e2 = with.estimate(&two, Some(1.0), &mut s);
+        double_flagged += (e2.validity == Validity::Mixed) as usize;
+        if e2.validity == Validity::Mixed {
+            assert!(e2.crlb_path_m.is_none() && e2.amplitude > 0.0);
+        }
+        // Without the test, or with the noise estimated from the residual, never.
+        assert_ne!(
+            without.estimate(&two, Some(1.0), &mut s).validity,
+            Validity::Mixed
+        );
+        assert_ne!(with.estimate(&two, None, &mut s).validity, Validity::Mixed);
+    }
+    let p = single_flagged as f64 / trials as f64;
+    assert!(
+        (p - rate).abs() < 4.0 * (rate / trials as f64).sqrt(),
+        "one echo flagged at {p}"
+    );
+    assert!(
+        double_flagged as f64 > 0.99 * trials as f64,
+        "two echoes: {double_flagged}"
+    );
+}

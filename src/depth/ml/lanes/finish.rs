@@ -223,6 +223,16 @@ impl MlPlan {
             }
             None => (zero, zero),
         };
+        // The fit test, sigma known: a residual beyond the chi^2 threshold (in sigma^2) is
+        // a pixel no single echo explains.
+        let mixed = match (sigma, s) {
+            (Some(_), Some(s)) if self.fit_threshold.is_finite() => {
+                let r = self.residual_of_fit_lanes::<MP>(lanes_buf, (&ja, t, g), energy, found);
+                let limit = _mm256_mul_pd(splat(self.fit_threshold), _mm256_mul_pd(s, s));
+                _mm256_andnot_pd(no_signal, _mm256_cmp_pd::<_CMP_GT_OQ>(r, limit))
+            }
+            _ => zero,
+        };
         let outside = _mm256_or_pd(
             _mm256_cmp_pd::<_CMP_LT_OQ>(tau, splat(self.inside.0)),
             _mm256_cmp_pd::<_CMP_GT_OQ>(tau, splat(self.inside.1)),
@@ -230,7 +240,8 @@ impl MlPlan {
         // The frame's conventions (`LaneResults::set`): a pixel without signal has gain and
         // offset 0; path and bound are NaN unless the pixel is valid.
         let nan = splat(f64::NAN);
-        let valid = _mm256_andnot_pd(_mm256_or_pd(no_signal, outside), all_lanes());
+        let bad = _mm256_or_pd(_mm256_or_pd(no_signal, outside), mixed);
+        let valid = _mm256_andnot_pd(bad, all_lanes());
         let crlb = _mm256_blendv_pd(nan, crlb, _mm256_and_pd(valid, crlb_known));
         let path = _mm256_blendv_pd(nan, _mm256_mul_pd(tau, splat(SPEED_OF_LIGHT)), valid);
         _mm256_storeu_pd(out.path_m.as_mut_ptr(), path);
@@ -238,9 +249,12 @@ impl MlPlan {
         _mm256_storeu_pd(out.offset.as_mut_ptr(), _mm256_andnot_pd(no_signal, b));
         _mm256_storeu_pd(out.crlb_m.as_mut_ptr(), crlb);
         let (no_signal, outside) = (_mm256_movemask_pd(no_signal), _mm256_movemask_pd(outside));
+        let mixed = _mm256_movemask_pd(mixed);
         for (l, v) in out.validity.iter_mut().enumerate() {
             *v = if no_signal & (1 << l) != 0 {
                 Validity::NoSignal as u8
+            } else if mixed & (1 << l) != 0 {
+                Validity::Mixed as u8
             } else if outside & (1 << l) != 0 {
                 Validity::PeakOutsideWindow as u8
             } else {

@@ -62,8 +62,11 @@ pub(in crate::depth::ml) fn plans(
                 continue;
             }
             let delays: Vec<f64> = (0..m).map(|i| i as f64 * window / m as f64).collect();
+            // The fit test on, so that its decisions are compared too (it fires where
+            // a known sigma is below the pixel's real noise).
             let params = MlParams {
                 offset,
+                fit_false_alarm: Some(1e-3),
                 ..MlParams::default()
             };
             let plan = MlPlan::new(c, &delays, &params).unwrap();
@@ -93,7 +96,7 @@ pub(in crate::depth::ml) fn agrees<const N: usize>(
 fn lanes_agree_with_the_per_pixel_estimator() {
     let c = reference();
     let mut rng = hw_sim::rng::Rng::new(5);
-    let mut fast_lanes = 0;
+    let (mut fast_lanes, mut mixed) = (0, 0);
     // A 9 ns window (24 coarse candidates) and a 40 ns one (more than 32: the general
     // path of the coarse maximum).
     let cases = [3, 4, 5, 8, 13, 16].map(|m| (m, 9e-9));
@@ -126,9 +129,11 @@ fn lanes_agree_with_the_per_pixel_estimator() {
                     "M = {m}, {offset:?}: lane {l} of {out:?} vs {one:?} from {p:?}"
                 );
                 fast_lanes += usize::from(one.validity == Validity::Valid);
+                mixed += usize::from(one.validity == Validity::Mixed);
             }
         }
     }
+    assert!(mixed > 100, "the fit test fired on {mixed} pixels only");
     assert!(
         fast_lanes > 4000,
         "too few valid pixels compared: {fast_lanes}"

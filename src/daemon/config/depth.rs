@@ -1,0 +1,73 @@
+//! `[depth]`: the estimator, its threads, and what a valid pixel must pass.
+
+use serde::Deserialize;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum EstimatorName {
+    Ml,
+    Paper,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum OffsetMode {
+    Free,
+    Zero,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DepthSection {
+    pub estimator: EstimatorName,
+    pub offset: OffsetMode,
+    /// Depth worker threads (each takes whole sweeps).
+    pub workers: usize,
+    /// Threads per frame inside one worker (0: the machine's cores).
+    pub threads: usize,
+    /// Sweeps waiting for the depth stage before new ones are dropped.
+    pub queue: usize,
+    /// Depth range of interest [near, far], m: delays that cannot see it are not swept.
+    pub range_m: Option<[f64; 2]>,
+    /// `SCHED_FIFO` priority of the depth threads, 1-99; 0 keeps the ordinary scheduler
+    /// (`super::realtime`). Refused without the right (`LimitRTPRIO=`), the threads run
+    /// at the ordinary priority and the log says so.
+    pub realtime_priority: u8,
+    /// Probability per pixel that one without light is marked valid (of one without
+    /// signal, with `[sensor] noise = "residual"`).
+    pub false_alarm: f64,
+    /// With the noise model: the probability that a pixel lit only by unmodulated
+    /// (ambient) light is marked valid [default: false_alarm].
+    pub modulation_false_alarm: Option<f64>,
+    /// The test for mixed pixels (flying pixels at depth edges), with the noise model.
+    pub mixed: MixedTest,
+    /// How often the fit test flags a pixel with one echo.
+    pub mixed_false_alarm: f64,
+}
+
+/// How mixed pixels are found.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum MixedTest {
+    /// The goodness of fit under the known noise: a residual beyond the chi^2 quantile.
+    Fit,
+    Off,
+}
+
+impl Default for DepthSection {
+    fn default() -> Self {
+        DepthSection {
+            estimator: EstimatorName::Ml,
+            offset: OffsetMode::Free,
+            workers: 1,
+            threads: 0,
+            queue: 2,
+            range_m: None,
+            realtime_priority: 10,
+            false_alarm: 1e-6,
+            modulation_false_alarm: None,
+            mixed: MixedTest::Fit,
+            mixed_false_alarm: 1e-4,
+        }
+    }
+}
