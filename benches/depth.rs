@@ -72,6 +72,22 @@ fn estimators(r: &ReferenceCurve, delays: &[f64]) -> Vec<(&'static str, Estimato
             "ml",
             Estimator::Ml(MlPlan::new(r, delays, &params).unwrap()),
         ),
+        // The daemon's default: sigma per pixel from the noise model (here the frame's
+        // true sigma) and the fit test for mixed pixels.
+        (
+            "ml-model",
+            Estimator::Ml(
+                MlPlan::new(
+                    r,
+                    delays,
+                    &MlParams {
+                        fit_false_alarm: Some(1e-4),
+                        ..MlParams::default()
+                    },
+                )
+                .unwrap(),
+            ),
+        ),
         (
             "paper",
             Estimator::Paper(PaperPlan::new(r, delays, Offset::Free).unwrap()),
@@ -103,16 +119,14 @@ fn depth(c: &mut Criterion) {
         let mut g = c.benchmark_group(format!("depth 640x240 M={m}"));
         g.sample_size(10);
         for (name, est) in estimators(&r, &f.delays) {
+            let sigma = match name {
+                "ml-model" => Sigma::PerPixel(&f.sigma),
+                _ => Sigma::Residual,
+            };
             let mut scratch: Vec<Scratch> = (0..threads).map(|_| Scratch::new(&est)).collect();
             let mut out = DepthFrame::new(W, H);
             let t = std::time::Instant::now();
-            est.estimate_frame(
-                Samples::F32(&f.sweep),
-                None,
-                Sigma::Residual,
-                &mut scratch,
-                &mut out,
-            );
+            est.estimate_frame(Samples::F32(&f.sweep), None, sigma, &mut scratch, &mut out);
             let secs = t.elapsed().as_secs_f64();
             let (mut se, mut cb, mut valid) = (0.0, 0.0, 0usize);
             for p in 0..W * H {
@@ -122,7 +136,6 @@ fn depth(c: &mut Criterion) {
                     cb += f.crlb[p].powi(2);
                 }
             }
-            let _ = &f.sigma;
             table.push_str(&format!(
                 "{name:9} {m:2}   {secs:10.4}            {:8.1}  {:9.3}  {:.4}\n",
                 (W * H) as f64 / secs / 1e6,
@@ -131,13 +144,7 @@ fn depth(c: &mut Criterion) {
             ));
             g.bench_function(name, |b| {
                 b.iter(|| {
-                    est.estimate_frame(
-                        Samples::F32(&f.sweep),
-                        None,
-                        Sigma::Residual,
-                        &mut scratch,
-                        &mut out,
-                    );
+                    est.estimate_frame(Samples::F32(&f.sweep), None, sigma, &mut scratch, &mut out);
                     black_box(&out.path_m);
                 })
             });

@@ -99,7 +99,9 @@ fn ml_matches_its_brute_force_twin_on_random_inputs() {
                     .iter()
                     .map(|&s| a * r.eval(s - tau) + b + 0.01 * rng.normal())
                     .collect();
-                let est = plan.estimate(&m, None, &mut scratch);
+                // The noise level is known here (0.01); with it estimated from a five-degree
+                // residual, detection at 1e-6 would need g above 34 sigma_hat.
+                let est = plan.estimate(&m, Some(0.01), &mut scratch);
                 assert_eq!(est.validity, Validity::Valid, "{name}");
                 let slow = brute_ml(&r, &delays, &m, plan.search_range(), offset);
                 let fast = est.path_m / SPEED_OF_LIGHT;
@@ -245,7 +247,9 @@ fn parametric_fits_of_both_curves_reach_r2_0999_and_serve_as_references() {
             for k in 0..50 {
                 let tau = -r.peak_lag() + (0.2 + 0.6 * k as f64 / 49.0) * span;
                 let m: Vec<f64> = delays.iter().map(|&s| r.eval(s - tau)).collect();
-                let est = plan.estimate(&m, None, &mut scratch);
+                // Noiseless samples: a nominal sigma of 1e-3 (a residual of one degree of
+                // freedom, the model's mismatch alone, cannot pass detection at 1e-6).
+                let est = plan.estimate(&m, Some(1e-3), &mut scratch);
                 assert!(
                     matches!(est.validity, Validity::Valid | Validity::PeakOutsideWindow),
                     "{:?}",

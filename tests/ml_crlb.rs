@@ -204,12 +204,20 @@ fn reported_bound_with_unknown_noise_matches_the_true_bound_up_to_100_db() {
             &mut scratch,
             &mut out,
         );
-        assert_eq!(out.valid_fraction(), 1.0, "{snr_db} dB");
-        let mut ratio: Vec<f64> = (0..n).map(|p| out.crlb_m[p] / bound[p]).collect();
+        // Detection with sigma from a 13-degree residual at 1e-6 needs g above about 9
+        // sigma_hat (a Student-t's tails): at 20 dB it rejects some pixels, above none.
+        let valid: Vec<usize> = (0..n).filter(|&p| out.validity[p] == 0).collect();
+        let fraction = valid.len() as f64 / n as f64;
+        let least = if snr_db < 30.0 { 0.9 } else { 1.0 };
+        assert!(fraction >= least, "{snr_db} dB: valid {fraction}");
+        let mut ratio: Vec<f64> = valid.iter().map(|&p| out.crlb_m[p] / bound[p]).collect();
         ratio.sort_by(f64::total_cmp);
-        let median = ratio[n / 2];
-        let se: f64 = (0..n).map(|p| (out.path_m[p] - truth[p]).powi(2)).sum();
-        let cb: f64 = bound.iter().map(|b| b * b).sum();
+        let median = ratio[ratio.len() / 2];
+        let se: f64 = valid
+            .iter()
+            .map(|&p| (out.path_m[p] - truth[p]).powi(2))
+            .sum();
+        let cb: f64 = valid.iter().map(|&p| bound[p] * bound[p]).sum();
         let rmse_over_crlb = (se / cb).sqrt();
         println!(
             "{snr_db} dB: median reported/true bound {median:.3}, RMSE/CRLB {rmse_over_crlb:.3}"
