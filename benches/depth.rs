@@ -149,6 +149,14 @@ fn depth(c: &mut Criterion) {
                 })
             });
         }
+        // What the daemon does before the estimator with the noise model: each pixel's
+        // sigma from the mean of its A + B over the M planes, and the light test.
+        let model = pptof::depth::noise::SensorNoise::default();
+        let sum: Vec<f32> = (0..m * W * H).map(|k| 128.0 + (k % 4000) as f32).collect();
+        let mut sigma = vec![0.0; W * H];
+        g.bench_function("light_map", |b| {
+            b.iter(|| black_box(model.light_map(&sum, 1, 1e-6, &mut sigma)))
+        });
         g.finish();
     }
     eprintln!("\n{table}");

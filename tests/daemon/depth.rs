@@ -14,8 +14,11 @@ fn depth_frames_match_the_ground_truth_within_three_crlb() {
     let mut c = Client::connect(&d.socket).unwrap();
     c.subscribe(&ALL).unwrap();
     let (mut judged, mut within, mut valid, mut z_ok) = (0, 0, 0, 0);
+    let (mut unlit_valid, mut lit, mut lit_valid, mut no_light) = (0, 0, 0, 0);
     for _ in 0..3 {
         let f = c.next_frame(T).unwrap();
+        // The bound and detection came from the sensor model and each pixel's A + B.
+        assert_eq!(f.header.noise, "model");
         assert_eq!(f.header.sweep, "small-16");
         assert_eq!(f.header.delays_ps.len(), 16);
         assert_eq!((f.header.width, f.header.height), (80, 30));
@@ -24,6 +27,11 @@ fn depth_frames_match_the_ground_truth_within_three_crlb() {
         let depth = f.f32s("depth").unwrap().unwrap();
         let v = f.validity().unwrap().unwrap();
         for i in 0..path.len() {
+            let is_lit = world.pixels.signal_e[i] > 0.0;
+            lit += is_lit as usize;
+            lit_valid += (is_lit && v[i] == Validity::Valid as u8) as usize;
+            unlit_valid += (!is_lit && v[i] == Validity::Valid as u8) as usize;
+            no_light += (v[i] == Validity::NoLight as u8) as usize;
             if v[i] != Validity::Valid as u8 {
                 assert!(path[i].is_nan() && depth[i].is_nan(), "invalid is NaN");
                 continue;
@@ -43,6 +51,14 @@ fn depth_frames_match_the_ground_truth_within_three_crlb() {
         c.recycle(f.payload);
     }
     assert!(valid > 3 * 80 * 30 / 2, "{valid} valid pixels in 3 frames");
+    // At a false-alarm rate of 1e-6 per pixel no unlit pixel passes in 7200; the light
+    // test takes them.
+    assert_eq!(unlit_valid, 0, "unlit pixels marked valid");
+    assert!(no_light > 0, "the light test found the shadows");
+    assert!(
+        lit_valid as f64 >= 0.98 * lit as f64,
+        "{lit_valid} of {lit} lit valid"
+    );
     let frac = within as f64 / judged as f64;
     // 3 sigma holds for 99.7 % of Gaussian errors; the bound is met, not approached.
     assert!(frac >= 0.97, "{within} of {judged} paths within 3 CRLB");

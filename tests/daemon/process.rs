@@ -111,6 +111,11 @@ fn the_client_commands_grab_record_and_replay_through_the_process() {
     assert_eq!(v["frames"], 2);
     let median = v["error"]["median_abs_error_m"].as_f64().unwrap();
     assert!(median < 0.05, "{line}");
+    assert_eq!(v["error"]["unlit_valid"], 0, "{line}");
+    assert!(
+        v["error"]["path_within_3crlb"].as_f64().unwrap() > 0.97,
+        "{line}"
+    );
     let depth = pptof::io::npy::read(&grab.join("depth.npy")).unwrap();
     assert_eq!(depth.shape, vec![2, 30, 80]);
     for f in ["depth.png", "cloud.ply", "amplitude.npy", "validity.npy"] {
