@@ -163,16 +163,25 @@ impl SensorNoise {
         let m = plane_means(sum, sigma);
         let dark_sd = (self.variance_dn2(self.dark_offset_dn, frames) / m.max(1) as f64).sqrt();
         let cut = self.dark_offset_dn + Self::light_threshold(p_fa) * dark_sd;
+        let (inv_k, inv_f) = (1.0 / self.electrons_per_dn, 1.0 / frames.max(1) as f64);
+        let floor = self.variance_dn2(self.dark_offset_dn, 1);
+        let d = self.dark_offset_dn;
         let mut dark = 0;
+        // Branch-free, so the loop runs in vectors: the variance of variance_dn2 with its
+        // divisions taken out.
         for s in sigma.iter_mut() {
             let mean = *s;
-            *s = if !mean.is_finite() {
-                f64::NAN
-            } else if mean < cut {
-                dark += 1;
+            let excess = mean - d;
+            let shot = if excess > 0.0 { excess } else { 0.0 } * inv_k;
+            let sd = ((shot + floor) * inv_f).sqrt();
+            let unlit = mean < cut;
+            dark += unlit as usize;
+            *s = if unlit {
                 f64::INFINITY
+            } else if mean.is_finite() {
+                sd
             } else {
-                self.variance_dn2(mean, frames).sqrt()
+                f64::NAN
             };
         }
         dark
@@ -195,22 +204,31 @@ impl SensorNoise {
     }
 }
 
-/// Each pixel's mean over the M planes of `sum` into `out` (one value per pixel), plane
-/// after plane so the reads run in order; returns M.
+/// Each pixel's mean over the M planes of `sum` into `out` (one value per pixel); returns
+/// M. The pixels go in blocks of [`MEAN_BLOCK`], each block's sums kept in the cache over
+/// all M planes (a whole frame's sums, 1.2 MB at 640x240, would stream through memory
+/// once per plane).
 fn plane_means<T: Copy + Into<f64>>(sum: &[T], out: &mut [f64]) -> usize {
     let n = out.len();
     let m = sum.len().checked_div(n).unwrap_or(0);
     assert_eq!(m * n, sum.len(), "A + B is M planes of the frame");
-    out.fill(0.0);
-    for plane in sum.chunks_exact(n.max(1)) {
-        for (s, &v) in out.iter_mut().zip(plane) {
-            *s += v.into();
-        }
-    }
     let inv = 1.0 / m.max(1) as f64;
-    out.iter_mut().for_each(|s| *s *= inv);
+    for (b, block) in out.chunks_mut(MEAN_BLOCK).enumerate() {
+        let first = b * MEAN_BLOCK;
+        block.fill(0.0);
+        for i in 0..m {
+            let plane = &sum[i * n + first..i * n + first + block.len()];
+            for (s, &v) in block.iter_mut().zip(plane) {
+                *s += v.into();
+            }
+        }
+        block.iter_mut().for_each(|s| *s *= inv);
+    }
     m
 }
+
+/// Pixels per block of [`plane_means`]: 16 kB of sums.
+const MEAN_BLOCK: usize = 2048;
 
 /// Where a frame's noise level, and so its CRLB and detection, came from.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
