@@ -136,3 +136,39 @@ fn source_keys_must_match_the_kind() {
         .to_string();
     assert!(e.contains("source.path") && e.contains("required"), "{e}");
 }
+
+/// Keys in range whose product is not: a period of 1e6 bits at 1000 samples each would be
+/// 8 GB of samples and several times that in the correlation's FFTs. Refused at the line
+/// of the key that made it so, with the product and the limit.
+#[test]
+fn a_waveform_too_long_to_hold_is_refused_before_anything_is_allocated() {
+    let text = MINIMAL.replace("kind = \"openvlc\"", "kind = \"openvlc\"\nbits = 1000000");
+    let e = SceneConfig::parse(&text, Path::new("w.toml"))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.starts_with("w.toml:4: `source.bits` = samples_per_bit x bits = 1000000000"),
+        "{e}"
+    );
+    assert!(
+        e.contains(&format!("at most {}", validate::MAX_PERIOD_SAMPLES)),
+        "{e}"
+    );
+    let lifi = MINIMAL.replace(
+        "kind = \"openvlc\"",
+        "kind = \"lifimax\"\nsamples_per_symbol = 100000",
+    );
+    let e = SceneConfig::parse(&lifi, Path::new("l.toml"))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("samples_per_symbol x symbols = 204800000"),
+        "{e}"
+    );
+    // Up to the limit is accepted: 8192 bits of 1024 samples.
+    let ok = MINIMAL.replace(
+        "kind = \"openvlc\"",
+        "kind = \"openvlc\"\nbits = 8192\nsamples_per_bit = 1024",
+    );
+    assert!(SceneConfig::parse(&ok, Path::new("ok.toml")).is_ok());
+}

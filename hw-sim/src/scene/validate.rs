@@ -3,6 +3,10 @@
 
 use super::*;
 
+/// The most samples one period of a generated light waveform may have: 8 Mi, ten times
+/// the default lamps' (0.8 M for LiFiMAX, 1 M for OpenVLC).
+pub const MAX_PERIOD_SAMPLES: usize = 1 << 23;
+
 impl SceneConfig {
     pub(super) fn validate(&self, c: &Checker) -> Result<(), SceneError> {
         let s = &self.source;
@@ -97,6 +101,47 @@ impl SceneConfig {
         }
         if let Some(v) = s.symbols {
             c.int_range(("source", 0, "symbols"), v, 16, 1_000_000)?;
+        }
+        // One period of light is held as samples, and the correlation's FFTs need a few
+        // times as many complex values: each key may be in range and their product not.
+        let (per, count, keys) = match s.kind {
+            SourceKind::Openvlc => {
+                let d = crate::openvlc::OpenVlc::default();
+                let per = s.samples_per_bit.unwrap_or(d.samples_per_bit);
+                (per, s.bits.unwrap_or(d.bits), ("samples_per_bit", "bits"))
+            }
+            SourceKind::Lifimax => {
+                let d = crate::lifimax::LiFiMax::default();
+                let per = s.samples_per_symbol.unwrap_or(d.samples_per_symbol);
+                (
+                    per,
+                    s.symbols.unwrap_or(d.symbols),
+                    ("samples_per_symbol", "symbols"),
+                )
+            }
+            SourceKind::Csv => (0, 0, ("", "")),
+        };
+        if per.saturating_mul(count) > MAX_PERIOD_SAMPLES {
+            let key = if s.symbols.is_some() || s.bits.is_some() {
+                keys.1
+            } else {
+                keys.0
+            };
+            return Err(c.fail(
+                "source",
+                0,
+                key,
+                format!(
+                    "{} x {} = {} samples per period",
+                    keys.0,
+                    keys.1,
+                    per * count
+                ),
+                &format!(
+                    "allowed: {} x {} at most {MAX_PERIOD_SAMPLES} (about 1 GB of working memory)",
+                    keys.0, keys.1
+                ),
+            ));
         }
 
         let e = &self.emitter;
