@@ -172,3 +172,32 @@ fn a_waveform_too_long_to_hold_is_refused_before_anything_is_allocated() {
     );
     assert!(SceneConfig::parse(&ok, Path::new("ok.toml")).is_ok());
 }
+
+#[test]
+fn a_camera_too_large_to_trace_is_refused() {
+    let big = MINIMAL.replace("[camera]", "[camera]\nwidth = 4096\nheight = 4096");
+    let e = SceneConfig::parse(&big, Path::new("c.toml"))
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("width x height = 16777216 pixels"), "{e}");
+    assert!(
+        e.contains(&format!("at most {} pixels", validate::MAX_PIXELS)),
+        "{e}"
+    );
+    let rays = MINIMAL.replace(
+        "[camera]",
+        "[camera]\nwidth = 2048\nheight = 2048\nsubpixels = 8",
+    );
+    let e = SceneConfig::parse(&rays, Path::new("r.toml"))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.starts_with("r.toml:11: `camera.subpixels` = 8 (268435456 sub-rays)"),
+        "{e}"
+    );
+    let ok = MINIMAL.replace(
+        "[camera]",
+        "[camera]\nwidth = 640\nheight = 240\nsubpixels = 8",
+    );
+    assert!(SceneConfig::parse(&ok, Path::new("ok.toml")).is_ok());
+}

@@ -7,6 +7,12 @@ use super::*;
 /// the default lamps' (0.8 M for LiFiMAX, 1 M for OpenVLC).
 pub const MAX_PERIOD_SAMPLES: usize = 1 << 23;
 
+/// The most pixels a camera may have (the board has 640 x 240).
+pub const MAX_PIXELS: usize = 1 << 22;
+
+/// The most sub-rays a frame may trace: 640 x 240 at subpixels = 8 is 9.8 M.
+pub const MAX_RAYS: usize = 1 << 26;
+
 impl SceneConfig {
     pub(super) fn validate(&self, c: &Checker) -> Result<(), SceneError> {
         let s = &self.source;
@@ -219,6 +225,27 @@ impl SceneConfig {
             c.int_range(("camera", 0, key), v, 1, 8192)?;
         }
         c.int_range(("camera", 0, "subpixels"), k.subpixels, 1, 8)?;
+        // Every pixel holds its truth and echoes, and every sub-ray is traced.
+        let pixels = k.width * k.height;
+        if pixels > MAX_PIXELS {
+            return Err(c.fail(
+                "camera",
+                0,
+                "height",
+                format!("width x height = {pixels} pixels"),
+                &format!("allowed: at most {MAX_PIXELS} pixels (2048 x 2048)"),
+            ));
+        }
+        let rays = pixels * k.subpixels * k.subpixels;
+        if rays > MAX_RAYS {
+            return Err(c.fail(
+                "camera",
+                0,
+                "subpixels",
+                format!("{} ({rays} sub-rays)", k.subpixels),
+                &format!("allowed: width x height x subpixels^2 at most {MAX_RAYS} sub-rays"),
+            ));
+        }
         c.range(
             ("camera", 0, "focal_length_m"),
             k.focal_length_m,
