@@ -230,6 +230,7 @@ fn serve<C: Camera + 'static>(
         raw: raw_tx,
         setup,
         max_clients: cfg.daemon.max_clients,
+        idle: std::time::Duration::from_secs_f64(cfg.daemon.idle_timeout_s),
         frame_rate_hz: cfg.camera.frame_rate_hz,
     });
     let notifier = opts.notifier.clone();

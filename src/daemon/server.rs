@@ -25,6 +25,8 @@ pub struct Ctx {
     pub raw: broadcast::Sender<Arc<Handoff>>,
     pub setup: Setup,
     pub max_clients: usize,
+    /// How long a client without a subscription may go without a complete request.
+    pub idle: std::time::Duration,
     /// The camera's frame rate, Hz (an exposure must fit in one frame).
     pub frame_rate_hz: f64,
 }
@@ -45,7 +47,13 @@ pub async fn serve(listener: UnixListener, ctx: Arc<Ctx>, mut stop: watch::Recei
                 Ok((stream, _)) => {
                     let c = &ctx.shared.counters;
                     if c.clients.load(Ordering::Relaxed) >= ctx.max_clients {
-                        tokio::spawn(refuse(stream, ctx.max_clients));
+                        // Refusals wait a little for the client's request; past a bound
+                        // on their number the socket just closes.
+                        if REFUSING.fetch_add(1, Ordering::Relaxed) < MAX_REFUSING {
+                            tokio::spawn(refuse(stream, ctx.clone()));
+                        } else {
+                            REFUSING.fetch_sub(1, Ordering::Relaxed);
+                        }
                         continue;
                     }
                     c.clients.fetch_add(1, Ordering::Relaxed);
@@ -81,13 +89,61 @@ fn error(id: u64, kind: &str, message: String) -> Reply {
     }
 }
 
-async fn refuse(mut stream: UnixStream, max: usize) {
-    let r = error(
-        0,
-        "busy",
-        format!("the daemon serves at most {max} clients"),
-    );
-    let _ = stream.write_all(&reply_bytes(&r)).await;
+/// Refusals in progress, and how many may wait at once.
+static REFUSING: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+const MAX_REFUSING: usize = 256;
+/// How long a refusal waits for the client's request, and then for it to close.
+const REFUSE_WAIT: std::time::Duration = std::time::Duration::from_secs(1);
+
+/// A client over `max_clients`: its first request is read (for up to a second), a `status`
+/// is answered, so an operator is never locked out, and anything else gets "busy" with its
+/// id. The request is read before the reply is written and the socket is closed only once
+/// the client has closed (or a second has passed), so a client that writes its request
+/// after the accept never meets a closed socket instead of its answer.
+async fn refuse(stream: UnixStream, ctx: Arc<Ctx>) {
+    let (mut rd, mut wr) = stream.into_split();
+    let busy = |id| {
+        error(
+            id,
+            "busy",
+            format!(
+                "the daemon serves at most {} clients (status is answered even so)",
+                ctx.max_clients
+            ),
+        )
+    };
+    let reply = match tokio::time::timeout(REFUSE_WAIT, read_request(&mut rd)).await {
+        Ok(Ok((id, Ok(req)))) if matches!(req.command, Command::Status) => ok(
+            id,
+            Some(serde_json::to_value(ctx.shared.status()).expect("status serialises")),
+        ),
+        Ok(Ok((id, _))) => busy(id),
+        _ => busy(0),
+    };
+    let _ = wr.write_all(&reply_bytes(&reply)).await;
+    let _ = wr.shutdown().await;
+    let mut sink = [0u8; 512];
+    let _ = tokio::time::timeout(REFUSE_WAIT, async {
+        while matches!(rd.read(&mut sink).await, Ok(n) if n > 0) {}
+    })
+    .await;
+    REFUSING.fetch_sub(1, Ordering::Relaxed);
+}
+
+/// One whole request from `rd`: its id and the request, or why it is not one. Err when
+/// the stream ends or is not a request at all.
+async fn read_request(rd: &mut OwnedReadHalf) -> Result<(u64, Result<Request, String>), ()> {
+    let mut pre = [0u8; wire::PRELUDE_LEN];
+    rd.read_exact(&mut pre).await.map_err(|_| ())?;
+    let p = Prelude::parse(&pre, 0).map_err(|_| ())?;
+    if p.kind != Kind::Request {
+        return Err(());
+    }
+    let mut header = vec![0u8; p.header_len as usize];
+    rd.read_exact(&mut header).await.map_err(|_| ())?;
+    let value = wire::parse_header(&header).map_err(|_| ())?;
+    let id = value.get("id").and_then(|v| v.as_u64()).unwrap_or(0);
+    Ok((id, Request::parse(value).map_err(|e| e.to_string())))
 }
 
 async fn recv_opt<T: Clone>(
@@ -312,7 +368,28 @@ async fn read_loop(
 ) {
     loop {
         let mut pre = [0u8; wire::PRELUDE_LEN];
-        if rd.read_exact(&mut pre).await.is_err() {
+        // A client that holds a slot without a subscription must keep asking: past the
+        // idle timeout it is told so and let go.
+        let subscribed = {
+            let s = *subs.borrow();
+            s.raw || s.wanted.iter().any(|&w| w)
+        };
+        let got = if subscribed {
+            rd.read_exact(&mut pre).await.map(|_| ())
+        } else {
+            match tokio::time::timeout(ctx.idle, rd.read_exact(&mut pre)).await {
+                Ok(r) => r.map(|_| ()),
+                Err(_) => {
+                    let msg = format!(
+                        "no request in {:.1} s without a subscription: closing",
+                        ctx.idle.as_secs_f64()
+                    );
+                    let _ = replies.send(reply_bytes(&error(0, "idle", msg))).await;
+                    return;
+                }
+            }
+        };
+        if got.is_err() {
             return;
         }
         let bad = |e: String| {
@@ -341,8 +418,18 @@ async fn read_loop(
             }
         };
         let mut header = vec![0u8; p.header_len as usize];
-        if rd.read_exact(&mut header).await.is_err() {
-            return;
+        // A prelude then silence would hold the slot too.
+        match tokio::time::timeout(ctx.idle, rd.read_exact(&mut header)).await {
+            Ok(Ok(_)) => {}
+            Ok(Err(_)) => return,
+            Err(_) => {
+                let msg = format!(
+                    "a request's header did not follow its prelude within {:.1} s",
+                    ctx.idle.as_secs_f64()
+                );
+                let _ = replies.send(reply_bytes(&error(0, "idle", msg))).await;
+                return;
+            }
         }
         let value = match wire::parse_header(&header) {
             Ok(v) => v,

@@ -242,3 +242,85 @@ fn a_subscriber_that_half_closes_keeps_its_frames() {
     assert!(rest.is_empty());
     d.shutdown().unwrap();
 }
+
+/// A daemon whose `[daemon]` table says `keys` as well.
+fn spawn_with_daemon_keys(dir: &Path, keys: &str) -> Handle {
+    let path = bench_files(dir, "");
+    let text = std::fs::read_to_string(&path).unwrap();
+    let text = text.replace("client_queue = 2\n", &format!("client_queue = 2\n{keys}\n"));
+    std::fs::write(&path, text).unwrap();
+    Handle::spawn(Options {
+        config: Config::load(&path).unwrap(),
+        socket: None,
+        notifier: Notifier::none(),
+        signals: false,
+    })
+    .unwrap()
+}
+
+/// Slots held by clients that never ask cannot lock the operator out: with every slot
+/// taken, `status` is still answered and anything else gets "busy" (never a cut socket),
+/// and a client without a subscription that stays silent is let go after the idle timeout.
+#[test]
+fn idle_clients_cannot_lock_the_operator_out() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = spawn_with_daemon_keys(dir.path(), "max_clients = 3\nidle_timeout_s = 1.5");
+    // Three connections that send only part of a prelude hold every slot.
+    let mut held: Vec<UnixStream> = (0..3)
+        .map(|_| {
+            let mut s = UnixStream::connect(&d.socket).unwrap();
+            s.write_all(&[b'P', b'P']).unwrap();
+            s
+        })
+        .collect();
+    std::thread::sleep(std::time::Duration::from_millis(200));
+    // Status answers at once, a start is refused with its own id: twenty times each.
+    for round in 0..20 {
+        let t0 = std::time::Instant::now();
+        let mut c = Client::connect(&d.socket).unwrap();
+        let s = c.status().unwrap();
+        assert!(
+            t0.elapsed() < std::time::Duration::from_secs(1),
+            "round {round}"
+        );
+        assert!(s.counters.clients >= 3, "{:?}", s.counters);
+        let mut c = Client::connect(&d.socket).unwrap();
+        let e = c
+            .request(Command::Start { sweep: None }, T)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("busy") && e.contains("at most 3 clients"),
+            "round {round}: {e}"
+        );
+    }
+    // Fifty more that send half a prelude: each is answered "busy", none is cut, and
+    // status still answers at once while they wait.
+    let mut extra: Vec<UnixStream> = (0..50)
+        .map(|_| {
+            let mut s = UnixStream::connect(&d.socket).unwrap();
+            s.write_all(&[b'P']).unwrap();
+            s
+        })
+        .collect();
+    let t0 = std::time::Instant::now();
+    Client::connect(&d.socket).unwrap().status().unwrap();
+    assert!(t0.elapsed() < std::time::Duration::from_secs(1));
+    for s in &mut extra {
+        s.set_read_timeout(Some(T)).unwrap();
+        let m = wire::read_message(s, wire::MAX_PAYLOAD).unwrap().unwrap();
+        assert_eq!(m.header["error"]["kind"], "busy", "{:?}", m.header);
+    }
+    // The silent ones are told and let go after 1.5 s; their slots serve again.
+    for s in &mut held {
+        s.set_read_timeout(Some(T)).unwrap();
+        let m = wire::read_message(s, wire::MAX_PAYLOAD).unwrap().unwrap();
+        assert_eq!(m.header["error"]["kind"], "idle", "{:?}", m.header);
+        let mut rest = Vec::new();
+        let _ = s.read_to_end(&mut rest);
+        assert!(rest.is_empty(), "closed after the idle reply");
+    }
+    let mut c = Client::connect(&d.socket).unwrap();
+    c.request(Command::Start { sweep: None }, T).unwrap();
+    d.shutdown().unwrap();
+}
