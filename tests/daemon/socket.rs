@@ -269,7 +269,7 @@ fn idle_clients_cannot_lock_the_operator_out() {
     let mut held: Vec<UnixStream> = (0..3)
         .map(|_| {
             let mut s = UnixStream::connect(&d.socket).unwrap();
-            s.write_all(&[b'P', b'P']).unwrap();
+            s.write_all(b"PP").unwrap();
             s
         })
         .collect();
@@ -299,7 +299,7 @@ fn idle_clients_cannot_lock_the_operator_out() {
     let mut extra: Vec<UnixStream> = (0..50)
         .map(|_| {
             let mut s = UnixStream::connect(&d.socket).unwrap();
-            s.write_all(&[b'P']).unwrap();
+            s.write_all(b"P").unwrap();
             s
         })
         .collect();
