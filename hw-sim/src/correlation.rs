@@ -69,13 +69,25 @@ impl Correlation {
     }
 
     /// P(t): integral of the light from 0 to t, extended periodically.
+    ///
+    /// A table takes thousands of these per lag (two per interval of the reference), so
+    /// the floors are casts (`f64::floor` is a library call on baseline x86-64; a cast
+    /// truncates, which is the floor for the non-negative position and, corrected by one
+    /// below zero, for the wraps).
+    #[inline]
     fn cumulative_at(&self, t: f64) -> f64 {
         let total = self.cumulative[self.cumulative.len() - 1];
-        let wraps = (t / self.period).floor();
+        let w = t / self.period;
+        let truncated = w as i64 as f64;
+        let wraps = if truncated > w {
+            truncated - 1.0
+        } else {
+            truncated
+        };
         let r = t - wraps * self.period;
-        let pos = r / self.dt;
+        let pos = (r / self.dt).max(0.0);
         let n = self.light.len();
-        let idx = (pos.floor() as usize).min(n - 1);
+        let idx = (pos as usize).min(n - 1);
         let frac = pos - idx as f64;
         wraps * total + self.cumulative[idx] + frac * self.light[idx] * self.dt
     }
@@ -99,34 +111,52 @@ impl Correlation {
         (2.0 * high - total) / total
     }
 
-    /// Tabulate C on `x0 + i h`, i in 0..n, for fast interpolation.
+    /// Tabulate C on `x0 + i h`, i in 0..n, for fast interpolation: [`Correlation::eval`]
+    /// at every lag, with the loops turned round. Lag after lag, each of the reference's
+    /// intervals reads P far from the last one (a cache miss per interval, thousands per
+    /// lag); interval after interval, a run of lags reads P at neighbouring samples. Each
+    /// lag still sums its intervals in their order, so the values are eval's bit for bit.
     pub fn table(&self, x0: f64, h: f64, n: usize) -> CorrelationTable {
-        let values = parallel_map(n, |i| self.eval(x0 + i as f64 * h));
+        let total = self.cumulative[self.cumulative.len() - 1];
+        if self.reference.is_constant() || total <= 0.0 {
+            let values = (0..n).map(|i| self.eval(x0 + i as f64 * h)).collect();
+            return CorrelationTable { x0, h, values };
+        }
+        let run = |first: usize, out: &mut [f64]| {
+            out.fill(0.0);
+            for &(a, b) in &self.reference.high {
+                for (j, v) in out.iter_mut().enumerate() {
+                    let x = x0 + (first + j) as f64 * h;
+                    *v += self.cumulative_at(b + x) - self.cumulative_at(a + x);
+                }
+            }
+            for v in out.iter_mut() {
+                *v = (2.0 * *v - total) / total;
+            }
+        };
+        let mut values = vec![0.0; n];
+        let threads = std::thread::available_parallelism()
+            .map_or(1, |t| t.get())
+            .min(8);
+        // Runs of lags short enough that their samples stay in the cache.
+        let chunk = n.div_ceil(threads).clamp(1, 4096);
+        // Runs dealt out to the threads in turn.
+        let mut work: Vec<Vec<(usize, &mut [f64])>> = (0..threads).map(|_| Vec::new()).collect();
+        for (c, part) in values.chunks_mut(chunk).enumerate() {
+            work[c % threads].push((c * chunk, part));
+        }
+        std::thread::scope(|s| {
+            for mine in work {
+                let run = &run;
+                s.spawn(move || {
+                    for (first, part) in mine {
+                        run(first, part);
+                    }
+                });
+            }
+        });
         CorrelationTable { x0, h, values }
     }
-}
-
-/// Evaluate `f(i)` for i in 0..n on the machine's cores.
-fn parallel_map(n: usize, f: impl Fn(usize) -> f64 + Sync) -> Vec<f64> {
-    let threads = std::thread::available_parallelism()
-        .map_or(1, |t| t.get())
-        .min(8);
-    if threads == 1 || n < 256 {
-        return (0..n).map(f).collect();
-    }
-    let mut out = vec![0.0; n];
-    let chunk = n.div_ceil(threads);
-    std::thread::scope(|s| {
-        for (c, part) in out.chunks_mut(chunk).enumerate() {
-            let f = &f;
-            s.spawn(move || {
-                for (j, v) in part.iter_mut().enumerate() {
-                    *v = f(c * chunk + j);
-                }
-            });
-        }
-    });
-    out
 }
 
 /// C tabulated on a uniform lag grid, interpolated with cubic Catmull–Rom splines
@@ -260,6 +290,26 @@ mod tests {
             let slow = brute(&light, &r, x, 64);
             // The brute force's own error is about one sub-sample of edge position per edge.
             assert!((exact - slow).abs() < 2e-3, "x={x}: {exact} vs {slow}");
+        }
+    }
+
+    /// The table's loops turned round give eval's values bit for bit, over runs of lags
+    /// split between threads and across the record's wrap (negative lags and beyond a
+    /// period).
+    #[test]
+    fn tables_are_eval_at_every_lag() {
+        let light = crate::lifimax::LiFiMax {
+            symbols: 64,
+            ..Default::default()
+        }
+        .light();
+        let r = circuit().reference(&light);
+        let c = Correlation::new(&light, &r);
+        let (x0, h, n) = (-0.6 * c.period(), 37e-12, 9001);
+        let t = c.table(x0, h, n);
+        assert_eq!(t.values.len(), n);
+        for (i, &v) in t.values.iter().enumerate() {
+            assert_eq!(v, c.eval(x0 + i as f64 * h), "lag {i}");
         }
     }
 

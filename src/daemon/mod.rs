@@ -15,6 +15,7 @@ pub mod groups;
 pub mod logging;
 pub mod notify;
 pub mod realtime;
+mod refuse;
 pub mod server;
 mod setup;
 pub mod state;
@@ -149,8 +150,23 @@ fn serve<C: Camera + 'static>(
     ready: std::sync::mpsc::Sender<Ready>,
 ) -> Result<(), DaemonError> {
     let cfg = &opts.config;
+    let t = std::time::Instant::now();
     let setup = stage_setup(cfg, world.as_deref())?;
+    let t_setup = t.elapsed();
     let stage = Arc::new(Stage::new(setup.clone())?);
+    tracing::info!(
+        "depth stage: reference of {} rows in {:.0} ms, stage in {:.0} ms; noise: {}",
+        setup.reference.len(),
+        t_setup.as_secs_f64() * 1e3,
+        (t.elapsed() - t_setup).as_secs_f64() * 1e3,
+        match &setup.noise {
+            Some(n) => format!(
+                "model ({} e-/DN, {} e- read, dark {} DN)",
+                n.electrons_per_dn, n.read_noise_e, n.dark_offset_dn
+            ),
+            None => "each pixel's residual".into(),
+        }
+    );
     let max_ps = bench.acq.psd.max_ps();
     let shared = Arc::new(Shared::new(
         match cfg.camera.backend {
@@ -162,7 +178,9 @@ fn serve<C: Camera + 'static>(
         max_ps,
         cfg.camera.exposure_us,
     ));
+    let t = std::time::Instant::now();
     let first = load_sweeps(cfg, &shared, max_ps)?;
+    tracing::info!("sweeps loaded in {:.0} ms", t.elapsed().as_secs_f64() * 1e3);
     let window = window_of_interest(cfg, &stage);
     if let Some((lo, hi)) = window {
         tracing::info!(

@@ -6,6 +6,7 @@
 //! acquisition.
 
 use super::acquire::{Control, Handoff};
+use super::refuse::{MAX_REFUSING, REFUSING};
 use super::state::Shared;
 use crate::socket::wire::{self, Command, ErrorBody, Event, Kind, Prelude, Reply, Request};
 use crate::stage::{parse_outputs, DepthOutput, Setup, Wanted};
@@ -50,7 +51,7 @@ pub async fn serve(listener: UnixListener, ctx: Arc<Ctx>, mut stop: watch::Recei
                         // Refusals wait a little for the client's request; past a bound
                         // on their number the socket just closes.
                         if REFUSING.fetch_add(1, Ordering::Relaxed) < MAX_REFUSING {
-                            tokio::spawn(refuse(stream, ctx.clone()));
+                            tokio::spawn(super::refuse::refuse(stream, ctx.clone()));
                         } else {
                             REFUSING.fetch_sub(1, Ordering::Relaxed);
                         }
@@ -73,11 +74,11 @@ pub async fn serve(listener: UnixListener, ctx: Arc<Ctx>, mut stop: watch::Recei
     }
 }
 
-fn reply_bytes(r: &Reply) -> Vec<u8> {
+pub(super) fn reply_bytes(r: &Reply) -> Vec<u8> {
     wire::encode(Kind::Reply, r, &[])
 }
 
-fn error(id: u64, kind: &str, message: String) -> Reply {
+pub(super) fn error(id: u64, kind: &str, message: String) -> Reply {
     Reply {
         id,
         ok: false,
@@ -87,63 +88,6 @@ fn error(id: u64, kind: &str, message: String) -> Reply {
         }),
         result: None,
     }
-}
-
-/// Refusals in progress, and how many may wait at once.
-static REFUSING: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
-const MAX_REFUSING: usize = 256;
-/// How long a refusal waits for the client's request, and then for it to close.
-const REFUSE_WAIT: std::time::Duration = std::time::Duration::from_secs(1);
-
-/// A client over `max_clients`: its first request is read (for up to a second), a `status`
-/// is answered, so an operator is never locked out, and anything else gets "busy" with its
-/// id. The request is read before the reply is written and the socket is closed only once
-/// the client has closed (or a second has passed), so a client that writes its request
-/// after the accept never meets a closed socket instead of its answer.
-async fn refuse(stream: UnixStream, ctx: Arc<Ctx>) {
-    let (mut rd, mut wr) = stream.into_split();
-    let busy = |id| {
-        error(
-            id,
-            "busy",
-            format!(
-                "the daemon serves at most {} clients (status is answered even so)",
-                ctx.max_clients
-            ),
-        )
-    };
-    let reply = match tokio::time::timeout(REFUSE_WAIT, read_request(&mut rd)).await {
-        Ok(Ok((id, Ok(req)))) if matches!(req.command, Command::Status) => ok(
-            id,
-            Some(serde_json::to_value(ctx.shared.status()).expect("status serialises")),
-        ),
-        Ok(Ok((id, _))) => busy(id),
-        _ => busy(0),
-    };
-    let _ = wr.write_all(&reply_bytes(&reply)).await;
-    let _ = wr.shutdown().await;
-    let mut sink = [0u8; 512];
-    let _ = tokio::time::timeout(REFUSE_WAIT, async {
-        while matches!(rd.read(&mut sink).await, Ok(n) if n > 0) {}
-    })
-    .await;
-    REFUSING.fetch_sub(1, Ordering::Relaxed);
-}
-
-/// One whole request from `rd`: its id and the request, or why it is not one. Err when
-/// the stream ends or is not a request at all.
-async fn read_request(rd: &mut OwnedReadHalf) -> Result<(u64, Result<Request, String>), ()> {
-    let mut pre = [0u8; wire::PRELUDE_LEN];
-    rd.read_exact(&mut pre).await.map_err(|_| ())?;
-    let p = Prelude::parse(&pre, 0).map_err(|_| ())?;
-    if p.kind != Kind::Request {
-        return Err(());
-    }
-    let mut header = vec![0u8; p.header_len as usize];
-    rd.read_exact(&mut header).await.map_err(|_| ())?;
-    let value = wire::parse_header(&header).map_err(|_| ())?;
-    let id = value.get("id").and_then(|v| v.as_u64()).unwrap_or(0);
-    Ok((id, Request::parse(value).map_err(|e| e.to_string())))
 }
 
 async fn recv_opt<T: Clone>(
@@ -457,7 +401,7 @@ async fn read_loop(
     }
 }
 
-fn ok(id: u64, result: Option<serde_json::Value>) -> Reply {
+pub(super) fn ok(id: u64, result: Option<serde_json::Value>) -> Reply {
     Reply {
         id,
         ok: true,
