@@ -140,9 +140,12 @@ async fn client(stream: UnixStream, ctx: Arc<Ctx>, mut stop: watch::Receiver<boo
                 Some(bytes) => wr.write_all(&bytes).await.is_ok(),
                 // The client half-closed: nothing more to answer. A subscriber stays
                 // subscribed (a reader that only listens may close its sending side).
+                // The subscription is the latest one asked for, which this loop may not
+                // have taken in yet (its change is still pending in `subs`).
                 None => {
                     reading = false;
-                    sub.wanted.iter().any(|&w| w) || sub.raw
+                    let latest = *subs.borrow();
+                    latest.wanted.iter().any(|&w| w) || latest.raw
                 }
             },
             Ok(()) = subs.changed() => {

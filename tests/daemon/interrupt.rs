@@ -110,7 +110,7 @@ fn sweep_start_in_the_middle_of_a_long_sweep_switches_within_a_second() {
 
 #[test]
 fn sigterm_in_the_middle_of_a_long_sweep_exits_within_two_seconds_with_the_board_stopped() {
-    for attempt in 0..5 {
+    for attempt in 0..20 {
         let dir = tempfile::tempdir().unwrap();
         let cfg = long_bench(dir.path());
         let log = dir.path().join("stderr.log");
