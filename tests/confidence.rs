@@ -21,20 +21,36 @@ fn pptof(args: &[&str]) -> std::process::Output {
 
 /// Simulate the bench at `delays_ns` into a fresh folder under `root`.
 fn simulate(root: &Path, name: &str, delays_ns: &str) -> PathBuf {
+    simulate_scene(root, name, Path::new(SCENE), delays_ns, 1)
+}
+
+/// Simulate `scene` at `delays_ns` with noise `seed` into a fresh folder under `root`.
+fn simulate_scene(root: &Path, name: &str, scene: &Path, delays_ns: &str, seed: u64) -> PathBuf {
     let dir = root.join(name);
+    let seed = seed.to_string();
     let o = pptof(&[
         "simulate",
         "--scene",
-        SCENE,
+        scene.to_str().unwrap(),
         "--delays-ns",
         delays_ns,
         "--seed",
-        "1",
+        &seed,
         "--out",
         dir.to_str().unwrap(),
     ]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     dir
+}
+
+/// `pptof depth` on `input` with `args`, expected to refuse them: its message.
+fn refused(input: &Path, args: &[&str], out: &Path) -> String {
+    let mut all = vec!["depth", "--in", input.to_str().unwrap()];
+    all.extend_from_slice(args);
+    all.extend_from_slice(&["--out", out.to_str().unwrap()]);
+    let o = pptof(&all);
+    assert_eq!(o.status.code(), Some(2));
+    String::from_utf8_lossy(&o.stderr).to_string()
 }
 
 /// `pptof depth --truth` with `extra` options: its JSON line.
@@ -128,19 +144,7 @@ fn the_noise_model_is_measured_by_photon_transfer() {
     std::fs::write(&dark_scene, dark_text).unwrap();
     let delays = "17.5,18.7,19.9,21.1,22.3,23.5,24.7,25.9";
     let flat = simulate(tmp.path(), "flat", delays);
-    let dark = tmp.path().join("dark");
-    let o = pptof(&[
-        "simulate",
-        "--scene",
-        dark_scene.to_str().unwrap(),
-        "--delays-ns",
-        delays,
-        "--seed",
-        "3",
-        "--out",
-        dark.to_str().unwrap(),
-    ]);
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let dark = simulate_scene(tmp.path(), "dark", &dark_scene, delays, 3);
     let model = tmp.path().join("noise.toml");
     let o = pptof(&[
         "calibrate",
@@ -173,32 +177,13 @@ fn the_noise_model_is_measured_by_photon_transfer() {
         "electrons_per_dn = 1.0\nread_noise_e = nan\ndark_offset_dn = 0.0\n",
     )
     .unwrap();
-    let o = pptof(&[
-        "depth",
-        "--in",
-        flat.to_str().unwrap(),
-        "--noise-file",
-        bad.to_str().unwrap(),
-        "--out",
-        tmp.path().join("x").to_str().unwrap(),
-    ]);
-    assert_eq!(o.status.code(), Some(2));
-    let err = String::from_utf8_lossy(&o.stderr);
+    let x = tmp.path().join("x");
+    let err = refused(&flat, &["--noise-file", bad.to_str().unwrap()], &x);
     assert!(
         err.contains("bad.toml:2: read_noise_e = NaN: allowed: 0 to 1e6 e-"),
         "{err}"
     );
-    let o = pptof(&[
-        "depth",
-        "--in",
-        flat.to_str().unwrap(),
-        "--gain-e-per-dn",
-        "0",
-        "--out",
-        tmp.path().join("x").to_str().unwrap(),
-    ]);
-    assert_eq!(o.status.code(), Some(2));
-    let err = String::from_utf8_lossy(&o.stderr);
+    let err = refused(&flat, &["--gain-e-per-dn", "0"], &x);
     assert!(err.contains("--gain-e-per-dn 0: allowed: above 0"), "{err}");
 }
 
@@ -212,22 +197,10 @@ fn mixed_pixels_do_not_break_the_bound() {
     let sub = text.replace("[camera]\n", "[camera]\nsubpixels = 4\n");
     let scene = tmp.path().join("sub4.toml");
     std::fs::write(&scene, sub).unwrap();
-    let dir = tmp.path().join("s16");
     let delays: Vec<String> = (0..16)
         .map(|i| format!("{:.1}", 17.5 + 0.6 * i as f64))
         .collect();
-    let o = pptof(&[
-        "simulate",
-        "--scene",
-        scene.to_str().unwrap(),
-        "--delays-ns",
-        &delays.join(","),
-        "--seed",
-        "1",
-        "--out",
-        dir.to_str().unwrap(),
-    ]);
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let dir = simulate_scene(tmp.path(), "s16", &scene, &delays.join(","), 1);
     assert!(dir.join("truth_mixed.npy").exists());
     let v = depth(&dir, &[]);
     assert!(

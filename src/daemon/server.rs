@@ -327,12 +327,8 @@ async fn read_loop(
             match tokio::time::timeout(ctx.idle, rd.read_exact(&mut pre)).await {
                 Ok(r) => r.map(|_| ()),
                 Err(_) => {
-                    let msg = format!(
-                        "no request in {:.1} s without a subscription: closing",
-                        ctx.idle.as_secs_f64()
-                    );
-                    let _ = replies.send(reply_bytes(&error(0, "idle", msg))).await;
-                    return;
+                    let why = "no request without a subscription";
+                    return idle(&replies, why, ctx.idle).await;
                 }
             }
         };
@@ -370,12 +366,8 @@ async fn read_loop(
             Ok(Ok(_)) => {}
             Ok(Err(_)) => return,
             Err(_) => {
-                let msg = format!(
-                    "a request's header did not follow its prelude within {:.1} s",
-                    ctx.idle.as_secs_f64()
-                );
-                let _ = replies.send(reply_bytes(&error(0, "idle", msg))).await;
-                return;
+                let why = "a request's header did not follow its prelude";
+                return idle(&replies, why, ctx.idle).await;
             }
         }
         let value = match wire::parse_header(&header) {
@@ -402,6 +394,12 @@ async fn read_loop(
             return;
         }
     }
+}
+
+/// Tell a client it is let go for idling (`why`, within `limit`).
+async fn idle(replies: &mpsc::Sender<Vec<u8>>, why: &str, limit: std::time::Duration) {
+    let msg = format!("{why} in {:.1} s: closing", limit.as_secs_f64());
+    let _ = replies.send(reply_bytes(&error(0, "idle", msg))).await;
 }
 
 pub(super) fn ok(id: u64, result: Option<serde_json::Value>) -> Reply {
