@@ -369,8 +369,17 @@ pub fn replay(a: ReplayArgs) -> Result<(), CliError> {
     let mut set = FrameSet::default();
     let t0 = Instant::now();
     let mut estimate_s = 0.0;
+    // A recording cut short (a killed recorder, a full disk) keeps its whole sweeps: they
+    // are replayed and written, and the damage is reported after them.
+    let mut damaged = None;
     while let Some(r) = rec.next_sweep() {
-        let (_, raw) = r.map_err(rec_err)?;
+        let raw = match r {
+            Ok((_, raw)) => raw,
+            Err(e) => {
+                damaged = Some(e.to_string());
+                break;
+            }
+        };
         worker
             .process(&raw, placement.is_some(), &mut out)
             .map_err(|e| CliError::Input(format!("{}: {e}", a.file.display())))?;
@@ -391,10 +400,10 @@ pub fn replay(a: ReplayArgs) -> Result<(), CliError> {
         eprintln!("pptof: replayed sweep {}", set.frames);
     }
     if set.frames == 0 {
-        return Err(CliError::Input(format!(
-            "{}: no sweeps recorded",
-            a.file.display()
-        )));
+        return Err(CliError::Input(match damaged {
+            Some(e) => format!("no whole sweep before the damage: {e}"),
+            None => format!("{}: no sweeps recorded", a.file.display()),
+        }));
     }
     set.write(&a.out, placement.as_ref())?;
     let mut line = serde_json::json!({
@@ -406,6 +415,16 @@ pub fn replay(a: ReplayArgs) -> Result<(), CliError> {
     if let Some(t) = &a.truth {
         line["error"] = set.compare(t)?;
     }
+    if let Some(e) = &damaged {
+        line["damaged_tail"] = serde_json::json!(e);
+    }
     println!("{line}");
-    Ok(())
+    match damaged {
+        Some(e) => Err(CliError::Failed(format!(
+            "{} whole sweeps replayed into {}; the rest of the recording is damaged: {e}",
+            set.frames,
+            a.out.display()
+        ))),
+        None => Ok(()),
+    }
 }

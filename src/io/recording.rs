@@ -139,6 +139,45 @@ pub struct Recording {
     pub setup: Setup,
 }
 
+/// A recorded setup's values in the ranges the daemon's config allows: a replay runs them
+/// (a threads count of a million would start a million threads).
+fn check_setup(s: &Setup) -> Result<(), String> {
+    if s.threads > 256 {
+        return Err(format!(
+            "the setup's threads = {}: allowed: 0 to 256",
+            s.threads
+        ));
+    }
+    for (key, p) in [
+        ("false_alarm", s.false_alarm),
+        ("modulation_false_alarm", s.modulation_false_alarm),
+    ] {
+        if !(p > 0.0 && p < 1.0) {
+            return Err(format!(
+                "the setup's {key} = {p}: allowed: above 0 and below 1"
+            ));
+        }
+    }
+    if let Some(p) = s.mixed_false_alarm {
+        if !(p > 0.0 && p < 1.0) {
+            return Err(format!(
+                "the setup's mixed_false_alarm = {p}: allowed: above 0 and below 1"
+            ));
+        }
+    }
+    if let Some(n) = &s.noise {
+        n.check()
+            .map_err(|e| format!("the setup's noise model: {e}"))?;
+    }
+    if !s.depth_offset_m.is_finite() {
+        return Err(format!(
+            "the setup's depth_offset_m = {}: allowed: a finite offset",
+            s.depth_offset_m
+        ));
+    }
+    Ok(())
+}
+
 impl Recording {
     pub fn open(path: &Path) -> Result<Recording, RecordError> {
         let file = File::open(path).map_err(|source| RecordError::Io {
@@ -166,7 +205,11 @@ impl Recording {
                 ),
             });
         }
-        let setup = first.header_as().map_err(|e| wire_err(0, e))?;
+        let setup: Setup = first.header_as().map_err(|e| wire_err(0, e))?;
+        check_setup(&setup).map_err(|problem| RecordError::Format {
+            path: path.to_owned(),
+            problem,
+        })?;
         Ok(Recording {
             path: path.to_owned(),
             input,
@@ -196,5 +239,44 @@ impl Recording {
             })),
             Err(e) => Some(Err(wire_err(e))),
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A recording whose setup asks for what no config allows is refused on opening, with
+    /// the value and its range.
+    #[test]
+    fn a_recorded_setup_out_of_range_is_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        let setup = Setup {
+            estimator: crate::stage::StageEstimator::Ml,
+            zero_offset: false,
+            reference: vec![[0.0, 0.0]],
+            scene_toml: None,
+            depth_offset_m: 0.0,
+            threads: 1_000_000,
+            noise: None,
+            false_alarm: 1e-6,
+            modulation_false_alarm: 1e-6,
+            mixed_false_alarm: None,
+        };
+        let path = dir.path().join("r.pptof");
+        Recorder::create(&path, &setup).unwrap().finish().unwrap();
+        let e = Recording::open(&path).err().unwrap().to_string();
+        assert!(e.contains("threads = 1000000: allowed: 0 to 256"), "{e}");
+        let negative = Setup {
+            threads: 2,
+            false_alarm: -1.0,
+            ..setup
+        };
+        Recorder::create(&path, &negative)
+            .unwrap()
+            .finish()
+            .unwrap();
+        let e = Recording::open(&path).err().unwrap().to_string();
+        assert!(e.contains("false_alarm = -1: allowed: above 0"), "{e}");
     }
 }

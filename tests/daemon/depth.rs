@@ -223,4 +223,63 @@ fn a_recording_replays_to_the_frames_the_daemon_served() {
     }
     assert!(matched >= 1, "a served frame matched its replayed sweep");
     d.shutdown().unwrap();
+
+    // Cut anywhere, the recording replays every whole sweep before the cut: at a sweep's
+    // end cleanly, inside one with the whole ones written and exit status 1 naming the
+    // damage, inside the first with exit status 2 and nothing written.
+    let whole = std::fs::read(&file).unwrap();
+    let mut ends = Vec::new();
+    for k in 0..=raws.len() {
+        let part = dir.path().join(format!("part{k}.pptof"));
+        let mut rec = pptof::io::recording::Recorder::create(&part, &setup).unwrap();
+        for m in &raws[..k] {
+            rec.write(m).unwrap();
+        }
+        rec.finish().unwrap();
+        ends.push(std::fs::metadata(&part).unwrap().len() as usize);
+    }
+    let pptof = |args: &[&str]| {
+        std::process::Command::new(env!("CARGO_BIN_EXE_pptof"))
+            .args(args)
+            .output()
+            .unwrap()
+    };
+    for k in 0..raws.len() {
+        for cut in [
+            ends[k + 1],
+            ends[k] + 1,
+            (ends[k] + ends[k + 1]) / 2,
+            ends[k + 1] - 1,
+        ] {
+            let cut_file = dir.path().join("cut.pptof");
+            std::fs::write(&cut_file, &whole[..cut]).unwrap();
+            let out = dir.path().join(format!("cut-{cut}"));
+            let o = pptof(&[
+                "replay",
+                cut_file.to_str().unwrap(),
+                "--out",
+                out.to_str().unwrap(),
+            ]);
+            let whole_sweeps = if cut == ends[k + 1] { k + 1 } else { k };
+            let err = String::from_utf8_lossy(&o.stderr);
+            if whole_sweeps == 0 {
+                assert_eq!(o.status.code(), Some(2), "cut at {cut}: {err}");
+                assert!(err.contains("no whole sweep"), "{err}");
+                continue;
+            }
+            let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+            assert_eq!(v["frames"], whole_sweeps, "cut at {cut}");
+            let path = pptof::io::npy::read(&out.join("path.npy")).unwrap();
+            assert_eq!(path.shape[0], whole_sweeps);
+            if cut == ends[k + 1] {
+                assert!(o.status.success(), "cut at {cut}: {err}");
+            } else {
+                assert_eq!(o.status.code(), Some(1), "cut at {cut}: {err}");
+                assert!(
+                    err.contains("damaged") && v["damaged_tail"].is_string(),
+                    "{err}"
+                );
+            }
+        }
+    }
 }
