@@ -47,7 +47,7 @@ impl Default for SensorSection {
 }
 
 impl SensorSection {
-    /// The model the keys describe (the file's is read by [`Config::parse`]).
+    /// The model the keys describe (the file's is read by [`super::Config::parse`]).
     pub fn keys_model(&self) -> SensorNoise {
         SensorNoise {
             electrons_per_dn: self.electrons_per_dn,
