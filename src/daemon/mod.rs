@@ -248,6 +248,7 @@ fn serve<C: Camera + 'static>(
         raw: raw_tx,
         setup,
         max_clients: cfg.daemon.max_clients,
+        budget: budget(cfg),
         idle: std::time::Duration::from_secs_f64(cfg.daemon.idle_timeout_s),
         frame_rate_hz: cfg.camera.frame_rate_hz,
     });
@@ -301,7 +302,14 @@ fn read_sweeps(
 ) -> Result<(BTreeMap<String, sweeps::Sweep>, Option<sweeps::Sweep>), DaemonError> {
     let mut lib = BTreeMap::new();
     if let Some(f) = &cfg.sweeps.file {
+        let budget = budget(cfg);
         for s in sweeps::load(f, max_ps)? {
+            budget
+                .check(&s)
+                .map_err(|message| sweeps::SweepError::Parse {
+                    path: f.clone(),
+                    message,
+                })?;
             lib.insert(s.name.clone(), s);
         }
     }
@@ -326,6 +334,22 @@ fn read_sweeps(
         }))
     })?;
     Ok((lib, Some(first)))
+}
+
+/// The memory budget of sweeps: `[daemon] memory_budget_mb` over the frame's pixels (the
+/// scene's camera, else the board's 640 x 240) and the raw sweeps that can wait at once.
+pub(crate) fn budget(cfg: &Config) -> sweeps::Budget {
+    let pixels = cfg
+        .scene
+        .file
+        .as_ref()
+        .and_then(|p| hw_sim::scene::SceneConfig::load(p).ok())
+        .map_or(640 * 240, |s| s.camera.width * s.camera.height);
+    sweeps::Budget {
+        pixels,
+        in_flight: cfg.depth.queue + cfg.depth.workers + 1,
+        bytes: cfg.daemon.memory_budget_mb << 20,
+    }
 }
 
 /// Load the sweeps into the daemon's library; the sweep to start with.

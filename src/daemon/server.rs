@@ -26,6 +26,8 @@ pub struct Ctx {
     pub raw: broadcast::Sender<Arc<Handoff>>,
     pub setup: Setup,
     pub max_clients: usize,
+    /// The memory a sweep loaded through the socket must fit.
+    pub budget: super::sweeps::Budget,
     /// How long a client without a subscription may go without a complete request.
     pub idle: std::time::Duration,
     /// The camera's frame rate, Hz (an exposure must fit in one frame).
@@ -461,6 +463,9 @@ fn handle(ctx: &Ctx, req: Request, subs: &watch::Sender<Sub>) -> Reply {
         Command::LoadSweep { toml, file } => {
             match super::sweeps::parse(&toml, std::path::Path::new(&file), shared.max_ps) {
                 Ok(sweeps) => {
+                    if let Some(e) = sweeps.iter().find_map(|s| ctx.budget.check(s).err()) {
+                        return error(id, "too_large", e);
+                    }
                     let names: Vec<String> = sweeps.iter().map(|s| s.name.clone()).collect();
                     let mut lib = shared.library.lock().unwrap_or_else(|p| p.into_inner());
                     for s in sweeps {

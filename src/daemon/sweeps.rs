@@ -79,6 +79,45 @@ pub struct Sweep {
     pub repeat: u32,
 }
 
+/// The memory a sweep may take, as `[daemon] memory_budget_mb` bounds it: every sweep's raw
+/// A - B and A + B (two f32 per pixel and delay) in each of the places a sweep can wait at
+/// once (the acquisition filling one, the depth stage's queue, each worker's).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Budget {
+    /// Pixels per frame.
+    pub pixels: usize,
+    /// Raw sweeps that can be held at once.
+    pub in_flight: usize,
+    /// The budget, bytes.
+    pub bytes: u64,
+}
+
+impl Budget {
+    /// Bytes of raw sweeps in flight for a sweep of `delays` delays.
+    pub fn sweep_bytes(&self, delays: usize) -> u64 {
+        delays as u64 * self.pixels as u64 * 8 * self.in_flight as u64
+    }
+
+    /// Whether `s` fits, and if not its size against the budget in words.
+    pub fn check(&self, s: &Sweep) -> Result<(), String> {
+        let need = self.sweep_bytes(s.delays.len());
+        if need <= self.bytes {
+            return Ok(());
+        }
+        Err(format!(
+            "sweep `{}`: {} delays x {} pixels x 8 bytes x {} sweeps in flight = {} MB; allowed: \
+             at most [daemon] memory_budget_mb = {} MB (at most {} delays here)",
+            s.name,
+            s.delays.len(),
+            self.pixels,
+            self.in_flight,
+            need.div_ceil(1 << 20),
+            self.bytes >> 20,
+            self.bytes / (self.pixels as u64 * 8 * self.in_flight as u64).max(1)
+        ))
+    }
+}
+
 /// Why a sweep file was refused.
 #[derive(Debug, thiserror::Error)]
 #[non_exhaustive]
@@ -267,6 +306,28 @@ pub fn parse(text: &str, path: &Path, max_ps: u32) -> Result<Vec<Sweep>, SweepEr
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_budget_refuses_a_sweep_that_cannot_fit_and_says_its_size() {
+        let b = Budget {
+            pixels: 640 * 240,
+            in_flight: 4,
+            bytes: 1024 << 20,
+        };
+        let sweep = |n: usize| Sweep {
+            name: format!("n{n}"),
+            delays: (0..n as u32).map(|i| DelayPs(i * 10)).collect(),
+            frames_per_delay: 1,
+            exposure_us: 5000,
+            repeat: 0,
+        };
+        // The calibration sweep (201 delays) fits the default 1 GB at 640 x 240.
+        assert!(b.check(&sweep(201)).is_ok());
+        let e = b.check(&sweep(5001)).unwrap_err();
+        assert!(e.starts_with("sweep `n5001`: 5001 delays x 153600 pixels x 8 bytes x 4 sweeps in flight = 23443 MB"), "{e}");
+        assert!(e.contains("at most 218 delays here"), "{e}");
+        assert!(b.check(&sweep(218)).is_ok() && b.check(&sweep(219)).is_err());
+    }
     use crate::device::delay::DEFAULT_MAX_PS;
 
     const FILE: &str = r#"

@@ -154,8 +154,7 @@ impl Accuracy {
 
 /// Whether error `e` is beyond `bound`, a NaN bound counting as beyond.
 fn beyond(e: f64, bound: f64) -> bool {
-    e.partial_cmp(&bound) != Some(std::cmp::Ordering::Less)
-        && e.partial_cmp(&bound) != Some(std::cmp::Ordering::Equal)
+    e.partial_cmp(&bound).is_none_or(|o| o.is_gt())
 }
 
 #[cfg(test)]

@@ -324,3 +324,77 @@ fn idle_clients_cannot_lock_the_operator_out() {
     c.request(Command::Start { sweep: None }, T).unwrap();
     d.shutdown().unwrap();
 }
+
+/// A sweep too large for `[daemon] memory_budget_mb` is refused when loaded, with its size
+/// and the budget, before it can take the daemon's memory (5,001 delays took it from 92 MB
+/// to 2.66 GB); one that fits loads as before, and the daemon's RSS stays put.
+#[test]
+fn a_sweep_beyond_the_memory_budget_is_refused_with_its_size() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = spawn_with_daemon_keys(dir.path(), "memory_budget_mb = 64");
+    let mut c = Client::connect(&d.socket).unwrap();
+    let rss = || {
+        let s = std::fs::read_to_string("/proc/self/status").unwrap();
+        let line = s
+            .lines()
+            .find(|l| l.starts_with("VmRSS:"))
+            .unwrap()
+            .to_string();
+        line.split_whitespace()
+            .nth(1)
+            .unwrap()
+            .parse::<u64>()
+            .unwrap()
+    };
+    let before = rss();
+    // Every delay of the delayer's 10 ps grid, 0 to 50 ns: 5,001 explicit delays.
+    let all: Vec<String> = (0..=5000)
+        .map(|i| format!("{:.2}", i as f64 * 0.01))
+        .collect();
+    let huge = format!(
+        "[[sweep]]\nname = \"every-10ps\"\nscheme = \"explicit\"\ndelays_ns = [{}]\n",
+        all.join(", ")
+    );
+    let e = c
+        .request(
+            Command::LoadSweep {
+                toml: huge,
+                file: "huge.toml".into(),
+            },
+            T,
+        )
+        .unwrap_err()
+        .to_string();
+    // 80 x 30 pixels, 2 + 1 + 1 sweeps in flight: 5001 x 2400 x 8 x 4 bytes = 367 MB.
+    assert!(
+        e.contains(
+            "sweep `every-10ps`: 5001 delays x 2400 pixels x 8 bytes x 4 sweeps in flight = 367 MB"
+        ),
+        "{e}"
+    );
+    assert!(
+        e.contains("memory_budget_mb = 64 MB (at most 873 delays here)"),
+        "{e}"
+    );
+    let s = c.status().unwrap();
+    assert!(
+        !s.sweeps.contains(&"every-10ps".to_string()),
+        "{:?}",
+        s.sweeps
+    );
+    let fits = "[[sweep]]\nname = \"two-hundred\"\nscheme = \"uniform\"\ncount = 201\nstart_ns = 0.0\nwidth_ns = 50.0\n";
+    c.request(
+        Command::LoadSweep {
+            toml: fits.into(),
+            file: "fits.toml".into(),
+        },
+        T,
+    )
+    .unwrap();
+    assert!(
+        rss() < before + 64 * 1024,
+        "RSS grew from {before} kB to {} kB",
+        rss()
+    );
+    d.shutdown().unwrap();
+}

@@ -46,6 +46,9 @@ pub struct DaemonSection {
     /// Group given the socket ("" keeps the daemon's own group).
     pub socket_group: String,
     pub max_clients: usize,
+    /// Memory the raw sweeps in flight may take, MB: a sweep that cannot fit is refused
+    /// when loaded.
+    pub memory_budget_mb: u64,
     /// A client that has not subscribed and sends no complete request for this long is
     /// let go (its slot freed), s.
     pub idle_timeout_s: f64,
@@ -63,6 +66,7 @@ impl Default for DaemonSection {
             socket_group: String::new(),
             max_clients: 64,
             idle_timeout_s: 30.0,
+            memory_budget_mb: 1024,
             client_queue: 4,
             log_level: "info".into(),
         }
@@ -372,6 +376,13 @@ impl Check<'_> {
         }
         self.range("daemon", "max_clients", d.max_clients, 1, 1024)?;
         self.range("daemon", "idle_timeout_s", d.idle_timeout_s, 0.1, 86_400.0)?;
+        self.range(
+            "daemon",
+            "memory_budget_mb",
+            d.memory_budget_mb,
+            16,
+            1 << 20,
+        )?;
         self.range("daemon", "client_queue", d.client_queue, 1, 256)?;
         if !["error", "warn", "info", "debug", "trace"].contains(&d.log_level.as_str()) {
             return Err(self.fail(
