@@ -34,6 +34,7 @@ fn rust_files(dir: &Path) -> Vec<PathBuf> {
 /// by their folder under `src/`, or folder::file where a folder's files sit in different
 /// layers (io, socket).
 const LAYERS: &[&[&str]] = &[
+    &["io::whole"],
     &["socket::wire", "io::npy", "io::depth_png", "io::ply"],
     &["device"],
     &["acquisition"],
@@ -169,7 +170,8 @@ fn the_layer_check_finds_an_upward_import() {
     let stage = layer_of(&["stage"]).unwrap().0;
     let daemon = layer_of(&["daemon", "state"]).unwrap().0;
     assert!(daemon > stage);
-    assert_eq!(layer_of(&["socket", "wire"]).unwrap().0, 0);
+    assert_eq!(layer_of(&["socket", "wire"]).unwrap().0, 1);
+    assert_eq!(layer_of(&["io", "whole"]).unwrap().0, 0);
     assert!(layer_of(&["socket", "client"]).unwrap().0 > daemon);
 }
 

@@ -33,8 +33,10 @@ pub fn write_depth_png(
                     depth_m.len()
                 ))
             })?;
-    img.save_with_format(path, image::ImageFormat::Png)
-        .map_err(std::io::Error::other)
+    crate::io::whole::write_whole(path, |f| {
+        img.write_to(f, image::ImageFormat::Png)
+            .map_err(std::io::Error::other)
+    })
 }
 
 #[cfg(test)]

@@ -113,27 +113,11 @@ fn write_bytes(path: &Path, dtype: Dtype, shape: &[usize], data: &[u8]) -> Resul
     );
     // Written beside the target and renamed over it once whole, so a full disk or a
     // file-size limit leaves the old file (or none), never a truncated array.
-    let part = partial_path(path);
-    let written = (|| {
-        let mut f = std::io::BufWriter::new(std::fs::File::create(&part)?);
+    crate::io::whole::write_whole(path, |f| {
         f.write_all(&header(dtype, shape))?;
-        f.write_all(data)?;
-        f.flush()?;
-        std::fs::rename(&part, path)
-    })();
-    if written.is_err() {
-        let _ = std::fs::remove_file(&part);
-    }
-    written.map_err(io)
-}
-
-/// Where an array is written before it is renamed to `path`: `.NAME.partial` beside it.
-fn partial_path(path: &Path) -> PathBuf {
-    let name = path
-        .file_name()
-        .map(|n| n.to_string_lossy())
-        .unwrap_or_default();
-    path.with_file_name(format!(".{name}.partial"))
+        f.write_all(data)
+    })
+    .map_err(io)
 }
 
 /// Write `data` (row-major) as a float64 array of `shape`.
@@ -289,13 +273,13 @@ mod tests {
         let p = dir.path().join("a.npy");
         write_f64(&p, &[2], &[1.0, 2.0]).unwrap();
         // A folder where the partial file would go makes the write fail part way.
-        std::fs::create_dir(partial_path(&p)).unwrap();
+        std::fs::create_dir(crate::io::whole::partial_path(&p)).unwrap();
         let e = write_f64(&p, &[3], &[7.0, 8.0, 9.0])
             .unwrap_err()
             .to_string();
         assert!(e.contains("cannot write"), "{e}");
         assert_eq!(read(&p).unwrap().data, vec![1.0, 2.0]);
-        std::fs::remove_dir(partial_path(&p)).unwrap();
+        std::fs::remove_dir(crate::io::whole::partial_path(&p)).unwrap();
         write_f64(&p, &[3], &[7.0, 8.0, 9.0]).unwrap();
         assert_eq!(read(&p).unwrap().data, vec![7.0, 8.0, 9.0]);
         let names: Vec<_> = std::fs::read_dir(dir.path()).unwrap().collect();

@@ -6,7 +6,11 @@ use std::path::Path;
 
 /// Write points (metres) with an intensity as a binary little-endian PLY.
 pub fn write_ply(path: &Path, points: &[(Vec3, f32)]) -> std::io::Result<()> {
-    let mut f = std::io::BufWriter::new(std::fs::File::create(path)?);
+    crate::io::whole::write_whole(path, |f| write_points(f, points))
+}
+
+/// The cloud as PLY into `f`.
+fn write_points(f: &mut impl Write, points: &[(Vec3, f32)]) -> std::io::Result<()> {
     write!(
         f,
         "ply\nformat binary_little_endian 1.0\ncomment pptof point cloud, metres\nelement vertex {}\n\
@@ -18,7 +22,7 @@ pub fn write_ply(path: &Path, points: &[(Vec3, f32)]) -> std::io::Result<()> {
             f.write_all(&v.to_le_bytes())?;
         }
     }
-    f.flush()
+    Ok(())
 }
 
 #[cfg(test)]

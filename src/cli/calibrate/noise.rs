@@ -52,20 +52,6 @@ fn intensity(dir: &Path) -> Result<(Vec<f64>, usize, usize), CliError> {
     Ok((a.data, m, h * w))
 }
 
-/// Write `bytes` beside `path` and rename them over it once whole, so a daemon never
-/// reads half a model.
-fn write_whole(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
-    let name = path
-        .file_name()
-        .map_or("noise.toml".into(), |n| n.to_string_lossy());
-    let part = path.with_file_name(format!(".{name}.partial"));
-    let r = std::fs::write(&part, bytes).and_then(|()| std::fs::rename(&part, path));
-    if r.is_err() {
-        let _ = std::fs::remove_file(&part);
-    }
-    r
-}
-
 pub fn run(a: Args) -> Result<(), CliError> {
     if a.frames == 0 || a.frames > 1_000_000 {
         return Err(CliError::Input(format!(
@@ -100,7 +86,9 @@ pub fn run(a: Args) -> Result<(), CliError> {
         t.pixels.0,
         t.pixels.1
     );
-    write_whole(&a.out, t.model.to_toml(&comment).as_bytes())
+    // Written whole or not at all, so a daemon never reads half a model.
+    let text = t.model.to_toml(&comment);
+    crate::io::whole::write_whole(&a.out, |f| std::io::Write::write_all(f, text.as_bytes()))
         .map_err(|e| CliError::Failed(format!("cannot write {}: {e}", a.out.display())))?;
     println!(
         "{}",
