@@ -82,9 +82,13 @@ start = "small-16"
 }
 
 pub fn spawn(dir: &Path, extra: &str) -> Handle {
-    let cfg = Config::load(&bench_files(dir, extra)).unwrap();
+    spawn_file(&bench_files(dir, extra))
+}
+
+/// The daemon of the config file at `path`, in process, without signals or notifications.
+pub fn spawn_file(path: &Path) -> Handle {
     Handle::spawn(Options {
-        config: cfg,
+        config: Config::load(path).unwrap(),
         socket: None,
         notifier: Notifier::none(),
         signals: false,

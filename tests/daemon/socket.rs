@@ -249,13 +249,7 @@ fn spawn_with_daemon_keys(dir: &Path, keys: &str) -> Handle {
     let text = std::fs::read_to_string(&path).unwrap();
     let text = text.replace("client_queue = 2\n", &format!("client_queue = 2\n{keys}\n"));
     std::fs::write(&path, text).unwrap();
-    Handle::spawn(Options {
-        config: Config::load(&path).unwrap(),
-        socket: None,
-        notifier: Notifier::none(),
-        signals: false,
-    })
-    .unwrap()
+    bench::spawn_file(&path)
 }
 
 /// Slots held by clients that never ask cannot lock the operator out: with every slot
