@@ -23,6 +23,19 @@
 
 use std::f64::consts::PI;
 
+/// The continued fractions' floor (Lentz's method): a denominator nearer zero than this
+/// is taken as this.
+const TINY: f64 = 1e-300;
+
+/// `x`, or [`TINY`] where it is nearer zero.
+fn off_zero(x: f64) -> f64 {
+    if x.abs() < TINY {
+        TINY
+    } else {
+        x
+    }
+}
+
 /// The standard normal upper tail 1 - Phi(u).
 pub fn normal_tail(u: f64) -> f64 {
     0.5 * erfc(u / std::f64::consts::SQRT_2)
@@ -48,14 +61,13 @@ fn erfc(x: f64) -> f64 {
         return 1.0 - 2.0 / PI.sqrt() * sum;
     }
     // Lentz's method for erfc x = exp(-x^2)/sqrt(pi) * 1/(x + 1/2/(x + 1/(x + 3/2/(x + ...)))).
-    let tiny = 1e-300;
     let (mut f, mut c, mut d) = (x, x, 0.0);
     for n in 1..300 {
         let a = n as f64 * 0.5;
         d = x + a * d;
-        d = if d.abs() < tiny { tiny } else { d };
+        d = off_zero(d);
         c = x + a / c;
-        c = if c.abs() < tiny { tiny } else { c };
+        c = off_zero(c);
         d = 1.0 / d;
         let delta = c * d;
         f *= delta;
@@ -111,18 +123,17 @@ pub fn chi2_tail(n: usize, x: f64) -> f64 {
         }
         (1.0 - sum * lead).max(0.0)
     } else {
-        let tiny = 1e-300;
         let mut b = x + 1.0 - a;
-        let mut c = 1.0 / tiny;
+        let mut c = 1.0 / TINY;
         let mut d = 1.0 / b;
         let mut h = d;
         for i in 1..1000 {
             let an = -(i as f64) * (i as f64 - a);
             b += 2.0;
             d = an * d + b;
-            d = if d.abs() < tiny { tiny } else { d };
+            d = off_zero(d);
             c = b + an / c;
-            c = if c.abs() < tiny { tiny } else { c };
+            c = off_zero(c);
             d = 1.0 / d;
             let delta = d * c;
             h *= delta;
@@ -153,11 +164,10 @@ pub fn incomplete_beta(x: f64, a: f64, b: f64) -> f64 {
 }
 
 fn beta_cf(x: f64, a: f64, b: f64) -> f64 {
-    let tiny = 1e-300;
     let (qab, qap, qam) = (a + b, a + 1.0, a - 1.0);
     let mut c = 1.0;
     let mut d = 1.0 - qab * x / qap;
-    d = if d.abs() < tiny { tiny } else { d };
+    d = off_zero(d);
     d = 1.0 / d;
     let mut h = d;
     for m in 1..1000 {
@@ -165,16 +175,16 @@ fn beta_cf(x: f64, a: f64, b: f64) -> f64 {
         let m2 = 2.0 * m;
         let aa = m * (b - m) * x / ((qam + m2) * (a + m2));
         d = 1.0 + aa * d;
-        d = if d.abs() < tiny { tiny } else { d };
+        d = off_zero(d);
         c = 1.0 + aa / c;
-        c = if c.abs() < tiny { tiny } else { c };
+        c = off_zero(c);
         d = 1.0 / d;
         h *= d * c;
         let aa = -(a + m) * (qab + m) * x / ((a + m2) * (qap + m2));
         d = 1.0 + aa * d;
-        d = if d.abs() < tiny { tiny } else { d };
+        d = off_zero(d);
         c = 1.0 + aa / c;
-        c = if c.abs() < tiny { tiny } else { c };
+        c = off_zero(c);
         d = 1.0 / d;
         let delta = d * c;
         h *= delta;

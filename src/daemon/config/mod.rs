@@ -350,6 +350,15 @@ impl Check<'_> {
         }
     }
 
+    /// A probability strictly between 0 and 1.
+    fn rate(&self, table: &str, key: &str, p: f64) -> Result<(), ConfigError> {
+        if p > 0.0 && p < 1.0 {
+            Ok(())
+        } else {
+            Err(self.fail(table, key, p.to_string(), "above 0 and below 1"))
+        }
+    }
+
     fn run(&self, c: &Config) -> Result<(), ConfigError> {
         let d = &c.daemon;
         if d.socket.as_os_str().is_empty() {
@@ -492,23 +501,9 @@ impl Check<'_> {
             ));
         }
         if let Some(r) = p.modulation_false_alarm {
-            if !(r > 0.0 && r < 1.0) {
-                return Err(self.fail(
-                    "depth",
-                    "modulation_false_alarm",
-                    r.to_string(),
-                    "above 0 and below 1",
-                ));
-            }
+            self.rate("depth", "modulation_false_alarm", r)?;
         }
-        if !(p.mixed_false_alarm > 0.0 && p.mixed_false_alarm < 1.0) {
-            return Err(self.fail(
-                "depth",
-                "mixed_false_alarm",
-                p.mixed_false_alarm.to_string(),
-                "above 0 and below 1",
-            ));
-        }
+        self.rate("depth", "mixed_false_alarm", p.mixed_false_alarm)?;
         file_exists("sensor", "file", &c.sensor.file)?;
         if let Err(e) = c.sensor.keys_model().check() {
             return Err(self.fail("sensor", e.key, e.value.to_string(), e.allowed));
