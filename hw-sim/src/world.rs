@@ -461,6 +461,20 @@ impl World {
 
     /// Simulate a sweep over `delays_s` (the reference delays actually in effect).
     pub fn sweep(&self, delays_s: &[f64], noise: Noise, seed: u64) -> Sweep {
+        self.sweep_averaged(delays_s, noise, seed, 1)
+    }
+
+    /// A sweep whose every delay is the mean of `frames` frames (0 counts as 1), each with
+    /// its own noise and quantisation, as the daemon averages `frames_per_delay`. AWGN
+    /// (`Noise::AwgnSnrDb`) is added once to the mean.
+    pub fn sweep_averaged(
+        &self,
+        delays_s: &[f64],
+        noise: Noise,
+        seed: u64,
+        frames: usize,
+    ) -> Sweep {
+        let frames = frames.max(1);
         let (w, h) = (self.pixels.width, self.pixels.height);
         let n = w * h;
         let m = delays_s.len();
@@ -488,13 +502,24 @@ impl World {
         let mut a = vec![0.0; n];
         let mut b = vec![0.0; n];
         let mut rng = Rng::new(seed);
+        let mut d = vec![0.0f64; n];
+        let mut u = vec![0.0f64; n];
         for (j, &s) in delays_s.iter().enumerate() {
-            self.render_taps(&r, s, &sensor, rng.next_u64(), &mut a, &mut b);
-            let d = &mut out.diff[j * n..(j + 1) * n];
-            let u = &mut out.sum[j * n..(j + 1) * n];
-            for i in 0..n {
-                d[i] = (a[i] - b[i]) as f32;
-                u[i] = (a[i] + b[i] - 2.0 * black) as f32;
+            d.fill(0.0);
+            u.fill(0.0);
+            for _ in 0..frames {
+                self.render_taps(&r, s, &sensor, rng.next_u64(), &mut a, &mut b);
+                for i in 0..n {
+                    d[i] += a[i] - b[i];
+                    u[i] += a[i] + b[i] - 2.0 * black;
+                }
+            }
+            let k = frames as f64;
+            for (o, v) in out.diff[j * n..(j + 1) * n].iter_mut().zip(&d) {
+                *o = (v / k) as f32;
+            }
+            for (o, v) in out.sum[j * n..(j + 1) * n].iter_mut().zip(&u) {
+                *o = (v / k) as f32;
             }
         }
         if let Noise::AwgnSnrDb(snr_db) = noise {

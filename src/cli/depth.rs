@@ -83,6 +83,10 @@ pub struct Args {
     /// the --gain/--read-noise/--dark-offset options.
     #[arg(long)]
     noise_file: Option<PathBuf>,
+    /// Frames averaged per delay in sweep.npy (`pptof simulate --frames-per-delay`, the
+    /// daemon's `frames_per_delay`): the sensor model's variance is 1/K of one frame's.
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=10_000))]
+    frames_per_delay: u32,
     /// Conversion gain of the sensor model, electrons per DN (hw-sim's sensor: 1).
     #[arg(long, default_value_t = 1.0)]
     gain_e_per_dn: f64,
@@ -351,7 +355,12 @@ fn noise(
         }
     };
     let mut sigma = vec![0.0; pixels];
-    model.light_map(&intensity.data, 1, a.false_alarm, &mut sigma);
+    model.light_map(
+        &intensity.data,
+        a.frames_per_delay as usize,
+        a.false_alarm,
+        &mut sigma,
+    );
     Ok((Some(sigma), NoiseSource::Model))
 }
 

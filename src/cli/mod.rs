@@ -10,6 +10,7 @@ mod depth;
 pub(crate) mod doctor;
 mod frames;
 mod live;
+mod plan;
 mod psd;
 mod pulsegen;
 pub(crate) mod reference;
@@ -93,6 +94,9 @@ enum Command {
     Pulsegen(pulsegen::Args),
     /// The PMD boards on the USB bus.
     Board(board::Args),
+    /// Plan a sweep: the delays and frames per delay that reach a depth precision in the
+    /// fewest raw frames, written as a sweep file.
+    Plan(plan::Args),
     /// Reproduce the paper's studies: CSV tables, PNG plots and a summary.md.
     Study(study::Args),
     /// The daemon's state, counters, latencies and last fault.
@@ -178,6 +182,7 @@ fn run(command: Command) -> Result<(), CliError> {
         Command::Psd(a) => psd::run(a),
         Command::Pulsegen(a) => pulsegen::run(a),
         Command::Board(a) => board::run(a),
+        Command::Plan(a) => plan::run(a),
         Command::Study(a) => study::run(a),
         Command::Status(a) => live::status(a),
         Command::Watch(a) => live::watch(a),

@@ -30,6 +30,10 @@ pub struct Args {
     /// SNR = mean over the M samples of s^2 / sigma^2, per pixel.
     #[arg(long, allow_hyphen_values = true)]
     snr_db: Option<f64>,
+    /// Frames averaged per delay, each with its own sensor noise (as the daemon's
+    /// `frames_per_delay`); `--snr-db` noise is added once to the mean.
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=10_000))]
+    frames_per_delay: u32,
     /// Seed of the noise.
     #[arg(long, default_value_t = 1)]
     seed: u64,
@@ -60,7 +64,7 @@ pub fn run(a: Args) -> Result<(), CliError> {
         delays.len()
     );
     let delays_s: Vec<f64> = delays.iter().map(|d| d.seconds()).collect();
-    let sweep = world.sweep(&delays_s, noise, a.seed);
+    let sweep = world.sweep_averaged(&delays_s, noise, a.seed, a.frames_per_delay as usize);
     let m = delays.len();
     ensure_dir(&a.out)?;
     let out = |name: &str| a.out.join(name);
@@ -90,8 +94,9 @@ pub fn run(a: Args) -> Result<(), CliError> {
         npy::write_u8(&out("truth_mixed.npy"), &[h, w], &mixed)?;
     }
     println!(
-        "{{\"pixels\": {}, \"delays\": {m}, \"noise\": \"{}\", \"seconds\": {:.3}, \"out\": \"{}\"}}",
+        "{{\"pixels\": {}, \"delays\": {m}, \"frames_per_delay\": {}, \"noise\": \"{}\", \"seconds\": {:.3}, \"out\": \"{}\"}}",
         w * h,
+        a.frames_per_delay,
         match noise {
             Noise::AwgnSnrDb(x) => format!("awgn {x} dB"),
             _ => "sensor".into(),

@@ -16,6 +16,7 @@ pub mod noise;
 pub mod parametric;
 pub mod photon_transfer;
 pub mod placement;
+pub mod planner;
 pub mod reference;
 
 pub use estimate::{Offset, PixelEstimate, Validity};

@@ -7,6 +7,7 @@ pub mod link;
 pub mod output;
 pub mod parametric;
 pub mod plan;
+pub mod population;
 pub mod rmse;
 pub mod runtime;
 pub mod scene;

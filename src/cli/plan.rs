@@ -1,0 +1,266 @@
+//! `pptof plan`: the delays and frames per delay that reach a depth precision over a range
+//! of interest in the fewest raw frames, written as a sweep file the daemon loads as it is.
+//!
+//! Prints one line of JSON: the plan (delays_ns, frames_per_delay, raw_frames,
+//! bench_seconds at the frame rate, the predicted median, p99 and max |z error|), a
+//! uniform set of equal cost over the same window for comparison, and the fewest raw
+//! frames a uniform set needs for the same target.
+
+use super::{load_scene, CliError};
+use crate::daemon::sweeps;
+use crate::depth::noise::SensorNoise;
+use crate::depth::planner::{Limits, Plan, PlanError, Prediction, Problem, Quantile, MIN_DELAYS};
+use crate::device::delay::{DelayPs, DEFAULT_MAX_PS};
+use crate::io::whole::write_whole;
+use crate::study::population::scene_planning;
+use std::io::Write;
+use std::path::PathBuf;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum QuantileArg {
+    Max,
+    P99,
+    Median,
+}
+
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// Scene file [default: the built-in Boehler-star bench].
+    #[arg(long)]
+    scene: Option<PathBuf>,
+    /// The z-depth range of interest, NEAR,FAR in metres: the plan holds for surfaces
+    /// anywhere in it.
+    #[arg(long, allow_hyphen_values = true)]
+    range_m: String,
+    /// The precision to reach, mm of |z error|.
+    #[arg(long)]
+    target_mm: f64,
+    /// Which statistic of the scene's |z error| the target bounds: the largest over the
+    /// pixels, the 99th percentile or the median.
+    #[arg(long, value_enum, default_value_t = QuantileArg::Max)]
+    quantile: QuantileArg,
+    /// Most delays in the sweep.
+    #[arg(long, default_value_t = 16)]
+    max_delays: usize,
+    /// Most frames averaged per delay.
+    #[arg(long, default_value_t = 1000)]
+    max_frames_per_delay: usize,
+    /// Least distance between two delays, ns (two delays closer than this are one
+    /// measurement twice, not two).
+    #[arg(long, default_value_t = 0.2)]
+    min_spacing_ns: f64,
+    /// The camera's frame rate, Hz: bench seconds are raw frames over it.
+    #[arg(long, default_value_t = 5.0)]
+    frame_rate_hz: f64,
+    /// The sensor model from a file `pptof calibrate noise` wrote [default: the scene's
+    /// sensor].
+    #[arg(long)]
+    noise_file: Option<PathBuf>,
+    /// Write the plan as a sweep file here (one `[[sweep]]`).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// The planned sweep's name.
+    #[arg(long, default_value = "planned")]
+    name: String,
+    /// The planned sweep's exposure, µs.
+    #[arg(long, default_value_t = 5000)]
+    exposure_us: u32,
+}
+
+fn input(msg: impl Into<String>) -> CliError {
+    CliError::Input(msg.into())
+}
+
+/// `NEAR,FAR` in metres.
+pub(super) fn parse_range(text: &str) -> Result<(f64, f64), String> {
+    let v: Vec<f64> = text
+        .split(',')
+        .map(|s| s.trim().parse::<f64>())
+        .collect::<Result<_, _>>()
+        .map_err(|_| format!("--range-m {text}: allowed: NEAR,FAR in metres, e.g. 0.24,0.28"))?;
+    match v[..] {
+        [near, far] if near.is_finite() && far.is_finite() && 0.0 < near && near < far => {
+            Ok((near, far))
+        }
+        _ => Err(format!(
+            "--range-m {text}: allowed: NEAR,FAR in metres with 0 < NEAR < FAR"
+        )),
+    }
+}
+
+fn ns(delays: &[DelayPs]) -> String {
+    let v: Vec<String> = delays
+        .iter()
+        .map(|d| format!("{}", d.0 as f64 / 1e3))
+        .collect();
+    format!("[{}]", v.join(", "))
+}
+
+fn prediction_json(p: &Prediction) -> String {
+    format!(
+        "\"predicted_median_m\": {:.6}, \"predicted_p99_m\": {:.6}, \"predicted_max_m\": {:.6}",
+        p.median_m, p.p99_m, p.max_m
+    )
+}
+
+/// The fewest raw frames of a uniform set over `window` that meets the target, and its M.
+fn cheapest_uniform(
+    problem: &Problem,
+    window: (u32, u32),
+    target: f64,
+    q: Quantile,
+    limits: &Limits,
+) -> Option<(usize, usize)> {
+    let qf = problem.population.quantile_factor(q);
+    (MIN_DELAYS..=limits.max_delays.max(MIN_DELAYS))
+        .filter_map(|m| {
+            let ds: Vec<f64> = Problem::uniform(m, window)
+                .iter()
+                .map(|d| d.seconds())
+                .collect();
+            let k = (problem.worst_bound(&ds) * qf / target).powi(2).ceil();
+            (k.is_finite() && k <= limits.max_frames_per_delay as f64)
+                .then_some((m * (k as usize).max(1), m))
+        })
+        .min()
+}
+
+/// The sweep file of `plan`, with a comment saying what it was planned for.
+fn sweep_file(a: &Args, plan: &Plan, q: Quantile, scene: &str) -> String {
+    format!(
+        "# Planned by `pptof plan`: scene {scene}, z-depth {range} m, target {t} mm ({q}).\n\
+         # Predicted |z error|: median {med:.2} mm, p99 {p99:.2} mm, max {max:.2} mm;\n\
+         # {raw} raw frames, {secs:.1} s at {fps} fps.\n\
+         [[sweep]]\n\
+         name = {name}\n\
+         scheme = \"explicit\"\n\
+         delays_ns = {delays}\n\
+         frames_per_delay = {k}\n\
+         exposure_us = {exp}\n\
+         repeat = 0\n",
+        range = a.range_m,
+        t = a.target_mm,
+        q = q.name(),
+        med = plan.predicted.median_m * 1e3,
+        p99 = plan.predicted.p99_m * 1e3,
+        max = plan.predicted.max_m * 1e3,
+        raw = plan.raw_frames(),
+        secs = plan.raw_frames() as f64 / a.frame_rate_hz,
+        fps = a.frame_rate_hz,
+        name = toml::Value::String(a.name.clone()),
+        delays = ns(&plan.delays),
+        k = plan.frames_per_delay,
+        exp = a.exposure_us,
+    )
+}
+
+pub fn run(a: Args) -> Result<(), CliError> {
+    let range = parse_range(&a.range_m).map_err(input)?;
+    if !(a.target_mm.is_finite() && a.target_mm > 0.0) {
+        return Err(input(format!(
+            "--target-mm {}: allowed: a positive precision in mm",
+            a.target_mm
+        )));
+    }
+    if !(a.frame_rate_hz.is_finite() && a.frame_rate_hz > 0.0 && a.frame_rate_hz <= 1e4) {
+        return Err(input(format!(
+            "--frame-rate-hz {}: allowed: above 0, at most 10000",
+            a.frame_rate_hz
+        )));
+    }
+    if !(a.min_spacing_ns.is_finite() && (0.0..=50.0).contains(&a.min_spacing_ns)) {
+        return Err(input(format!(
+            "--min-spacing-ns {}: allowed: 0 to 50 ns",
+            a.min_spacing_ns
+        )));
+    }
+    if !(MIN_DELAYS..=256).contains(&a.max_delays) {
+        return Err(input(format!(
+            "--max-delays {}: allowed: {MIN_DELAYS} to 256",
+            a.max_delays
+        )));
+    }
+    if !(1..=100_000).contains(&a.max_frames_per_delay) {
+        return Err(input(format!(
+            "--max-frames-per-delay {}: allowed: 1 to 100000",
+            a.max_frames_per_delay
+        )));
+    }
+    let q = match a.quantile {
+        QuantileArg::Max => Quantile::Max,
+        QuantileArg::P99 => Quantile::P99,
+        QuantileArg::Median => Quantile::Median,
+    };
+    let scene = load_scene(a.scene.as_ref())?;
+    let scene_name = a
+        .scene
+        .as_ref()
+        .map_or("the built-in Boehler bench".into(), |p| {
+            p.display().to_string()
+        });
+    eprintln!("pptof: building the world ...");
+    let world = hw_sim::world::World::new(scene)?;
+    let noise = match &a.noise_file {
+        Some(p) => SensorNoise::load(p).map_err(input)?,
+        None => SensorNoise {
+            electrons_per_dn: world.sensor.electrons_per_dn,
+            read_noise_e: world.sensor.read_noise_e,
+            dark_offset_dn: 0.0,
+            quantized: world.sensor.quantize,
+        },
+    };
+    eprintln!(
+        "pptof: the scene's pixels in {}..{} m ...",
+        range.0, range.1
+    );
+    let planning = scene_planning(&world, range, &noise).map_err(input)?;
+    let limits = Limits {
+        max_delays: a.max_delays,
+        max_frames_per_delay: a.max_frames_per_delay,
+        window_ps: planning.window_ps,
+        min_spacing_ps: (a.min_spacing_ns * 1e3).round() as u32,
+    };
+    eprintln!(
+        "pptof: planning for {} pixels, delays in {:.2}-{:.2} ns ...",
+        planning.pixels,
+        limits.window_ps.0 as f64 / 1e3,
+        limits.window_ps.1 as f64 / 1e3
+    );
+    let problem = planning.problem();
+    let target = a.target_mm * 1e-3;
+    let plan = problem.plan(target, q, &limits).map_err(|e| match e {
+        PlanError::Input(m) => input(m),
+        e => CliError::Failed(e.to_string()),
+    })?;
+    let uniform = Problem::uniform(plan.delays.len(), limits.window_ps);
+    let uniform_predicted = problem.predict(&uniform, plan.frames_per_delay);
+    let cheapest = cheapest_uniform(&problem, limits.window_ps, target, q, &limits);
+    if let Some(out) = &a.out {
+        let text = sweep_file(&a, &plan, q, &scene_name);
+        // What the daemon will load: checked before it is written.
+        sweeps::parse(&text, out, DEFAULT_MAX_PS).map_err(|e| CliError::Failed(e.to_string()))?;
+        write_whole(out, |f| f.write_all(text.as_bytes()))
+            .map_err(|e| CliError::Failed(format!("cannot write {}: {e}", out.display())))?;
+    }
+    println!(
+        "{{\"quantile\": \"{}\", \"target_m\": {target}, \"pixels\": {}, \"window_ns\": [{}, {}], \
+         \"delays_ns\": {}, \"frames_per_delay\": {}, \"raw_frames\": {}, \"bench_seconds\": {:.3}, {}, \
+         \"uniform\": {{\"delays_ns\": {}, \"frames_per_delay\": {}, \"raw_frames\": {}, {}}}, \
+         \"uniform_raw_frames_for_target\": {}}}",
+        q.name(),
+        planning.pixels,
+        limits.window_ps.0 as f64 / 1e3,
+        limits.window_ps.1 as f64 / 1e3,
+        ns(&plan.delays),
+        plan.frames_per_delay,
+        plan.raw_frames(),
+        plan.raw_frames() as f64 / a.frame_rate_hz,
+        prediction_json(&plan.predicted),
+        ns(&uniform),
+        plan.frames_per_delay,
+        plan.raw_frames(),
+        prediction_json(&uniform_predicted),
+        cheapest.map_or("null".into(), |c| c.0.to_string()),
+    );
+    Ok(())
+}

@@ -1,0 +1,194 @@
+use super::*;
+use crate::depth::ml::{MlParams, MlPlan};
+use crate::depth::model_curves::Source;
+use hw_sim::rng::Rng;
+
+/// The LiFiMAX model curve, a 0-10 ns window and the taus whose peaks fall in its middle.
+fn setting() -> (ReferenceCurve, (u32, u32), Vec<f64>) {
+    let (r, window) = Source::LiFiMax.model();
+    let peak = r.peak_lag();
+    let taus = (0..33)
+        .map(|k| 3e-9 - peak + 4e-9 * k as f64 / 32.0)
+        .collect();
+    (r, (0, (window * 1e12) as u32), taus)
+}
+
+fn limits(window_ps: (u32, u32)) -> Limits {
+    Limits {
+        max_delays: 8,
+        max_frames_per_delay: 10_000,
+        window_ps,
+        min_spacing_ps: 200,
+    }
+}
+
+/// Q(h) for n equal pixels against the closed forms: the median and p99 of |N(0, 1)|, and
+/// the median of the largest of n, (1 - 2 Q(x))^n = 1/2.
+#[test]
+fn the_quantile_factors_are_those_of_the_normal() {
+    let pop = Population::new(
+        &[1.0; 1000],
+        &[1.0 / SPEED_OF_LIGHT; 1000],
+        &[1.0; 1000],
+        1.0,
+    );
+    assert!((pop.quantile_factor(Quantile::Median) - 0.674_49).abs() < 1e-4);
+    assert!((pop.quantile_factor(Quantile::P99) - 2.575_83).abs() < 1e-4);
+    let x = pop.quantile_factor(Quantile::Max);
+    let p = (1.0 - 2.0 * normal_tail(x)).powi(1000);
+    assert!((p - 0.5).abs() < 1e-6, "{p}");
+    // Weighted: 10 entries standing for 100 pixels each are 1000 pixels.
+    let w = Population::new(&[1.0; 10], &[1.0 / SPEED_OF_LIGHT; 10], &[1.0; 10], 100.0);
+    assert_eq!(w.pixels(), 1000.0);
+    assert!((w.quantile_factor(Quantile::Max) - x).abs() < 1e-9);
+    // Dark pixels (a = 0), NaN noise and zero factors are left out.
+    let mixed = Population::new(
+        &[0.0, 1.0, f64::NAN, 1.0],
+        &[1.0, 1.0, 1.0, 0.0],
+        &[1.0; 4],
+        1.0,
+    );
+    assert_eq!(mixed.pixels(), 1.0);
+}
+
+/// The prediction against the ML estimator itself: 20,000 pixels of three brightnesses at
+/// the range's worst tau, K frames of Gaussian noise averaged, estimated with the noise
+/// known. The measured median, p99 and largest |z error| are within 10, 10 and 20 % of
+/// the predicted ones.
+#[test]
+fn predictions_match_the_estimator_at_the_worst_tau() {
+    let (r, window, taus) = setting();
+    let n = 20_000;
+    let kinds = [(1.0, 0.02), (2.0, 0.02), (4.0, 0.05)];
+    let amp: Vec<f64> = (0..n).map(|i| kinds[i % 3].0).collect();
+    let sig: Vec<f64> = (0..n).map(|i| kinds[i % 3].1).collect();
+    let dz = 0.5;
+    let pop = Population::new(&amp, &sig, &vec![dz; n], 1.0);
+    let problem = Problem {
+        reference: &r,
+        population: &pop,
+        taus: taus.clone(),
+    };
+    let delays = Problem::uniform(5, window);
+    let k = 4;
+    let predicted = problem.predict(&delays, k);
+    let ds: Vec<f64> = delays.iter().map(|d| d.seconds()).collect();
+    let worst = taus
+        .iter()
+        .copied()
+        .max_by(|a, b| {
+            let g = |t: f64| crlb_tau(&r, &ds, t, 1.0, 1.0, Offset::Free).unwrap();
+            g(*a).total_cmp(&g(*b))
+        })
+        .unwrap();
+    let plan = MlPlan::new(&r, &ds, &MlParams::default()).unwrap();
+    let mut work = vec![0.0; plan.scratch_len()];
+    let mut rng = Rng::new(17);
+    let mut errors = Vec::with_capacity(n);
+    let mut m = vec![0.0; ds.len()];
+    for i in 0..n {
+        let sd = sig[i] / (k as f64).sqrt();
+        for (mj, &s) in m.iter_mut().zip(&ds) {
+            *mj = amp[i] * r.eval(s - worst) + 0.3 + sd * rng.normal();
+        }
+        let e = plan.estimate(&m, Some(sd), &mut work);
+        assert!(e.validity.is_valid(), "pixel {i}: {:?}", e.validity);
+        errors.push(((e.path_m - worst * SPEED_OF_LIGHT) * dz).abs());
+    }
+    errors.sort_by(f64::total_cmp);
+    let median = errors[n / 2];
+    let p99 = errors[n * 99 / 100];
+    let max = errors[n - 1];
+    let close = |got: f64, want: f64, tol: f64| (got / want - 1.0).abs() < tol;
+    assert!(
+        close(median, predicted.median_m, 0.1),
+        "{median} vs {predicted:?}"
+    );
+    assert!(close(p99, predicted.p99_m, 0.1), "{p99} vs {predicted:?}");
+    assert!(close(max, predicted.max_m, 0.2), "{max} vs {predicted:?}");
+}
+
+/// A plan meets its target with the fewest frames per delay its set allows (one fewer
+/// would miss), keeps its delays on the grid, in the window and apart, and its set is no
+/// worse than the uniform one it started from.
+#[test]
+fn a_plan_is_the_cheapest_that_meets_the_target() {
+    let (r, window, taus) = setting();
+    let pop = Population::new(&[1.0; 100], &[0.005; 100], &[0.5; 100], 1000.0);
+    let problem = Problem {
+        reference: &r,
+        population: &pop,
+        taus,
+    };
+    for q in [Quantile::Max, Quantile::P99, Quantile::Median] {
+        let target = 0.002;
+        let p = problem.plan(target, q, &limits(window)).unwrap();
+        assert!(p.predicted.get(q) <= target, "{q:?}: {p:?}");
+        if p.frames_per_delay > 1 {
+            let fewer = problem.predict(&p.delays, p.frames_per_delay - 1);
+            assert!(fewer.get(q) > target, "{q:?}: {p:?}");
+        }
+        let ps: Vec<u32> = p.delays.iter().map(|d| d.0).collect();
+        assert!(ps
+            .iter()
+            .all(|&d| d % 10 == 0 && (window.0..=window.1).contains(&d)));
+        assert!(ps.windows(2).all(|w| w[1] >= w[0] + 200), "{ps:?}");
+        let m = p.delays.len();
+        let ds = |s: &[DelayPs]| s.iter().map(|d| d.seconds()).collect::<Vec<_>>();
+        let uniform = Problem::uniform(m, window);
+        assert!(problem.worst_bound(&ds(&p.delays)) <= problem.worst_bound(&ds(&uniform)));
+        // No plan of fewer raw frames exists among the uniform sets either.
+        for mu in MIN_DELAYS..=8 {
+            let g = problem.worst_bound(&ds(&Problem::uniform(mu, window)));
+            let k = ((g * pop.quantile_factor(q) / target).powi(2)).ceil() as usize;
+            assert!(
+                mu * k.max(1) >= p.raw_frames(),
+                "{q:?}: uniform M = {mu} K = {k}"
+            );
+        }
+    }
+}
+
+/// What cannot be planned says why: no pixels, a window too narrow for four delays at the
+/// spacing, a target beyond the frame limit, a target that is not a precision.
+#[test]
+fn what_cannot_be_planned_is_refused_with_the_reason() {
+    let (r, window, taus) = setting();
+    let empty = Population::new(&[0.0], &[1.0], &[1.0], 1.0);
+    let p = Problem {
+        reference: &r,
+        population: &empty,
+        taus: taus.clone(),
+    };
+    assert_eq!(
+        p.plan(0.01, Quantile::Max, &limits(window)),
+        Err(PlanError::EmptyPopulation)
+    );
+    let pop = Population::new(&[1.0], &[0.05], &[0.5], 1.0);
+    let p = Problem {
+        reference: &r,
+        population: &pop,
+        taus,
+    };
+    let narrow = Limits {
+        window_ps: (1000, 1500),
+        ..limits(window)
+    };
+    assert!(matches!(
+        p.plan(0.01, Quantile::Max, &narrow),
+        Err(PlanError::WindowTooNarrow { .. })
+    ));
+    let few = Limits {
+        max_frames_per_delay: 2,
+        ..limits(window)
+    };
+    let e = p.plan(1e-6, Quantile::Max, &few).unwrap_err();
+    assert!(matches!(e, PlanError::Unreachable { .. }), "{e}");
+    assert!(e.to_string().contains("best:"), "{e}");
+    for bad in [0.0, -1.0, f64::NAN, f64::INFINITY] {
+        assert!(matches!(
+            p.plan(bad, Quantile::Max, &limits(window)),
+            Err(PlanError::Input(_))
+        ));
+    }
+}

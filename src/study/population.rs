@@ -1,0 +1,148 @@
+//! A scene's pixels as the sweep planner sees them ([`crate::depth::planner`]): for every
+//! lit pixel whose surface lies in the depth range of interest, its amplitude (from a
+//! noise-free sweep through the ML estimator, so in the reference's own units), one
+//! frame's noise from the scene's sensor (the noise model of docs/depth.md on its A + B)
+//! and |dz/dpath| along its ray (the bistatic geometry, eqs. 20-22). `pptof plan` and
+//! `pptof study plan` both plan from it.
+
+use crate::depth::estimate::Offset;
+use crate::depth::ml::{MlParams, MlPlan};
+use crate::depth::noise::SensorNoise;
+use crate::depth::placement::Placement;
+use crate::depth::planner::{Population, Problem};
+use crate::depth::reference::{correlation_rows, default_lag_grid, ReferenceCurve};
+use crate::device::delay::{DelayPs, DEFAULT_MAX_PS, GRID_PS};
+use hw_sim::units::SPEED_OF_LIGHT;
+use hw_sim::world::{Noise, World};
+
+/// Most pixels the planner weighs (a regular sample of larger frames).
+pub const MAX_SAMPLES: usize = 20_000;
+
+/// A scene prepared for planning.
+pub struct ScenePlanning {
+    pub reference: ReferenceCurve,
+    pub population: Population,
+    /// Taus of the paths the range holds over the planned pixels' rays (s).
+    pub taus: Vec<f64>,
+    /// The delays that can see the range: every tau's peak +- one main-lobe width, within
+    /// the delayer's 0-50 ns, ps.
+    pub window_ps: (u32, u32),
+    /// Lit pixels of the frame in the range (what the population stands for).
+    pub pixels: usize,
+}
+
+impl ScenePlanning {
+    pub fn problem(&self) -> Problem<'_> {
+        Problem {
+            reference: &self.reference,
+            population: &self.population,
+            taus: self.taus.clone(),
+        }
+    }
+}
+
+/// The daemon's reference for a simulated world (its own correlation on the default grid).
+pub fn world_reference(world: &World) -> Result<ReferenceCurve, String> {
+    let grid = default_lag_grid(world.source.default_window());
+    ReferenceCurve::from_rows(&correlation_rows(&world.correlation, grid))
+        .map_err(|e| e.to_string())
+}
+
+/// Plan for `world`'s pixels whose true z-depth is in `near..=far` (m), with `noise` the
+/// sensor's model (its dark offset is not used: the simulated sums have it removed).
+pub fn scene_planning(
+    world: &World,
+    (near, far): (f64, f64),
+    noise: &SensorNoise,
+) -> Result<ScenePlanning, String> {
+    if !(near.is_finite() && far.is_finite() && 0.0 < near && near < far) {
+        return Err(format!(
+            "range {near}..{far} m: allowed: 0 < near < far, finite"
+        ));
+    }
+    let reference = world_reference(world)?;
+    let placement = Placement::from_scene(&world.scene, None);
+    let p = &world.pixels;
+    let n = p.width * p.height;
+    let in_range: Vec<usize> = (0..n)
+        .filter(|&i| p.hit[i] && p.signal_e[i] > 0.0)
+        .filter(|&i| (near..=far).contains(&p.truth_depth_m[i]))
+        .collect();
+    if in_range.is_empty() {
+        return Err(format!(
+            "no lit pixel of the scene sees a surface between {near} and {far} m"
+        ));
+    }
+    let (emitter, camera, d_o) = (
+        placement.emitter(),
+        placement.camera(),
+        world.scene.scene.depth_offset_m,
+    );
+    let path_at = |i: usize, z: f64| {
+        let t = placement.point_at_depth(i, z);
+        (t - emitter).norm() + (t - camera).norm() + d_o
+    };
+    let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+    for &i in &in_range {
+        lo = lo.min(path_at(i, near));
+        hi = hi.max(path_at(i, far));
+    }
+    let (peak, lobe) = (reference.peak_lag(), reference.main_lobe_width());
+    let to_ps = |s: f64| (s * 1e12).clamp(0.0, DEFAULT_MAX_PS as f64) as u32 / GRID_PS * GRID_PS;
+    let window_ps = (
+        to_ps(lo / SPEED_OF_LIGHT + peak - lobe),
+        to_ps(hi / SPEED_OF_LIGHT + peak + lobe),
+    );
+    // The amplitudes: a noise-free sweep of 16 delays over the window, estimated.
+    let delays: Vec<f64> = (0..16)
+        .map(|j| {
+            let ps = window_ps.0 + (window_ps.1 - window_ps.0) * j / 15;
+            DelayPs(ps / GRID_PS * GRID_PS).seconds()
+        })
+        .collect();
+    let stride = in_range.len().div_ceil(MAX_SAMPLES).max(1);
+    let sample: Vec<usize> = in_range.iter().copied().step_by(stride).collect();
+    let sweep = world.sweep(&delays, Noise::None, 0);
+    let plan = MlPlan::new(
+        &reference,
+        &delays,
+        &MlParams {
+            offset: Offset::Free,
+            ..MlParams::default()
+        },
+    )
+    .map_err(|e| e.to_string())?;
+    let mut work = vec![0.0; plan.scratch_len()];
+    let noise = SensorNoise {
+        dark_offset_dn: 0.0,
+        ..*noise
+    };
+    let m = delays.len();
+    let (mut amp, mut sigma, mut dz) = (Vec::new(), Vec::new(), Vec::new());
+    let mut samples = vec![0.0; m];
+    for &i in &sample {
+        let mut sum = 0.0;
+        for (j, v) in samples.iter_mut().enumerate() {
+            *v = sweep.diff[j * n + i] as f64;
+            sum += sweep.sum[j * n + i] as f64;
+        }
+        let e = plan.estimate(&samples, Some(1.0), &mut work);
+        if !e.validity.is_valid() {
+            continue;
+        }
+        let z = p.truth_depth_m[i];
+        let h = 1e-4;
+        let slope = (path_at(i, z + h) - path_at(i, z - h)) / (2.0 * h);
+        amp.push(e.amplitude);
+        sigma.push(noise.variance_dn2(sum / m as f64, 1).sqrt());
+        dz.push(1.0 / slope);
+    }
+    let weight = in_range.len() as f64 / amp.len().max(1) as f64;
+    Ok(ScenePlanning {
+        reference,
+        population: Population::new(&amp, &sigma, &dz, weight),
+        taus: Problem::taus_of_paths(lo, hi, 33),
+        window_ps,
+        pixels: in_range.len(),
+    })
+}
