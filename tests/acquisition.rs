@@ -5,7 +5,7 @@
 use hw_sim::bench::{SimBench, BAUD, GENERATOR_ADDR};
 use hw_sim::scene::SceneConfig;
 use hw_sim::world::World;
-use pptof::acquisition::{Acquisition, AcquisitionParams, State};
+use pptof::acquisition::{Acquisition, AcquisitionParams, Settle, State};
 use pptof::depth::frame::{DepthFrame, Estimator, Samples, Scratch, Sigma};
 use pptof::depth::ml::{MlParams, MlPlan};
 use pptof::depth::reference::ReferenceCurve;
@@ -17,6 +17,7 @@ use pptof::device::prologix::Prologix;
 use pptof::device::psd::Psd;
 use pptof::device::pulsegen::{PulseSettings, Slope, ThresholdGenerator};
 use std::path::Path;
+use std::sync::atomic::Ordering;
 
 mod bench;
 use bench::LIFIMAX;
@@ -149,11 +150,9 @@ fn a_reused_sweep_buffer_holds_only_the_new_sweep_and_averages_right() {
         .replace("read_noise_e = 5.0", "read_noise_e = 0.0")
         .replace("shot_noise = true", "shot_noise = false");
     let bench = bench_from(dir.path(), scene);
-    let params = AcquisitionParams {
-        settle_frames: 0,
-        ..AcquisitionParams::default()
-    };
-    let mut acq = acquisition(&bench, true, params);
+    // Settling by the board's clock, so that no frame exposed before its delay (the
+    // stream's first one) is averaged in.
+    let mut acq = acquisition(&bench, true, AcquisitionParams::default());
     let first: Vec<DelayPs> = (0..6).map(|i| DelayPs(17_500 + 1_500 * i)).collect();
     let second: Vec<DelayPs> = (0..3).map(|i| DelayPs(20_100 + 900 * i)).collect();
     let fresh = acq.sweep(&second).unwrap();
@@ -216,4 +215,126 @@ fn without_the_generator_the_board_sees_no_reference_and_depth_says_no_signal() 
     );
     // The generator's output is off at power-up: taps see no modulation, A - B is noise.
     assert!(out.valid_fraction() < 0.05, "{}", out.valid_fraction());
+}
+
+/// The noiseless bench, its delayer and board opened and configured (5 ms, 5 fps), the
+/// first of `delays` preset before the stream starts, as the daemon does.
+fn synced(
+    dir: &Path,
+    params: AcquisitionParams,
+    first: DelayPs,
+) -> (SimBench, Acquisition<PmdBoard<SimLink>>) {
+    let scene = std::fs::read_to_string(LIFIMAX)
+        .unwrap()
+        .replace("read_noise_e = 5.0", "read_noise_e = 0.0")
+        .replace("shot_noise = true", "shot_noise = false");
+    let bench = bench_from(dir, scene);
+    let mut generator = ThresholdGenerator::Hp8112a {
+        gpib: Prologix::open(&bench.gpib_path(), BAUD).unwrap(),
+        addr: GENERATOR_ADDR,
+    };
+    generator.apply(&THRESHOLD).unwrap();
+    let psd = Psd::open(&bench.psd_path(), BAUD).unwrap();
+    let mut board = PmdBoard::open(SimLink(bench.board.clone())).unwrap();
+    board.configure(5000, 5.0, true).unwrap();
+    let mut acq = Acquisition::new(psd, board, params);
+    acq.preset(first).unwrap();
+    let started = std::time::Instant::now();
+    acq.board.start().unwrap();
+    acq.stream_started(started);
+    (bench, acq)
+}
+
+fn auto_params(frames: usize) -> AcquisitionParams {
+    AcquisitionParams {
+        frames_per_delay: frames,
+        ..AcquisitionParams::default()
+    }
+}
+
+/// Settling by the board's clock (the default): a sweep of M = 4 delays x K = 3 frames on
+/// the simulated board at 5 fps uses exactly 12 raw frames and discards none, its bench
+/// time is 11 frame periods and one exposure, and every frame had its delay: the noiseless
+/// sweep is bit for bit the one taken with a settle frame after every change (the old,
+/// safe way), which took 16 frames.
+#[test]
+fn auto_settling_uses_every_frame_and_each_has_its_delay() {
+    let delays: Vec<DelayPs> = (0..4).map(|i| DelayPs(17_500 + 2_000 * i)).collect();
+    let dir = tempfile::tempdir().unwrap();
+    let (_bench, mut acq) = synced(dir.path(), auto_params(3), delays[0]);
+    let first = acq.sweep(&delays).unwrap();
+    let again = acq.sweep(&delays).unwrap();
+    for s in [&first, &again] {
+        assert_eq!(
+            (s.bench.used, s.bench.discarded()),
+            (12, 0),
+            "{:?}",
+            s.bench
+        );
+        assert_eq!(
+            s.bench.last_end_us - s.bench.first_start_us,
+            11 * 200_000 + 5_000
+        );
+    }
+    let dir2 = tempfile::tempdir().unwrap();
+    let settled = AcquisitionParams {
+        settle: Settle::Frames(1),
+        ..auto_params(3)
+    };
+    let (_b2, mut old) = synced(dir2.path(), settled, delays[0]);
+    let reference = old.sweep(&delays).unwrap();
+    // One settle frame after each change; the first delay was preset, so no change.
+    assert_eq!(
+        (reference.bench.used, reference.bench.discarded_settle),
+        (12, 3)
+    );
+    assert!(reference.diff.iter().any(|&v| v.abs() > 10.0), "signal");
+    assert!(
+        first.diff == reference.diff,
+        "a frame of another delay was kept"
+    );
+    assert!(
+        again.diff == reference.diff,
+        "a frame of another delay was kept"
+    );
+}
+
+/// A delayer that takes 250 ms over one change (past the next exposure's start, 195 ms
+/// after the last one ended; the driver waits 300 ms for a reply) costs exactly that one
+/// frame, counted as late. The frames kept are the right ones (the sweep equals the clean one bit for bit),
+/// where keeping every frame (`settle_frames = 0`) takes the stale one and differs.
+#[test]
+fn a_late_acknowledgement_costs_exactly_the_frames_it_overlaps() {
+    let delays: Vec<DelayPs> = (0..4).map(|i| DelayPs(17_500 + 2_000 * i)).collect();
+    let dir = tempfile::tempdir().unwrap();
+    let (bench, mut acq) = synced(dir.path(), auto_params(2), delays[0]);
+    let clean = acq.sweep(&delays).unwrap();
+    for (busy_ms, lost) in [(250, 1), (120, 0)] {
+        // The next command is the first delay's set (it differs from the last delay held).
+        bench
+            .psd
+            .faults()
+            .late_once_ms
+            .store(busy_ms, Ordering::SeqCst);
+        let s = acq.sweep(&delays).unwrap();
+        assert_eq!(
+            (
+                s.bench.used,
+                s.bench.discarded_late,
+                s.bench.discarded_settle
+            ),
+            (8, lost, 0),
+            "{busy_ms} ms"
+        );
+        assert!(s.diff == clean.diff, "{busy_ms} ms: a stale frame was kept");
+    }
+    acq.params.settle = Settle::Frames(0);
+    bench.psd.faults().late_once_ms.store(250, Ordering::SeqCst);
+    let careless = acq.sweep(&delays).unwrap();
+    assert_eq!(careless.bench.discarded(), 0);
+    assert!(clean.diff.iter().any(|&v| v.abs() > 10.0), "signal");
+    assert!(
+        careless.diff != clean.diff,
+        "without settling the frame exposed before the change is averaged in"
+    );
 }

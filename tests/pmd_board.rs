@@ -3,6 +3,7 @@
 //! every fault gives its documented outcome.
 
 use hw_sim::instruments::pmd_board::SimBoard;
+use hw_sim::instruments::psd::DelayLine;
 use hw_sim::scene::SceneConfig;
 use hw_sim::world::World;
 use pptof::device::pmd::driver::{BoardError, PmdBoard};
@@ -10,7 +11,6 @@ use pptof::device::pmd::link::UsbError;
 use pptof::device::pmd::protocol::{REG_EXPOSURE_US, REG_MODULATION};
 use pptof::device::pmd::sim::SimLink;
 use std::path::Path;
-use std::sync::atomic::{AtomicU32, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
@@ -32,12 +32,12 @@ fn world() -> Arc<World> {
 
 fn board() -> (
     Arc<World>,
-    Arc<AtomicU32>,
+    Arc<DelayLine>,
     Arc<Mutex<SimBoard>>,
     PmdBoard<SimLink>,
 ) {
     let w = world();
-    let delay = Arc::new(AtomicU32::new(0));
+    let delay = Arc::new(DelayLine::new(0));
     let sim = Arc::new(Mutex::new(SimBoard::new(w.clone(), delay.clone(), 1)));
     let b = PmdBoard::open(SimLink(sim.clone())).unwrap();
     (w, delay, sim, b)
@@ -71,7 +71,7 @@ fn info_registers_and_configuration_verify() {
 fn frames_match_the_forward_model_and_carry_the_delay_at_exposure_start() {
     let (w, delay, sim, mut b) = board();
     b.configure(5000, 5.0, true).unwrap();
-    delay.store(10_000, Ordering::SeqCst);
+    delay.set(10_000);
     b.start().unwrap();
     let f0 = b.next_frame(FRAME).unwrap();
     assert_eq!(
@@ -91,7 +91,7 @@ fn frames_match_the_forward_model_and_carry_the_delay_at_exposure_start() {
     // Change the delay while frame 1 is on the wire: frame 1 keeps 10 ns, frame 2 has 30 ns.
     let mut buf = vec![0u8; 64];
     sim.lock().unwrap().bulk_in(0x81, &mut buf).unwrap(); // frame 1 has started
-    delay.store(30_000, Ordering::SeqCst);
+    delay.set(30_000);
     let mut resync = PmdBoard::open(SimLink(sim.clone())).unwrap();
     let f1 = resync.next_frame(FRAME).unwrap();
     let f2 = resync.next_frame(FRAME).unwrap();
@@ -191,7 +191,7 @@ fn the_board_sees_the_reference_only_while_the_generator_provides_it() {
     sim.lock()
         .unwrap()
         .set_reference_gate(Arc::new(gpib_sim.reference_ok(10)));
-    delay.store(20_000, Ordering::SeqCst);
+    delay.set(20_000);
     b.configure(5000, 5.0, true).unwrap();
     b.start().unwrap();
     let correlation = |f: &pptof::device::pmd::protocol::RawFrame| -> i64 {

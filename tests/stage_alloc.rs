@@ -75,6 +75,7 @@ fn small() -> Small {
         sequences: vec![vec![0]; 16],
         saturated: vec![false; w * h],
         frames_dropped: 0,
+        bench: Default::default(),
         completed: None,
     };
     let t = world.correlation.table(-50e-9, 25e-12, 4001);

@@ -2,10 +2,22 @@
 //! it assembles (DESIGN.md's data flow: drivers -> acquisition -> sweep assembler).
 //!
 //! For each delay of a sweep: **Set** the delayer, **AwaitAck** its read-back, **Settle**
-//! (discard the frames whose exposure may have begun before the acknowledgement; one by
-//! default, the frame in flight), **Capture** the frames to average, each tagged with the
-//! delay the delayer acknowledged and the threshold in force. A frame never carries a delay
-//! that was only requested. Sequence gaps in the board's stream are counted as drops.
+//! (discard the frames whose exposure may have begun before the acknowledgement),
+//! **Capture** the frames to average, each tagged with the delay the delayer acknowledged
+//! and the threshold in force. A frame never carries a delay that was only requested.
+//! Sequence gaps in the board's stream are counted as drops.
+//!
+//! **Settling by the board's clock** ([`Settle::Auto`], the default). Every frame carries
+//! its exposure start on the board's clock. The acquisition keeps the pair (arrival on the
+//! host's clock, exposure end on the board's) of least difference seen since the stream
+//! started: that difference is the clocks' offset plus the shortest transfer, so the
+//! board's time of an acknowledgement is at most its host time mapped through that pair
+//! plus the margin (a bound on the shortest transfer). A frame whose exposure began after
+//! that is kept; one that began earlier is discarded and counted as late. With the delayer
+//! answering in about 5 ms and 195 ms between two exposures at 5 fps, no frame is lost;
+//! a reply slowed past the next exposure costs that one frame. The bound only errs towards
+//! discarding: a board clock that runs slow, a buffered frame, a late reply all discard,
+//! never keep. [`Settle::Frames`] discards a fixed count after every change instead.
 
 use crate::device::delay::DelayPs;
 use crate::device::pmd::camera::Camera;
@@ -13,6 +25,7 @@ use crate::device::pmd::driver::BoardError;
 use crate::device::pmd::protocol::RawFrame;
 use crate::device::psd::{Psd, PsdError};
 use crate::device::pulsegen::PulseSettings;
+use std::collections::VecDeque;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -30,13 +43,31 @@ pub enum State {
     Done,
 }
 
+/// How the frames after a delay change are judged.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Settle {
+    /// By the board's clock: discard only frames whose exposure may have begun before the
+    /// acknowledgement; `margin` bounds the shortest transfer of a frame to the host.
+    Auto { margin: Duration },
+    /// Discard this many frames after every acknowledged change.
+    Frames(usize),
+}
+
+/// The margin of [`Settle::Auto`] by default: a 640 x 240 frame takes about 12 ms over
+/// USB 2.
+pub const DEFAULT_SETTLE_MARGIN: Duration = Duration::from_millis(20);
+
+/// Frames over which the clock pairing of least offset is taken: recent enough that two
+/// clocks 100 ppm apart drift by under 1 ms (32 frames are 6.4 s at 5 fps).
+const SYNC_WINDOW: usize = 32;
+
 /// Tuning of the acquisition.
 #[derive(Debug, Clone, PartialEq)]
 pub struct AcquisitionParams {
     /// Frames averaged per delay (0 counts as 1).
     pub frames_per_delay: usize,
-    /// Frames discarded after each acknowledged delay change.
-    pub settle_frames: usize,
+    /// Which frames after a delay change are discarded.
+    pub settle: Settle,
     /// Longest wait for one frame.
     pub frame_timeout: Duration,
 }
@@ -45,9 +76,37 @@ impl Default for AcquisitionParams {
     fn default() -> Self {
         AcquisitionParams {
             frames_per_delay: 1,
-            settle_frames: 1,
+            settle: Settle::Auto {
+                margin: DEFAULT_SETTLE_MARGIN,
+            },
             frame_timeout: Duration::from_secs(2),
         }
+    }
+}
+
+/// A sweep's raw frames and its time on the board's clock.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct BenchTime {
+    /// Exposure start of the sweep's first frame (kept or not), board µs.
+    pub first_start_us: u64,
+    /// Exposure end of its last frame, board µs.
+    pub last_end_us: u64,
+    /// Frames averaged into the sweep.
+    pub used: u64,
+    /// Frames discarded by a fixed settle count.
+    pub discarded_settle: u64,
+    /// Frames discarded because their exposure began before the acknowledgement.
+    pub discarded_late: u64,
+}
+
+impl BenchTime {
+    /// Seconds of bench time: first exposure start to last exposure end.
+    pub fn seconds(&self) -> f64 {
+        self.last_end_us.saturating_sub(self.first_start_us) as f64 * 1e-6
+    }
+
+    pub fn discarded(&self) -> u64 {
+        self.discarded_settle + self.discarded_late
     }
 }
 
@@ -77,6 +136,8 @@ pub struct RawSweep {
     pub saturated: Vec<bool>,
     /// Frames lost in the board's stream during this sweep (sequence gaps).
     pub frames_dropped: u64,
+    /// Frames used and discarded, and the sweep's time on the board's clock.
+    pub bench: BenchTime,
     /// When the sweep's last frame arrived.
     pub completed: Option<Instant>,
 }
@@ -93,6 +154,7 @@ impl RawSweep {
             sequences: Vec::new(),
             saturated: Vec::new(),
             frames_dropped: 0,
+            bench: BenchTime::default(),
             completed: None,
         }
     }
@@ -146,6 +208,21 @@ pub struct Acquisition<C: Camera> {
     /// Called at every state change and every frame: the sign of life a supervisor (the
     /// daemon's watchdog) reads, so a long sweep counts as alive and a stuck one does not.
     pub progress: Option<Box<dyn FnMut() + Send>>,
+    /// The (host arrival, board exposure end in µs) pairs of the last frames
+    /// ([`Settle::Auto`]), newest last. A frame is judged by the pair of least offset
+    /// among the frames before it (the simulated board's clock jumps ahead of the host's
+    /// at every frame it makes at once; a real board's does not, and then including the
+    /// frame itself would change nothing beyond the margin).
+    sync: VecDeque<(Instant, u64)>,
+    /// The delay the delayer acknowledged last and still holds, if known: a sweep that
+    /// asks for it again changes nothing and discards nothing.
+    held: Option<DelayPs>,
+    /// When `held` was acknowledged.
+    held_since: Instant,
+    /// When the board's stream last started, if the caller said.
+    stream_start: Option<Instant>,
+    /// The last frame's exposure start, board µs (a clock that goes back is learnt again).
+    last_start_us: Option<u64>,
 }
 
 impl<C: Camera> Acquisition<C> {
@@ -160,12 +237,76 @@ impl<C: Camera> Acquisition<C> {
             keep_trace: true,
             interrupt: None,
             progress: None,
+            sync: VecDeque::with_capacity(SYNC_WINDOW + 1),
+            held: None,
+            held_since: Instant::now(),
+            stream_start: None,
+            last_start_us: None,
         }
     }
 
-    /// Forget the last sequence number (after the board was reopened: its count restarts).
+    /// The board's stream was (re)started at `at`: as [`Acquisition::resync`], and every
+    /// frame from now on was exposed after `at`, so a delay acknowledged before it needs
+    /// no settling.
+    pub fn stream_started(&mut self, at: Instant) {
+        self.resync();
+        self.stream_start = Some(at);
+    }
+
+    /// Set and acknowledge `delay` before the stream starts, so the first exposure already
+    /// has it (the daemon does this before it starts the board).
+    pub fn preset(&mut self, delay: DelayPs) -> Result<DelayPs, AcqError> {
+        self.held = None;
+        self.psd.send_delay(delay)?;
+        let acked = self.psd.acknowledge(delay)?;
+        self.held = Some(acked);
+        self.held_since = Instant::now();
+        Ok(acked)
+    }
+
+    /// Forget the last sequence number and the clock pairing (after the board was
+    /// reopened or restarted: its count and maybe its clock restart).
     pub fn resync(&mut self) {
         self.last_sequence = None;
+        self.sync.clear();
+        self.last_start_us = None;
+        self.stream_start = None;
+    }
+
+    /// Learn from a frame that arrived at `arrived`: the clock pairing of least offset.
+    fn learn_clock(&mut self, f: &RawFrame, arrived: Instant) {
+        if self.last_start_us.is_some_and(|t| f.timestamp_us < t) {
+            // The board's clock went back (a restart): what was learnt is void.
+            self.sync.clear();
+        }
+        self.last_start_us = Some(f.timestamp_us);
+        if self.sync.len() == SYNC_WINDOW {
+            self.sync.pop_front();
+        }
+        self.sync
+            .push_back((arrived, f.timestamp_us + f.exposure_us as u64));
+    }
+
+    /// Whether frame `f` may have been exposed before the acknowledgement at `acked`.
+    fn before_ack(&self, f: &RawFrame, acked: Instant, margin: Duration) -> bool {
+        if self.stream_start.is_some_and(|t| acked <= t) {
+            return false;
+        }
+        // The frames before this one (the newest pair is its own), or it alone.
+        let before = self.sync.len().saturating_sub(1).max(1);
+        let Some((h0, b0)) = self.sync.iter().take(before).copied().reduce(|a, b| {
+            // (b.host - a.host) < (b.board - a.board): b has the smaller host-minus-board
+            // offset.
+            if signed_us(b.0, a.0) < b.1 as i128 - a.1 as i128 {
+                b
+            } else {
+                a
+            }
+        }) else {
+            return true;
+        };
+        let ack_board = b0 as i128 + signed_us(acked, h0) + margin.as_micros() as i128;
+        (f.timestamp_us as i128) < ack_board
     }
 
     fn interrupted(&self) -> bool {
@@ -187,13 +328,23 @@ impl<C: Camera> Acquisition<C> {
             return Err(AcqError::Interrupted);
         }
         let f = self.board.next_frame(self.params.frame_timeout);
+        let arrived = Instant::now();
         self.beat();
         let f = f?;
         if let Some(last) = self.last_sequence {
             *dropped += f.sequence.wrapping_sub(last).wrapping_sub(1) as u64;
         }
         self.last_sequence = Some(f.sequence);
+        self.learn_clock(&f, arrived);
         Ok(f)
+    }
+
+    /// Note a frame read in this sweep on its bench clock.
+    fn clock_frame(bench: &mut BenchTime, first: &mut bool, f: &RawFrame) {
+        if std::mem::take(first) {
+            bench.first_start_us = f.timestamp_us;
+        }
+        bench.last_end_us = f.timestamp_us + f.exposure_us as u64;
     }
 
     /// Run one sweep over `delays` (on the delayer's grid, validated by the caller).
@@ -221,11 +372,14 @@ impl<C: Camera> Acquisition<C> {
         out.saturated.resize(n, false);
         out.sequences.resize_with(m, Vec::new);
         out.frames_dropped = 0;
+        out.bench = BenchTime::default();
         out.completed = None;
         let mut dropped = 0;
+        let mut first = true;
         for (j, &wanted) in delays.iter().enumerate() {
             let mut state = State::Set;
             let mut acked = wanted;
+            let mut acked_at = Instant::now();
             out.sequences[j].clear();
             while state != State::Done {
                 if self.interrupted() {
@@ -236,24 +390,61 @@ impl<C: Camera> Acquisition<C> {
                     self.trace.push((wanted, state));
                 }
                 state = match state {
+                    State::Set if self.held == Some(wanted) => {
+                        // Held already since its acknowledgement: read back that it still
+                        // is (a unit that was power-cycled holds 0), and nothing changes,
+                        // so nothing settles.
+                        match self.psd.acknowledge(wanted) {
+                            Ok(d) => {
+                                acked = d;
+                                acked_at = self.held_since;
+                                State::Capture
+                            }
+                            Err(PsdError::Mismatch { .. }) => {
+                                self.held = None;
+                                State::Set
+                            }
+                            Err(e) => {
+                                self.held = None;
+                                return Err(e.into());
+                            }
+                        }
+                    }
                     State::Set => {
+                        self.held = None;
                         self.psd.send_delay(wanted)?;
                         State::AwaitAck
                     }
                     State::AwaitAck => {
                         acked = self.psd.acknowledge(wanted)?;
+                        acked_at = Instant::now();
+                        self.held = Some(acked);
+                        self.held_since = acked_at;
                         State::Settle
                     }
                     State::Settle => {
-                        for _ in 0..self.params.settle_frames {
-                            self.frame(&mut dropped)?;
+                        if let Settle::Frames(n) = self.params.settle {
+                            for _ in 0..n {
+                                let f = self.frame(&mut dropped)?;
+                                Self::clock_frame(&mut out.bench, &mut first, &f);
+                                out.bench.discarded_settle += 1;
+                            }
                         }
                         State::Capture
                     }
                     State::Capture => {
                         let frames = self.params.frames_per_delay.max(1);
                         for k in 0..frames {
-                            let f = self.frame(&mut dropped)?;
+                            let mut f = self.frame(&mut dropped)?;
+                            Self::clock_frame(&mut out.bench, &mut first, &f);
+                            if let Settle::Auto { margin } = self.params.settle {
+                                while self.before_ack(&f, acked_at, margin) {
+                                    out.bench.discarded_late += 1;
+                                    f = self.frame(&mut dropped)?;
+                                    Self::clock_frame(&mut out.bench, &mut first, &f);
+                                }
+                            }
+                            out.bench.used += 1;
                             if (f.width, f.height) != (w, h) {
                                 return Err(AcqError::FrameSize {
                                     want: (w, h),
@@ -296,6 +487,14 @@ impl<C: Camera> Acquisition<C> {
         out.frames_dropped = dropped;
         out.completed = Some(Instant::now());
         Ok(())
+    }
+}
+
+/// Microseconds from `from` to `to` on the host's clock, negative if `to` is earlier.
+fn signed_us(to: Instant, from: Instant) -> i128 {
+    match to.checked_duration_since(from) {
+        Some(d) => d.as_micros() as i128,
+        None => -(from.duration_since(to).as_micros() as i128),
     }
 }
 

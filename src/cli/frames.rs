@@ -260,6 +260,7 @@ pub fn grab(a: GrabArgs) -> Result<(), CliError> {
     let mut set = FrameSet::default();
     let t0 = Instant::now();
     let mut latency = Vec::new();
+    let (mut bench, mut used, mut discarded) = (Vec::new(), Vec::new(), Vec::new());
     let mut last_drops = Default::default();
     let mut sweep = String::new();
     while set.frames < a.count {
@@ -267,15 +268,21 @@ pub fn grab(a: GrabArgs) -> Result<(), CliError> {
             .next_frame(Duration::from_secs_f64(a.timeout))
             .map_err(failed)?;
         eprintln!(
-            "pptof: frame {} ({}/{}): sweep {}, {} delays, latency {:.1} ms",
+            "pptof: frame {} ({}/{}): sweep {}, {} delays, {} raw frames ({} discarded), {:.2} bench s, latency {:.1} ms",
             f.header.sequence,
             set.frames + 1,
             a.count,
             f.header.sweep,
             f.header.delays_ps.len(),
+            f.header.raw_frames_used,
+            f.header.raw_frames_discarded,
+            f.header.bench_seconds,
             f.header.latency_ms
         );
         latency.push(f.header.latency_ms);
+        bench.push(f.header.bench_seconds);
+        used.push(f.header.raw_frames_used);
+        discarded.push(f.header.raw_frames_discarded);
         last_drops = f.header.drops;
         sweep.clone_from(&f.header.sweep);
         let o = from_frame(&f)?;
@@ -290,6 +297,9 @@ pub fn grab(a: GrabArgs) -> Result<(), CliError> {
         "sweep": sweep,
         "seconds": seconds,
         "latency_ms": latency,
+        "bench_seconds": bench,
+        "raw_frames_used": used,
+        "raw_frames_discarded": discarded,
         "drops": last_drops,
         "client_dropped": c.dropped,
         "out": a.out.display().to_string(),

@@ -65,8 +65,12 @@ pub fn status(a: StatusArgs) -> Result<(), CliError> {
     }
     println!("sweeps loaded: {}", s.sweeps.join(", "));
     println!(
-        "sweeps {}, raw frames {}, depth frames {}, clients {} ({} since start)",
+        "sweeps {}, raw frames used {}, depth frames {}, clients {} ({} since start)",
         c.sweeps, c.frames, c.depth_frames, c.clients, c.clients_total
+    );
+    println!(
+        "raw frames discarded after delay changes: {} late (exposed before the acknowledgement), {} by settle_frames; bench time {:.1} s",
+        c.raw_frames_discarded_late, c.raw_frames_discarded_settle, c.bench_seconds
     );
     println!(
         "dropped: board {} frames, depth stage {} sweeps, clients {} frames; stage errors {}, bad messages {}",

@@ -185,8 +185,15 @@ impl<C: Camera> AcqLoop<C> {
                 Ok(()) => {
                     let c = &self.shared.counters;
                     c.sweeps.fetch_add(1, Ordering::Relaxed);
-                    c.frames.fetch_add(
-                        (r.delays.len() * r.sweep.frames_per_delay) as u64,
+                    c.frames.fetch_add(buf.bench.used, Ordering::Relaxed);
+                    c.discarded_settle
+                        .fetch_add(buf.bench.discarded_settle, Ordering::Relaxed);
+                    c.discarded_late
+                        .fetch_add(buf.bench.discarded_late, Ordering::Relaxed);
+                    c.bench_us.fetch_add(
+                        buf.bench
+                            .last_end_us
+                            .saturating_sub(buf.bench.first_start_us),
                         Ordering::Relaxed,
                     );
                     c.board_drops
@@ -260,19 +267,29 @@ impl<C: Camera> AcqLoop<C> {
             return None;
         }
         let fps = self.tuning.frame_rate_hz.min(1e6 / exposure.max(1) as f64);
+        // The first delay is set before the stream starts, so the first exposure has it
+        // and the first sweep discards nothing for it. A delayer that fails here fails
+        // the sweep's first delay the same way: the sweep loop reports it.
+        if let Err(e) = self.acq.preset(delays[0]) {
+            tracing::warn!("could not preset the first delay: {e}");
+        }
+        let mut started = Instant::now();
         let setup = self
             .acq
             .board
             .stop()
             .and_then(|_| self.acq.board.configure(exposure, fps))
-            .and_then(|_| self.acq.board.start());
+            .and_then(|_| {
+                started = Instant::now();
+                self.acq.board.start()
+            });
         if let Err(e) = setup {
             tracing::warn!("board setup failed: {e}");
             self.shared.fault("board", e.to_string());
             self.board_ok = false;
             return None;
         }
-        self.acq.resync();
+        self.acq.stream_started(started);
         // The acknowledged delays the sweeps will carry are these (validated on the
         // delayer's grid), so the stage can plan for them now. A full hand-off means the
         // stage is busy: it then plans at the first sweep, as it would without this.

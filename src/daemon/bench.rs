@@ -3,9 +3,9 @@
 //! simulated board, the vendor USB board, or the UVC firmware through V4L2), into the
 //! acquisition the daemon's thread will run.
 
-use super::config::{Backend, Config, ThresholdMode};
+use super::config::{Backend, Config, SettleFrames, ThresholdMode};
 use super::{serve, DaemonError, Options, Ready};
-use crate::acquisition::{Acquisition, AcquisitionParams};
+use crate::acquisition::{Acquisition, AcquisitionParams, Settle};
 use crate::device::pmd::camera::Camera;
 use crate::device::pmd::driver::{open_with_backoff, BoardError, PmdBoard};
 use crate::device::prologix::Prologix;
@@ -91,7 +91,12 @@ fn acquisition<C: Camera>(
         board,
         AcquisitionParams {
             frames_per_delay: 1,
-            settle_frames: cfg.camera.settle_frames,
+            settle: match cfg.camera.settle_frames {
+                SettleFrames::Auto => Settle::Auto {
+                    margin: Duration::from_millis(cfg.camera.settle_margin_ms),
+                },
+                SettleFrames::Count(n) => Settle::Frames(n),
+            },
             frame_timeout: Duration::from_millis(cfg.camera.frame_timeout_ms),
         },
     );
@@ -123,6 +128,11 @@ pub(super) fn run_until(
             std::fs::create_dir_all(&dir)?;
             let bench = SimBench::start(world, &dir, cfg.sim.seed)
                 .map_err(|e| DaemonError::Sim(e.to_string()))?;
+            bench
+                .board
+                .lock()
+                .expect("simulated board")
+                .set_realtime(cfg.sim.realtime);
             let (psd, settings, note) = open_serial(cfg, &bench.psd_path(), &bench.gpib_path())?;
             let link = bench.board.clone();
             let board = PmdBoard::open(crate::device::pmd::sim::SimLink(link.clone()))

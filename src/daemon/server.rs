@@ -287,6 +287,10 @@ pub fn encode_raw(h: &Handoff, shared: &Shared, out: &mut Vec<u8>) {
         width: r.width,
         height: r.height,
         frames_dropped: r.frames_dropped,
+        bench_seconds: r.bench.seconds(),
+        raw_frames_used: r.bench.used,
+        raw_frames_discarded_settle: r.bench.discarded_settle,
+        raw_frames_discarded_late: r.bench.discarded_late,
         threshold: Some(shared.threshold.clone()),
         arrays,
     };

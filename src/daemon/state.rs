@@ -14,10 +14,16 @@ use std::time::Instant;
 pub struct Counters {
     /// Sweeps the acquisition completed.
     pub sweeps: AtomicU64,
-    /// Raw frames captured into sweeps.
+    /// Raw frames averaged into completed sweeps.
     pub frames: AtomicU64,
     /// Raw frames lost in the board's stream (sequence gaps: corrupted, stalled, late).
     pub board_drops: AtomicU64,
+    /// Raw frames read and discarded after a delay change: by a fixed settle count, and
+    /// because their exposure began before the acknowledgement.
+    pub discarded_settle: AtomicU64,
+    pub discarded_late: AtomicU64,
+    /// Bench time of the completed sweeps, µs on the board's clock.
+    pub bench_us: AtomicU64,
     /// Sweeps dropped because the depth stage was behind.
     pub stage_drops: AtomicU64,
     /// Sweeps the depth stage refused (e.g. a delay set the estimator cannot use).
@@ -41,6 +47,15 @@ pub struct CounterSnapshot {
     pub sweeps: u64,
     pub frames: u64,
     pub board_drops: u64,
+    /// Raw frames discarded by `settle_frames = N`.
+    #[serde(default)]
+    pub raw_frames_discarded_settle: u64,
+    /// Raw frames discarded because their exposure began before the acknowledgement.
+    #[serde(default)]
+    pub raw_frames_discarded_late: u64,
+    /// Bench seconds of the completed sweeps (board clock).
+    #[serde(default)]
+    pub bench_seconds: f64,
     pub stage_drops: u64,
     pub stage_errors: u64,
     pub depth_frames: u64,
@@ -58,6 +73,9 @@ impl Counters {
             sweeps: g(&self.sweeps),
             frames: g(&self.frames),
             board_drops: g(&self.board_drops),
+            raw_frames_discarded_settle: g(&self.discarded_settle),
+            raw_frames_discarded_late: g(&self.discarded_late),
+            bench_seconds: g(&self.bench_us) as f64 * 1e-6,
             stage_drops: g(&self.stage_drops),
             stage_errors: g(&self.stage_errors),
             depth_frames: g(&self.depth_frames),

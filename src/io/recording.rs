@@ -4,7 +4,7 @@
 //! delays, board sequence numbers and the threshold in force). A replay runs them through
 //! the same depth stage as the daemon (crate::stage).
 
-use crate::acquisition::RawSweep;
+use crate::acquisition::{BenchTime, RawSweep};
 use crate::device::delay::DelayPs;
 use crate::socket::wire::{self, Kind, Message, RawHeader, WireError};
 use crate::stage::Setup;
@@ -126,6 +126,13 @@ pub fn raw_sweep(m: &Message) -> Result<(String, RawSweep), WireError> {
             sequences: h.sequences,
             saturated: sat.slice(&m.payload)?.iter().map(|&b| b != 0).collect(),
             frames_dropped: h.frames_dropped,
+            bench: BenchTime {
+                first_start_us: 0,
+                last_end_us: (h.bench_seconds.max(0.0) * 1e6).round() as u64,
+                used: h.raw_frames_used,
+                discarded_settle: h.raw_frames_discarded_settle,
+                discarded_late: h.raw_frames_discarded_late,
+            },
             completed: None,
         },
     ))

@@ -101,6 +101,9 @@ struct HeaderRef<'a> {
     raw_completed_ns: u64,
     latency_ms: f64,
     noise: &'static str,
+    bench_seconds: f64,
+    raw_frames_used: u64,
+    raw_frames_discarded: u64,
     arrays: Arrays<'a>,
 }
 
@@ -177,6 +180,9 @@ impl DepthOutput {
                 .completed
                 .map_or(0.0, |t| t.elapsed().as_secs_f64() * 1e3),
             noise: self.noise.map_or("residual", |n| n.name()),
+            bench_seconds: self.bench.seconds(),
+            raw_frames_used: self.bench.used,
+            raw_frames_discarded: self.bench.discarded(),
             arrays: Arrays(&arrays),
         };
         // The prelude's lengths are written once the header's is known.

@@ -12,7 +12,7 @@ pub mod pool;
 
 pub use encode::PayloadPart;
 
-use crate::acquisition::RawSweep;
+use crate::acquisition::{BenchTime, RawSweep};
 use crate::depth::frame::{
     mark_no_light, DepthFrame, Estimator, OutputSlices, Samples, Scratch, Sigma,
 };
@@ -147,6 +147,8 @@ pub struct DepthOutput {
     pub estimate_ms: f64,
     /// Where the frame's noise level (its CRLB and detection) came from.
     pub noise: Option<NoiseSource>,
+    /// The sweep's raw frames and bench time.
+    pub bench: BenchTime,
     /// z-depth, m, NaN where invalid; empty when the geometry was not asked for.
     pub depth: Vec<f32>,
     /// The stage can place points but nobody wanted them when this sweep was processed:
@@ -457,6 +459,7 @@ impl Worker {
         let last = raw.sequences.last().and_then(|s| s.last()).copied();
         out.board_sequences = [first.unwrap_or(0), last.unwrap_or(0)];
         out.completed = raw.completed;
+        out.bench = raw.bench;
         out.estimate_ms = t0.elapsed().as_secs_f64() * 1e3;
         Ok(())
     }

@@ -4,16 +4,26 @@
 //! driver's decoder; tests check that the two agree.
 //!
 //! Frames are rendered by the forward model ([`crate::world::World`]) at the delay the
-//! delayer holds when the exposure starts (a shared cell, [`super::psd::PsdSim::delay_cell`]),
-//! so a driver that captures before the delayer acknowledged a new delay gets the old
-//! delay's frame. Time runs on a simulated clock: each frame advances it by one frame
-//! period (200 ms at 5 fps); nothing sleeps.
+//! delayer held when the exposure started (a shared line with its changes,
+//! [`super::psd::DelayLine`]), so a driver that captures before the delayer acknowledged a
+//! new delay gets the old delay's frame.
+//!
+//! **The board's clock.** The board free-runs: exposure n starts one frame period (200 ms
+//! at 5 fps) after exposure n - 1, and the frame header carries that start in µs. Time
+//! the host spends between two reads passes on the board's clock too (it is real time
+//! since the last frame was made), so a delayer that answers late sees the next exposure
+//! begin before its change, as on a bench. What the host does not wait for is skipped:
+//! by default a frame whose exposure lies in the future is made at once and the clock
+//! jumps to its end (a 16-delay sweep takes the time to render it, not 3.2 s);
+//! [`SimBoard::set_realtime`] makes the board wait for it instead, paced to its frame
+//! rate. Frames the host has not read yet are kept (none is lost).
 
+use super::psd::DelayLine;
 use crate::pixel::Sensor;
 use crate::world::{Renderer, World};
 use std::collections::BTreeMap;
-use std::sync::atomic::{AtomicU32, Ordering};
 use std::sync::Arc;
+use std::time::{Duration, Instant};
 
 /// Errors of the simulated USB operations, as libusb reports them.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -46,12 +56,17 @@ pub const MAX_TRANSFER: usize = 16 * 1024;
 pub struct SimBoard {
     world: Arc<World>,
     renderer: Renderer,
-    delay_ps: Arc<AtomicU32>,
+    delay: Arc<DelayLine>,
     regs: BTreeMap<u16, u16>,
     streaming: bool,
     plugged: bool,
     sequence: u32,
+    /// The board's clock at host instant `at`, µs.
     clock_us: u64,
+    at: Instant,
+    /// The next exposure's start, board µs.
+    next_start_us: u64,
+    realtime: bool,
     out: Vec<u8>,
     sent: usize,
     seed: u64,
@@ -67,8 +82,8 @@ const REG_MODULATION: u16 = 0xA002;
 const REG_CHIP_ID: u16 = 0xA0FF;
 
 impl SimBoard {
-    /// A board looking at `world`, its reference delayed by the delay in `delay_ps`.
-    pub fn new(world: Arc<World>, delay_ps: Arc<AtomicU32>, seed: u64) -> SimBoard {
+    /// A board looking at `world`, its reference delayed by the delay on `delay`.
+    pub fn new(world: Arc<World>, delay: Arc<DelayLine>, seed: u64) -> SimBoard {
         let renderer = world.renderer(0.0, 50e-9);
         let n = world.pixels.width * world.pixels.height;
         let regs = [
@@ -85,12 +100,15 @@ impl SimBoard {
         SimBoard {
             world,
             renderer,
-            delay_ps,
+            delay,
             regs,
             streaming: false,
             plugged: true,
             sequence: 0,
             clock_us: 0,
+            at: Instant::now(),
+            next_start_us: 0,
+            realtime: false,
             out: Vec::new(),
             sent: 0,
             seed,
@@ -98,6 +116,28 @@ impl SimBoard {
             a: vec![0.0; n],
             b: vec![0.0; n],
             gate: None,
+        }
+    }
+
+    /// Pace frames to the frame rate in real time (each read waits for its exposure to
+    /// end) instead of making a future frame at once.
+    pub fn set_realtime(&mut self, on: bool) {
+        self.realtime = on;
+    }
+
+    /// The board's clock now, µs.
+    fn clock_now(&self, now: Instant) -> u64 {
+        self.clock_us + now.saturating_duration_since(self.at).as_micros() as u64
+    }
+
+    /// The host instant of board time `t` (µs), by the current pairing.
+    fn host_instant(&self, t: u64) -> Instant {
+        if t >= self.clock_us {
+            self.at + Duration::from_micros(t - self.clock_us)
+        } else {
+            self.at
+                .checked_sub(Duration::from_micros(self.clock_us - t))
+                .unwrap_or(self.at)
         }
     }
 
@@ -195,6 +235,13 @@ impl SimBoard {
                 Ok(2)
             }
             0x11 => {
+                if !self.streaming {
+                    // The first exposure begins now.
+                    let now = Instant::now();
+                    self.clock_us = self.clock_now(now);
+                    self.at = now;
+                    self.next_start_us = self.clock_us;
+                }
                 self.streaming = true;
                 Ok(0)
             }
@@ -236,7 +283,26 @@ impl SimBoard {
         let period_us = (100_000_000 / self.regs[&REG_FRAME_RATE] as u64).max(exposure_us as u64);
         let external = self.regs[&REG_MODULATION] == 1;
         let reference_present = self.gate.as_ref().is_none_or(|g| g());
-        let s = self.delay_ps.load(Ordering::SeqCst) as f64 * 1e-12;
+        let start = self.next_start_us;
+        let end = start + exposure_us as u64;
+        let mut now = Instant::now();
+        let began = self.host_instant(start);
+        let delay_ps = if began <= now {
+            self.delay.at(began)
+        } else {
+            self.delay.get()
+        };
+        if self.realtime {
+            let done = self.host_instant(end);
+            if done > now {
+                std::thread::sleep(done - now);
+                now = Instant::now();
+            }
+        }
+        self.clock_us = self.clock_now(now).max(end);
+        self.at = now;
+        self.next_start_us = start + period_us;
+        let s = delay_ps as f64 * 1e-12;
         // Light scales with the exposure set on the board.
         let sensor = Sensor {
             exposure_s: exposure_us as f64 * 1e-6,
@@ -283,7 +349,7 @@ impl SimBoard {
         meta[4] = 5500; // sensor temperature, 0.01 deg C
         self.out = encode_frame(
             self.sequence,
-            self.clock_us,
+            start,
             external,
             w,
             h,
@@ -301,7 +367,6 @@ impl SimBoard {
         }
         self.sent = 0;
         self.sequence = self.sequence.wrapping_add(1);
-        self.clock_us += period_us;
     }
 }
 

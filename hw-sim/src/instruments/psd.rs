@@ -11,12 +11,13 @@
 //! `ERR` codes, local mode, and unplugging.
 
 use super::pty::{relink, take_fault, PtyPair};
+use std::collections::VecDeque;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 /// The unit's programmable range, ps.
 pub const MAX_DELAY_PS: u32 = 50_000;
@@ -67,16 +68,79 @@ pub struct Faults {
     pub garble_replies: AtomicU32,
     /// Extra delay before the next replies, ms.
     pub late_ms: AtomicU32,
+    /// Extra time the unit takes over the next command only, ms: it applies the command
+    /// (a new delay takes effect) and replies that much later (the unit busy once).
+    pub late_once_ms: AtomicU32,
     /// If non-zero, the next command is answered with this error code.
     pub error_code: AtomicU32,
+}
+
+/// The delay the unit holds and when it changed, shared with the simulated board, which
+/// renders each frame at the delay in effect when its exposure began (an exposure that
+/// began before a change keeps the old delay, however late it is read).
+#[derive(Debug)]
+pub struct DelayLine {
+    changes: Mutex<Changes>,
+}
+
+#[derive(Debug)]
+struct Changes {
+    /// The delay before the oldest change kept, ps.
+    before: u32,
+    /// The last changes: when, and the delay from then on (ps), oldest first.
+    log: VecDeque<(Instant, u32)>,
+}
+
+/// Changes a [`DelayLine`] remembers: the board asks about the last few frame periods.
+const CHANGES_KEPT: usize = 64;
+
+impl DelayLine {
+    pub fn new(ps: u32) -> DelayLine {
+        DelayLine {
+            changes: Mutex::new(Changes {
+                before: ps,
+                log: VecDeque::new(),
+            }),
+        }
+    }
+
+    /// The delay now, ps.
+    pub fn get(&self) -> u32 {
+        let c = self.changes.lock().expect("delay line");
+        c.log.back().map_or(c.before, |&(_, v)| v)
+    }
+
+    /// Hold `ps` from now on.
+    pub fn set(&self, ps: u32) {
+        let mut c = self.changes.lock().expect("delay line");
+        if c.log.back().map_or(c.before, |&(_, v)| v) == ps {
+            return;
+        }
+        if c.log.len() == CHANGES_KEPT {
+            if let Some((_, v)) = c.log.pop_front() {
+                c.before = v;
+            }
+        }
+        c.log.push_back((Instant::now(), ps));
+    }
+
+    /// The delay in effect at `t`, ps.
+    pub fn at(&self, t: Instant) -> u32 {
+        let c = self.changes.lock().expect("delay line");
+        c.log
+            .iter()
+            .rev()
+            .find(|&&(when, _)| when <= t)
+            .map_or(c.before, |&(_, v)| v)
+    }
 }
 
 /// Handle on a running simulated delayer.
 pub struct PsdSim {
     link: PathBuf,
     state: Arc<Mutex<PsdState>>,
-    /// The delay in effect, ps, shared with the simulated bench.
-    delay: Arc<AtomicU32>,
+    /// The delay in effect, shared with the simulated bench.
+    delay: Arc<DelayLine>,
     faults: Arc<Faults>,
     stop: Arc<AtomicBool>,
     plugged: Arc<AtomicBool>,
@@ -92,7 +156,7 @@ impl PsdSim {
         let mut sim = PsdSim {
             link: link.to_owned(),
             state: Arc::new(Mutex::new(PsdState::default())),
-            delay: Arc::new(AtomicU32::new(0)),
+            delay: Arc::new(DelayLine::new(0)),
             faults: Arc::new(Faults::default()),
             stop: Arc::new(AtomicBool::new(false)),
             plugged: Arc::new(AtomicBool::new(false)),
@@ -116,11 +180,11 @@ impl PsdSim {
 
     /// The delay the unit holds now, ps (what the simulated bench's reference sees).
     pub fn delay_ps(&self) -> u32 {
-        self.delay.load(Ordering::SeqCst)
+        self.delay.get()
     }
 
-    /// The shared cell holding the delay in effect, for coupling to a simulated bench.
-    pub fn delay_cell(&self) -> Arc<AtomicU32> {
+    /// The shared line holding the delay in effect, for coupling to a simulated bench.
+    pub fn delay_cell(&self) -> Arc<DelayLine> {
         self.delay.clone()
     }
 
@@ -175,7 +239,7 @@ impl Drop for PsdSim {
 fn serve(
     mut pair: PtyPair,
     state: Arc<Mutex<PsdState>>,
-    delay: Arc<AtomicU32>,
+    delay: Arc<DelayLine>,
     faults: Arc<Faults>,
     stop: Arc<AtomicBool>,
     latency: Duration,
@@ -191,10 +255,14 @@ fn serve(
             if b == b'#' {
                 let cmd = String::from_utf8_lossy(&line).trim().to_string();
                 line.clear();
+                let busy = faults.late_once_ms.swap(0, Ordering::SeqCst);
+                if busy > 0 {
+                    std::thread::sleep(Duration::from_millis(busy as u64));
+                }
                 let reply = {
                     let mut st = state.lock().expect("state");
                     let r = answer(&cmd, &mut st, &faults);
-                    delay.store(st.delay_ps, Ordering::SeqCst);
+                    delay.set(st.delay_ps);
                     r
                 };
                 std::thread::sleep(

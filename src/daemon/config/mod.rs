@@ -73,6 +73,41 @@ impl Default for DaemonSection {
     }
 }
 
+/// `[camera] settle_frames`: `"auto"` or a count of frames.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SettleFrames {
+    Auto,
+    Count(usize),
+}
+
+impl<'de> Deserialize<'de> for SettleFrames {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct V;
+        impl serde::de::Visitor<'_> for V {
+            type Value = SettleFrames;
+            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+                f.write_str("\"auto\" or a number of frames, 0 to 16")
+            }
+            fn visit_str<E: serde::de::Error>(self, v: &str) -> Result<SettleFrames, E> {
+                if v == "auto" {
+                    Ok(SettleFrames::Auto)
+                } else {
+                    Err(E::invalid_value(serde::de::Unexpected::Str(v), &self))
+                }
+            }
+            fn visit_i64<E: serde::de::Error>(self, v: i64) -> Result<SettleFrames, E> {
+                usize::try_from(v)
+                    .map(SettleFrames::Count)
+                    .map_err(|_| E::invalid_value(serde::de::Unexpected::Signed(v), &self))
+            }
+            fn visit_u64<E: serde::de::Error>(self, v: u64) -> Result<SettleFrames, E> {
+                Ok(SettleFrames::Count(v as usize))
+            }
+        }
+        d.deserialize_any(V)
+    }
+}
+
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct CameraSection {
@@ -86,8 +121,11 @@ pub struct CameraSection {
     /// Exposure used when a sweep does not set one, µs.
     pub exposure_us: u32,
     pub frame_timeout_ms: u64,
-    /// Frames discarded after each acknowledged delay change.
-    pub settle_frames: usize,
+    /// Which frames after each acknowledged delay change are discarded: `"auto"` (by the
+    /// board's clock, only those exposed before the acknowledgement) or a fixed count.
+    pub settle_frames: SettleFrames,
+    /// With `"auto"`: the bound on a frame's shortest transfer to the host, ms.
+    pub settle_margin_ms: u64,
     /// How long to keep trying to reopen an unplugged board before reporting it lost, s.
     pub reopen_s: f64,
 }
@@ -102,7 +140,8 @@ impl Default for CameraSection {
             frame_rate_hz: 5.0,
             exposure_us: 5000,
             frame_timeout_ms: 2000,
-            settle_frames: 1,
+            settle_frames: SettleFrames::Auto,
+            settle_margin_ms: 20,
             reopen_s: 10.0,
         }
     }
@@ -187,11 +226,18 @@ pub struct SweepsSection {
 #[serde(deny_unknown_fields, default)]
 pub struct SimSection {
     pub seed: u64,
+    /// Pace the simulated board to its frame rate in real time (a 16-delay sweep then
+    /// takes 3.2 s at 5 fps, as on the bench); off, a frame is made as soon as it is read
+    /// and the board's clock jumps to its end.
+    pub realtime: bool,
 }
 
 impl Default for SimSection {
     fn default() -> Self {
-        SimSection { seed: 1 }
+        SimSection {
+            seed: 1,
+            realtime: false,
+        }
     }
 }
 
@@ -421,7 +467,10 @@ impl Check<'_> {
             ));
         }
         self.range("camera", "frame_timeout_ms", k.frame_timeout_ms, 10, 60_000)?;
-        self.range("camera", "settle_frames", k.settle_frames, 0, 16)?;
+        if let SettleFrames::Count(n) = k.settle_frames {
+            self.range("camera", "settle_frames", n, 0, 16)?;
+        }
+        self.range("camera", "settle_margin_ms", k.settle_margin_ms, 0, 1000)?;
         self.range("camera", "reopen_s", k.reopen_s, 0.0, 3600.0)?;
         const BAUDS: [u32; 6] = [9600, 19_200, 38_400, 57_600, 115_200, 230_400];
         if !BAUDS.contains(&c.delayer.baud) {

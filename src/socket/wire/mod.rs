@@ -362,6 +362,17 @@ pub struct FrameHeader {
     /// (the sensor model from each pixel's A + B) or "residual" (each pixel's fit).
     #[serde(default)]
     pub noise: String,
+    /// The sweep's time on the board's clock, s: its first frame's exposure start to its
+    /// last frame's exposure end (0 where the board did not say).
+    #[serde(default)]
+    pub bench_seconds: f64,
+    /// Raw frames averaged into the sweep.
+    #[serde(default)]
+    pub raw_frames_used: u64,
+    /// Raw frames read and discarded during the sweep (their exposure may have begun
+    /// before a delay change was acknowledged).
+    #[serde(default)]
+    pub raw_frames_discarded: u64,
     pub arrays: Vec<ArrayInfo>,
 }
 
@@ -376,6 +387,19 @@ pub struct RawHeader {
     pub width: usize,
     pub height: usize,
     pub frames_dropped: u64,
+    /// The sweep's time on the board's clock, s: its first frame's exposure start to its
+    /// last frame's exposure end (0 where the board did not say).
+    #[serde(default)]
+    pub bench_seconds: f64,
+    /// Raw frames averaged into the sweep.
+    #[serde(default)]
+    pub raw_frames_used: u64,
+    /// Raw frames discarded by a fixed settle count (`settle_frames = N`).
+    #[serde(default)]
+    pub raw_frames_discarded_settle: u64,
+    /// Raw frames discarded because their exposure began before the acknowledgement.
+    #[serde(default)]
+    pub raw_frames_discarded_late: u64,
     /// The threshold generator's settings in force, as the operator reads them.
     pub threshold: Option<String>,
     pub arrays: Vec<ArrayInfo>,
