@@ -63,21 +63,6 @@ pub struct Tuning {
     pub window_s: Option<(f64, f64)>,
 }
 
-/// The delays of `sweep` inside the window of interest.
-pub fn delays_of_interest(delays: &[DelayPs], window_s: Option<(f64, f64)>) -> Vec<DelayPs> {
-    match window_s {
-        None => delays.to_vec(),
-        Some((lo, hi)) => delays
-            .iter()
-            .copied()
-            .filter(|d| (lo..=hi).contains(&d.seconds()))
-            .collect(),
-    }
-}
-
-/// The fewest delays a sweep may keep after narrowing (three unknowns a, b, tau plus one).
-pub const MIN_DELAYS: usize = 4;
-
 /// The acquisition thread's body.
 pub struct AcqLoop<C: Camera> {
     pub acq: Acquisition<C>,
@@ -246,7 +231,7 @@ impl<C: Camera> AcqLoop<C> {
 
     /// Configure the board for `sweep` and start streaming; `None` if it cannot run.
     fn begin(&mut self, sweep: Sweep, exposure_override: Option<u32>) -> Option<Running> {
-        let delays = delays_of_interest(&sweep.delays, self.tuning.window_s);
+        let delays = sweep.delays_of_interest(self.tuning.window_s);
         let exposure = exposure_override.unwrap_or(sweep.exposure_us);
         {
             let mut l = self.shared.live();
@@ -254,16 +239,10 @@ impl<C: Camera> AcqLoop<C> {
             l.delays_ps = delays.iter().map(|d| d.0).collect();
             l.exposure_us = exposure;
         }
-        if delays.len() < MIN_DELAYS {
-            self.shared.fault(
-                "sweep",
-                format!(
-                    "sweep `{}`: the depth range of interest leaves {} of its {} delays; at least {MIN_DELAYS} are needed",
-                    sweep.name,
-                    delays.len(),
-                    sweep.delays.len()
-                ),
-            );
+        // The server refuses such a sweep before it gets here; a sweep that still does is
+        // a fault, never a silent start.
+        if let Err(e) = sweep.check_window(self.tuning.window_s) {
+            self.shared.fault("sweep", e);
             return None;
         }
         let fps = self.tuning.frame_rate_hz.min(1e6 / exposure.max(1) as f64);

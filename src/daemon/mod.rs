@@ -182,6 +182,18 @@ fn serve<C: Camera + 'static>(
     let first = load_sweeps(cfg, &shared, max_ps)?;
     tracing::info!("sweeps loaded in {:.0} ms", t.elapsed().as_secs_f64() * 1e3);
     let window = window_of_interest(cfg, &stage);
+    if let Some(e) = first.as_ref().and_then(|s| s.check_window(window).err()) {
+        return Err(DaemonError::Config(config::ConfigError::Invalid(Box::new(
+            config::Located {
+                path: cfg.origin.clone(),
+                line: locate_start(cfg),
+                table: "sweeps".into(),
+                key: "start".into(),
+                value: format!("{:?}", cfg.sweeps.start),
+                allowed: e,
+            },
+        ))));
+    }
     if let Some((lo, hi)) = window {
         tracing::info!(
             "depth range {:?} m: sweeping only delays in {:.3}..{:.3} ns",
@@ -251,6 +263,7 @@ fn serve<C: Camera + 'static>(
         budget: budget(cfg),
         idle: std::time::Duration::from_secs_f64(cfg.daemon.idle_timeout_s),
         frame_rate_hz: cfg.camera.frame_rate_hz,
+        window_s: window,
     });
     let notifier = opts.notifier.clone();
     let signals = opts.signals;

@@ -32,6 +32,8 @@ pub struct Ctx {
     pub idle: std::time::Duration,
     /// The camera's frame rate, Hz (an exposure must fit in one frame).
     pub frame_rate_hz: f64,
+    /// The sample delays that can see the depth range of interest (s), if one is set.
+    pub window_s: Option<(f64, f64)>,
 }
 
 /// What a client subscribed to.
@@ -444,6 +446,9 @@ fn handle(ctx: &Ctx, req: Request, subs: &watch::Sender<Sub>) -> Reply {
             };
             match lib.get(&name) {
                 Some(s) => {
+                    if let Err(e) = s.check_window(ctx.window_s) {
+                        return error(id, "out_of_range", e);
+                    }
                     if send(Control::Start(s.clone()), true) {
                         ok(id, Some(serde_json::json!({ "sweep": name })))
                     } else {
@@ -469,6 +474,12 @@ fn handle(ctx: &Ctx, req: Request, subs: &watch::Sender<Sub>) -> Reply {
                 Ok(sweeps) => {
                     if let Some(e) = sweeps.iter().find_map(|s| ctx.budget.check(s).err()) {
                         return error(id, "too_large", e);
+                    }
+                    if let Some(e) = sweeps
+                        .iter()
+                        .find_map(|s| s.check_window(ctx.window_s).err())
+                    {
+                        return error(id, "out_of_range", e);
                     }
                     let names: Vec<String> = sweeps.iter().map(|s| s.name.clone()).collect();
                     let mut lib = shared.library.lock().unwrap_or_else(|p| p.into_inner());

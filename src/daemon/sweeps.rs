@@ -79,6 +79,42 @@ pub struct Sweep {
     pub repeat: u32,
 }
 
+/// The fewest delays a sweep may keep after narrowing to the depth range of interest
+/// (three unknowns a, b, tau and one more).
+pub const MIN_DELAYS: usize = crate::depth::planner::MIN_DELAYS;
+
+impl Sweep {
+    /// Its delays inside the window of interest (s), all of them without one.
+    pub fn delays_of_interest(&self, window_s: Option<(f64, f64)>) -> Vec<DelayPs> {
+        match window_s {
+            None => self.delays.clone(),
+            Some((lo, hi)) => self
+                .delays
+                .iter()
+                .copied()
+                .filter(|d| (lo..=hi).contains(&d.seconds()))
+                .collect(),
+        }
+    }
+
+    /// Whether the window of interest leaves it enough delays to estimate depth, and if
+    /// not why, in words.
+    pub fn check_window(&self, window_s: Option<(f64, f64)>) -> Result<(), String> {
+        let kept = self.delays_of_interest(window_s).len();
+        if kept >= MIN_DELAYS {
+            return Ok(());
+        }
+        let (lo, hi) = window_s.unwrap_or_default();
+        Err(format!(
+            "sweep `{}`: the depth range of interest ([depth] range_m) sees only delays in              {:.2}-{:.2} ns, which keeps {kept} of its {} delays; allowed: at least {MIN_DELAYS}              there (widen range_m, or give the sweep delays in that window)",
+            self.name,
+            lo * 1e9,
+            hi * 1e9,
+            self.delays.len()
+        ))
+    }
+}
+
 /// The memory a sweep may take, as `[daemon] memory_budget_mb` bounds it: every sweep's raw
 /// A - B and A + B (two f32 per pixel and delay) in each of the places a sweep can wait at
 /// once (the acquisition filling one, the depth stage's queue, each worker's).

@@ -283,3 +283,76 @@ fn a_recording_replays_to_the_frames_the_daemon_served() {
         }
     }
 }
+
+/// A sweep the depth range of interest leaves with fewer than four delays is refused with
+/// the reason when loaded through the socket and when started (from the sweeps file), and
+/// as the config's start sweep the daemon does not start, naming the line; it never says
+/// "started" and then faults.
+#[test]
+fn a_sweep_the_range_leaves_too_few_delays_is_refused_not_started() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = bench_files(dir.path(), "\n[depth]\nrange_m = [0.2, 0.3]\n");
+    let narrow = "\n[[sweep]]\nname = \"narrow\"\nscheme = \"explicit\"\n\
+                  delays_ns = [0.5, 1.0, 1.5, 40.0, 45.0]\n";
+    let mut sweeps = std::fs::read_to_string(dir.path().join("sweeps.toml")).unwrap();
+    sweeps.push_str(narrow);
+    std::fs::write(dir.path().join("sweeps.toml"), &sweeps).unwrap();
+    let d = spawn_file(&cfg);
+    let mut c = Client::connect(&d.socket).unwrap();
+    wait_status(&mut c, "small-16 running", |s| {
+        s.state == pptof::daemon::state::RunState::Running
+    });
+    let refused = |r: Result<Option<serde_json::Value>, ClientError>| match r {
+        Err(ClientError::Refused { kind, message, .. }) => (kind, message),
+        other => panic!("not refused: {other:?}"),
+    };
+    let (kind, message) = refused(c.request(
+        Command::Start {
+            sweep: Some("narrow".into()),
+        },
+        T,
+    ));
+    assert_eq!(kind, "out_of_range");
+    assert!(
+        message.contains("`narrow`") && message.contains("keeps 0 of its 5 delays"),
+        "{message}"
+    );
+    let loaded = narrow.replace("\"narrow\"", "\"narrow2\"");
+    let (kind, message) = refused(c.request(
+        Command::LoadSweep {
+            toml: loaded,
+            file: "narrow2.toml".into(),
+        },
+        T,
+    ));
+    assert_eq!(kind, "out_of_range", "{message}");
+    let s: Status =
+        serde_json::from_value(c.request(Command::Status, T).unwrap().unwrap()).unwrap();
+    assert_eq!(s.state, pptof::daemon::state::RunState::Running);
+    assert_eq!(
+        s.sweep.as_deref(),
+        Some("small-16"),
+        "the running sweep goes on"
+    );
+    assert!(!s.sweeps.contains(&"narrow2".to_string()), "{:?}", s.sweeps);
+    assert!(s.last_fault.is_none(), "{:?}", s.last_fault);
+    d.shutdown().unwrap();
+    // As the start sweep: no daemon, and the error names the config's line.
+    let text = std::fs::read_to_string(&cfg)
+        .unwrap()
+        .replace("start = \"small-16\"", "start = \"narrow\"");
+    std::fs::write(&cfg, text).unwrap();
+    let e = Handle::spawn(Options {
+        config: Config::load(&cfg).unwrap(),
+        socket: None,
+        notifier: Notifier::none(),
+        signals: false,
+    })
+    .err()
+    .expect("refused");
+    let e = e.to_string();
+    assert!(
+        e.contains("pptofd.toml:") && e.contains("start") && e.contains("keeps 0 of its 5"),
+        "{e}"
+    );
+}

@@ -6,9 +6,10 @@
 
 use pptof::daemon::config::Config;
 use pptof::daemon::notify::Notifier;
+use pptof::daemon::state::Status;
 use pptof::daemon::{Handle, Options};
 use pptof::depth::Validity;
-use pptof::socket::client::Client;
+use pptof::socket::client::{Client, ClientError};
 use pptof::socket::wire::{self, Command, Kind};
 use std::io::{Read, Write};
 use std::os::unix::net::{UnixDatagram, UnixStream};
@@ -18,7 +19,7 @@ use std::time::{Duration, Instant};
 
 #[path = "../bench/mod.rs"]
 mod bench;
-use bench::{bench_files, spawn, truth, LIFIMAX};
+use bench::{bench_files, spawn, spawn_file, truth, LIFIMAX};
 
 /// A fault injected into the simulated bench.
 type Inject = Box<dyn Fn(&hw_sim::bench::SimBench)>;
