@@ -245,6 +245,16 @@ impl<C: Camera> AcqLoop<C> {
             self.shared.fault("sweep", e);
             return None;
         }
+        if delays.is_empty() {
+            self.shared.fault(
+                "sweep",
+                format!(
+                    "sweep `{}` has no delays (a target sweep not planned)",
+                    sweep.name
+                ),
+            );
+            return None;
+        }
         let fps = self.tuning.frame_rate_hz.min(1e6 / exposure.max(1) as f64);
         // The first delay is set before the stream starts, so the first exposure has it
         // and the first sweep discards nothing for it. A delayer that fails here fails

@@ -119,6 +119,8 @@ fn work(
                 shared.live().latencies.estimate.push(f.estimate_ms);
                 // No receiver is not an error: nobody is subscribed.
                 let _ = out.send(frame.clone());
+                // What a target sweep plans from (the pool makes another frame meanwhile).
+                *shared.last_frame.lock().unwrap_or_else(|p| p.into_inner()) = Some(frame.clone());
             }
             Err(e) => {
                 shared.counters.stage_errors.fetch_add(1, Ordering::Relaxed);

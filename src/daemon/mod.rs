@@ -18,8 +18,10 @@ pub mod realtime;
 mod refuse;
 pub mod server;
 mod setup;
+mod start;
 pub mod state;
 pub mod sweeps;
+mod target;
 
 use crate::device::pmd::camera::Camera;
 use crate::stage::Stage;
@@ -182,7 +184,19 @@ fn serve<C: Camera + 'static>(
     let first = load_sweeps(cfg, &shared, max_ps)?;
     tracing::info!("sweeps loaded in {:.0} ms", t.elapsed().as_secs_f64() * 1e3);
     let window = window_of_interest(cfg, &stage);
-    if let Some(e) = first.as_ref().and_then(|s| s.check_window(window).err()) {
+    let planned_later = |s: &sweeps::Sweep| {
+        s.target.is_some().then(|| {
+            format!(
+                "sweep `{}` is a target sweep, planned from a depth frame when started: start \
+                 another sweep here and `pptof sweep start {}` once it runs",
+                s.name, s.name
+            )
+        })
+    };
+    if let Some(e) = first
+        .as_ref()
+        .and_then(|s| planned_later(s).or_else(|| s.check_window(window).err()))
+    {
         return Err(DaemonError::Config(config::ConfigError::Invalid(Box::new(
             config::Located {
                 path: cfg.origin.clone(),
@@ -264,6 +278,7 @@ fn serve<C: Camera + 'static>(
         idle: std::time::Duration::from_secs_f64(cfg.daemon.idle_timeout_s),
         frame_rate_hz: cfg.camera.frame_rate_hz,
         window_s: window,
+        stage: stage.clone(),
     });
     let notifier = opts.notifier.clone();
     let signals = opts.signals;

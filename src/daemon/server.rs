@@ -34,6 +34,8 @@ pub struct Ctx {
     pub frame_rate_hz: f64,
     /// The sample delays that can see the depth range of interest (s), if one is set.
     pub window_s: Option<(f64, f64)>,
+    /// The depth stage (its reference and geometry plan target sweeps).
+    pub stage: Arc<crate::stage::Stage>,
 }
 
 /// What a client subscribed to.
@@ -433,35 +435,7 @@ fn handle(ctx: &Ctx, req: Request, subs: &watch::Sender<Sub>) -> Reply {
             id,
             Some(serde_json::to_value(shared.status()).expect("status serialises")),
         ),
-        Command::Start { sweep } => {
-            let name = sweep.or_else(|| shared.live().sweep.clone());
-            let lib = shared.library.lock().unwrap_or_else(|p| p.into_inner());
-            let names = lib.keys().cloned().collect::<Vec<_>>().join(", ");
-            let Some(name) = name else {
-                return error(
-                    id,
-                    "unknown_sweep",
-                    format!("no sweep named and none ran yet; loaded: {names}"),
-                );
-            };
-            match lib.get(&name) {
-                Some(s) => {
-                    if let Err(e) = s.check_window(ctx.window_s) {
-                        return error(id, "out_of_range", e);
-                    }
-                    if send(Control::Start(s.clone()), true) {
-                        ok(id, Some(serde_json::json!({ "sweep": name })))
-                    } else {
-                        error(id, "shutting_down", "the acquisition has ended".into())
-                    }
-                }
-                None => error(
-                    id,
-                    "unknown_sweep",
-                    format!("no sweep `{name}`; loaded: {names}"),
-                ),
-            }
-        }
+        Command::Start { sweep } => super::start::start(ctx, id, sweep, &send),
         Command::Stop => {
             if send(Control::Stop, true) {
                 ok(id, None)

@@ -172,6 +172,9 @@ pub struct Live {
     /// How the depth threads are scheduled: "SCHED_FIFO priority 10", or "ordinary" and
     /// why (`super::realtime`).
     pub depth_scheduling: String,
+    /// The plan of the running `scheme = "target"` sweep: what it was planned for and what
+    /// it predicts (JSON, as `sweep start` replied).
+    pub plan: Option<serde_json::Value>,
 }
 
 /// Shared by the acquisition, the depth stage and the socket server.
@@ -187,6 +190,8 @@ pub struct Shared {
     pub live: Mutex<Live>,
     /// Validated sweeps by name.
     pub library: Mutex<BTreeMap<String, Sweep>>,
+    /// The last depth frame made (what a `scheme = "target"` sweep is planned from).
+    pub last_frame: Mutex<Option<Arc<crate::stage::DepthOutput>>>,
     /// Set to abandon the current sweep at its next state change.
     pub interrupt: Arc<AtomicBool>,
     /// Clients subscribed to the z-depth, and to raw sweeps.
@@ -212,8 +217,10 @@ impl Shared {
                 last_fault: None,
                 latencies: Latencies::default(),
                 depth_scheduling: "ordinary".into(),
+                plan: None,
             }),
             library: Mutex::new(BTreeMap::new()),
+            last_frame: Mutex::new(None),
             interrupt: Arc::new(AtomicBool::new(false)),
             depth_subscribers: AtomicUsize::new(0),
             raw_subscribers: AtomicUsize::new(0),
@@ -288,6 +295,7 @@ impl Shared {
             },
             last_fault: l.last_fault.clone(),
             depth_scheduling: l.depth_scheduling.clone(),
+            plan: l.plan.clone(),
         }
     }
 }
@@ -321,4 +329,7 @@ pub struct Status {
     /// from a daemon that predates it.
     #[serde(default)]
     pub depth_scheduling: String,
+    /// The running target sweep's plan (`sweep start` of a `scheme = "target"` sweep).
+    #[serde(default)]
+    pub plan: Option<serde_json::Value>,
 }

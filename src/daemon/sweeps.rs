@@ -1,6 +1,9 @@
 //! Delay sweeps scripted in TOML (`config/sweeps/*.toml`): named sweeps with a scheme
 //! (uniform, random, sparse-ruler, explicit), a count, a window, frames per delay, the
-//! exposure and how often to repeat. Every sweep is validated against the delayer's range
+//! exposure and how often to repeat; or `scheme = "target"` with `target_mm`, `quantile`
+//! (max | p99 | median), `range_m` and the planner's limits (`max_delays` 16,
+//! `max_frames_per_delay` 100, `min_spacing_ns` 0.2), whose delays and frames per delay are
+//! planned when it starts (`super::target`). Every sweep is validated against the delayer's range
 //! and 10 ps grid before anything moves; an error names the file, the line, the key and
 //! what is allowed.
 //!
@@ -17,6 +20,7 @@
 //! ```
 
 use crate::depth::delay_set::{delay_set, DelaySetError, Scheme};
+use crate::depth::planner::Quantile;
 use crate::device::delay::DelayPs;
 use hw_sim::scene::locate;
 use serde::Deserialize;
@@ -30,6 +34,8 @@ pub enum SchemeName {
     Random,
     SparseRuler,
     Explicit,
+    /// Delays and frames per delay planned for a precision when the sweep starts.
+    Target,
 }
 
 /// One `[[sweep]]` as written.
@@ -52,6 +58,16 @@ pub struct SweepConfig {
     /// Times to run the sweep; 0 runs it until stopped.
     #[serde(default)]
     pub repeat: u32,
+    /// scheme = "target": the precision, mm of |z error|.
+    pub target_mm: Option<f64>,
+    /// scheme = "target": which statistic of the |z error| (max | p99 | median).
+    pub quantile: Option<String>,
+    /// scheme = "target": the z-depth range of interest, m.
+    pub range_m: Option<[f64; 2]>,
+    /// scheme = "target": the planner's limits.
+    pub max_delays: Option<usize>,
+    pub max_frames_per_delay: Option<usize>,
+    pub min_spacing_ns: Option<f64>,
 }
 
 fn one() -> usize {
@@ -77,6 +93,20 @@ pub struct Sweep {
     pub frames_per_delay: usize,
     pub exposure_us: u32,
     pub repeat: u32,
+    /// scheme = "target": what to plan for; `delays` is empty until it is planned.
+    pub target: Option<Target>,
+}
+
+/// The precision a `scheme = "target"` sweep asks for, and the planner's limits.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Target {
+    pub target_m: f64,
+    pub quantile: Quantile,
+    /// z-depth range of interest, m.
+    pub range_m: (f64, f64),
+    pub max_delays: usize,
+    pub max_frames_per_delay: usize,
+    pub min_spacing_ps: u32,
 }
 
 /// The fewest delays a sweep may keep after narrowing to the depth range of interest
@@ -100,6 +130,10 @@ impl Sweep {
     /// Whether the window of interest leaves it enough delays to estimate depth, and if
     /// not why, in words.
     pub fn check_window(&self, window_s: Option<(f64, f64)>) -> Result<(), String> {
+        if self.target.is_some() && self.delays.is_empty() {
+            // Planned when it starts, inside the window.
+            return Ok(());
+        }
         let kept = self.delays_of_interest(window_s).len();
         if kept >= MIN_DELAYS {
             return Ok(());
@@ -214,6 +248,69 @@ fn shown_name(name: &str) -> String {
     shown
 }
 
+/// The target of a `scheme = "target"` sweep, each key checked.
+fn target(s: &SweepConfig, bad: &dyn Fn(&str, String) -> SweepError) -> Result<Target, SweepError> {
+    let target_mm = s.target_mm.ok_or_else(|| {
+        bad(
+            "target_mm",
+            "required with scheme = \"target\": the precision, mm".into(),
+        )
+    })?;
+    if !(target_mm.is_finite() && target_mm > 0.0 && target_mm <= 10_000.0) {
+        return Err(bad(
+            "target_mm",
+            format!("{target_mm}; allowed: above 0, at most 10000 mm"),
+        ));
+    }
+    let quantile = match s.quantile.as_deref().unwrap_or("max") {
+        "max" => Quantile::Max,
+        "p99" => Quantile::P99,
+        "median" => Quantile::Median,
+        q => return Err(bad("quantile", format!("{q:?}; allowed: max, p99, median"))),
+    };
+    let [near, far] = s.range_m.ok_or_else(|| {
+        bad(
+            "range_m",
+            "required with scheme = \"target\": [near, far], the z-depth range in m".into(),
+        )
+    })?;
+    if !(near.is_finite() && far.is_finite() && 0.0 < near && near < far && far <= 100.0) {
+        return Err(bad(
+            "range_m",
+            format!("[{near}, {far}]; allowed: 0 < near < far <= 100 m"),
+        ));
+    }
+    let max_delays = s.max_delays.unwrap_or(16);
+    if !(4..=256).contains(&max_delays) {
+        return Err(bad(
+            "max_delays",
+            format!("{max_delays}; allowed: 4 to 256"),
+        ));
+    }
+    let max_frames_per_delay = s.max_frames_per_delay.unwrap_or(100);
+    if !(1..=1000).contains(&max_frames_per_delay) {
+        return Err(bad(
+            "max_frames_per_delay",
+            format!("{max_frames_per_delay}; allowed: 1 to 1000"),
+        ));
+    }
+    let spacing = s.min_spacing_ns.unwrap_or(0.2);
+    if !(spacing.is_finite() && (0.0..=50.0).contains(&spacing)) {
+        return Err(bad(
+            "min_spacing_ns",
+            format!("{spacing}; allowed: 0 to 50 ns"),
+        ));
+    }
+    Ok(Target {
+        target_m: target_mm * 1e-3,
+        quantile,
+        range_m: (near, far),
+        max_delays,
+        max_frames_per_delay,
+        min_spacing_ps: (spacing * 1e3).round() as u32,
+    })
+}
+
 /// Parse and validate sweeps text; `path` names it in errors.
 pub fn parse(text: &str, path: &Path, max_ps: u32) -> Result<Vec<Sweep>, SweepError> {
     let file: SweepFile = toml::from_str(text).map_err(|e| SweepError::Parse {
@@ -252,6 +349,51 @@ pub fn parse(text: &str, path: &Path, max_ps: u32) -> Result<Vec<Sweep>, SweepEr
         if s.scheme != SchemeName::Random {
             only("seed", s.seed.is_some(), "random")?;
         }
+        if s.scheme != SchemeName::Target {
+            for (k, present) in [
+                ("target_mm", s.target_mm.is_some()),
+                ("quantile", s.quantile.is_some()),
+                ("range_m", s.range_m.is_some()),
+                ("max_delays", s.max_delays.is_some()),
+                ("max_frames_per_delay", s.max_frames_per_delay.is_some()),
+                ("min_spacing_ns", s.min_spacing_ns.is_some()),
+            ] {
+                only(k, present, "target")?;
+            }
+        }
+        if !(1..=50_000).contains(&s.exposure_us) {
+            return Err(bad(
+                "exposure_us",
+                format!("{}; allowed: 1 to 50000 us", s.exposure_us),
+            ));
+        }
+        if s.scheme == SchemeName::Target {
+            for (k, present) in [
+                ("delays_ns", s.delays_ns.is_some()),
+                ("count", s.count.is_some()),
+                ("start_ns", s.start_ns.is_some()),
+                ("width_ns", s.width_ns.is_some()),
+            ] {
+                if present {
+                    return Err(bad(
+                        k,
+                        "not with scheme = \"target\": the planner chooses the delays".into(),
+                    ));
+                }
+            }
+            if s.frames_per_delay != 1 {
+                return Err(bad("frames_per_delay", "not with scheme = \"target\": the planner chooses it (max_frames_per_delay bounds it)".into()));
+            }
+            out.push(Sweep {
+                name: s.name.clone(),
+                delays: Vec::new(),
+                frames_per_delay: 0,
+                exposure_us: s.exposure_us,
+                repeat: s.repeat,
+                target: Some(target(s, &bad)?),
+            });
+            continue;
+        }
         let max_ns = max_ps as f64 / 1000.0;
         let scheme = match s.scheme {
             SchemeName::Uniform => Scheme::Uniform,
@@ -259,6 +401,7 @@ pub fn parse(text: &str, path: &Path, max_ps: u32) -> Result<Vec<Sweep>, SweepEr
                 seed: s.seed.unwrap_or(1),
             },
             SchemeName::SparseRuler => Scheme::SparseRuler,
+            SchemeName::Target => unreachable!("a target sweep was taken above"),
             SchemeName::Explicit => {
                 let d = s.delays_ns.as_ref().ok_or_else(|| {
                     bad("delays_ns", "required with scheme = \"explicit\"".into())
@@ -316,18 +459,13 @@ pub fn parse(text: &str, path: &Path, max_ps: u32) -> Result<Vec<Sweep>, SweepEr
                 format!("{}; allowed: 1 to 1000", s.frames_per_delay),
             ));
         }
-        if !(1..=50_000).contains(&s.exposure_us) {
-            return Err(bad(
-                "exposure_us",
-                format!("{}; allowed: 1 to 50000 us", s.exposure_us),
-            ));
-        }
         out.push(Sweep {
             name: s.name.clone(),
             delays,
             frames_per_delay: s.frames_per_delay,
             exposure_us: s.exposure_us,
             repeat: s.repeat,
+            target: None,
         });
     }
     if out.is_empty() {
@@ -340,173 +478,4 @@ pub fn parse(text: &str, path: &Path, max_ps: u32) -> Result<Vec<Sweep>, SweepEr
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn the_budget_refuses_a_sweep_that_cannot_fit_and_says_its_size() {
-        let b = Budget {
-            pixels: 640 * 240,
-            in_flight: 4,
-            bytes: 1024 << 20,
-        };
-        let sweep = |n: usize| Sweep {
-            name: format!("n{n}"),
-            delays: (0..n as u32).map(|i| DelayPs(i * 10)).collect(),
-            frames_per_delay: 1,
-            exposure_us: 5000,
-            repeat: 0,
-        };
-        // The calibration sweep (201 delays) fits the default 1 GB at 640 x 240.
-        assert!(b.check(&sweep(201)).is_ok());
-        let e = b.check(&sweep(5001)).unwrap_err();
-        assert!(e.starts_with("sweep `n5001`: 5001 delays x 153600 pixels x 8 bytes x 4 sweeps in flight = 23443 MB"), "{e}");
-        assert!(e.contains("at most 218 delays here"), "{e}");
-        assert!(b.check(&sweep(218)).is_ok() && b.check(&sweep(219)).is_err());
-    }
-    use crate::device::delay::DEFAULT_MAX_PS;
-
-    const FILE: &str = r#"
-[[sweep]]
-name = "paper-m4"
-scheme = "uniform"
-count = 4
-width_ns = 37.5
-
-[[sweep]]
-name = "ruler"
-scheme = "sparse-ruler"
-count = 8
-start_ns = 1.0
-width_ns = 23.0
-frames_per_delay = 4
-
-[[sweep]]
-name = "by-hand"
-scheme = "explicit"
-delays_ns = [0.0, 10.0, 12.34]
-repeat = 3
-"#;
-
-    #[test]
-    fn sweeps_parse_and_map_onto_the_grid() {
-        let s = parse(FILE, Path::new("s.toml"), DEFAULT_MAX_PS).unwrap();
-        assert_eq!(s.len(), 3);
-        assert_eq!(
-            s[0].delays,
-            vec![
-                DelayPs(0),
-                DelayPs(12_500),
-                DelayPs(25_000),
-                DelayPs(37_500)
-            ]
-        );
-        // Marks {0, 1, 2, 11, 15, 18, 21, 23} over 23 ns from 1 ns.
-        assert_eq!(
-            s[1].delays.iter().map(|d| d.0).collect::<Vec<_>>(),
-            vec![1000, 2000, 3000, 12000, 16000, 19000, 22000, 24000]
-        );
-        assert_eq!((s[1].frames_per_delay, s[1].exposure_us), (4, 5000));
-        assert_eq!((s[2].delays[2], s[2].repeat), (DelayPs(12_340), 3));
-    }
-
-    #[test]
-    fn bad_sweeps_name_file_line_key_and_range() {
-        let e = parse(
-            &FILE.replace("width_ns = 37.5", "width_ns = 60"),
-            Path::new("s.toml"),
-            DEFAULT_MAX_PS,
-        )
-        .unwrap_err()
-        .to_string();
-        assert!(
-            e.starts_with("s.toml:6: sweep `paper-m4`: `width_ns`: 60; allowed: (0, 50] ns"),
-            "{e}"
-        );
-        let e = parse(
-            &FILE.replace("[0.0, 10.0, 12.34]", "[0.0, 10.0, 70]"),
-            Path::new("s.toml"),
-            DEFAULT_MAX_PS,
-        )
-        .unwrap_err()
-        .to_string();
-        assert!(
-            e.contains("s.toml:19") && e.contains("70 ns is beyond the delayer's 50 ns"),
-            "{e}"
-        );
-        let e = parse(
-            &FILE.replace("count = 8", "count = 8\nseed = 3"),
-            Path::new("s.toml"),
-            DEFAULT_MAX_PS,
-        )
-        .unwrap_err()
-        .to_string();
-        assert!(
-            e.contains("`seed`: allowed only with scheme = \"random\""),
-            "{e}"
-        );
-        let e = parse(
-            &FILE.replace("count = 4", "count = 4000"),
-            Path::new("s.toml"),
-            DEFAULT_MAX_PS,
-        )
-        .unwrap_err()
-        .to_string();
-        assert!(e.contains("`count`: 4000; allowed: 2 to 1000"), "{e}");
-        let e = parse(
-            &FILE.replace("width_ns = 37.5", "width_ns = 0.02"),
-            Path::new("s.toml"),
-            DEFAULT_MAX_PS,
-        )
-        .unwrap_err()
-        .to_string();
-        assert!(e.contains("collide"), "{e}");
-        let e = parse(
-            &FILE.replace("scheme = \"uniform\"", "scheme = \"chirp\""),
-            Path::new("s.toml"),
-            DEFAULT_MAX_PS,
-        )
-        .unwrap_err()
-        .to_string();
-        assert!(
-            e.contains("line 4") && e.contains("uniform") && e.contains("sparse-ruler"),
-            "{e}"
-        );
-        let e = parse(
-            &FILE.replace("name = \"ruler\"", "name = \"paper-m4\""),
-            Path::new("s.toml"),
-            DEFAULT_MAX_PS,
-        )
-        .unwrap_err()
-        .to_string();
-        assert!(e.contains("unique"), "{e}");
-        // Names too long or with control characters, shown escaped and cut.
-        for name in ["x".repeat(400_000), "a\nINFO forged".to_string()] {
-            let e = parse(
-                &FILE.replace("name = \"ruler\"", &format!("name = {name:?}")),
-                Path::new("s.toml"),
-                DEFAULT_MAX_PS,
-            )
-            .unwrap_err()
-            .to_string();
-            assert!(e.contains("at most 64 characters"), "{e}");
-            assert!(!e.contains('\n') && e.len() < 400, "{e}");
-        }
-        // A delayer with a shorter range refuses what a 50 ns one takes.
-        let e = parse(FILE, Path::new("s.toml"), 30_000)
-            .unwrap_err()
-            .to_string();
-        assert!(e.contains("paper-m4") && e.contains("30 ns"), "{e}");
-    }
-
-    #[test]
-    fn the_shipped_sweeps_are_valid() {
-        for entry in
-            std::fs::read_dir(concat!(env!("CARGO_MANIFEST_DIR"), "/config/sweeps")).unwrap()
-        {
-            let p = entry.unwrap().path();
-            let s = load(&p, DEFAULT_MAX_PS).unwrap();
-            assert!(!s.is_empty(), "{}", p.display());
-        }
-    }
-}
+mod tests;

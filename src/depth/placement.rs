@@ -119,6 +119,22 @@ impl Placement {
         self.geo.camera + u * (z / u.dot(self.rays.axes[2]))
     }
 
+    /// The z-depth (m) at which pixel `i` sees total path `path_m` (d_o included); `None`
+    /// where the geometry admits no point.
+    pub fn depth_of_path(&self, i: usize, path_m: f64) -> Option<f64> {
+        let base = self.geo.baseline();
+        self.geo
+            .range_on(path_m - self.depth_offset_m, self.terms[i], base)
+            .ok()
+            .map(|r| r * self.forward[i])
+    }
+
+    /// The total path (m, d_o included) of pixel `i`'s ray at z-depth `z`.
+    pub fn path_at_depth(&self, i: usize, z: f64) -> f64 {
+        let t = self.point_at_depth(i, z);
+        (t - self.geo.emitter).norm() + (t - self.geo.camera).norm() + self.depth_offset_m
+    }
+
     /// The largest angle between a pixel's ray and the optical axis, rad.
     pub fn max_off_axis(&self) -> f64 {
         let axis = self.rays.axes[2];

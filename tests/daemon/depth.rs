@@ -356,3 +356,90 @@ fn a_sweep_the_range_leaves_too_few_delays_is_refused_not_started() {
         "{e}"
     );
 }
+
+/// A `scheme = "target"` sweep is planned when started, from the last depth frame: the
+/// reply and the status carry the plan, the frames of the plan use its raw frames, and the
+/// measured p99 |z error| of the star's valid pixels meets the target (within the spread of
+/// a few hundred pixels). Without a frame to plan from, the start is refused with the
+/// reason, and nothing faults.
+#[test]
+fn a_target_sweep_is_planned_from_the_last_frame_and_meets_its_target() {
+    let target = "\n[[sweep]]\nname = \"precise\"\nscheme = \"target\"\ntarget_mm = 15\n\
+                  quantile = \"p99\"\nrange_m = [0.24, 0.28]\nmax_delays = 8\n";
+    for with_frames in [false, true] {
+        let dir = tempfile::tempdir().unwrap();
+        let cfg = bench_files(dir.path(), "");
+        let mut sweeps = std::fs::read_to_string(dir.path().join("sweeps.toml")).unwrap();
+        sweeps.push_str(target);
+        std::fs::write(dir.path().join("sweeps.toml"), &sweeps).unwrap();
+        if !with_frames {
+            let text = std::fs::read_to_string(&cfg)
+                .unwrap()
+                .replace("start = \"small-16\"", "start = \"\"");
+            std::fs::write(&cfg, text).unwrap();
+        }
+        let d = spawn_file(&cfg);
+        let mut c = Client::connect(&d.socket).unwrap();
+        c.subscribe(&["depth", "validity"]).unwrap();
+        if with_frames {
+            let f = c.next_frame(T).unwrap();
+            assert_eq!(f.header.sweep, "small-16");
+        }
+        let r = c.request(
+            Command::Start {
+                sweep: Some("precise".into()),
+            },
+            T,
+        );
+        if !with_frames {
+            match r {
+                Err(ClientError::Refused { kind, message, .. }) => {
+                    assert_eq!(kind, "cannot_plan");
+                    assert!(message.contains("no depth frame yet"), "{message}");
+                }
+                other => panic!("not refused: {other:?}"),
+            }
+            assert!(c.status().unwrap().last_fault.is_none());
+            d.shutdown().unwrap();
+            continue;
+        }
+        let plan = r.unwrap().unwrap()["plan"].clone();
+        let raw = plan["raw_frames"].as_u64().unwrap();
+        let m = plan["delays_ns"].as_array().unwrap().len() as u64;
+        assert!((4..=8).contains(&m), "{plan}");
+        assert_eq!(raw, m * plan["frames_per_delay"].as_u64().unwrap());
+        assert!(plan["predicted_p99_m"].as_f64().unwrap() <= 0.015, "{plan}");
+        let s = c.status().unwrap();
+        assert_eq!(s.plan.as_ref(), Some(&plan));
+        let world = truth(dir.path());
+        let mut errors = Vec::new();
+        let mut frames = 0;
+        while frames < 3 {
+            let f = c.next_frame(T).unwrap();
+            if f.header.sweep != "precise" {
+                continue;
+            }
+            frames += 1;
+            assert_eq!(f.header.raw_frames_used, raw);
+            assert_eq!(f.header.delays_ps.len() as u64, m);
+            let depth = f.f32s("depth").unwrap().unwrap();
+            let v = f.validity().unwrap().unwrap();
+            for i in 0..v.len() {
+                let z = world.pixels.truth_depth_m[i];
+                if v[i] == 0 && (0.24..=0.28).contains(&z) {
+                    errors.push((depth[i] as f64 - z).abs());
+                }
+            }
+        }
+        errors.sort_by(f64::total_cmp);
+        assert!(errors.len() > 300, "{} valid star pixels", errors.len());
+        let p99 = errors[errors.len() * 99 / 100];
+        println!(
+            "plan {plan}: measured p99 {:.1} mm over {} pixels",
+            p99 * 1e3,
+            errors.len()
+        );
+        assert!(p99 <= 0.015 * 1.15, "p99 {p99}");
+        d.shutdown().unwrap();
+    }
+}
