@@ -1,131 +1,218 @@
-//! The sweep planner (scene economy): given the reference, a depth range and a noise level,
-//! the smallest delay set whose worst-case CRLB over the range meets a target precision,
-//! compared with uniform, random and sparse-ruler sets of the same and larger M.
-//!
-//! Greedy: start from the two ends of the window, add the grid delay that lowers the
-//! worst-case bound most, until the target is met (or M reaches 32).
+//! The sweep planner on the simulated Boehler bench (scene economy): the plan that brings
+//! the worst |z error| of the star (0.24-0.28 m) to 20 mm in the fewest raw frames, from the
+//! bench's own gain and noise (the scene's sensor, `study::population`), against uniform,
+//! random and sparse-ruler sets of M = 4, 8 and 16 delays over the same window at the same
+//! raw frames, each by its predicted and its measured error (a simulated sweep of its
+//! delays with its frames averaged, estimated as the daemon does).
 
-use super::common::{delays, Source, SETS};
-use super::output::{line_plot, num, Csv, OutputError, Series};
+use super::output::{line_plot, num, Csv, OutputError, Progress, Series};
+use super::population::scene_planning;
 use super::Size;
-use crate::depth::crlb::crlb_path;
+use crate::depth::delay_set::{delay_set, Scheme};
+use crate::depth::frame::{mark_no_light, DepthFrame, Estimator, Samples, Scratch, Sigma};
+use crate::depth::ml::{MlParams, MlPlan};
+use crate::depth::noise::SensorNoise;
+use crate::depth::placement::Placement;
+use crate::depth::planner::{Limits, Quantile};
 use crate::depth::reference::ReferenceCurve;
-use crate::depth::Offset;
+use crate::depth::Validity;
+use crate::device::delay::DelayPs;
+use hw_sim::scene::SceneConfig;
+use hw_sim::world::{Noise, World};
 use std::path::Path;
 
 /// Columns of `plan.csv`.
-pub const COLUMNS: [&str; 5] = ["set", "m", "worst_crlb_m", "meets_target", "delays_ns"];
+pub const COLUMNS: [&str; 10] = [
+    "set",
+    "m",
+    "frames_per_delay",
+    "raw_frames",
+    "delays_ns",
+    "predicted_p99_m",
+    "predicted_max_m",
+    "measured_p99_m",
+    "measured_worst_m",
+    "meets_target",
+];
 
-/// Worst-case path bound over `taus` for `ds`.
-fn worst(r: &ReferenceCurve, ds: &[f64], taus: &[f64], a: f64, sigma: f64) -> f64 {
-    taus.iter()
-        .map(|&t| crlb_path(r, ds, t, a, sigma, Offset::Free).unwrap_or(f64::INFINITY))
-        .fold(0.0, f64::max)
+const LIFIMAX: &str = include_str!("../../config/scenes/lifimax-25cm.toml");
+
+/// The depth range planned for, m, and the target (worst |z error|), m.
+const RANGE: (f64, f64) = (0.24, 0.28);
+const TARGET: f64 = 0.020;
+
+fn err(out: &Path, detail: impl ToString) -> OutputError {
+    OutputError {
+        path: out.into(),
+        detail: detail.to_string(),
+    }
 }
 
-pub fn run(out: &Path, size: Size, _seed: u64) -> Result<String, OutputError> {
-    let (r, window) = Source::LiFiMax.model();
-    // The depth range of interest: peaks anywhere in the middle 80 % of the window.
-    let taus: Vec<f64> = (0..=20)
-        .map(|k| -r.peak_lag() + (0.1 + 0.04 * k as f64) * window)
-        .collect();
-    let (a, sigma, target) = (1.0, 0.01, 0.020);
-    let candidates: Vec<f64> = (0..=(window / 100e-12) as usize)
-        .map(|k| k as f64 * 100e-12)
-        .collect();
-    let max_m = if size == Size::Tiny { 6 } else { 32 };
-    let mut chosen = vec![0.0, window];
-    let mut planned = Vec::new();
-    loop {
-        let w = worst(&r, &chosen, &taus, a, sigma);
-        planned.push((chosen.len(), w, chosen.clone()));
-        if w <= target || chosen.len() >= max_m {
-            break;
-        }
-        let best = candidates
-            .iter()
-            .filter(|c| !chosen.iter().any(|d| (d - *c).abs() < 1e-15))
-            .map(|&c| {
-                let mut trial = chosen.clone();
-                trial.push(c);
-                (worst(&r, &trial, &taus, a, sigma), c)
-            })
-            .min_by(|x, y| x.0.total_cmp(&y.0));
-        match best {
-            Some((_, c)) => {
-                chosen.push(c);
-                chosen.sort_by(f64::total_cmp);
+/// The p99 and the largest |z error| of the valid pixels whose true depth is in the range,
+/// from a sweep of `delays` with `frames` frames averaged per delay.
+fn measure(
+    world: &World,
+    reference: &ReferenceCurve,
+    placement: &Placement,
+    delays: &[DelayPs],
+    frames: usize,
+    seed: u64,
+) -> (f64, f64) {
+    let ds: Vec<f64> = delays.iter().map(|d| d.seconds()).collect();
+    let sweep = world.sweep_averaged(&ds, Noise::Sensor, seed, frames);
+    let (w, h) = (world.pixels.width, world.pixels.height);
+    let model = SensorNoise {
+        electrons_per_dn: world.sensor.electrons_per_dn,
+        read_noise_e: world.sensor.read_noise_e,
+        dark_offset_dn: 0.0,
+        quantized: world.sensor.quantize,
+    };
+    let mut sigma = vec![0.0; w * h];
+    model.light_map(&sweep.sum, frames, 1e-6, &mut sigma);
+    let params = MlParams {
+        fit_false_alarm: Some(1e-4),
+        ..MlParams::default()
+    };
+    let est = Estimator::Ml(MlPlan::new(reference, &ds, &params).expect("a planned set"));
+    let mut frame = DepthFrame::new(w, h);
+    let mut scratch = vec![Scratch::new(&est), Scratch::new(&est)];
+    est.estimate_frame(
+        Samples::F32(&sweep.diff),
+        None,
+        Sigma::PerPixel(&sigma),
+        &mut scratch,
+        &mut frame,
+    );
+    mark_no_light(&sigma, &mut frame.validity);
+    let p = &world.pixels;
+    let mut e = Vec::new();
+    for i in 0..w * h {
+        let t = p.truth_depth_m[i];
+        if frame.validity[i] == Validity::Valid as u8 && (RANGE.0..=RANGE.1).contains(&t) {
+            if let Some(z) = placement.depth_of_path(i, frame.path_m[i]) {
+                e.push((z - t).abs());
             }
-            None => break,
+        }
+    }
+    if e.is_empty() {
+        return (f64::NAN, f64::NAN);
+    }
+    e.sort_by(f64::total_cmp);
+    (e[(e.len() - 1) * 99 / 100], e[e.len() - 1])
+}
+
+/// A set of `m` delays of `scheme` over the window `lo..=hi` ps.
+fn set_of(scheme: &str, m: usize, (lo, hi): (u32, u32), seed: u64) -> Option<Vec<DelayPs>> {
+    let scheme = match scheme {
+        "uniform" => Scheme::Uniform,
+        "random" => Scheme::Random { seed },
+        _ => Scheme::SparseRuler,
+    };
+    let (start, width) = (lo as f64 * 1e-12, (hi - lo) as f64 * 1e-12);
+    delay_set(&scheme, m, start, width, 50e-9).ok()
+}
+
+pub fn run(out: &Path, size: Size, seed: u64) -> Result<String, OutputError> {
+    let text = match size {
+        Size::Tiny => LIFIMAX
+            .replace("width = 640", "width = 64")
+            .replace("height = 240", "height = 24")
+            .replace(
+                "pixel_pitch_m = [10e-6, 10e-6]",
+                "pixel_pitch_m = [100e-6, 100e-6]",
+            ),
+        _ => LIFIMAX.to_string(),
+    };
+    let cfg = SceneConfig::parse(&text, Path::new("lifimax-25cm.toml")).map_err(|e| err(out, e))?;
+    let world = World::new(cfg.clone()).map_err(|e| err(out, e))?;
+    let noise = SensorNoise {
+        electrons_per_dn: world.sensor.electrons_per_dn,
+        read_noise_e: world.sensor.read_noise_e,
+        dark_offset_dn: 0.0,
+        quantized: world.sensor.quantize,
+    };
+    let planning = scene_planning(&world, RANGE, &noise).map_err(|e| err(out, e))?;
+    let problem = planning.problem();
+    let placement = Placement::from_scene(&cfg, None);
+    let limits = Limits {
+        max_delays: if size == Size::Tiny { 6 } else { 16 },
+        max_frames_per_delay: 1000,
+        window_ps: planning.window_ps,
+        min_spacing_ps: 200,
+    };
+    let plan = problem
+        .plan(TARGET, Quantile::Max, &limits)
+        .map_err(|e| err(out, e))?;
+    let raw = plan.raw_frames();
+    let mut sets: Vec<(String, Vec<DelayPs>, usize)> =
+        vec![("planned".into(), plan.delays.clone(), plan.frames_per_delay)];
+    for scheme in ["uniform", "random", "sparse-ruler"] {
+        for m in [4usize, 8, 16] {
+            if m > raw {
+                continue;
+            }
+            if let Some(d) = set_of(scheme, m, planning.window_ps, seed) {
+                sets.push((scheme.into(), d, raw / m));
+            }
         }
     }
     let mut csv = Csv::new(&COLUMNS);
-    let fmt = |ds: &[f64]| {
-        ds.iter()
-            .map(|d| format!("{:.2}", d * 1e9))
-            .collect::<Vec<_>>()
-            .join(" ")
-    };
-    let mut series = vec![Series {
-        label: "planned (greedy)".into(),
-        points: planned
+    let mut progress = Progress::new("plan", sets.len());
+    let mut measured_series: Vec<Series> = Vec::new();
+    for (name, delays, k) in &sets {
+        let predicted = problem.predict(delays, *k);
+        let (p99, worst) = measure(&world, &planning.reference, &placement, delays, *k, seed);
+        let ns: Vec<String> = delays
             .iter()
-            .map(|(m, w, _)| (*m as f64, w * 1e3))
-            .collect(),
-        bound: false,
-    }];
-    for (m, w, ds) in &planned {
+            .map(|d| format!("{:.2}", d.seconds() * 1e9))
+            .collect();
         csv.push(vec![
-            "planned".into(),
-            m.to_string(),
-            num(*w),
-            (*w <= target).to_string(),
-            fmt(ds),
+            name.clone(),
+            delays.len().to_string(),
+            k.to_string(),
+            (delays.len() * k).to_string(),
+            ns.join(" "),
+            num(predicted.p99_m),
+            num(predicted.max_m),
+            num(p99),
+            num(worst),
+            (worst <= TARGET).to_string(),
         ]);
-    }
-    let final_m = planned.last().map_or(0, |p| p.0);
-    for set in SETS {
-        let mut pts = Vec::new();
-        for m in [4usize, 8, 12, 16, 24, 32]
-            .into_iter()
-            .filter(|&m| m <= max_m.max(8))
-        {
-            let ds = delays(set, m, window, 10e-12, 5);
-            let w = worst(&r, &ds, &taus, a, sigma);
-            csv.push(vec![
-                set.into(),
-                m.to_string(),
-                num(w),
-                (w <= target).to_string(),
-                fmt(&ds),
-            ]);
-            pts.push((m as f64, w * 1e3));
+        let point = (delays.len() as f64, worst * 1e3);
+        match measured_series.iter_mut().find(|s| s.label == *name) {
+            Some(s) => s.points.push(point),
+            None => measured_series.push(Series {
+                label: name.clone(),
+                points: vec![point],
+                bound: false,
+            }),
         }
-        series.push(Series {
-            label: set.into(),
-            points: pts,
-            bound: false,
-        });
+        progress.tick();
     }
-    series.push(Series {
-        label: format!("target {} mm", target * 1e3),
-        points: vec![(2.0, target * 1e3), (max_m as f64, target * 1e3)],
+    measured_series.push(Series {
+        label: format!("target {} mm", TARGET * 1e3),
+        points: vec![(4.0, TARGET * 1e3), (16.0, TARGET * 1e3)],
         bound: true,
     });
     line_plot(
         &out.join("plan.png"),
-        "worst-case path CRLB over the depth range (LiFiMAX, 10 ns)",
+        &format!("measured worst |z error| at {raw} raw frames (LiFiMAX bench, 0.24-0.28 m)"),
         "delays M",
-        "worst-case CRLB (mm)",
-        &series,
+        "worst |z error| (mm)",
+        &measured_series,
     )?;
     csv.write(&out.join("plan.csv"))?;
+    let planned = problem.predict(&plan.delays, plan.frames_per_delay);
     Ok(format!(
-        "# plan: the sweep planner\n\nLiFiMAX reference, peaks anywhere in the middle 80 % of a 10 ns window, gain 1, \
-         noise sigma {sigma} (40 dB at the peak), target {} mm worst-case path CRLB (the paper's worst case at 25 cm). The greedy planner reaches \
-         {:.2} mm with M = {final_m}; `plan.csv` compares uniform, random and sparse-ruler sets of M = 4 to 32. \
-         Fewer delays mean shorter sweeps: the scene economy of DESIGN.md.\n\n- ![plan.png](plan.png)\n",
-        target * 1e3,
-        planned.last().map_or(f64::NAN, |p| p.1 * 1e3)
+        "# plan: the sweep planner\n\nThe simulated LiFiMAX Boehler bench (its sensor's gain and noise), \
+         z-depth 0.24-0.28 m, target {} mm worst |z error|. The plan: {} delays x {} frames = {raw} raw \
+         frames ({:.1} s at 5 fps), predicted worst {:.1} mm. `plan.csv` measures it and uniform, random and \
+         sparse-ruler sets of M = 4, 8, 16 over the same window at the same raw frames, each by its \
+         predicted and measured p99 and worst error.\n\n- ![plan.png](plan.png)\n",
+        TARGET * 1e3,
+        plan.delays.len(),
+        plan.frames_per_delay,
+        raw as f64 / 5.0,
+        planned.max_m * 1e3,
     ))
 }
