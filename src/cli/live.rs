@@ -65,8 +65,8 @@ pub fn status(a: StatusArgs) -> Result<(), CliError> {
     }
     println!("sweeps loaded: {}", s.sweeps.join(", "));
     println!(
-        "sweeps {}, raw frames used {}, depth frames {}, clients {} ({} since start)",
-        c.sweeps, c.frames, c.depth_frames, c.clients, c.clients_total
+        "sweeps {}, raw frames used {}, depth frames {}, sweeps not estimated (no client wanted depth) {}, clients {} ({} since start)",
+        c.sweeps, c.frames, c.depth_frames, c.sweeps_not_estimated, c.clients, c.clients_total
     );
     println!(
         "raw frames discarded after delay changes: {} late (exposed before the acknowledgement), {} by settle_frames; bench time {:.1} s",

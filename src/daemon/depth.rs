@@ -103,6 +103,16 @@ fn work(
                 continue;
             }
         };
+        if shared.frame_subscribers.load(Ordering::Relaxed) == 0 {
+            // Nobody reads depth frames: nothing is estimated (raw subscribers and
+            // recorders had the sweep already), and the status counts it.
+            shared
+                .counters
+                .not_estimated
+                .fetch_add(1, Ordering::Relaxed);
+            let _ = free.send(h.raw);
+            continue;
+        }
         let mut frame = pool.take();
         let f = Arc::get_mut(&mut frame).expect("a pooled frame is unshared");
         match worker.process(&h.raw, shared.wants_depth(), f) {

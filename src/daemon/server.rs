@@ -106,7 +106,8 @@ async fn recv_opt<T: Clone>(
 }
 
 /// Count a subscription in or out of the counts the other stages read: clients wanting
-/// the z-depth (the geometry runs only for them) and clients recording raw sweeps.
+/// any depth output (the stage estimates only for them), the z-depth (the geometry runs
+/// only for them) and raw sweeps.
 fn count(shared: &Shared, s: Sub, delta: isize) {
     let add = |c: &std::sync::atomic::AtomicUsize| {
         if delta > 0 {
@@ -117,6 +118,9 @@ fn count(shared: &Shared, s: Sub, delta: isize) {
     };
     if s.wanted[0] {
         add(&shared.depth_subscribers);
+    }
+    if s.wanted.iter().any(|&w| w) {
+        add(&shared.frame_subscribers);
     }
     if s.raw {
         add(&shared.raw_subscribers);

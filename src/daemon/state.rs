@@ -30,6 +30,8 @@ pub struct Counters {
     pub stage_errors: AtomicU64,
     /// Depth frames produced.
     pub depth_frames: AtomicU64,
+    /// Sweeps not estimated because no client subscribed to a depth output.
+    pub not_estimated: AtomicU64,
     /// Depth frames (or raw sweeps) lost by slow clients, summed over clients.
     pub client_drops: AtomicU64,
     /// Faults of the bench (instrument errors), each recovered from or still present.
@@ -59,6 +61,9 @@ pub struct CounterSnapshot {
     pub stage_drops: u64,
     pub stage_errors: u64,
     pub depth_frames: u64,
+    /// Sweeps not estimated: no client subscribed to a depth output.
+    #[serde(default)]
+    pub sweeps_not_estimated: u64,
     pub client_drops: u64,
     pub faults: u64,
     pub bad_messages: u64,
@@ -79,6 +84,7 @@ impl Counters {
             stage_drops: g(&self.stage_drops),
             stage_errors: g(&self.stage_errors),
             depth_frames: g(&self.depth_frames),
+            sweeps_not_estimated: g(&self.not_estimated),
             client_drops: g(&self.client_drops),
             faults: g(&self.faults),
             bad_messages: g(&self.bad_messages),
@@ -197,6 +203,8 @@ pub struct Shared {
     /// Clients subscribed to the z-depth, and to raw sweeps.
     pub depth_subscribers: AtomicUsize,
     pub raw_subscribers: AtomicUsize,
+    /// Clients subscribed to any depth output (depth, path, amplitude, validity, crlb).
+    pub frame_subscribers: AtomicUsize,
     /// When the acquisition thread last showed life (ms since `started`), for the watchdog.
     pub heartbeat_ms: AtomicU64,
 }
@@ -223,6 +231,7 @@ impl Shared {
             last_frame: Mutex::new(None),
             interrupt: Arc::new(AtomicBool::new(false)),
             depth_subscribers: AtomicUsize::new(0),
+            frame_subscribers: AtomicUsize::new(0),
             raw_subscribers: AtomicUsize::new(0),
             heartbeat_ms: AtomicU64::new(0),
         }

@@ -24,7 +24,9 @@ pub fn plan(
     })?;
     let last = last.ok_or_else(|| {
         format!(
-            "sweep `{}`: no depth frame yet to plan from; start a sweep that sees {}-{} m, then this one again",
+            "sweep `{}`: no depth frame yet to plan from (frames are estimated while a client \
+             subscribes to a depth output); run a sweep that sees {}-{} m with a client \
+             subscribed, then start this one again",
             sweep.name, t.range_m.0, t.range_m.1
         )
     })?;

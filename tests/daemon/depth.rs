@@ -145,6 +145,9 @@ fn a_depth_stage_that_falls_behind_drops_and_counts_without_blocking_acquisition
     })
     .unwrap();
     let mut c = Client::connect(&d.socket).unwrap();
+    // A subscriber that never reads: the stage estimates for it, and nobody waits on it.
+    let mut idle = Client::connect(&d.socket).unwrap();
+    idle.subscribe(&["validity"]).unwrap();
     // Drops (a blocking hand-off would never drop), and the stage still delivers.
     wait_status(&mut c, "stage drops and frames", |s| {
         s.counters.stage_drops >= 3 && s.counters.depth_frames >= 1
@@ -157,7 +160,7 @@ fn a_depth_stage_that_falls_behind_drops_and_counts_without_blocking_acquisition
     // (a lost sweep would never balance, and the wait would fail).
     let s2 = wait_status(&mut c, "sweeps accounted for", |s| {
         let k = &s.counters;
-        k.sweeps == k.depth_frames + k.stage_drops + k.stage_errors
+        k.sweeps == k.depth_frames + k.stage_drops + k.stage_errors + k.sweeps_not_estimated
     });
     assert_eq!(
         s2.counters.sweeps, s.counters.sweeps,
@@ -442,4 +445,34 @@ fn a_target_sweep_is_planned_from_the_last_frame_and_meets_its_target() {
         assert!(p99 <= 0.015 * 1.15, "p99 {p99}");
         d.shutdown().unwrap();
     }
+}
+
+/// Nothing computed that nobody reads: with no client subscribed to a depth output the
+/// stage estimates nothing and counts the sweeps it left; a raw subscriber still gets
+/// every sweep; a depth subscriber gets frames again.
+#[test]
+fn without_a_depth_subscriber_nothing_is_estimated_and_it_is_counted() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = spawn(dir.path(), "");
+    let mut c = Client::connect(&d.socket).unwrap();
+    let s = wait_status(&mut c, "sweeps left unestimated", |s| {
+        s.counters.sweeps >= 3 && s.counters.sweeps_not_estimated >= 3
+    });
+    assert_eq!(s.counters.depth_frames, 0, "{:?}", s.counters);
+    let mut raw = Client::connect(&d.socket).unwrap();
+    raw.subscribe(&["raw"]).unwrap();
+    // The stage's setup first, then the sweeps.
+    let mut m = raw.next_message(Some(T)).unwrap();
+    if m.kind == Kind::Setup {
+        m = raw.next_message(Some(T)).unwrap();
+    }
+    assert_eq!(m.kind, Kind::Raw, "a raw subscriber gets the sweep");
+    assert_eq!(c.status().unwrap().counters.depth_frames, 0);
+    drop(raw);
+    c.subscribe(&["validity"]).unwrap();
+    let f = c.next_frame(T).unwrap();
+    assert_eq!(f.header.sweep, "small-16");
+    let k = c.status().unwrap().counters;
+    assert!(k.depth_frames >= 1 && k.sweeps_not_estimated >= 3, "{k:?}");
+    d.shutdown().unwrap();
 }
