@@ -190,6 +190,20 @@ fn a_reused_sweep_buffer_holds_only_the_new_sweep_and_averages_right() {
     );
     assert_eq!(differ(&buf.sum, &fresh.sum), None);
     assert!(buf.sequences.iter().all(|s| s.len() == 2));
+    // A buffer that held a sweep four times as long gives the memory back.
+    let long: Vec<DelayPs> = (0..12).map(|i| DelayPs(17_500 + 500 * i)).collect();
+    acq.params.frames_per_delay = 1;
+    acq.sweep_into(&long, &mut buf).unwrap();
+    let n = buf.width * buf.height;
+    assert!(buf.diff.capacity() >= 12 * n);
+    acq.sweep_into(&second, &mut buf).unwrap();
+    assert!(
+        buf.diff.capacity() <= 2 * 3 * n + 4096 && buf.sum.capacity() <= 2 * 3 * n + 4096,
+        "{} values held for {}",
+        buf.diff.capacity(),
+        3 * n
+    );
+    assert_eq!(differ(&buf.diff, &fresh.diff), None);
 }
 
 #[test]

@@ -274,3 +274,28 @@ fn reopening_backs_off_until_the_board_is_back_and_not_on_permission_errors() {
     .is_err());
     assert!(t.elapsed() < Duration::from_millis(700));
 }
+
+/// Paced (`[sim] realtime = true`) the board waits for each exposure to end: three frames
+/// at 5 fps take at least two frame periods and one exposure; unpaced they take only the
+/// time to render them. Either way their exposures start one period apart on the board's
+/// clock.
+#[test]
+fn a_paced_board_waits_for_its_exposures_and_stamps_them_a_period_apart() {
+    for paced in [true, false] {
+        let (_w, _d, sim, mut b) = board();
+        b.configure(5000, 5.0, true).unwrap();
+        sim.lock().unwrap().set_realtime(paced);
+        b.start().unwrap();
+        let t0 = std::time::Instant::now();
+        let f: Vec<_> = (0..3).map(|_| b.next_frame(FRAME).unwrap()).collect();
+        let dt = t0.elapsed();
+        for k in 1..3 {
+            assert_eq!(f[k].timestamp_us - f[k - 1].timestamp_us, 200_000);
+        }
+        if paced {
+            assert!(dt >= Duration::from_millis(405), "{dt:?}");
+        } else {
+            assert!(dt < Duration::from_millis(400), "{dt:?}");
+        }
+    }
+}

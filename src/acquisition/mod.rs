@@ -368,6 +368,13 @@ impl<C: Camera> Acquisition<C> {
         // when the depth stage works on the sweep before).
         out.diff.resize(m * n, 0.0);
         out.sum.resize(m * n, 0.0);
+        // A buffer that held a much longer sweep gives the memory back (a 201-delay
+        // calibration holds 247 MB per raw sweep at 640 x 240), so a switch back to a short
+        // sweep returns the daemon to its size.
+        if out.diff.capacity() > 2 * m * n + 4096 {
+            out.diff.shrink_to_fit();
+            out.sum.shrink_to_fit();
+        }
         out.saturated.clear();
         out.saturated.resize(n, false);
         out.sequences.resize_with(m, Vec::new);
