@@ -6,6 +6,7 @@
 use super::acquire::ToStage;
 use super::state::Shared;
 use crate::acquisition::RawSweep;
+use crate::depth::planner::measured::achieved;
 use crate::socket::wire::Drops;
 use crate::stage::{DepthOutput, Stage, Worker};
 use crossbeam_channel::{Receiver, Sender};
@@ -51,7 +52,7 @@ pub fn spawn(
                 .name(format!("pptof-depth-{k}"))
                 .spawn(move || {
                     scheduling(priority, &shared);
-                    work(Worker::new(stage), input, free, shared, out)
+                    work(Worker::new(stage.clone()), &stage, input, free, shared, out)
                 })
         })
         .collect()
@@ -81,6 +82,7 @@ fn scheduling(priority: u8, shared: &Shared) {
 
 fn work(
     mut worker: Worker,
+    stage: &Stage,
     input: Receiver<ToStage>,
     free: Sender<RawSweep>,
     shared: Arc<Shared>,
@@ -127,6 +129,7 @@ fn work(
                     client: 0,
                 };
                 shared.live().latencies.estimate.push(f.estimate_ms);
+                mark_plan(stage, &shared, f);
                 // No receiver is not an error: nobody is subscribed.
                 let _ = out.send(frame.clone());
                 // What a target sweep plans from (the pool makes another frame meanwhile).
@@ -140,5 +143,36 @@ fn work(
         }
         pool.0.push(frame);
         let _ = free.send(h.raw);
+    }
+}
+
+/// A target sweep's frame carries its plan and the error it achieves by its own bounds
+/// (the status's plan gets the latest); other frames carry neither.
+fn mark_plan(stage: &Stage, shared: &Shared, f: &mut DepthOutput) {
+    let running = shared
+        .plan_target
+        .lock()
+        .unwrap_or_else(|p| p.into_inner())
+        .clone();
+    let Some((name, target, plan)) = running.filter(|(name, _, _)| *name == f.sweep) else {
+        f.plan = None;
+        f.achieved_m = None;
+        return;
+    };
+    f.achieved_m = stage.placement().and_then(|p| {
+        achieved(
+            p,
+            &f.path,
+            &f.crlb,
+            &f.validity,
+            target.range_m,
+            target.quantile,
+        )
+    });
+    f.plan = Some(plan);
+    let mut l = shared.live();
+    let current = l.sweep.as_deref() == Some(name.as_str());
+    if let Some(p) = l.plan.as_mut().filter(|_| current) {
+        p["achieved_m"] = serde_json::json!(f.achieved_m);
     }
 }

@@ -5,6 +5,7 @@
 use super::acquire::Control;
 use super::server::{error, ok, Ctx};
 use crate::socket::wire::Reply;
+use std::sync::Arc;
 
 /// The reply to `start` of `sweep`; `send` hands a command to the acquisition (true: it
 /// interrupts the sweep running).
@@ -56,6 +57,11 @@ pub(super) fn start(
                 tracing::info!(sweep = %name, plan = %p, "target sweep planned");
             }
             shared.live().plan.clone_from(&plan);
+            *shared.plan_target.lock().unwrap_or_else(|p| p.into_inner()) = match (&s.target, &plan)
+            {
+                (Some(t), Some(p)) => Some((name.clone(), t.clone(), Arc::new(p.clone()))),
+                _ => None,
+            };
             if send(Control::Start(s), true) {
                 let mut r = serde_json::json!({ "sweep": name });
                 if let Some(p) = plan {

@@ -196,6 +196,8 @@ pub struct Shared {
     pub live: Mutex<Live>,
     /// Validated sweeps by name.
     pub library: Mutex<BTreeMap<String, Sweep>>,
+    /// The running target sweep: its name, target and plan (its frames carry the plan).
+    pub plan_target: Mutex<Option<(String, super::sweeps::Target, Arc<serde_json::Value>)>>,
     /// The last depth frame made (what a `scheme = "target"` sweep is planned from).
     pub last_frame: Mutex<Option<Arc<crate::stage::DepthOutput>>>,
     /// Set to abandon the current sweep at its next state change.
@@ -229,6 +231,7 @@ impl Shared {
             }),
             library: Mutex::new(BTreeMap::new()),
             last_frame: Mutex::new(None),
+            plan_target: Mutex::new(None),
             interrupt: Arc::new(AtomicBool::new(false)),
             depth_subscribers: AtomicUsize::new(0),
             frame_subscribers: AtomicUsize::new(0),

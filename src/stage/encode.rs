@@ -104,6 +104,10 @@ struct HeaderRef<'a> {
     bench_seconds: f64,
     raw_frames_used: u64,
     raw_frames_discarded: u64,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    plan: Option<&'a serde_json::Value>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    achieved_m: Option<f64>,
     arrays: Arrays<'a>,
 }
 
@@ -183,6 +187,8 @@ impl DepthOutput {
             bench_seconds: self.bench.seconds(),
             raw_frames_used: self.bench.used,
             raw_frames_discarded: self.bench.discarded(),
+            plan: self.plan.as_deref(),
+            achieved_m: self.achieved_m,
             arrays: Arrays(&arrays),
         };
         // The prelude's lengths are written once the header's is known.

@@ -149,6 +149,10 @@ pub struct DepthOutput {
     pub noise: Option<NoiseSource>,
     /// The sweep's raw frames and bench time.
     pub bench: BenchTime,
+    /// A target sweep's plan and the error this frame achieves by its bounds (the daemon
+    /// sets them; see `wire::FrameHeader`).
+    pub plan: Option<Arc<serde_json::Value>>,
+    pub achieved_m: Option<f64>,
     /// z-depth, m, NaN where invalid; empty when the geometry was not asked for.
     pub depth: Vec<f32>,
     /// The stage can place points but nobody wanted them when this sweep was processed:

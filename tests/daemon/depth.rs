@@ -412,8 +412,10 @@ fn a_target_sweep_is_planned_from_the_last_frame_and_meets_its_target() {
         assert!((4..=8).contains(&m), "{plan}");
         assert_eq!(raw, m * plan["frames_per_delay"].as_u64().unwrap());
         assert!(plan["predicted_p99_m"].as_f64().unwrap() <= 0.015, "{plan}");
-        let s = c.status().unwrap();
-        assert_eq!(s.plan.as_ref(), Some(&plan));
+        // The status has the plan (and, once its frames come, what they achieve).
+        let mut s = c.status().unwrap().plan.expect("the status has the plan");
+        s.as_object_mut().unwrap().remove("achieved_m");
+        assert_eq!(s, plan);
         let world = truth(dir.path());
         let mut errors = Vec::new();
         let mut frames = 0;
@@ -424,6 +426,15 @@ fn a_target_sweep_is_planned_from_the_last_frame_and_meets_its_target() {
             }
             frames += 1;
             assert_eq!(f.header.raw_frames_used, raw);
+            // Its frames carry the plan and what they achieve by their own bounds, which
+            // is what the plan predicted.
+            assert_eq!(f.header.plan.as_ref(), Some(&plan));
+            let achieved = f.header.achieved_m.expect("achieved");
+            let predicted = plan["predicted_p99_m"].as_f64().unwrap();
+            assert!(
+                (achieved / predicted - 1.0).abs() < 0.15,
+                "{achieved} vs {predicted}"
+            );
             assert_eq!(f.header.delays_ps.len() as u64, m);
             let depth = f.f32s("depth").unwrap().unwrap();
             let v = f.validity().unwrap().unwrap();
@@ -443,6 +454,25 @@ fn a_target_sweep_is_planned_from_the_last_frame_and_meets_its_target() {
             errors.len()
         );
         assert!(p99 <= 0.015 * 1.15, "p99 {p99}");
+        let s = c.status().unwrap().plan.unwrap();
+        assert!(s["achieved_m"].as_f64().is_some(), "{s}");
+        println!("achieved by the bounds: {} m", s["achieved_m"]);
+        // Another sweep's frames carry no plan.
+        c.request(
+            Command::Start {
+                sweep: Some("small-8".into()),
+            },
+            T,
+        )
+        .unwrap();
+        loop {
+            let f = c.next_frame(T).unwrap();
+            if f.header.sweep == "small-8" {
+                assert!(f.header.plan.is_none() && f.header.achieved_m.is_none());
+                break;
+            }
+        }
+        assert!(c.status().unwrap().plan.is_none());
         d.shutdown().unwrap();
     }
 }

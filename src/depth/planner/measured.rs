@@ -113,3 +113,44 @@ pub fn from_frame(
         pixels: in_range.len(),
     })
 }
+
+/// Most pixels [`achieved`] weighs.
+const ACHIEVED_SAMPLES: usize = 2_000;
+
+/// The statistic `q` of |z error| a frame achieves by its own bounds: over its valid pixels
+/// whose z-depth is in `near..=far`, the quantile of |N(0, (crlb |dz/dpath|)^2)| (m);
+/// `None` with no such pixel. What the frames of a plan say of themselves, beside what the
+/// plan predicted.
+pub fn achieved(
+    placement: &Placement,
+    path: &[f32],
+    crlb: &[f32],
+    validity: &[u8],
+    (near, far): (f64, f64),
+    q: super::Quantile,
+) -> Option<f64> {
+    let n = validity.len().min(path.len()).min(crlb.len());
+    let in_range: Vec<(usize, f64)> = (0..n)
+        .filter(|&i| validity[i] == 0 && path[i].is_finite() && crlb[i].is_finite())
+        .filter_map(|i| {
+            let z = placement.depth_of_path(i, path[i] as f64)?;
+            (near..=far).contains(&z).then_some((i, z))
+        })
+        .collect();
+    if in_range.is_empty() {
+        return None;
+    }
+    let stride = in_range.len().div_ceil(ACHIEVED_SAMPLES).max(1);
+    let (mut bound, mut dz) = (Vec::new(), Vec::new());
+    for &(i, z) in in_range.iter().step_by(stride) {
+        let h = 1e-4;
+        let slope =
+            (placement.path_at_depth(i, z + h) - placement.path_at_depth(i, z - h)) / (2.0 * h);
+        // Population's factor is c s |dz| / a: with a = c and s = crlb it is crlb |dz|.
+        bound.push(crlb[i] as f64);
+        dz.push(1.0 / slope);
+    }
+    let weight = in_range.len() as f64 / bound.len() as f64;
+    let pop = Population::new(&vec![SPEED_OF_LIGHT; bound.len()], &bound, &dz, weight);
+    (!pop.is_empty()).then(|| pop.quantile_factor(q))
+}

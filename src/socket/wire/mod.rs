@@ -373,6 +373,13 @@ pub struct FrameHeader {
     /// before a delay change was acknowledged).
     #[serde(default)]
     pub raw_frames_discarded: u64,
+    /// A `scheme = "target"` sweep's plan (as `start` replied), on its frames only.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub plan: Option<serde_json::Value>,
+    /// The plan's statistic of |z error| this frame achieves by its own bounds (m): the
+    /// quantile over its valid pixels in the range of |N(0, (crlb |dz/dpath|)^2)|.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub achieved_m: Option<f64>,
     pub arrays: Vec<ArrayInfo>,
 }
 
