@@ -48,6 +48,17 @@ fn acquisition(
     with_generator: bool,
     params: AcquisitionParams,
 ) -> Acquisition<PmdBoard<SimLink>> {
+    let mut acq = configured(bench, with_generator, params);
+    acq.board.start().unwrap();
+    acq
+}
+
+/// [`acquisition`] before the board's stream starts.
+fn configured(
+    bench: &SimBench,
+    with_generator: bool,
+    params: AcquisitionParams,
+) -> Acquisition<PmdBoard<SimLink>> {
     if with_generator {
         let mut generator = ThresholdGenerator::Hp8112a {
             gpib: Prologix::open(&bench.gpib_path(), BAUD).unwrap(),
@@ -58,7 +69,6 @@ fn acquisition(
     let psd = Psd::open(&bench.psd_path(), BAUD).unwrap();
     let mut board = PmdBoard::open(SimLink(bench.board.clone())).unwrap();
     board.configure(5000, 5.0, true).unwrap();
-    board.start().unwrap();
     let mut acq = Acquisition::new(psd, board, params);
     if with_generator {
         acq.threshold = Some(THRESHOLD);
@@ -243,15 +253,7 @@ fn synced(
         .replace("read_noise_e = 5.0", "read_noise_e = 0.0")
         .replace("shot_noise = true", "shot_noise = false");
     let bench = bench_from(dir, scene);
-    let mut generator = ThresholdGenerator::Hp8112a {
-        gpib: Prologix::open(&bench.gpib_path(), BAUD).unwrap(),
-        addr: GENERATOR_ADDR,
-    };
-    generator.apply(&THRESHOLD).unwrap();
-    let psd = Psd::open(&bench.psd_path(), BAUD).unwrap();
-    let mut board = PmdBoard::open(SimLink(bench.board.clone())).unwrap();
-    board.configure(5000, 5.0, true).unwrap();
-    let mut acq = Acquisition::new(psd, board, params);
+    let mut acq = configured(&bench, true, params);
     acq.preset(first).unwrap();
     let started = std::time::Instant::now();
     acq.board.start().unwrap();

@@ -12,7 +12,7 @@ use crate::depth::noise::SensorNoise;
 use crate::depth::planner::{Limits, Plan, PlanError, Prediction, Problem, Quantile, MIN_DELAYS};
 use crate::device::delay::{DelayPs, DEFAULT_MAX_PS};
 use crate::io::whole::write_whole;
-use crate::study::population::scene_planning;
+use crate::study::population::{scene_planning, world_noise};
 use std::io::Write;
 use std::path::PathBuf;
 
@@ -202,12 +202,7 @@ pub fn run(a: Args) -> Result<(), CliError> {
     let world = hw_sim::world::World::new(scene)?;
     let noise = match &a.noise_file {
         Some(p) => SensorNoise::load(p).map_err(input)?,
-        None => SensorNoise {
-            electrons_per_dn: world.sensor.electrons_per_dn,
-            read_noise_e: world.sensor.read_noise_e,
-            dark_offset_dn: 0.0,
-            quantized: world.sensor.quantize,
-        },
+        None => world_noise(&world),
     };
     eprintln!(
         "pptof: the scene's pixels in {}..{} m ...",

@@ -6,12 +6,11 @@
 //! delays with its frames averaged, estimated as the daemon does).
 
 use super::output::{line_plot, num, Csv, OutputError, Progress, Series};
-use super::population::scene_planning;
+use super::population::{scene_planning, world_noise};
 use super::Size;
 use crate::depth::delay_set::{delay_set, Scheme};
 use crate::depth::frame::{mark_no_light, DepthFrame, Estimator, Samples, Scratch, Sigma};
 use crate::depth::ml::{MlParams, MlPlan};
-use crate::depth::noise::SensorNoise;
 use crate::depth::placement::Placement;
 use crate::depth::planner::{Limits, Quantile};
 use crate::depth::reference::ReferenceCurve;
@@ -61,12 +60,7 @@ fn measure(
     let ds: Vec<f64> = delays.iter().map(|d| d.seconds()).collect();
     let sweep = world.sweep_averaged(&ds, Noise::Sensor, seed, frames);
     let (w, h) = (world.pixels.width, world.pixels.height);
-    let model = SensorNoise {
-        electrons_per_dn: world.sensor.electrons_per_dn,
-        read_noise_e: world.sensor.read_noise_e,
-        dark_offset_dn: 0.0,
-        quantized: world.sensor.quantize,
-    };
+    let model = world_noise(world);
     let mut sigma = vec![0.0; w * h];
     model.light_map(&sweep.sum, frames, 1e-6, &mut sigma);
     let params = MlParams {
@@ -125,12 +119,7 @@ pub fn run(out: &Path, size: Size, seed: u64) -> Result<String, OutputError> {
     };
     let cfg = SceneConfig::parse(&text, Path::new("lifimax-25cm.toml")).map_err(|e| err(out, e))?;
     let world = World::new(cfg.clone()).map_err(|e| err(out, e))?;
-    let noise = SensorNoise {
-        electrons_per_dn: world.sensor.electrons_per_dn,
-        read_noise_e: world.sensor.read_noise_e,
-        dark_offset_dn: 0.0,
-        quantized: world.sensor.quantize,
-    };
+    let noise = world_noise(&world);
     let planning = scene_planning(&world, RANGE, &noise).map_err(|e| err(out, e))?;
     let problem = planning.problem();
     let placement = Placement::from_scene(&cfg, None);

@@ -41,6 +41,17 @@ impl ScenePlanning {
     }
 }
 
+/// The noise model of a simulated world's own sensor, for sums with the black level
+/// removed (what `World::sweep` writes).
+pub fn world_noise(world: &World) -> SensorNoise {
+    SensorNoise {
+        electrons_per_dn: world.sensor.electrons_per_dn,
+        read_noise_e: world.sensor.read_noise_e,
+        dark_offset_dn: 0.0,
+        quantized: world.sensor.quantize,
+    }
+}
+
 /// The daemon's reference for a simulated world (its own correlation on the default grid).
 pub fn world_reference(world: &World) -> Result<ReferenceCurve, String> {
     let grid = default_lag_grid(world.source.default_window());

@@ -3,12 +3,12 @@
 //! 20 mm worst case. Both lamps: the default OpenVLC bench and its LiFiMAX version.
 
 use super::output::{image_plot, num, Csv, OutputError, Progress};
+use super::population::world_noise;
 use super::Size;
 use crate::depth::accuracy::{Accuracy, Outputs, Truth};
 use crate::depth::frame::{mark_no_light, DepthFrame, Estimator, Samples, Scratch, Sigma};
 use crate::depth::geometry::{Bistatic, PixelRays};
 use crate::depth::ml::{MlParams, MlPlan};
-use crate::depth::noise::SensorNoise;
 use crate::depth::reference::ReferenceCurve;
 use crate::depth::Validity;
 use hw_sim::scene::SceneConfig;
@@ -92,12 +92,7 @@ pub fn run(out: &Path, size: Size, seed: u64) -> Result<String, OutputError> {
         let mut scratch = vec![Scratch::new(&est), Scratch::new(&est)];
         // The sensor model of the scene's own sensor (its A + B has the black level
         // removed), with the light test.
-        let model = SensorNoise {
-            electrons_per_dn: world.sensor.electrons_per_dn,
-            read_noise_e: world.sensor.read_noise_e,
-            dark_offset_dn: 0.0,
-            quantized: world.sensor.quantize,
-        };
+        let model = world_noise(&world);
         let mut sigma = vec![0.0; w * h];
         model.light_map(&sweep.sum, 1, 1e-6, &mut sigma);
         est.estimate_frame(
