@@ -418,8 +418,9 @@ impl World {
         (a, b)
     }
 
-    /// Taps A and B in DN for one frame at reference delay `s`, with the noise of `sensor`;
-    /// `seed` names the frame's noise. Rows are rendered on the machine's cores; each row
+    /// Taps A and B in DN for one frame at reference delay `s`, with the noise of `sensor`
+    /// (whose exposure scales the light against the scene's); `seed` names the frame's
+    /// noise. Rows are rendered on the machine's cores; each row
     /// has its own noise stream, so the result does not depend on the thread count.
     pub fn render_taps(
         &self,
@@ -432,14 +433,21 @@ impl World {
     ) {
         let w = self.pixels.width;
         let base = Rng::new(seed);
+        // The pixel map holds the electrons of the scene's exposure: another exposure
+        // (the board's register) collects proportionally more or less light.
+        let scale = if self.sensor.exposure_s > 0.0 {
+            sensor.exposure_s / self.sensor.exposure_s
+        } else {
+            1.0
+        };
         let rows = |first: usize, a: &mut [f64], b: &mut [f64]| {
             for (k, (ra, rb)) in a.chunks_mut(w).zip(b.chunks_mut(w)).enumerate() {
                 let row = first + k;
                 let mut rng = base.fork(row as u64);
                 for col in 0..w {
                     let (ea, eb) = self.tap_electrons(r, row * w + col, s);
-                    ra[col] = sensor.read_tap(ea, &mut rng);
-                    rb[col] = sensor.read_tap(eb, &mut rng);
+                    ra[col] = sensor.read_tap(ea * scale, &mut rng);
+                    rb[col] = sensor.read_tap(eb * scale, &mut rng);
                 }
             }
         };

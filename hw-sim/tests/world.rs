@@ -361,3 +361,37 @@ fn sub_rays_integrate_the_footprint_and_mark_the_edges_mixed() {
         .sum();
     assert!(((a[i] - b[i]) * sensor.electrons_per_dn - want).abs() < 1e-6 * want.abs().max(1.0));
 }
+
+/// The board's exposure scales the light: a noiseless frame at 2 ms of a 5 ms scene
+/// collects 0.4 of its electrons in both taps (black level aside), and at the scene's own
+/// exposure it is the frame the pixel map gives.
+#[test]
+fn a_shorter_exposure_collects_proportionally_less_light() {
+    let w = small_scene(|t| t);
+    let r = w.renderer(0.0, 50e-9);
+    let ideal = w.sensor.ideal();
+    let n = w.pixels.width * w.pixels.height;
+    let render = |exposure_s: f64| {
+        let sensor = hw_sim::pixel::Sensor {
+            exposure_s,
+            quantize: false,
+            ..ideal.clone()
+        };
+        let (mut a, mut b) = (vec![0.0; n], vec![0.0; n]);
+        w.render_taps(&r, 22e-9, &sensor, 1, &mut a, &mut b);
+        (a, b, sensor.black_level_dn)
+    };
+    let (a5, b5, black) = render(w.sensor.exposure_s);
+    let (a2, b2, _) = render(w.sensor.exposure_s * 0.4);
+    let lit = (0..n).filter(|&i| a5[i] - black > 1.0).count();
+    assert!(lit > n / 4, "{lit} of {n} pixels lit");
+    for i in 0..n {
+        for (full, short) in [(a5[i], a2[i]), (b5[i], b2[i])] {
+            let want = 0.4 * (full - black);
+            assert!(
+                ((short - black) - want).abs() <= 1e-9 * full.abs().max(1.0),
+                "pixel {i}"
+            );
+        }
+    }
+}

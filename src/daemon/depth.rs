@@ -154,11 +154,12 @@ fn mark_plan(stage: &Stage, shared: &Shared, f: &mut DepthOutput) {
         .lock()
         .unwrap_or_else(|p| p.into_inner())
         .clone();
-    let Some((name, target, plan)) = running.filter(|(name, _, _)| *name == f.sweep) else {
+    let Some(run) = running.filter(|r| r.sweep == f.sweep) else {
         f.plan = None;
         f.achieved_m = None;
         return;
     };
+    let (name, target) = (&run.sweep, &run.target);
     f.achieved_m = stage.placement().and_then(|p| {
         achieved(
             p,
@@ -169,7 +170,21 @@ fn mark_plan(stage: &Stage, shared: &Shared, f: &mut DepthOutput) {
             target.quantile,
         )
     });
-    f.plan = Some(plan);
+    f.plan = Some(run.plan.clone());
+    // A frame of this plan (not one of the sweep before it, still in the queue) that falls
+    // short counts towards planning again.
+    let of_plan = f.delays_ps == run.delays_ps && f.bench.used == run.raw_frames;
+    if of_plan && target.replan_above > 0.0 {
+        let short = f
+            .achieved_m
+            .is_some_and(|a| a > target.target_m * target.replan_above);
+        if !short {
+            shared.replan_streak.store(0, Ordering::Relaxed);
+        } else if shared.replan_streak.fetch_add(1, Ordering::Relaxed) + 1 >= 3 {
+            shared.replan_streak.store(0, Ordering::Relaxed);
+            shared.replan_wanted.store(true, Ordering::Release);
+        }
+    }
     let mut l = shared.live();
     let current = l.sweep.as_deref() == Some(name.as_str());
     if let Some(p) = l.plan.as_mut().filter(|_| current) {

@@ -287,6 +287,7 @@ fn serve<C: Camera + 'static>(
     let (clients_stop, clients_stop_rx) = tokio::sync::watch::channel(false);
     let socket_for_log = socket.clone();
     rt.block_on(async move {
+        tokio::spawn(start::replan_when_asked(ctx.clone()));
         tokio::spawn(server::serve(listener, ctx, clients_stop_rx));
         if let Some(period) = notifier.watchdog_period() {
             tokio::spawn(feed_watchdog(

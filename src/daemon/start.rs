@@ -4,7 +4,9 @@
 
 use super::acquire::Control;
 use super::server::{error, ok, Ctx};
+use super::state::RunningPlan;
 use crate::socket::wire::Reply;
+use std::sync::atomic::Ordering;
 use std::sync::Arc;
 
 /// The reply to `start` of `sweep`; `send` hands a command to the acquisition (true: it
@@ -59,9 +61,16 @@ pub(super) fn start(
             shared.live().plan.clone_from(&plan);
             *shared.plan_target.lock().unwrap_or_else(|p| p.into_inner()) = match (&s.target, &plan)
             {
-                (Some(t), Some(p)) => Some((name.clone(), t.clone(), Arc::new(p.clone()))),
+                (Some(t), Some(p)) => Some(RunningPlan {
+                    sweep: name.clone(),
+                    target: t.clone(),
+                    plan: Arc::new(p.clone()),
+                    delays_ps: s.delays.iter().map(|d| d.0).collect(),
+                    raw_frames: (s.delays.len() * s.frames_per_delay) as u64,
+                }),
                 _ => None,
             };
+            shared.replan_streak.store(0, Ordering::Relaxed);
             if send(Control::Start(s), true) {
                 let mut r = serde_json::json!({ "sweep": name });
                 if let Some(p) = plan {
@@ -77,5 +86,41 @@ pub(super) fn start(
             "unknown_sweep",
             format!("no sweep `{name}`; loaded: {names}"),
         ),
+    }
+}
+
+/// Plan the running target sweep again when its frames asked for it (the depth stage sets
+/// `replan_wanted` after three frames in a row achieved worse than the target allows), from
+/// what the last of them measured; polled every 200 ms until the daemon stops.
+pub(super) async fn replan_when_asked(ctx: Arc<Ctx>) {
+    let send = |c: Control, interrupt: bool| {
+        if interrupt {
+            ctx.shared.interrupt.store(true, Ordering::Release);
+        }
+        ctx.control.send(c).is_ok()
+    };
+    loop {
+        tokio::time::sleep(std::time::Duration::from_millis(200)).await;
+        if !ctx.shared.replan_wanted.swap(false, Ordering::AcqRel) {
+            continue;
+        }
+        let running = ctx
+            .shared
+            .plan_target
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .as_ref()
+            .map(|p| p.sweep.clone());
+        let Some(name) = running else { continue };
+        let r = start(&ctx, 0, Some(name.clone()), &send);
+        ctx.shared.counters.replans.fetch_add(1, Ordering::Relaxed);
+        match r.error {
+            None => {
+                tracing::info!(sweep = %name, "target sweep planned again: its frames fell short")
+            }
+            Some(e) => {
+                tracing::warn!(sweep = %name, "target sweep could not be planned again: {}", e.message)
+            }
+        }
     }
 }

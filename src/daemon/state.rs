@@ -32,6 +32,8 @@ pub struct Counters {
     pub depth_frames: AtomicU64,
     /// Sweeps not estimated because no client subscribed to a depth output.
     pub not_estimated: AtomicU64,
+    /// Target sweeps planned again because their frames fell short.
+    pub replans: AtomicU64,
     /// Depth frames (or raw sweeps) lost by slow clients, summed over clients.
     pub client_drops: AtomicU64,
     /// Faults of the bench (instrument errors), each recovered from or still present.
@@ -64,6 +66,9 @@ pub struct CounterSnapshot {
     /// Sweeps not estimated: no client subscribed to a depth output.
     #[serde(default)]
     pub sweeps_not_estimated: u64,
+    /// Target sweeps planned again because their frames fell short of the plan.
+    #[serde(default)]
+    pub replans: u64,
     pub client_drops: u64,
     pub faults: u64,
     pub bad_messages: u64,
@@ -85,6 +90,7 @@ impl Counters {
             stage_errors: g(&self.stage_errors),
             depth_frames: g(&self.depth_frames),
             sweeps_not_estimated: g(&self.not_estimated),
+            replans: g(&self.replans),
             client_drops: g(&self.client_drops),
             faults: g(&self.faults),
             bad_messages: g(&self.bad_messages),
@@ -183,6 +189,17 @@ pub struct Live {
     pub plan: Option<serde_json::Value>,
 }
 
+/// A target sweep running on its plan.
+#[derive(Debug, Clone)]
+pub struct RunningPlan {
+    pub sweep: String,
+    pub target: super::sweeps::Target,
+    pub plan: Arc<serde_json::Value>,
+    /// The planned delays, ps, and raw frames of one sweep: the frames of this plan.
+    pub delays_ps: Vec<u32>,
+    pub raw_frames: u64,
+}
+
 /// Shared by the acquisition, the depth stage and the socket server.
 #[derive(Debug)]
 pub struct Shared {
@@ -196,8 +213,12 @@ pub struct Shared {
     pub live: Mutex<Live>,
     /// Validated sweeps by name.
     pub library: Mutex<BTreeMap<String, Sweep>>,
-    /// The running target sweep: its name, target and plan (its frames carry the plan).
-    pub plan_target: Mutex<Option<(String, super::sweeps::Target, Arc<serde_json::Value>)>>,
+    /// The running target sweep's plan (its frames carry it).
+    pub plan_target: Mutex<Option<RunningPlan>>,
+    /// Frames of the running plan in a row that achieved worse than it allows.
+    pub replan_streak: AtomicU64,
+    /// Set by the depth stage when the running plan should be planned again.
+    pub replan_wanted: AtomicBool,
     /// The last depth frame made (what a `scheme = "target"` sweep is planned from).
     pub last_frame: Mutex<Option<Arc<crate::stage::DepthOutput>>>,
     /// Set to abandon the current sweep at its next state change.
@@ -232,6 +253,8 @@ impl Shared {
             library: Mutex::new(BTreeMap::new()),
             last_frame: Mutex::new(None),
             plan_target: Mutex::new(None),
+            replan_streak: AtomicU64::new(0),
+            replan_wanted: AtomicBool::new(false),
             interrupt: Arc::new(AtomicBool::new(false)),
             depth_subscribers: AtomicUsize::new(0),
             frame_subscribers: AtomicUsize::new(0),

@@ -2,8 +2,9 @@
 //! (uniform, random, sparse-ruler, explicit), a count, a window, frames per delay, the
 //! exposure and how often to repeat; or `scheme = "target"` with `target_mm`, `quantile`
 //! (max | p99 | median), `range_m` and the planner's limits (`max_delays` 16,
-//! `max_frames_per_delay` 100, `min_spacing_ns` 0.2), whose delays and frames per delay are
-//! planned when it starts (`super::target`). Every sweep is validated against the delayer's range
+//! `max_frames_per_delay` 100, `min_spacing_ns` 0.2) and `replan_above` (1.25: plan again
+//! when three frames in a row achieve worse than the target times this; 0 never), whose
+//! delays and frames per delay are planned when it starts (`super::target`). Every sweep is validated against the delayer's range
 //! and 10 ps grid before anything moves; an error names the file, the line, the key and
 //! what is allowed.
 //!
@@ -68,6 +69,9 @@ pub struct SweepConfig {
     pub max_delays: Option<usize>,
     pub max_frames_per_delay: Option<usize>,
     pub min_spacing_ns: Option<f64>,
+    /// scheme = "target": re-plan when three frames in a row achieve worse than the
+    /// target times this (0: never).
+    pub replan_above: Option<f64>,
 }
 
 fn one() -> usize {
@@ -107,6 +111,9 @@ pub struct Target {
     pub max_delays: usize,
     pub max_frames_per_delay: usize,
     pub min_spacing_ps: u32,
+    /// Re-plan when three frames in a row achieve worse than `target_m` times this, from
+    /// what they measured (0: never).
+    pub replan_above: f64,
 }
 
 /// The fewest delays a sweep may keep after narrowing to the depth range of interest
@@ -301,7 +308,15 @@ fn target(s: &SweepConfig, bad: &dyn Fn(&str, String) -> SweepError) -> Result<T
             format!("{spacing}; allowed: 0 to 50 ns"),
         ));
     }
+    let replan_above = s.replan_above.unwrap_or(1.25);
+    if !(replan_above == 0.0 || (1.0..=100.0).contains(&replan_above)) {
+        return Err(bad(
+            "replan_above",
+            format!("{replan_above}; allowed: 0 (never) or 1 to 100"),
+        ));
+    }
     Ok(Target {
+        replan_above,
         target_m: target_mm * 1e-3,
         quantile,
         range_m: (near, far),
@@ -357,6 +372,7 @@ pub fn parse(text: &str, path: &Path, max_ps: u32) -> Result<Vec<Sweep>, SweepEr
                 ("max_delays", s.max_delays.is_some()),
                 ("max_frames_per_delay", s.max_frames_per_delay.is_some()),
                 ("min_spacing_ns", s.min_spacing_ns.is_some()),
+                ("replan_above", s.replan_above.is_some()),
             ] {
                 only(k, present, "target")?;
             }

@@ -457,6 +457,41 @@ fn a_target_sweep_is_planned_from_the_last_frame_and_meets_its_target() {
         let s = c.status().unwrap().plan.unwrap();
         assert!(s["achieved_m"].as_f64().is_some(), "{s}");
         println!("achieved by the bounds: {} m", s["achieved_m"]);
+        // The light drops (a shorter exposure): the frames fall short of the plan, and the
+        // daemon plans again from them, with more frames per delay.
+        c.request(Command::SetExposure { exposure_us: 2000 }, T)
+            .unwrap();
+        let k0 = plan["frames_per_delay"].as_u64().unwrap();
+        let s = wait_status(&mut c, "planned again", |s| {
+            s.counters.replans >= 1
+                && s.plan
+                    .as_ref()
+                    .is_some_and(|p| p["frames_per_delay"].as_u64().unwrap() > k0)
+        });
+        let again = s.plan.unwrap();
+        println!("planned again at 2000 us: {again}");
+        assert!(
+            again["predicted_p99_m"].as_f64().unwrap() <= 0.015,
+            "{again}"
+        );
+        // Its frames achieve what it predicts.
+        let mut again_plain = again.clone();
+        again_plain.as_object_mut().unwrap().remove("achieved_m");
+        loop {
+            let f = c.next_frame(T).unwrap();
+            if f.header.plan.as_ref() == Some(&again_plain)
+                && f.header.raw_frames_used == again["raw_frames"].as_u64().unwrap()
+            {
+                let achieved = f.header.achieved_m.unwrap();
+                let predicted = again["predicted_p99_m"].as_f64().unwrap();
+                assert!(
+                    (achieved / predicted - 1.0).abs() < 0.15,
+                    "{achieved} vs {predicted}"
+                );
+                println!("the new plan's frame achieves {achieved} m");
+                break;
+            }
+        }
         // Another sweep's frames carry no plan.
         c.request(
             Command::Start {

@@ -90,6 +90,7 @@ fn target_sweeps_parse_and_their_keys_are_checked() {
             max_delays: 16,
             max_frames_per_delay: 100,
             min_spacing_ps: 200,
+            replan_above: 1.25,
         })
     );
     let err = |text: String| {
