@@ -89,6 +89,10 @@ fn small() -> Small {
 }
 
 fn worker(b: &Small, threads: usize) -> Worker {
+    masked_worker(b, threads, None)
+}
+
+fn masked_worker(b: &Small, threads: usize, mask_runs: Option<Vec<u32>>) -> Worker {
     let stage = Stage::new(Setup {
         estimator: StageEstimator::Ml,
         zero_offset: false,
@@ -101,9 +105,71 @@ fn worker(b: &Small, threads: usize) -> Worker {
         false_alarm: 1e-6,
         modulation_false_alarm: 1e-6,
         mixed_false_alarm: Some(1e-4),
+        mask_runs,
     })
     .unwrap();
     Worker::new(Arc::new(stage))
+}
+
+/// The pixel mask: the pixels it leaves out get code 9 ("not needed") and NaN outputs;
+/// every other pixel is bit for bit what the unmasked stage gives, on one thread and on
+/// three; a masked worker allocates nothing in its steady state either. The mask is a
+/// checkerboard of 20-pixel squares, so whole blocks are skipped and some blocks are mixed.
+#[test]
+fn the_pixel_mask_leaves_pixels_out_and_changes_no_other() {
+    let _turn = alone();
+    let b = small();
+    let (raw, w, h) = (&b.raw, b.raw.width, b.raw.height);
+    let needed: Vec<bool> = (0..w * h)
+        .map(|i| ((i % w) / 20 + (i / w) / 20) % 2 == 0 || (i % w) % 20 == 7)
+        .collect();
+    assert_eq!(
+        pptof::stage::mask_from_runs(&pptof::stage::mask_runs(&needed)),
+        needed
+    );
+    for threads in [1, 3] {
+        let mut plain = DepthOutput::default();
+        worker(&b, threads).process(raw, true, &mut plain).unwrap();
+        let mut masked_w = masked_worker(&b, threads, Some(pptof::stage::mask_runs(&needed)));
+        let mut masked = DepthOutput::default();
+        masked_w.process(raw, true, &mut masked).unwrap();
+        let mut left_out = 0;
+        for (i, &need) in needed.iter().enumerate() {
+            if need {
+                assert_eq!(masked.validity[i], plain.validity[i], "pixel {i}");
+                assert_eq!(
+                    masked.path[i].to_bits(),
+                    plain.path[i].to_bits(),
+                    "pixel {i}"
+                );
+                assert_eq!(
+                    masked.depth[i].to_bits(),
+                    plain.depth[i].to_bits(),
+                    "pixel {i}"
+                );
+                assert_eq!(
+                    masked.crlb[i].to_bits(),
+                    plain.crlb[i].to_bits(),
+                    "pixel {i}"
+                );
+            } else {
+                left_out += 1;
+                assert_eq!(masked.validity[i], 9, "pixel {i}");
+                assert!(
+                    masked.path[i].is_nan() && masked.depth[i].is_nan(),
+                    "pixel {i}"
+                );
+            }
+        }
+        assert!(left_out > w * h / 3, "{left_out}");
+        let before = ALLOCS.load(Ordering::Relaxed);
+        masked_w.process(raw, true, &mut masked).unwrap();
+        assert_eq!(
+            ALLOCS.load(Ordering::Relaxed) - before,
+            0,
+            "allocations, {threads} threads"
+        );
+    }
 }
 
 #[test]

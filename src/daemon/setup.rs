@@ -5,7 +5,8 @@
 use super::config::{Config, EstimatorName, MixedTest, OffsetMode};
 use super::DaemonError;
 use crate::depth::reference::{correlation_rows, default_lag_grid};
-use crate::stage::{Setup, Stage, StageEstimator};
+use crate::io::npy::Dtype;
+use crate::stage::{mask_runs, Setup, Stage, StageEstimator};
 
 /// The stage's setup from the config (and the simulated world's own curve on the sim).
 pub(super) fn stage_setup(
@@ -33,14 +34,15 @@ pub(super) fn stage_setup(
         }
         (None, None) => unreachable!("checked: a real bench has a reference"),
     };
-    let (scene_toml, scene_d_o) = match &cfg.scene.file {
+    let (scene_toml, scene_d_o, camera) = match &cfg.scene.file {
         Some(p) => {
             let text = std::fs::read_to_string(p)?;
             let parsed = hw_sim::scene::SceneConfig::parse(&text, p)
                 .map_err(|e| DaemonError::Scene(e.to_string()))?;
-            (Some(text), parsed.scene.depth_offset_m)
+            let size = (parsed.camera.width, parsed.camera.height);
+            (Some(text), parsed.scene.depth_offset_m, Some(size))
         }
-        None => (None, 0.0),
+        None => (None, 0.0, None),
     };
     Ok(Setup {
         estimator: match cfg.depth.estimator {
@@ -62,7 +64,56 @@ pub(super) fn stage_setup(
             MixedTest::Fit => Some(cfg.depth.mixed_false_alarm),
             MixedTest::Off => None,
         },
+        mask_runs: match &cfg.depth.mask {
+            Some(p) => Some(mask_runs(&read_mask(p, camera)?)),
+            None => None,
+        },
     })
+}
+
+/// `[depth] mask`: true where the pixel is needed. An NPY of uint8 or uint16, or a PNG of
+/// 8- or 16-bit grayscale, H x W (the camera's size when a scene gives it), nonzero where
+/// needed; every refusal names the file.
+pub(super) fn read_mask(
+    path: &std::path::Path,
+    camera: Option<(usize, usize)>,
+) -> Result<Vec<bool>, DaemonError> {
+    let bad = |m: String| DaemonError::Scene(format!("[depth] mask {}: {m}", path.display()));
+    let is_png = path
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("png"));
+    let (w, h, needed) = if is_png {
+        let img = image::open(path).map_err(|e| bad(e.to_string()))?;
+        if img.color().channel_count() != 1 {
+            return Err(bad(format!(
+                "{:?}; allowed: an 8- or 16-bit grayscale PNG",
+                img.color()
+            )));
+        }
+        let g = img.to_luma16();
+        let needed = g.pixels().map(|p| p.0[0] != 0).collect();
+        (g.width() as usize, g.height() as usize, needed)
+    } else {
+        let a = crate::io::npy::read(path).map_err(|e| bad(e.to_string()))?;
+        let [h, w] = a.shape[..] else {
+            return Err(bad(format!("shape {:?}; allowed: H x W", a.shape)));
+        };
+        if !matches!(a.dtype, Dtype::U8 | Dtype::U16) {
+            return Err(bad(format!(
+                "dtype {}; allowed: uint8 or uint16",
+                a.dtype.name()
+            )));
+        }
+        (w, h, a.data.iter().map(|&v| v != 0.0).collect())
+    };
+    if let Some((cw, ch)) = camera {
+        if (w, h) != (cw, ch) {
+            return Err(bad(format!(
+                "{w} x {h} pixels; allowed: the camera's {cw} x {ch}"
+            )));
+        }
+    }
+    Ok(needed)
 }
 
 /// The line of `[sweeps] start` in the config file (0 if it cannot be read).

@@ -31,11 +31,13 @@ pub enum Validity {
     /// Mixed: no single echo explains the samples within their known noise (the fit
     /// test): a pixel whose footprint spans a depth edge ("flying pixel").
     Mixed = 8,
+    /// Not needed: the pixel mask (`[depth] mask`) leaves it out; it was not estimated.
+    NotNeeded = 9,
 }
 
 impl Validity {
     /// All codes, in order.
-    pub const ALL: [Validity; 9] = [
+    pub const ALL: [Validity; 10] = [
         Validity::Valid,
         Validity::NoSignal,
         Validity::PeakOutsideWindow,
@@ -45,6 +47,7 @@ impl Validity {
         Validity::DegenerateGeometry,
         Validity::NoLight,
         Validity::Mixed,
+        Validity::NotNeeded,
     ];
 
     /// The reason in words, for logs and documents.
@@ -59,6 +62,7 @@ impl Validity {
             Validity::DegenerateGeometry => "degenerate geometry",
             Validity::NoLight => "no light",
             Validity::Mixed => "mixed",
+            Validity::NotNeeded => "not needed",
         }
     }
 

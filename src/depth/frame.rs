@@ -102,6 +102,43 @@ fn store<const N: usize>(
     out.validity[to].copy_from_slice(&r.validity);
 }
 
+/// How many of pixels p..p + n the mask leaves out ([`NOT_NEEDED`] sigma).
+#[inline]
+fn not_needed(sigma: &Sigma, p: usize, n: usize) -> usize {
+    match *sigma {
+        Sigma::PerPixel(v) => v[p..p + n].iter().filter(|&&s| s == NOT_NEEDED).count(),
+        _ => 0,
+    }
+}
+
+/// Lanes' sigmas with the masked ones replaced by 1 (estimated, then overwritten), so the
+/// kernels see only finite noise levels.
+#[inline]
+fn sanitised(s: &mut [f64], masked: usize) -> &[f64] {
+    if masked > 0 {
+        for v in s.iter_mut().filter(|v| **v == NOT_NEEDED) {
+            *v = 1.0;
+        }
+    }
+    s
+}
+
+/// Pixels k..k + n, all left out by the mask: not estimated.
+fn skip(out: &mut OutputSlices, k: usize, n: usize) {
+    for j in k..k + n {
+        write(out, j, PixelEstimate::invalid(Validity::NotNeeded));
+    }
+}
+
+/// The masked pixels of k..k + n (pixels p..) marked not needed after their block ran.
+fn unneeded(out: &mut OutputSlices, k: usize, sigma: &Sigma, p: usize, n: usize) {
+    for j in 0..n {
+        if sigma.at(p + j) == Some(NOT_NEEDED) {
+            write(out, k + j, PixelEstimate::invalid(Validity::NotNeeded));
+        }
+    }
+}
+
 /// Store pixel k's estimate: path and bound NaN unless valid.
 #[inline(always)]
 fn write(out: &mut OutputSlices, k: usize, est: PixelEstimate) {
@@ -183,6 +220,11 @@ pub enum Sigma<'a> {
     PerPixel(&'a [f64]),
 }
 
+/// A per-pixel sigma ([`Sigma::PerPixel`]) that says the pixel is not needed (the pixel
+/// mask): it is not estimated and gets [`Validity::NotNeeded`]. Whole blocks of such
+/// pixels cost no estimation time.
+pub const NOT_NEEDED: f64 = f64::NEG_INFINITY;
+
 impl Sigma<'_> {
     /// Pixel p's sigma, None for the residual.
     #[inline]
@@ -196,13 +238,13 @@ impl Sigma<'_> {
 
     /// Pixels p..p + N's sigmas into `buf`, which is returned; None for the residual.
     #[inline]
-    fn lanes<'b, const N: usize>(&self, p: usize, buf: &'b mut [f64; N]) -> Option<&'b [f64]> {
+    fn lanes<'b, const N: usize>(&self, p: usize, buf: &'b mut [f64; N]) -> Option<&'b mut [f64]> {
         match *self {
             Sigma::Residual => return None,
             Sigma::Constant(s) => buf.fill(s),
             Sigma::PerPixel(v) => buf.copy_from_slice(&v[p..p + N]),
         }
-        Some(&buf[..])
+        Some(&mut buf[..])
     }
 }
 
@@ -277,14 +319,29 @@ impl Estimator {
                     let p = first + k;
                     let r = &mut scratch.wide;
                     let mut buf = [0.0; WIDE];
-                    let sigma = sigma.lanes(p, &mut buf);
-                    plan.estimate_wide(v, pixels, p, sigma, scratch.work.as_mut(), r);
+                    let masked = not_needed(&sigma, p, WIDE);
+                    if masked == WIDE {
+                        skip(&mut out, k, WIDE);
+                        k += WIDE;
+                        continue;
+                    }
+                    let s = sigma.lanes(p, &mut buf).map(|s| sanitised(s, masked));
+                    plan.estimate_wide(v, pixels, p, s, scratch.work.as_mut(), r);
                     store(&mut out, k, r, saturated.map(|s| &s[p..p + WIDE]));
+                    if masked > 0 {
+                        unneeded(&mut out, k, &sigma, p, WIDE);
+                    }
                     k += WIDE;
                 }
             }
             while k + LANES <= n {
                 let p = first + k;
+                let masked = not_needed(&sigma, p, LANES);
+                if masked == LANES {
+                    skip(&mut out, k, LANES);
+                    k += LANES;
+                    continue;
+                }
                 let samples = &mut scratch.samples.as_mut()[..m * LANES];
                 match sweep {
                     Samples::F32(v) => gather_lanes_f32(v, pixels, p, samples),
@@ -296,15 +353,20 @@ impl Estimator {
                 }
                 let r = &mut scratch.lanes;
                 let mut buf = [0.0; LANES];
-                let sigma = sigma.lanes(p, &mut buf);
-                plan.estimate_lanes(samples, sigma, scratch.work.as_mut(), r);
+                let s = sigma.lanes(p, &mut buf).map(|s| sanitised(s, masked));
+                plan.estimate_lanes(samples, s, scratch.work.as_mut(), r);
                 store(&mut out, k, r, saturated.map(|s| &s[p..p + LANES]));
+                if masked > 0 {
+                    unneeded(&mut out, k, &sigma, p, LANES);
+                }
                 k += LANES;
             }
         }
         for k in k..n {
             let p = first + k;
-            let est = if saturated.is_some_and(|s| s[p]) {
+            let est = if sigma.at(p) == Some(NOT_NEEDED) {
+                PixelEstimate::invalid(Validity::NotNeeded)
+            } else if saturated.is_some_and(|s| s[p]) {
                 PixelEstimate::invalid(Validity::Saturated)
             } else {
                 // One strided gather per pixel; the match is outside the sample loop.

@@ -269,6 +269,7 @@ mod tests {
             false_alarm: 1e-6,
             modulation_false_alarm: 1e-6,
             mixed_false_alarm: None,
+            mask_runs: None,
         };
         let path = dir.path().join("r.pptof");
         Recorder::create(&path, &setup).unwrap().finish().unwrap();

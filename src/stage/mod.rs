@@ -13,6 +13,7 @@ pub mod pool;
 pub use encode::PayloadPart;
 
 use crate::acquisition::{BenchTime, RawSweep};
+use crate::depth::frame::NOT_NEEDED;
 use crate::depth::frame::{
     mark_no_light, DepthFrame, Estimator, OutputSlices, Samples, Scratch, Sigma,
 };
@@ -21,7 +22,7 @@ use crate::depth::ml::{MlParams, MlPlan};
 use crate::depth::noise::{NoiseSource, SensorNoise};
 use crate::depth::placement::Placement;
 use crate::depth::reference::ReferenceCurve;
-use crate::depth::Offset;
+use crate::depth::{Offset, Validity};
 use crate::device::delay::DelayPs;
 use crate::socket::wire::{self, Drops};
 use serde::{Deserialize, Serialize};
@@ -66,6 +67,35 @@ pub struct Setup {
     /// with one echo; None: no test.
     #[serde(default)]
     pub mixed_false_alarm: Option<f64>,
+    /// The pixel mask as runs: lengths of alternating needed and not-needed pixels, row
+    /// major, starting with needed ones (see [`mask_runs`]); None: every pixel.
+    #[serde(default)]
+    pub mask_runs: Option<Vec<u32>>,
+}
+
+/// A mask (true: needed) as alternating run lengths, the first of needed pixels.
+pub fn mask_runs(needed: &[bool]) -> Vec<u32> {
+    let mut runs = Vec::new();
+    let (mut want, mut len) = (true, 0u32);
+    for &n in needed {
+        if n == want {
+            len += 1;
+        } else {
+            runs.push(len);
+            (want, len) = (n, 1);
+        }
+    }
+    runs.push(len);
+    runs
+}
+
+/// The mask that [`mask_runs`] gave.
+pub fn mask_from_runs(runs: &[u32]) -> Vec<bool> {
+    let mut out = Vec::with_capacity(runs.iter().map(|&r| r as usize).sum());
+    for (k, &r) in runs.iter().enumerate() {
+        out.extend(std::iter::repeat_n(k % 2 == 0, r as usize));
+    }
+    out
 }
 
 /// The false-alarm rate of a setup that names none.
@@ -96,6 +126,8 @@ pub struct Stage {
     pub setup: Setup,
     reference: ReferenceCurve,
     placement: Option<Placement>,
+    /// The pixel mask (true: needed), if the setup has one.
+    needed: Option<Vec<bool>>,
 }
 
 impl Stage {
@@ -112,10 +144,22 @@ impl Stage {
             }
             None => None,
         };
+        let needed = setup.mask_runs.as_deref().map(mask_from_runs);
+        if let (Some(m), Some(p)) = (&needed, &placement) {
+            if m.len() != p.width * p.height {
+                return Err(StageError::Scene(format!(
+                    "the pixel mask has {} pixels, the camera {} x {}",
+                    m.len(),
+                    p.width,
+                    p.height
+                )));
+            }
+        }
         Ok(Stage {
             setup,
             reference,
             placement,
+            needed,
         })
     }
 
@@ -402,6 +446,12 @@ impl Worker {
                 let frames = raw.sequences.iter().map(Vec::len).min().unwrap_or(1);
                 self.sigma.resize(w * h, 0.0);
                 model.light_map(&raw.sum, frames, stage.setup.false_alarm, &mut self.sigma);
+                // Pixels the mask leaves out are not estimated (whole blocks cost nothing).
+                if let Some(needed) = stage.needed.as_ref().filter(|m| m.len() == w * h) {
+                    for (s, _) in self.sigma.iter_mut().zip(needed).filter(|(_, &n)| !n) {
+                        *s = NOT_NEEDED;
+                    }
+                }
                 out.noise = Some(NoiseSource::Model);
                 Sigma::PerPixel(&self.sigma)
             }
@@ -410,9 +460,26 @@ impl Worker {
                 Sigma::Residual
             }
         };
+        if let Some(m) = &stage.needed {
+            if m.len() != n {
+                return Err(StageError::Size {
+                    want: (m.len(), 1),
+                    got: (w, h),
+                });
+            }
+        }
+        let needed = stage.needed.as_deref();
         let finish = |first: usize, o: &mut OutputSlices| {
             if let Sigma::PerPixel(map) = sigma {
                 mark_no_light(&map[first..first + o.validity.len()], o.validity);
+            }
+            // With the residual the mask's pixels were estimated; they are still not
+            // needed.
+            if let (Some(m), Sigma::Residual) = (needed, sigma) {
+                let codes = o.validity.iter_mut().zip(&m[first..first + o.path_m.len()]);
+                for (v, _) in codes.filter(|(_, &n)| !n) {
+                    *v = Validity::NotNeeded as u8;
+                }
             }
             // SAFETY: the arrays are n long (sized above) and blocks are disjoint, so this
             // block's parts are written by this call alone.

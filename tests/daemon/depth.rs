@@ -541,3 +541,39 @@ fn without_a_depth_subscriber_nothing_is_estimated_and_it_is_counted() {
     assert!(k.depth_frames >= 1 && k.sweeps_not_estimated >= 3, "{k:?}");
     d.shutdown().unwrap();
 }
+
+/// `[depth] mask`: a PNG or NPY of the sensor's size; its zero pixels come as code 9 and the
+/// others as before; a mask of another size stops the daemon with the file and the sizes.
+#[test]
+fn the_pixel_mask_from_the_config_leaves_its_pixels_out() {
+    let dir = tempfile::tempdir().unwrap();
+    let (w, h) = (80usize, 30usize);
+    let needed: Vec<u8> = (0..w * h).map(|i| u8::from(i % w < 40)).collect();
+    pptof::io::npy::write_u8(&dir.path().join("mask.npy"), &[h, w], &needed).unwrap();
+    let d = spawn(dir.path(), "\n[depth]\nmask = \"mask.npy\"\n");
+    let mut c = Client::connect(&d.socket).unwrap();
+    c.subscribe(&["validity"]).unwrap();
+    let v = c.next_frame(T).unwrap().validity().unwrap().unwrap();
+    assert!((0..w * h).all(|i| (v[i] == 9) == (needed[i] == 0)), "{v:?}");
+    assert!(
+        v.contains(&0),
+        "the needed half has valid pixels"
+    );
+    d.shutdown().unwrap();
+    let wrong: Vec<u8> = vec![1; 10 * 10];
+    pptof::io::npy::write_u8(&dir.path().join("mask.npy"), &[10, 10], &wrong).unwrap();
+    let cfg = bench_files(dir.path(), "\n[depth]\nmask = \"mask.npy\"\n");
+    let e = Handle::spawn(Options {
+        config: Config::load(&cfg).unwrap(),
+        socket: None,
+        notifier: Notifier::none(),
+        signals: false,
+    })
+    .err()
+    .expect("refused")
+    .to_string();
+    assert!(
+        e.contains("mask.npy") && e.contains("10 x 10") && e.contains("80 x 30"),
+        "{e}"
+    );
+}

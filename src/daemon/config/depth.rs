@@ -43,6 +43,10 @@ pub struct DepthSection {
     pub mixed: MixedTest,
     /// How often the fit test flags a pixel with one echo.
     pub mixed_false_alarm: f64,
+    /// The pixels the scene needs: an NPY (uint8 or bool, H x W) or a PNG (8- or 16-bit
+    /// grayscale) of the sensor's size, nonzero where needed; the others are not estimated
+    /// and get validity 9, "not needed".
+    pub mask: Option<std::path::PathBuf>,
 }
 
 /// How mixed pixels are found.
@@ -68,6 +72,7 @@ impl Default for DepthSection {
             modulation_false_alarm: None,
             mixed: MixedTest::Fit,
             mixed_false_alarm: 1e-4,
+            mask: None,
         }
     }
 }

@@ -338,6 +338,9 @@ impl Config {
         if let Some(p) = cfg.calibration.reference.as_mut() {
             anchor(p)
         }
+        if let Some(p) = cfg.depth.mask.as_mut() {
+            anchor(p)
+        }
         if let Some(p) = cfg.sweeps.file.as_mut() {
             anchor(p)
         }
