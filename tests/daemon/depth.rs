@@ -555,10 +555,7 @@ fn the_pixel_mask_from_the_config_leaves_its_pixels_out() {
     c.subscribe(&["validity"]).unwrap();
     let v = c.next_frame(T).unwrap().validity().unwrap().unwrap();
     assert!((0..w * h).all(|i| (v[i] == 9) == (needed[i] == 0)), "{v:?}");
-    assert!(
-        v.contains(&0),
-        "the needed half has valid pixels"
-    );
+    assert!(v.contains(&0), "the needed half has valid pixels");
     d.shutdown().unwrap();
     let wrong: Vec<u8> = vec![1; 10 * 10];
     pptof::io::npy::write_u8(&dir.path().join("mask.npy"), &[10, 10], &wrong).unwrap();
