@@ -118,9 +118,14 @@ fn cheapest_uniform(
                 .iter()
                 .map(|d| d.seconds())
                 .collect();
-            let k = (problem.worst_bound(&ds) * qf / target).powi(2).ceil();
-            (k.is_finite() && k <= limits.max_frames_per_delay as f64)
-                .then_some((m * (k as usize).max(1), m))
+            problem
+                .frames_for(
+                    problem.worst_bound(&ds),
+                    qf,
+                    target,
+                    limits.max_frames_per_delay,
+                )
+                .map(|k| (m * k, m))
         })
         .min()
 }

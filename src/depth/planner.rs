@@ -30,9 +30,14 @@
 use crate::depth::crlb::crlb_tau;
 use crate::depth::detection::normal_tail;
 use crate::depth::estimate::Offset;
+use crate::depth::placement::Placement;
 use crate::depth::reference::ReferenceCurve;
-use crate::device::delay::{DelayPs, GRID_PS as STEP_PS};
+use crate::device::delay::{DelayPs, DEFAULT_MAX_PS, GRID_PS as STEP_PS};
 use hw_sim::units::SPEED_OF_LIGHT;
+
+/// Most pixels a population weighs: a regular sample of a larger frame, each standing for
+/// its share.
+pub const MAX_SAMPLES: usize = 20_000;
 
 /// The fewest delays a plan has: three unknowns (a, b, tau) and one more, as the daemon
 /// requires of any sweep.
@@ -253,7 +258,7 @@ impl Problem<'_> {
 
     /// The fewest frames per delay that bring the `q` error of a set of worst bound `g`
     /// to `target_m`; `None` beyond `max_frames`.
-    fn frames_for(&self, g: f64, qf: f64, target_m: f64, max_frames: usize) -> Option<usize> {
+    pub fn frames_for(&self, g: f64, qf: f64, target_m: f64, max_frames: usize) -> Option<usize> {
         let k = (g * qf / target_m).powi(2).ceil();
         (k.is_finite() && k <= max_frames as f64).then(|| (k as usize).max(1))
     }
@@ -406,6 +411,40 @@ impl Problem<'_> {
             })
             .collect()
     }
+}
+
+/// |dz/dpath| of pixel `i` at z-depth `z` along its ray (a central difference of the
+/// bistatic geometry, eqs. 20-22).
+pub fn dz_dpath(placement: &Placement, i: usize, z: f64) -> f64 {
+    let h = 1e-4;
+    let slope = (placement.path_at_depth(i, z + h) - placement.path_at_depth(i, z - h)) / (2.0 * h);
+    1.0 / slope
+}
+
+/// The least and the largest total path (m) of `pixels`' rays at z-depths in
+/// `near..=far`.
+pub fn path_span(
+    placement: &Placement,
+    pixels: impl Iterator<Item = usize>,
+    (near, far): (f64, f64),
+) -> (f64, f64) {
+    pixels.fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), i| {
+        (
+            lo.min(placement.path_at_depth(i, near)),
+            hi.max(placement.path_at_depth(i, far)),
+        )
+    })
+}
+
+/// The delays (ps, on the grid, within the delayer's 0-50 ns) that can see paths
+/// `lo..=hi` (m): each path's peak +- one main-lobe width of `reference`.
+pub fn window_of_paths(reference: &ReferenceCurve, (lo, hi): (f64, f64)) -> (u32, u32) {
+    let (peak, lobe) = (reference.peak_lag(), reference.main_lobe_width());
+    let to_ps = |s: f64| (s * 1e12).clamp(0.0, DEFAULT_MAX_PS as f64) as u32 / STEP_PS * STEP_PS;
+    (
+        to_ps(lo / SPEED_OF_LIGHT + peak - lobe),
+        to_ps(hi / SPEED_OF_LIGHT + peak + lobe),
+    )
 }
 
 /// `p` down to the delayer's grid.

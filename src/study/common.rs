@@ -1,9 +1,13 @@
 //! Shared pieces of the studies: the two sources' correlation curves, the paper's Gaussian
 //! surrogates, delay sets, and synthetic measurements at a stated SNR.
 
+use super::population::world_noise;
 use crate::depth::delay_set::{delay_set, Scheme};
+use crate::depth::frame::{mark_no_light, DepthFrame, Estimator, Samples, Scratch, Sigma};
+use crate::depth::ml::{MlParams, MlPlan};
 use crate::depth::reference::ReferenceCurve;
 use hw_sim::rng::Rng;
+use hw_sim::world::{Sweep, World};
 
 pub use crate::depth::model_curves::Source;
 
@@ -53,4 +57,35 @@ pub fn db(metres: f64) -> f64 {
     } else {
         f64::NAN
     }
+}
+
+/// A simulated sweep (`frames` frames averaged per delay) estimated as the daemon does: the
+/// ML estimator with the fit test for mixed pixels, each pixel's sigma from the world's own
+/// sensor model on its A + B, and the light test (unlit pixels are code 7).
+pub fn estimate_simulated(
+    world: &World,
+    reference: &ReferenceCurve,
+    delays_s: &[f64],
+    sweep: &Sweep,
+    frames: usize,
+) -> DepthFrame {
+    let (w, h) = (world.pixels.width, world.pixels.height);
+    let mut sigma = vec![0.0; w * h];
+    world_noise(world).light_map(&sweep.sum, frames, 1e-6, &mut sigma);
+    let params = MlParams {
+        fit_false_alarm: Some(1e-4),
+        ..MlParams::default()
+    };
+    let est = Estimator::Ml(MlPlan::new(reference, delays_s, &params).expect("a valid delay set"));
+    let mut frame = DepthFrame::new(w, h);
+    let mut scratch = vec![Scratch::new(&est), Scratch::new(&est)];
+    est.estimate_frame(
+        Samples::F32(&sweep.diff),
+        None,
+        Sigma::PerPixel(&sigma),
+        &mut scratch,
+        &mut frame,
+    );
+    mark_no_light(&sigma, &mut frame.validity);
+    frame
 }

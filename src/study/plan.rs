@@ -5,12 +5,11 @@
 //! raw frames, each by its predicted and its measured error (a simulated sweep of its
 //! delays with its frames averaged, estimated as the daemon does).
 
+use super::common::estimate_simulated;
 use super::output::{line_plot, num, Csv, OutputError, Progress, Series};
 use super::population::{scene_planning, world_noise};
 use super::Size;
 use crate::depth::delay_set::{delay_set, Scheme};
-use crate::depth::frame::{mark_no_light, DepthFrame, Estimator, Samples, Scratch, Sigma};
-use crate::depth::ml::{MlParams, MlPlan};
 use crate::depth::placement::Placement;
 use crate::depth::planner::{Limits, Quantile};
 use crate::depth::reference::ReferenceCurve;
@@ -60,24 +59,7 @@ fn measure(
     let ds: Vec<f64> = delays.iter().map(|d| d.seconds()).collect();
     let sweep = world.sweep_averaged(&ds, Noise::Sensor, seed, frames);
     let (w, h) = (world.pixels.width, world.pixels.height);
-    let model = world_noise(world);
-    let mut sigma = vec![0.0; w * h];
-    model.light_map(&sweep.sum, frames, 1e-6, &mut sigma);
-    let params = MlParams {
-        fit_false_alarm: Some(1e-4),
-        ..MlParams::default()
-    };
-    let est = Estimator::Ml(MlPlan::new(reference, &ds, &params).expect("a planned set"));
-    let mut frame = DepthFrame::new(w, h);
-    let mut scratch = vec![Scratch::new(&est), Scratch::new(&est)];
-    est.estimate_frame(
-        Samples::F32(&sweep.diff),
-        None,
-        Sigma::PerPixel(&sigma),
-        &mut scratch,
-        &mut frame,
-    );
-    mark_no_light(&sigma, &mut frame.validity);
+    let frame = estimate_simulated(world, reference, &ds, &sweep, frames);
     let p = &world.pixels;
     let mut e = Vec::new();
     for i in 0..w * h {

@@ -9,14 +9,12 @@ use crate::depth::estimate::Offset;
 use crate::depth::ml::{MlParams, MlPlan};
 use crate::depth::noise::SensorNoise;
 use crate::depth::placement::Placement;
-use crate::depth::planner::{Population, Problem};
+use crate::depth::planner::{
+    dz_dpath, path_span, window_of_paths, Population, Problem, MAX_SAMPLES,
+};
 use crate::depth::reference::{correlation_rows, default_lag_grid, ReferenceCurve};
-use crate::device::delay::{DelayPs, DEFAULT_MAX_PS, GRID_PS};
-use hw_sim::units::SPEED_OF_LIGHT;
+use crate::device::delay::{DelayPs, GRID_PS};
 use hw_sim::world::{Noise, World};
-
-/// Most pixels the planner weighs (a regular sample of larger frames).
-pub const MAX_SAMPLES: usize = 20_000;
 
 /// A scene prepared for planning.
 pub struct ScenePlanning {
@@ -84,26 +82,8 @@ pub fn scene_planning(
             "no lit pixel of the scene sees a surface between {near} and {far} m"
         ));
     }
-    let (emitter, camera, d_o) = (
-        placement.emitter(),
-        placement.camera(),
-        world.scene.scene.depth_offset_m,
-    );
-    let path_at = |i: usize, z: f64| {
-        let t = placement.point_at_depth(i, z);
-        (t - emitter).norm() + (t - camera).norm() + d_o
-    };
-    let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
-    for &i in &in_range {
-        lo = lo.min(path_at(i, near));
-        hi = hi.max(path_at(i, far));
-    }
-    let (peak, lobe) = (reference.peak_lag(), reference.main_lobe_width());
-    let to_ps = |s: f64| (s * 1e12).clamp(0.0, DEFAULT_MAX_PS as f64) as u32 / GRID_PS * GRID_PS;
-    let window_ps = (
-        to_ps(lo / SPEED_OF_LIGHT + peak - lobe),
-        to_ps(hi / SPEED_OF_LIGHT + peak + lobe),
-    );
+    let (lo, hi) = path_span(&placement, in_range.iter().copied(), (near, far));
+    let window_ps = window_of_paths(&reference, (lo, hi));
     // The amplitudes: a noise-free sweep of 16 delays over the window, estimated.
     let delays: Vec<f64> = (0..16)
         .map(|j| {
@@ -141,12 +121,9 @@ pub fn scene_planning(
         if !e.validity.is_valid() {
             continue;
         }
-        let z = p.truth_depth_m[i];
-        let h = 1e-4;
-        let slope = (path_at(i, z + h) - path_at(i, z - h)) / (2.0 * h);
         amp.push(e.amplitude);
         sigma.push(noise.variance_dn2(sum / m as f64, 1).sqrt());
-        dz.push(1.0 / slope);
+        dz.push(dz_dpath(&placement, i, p.truth_depth_m[i]));
     }
     let weight = in_range.len() as f64 / amp.len().max(1) as f64;
     Ok(ScenePlanning {

@@ -2,13 +2,11 @@
 //! depth image, point cloud, error map; worst-case and median error against the paper's
 //! 20 mm worst case. Both lamps: the default OpenVLC bench and its LiFiMAX version.
 
+use super::common::estimate_simulated;
 use super::output::{image_plot, num, Csv, OutputError, Progress};
-use super::population::world_noise;
 use super::Size;
 use crate::depth::accuracy::{Accuracy, Outputs, Truth};
-use crate::depth::frame::{mark_no_light, DepthFrame, Estimator, Samples, Scratch, Sigma};
 use crate::depth::geometry::{Bistatic, PixelRays};
-use crate::depth::ml::{MlParams, MlPlan};
 use crate::depth::reference::ReferenceCurve;
 use crate::depth::Validity;
 use hw_sim::scene::SceneConfig;
@@ -82,27 +80,10 @@ pub fn run(out: &Path, size: Size, seed: u64) -> Result<String, OutputError> {
                     path: out.into(),
                     detail: e.to_string(),
                 })?;
-        let params = MlParams {
-            fit_false_alarm: Some(1e-4),
-            ..MlParams::default()
-        };
-        let est = Estimator::Ml(MlPlan::new(&reference, &delays, &params).expect("plan"));
         let (w, h) = (world.pixels.width, world.pixels.height);
-        let mut frame = DepthFrame::new(w, h);
-        let mut scratch = vec![Scratch::new(&est), Scratch::new(&est)];
         // The sensor model of the scene's own sensor (its A + B has the black level
         // removed), with the light test.
-        let model = world_noise(&world);
-        let mut sigma = vec![0.0; w * h];
-        model.light_map(&sweep.sum, 1, 1e-6, &mut sigma);
-        est.estimate_frame(
-            Samples::F32(&sweep.diff),
-            None,
-            Sigma::PerPixel(&sigma),
-            &mut scratch,
-            &mut frame,
-        );
-        mark_no_light(&sigma, &mut frame.validity);
+        let frame = estimate_simulated(&world, &reference, &delays, &sweep, 1);
         let cam = world.camera.clone();
         let rays = PixelRays {
             width: w,

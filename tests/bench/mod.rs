@@ -87,13 +87,17 @@ pub fn spawn(dir: &Path, extra: &str) -> Handle {
 
 /// The daemon of the config file at `path`, in process, without signals or notifications.
 pub fn spawn_file(path: &Path) -> Handle {
+    try_spawn_file(path).unwrap()
+}
+
+/// [`spawn_file`], or why the daemon would not start.
+pub fn try_spawn_file(path: &Path) -> Result<Handle, pptof::daemon::DaemonError> {
     Handle::spawn(Options {
         config: Config::load(path).unwrap(),
         socket: None,
         notifier: Notifier::none(),
         signals: false,
     })
-    .unwrap()
 }
 
 pub fn truth(dir: &Path) -> hw_sim::world::World {

@@ -137,13 +137,7 @@ fn a_depth_stage_that_falls_behind_drops_and_counts_without_blocking_acquisition
     .unwrap();
     let path = dir.path().join("slow.toml");
     std::fs::write(&path, cfg).unwrap();
-    let d = Handle::spawn(Options {
-        config: Config::load(&path).unwrap(),
-        socket: None,
-        notifier: Notifier::none(),
-        signals: false,
-    })
-    .unwrap();
+    let d = spawn_file(&path);
     let mut c = Client::connect(&d.socket).unwrap();
     // A subscriber that never reads: the stage estimates for it, and nobody waits on it.
     let mut idle = Client::connect(&d.socket).unwrap();
@@ -345,14 +339,7 @@ fn a_sweep_the_range_leaves_too_few_delays_is_refused_not_started() {
         .unwrap()
         .replace("start = \"small-16\"", "start = \"narrow\"");
     std::fs::write(&cfg, text).unwrap();
-    let e = Handle::spawn(Options {
-        config: Config::load(&cfg).unwrap(),
-        socket: None,
-        notifier: Notifier::none(),
-        signals: false,
-    })
-    .err()
-    .expect("refused");
+    let e = try_spawn_file(&cfg).err().expect("refused");
     let e = e.to_string();
     assert!(
         e.contains("pptofd.toml:") && e.contains("start") && e.contains("keeps 0 of its 5"),
@@ -560,15 +547,7 @@ fn the_pixel_mask_from_the_config_leaves_its_pixels_out() {
     let wrong: Vec<u8> = vec![1; 10 * 10];
     pptof::io::npy::write_u8(&dir.path().join("mask.npy"), &[10, 10], &wrong).unwrap();
     let cfg = bench_files(dir.path(), "\n[depth]\nmask = \"mask.npy\"\n");
-    let e = Handle::spawn(Options {
-        config: Config::load(&cfg).unwrap(),
-        socket: None,
-        notifier: Notifier::none(),
-        signals: false,
-    })
-    .err()
-    .expect("refused")
-    .to_string();
+    let e = try_spawn_file(&cfg).err().expect("refused").to_string();
     assert!(
         e.contains("mask.npy") && e.contains("10 x 10") && e.contains("80 x 30"),
         "{e}"

@@ -32,13 +32,7 @@ fn long_bench(dir: &Path) -> std::path::PathBuf {
 }
 
 fn in_process(dir: &Path) -> Handle {
-    Handle::spawn(Options {
-        config: Config::load(&long_bench(dir)).unwrap(),
-        socket: None,
-        notifier: Notifier::none(),
-        signals: false,
-    })
-    .unwrap()
+    spawn_file(&long_bench(dir))
 }
 
 /// Wait until the long sweep has begun (none finished yet), then half a second into it.

@@ -19,7 +19,7 @@ use std::time::{Duration, Instant};
 
 #[path = "../bench/mod.rs"]
 mod bench;
-use bench::{bench_files, spawn, spawn_file, truth, LIFIMAX};
+use bench::{bench_files, spawn, spawn_file, truth, try_spawn_file, LIFIMAX};
 
 /// A fault injected into the simulated bench.
 type Inject = Box<dyn Fn(&hw_sim::bench::SimBench)>;

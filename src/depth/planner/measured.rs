@@ -6,16 +6,12 @@
 //! ratio is sigma / a = crlb sqrt(K) / (c g(D, tau)) at its own path: the sensor model and
 //! the light the pixel saw are in it already. |dz/dpath| comes from the bench geometry.
 
-use super::{Population, Problem};
+use super::{dz_dpath, path_span, window_of_paths, Population, Problem, MAX_SAMPLES};
 use crate::depth::crlb::crlb_tau;
 use crate::depth::estimate::Offset;
 use crate::depth::placement::Placement;
 use crate::depth::reference::ReferenceCurve;
-use crate::device::delay::{DEFAULT_MAX_PS, GRID_PS};
 use hw_sim::units::SPEED_OF_LIGHT;
-
-/// Most pixels weighed (a regular sample of larger frames).
-pub const MAX_SAMPLES: usize = 20_000;
 
 /// A measured frame's arrays and how it was taken.
 pub struct Measured<'a> {
@@ -89,27 +85,15 @@ pub fn from_frame(
         ) else {
             continue;
         };
-        let h = 1e-4;
-        let slope =
-            (placement.path_at_depth(i, z + h) - placement.path_at_depth(i, z - h)) / (2.0 * h);
         ratio.push(m.crlb[i] as f64 * k / (SPEED_OF_LIGHT * g));
-        dz.push(1.0 / slope);
+        dz.push(dz_dpath(placement, i, z));
     }
-    let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
-    for &(i, _) in &in_range {
-        lo = lo.min(placement.path_at_depth(i, near));
-        hi = hi.max(placement.path_at_depth(i, far));
-    }
-    let (peak, lobe) = (reference.peak_lag(), reference.main_lobe_width());
-    let to_ps = |s: f64| (s * 1e12).clamp(0.0, DEFAULT_MAX_PS as f64) as u32 / GRID_PS * GRID_PS;
+    let (lo, hi) = path_span(placement, in_range.iter().map(|&(i, _)| i), (near, far));
     let weight = in_range.len() as f64 / ratio.len().max(1) as f64;
     Ok(FramePlanning {
         population: Population::new(&vec![1.0; ratio.len()], &ratio, &dz, weight),
         taus: Problem::taus_of_paths(lo, hi, 33),
-        window_ps: (
-            to_ps(lo / SPEED_OF_LIGHT + peak - lobe),
-            to_ps(hi / SPEED_OF_LIGHT + peak + lobe),
-        ),
+        window_ps: window_of_paths(reference, (lo, hi)),
         pixels: in_range.len(),
     })
 }
@@ -143,12 +127,9 @@ pub fn achieved(
     let stride = in_range.len().div_ceil(ACHIEVED_SAMPLES).max(1);
     let (mut bound, mut dz) = (Vec::new(), Vec::new());
     for &(i, z) in in_range.iter().step_by(stride) {
-        let h = 1e-4;
-        let slope =
-            (placement.path_at_depth(i, z + h) - placement.path_at_depth(i, z - h)) / (2.0 * h);
         // Population's factor is c s |dz| / a: with a = c and s = crlb it is crlb |dz|.
         bound.push(crlb[i] as f64);
-        dz.push(1.0 / slope);
+        dz.push(dz_dpath(placement, i, z));
     }
     let weight = in_range.len() as f64 / bound.len() as f64;
     let pop = Population::new(&vec![SPEED_OF_LIGHT; bound.len()], &bound, &dz, weight);
