@@ -354,3 +354,22 @@ fn a_late_acknowledgement_costs_exactly_the_frames_it_overlaps() {
         "without settling the frame exposed before the change is averaged in"
     );
 }
+
+/// A board whose clock does not run (every frame stamped 0) cannot hold a sweep up: after
+/// four frames that look exposed before the acknowledgement the next is kept, so a sweep of
+/// 3 delays x 2 frames ends, having discarded at most 4 frames per delay.
+#[test]
+fn a_board_clock_that_does_not_run_costs_at_most_four_frames_a_delay() {
+    let delays: Vec<DelayPs> = (0..3).map(|i| DelayPs(17_500 + 2_000 * i)).collect();
+    let dir = tempfile::tempdir().unwrap();
+    let (bench, mut acq) = synced(dir.path(), auto_params(2), delays[0]);
+    bench.board.lock().unwrap().faults.frozen_clock = true;
+    let s = acq.sweep(&delays).unwrap();
+    assert_eq!(s.bench.used, 6);
+    assert!(s.bench.discarded_late <= 3 * 4, "{:?}", s.bench);
+    assert!(
+        s.bench.discarded_late >= 4,
+        "the frozen clock is noticed: {:?}",
+        s.bench
+    );
+}

@@ -57,6 +57,12 @@ pub enum Settle {
 /// USB 2.
 pub const DEFAULT_SETTLE_MARGIN: Duration = Duration::from_millis(20);
 
+/// Frames discarded as late after one delay change at most: the frame after them arrived
+/// this many frames after the acknowledgement and is kept (a board that buffers fewer
+/// frames exposed it later). Only a board clock that does not advance, or does not agree
+/// with the host's, gets here; it is logged.
+const MAX_LATE: u64 = 4;
+
 /// Frames over which the clock pairing of least offset is taken: recent enough that two
 /// clocks 100 ppm apart drift by under 1 ms (32 frames are 6.4 s at 5 fps).
 const SYNC_WINDOW: usize = 32;
@@ -441,14 +447,24 @@ impl<C: Camera> Acquisition<C> {
                     }
                     State::Capture => {
                         let frames = self.params.frames_per_delay.max(1);
+                        let mut late = 0;
                         for k in 0..frames {
                             let mut f = self.frame(&mut dropped)?;
                             Self::clock_frame(&mut out.bench, &mut first, &f);
                             if let Settle::Auto { margin } = self.params.settle {
-                                while self.before_ack(&f, acked_at, margin) {
+                                let before = late;
+                                while late < MAX_LATE && self.before_ack(&f, acked_at, margin) {
                                     out.bench.discarded_late += 1;
+                                    late += 1;
                                     f = self.frame(&mut dropped)?;
                                     Self::clock_frame(&mut out.bench, &mut first, &f);
+                                }
+                                if late == MAX_LATE && before < MAX_LATE {
+                                    tracing::warn!(
+                                        "{MAX_LATE} frames in a row looked exposed before the \
+                                         delay's acknowledgement: the board's clock does not \
+                                         advance with the host's; keeping the next frame"
+                                    );
                                 }
                             }
                             out.bench.used += 1;

@@ -43,6 +43,8 @@ pub struct BoardFaults {
     pub corrupt_next_frame: bool,
     /// Corrupt the header of the next frame.
     pub corrupt_next_header: bool,
+    /// Stamp every frame with exposure start 0 (a board whose clock does not run).
+    pub frozen_clock: bool,
 }
 
 /// Whether the external reference input sees a usable 0 / 1.8 V square wave: set by the
@@ -349,7 +351,7 @@ impl SimBoard {
         meta[4] = 5500; // sensor temperature, 0.01 deg C
         self.out = encode_frame(
             self.sequence,
-            start,
+            if self.faults.frozen_clock { 0 } else { start },
             external,
             w,
             h,
