@@ -108,6 +108,15 @@ fn simulate_then_depth_recovers_the_scene_within_its_bounds() {
     let truth_path = npy::read(&sim.join("truth_path.npy")).unwrap();
     let truth_depth = npy::read(&sim.join("truth_depth.npy")).unwrap();
     assert_eq!(validity.dtype, npy::Dtype::U8);
+    // float32 like `grab`'s frames, with the intrinsics beside them.
+    for a in [&path, &crlb, &depth] {
+        assert_eq!(a.dtype, npy::Dtype::F32);
+    }
+    let yaml = std::fs::read_to_string(out.join("camera_info.yaml")).unwrap();
+    assert!(
+        yaml.contains("image_width: 80\nimage_height: 30\n"),
+        "{yaml}"
+    );
     assert_eq!(path.shape, vec![30, 80]);
     let (mut valid, mut within, mut se_z) = (0, 0, 0.0);
     for i in 0..2400 {

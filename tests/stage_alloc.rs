@@ -106,6 +106,7 @@ fn masked_worker(b: &Small, threads: usize, mask_runs: Option<Vec<u32>>) -> Work
         modulation_false_alarm: 1e-6,
         mixed_false_alarm: Some(1e-4),
         mask_runs,
+        camera_info: None,
     })
     .unwrap();
     Worker::new(Arc::new(stage))

@@ -4,11 +4,14 @@
 //! seconds) and `DIR/reference.npy` (float64 N x 2: lag in seconds, value), and if present
 //! `DIR/intensity.npy` (A + B less the black level, M x H x W) to flag saturated pixels and
 //! to give each pixel its noise from the sensor model (`--noise`). Writes into `--out`:
-//! `path.npy` (float64 H x W, metres, NaN where invalid), `validity.npy` (uint8 codes,
-//! docs/depth.md), `amplitude.npy` (float64), `crlb.npy` (float64, metres, NaN where
-//! unknown), and with `--geometry` `depth.npy` (float64 z, metres, NaN where invalid),
-//! `depth.png` (16-bit millimetres, 0 = invalid) and `cloud.ply`. One line of JSON on stdout.
+//! `path.npy` (float32 H x W, metres, NaN where invalid; float32 like `grab`'s),
+//! `validity.npy` (uint8 codes, docs/depth.md), `amplitude.npy` (float32), `crlb.npy`
+//! (float32, metres, NaN where unknown), and with `--geometry` `depth.npy` (float32 z,
+//! metres, NaN where invalid), `depth.png` (16-bit millimetres, 0 = invalid), `cloud.ply`
+//! (camera optical frame, or `--frame world`) and `camera_info.yaml`. One line of JSON on
+//! stdout.
 
+use super::cloud::{write_cloud, FrameArg};
 use super::{ensure_dir, CliError};
 use crate::depth::frame::{DepthFrame, Estimator, Samples, Scratch, Sigma};
 use crate::depth::matched_filter::PaperPlan;
@@ -20,6 +23,7 @@ use crate::depth::reference::ReferenceCurve;
 use crate::depth::{Offset, Validity};
 use crate::device::delay::{DelayPs, DEFAULT_MAX_PS};
 use crate::io::npy::{self, Dtype};
+use crate::io::ply::CloudFrame;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -71,6 +75,8 @@ pub struct Args {
     /// Scene file whose camera, emitter and depth offset place each path in 3-D.
     #[arg(long)]
     geometry: Option<PathBuf>,
+    #[command(flatten)]
+    frame: FrameArg,
     /// One noise standard deviation for every pixel's samples (their units), instead of
     /// `--noise`.
     #[arg(long)]
@@ -281,13 +287,14 @@ pub fn run(a: Args) -> Result<(), CliError> {
     ensure_dir(&a.out)?;
     let out = |f: &str| a.out.join(f);
     let depth = match &a.geometry {
-        Some(scene) => Some(place(scene, &mut frame, &out)?),
+        Some(scene) => Some(place(scene, &mut frame, &a.out, a.frame.frame)?),
         None => None,
     };
-    npy::write_f64(&out("path.npy"), &[h, w], &frame.path_m)?;
+    let narrow = |v: &[f64]| -> Vec<f32> { v.iter().map(|&x| x as f32).collect() };
+    npy::write_f32(&out("path.npy"), &[h, w], &narrow(&frame.path_m))?;
     npy::write_u8(&out("validity.npy"), &[h, w], &frame.validity)?;
-    npy::write_f64(&out("amplitude.npy"), &[h, w], &frame.amplitude)?;
-    npy::write_f64(&out("crlb.npy"), &[h, w], &frame.crlb_m)?;
+    npy::write_f32(&out("amplitude.npy"), &[h, w], &narrow(&frame.amplitude))?;
+    npy::write_f32(&out("crlb.npy"), &[h, w], &narrow(&frame.crlb_m))?;
     let counts: Vec<String> = Validity::ALL
         .iter()
         .map(|v| {
@@ -499,8 +506,10 @@ fn saturation_mask(intensity: &npy::Array, level: f64) -> Vec<bool> {
 fn place(
     scene: &Path,
     frame: &mut DepthFrame,
-    out: &dyn Fn(&str) -> PathBuf,
+    dir: &Path,
+    cloud_frame: CloudFrame,
 ) -> Result<Vec<f64>, CliError> {
+    let out = |f: &str| dir.join(f);
     let cfg = hw_sim::scene::SceneConfig::load(scene)?;
     let k = &cfg.camera;
     if (k.width, k.height) != (frame.width, frame.height) {
@@ -515,18 +524,20 @@ fn place(
     }
     let placement = Placement::from_scene(&cfg, None);
     let mut depth = vec![f64::NAN; frame.path_m.len()];
-    let mut cloud = Vec::new();
-    let amplitude = frame.amplitude.clone();
-    placement.place(frame, |i, p, z| {
-        depth[i] = z;
-        cloud.push((p, amplitude[i] as f32));
-    });
-    npy::write_f64(&out("depth.npy"), &[frame.height, frame.width], &depth)?;
+    placement.place(frame, |i, _, z| depth[i] = z);
+    // The file's float32 values are what the cloud and its reprojection share.
+    let depth32: Vec<f32> = depth.iter().map(|&z| z as f32).collect();
+    npy::write_f32(&out("depth.npy"), &[frame.height, frame.width], &depth32)?;
     let io = |e: std::io::Error, f: &str| {
         CliError::Failed(format!("cannot write {}: {e}", out(f).display()))
     };
     crate::io::depth_png::write_depth_png(&out("depth.png"), frame.width, frame.height, &depth)
         .map_err(|e| io(e, "depth.png"))?;
-    crate::io::ply::write_ply(&out("cloud.ply"), &cloud).map_err(|e| io(e, "cloud.ply"))?;
+    let points = depth32
+        .iter()
+        .enumerate()
+        .filter(|(_, z)| z.is_finite())
+        .map(|(i, &z)| (i, z as f64, frame.amplitude[i] as f32));
+    write_cloud(dir, &placement, cloud_frame, points)?;
     Ok(depth)
 }

@@ -8,11 +8,13 @@
 //! 0 = invalid) and `cloud.ply`. With `--truth SCENE` the depth is compared with the scene's
 //! ground truth and the errors printed in the JSON line.
 
+use super::cloud::{write_cloud, FrameArg};
 use super::live::{failed, SocketArg};
 use super::{ensure_dir, CliError};
 use crate::depth::placement::Placement;
 use crate::depth::Validity;
 use crate::io::npy;
+use crate::io::ply::CloudFrame;
 use crate::socket::client::Frame;
 use crate::stage::{DepthOutput, Setup, Stage, Worker};
 use std::path::{Path, PathBuf};
@@ -67,7 +69,8 @@ impl FrameSet {
         Ok(())
     }
 
-    /// Per-pixel median over the frames of the valid depths (NaN where none is valid).
+    /// Per-pixel median over the frames of the valid depths (NaN where none is valid; of
+    /// an even count, the mean of the two middle values).
     fn median_depth(&self) -> Vec<f64> {
         let n = self.width * self.height;
         let mut v = Vec::with_capacity(self.frames);
@@ -85,12 +88,22 @@ impl FrameSet {
                     return f64::NAN;
                 }
                 v.sort_by(f64::total_cmp);
-                v[v.len() / 2]
+                let m = v.len() / 2;
+                if v.len() % 2 == 0 {
+                    0.5 * (v[m - 1] + v[m])
+                } else {
+                    v[m]
+                }
             })
             .collect()
     }
 
-    fn write(&self, out: &Path, placement: Option<&Placement>) -> Result<(), CliError> {
+    fn write(
+        &self,
+        out: &Path,
+        placement: Option<&Placement>,
+        frame: CloudFrame,
+    ) -> Result<(), CliError> {
         ensure_dir(out)?;
         let shape = [self.frames, self.height, self.width];
         let f = |name: &str| out.join(name);
@@ -107,7 +120,7 @@ impl FrameSet {
             .map_err(|e| io(e, "depth.png"))?;
         if let Some(p) = placement {
             let n = self.width * self.height;
-            let cloud: Vec<_> = median
+            let points = median
                 .iter()
                 .enumerate()
                 .filter(|(_, z)| z.is_finite())
@@ -116,10 +129,9 @@ impl FrameSet {
                         .map(|k| self.amplitude[k * n + i])
                         .sum::<f32>()
                         / self.frames as f32;
-                    (p.point_at_depth(i, z), amp)
-                })
-                .collect();
-            crate::io::ply::write_ply(&f("cloud.ply"), &cloud).map_err(|e| io(e, "cloud.ply"))?;
+                    (i, z, amp)
+                });
+            write_cloud(out, p, frame, points)?;
         }
         Ok(())
     }
@@ -243,6 +255,8 @@ pub struct GrabArgs {
     /// Give up when no frame arrives for this long, s.
     #[arg(long, default_value_t = 30.0)]
     timeout: f64,
+    #[command(flatten)]
+    frame: FrameArg,
 }
 
 pub fn grab(a: GrabArgs) -> Result<(), CliError> {
@@ -290,7 +304,7 @@ pub fn grab(a: GrabArgs) -> Result<(), CliError> {
         c.recycle(f.payload);
     }
     let seconds = t0.elapsed().as_secs_f64();
-    set.write(&a.out, placement.as_ref())?;
+    set.write(&a.out, placement.as_ref(), a.frame.frame)?;
     let mut line = serde_json::json!({
         "frames": set.frames,
         "sequences": set.sequences,
@@ -364,6 +378,8 @@ pub struct ReplayArgs {
     /// Compare with this scene's ground truth.
     #[arg(long)]
     truth: Option<PathBuf>,
+    #[command(flatten)]
+    frame: FrameArg,
 }
 
 pub fn replay(a: ReplayArgs) -> Result<(), CliError> {
@@ -415,7 +431,7 @@ pub fn replay(a: ReplayArgs) -> Result<(), CliError> {
             None => format!("{}: no sweeps recorded", a.file.display()),
         }));
     }
-    set.write(&a.out, placement.as_ref())?;
+    set.write(&a.out, placement.as_ref(), a.frame.frame)?;
     let mut line = serde_json::json!({
         "frames": set.frames,
         "seconds": t0.elapsed().as_secs_f64(),

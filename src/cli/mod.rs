@@ -6,6 +6,7 @@
 
 mod board;
 mod calibrate;
+mod cloud;
 mod depth;
 pub(crate) mod doctor;
 mod frames;

@@ -170,7 +170,7 @@ fn serve<C: Camera + 'static>(
         }
     );
     let max_ps = bench.acq.psd.max_ps();
-    let shared = Arc::new(Shared::new(
+    let mut shared = Shared::new(
         match cfg.camera.backend {
             Backend::Sim => "sim",
             Backend::Usb => "usb",
@@ -179,7 +179,9 @@ fn serve<C: Camera + 'static>(
         bench.threshold_note.clone(),
         max_ps,
         cfg.camera.exposure_us,
-    ));
+    );
+    shared.camera_info = setup.camera_info.clone();
+    let shared = Arc::new(shared);
     let t = std::time::Instant::now();
     let first = load_sweeps(cfg, &shared, max_ps)?;
     tracing::info!("sweeps loaded in {:.0} ms", t.elapsed().as_secs_f64() * 1e3);

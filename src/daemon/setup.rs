@@ -34,15 +34,21 @@ pub(super) fn stage_setup(
         }
         (None, None) => unreachable!("checked: a real bench has a reference"),
     };
-    let (scene_toml, scene_d_o, camera) = match &cfg.scene.file {
+    let (scene_toml, scene_d_o, camera, camera_info) = match &cfg.scene.file {
         Some(p) => {
             let text = std::fs::read_to_string(p)?;
             let parsed = hw_sim::scene::SceneConfig::parse(&text, p)
                 .map_err(|e| DaemonError::Scene(e.to_string()))?;
             let size = (parsed.camera.width, parsed.camera.height);
-            (Some(text), parsed.scene.depth_offset_m, Some(size))
+            let info = crate::depth::intrinsics::CameraInfo::from_scene(&parsed);
+            (
+                Some(text),
+                parsed.scene.depth_offset_m,
+                Some(size),
+                Some(info),
+            )
         }
-        None => (None, 0.0, None),
+        None => (None, 0.0, None, None),
     };
     Ok(Setup {
         estimator: match cfg.depth.estimator {
@@ -68,6 +74,7 @@ pub(super) fn stage_setup(
             Some(p) => Some(mask_runs(&read_mask(p, camera)?)),
             None => None,
         },
+        camera_info,
     })
 }
 

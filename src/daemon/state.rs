@@ -230,6 +230,8 @@ pub struct Shared {
     pub frame_subscribers: AtomicUsize,
     /// When the acquisition thread last showed life (ms since `started`), for the watchdog.
     pub heartbeat_ms: AtomicU64,
+    /// The camera's intrinsics, when a scene file gives the bench geometry.
+    pub camera_info: Option<crate::depth::intrinsics::CameraInfo>,
 }
 
 impl Shared {
@@ -256,6 +258,7 @@ impl Shared {
             replan_streak: AtomicU64::new(0),
             replan_wanted: AtomicBool::new(false),
             interrupt: Arc::new(AtomicBool::new(false)),
+            camera_info: None,
             depth_subscribers: AtomicUsize::new(0),
             frame_subscribers: AtomicUsize::new(0),
             raw_subscribers: AtomicUsize::new(0),
@@ -331,6 +334,7 @@ impl Shared {
             last_fault: l.last_fault.clone(),
             depth_scheduling: l.depth_scheduling.clone(),
             plan: l.plan.clone(),
+            camera_info: self.camera_info.clone(),
         }
     }
 }
@@ -367,4 +371,7 @@ pub struct Status {
     /// The running target sweep's plan (`sweep start` of a `scheme = "target"` sweep).
     #[serde(default)]
     pub plan: Option<serde_json::Value>,
+    /// The camera's intrinsics in ROS camera_info form (absent without a scene file).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub camera_info: Option<crate::depth::intrinsics::CameraInfo>,
 }

@@ -4,6 +4,7 @@
 
 use super::frame::{DepthFrame, OutputSlices};
 use super::geometry::{Bistatic, PixelRays, RayTerms};
+use super::intrinsics::CameraInfo;
 use super::Validity;
 use hw_sim::geometry::Vec3;
 use hw_sim::scene::SceneConfig;
@@ -20,6 +21,8 @@ pub struct Placement {
     /// Each pixel's terms of eq. 22 and the z component of its direction (u . forward).
     terms: Vec<RayTerms>,
     forward: Vec<f64>,
+    /// The pinhole's intrinsics in camera_info form.
+    info: CameraInfo,
     /// Depth offset d_o of eq. 21, m.
     pub depth_offset_m: f64,
 }
@@ -53,6 +56,7 @@ impl Placement {
             terms: directions.iter().map(|&u| geo.ray_terms(u)).collect(),
             forward: directions.iter().map(|&u| u.dot(rays.axes[2])).collect(),
             geo,
+            info: CameraInfo::from_scene(cfg),
             rays,
             directions,
             depth_offset_m: depth_offset_m.unwrap_or(cfg.scene.depth_offset_m),
@@ -111,6 +115,19 @@ impl Placement {
                 }
             }
         }
+    }
+
+    /// The camera's intrinsics (camera_info) of this placement's pinhole.
+    pub fn camera_info(&self) -> &CameraInfo {
+        &self.info
+    }
+
+    /// The point of pixel `i` at z-depth `z` (m) in the camera optical frame (x right, y
+    /// down, z forward, metres; [`crate::depth::intrinsics`]): the reprojection of the
+    /// depth image through [`Placement::camera_info`].
+    pub fn camera_point(&self, i: usize, z: f64) -> Vec3 {
+        let [x, y, z] = self.info.point(i % self.width, i / self.width, z);
+        Vec3::new(x, y, z)
     }
 
     /// The 3-D point of pixel `i` at z-depth `z` (m): the inverse of the z projection.

@@ -7,7 +7,8 @@ use std::path::Path;
 pub const PNG16_MAX_M: f64 = 65.535;
 
 /// Write `depth_m` (row-major H x W, metres; NaN or out of range = invalid) as a 16-bit
-/// grayscale PNG of millimetres, 0 where invalid.
+/// grayscale PNG of millimetres, 0 where invalid. A valid depth under 0.5 mm is written as
+/// 1 mm, so that 0 keeps meaning invalid.
 pub fn write_depth_png(
     path: &Path,
     width: usize,
@@ -18,7 +19,7 @@ pub fn write_depth_png(
         .iter()
         .map(|&d| {
             if d.is_finite() && d > 0.0 && d <= PNG16_MAX_M {
-                (d * 1000.0).round() as u16
+                ((d * 1000.0).round() as u16).max(1)
             } else {
                 0
             }
@@ -47,13 +48,14 @@ mod tests {
     fn png_round_trips_millimetres_and_marks_invalid_zero() {
         let dir = tempfile::tempdir().unwrap();
         let p = dir.path().join("d.png");
-        write_depth_png(&p, 3, 2, &[0.25, 0.2704, f64::NAN, -1.0, 70.0, 1.0]).unwrap();
+        write_depth_png(&p, 4, 2, &[0.25, 0.2704, f64::NAN, -1.0, 70.0, 1.0, 1e-4, 0.0]).unwrap();
         let img = image::open(&p).unwrap();
         assert_eq!(
             (img.width(), img.height(), img.color()),
-            (3, 2, image::ColorType::L16)
+            (4, 2, image::ColorType::L16)
         );
         let v: Vec<u16> = img.into_luma16().into_raw();
-        assert_eq!(v, vec![250, 270, 0, 0, 0, 1000]);
+        // 0.1 mm is valid and rounds to 0: it becomes 1 mm; 0 m itself is invalid.
+        assert_eq!(v, vec![250, 270, 0, 0, 0, 1000, 1, 0]);
     }
 }

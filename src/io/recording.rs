@@ -270,6 +270,7 @@ mod tests {
             modulation_false_alarm: 1e-6,
             mixed_false_alarm: None,
             mask_runs: None,
+            camera_info: None,
         };
         let path = dir.path().join("r.pptof");
         Recorder::create(&path, &setup).unwrap().finish().unwrap();

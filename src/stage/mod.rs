@@ -71,6 +71,10 @@ pub struct Setup {
     /// major, starting with needed ones (see [`mask_runs`]); None: every pixel.
     #[serde(default)]
     pub mask_runs: Option<Vec<u32>>,
+    /// The camera's intrinsics (camera_info), from the scene file's camera; the stage does
+    /// not use them, clients do (the Python package's `Frame.points()`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub camera_info: Option<crate::depth::intrinsics::CameraInfo>,
 }
 
 /// A mask (true: needed) as alternating run lengths, the first of needed pixels.

@@ -189,11 +189,11 @@ pub fn run(out: &Path, size: Size, seed: u64) -> Result<String, OutputError> {
             h,
             &err,
         )?;
-        crate::io::ply::write_ply(&out.join(format!("cloud_{tag}.ply")), &cloud).map_err(|e| {
-            OutputError {
-                path: out.join(format!("cloud_{tag}.ply")),
-                detail: e.to_string(),
-            }
+        let world_frame = crate::io::ply::CloudFrame::World;
+        let cloud_path = out.join(format!("cloud_{tag}.ply"));
+        crate::io::ply::write_ply(&cloud_path, world_frame, &cloud).map_err(|e| OutputError {
+            path: out.join(format!("cloud_{tag}.ply")),
+            detail: e.to_string(),
         })?;
         lines.push_str(&format!(
             "- {lamp}, M = {} ({} ns): {:.0} % valid, median |error| {:.1} mm, 95th percentile {:.1} mm, worst {:.1} mm \

@@ -121,6 +121,7 @@ fn the_client_commands_grab_record_and_replay_through_the_process() {
     for f in ["depth.png", "cloud.ply", "amplitude.npy", "validity.npy"] {
         assert!(grab.join(f).exists(), "{f}");
     }
+    cloud_is_the_reprojection_of_the_depth(&grab, 2);
     let status: serde_json::Value =
         serde_json::from_str(pptof(&["status", "--json"]).trim()).unwrap();
     assert_eq!(status["backend"], "sim");
@@ -169,6 +170,34 @@ fn the_client_commands_grab_record_and_replay_through_the_process() {
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(v["frames"], 2);
     assert!(v["error"]["median_abs_error_m"].as_f64().unwrap() < 0.05);
+    cloud_is_the_reprojection_of_the_depth(&dir.path().join("replay"), 2);
+    // `--frame world`: the same points in the scene's bench frame, and the header says so.
+    let world = dir.path().join("replay-world");
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_pptof"))
+        .args(["replay", rec.to_str().unwrap(), "--frame", "world", "--out"])
+        .arg(&world)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let (header, points) = read_ply(&world.join("cloud.ply"));
+    assert!(header.contains("comment frame world"), "{header}");
+    let (_, camera) = read_ply(&dir.path().join("replay/cloud.ply"));
+    assert_eq!(points.len(), camera.len());
+    // Rigid: the distances between points are the same in both frames.
+    let d = |p: &[f32; 4], q: &[f32; 4]| {
+        (0..3)
+            .map(|k| (p[k] - q[k]) as f64)
+            .map(|x| x * x)
+            .sum::<f64>()
+            .sqrt()
+    };
+    let n = points.len() - 1;
+    assert!((d(&points[0], &points[n]) - d(&camera[0], &camera[n])).abs() < 1e-5);
+    assert!(d(&points[0], &camera[0]) > 1e-3, "the frames differ");
     // With the daemon gone, the client says what to do.
     let out = std::process::Command::new(env!("CARGO_BIN_EXE_pptof"))
         .args(["status", "--socket"])
@@ -177,6 +206,81 @@ fn the_client_commands_grab_record_and_replay_through_the_process() {
         .unwrap();
     assert_eq!(out.status.code(), Some(1));
     assert!(String::from_utf8_lossy(&out.stderr).contains("Is pptofd running?"));
+}
+
+/// The numbers of `key:`'s `data: [...]` in a camera_info.yaml.
+fn yaml_matrix(yaml: &str, key: &str) -> Vec<f64> {
+    let rest = &yaml[yaml.find(&format!("\n{key}:")).expect(key)..];
+    let data = &rest[rest.find("data: [").unwrap() + 7..];
+    data[..data.find(']').unwrap()]
+        .split(',')
+        .map(|v| v.trim().parse().unwrap())
+        .collect()
+}
+
+/// The points of a binary PLY of x, y, z, intensity (float32) and its header.
+fn read_ply(path: &Path) -> (String, Vec<[f32; 4]>) {
+    let bytes = std::fs::read(path).unwrap();
+    let end = bytes
+        .windows(11)
+        .position(|w| w == b"end_header\n")
+        .unwrap()
+        + 11;
+    let header = String::from_utf8(bytes[..end].to_vec()).unwrap();
+    let points = bytes[end..]
+        .chunks_exact(16)
+        .map(|c| {
+            std::array::from_fn(|k| f32::from_le_bytes(c[4 * k..4 * k + 4].try_into().unwrap()))
+        })
+        .collect();
+    (header, points)
+}
+
+/// `grab`'s cloud.ply against the Open3D-style reprojection of depth.npy (the per-pixel
+/// median of its `frames` frames over the valid ones) with camera_info.yaml: x = (u - cx)
+/// z / fx, y = (v - cy) z / fy, in the camera optical frame.
+fn cloud_is_the_reprojection_of_the_depth(dir: &Path, frames: usize) {
+    let yaml = std::fs::read_to_string(dir.join("camera_info.yaml")).unwrap();
+    let k = yaml_matrix(&yaml, "camera_matrix");
+    assert_eq!(yaml_matrix(&yaml, "distortion_coefficients"), vec![0.0; 5]);
+    assert!(yaml.contains("distortion_model: plumb_bob"), "{yaml}");
+    let (fx, cx, fy, cy) = (k[0], k[2], k[4], k[5]);
+    let depth = pptof::io::npy::read(&dir.join("depth.npy")).unwrap();
+    let validity = pptof::io::npy::read(&dir.join("validity.npy")).unwrap();
+    let (h, w) = (depth.shape[1], depth.shape[2]);
+    assert!(
+        yaml.contains(&format!("image_width: {w}\nimage_height: {h}\n")),
+        "{yaml}"
+    );
+    let mut expected = Vec::new();
+    for i in 0..w * h {
+        let mut z: Vec<f64> = (0..frames)
+            .filter(|&f| validity.data[f * w * h + i] == 0.0)
+            .map(|f| depth.data[f * w * h + i])
+            .collect();
+        if z.is_empty() {
+            continue;
+        }
+        z.sort_by(f64::total_cmp);
+        let m = z.len() / 2;
+        let z = if z.len() % 2 == 0 {
+            0.5 * (z[m - 1] + z[m])
+        } else {
+            z[m]
+        };
+        let (u, v) = ((i % w) as f64, (i / w) as f64);
+        expected.push([(u - cx) * z / fx, (v - cy) * z / fy, z]);
+    }
+    let (header, points) = read_ply(&dir.join("cloud.ply"));
+    assert!(header.contains("comment frame camera_optical"), "{header}");
+    assert_eq!(points.len(), expected.len());
+    assert!(points.len() > w * h / 2);
+    let worst = points
+        .iter()
+        .zip(&expected)
+        .flat_map(|(p, e)| (0..3).map(move |k| (p[k] as f64 - e[k]).abs()))
+        .fold(0.0, f64::max);
+    assert!(worst < 1e-6, "cloud and reprojection differ by {worst} m");
 }
 
 #[test]
