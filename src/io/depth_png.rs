@@ -48,7 +48,13 @@ mod tests {
     fn png_round_trips_millimetres_and_marks_invalid_zero() {
         let dir = tempfile::tempdir().unwrap();
         let p = dir.path().join("d.png");
-        write_depth_png(&p, 4, 2, &[0.25, 0.2704, f64::NAN, -1.0, 70.0, 1.0, 1e-4, 0.0]).unwrap();
+        write_depth_png(
+            &p,
+            4,
+            2,
+            &[0.25, 0.2704, f64::NAN, -1.0, 70.0, 1.0, 1e-4, 0.0],
+        )
+        .unwrap();
         let img = image::open(&p).unwrap();
         assert_eq!(
             (img.width(), img.height(), img.color()),

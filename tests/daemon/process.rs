@@ -263,7 +263,7 @@ fn cloud_is_the_reprojection_of_the_depth(dir: &Path, frames: usize) {
         }
         z.sort_by(f64::total_cmp);
         let m = z.len() / 2;
-        let z = if z.len() % 2 == 0 {
+        let z = if z.len().is_multiple_of(2) {
             0.5 * (z[m - 1] + z[m])
         } else {
             z[m]
@@ -290,7 +290,7 @@ fn the_python_example_in_the_docs_reads_a_depth_frame() {
     let out = std::process::Command::new("python3")
         .arg(concat!(
             env!("CARGO_MANIFEST_DIR"),
-            "/docs/examples/read_depth.py"
+            "/docs/examples/read_depth_raw.py"
         ))
         .arg(&d.socket)
         .arg("--no-numpy")
