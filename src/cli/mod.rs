@@ -17,6 +17,7 @@ mod pulsegen;
 pub(crate) mod reference;
 mod simulate;
 mod study;
+mod view;
 
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;
@@ -114,6 +115,9 @@ enum Command {
     Replay(frames::ReplayArgs),
     /// Check the board, the serial instruments, udev, the group and the daemon.
     Doctor(doctor::Args),
+    /// A live viewer of the daemon as a local web page (depth, amplitude, CRLB, validity,
+    /// points; figures; start and stop).
+    View(view::ViewArgs),
 }
 
 /// Run the command line; returns the process exit code.
@@ -189,6 +193,7 @@ fn run(command: Command) -> Result<(), CliError> {
         Command::Watch(a) => live::watch(a),
         Command::Sweep(a) => live::sweep(a),
         Command::Grab(a) => frames::grab(a),
+        Command::View(a) => view::view(a),
         Command::Record(a) => frames::record(a),
         Command::Replay(a) => frames::replay(a),
         Command::Doctor(a) => doctor::run(a),

@@ -1,0 +1,339 @@
+//! `pptof view` in a real browser: Debian's Chromium, headless, driven through
+//! chromedriver's WebDriver protocol (plain HTTP/1.1 and JSON, spoken here over a
+//! `TcpStream`), against a daemon on the small simulated bench. scripts/setup-debian
+//! installs both (packages chromium and chromium-driver); without them this test fails
+//! and says so.
+//!
+//! With `PPTOF_VIEWER_SCREENSHOT=FILE` the test also saves the page as a PNG (how
+//! docs/images/viewer.png was made).
+
+mod bench;
+
+use serde_json::{json, Value};
+use std::io::{BufRead, BufReader, Read, Write};
+use std::net::TcpStream;
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+const CHROMIUM: &str = "/usr/bin/chromium";
+const CHROMEDRIVER: &str = "/usr/bin/chromedriver";
+
+/// A child process killed when the test ends, however it ends.
+struct Kill(Child);
+
+impl Drop for Kill {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+/// One HTTP/1.1 request with a JSON body to `127.0.0.1:port`; the reply's JSON.
+fn http(port: u16, method: &str, path: &str, body: Option<&Value>) -> Value {
+    let body = body.map(|b| b.to_string()).unwrap_or_default();
+    let mut s = TcpStream::connect(("127.0.0.1", port)).unwrap();
+    s.set_read_timeout(Some(Duration::from_secs(60))).unwrap();
+    write!(
+        s,
+        "{method} {path} HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nContent-Type: application/json\r\n\
+         Content-Length: {}\r\nConnection: close\r\n\r\n{body}",
+        body.len()
+    )
+    .unwrap();
+    // The head, then Content-Length bytes of body (chromedriver may keep the connection).
+    let mut r = BufReader::new(s);
+    let mut head = String::new();
+    let mut length = None;
+    loop {
+        let mut line = String::new();
+        r.read_line(&mut line).unwrap();
+        if line == "\r\n" || line.is_empty() {
+            break;
+        }
+        if let Some((k, v)) = line.split_once(':') {
+            if k.eq_ignore_ascii_case("content-length") {
+                length = v.trim().parse::<usize>().ok();
+            }
+        }
+        head.push_str(&line);
+    }
+    let length = length.unwrap_or_else(|| panic!("no Content-Length in {head}"));
+    let mut body = vec![0; length];
+    r.read_exact(&mut body).unwrap();
+    serde_json::from_slice(&body).unwrap_or_else(|e| panic!("{e}: {head}"))
+}
+
+/// A free TCP port on loopback.
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+/// A headless Chromium session through chromedriver.
+struct Browser {
+    port: u16,
+    session: String,
+    _driver: Kill,
+    _profile: tempfile::TempDir,
+}
+
+impl Browser {
+    fn start() -> Browser {
+        for p in [CHROMIUM, CHROMEDRIVER] {
+            assert!(
+                std::path::Path::new(p).exists(),
+                "{p} is missing: the viewer's test needs Debian's chromium and chromium-driver \
+                 (scripts/setup-debian installs them)"
+            );
+        }
+        let port = free_port();
+        let driver = Kill(
+            Command::new(CHROMEDRIVER)
+                .arg(format!("--port={port}"))
+                .stdout(Stdio::null())
+                .stderr(Stdio::null())
+                .spawn()
+                .unwrap(),
+        );
+        let t0 = Instant::now();
+        while TcpStream::connect(("127.0.0.1", port)).is_err() {
+            assert!(
+                t0.elapsed() < Duration::from_secs(20),
+                "chromedriver did not start"
+            );
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        let profile = tempfile::tempdir().unwrap();
+        // The flags the machine's notes give for Chromium on a closed network.
+        let args = json!([
+            "--headless=new",
+            "--no-sandbox",
+            "--disable-gpu",
+            "--disable-dev-shm-usage",
+            "--disable-quic",
+            "--no-first-run",
+            "--disable-background-networking",
+            "--disable-component-update",
+            "--disable-sync",
+            "--window-size=1200,900",
+            format!("--user-data-dir={}", profile.path().display()),
+        ]);
+        let caps = json!({"capabilities": {"alwaysMatch": {
+            "browserName": "chrome",
+            "goog:chromeOptions": {"binary": CHROMIUM, "args": args},
+        }}});
+        let r = http(port, "POST", "/session", Some(&caps));
+        let session = r["value"]["sessionId"]
+            .as_str()
+            .unwrap_or_else(|| panic!("no session: {r}"))
+            .to_string();
+        Browser {
+            port,
+            session,
+            _driver: driver,
+            _profile: profile,
+        }
+    }
+
+    fn go(&self, url: &str) {
+        let path = format!("/session/{}/url", self.session);
+        http(self.port, "POST", &path, Some(&json!({"url": url})));
+    }
+
+    /// Run `script` (a function body) in the page; its return value.
+    fn run(&self, script: &str) -> Value {
+        let path = format!("/session/{}/execute/sync", self.session);
+        let r = http(
+            self.port,
+            "POST",
+            &path,
+            Some(&json!({"script": script, "args": []})),
+        );
+        r["value"].clone()
+    }
+
+    fn click(&self, css: &str) {
+        let find = format!("/session/{}/element", self.session);
+        let r = http(
+            self.port,
+            "POST",
+            &find,
+            Some(&json!({"using": "css selector", "value": css})),
+        );
+        let element = r["value"]
+            .as_object()
+            .and_then(|o| o.values().next())
+            .and_then(|v| v.as_str())
+            .unwrap_or_else(|| panic!("no element {css}: {r}"))
+            .to_string();
+        let click = format!("/session/{}/element/{element}/click", self.session);
+        http(self.port, "POST", &click, Some(&json!({})));
+    }
+
+    fn screenshot_png(&self) -> Vec<u8> {
+        let path = format!("/session/{}/screenshot", self.session);
+        let r = http(self.port, "GET", &path, None);
+        base64_decode(r["value"].as_str().unwrap())
+    }
+
+    /// The page's state once `pred` holds, or a panic with the last one after `within`.
+    fn wait(&self, what: &str, within: Duration, pred: impl Fn(&Value) -> bool) -> Value {
+        let t0 = Instant::now();
+        loop {
+            let v = self.run(PAGE_STATE);
+            if pred(&v) {
+                return v;
+            }
+            assert!(t0.elapsed() < within, "{what}: the page shows {v}");
+            std::thread::sleep(Duration::from_millis(200));
+        }
+    }
+}
+
+impl Drop for Browser {
+    fn drop(&mut self) {
+        let path = format!("/session/{}", self.session);
+        let _ = std::panic::catch_unwind(|| http(self.port, "DELETE", &path, None));
+    }
+}
+
+/// What the page shows: its figures, the colour bar's labels, the badge and banner, and
+/// how many distinct colours the image canvas holds (1 when blank).
+const PAGE_STATE: &str = r#"
+const t = (id) => document.getElementById(id).textContent;
+const c = document.getElementById("image");
+const d = c.getContext("2d").getImageData(0, 0, c.width, c.height).data;
+const colours = new Set();
+for (let i = 0; i < d.length; i += 4) colours.add((d[i] << 16) | (d[i + 1] << 8) | d[i + 2]);
+return {frames: Number(t("frame-counter")), min: t("colorbar-min"), max: t("colorbar-max"),
+        unit: t("colorbar-unit"), badge: t("daemon-state"), state: t("run-state"),
+        banner: document.getElementById("banner").hidden ? "" : t("banner"),
+        colours: colours.size, sweep: t("sweep-name"), delays: t("delays"),
+        valid: t("valid")};
+"#;
+
+fn base64_decode(s: &str) -> Vec<u8> {
+    let value = |c: u8| match c {
+        b'A'..=b'Z' => c - b'A',
+        b'a'..=b'z' => c - b'a' + 26,
+        b'0'..=b'9' => c - b'0' + 52,
+        b'+' => 62,
+        b'/' => 63,
+        _ => panic!("not base64: {c}"),
+    };
+    let bytes: Vec<u8> = s.bytes().filter(|&c| c != b'=' && c != b'\n').collect();
+    let mut out = Vec::with_capacity(bytes.len() * 3 / 4);
+    for chunk in bytes.chunks(4) {
+        let v: Vec<u32> = chunk.iter().map(|&c| value(c) as u32).collect();
+        let n = v.iter().fold(0u32, |acc, &x| acc << 6 | x) << (6 * (4 - v.len()));
+        let take = v.len() - 1;
+        out.extend_from_slice(&n.to_be_bytes()[1..1 + take]);
+    }
+    out
+}
+
+#[test]
+fn base64_decodes_what_chromedriver_sends() {
+    assert_eq!(base64_decode("iVBORw0KGgo="), b"\x89PNG\r\n\x1a\n");
+    assert_eq!(base64_decode("TWFu"), b"Man");
+}
+
+#[test]
+fn the_viewer_shows_live_depth_in_a_real_browser_and_a_stopped_daemon_as_stopped() {
+    let dir = tempfile::tempdir().unwrap();
+    let daemon = bench::spawn(dir.path(), "");
+    let world = bench::truth(dir.path());
+    let mut view = Kill(
+        Command::new(env!("CARGO_BIN_EXE_pptof"))
+            .args(["view", "--listen", "127.0.0.1:0", "--socket"])
+            .arg(&daemon.socket)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap(),
+    );
+    let mut url = String::new();
+    BufReader::new(view.0.stdout.take().unwrap())
+        .read_line(&mut url)
+        .unwrap();
+    let url = url.trim().to_string();
+    assert!(url.starts_with("http://127.0.0.1:"), "{url}");
+
+    let browser = Browser::start();
+    browser.go(&url);
+    let first = browser.wait("a frame drawn", Duration::from_secs(30), |v| {
+        v["frames"].as_u64() > Some(0) && v["colours"].as_u64() > Some(50)
+    });
+    assert_eq!(first["badge"], "connected, running", "{first}");
+    assert_eq!(first["unit"], "mm");
+    assert_eq!(first["sweep"], "small-16");
+    assert_eq!(first["delays"].as_str().unwrap().split(", ").count(), 16);
+    // The frame counter advances.
+    let n = first["frames"].as_u64().unwrap();
+    browser.wait("the counter advancing", Duration::from_secs(20), |v| {
+        v["frames"].as_u64() > Some(n + 2)
+    });
+    // The colour bar spans the scene's depths: its ends lie within the ground truth's
+    // range of z-depths (plus the noise of a frame), and it is not a sliver.
+    let truth: Vec<f64> = (0..world.pixels.hit.len())
+        .filter(|&i| world.pixels.hit[i] && world.pixels.signal_e[i] > 0.0)
+        .map(|i| world.pixels.truth_depth_m[i] * 1e3)
+        .collect();
+    let (tmin, tmax) = truth
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &z| {
+            (a.min(z), b.max(z))
+        });
+    let now = browser.run(PAGE_STATE);
+    let lo: f64 = now["min"].as_str().unwrap().parse().unwrap();
+    let hi: f64 = now["max"].as_str().unwrap().parse().unwrap();
+    assert!(
+        lo > tmin - 30.0 && hi < tmax + 30.0 && lo < hi,
+        "colour bar {lo}..{hi} mm, the scene {tmin:.1}..{tmax:.1} mm"
+    );
+    // The other views draw too; validity shows its legend instead of a colour bar.
+    browser.run(
+        r#"const s = document.getElementById("output"); s.value = "validity"; s.onchange(); return 0;"#,
+    );
+    browser.wait("the validity view", Duration::from_secs(10), |v| {
+        v["min"] == "" && v["colours"].as_u64() >= Some(2)
+    });
+    browser.run(
+        r#"const s = document.getElementById("output"); s.value = "depth"; s.onchange(); return 0;"#,
+    );
+    browser.wait("the depth view again", Duration::from_secs(10), |v| {
+        v["unit"] == "mm"
+    });
+    if let Ok(path) = std::env::var("PPTOF_VIEWER_SCREENSHOT") {
+        std::fs::write(path, browser.screenshot_png()).unwrap();
+    }
+    let png = browser.screenshot_png();
+    assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
+    // Stop and start from the page.
+    browser.click("#stop");
+    browser.wait("idle after Stop", Duration::from_secs(20), |v| {
+        v["state"] == "idle"
+    });
+    browser.click("#start");
+    let before = browser.wait("running after Start", Duration::from_secs(20), |v| {
+        v["state"] == "running"
+    });
+    browser.wait("frames after Start", Duration::from_secs(20), |v| {
+        v["frames"].as_u64() > before["frames"].as_u64()
+    });
+    // A stopped daemon is shown as such, not as a frozen last frame.
+    daemon.shutdown().unwrap();
+    let gone = browser.wait("the daemon shown gone", Duration::from_secs(10), |v| {
+        v["badge"] == "daemon unreachable"
+    });
+    assert!(
+        gone["banner"]
+            .as_str()
+            .unwrap()
+            .contains("The daemon is not answering"),
+        "{gone}"
+    );
+}
