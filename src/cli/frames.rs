@@ -226,6 +226,19 @@ fn placement_of(setup: &Setup) -> Result<Option<Placement>, CliError> {
     }
 }
 
+/// An error saying what to do when the daemon runs no sweep (so no frame will come).
+fn refuse_idle(c: &mut crate::socket::client::Client) -> Result<(), CliError> {
+    let s = c.status().map_err(failed)?;
+    if s.state != crate::daemon::state::RunState::Idle {
+        return Ok(());
+    }
+    Err(CliError::Failed(format!(
+        "pptofd is idle: no sweep is running, so no frame will come. Start one with `pptof \
+         sweep start NAME` (loaded: {}), then grab again",
+        s.sweeps.join(", ")
+    )))
+}
+
 /// `-n` within 1..=`max` and `--timeout` within (0, 86400] s.
 fn check_count_and_timeout(count: usize, max: usize, timeout: f64) -> Result<(), CliError> {
     if !(1..=max).contains(&count) {
@@ -269,6 +282,7 @@ pub fn grab(a: GrabArgs) -> Result<(), CliError> {
             "the daemon has no bench geometry ([scene] file), so no z-depth".into(),
         ));
     }
+    refuse_idle(&mut c)?;
     c.subscribe(&["depth", "path", "amplitude", "validity", "crlb"])
         .map_err(failed)?;
     let mut set = FrameSet::default();
@@ -278,9 +292,18 @@ pub fn grab(a: GrabArgs) -> Result<(), CliError> {
     let mut last_drops = Default::default();
     let mut sweep = String::new();
     while set.frames < a.count {
-        let f = c
-            .next_frame(Duration::from_secs_f64(a.timeout))
-            .map_err(failed)?;
+        let f = match c.next_frame(Duration::from_secs_f64(a.timeout)) {
+            Ok(f) => f,
+            Err(crate::socket::client::ClientError::Timeout(t)) => {
+                refuse_idle(&mut c)?;
+                return Err(CliError::Failed(format!(
+                    "no depth frame from pptofd within {:.1} s (its sweep is running: a long \
+                     sweep needs a longer --timeout; `pptof status` shows its progress)",
+                    t.as_secs_f64()
+                )));
+            }
+            Err(e) => return Err(failed(e)),
+        };
         eprintln!(
             "pptof: frame {} ({}/{}): sweep {}, {} delays, {} raw frames ({} discarded), {:.2} bench s, latency {:.1} ms",
             f.header.sequence,

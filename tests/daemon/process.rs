@@ -555,3 +555,33 @@ fn the_simulated_benchs_folders_left_by_a_dead_daemon_are_removed() {
     assert!(child.wait().unwrap().success());
     assert!(!own.exists(), "removed at the end");
 }
+
+#[test]
+fn grab_against_an_idle_daemon_says_so_and_how_to_start_a_sweep() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = spawn(dir.path(), "");
+    let mut c = Client::connect(&d.socket).unwrap();
+    c.request(Command::Stop, T).unwrap();
+    wait_status(&mut c, "idle", |s| {
+        s.state == pptof::daemon::state::RunState::Idle
+    });
+    let t0 = Instant::now();
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_pptof"))
+        .args(["grab", "--out"])
+        .arg(dir.path().join("g"))
+        .arg("--socket")
+        .arg(&d.socket)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("pptofd is idle")
+            && err.contains("pptof sweep start")
+            && err.contains("small-16"),
+        "{err}"
+    );
+    // At once, not after the frame timeout.
+    assert!(t0.elapsed() < Duration::from_secs(5));
+    d.shutdown().unwrap();
+}

@@ -74,13 +74,13 @@ impl Kind {
 pub enum WireError {
     #[error("connection: {0}")]
     Io(#[from] std::io::Error),
-    #[error("not a pptof message (the first bytes are {0:02x?}, not \"PPTF\")")]
+    #[error("not a pptof message (the first bytes are {}, not \"PPTF\")", shown(.0))]
     Magic([u8; 4]),
     #[error("protocol version {0}; this side speaks version {VERSION}")]
     Version(u8),
     #[error("unknown message kind {0}")]
     Kind(u8),
-    #[error("reserved bytes 6-7 are {0:02x?}; they must be 0")]
+    #[error("reserved bytes 6-7 are {}; they must be 0", shown(.0))]
     Reserved([u8; 2]),
     #[error("{what} of {len} bytes is over the limit of {max} bytes")]
     TooLarge {
@@ -92,6 +92,17 @@ pub enum WireError {
     Json(String),
     #[error("array `{name}`: {problem}")]
     Array { name: String, problem: String },
+}
+
+/// Bytes as a reader recognises them: quoted text when every byte is printable ASCII
+/// (`"GET "`, an HTTP client on the socket), else 0x-prefixed hex (`0x16 0x03 0x01 0x02`).
+fn shown(bytes: &[u8]) -> String {
+    if bytes.iter().all(|b| (0x20..0x7f).contains(b)) {
+        format!("{:?}", String::from_utf8_lossy(bytes))
+    } else {
+        let hex: Vec<String> = bytes.iter().map(|b| format!("0x{b:02x}")).collect();
+        hex.join(" ")
+    }
 }
 
 impl WireError {

@@ -71,6 +71,14 @@ fn garbage_and_oversized_preludes_are_refused_before_allocation() {
     let mut b = [0u8; PRELUDE_LEN];
     b[..4].copy_from_slice(b"GET ");
     assert!(matches!(Prelude::parse(&b, 0), Err(WireError::Magic(_))));
+    assert_eq!(
+        WireError::Magic(*b"GET ").to_string(),
+        "not a pptof message (the first bytes are \"GET \", not \"PPTF\")"
+    );
+    assert_eq!(
+        WireError::Magic([0x16, 0x03, 0x01, 0x00]).to_string(),
+        "not a pptof message (the first bytes are 0x16 0x03 0x01 0x00, not \"PPTF\")"
+    );
     let mut p = Prelude {
         kind: Kind::Request,
         header_len: MAX_HEADER + 1,
