@@ -5,6 +5,7 @@
 //! reconnected by its driver at the next command. Every fault is counted and reported in
 //! the status; frames lost to it show up as sequence gaps (board drops).
 
+use super::logging::{clean, now_ms, Repeats};
 use super::state::{RunState, Shared};
 use super::sweeps::Sweep;
 use crate::acquisition::{AcqError, Acquisition, RawSweep};
@@ -209,7 +210,10 @@ impl<C: Camera> AcqLoop<C> {
                     }
                     r.done += 1;
                     if r.sweep.repeat > 0 && r.done >= r.sweep.repeat {
-                        tracing::info!(sweep = %r.sweep.name, runs = r.done, "sweep finished");
+                        static FINISHED: Repeats = Repeats::new();
+                        if let Some(left_out) = FINISHED.allow(now_ms()) {
+                            tracing::info!(sweep = %clean(&r.sweep.name), runs = r.done, left_out, "sweep finished");
+                        }
                         running = None;
                         self.shared.live().state = RunState::Idle;
                     }
@@ -287,12 +291,17 @@ impl<C: Camera> AcqLoop<C> {
             .to_stage
             .try_send(ToStage::Prepare(delays.clone(), size));
         self.shared.live().state = RunState::Running;
-        tracing::info!(
-            sweep = %sweep.name,
-            delays = delays.len(),
-            exposure_us = exposure,
-            "sweep started"
-        );
+        // Clients can start sweeps as fast as they like: the line is rate-limited.
+        static STARTED: Repeats = Repeats::new();
+        if let Some(left_out) = STARTED.allow(now_ms()) {
+            tracing::info!(
+                sweep = %clean(&sweep.name),
+                delays = delays.len(),
+                exposure_us = exposure,
+                left_out,
+                "sweep started"
+            );
+        }
         Some(Running {
             sweep,
             delays,

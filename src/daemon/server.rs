@@ -464,7 +464,15 @@ fn handle(ctx: &Ctx, req: Request, subs: &watch::Sender<Sub>) -> Reply {
                     for s in sweeps {
                         lib.insert(s.name.clone(), s);
                     }
-                    tracing::info!(file = ?file, "loaded sweeps {}", names.join(", "));
+                    static LOADED: super::logging::Repeats = super::logging::Repeats::new();
+                    if let Some(left_out) = LOADED.allow(super::logging::now_ms()) {
+                        tracing::info!(
+                            file = %super::logging::clean(&file),
+                            left_out,
+                            "loaded sweeps {}",
+                            super::logging::clean(&names.join(", "))
+                        );
+                    }
                     ok(id, Some(serde_json::json!({ "loaded": names })))
                 }
                 Err(e) => error(id, "invalid_sweep", e.to_string()),

@@ -56,7 +56,10 @@ pub(super) fn start(
                 return error(id, "out_of_range", e);
             }
             if let Some(p) = &plan {
-                tracing::info!(sweep = %name, plan = %p, "target sweep planned");
+                static PLANNED: super::logging::Repeats = super::logging::Repeats::new();
+                if let Some(left_out) = PLANNED.allow(super::logging::now_ms()) {
+                    tracing::info!(sweep = %super::logging::clean(&name), plan = %p, left_out, "target sweep planned");
+                }
             }
             shared.live().plan.clone_from(&plan);
             *shared.plan_target.lock().unwrap_or_else(|p| p.into_inner()) = match (&s.target, &plan)
@@ -116,10 +119,10 @@ pub(super) async fn replan_when_asked(ctx: Arc<Ctx>) {
         ctx.shared.counters.replans.fetch_add(1, Ordering::Relaxed);
         match r.error {
             None => {
-                tracing::info!(sweep = %name, "target sweep planned again: its frames fell short")
+                tracing::info!(sweep = %super::logging::clean(&name), "target sweep planned again: its frames fell short")
             }
             Some(e) => {
-                tracing::warn!(sweep = %name, "target sweep could not be planned again: {}", e.message)
+                tracing::warn!(sweep = %super::logging::clean(&name), "target sweep could not be planned again: {}", super::logging::clean(&e.message))
             }
         }
     }

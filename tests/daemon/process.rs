@@ -585,3 +585,52 @@ fn grab_against_an_idle_daemon_says_so_and_how_to_start_a_sweep() {
     assert!(t0.elapsed() < Duration::from_secs(5));
     d.shutdown().unwrap();
 }
+
+#[test]
+fn client_text_cannot_forge_log_lines_and_repeated_starts_are_rate_limited() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = bench_files(dir.path(), "");
+    let socket = dir.path().join("pptof.sock");
+    let log = dir.path().join("pptofd.log");
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_pptofd"))
+        .arg("--config")
+        .arg(&cfg)
+        .stderr(std::fs::File::create(&log).unwrap())
+        .spawn()
+        .map(Reaper)
+        .unwrap();
+    wait_for_socket(&socket, &mut child);
+    let mut c = Client::connect(&socket).unwrap();
+    c.request(
+        Command::LoadSweep {
+            toml: "[[sweep]]\nname = \"loaded\"\nscheme = \"uniform\"\ncount = 8\nstart_ns = 18.0\nwidth_ns = 8.0\n".into(),
+            file: "x.toml\nFORGED: file".into(),
+        },
+        T,
+    )
+    .unwrap();
+    let starts = 200;
+    for _ in 0..starts {
+        c.request(
+            Command::Start {
+                sweep: Some("small-8".into()),
+            },
+            T,
+        )
+        .unwrap();
+    }
+    signal(&child, "-TERM");
+    assert!(child.wait().unwrap().success());
+    let text = std::fs::read_to_string(&log).unwrap();
+    assert!(
+        !text.lines().any(|l| l.starts_with("FORGED")),
+        "a forged line:\n{text}"
+    );
+    // Sweep names with control characters are refused at load; file names are escaped.
+    assert!(text.contains("x.toml\\nFORGED"), "{text}");
+    let started = text.lines().filter(|l| l.contains("sweep started")).count();
+    assert!(
+        (2..=2 * pptof::daemon::logging::Repeats::BURST as usize).contains(&started),
+        "{started} 'sweep started' lines for {starts} starts"
+    );
+}
