@@ -274,3 +274,85 @@ fn a_file_size_limit_is_a_message_and_leaves_no_truncated_array() {
         .collect();
     assert!(left.is_empty(), "truncated files left: {left:?}");
 }
+
+/// A pseudo-terminal nobody answers on: its master held (so the line stays up), its slave's
+/// path returned and the slave closed (so no process holds it).
+fn silent_port() -> (std::os::fd::OwnedFd, std::path::PathBuf) {
+    use std::os::fd::FromRawFd;
+    let (mut master, mut slave) = (0, 0);
+    let mut name = [0 as libc::c_char; 128];
+    // SAFETY: openpty writes two descriptors and a NUL-terminated name into the buffers given.
+    let r = unsafe {
+        libc::openpty(
+            &mut master,
+            &mut slave,
+            name.as_mut_ptr(),
+            std::ptr::null(),
+            std::ptr::null(),
+        )
+    };
+    assert_eq!(r, 0, "openpty");
+    // SAFETY: the name buffer was NUL-terminated by openpty; both descriptors are ours.
+    let path = unsafe { std::ffi::CStr::from_ptr(name.as_ptr()) }
+        .to_string_lossy()
+        .into_owned();
+    unsafe {
+        libc::close(slave);
+        (std::os::fd::OwnedFd::from_raw_fd(master), path.into())
+    }
+}
+
+#[test]
+fn doctor_tells_a_plain_file_a_held_port_and_a_silent_port_apart() {
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("pptof-psd");
+    std::fs::write(&file, b"not a device").unwrap();
+    let (_master, silent) = silent_port();
+    let (_master2, held) = silent_port();
+    let run = |psd: &Path, gpib: &Path| {
+        let o = Command::new(env!("CARGO_BIN_EXE_pptof"))
+            .arg("doctor")
+            .arg("--psd")
+            .arg(psd)
+            .arg("--gpib")
+            .arg(gpib)
+            .arg("--socket")
+            .arg(dir.path().join("none.sock"))
+            .output()
+            .unwrap();
+        String::from_utf8_lossy(&o.stdout).into_owned()
+    };
+    let text = run(&file, &silent);
+    let line = |prefix: &str, what: &str| {
+        text.lines()
+            .any(|l| l.starts_with(prefix) && l.contains(what))
+    };
+    assert!(
+        line("[FAIL] delayer:", "a regular file, not a device"),
+        "{text}"
+    );
+    assert!(
+        line("[FAIL] GPIB controller:", "opens, but nothing answers"),
+        "{text}"
+    );
+    // A port another process holds is named, and not talked to.
+    let mut holder = Command::new("sleep")
+        .arg("60")
+        .stdin(
+            std::fs::OpenOptions::new()
+                .read(true)
+                .write(true)
+                .open(&held)
+                .unwrap(),
+        )
+        .spawn()
+        .unwrap();
+    let text = run(&held, &silent);
+    let _ = holder.kill();
+    let _ = holder.wait();
+    assert!(
+        text.lines().any(|l| l.starts_with("[warn] delayer:")
+            && l.contains(&format!("held by pid {} (sleep)", holder.id()))),
+        "{text}"
+    );
+}

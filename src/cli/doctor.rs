@@ -1,5 +1,6 @@
 //! `pptof doctor`: why "device not found" or "permission denied". Checks, line by line, the
-//! board on the USB bus, the two serial instruments behind their udev names, the udev rules,
+//! board on the USB bus, the two serial instruments behind their udev names (and asks each
+//! who it is, unless another program holds its port), the udev rules,
 //! the `pptof` group and this user's membership, and the daemon behind its socket; each
 //! failure says what to do. Exit code 0 when nothing failed, 1 otherwise.
 
@@ -85,8 +86,76 @@ impl Report {
     }
 }
 
-/// Owner, group and mode of a device node, and whether this user can open it.
-fn device(r: &mut Report, label: &str, path: &Path, group: &str) {
+/// What an instrument answered when asked who it is: `Ok(who)`, or why it did not.
+enum Answer {
+    Is(String),
+    /// Nothing came back in time.
+    Silent(String),
+    /// Something came back, not what this instrument says.
+    Stranger(String),
+    /// The port could not be opened.
+    Unopened(String),
+}
+
+/// Ask the delayer who it is: echo on (`SE1`) and its maximum delay (`RMD`).
+fn ask_delayer(path: &Path) -> Answer {
+    use crate::device::psd::{Psd, PsdError};
+    match Psd::open(path, 115_200) {
+        Ok(p) => Answer::Is(format!("a delayer, maximum delay {} ps", p.max_ps())),
+        Err(e @ PsdError::Timeout { .. }) => Answer::Silent(e.to_string()),
+        Err(e @ PsdError::Open { .. }) => Answer::Unopened(e.to_string()),
+        Err(e) => Answer::Stranger(e.to_string()),
+    }
+}
+
+/// Ask the GPIB controller who it is (`++ver`).
+fn ask_controller(path: &Path) -> Answer {
+    use crate::device::prologix::{GpibError, Prologix};
+    match Prologix::open(path, 115_200).and_then(|mut p| p.version()) {
+        Ok(v) if v.to_ascii_lowercase().contains("gpib") => Answer::Is(v.trim().to_string()),
+        Ok(v) => Answer::Stranger(format!("`++ver` answered {:?}", v.trim())),
+        Err(e @ GpibError::Timeout { .. }) => Answer::Silent(e.to_string()),
+        Err(e @ GpibError::Open { .. }) => Answer::Unopened(e.to_string()),
+        Err(e) => Answer::Stranger(e.to_string()),
+    }
+}
+
+/// The other processes that have `path` open ("pid 812 (pptofd)"), from /proc/*/fd; those
+/// whose descriptors this user may not read are not seen.
+fn holders(path: &Path) -> Vec<String> {
+    let Ok(target) = std::fs::canonicalize(path) else {
+        return Vec::new();
+    };
+    let me = std::process::id();
+    let mut found = Vec::new();
+    let Ok(procs) = std::fs::read_dir("/proc") else {
+        return found;
+    };
+    for p in procs.flatten() {
+        let Some(pid) = p.file_name().to_str().and_then(|s| s.parse::<u32>().ok()) else {
+            continue;
+        };
+        if pid == me {
+            continue;
+        }
+        let Ok(fds) = std::fs::read_dir(p.path().join("fd")) else {
+            continue;
+        };
+        if fds
+            .flatten()
+            .any(|fd| std::fs::read_link(fd.path()).is_ok_and(|l| l == target))
+        {
+            let comm = std::fs::read_to_string(p.path().join("comm")).unwrap_or_default();
+            found.push(format!("pid {pid} ({})", comm.trim()));
+        }
+    }
+    found
+}
+
+/// Owner, group and mode of a device node, whether this user can open it, and (with
+/// `ask`) who answers on it: a plain file, a port another program holds and a port where
+/// nothing answers are told apart.
+fn device(r: &mut Report, label: &str, path: &Path, group: &str, ask: Option<fn(&Path) -> Answer>) {
     let meta = match std::fs::metadata(path) {
         Ok(m) => m,
         Err(e) => {
@@ -118,8 +187,49 @@ fn device(r: &mut Report, label: &str, path: &Path, group: &str) {
             "the node is world-writable: the shipped rules give group access only (MODE=\"0660\")",
         );
     }
+    if meta.file_type().is_file() {
+        r.fail(
+            format!("{desc}: a regular file, not a device"),
+            "a file left where the device's udev name should be: remove it, then replug the adapter",
+        );
+        return;
+    }
     match std::fs::OpenOptions::new().read(true).write(true).open(path) {
-        Ok(_) => r.ok(format!("{desc}: opens read-write")),
+        Ok(f) => {
+            drop(f);
+            let Some(ask) = ask else {
+                r.ok(format!("{desc}: opens read-write"));
+                return;
+            };
+            // Never talk to a port another program uses: the two would garble each other.
+            let held = holders(path);
+            if !held.is_empty() {
+                r.warn(
+                    format!("{desc}: held by {}, so not asked who it is", held.join(", ")),
+                    "expected while pptofd runs (it holds its instruments); otherwise stop the program that holds it",
+                );
+                return;
+            }
+            match ask(path) {
+                Answer::Is(who) => r.ok(format!("{desc}: answers as {who}")),
+                Answer::Silent(e) => r.fail(
+                    format!("{desc}: opens, but nothing answers ({e})"),
+                    "is the instrument powered and cabled to this adapter, at 115200 baud (8N1)?",
+                ),
+                Answer::Stranger(e) => r.fail(
+                    format!("{desc}: something answers, but not this instrument ({e})"),
+                    "the udev name may point at another adapter: check the serial numbers in the rules",
+                ),
+                Answer::Unopened(e) if e.contains("busy") || e.contains("Busy") => r.warn(
+                    format!("{desc}: held by another program ({e})"),
+                    "expected while pptofd runs; otherwise `fuser -v` the node names the holder",
+                ),
+                Answer::Unopened(e) => r.fail(
+                    format!("{desc}: cannot open as a serial port ({e})"),
+                    "is it a serial adapter? (`udevadm info` the node)",
+                ),
+            }
+        }
         Err(e) if e.kind() == std::io::ErrorKind::PermissionDenied => r.fail(
             format!("{desc}: permission denied"),
             &format!(
@@ -150,13 +260,19 @@ pub fn run(a: Args) -> Result<(), CliError> {
             Ok(found) => {
                 for b in found {
                     let label = format!("PMD board {:04x}:{:04x} ({})", b.vid, b.pid, b.name);
-                    device(&mut r, &label, Path::new(&b.node()), &a.group);
+                    device(&mut r, &label, Path::new(&b.node()), &a.group, None);
                 }
             }
         },
     }
-    device(&mut r, "delayer", &a.psd, &a.group);
-    device(&mut r, "GPIB controller", &a.gpib, &a.group);
+    device(&mut r, "delayer", &a.psd, &a.group, Some(ask_delayer));
+    device(
+        &mut r,
+        "GPIB controller",
+        &a.gpib,
+        &a.group,
+        Some(ask_controller),
+    );
     // The udev rules.
     match std::fs::read_to_string(&a.rules) {
         Ok(text) if text == UDEV_RULES => r.ok(format!("udev rules: {} is this version's", a.rules.display())),
@@ -233,4 +349,53 @@ pub fn run(a: Args) -> Result<(), CliError> {
     }
     println!("all checks passed");
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use hw_sim::instruments::{prologix::PrologixSim, psd::PsdSim};
+
+    #[test]
+    fn each_instrument_answers_as_itself_and_not_as_the_other() {
+        let dir = tempfile::tempdir().unwrap();
+        let psd = PsdSim::spawn(&dir.path().join("psd"), 115_200).unwrap();
+        let gpib = PrologixSim::spawn(&dir.path().join("gpib"), 10).unwrap();
+        match ask_delayer(psd.path()) {
+            Answer::Is(who) => assert!(who.contains("maximum delay"), "{who}"),
+            _ => panic!("the delayer did not answer as one"),
+        }
+        match ask_controller(gpib.path()) {
+            Answer::Is(who) => assert!(who.contains("GPIB"), "{who}"),
+            _ => panic!("the controller did not answer as one"),
+        }
+        assert!(!matches!(ask_delayer(gpib.path()), Answer::Is(_)));
+        assert!(!matches!(ask_controller(psd.path()), Answer::Is(_)));
+    }
+
+    #[test]
+    fn a_process_holding_a_port_is_named() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("held");
+        std::fs::write(&path, b"").unwrap();
+        // This process is left out (doctor never names itself); a child holding it is seen.
+        let _mine = std::fs::File::open(&path).unwrap();
+        assert!(holders(&path).is_empty());
+        let mut child = std::process::Command::new("sleep")
+            .arg("30")
+            .stdin(std::fs::File::open(&path).unwrap())
+            .spawn()
+            .unwrap();
+        let t0 = std::time::Instant::now();
+        let found = loop {
+            let h = holders(&path);
+            if !h.is_empty() || t0.elapsed().as_secs() > 5 {
+                break h;
+            }
+            std::thread::sleep(std::time::Duration::from_millis(20));
+        };
+        let _ = child.kill();
+        let _ = child.wait();
+        assert_eq!(found, vec![format!("pid {} (sleep)", child.id())]);
+    }
 }
