@@ -1,7 +1,9 @@
-//! The NPY reader rejects malformed files with an error, never a panic or a huge allocation.
+//! cargo fuzz target `npy`: the body in fuzz/bodies.rs (also run over the corpus by
+//! tests/fuzz_corpora.rs).
 #![no_main]
 use libfuzzer_sys::fuzz_target;
 
-fuzz_target!(|data: &[u8]| {
-    let _ = pptof::io::npy::parse(data, std::path::Path::new("fuzz.npy"));
-});
+#[path = "../bodies.rs"]
+mod bodies;
+
+fuzz_target!(|data: &[u8]| bodies::npy(data));

@@ -1,10 +1,9 @@
-//! The delayer's reply parser takes any bytes without panicking.
+//! cargo fuzz target `psd_reply`: the body in fuzz/bodies.rs (also run over the corpus by
+//! tests/fuzz_corpora.rs).
 #![no_main]
 use libfuzzer_sys::fuzz_target;
-use pptof::device::psd::{parse_reply, Command};
 
-fuzz_target!(|data: &[u8]| {
-    for cmd in [Command::ReadDelay, Command::SetDelay(12_340), Command::ReadMaxDelay] {
-        let _ = parse_reply(&cmd, data);
-    }
-});
+#[path = "../bodies.rs"]
+mod bodies;
+
+fuzz_target!(|data: &[u8]| bodies::psd_reply(data));

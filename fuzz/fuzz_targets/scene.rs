@@ -1,9 +1,9 @@
-//! Scene files: any text parses or gives a located error.
+//! cargo fuzz target `scene`: the body in fuzz/bodies.rs (also run over the corpus by
+//! tests/fuzz_corpora.rs).
 #![no_main]
 use libfuzzer_sys::fuzz_target;
 
-fuzz_target!(|data: &[u8]| {
-    if let Ok(text) = std::str::from_utf8(data) {
-        let _ = hw_sim::scene::SceneConfig::parse(text, std::path::Path::new("fuzz.toml"));
-    }
-});
+#[path = "../bodies.rs"]
+mod bodies;
+
+fuzz_target!(|data: &[u8]| bodies::scene(data));

@@ -1,0 +1,9 @@
+//! cargo fuzz target `recording`: the body in fuzz/bodies.rs (also run over the corpus by
+//! tests/fuzz_corpora.rs).
+#![no_main]
+use libfuzzer_sys::fuzz_target;
+
+#[path = "../bodies.rs"]
+mod bodies;
+
+fuzz_target!(|data: &[u8]| bodies::recording(data));
