@@ -7,8 +7,11 @@
 
 use std::path::Path;
 
-/// Every target, by name (its corpus is fuzz/corpus/NAME).
-pub const TARGETS: [(&str, fn(&[u8])); 8] = [
+/// A target: its name (its corpus is fuzz/corpus/NAME) and its body.
+pub type Target = (&'static str, fn(&[u8]));
+
+/// Every target.
+pub const TARGETS: [Target; 8] = [
     ("frame_assembler", frame_assembler),
     ("npy", npy),
     ("psd_reply", psd_reply),
