@@ -379,6 +379,7 @@ pub(crate) fn budget(cfg: &Config) -> sweeps::Budget {
     sweeps::Budget {
         pixels,
         in_flight: cfg.depth.queue + cfg.depth.workers + 1,
+        raw_ring: cfg.daemon.client_queue,
         bytes: cfg.daemon.memory_budget_mb << 20,
     }
 }

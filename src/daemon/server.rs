@@ -494,6 +494,9 @@ fn handle(ctx: &Ctx, req: Request, subs: &watch::Sender<Sub>) -> Reply {
             }
         }
         Command::Subscribe { outputs } => match parse_outputs(&outputs) {
+            Ok((_, true)) if raw_too_large(ctx).is_some() => {
+                error(id, "too_large", raw_too_large(ctx).expect("checked"))
+            }
             Ok((wanted, raw)) => {
                 let _ = subs.send(Sub { wanted, raw });
                 ok(id, Some(serde_json::json!({ "outputs": outputs })))
@@ -509,6 +512,16 @@ fn handle(ctx: &Ctx, req: Request, subs: &watch::Sender<Sub>) -> Reply {
             Some(serde_json::to_value(&ctx.setup).expect("setup serialises")),
         ),
     }
+}
+
+/// Why a raw subscription would take the running sweep over the memory budget, if it would.
+fn raw_too_large(ctx: &Ctx) -> Option<String> {
+    let live = ctx.shared.live();
+    let name = live.sweep.clone().unwrap_or_default();
+    ctx.budget
+        .check_raw(&name, live.delays_ps.len())
+        .err()
+        .map(|e| format!("{e}; stop or change the sweep, then subscribe to raw"))
 }
 
 /// Bind the socket: refuse if another daemon answers on it, replace a stale file.

@@ -52,6 +52,11 @@ pub(super) fn start(
             if let Err(e) = ctx.budget.check(&s) {
                 return error(id, "too_large", e);
             }
+            if shared.raw_subscribers.load(Ordering::Relaxed) > 0 {
+                if let Err(e) = ctx.budget.check_raw(&s.name, s.delays.len()) {
+                    return error(id, "too_large", e);
+                }
+            }
             if let Err(e) = s.check_window(ctx.window_s) {
                 return error(id, "out_of_range", e);
             }

@@ -165,6 +165,10 @@ pub struct Budget {
     pub pixels: usize,
     /// Raw sweeps that can be held at once.
     pub in_flight: usize,
+    /// Raw sweeps held besides those while a client subscribes to `raw`: the ring each raw
+    /// subscriber reads from (`[daemon] client_queue`), whose sweeps cannot go back to the
+    /// acquisition's pool until every raw subscriber has read them.
+    pub raw_ring: usize,
     /// The budget, bytes.
     pub bytes: u64,
 }
@@ -191,6 +195,30 @@ impl Budget {
             need.div_ceil(1 << 20),
             self.bytes >> 20,
             self.bytes / (self.pixels as u64 * 8 * self.in_flight as u64).max(1)
+        ))
+    }
+}
+
+impl Budget {
+    /// Whether a sweep of `delays` delays fits with raw subscribers (its sweeps in flight
+    /// and the raw ring), and if not its size against the budget in words.
+    pub fn check_raw(&self, name: &str, delays: usize) -> Result<(), String> {
+        let held = self.in_flight + self.raw_ring;
+        let per_sweep = self.pixels as u64 * 8;
+        let need = delays as u64 * per_sweep * held as u64;
+        if need <= self.bytes {
+            return Ok(());
+        }
+        Err(format!(
+            "sweep `{name}` with a raw subscriber: {delays} delays x {} pixels x 8 bytes x ({} \
+             sweeps in flight + {} held for raw subscribers) = {} MB; allowed: at most [daemon] \
+             memory_budget_mb = {} MB (at most {} delays with raw subscribers)",
+            self.pixels,
+            self.in_flight,
+            self.raw_ring,
+            need.div_ceil(1 << 20),
+            self.bytes >> 20,
+            self.bytes / (per_sweep * held as u64).max(1)
         ))
     }
 }

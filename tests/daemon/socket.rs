@@ -392,3 +392,65 @@ fn a_sweep_beyond_the_memory_budget_is_refused_with_its_size() {
     );
     d.shutdown().unwrap();
 }
+
+/// Raw subscribers hold the sweeps of their ring (`client_queue`) besides those in flight
+/// (a raw subscriber that never read took the daemon from 109 to 220 MB): with one, a sweep
+/// that fits only without them is refused at start, and a raw subscription is refused while
+/// such a sweep runs, each with the sizes.
+#[test]
+fn raw_subscribers_count_against_the_memory_budget() {
+    let dir = tempfile::tempdir().unwrap();
+    // 80 x 30 pixels, 16 MB: at most 218 delays in flight (4 sweeps), 145 with the raw
+    // ring's 2 more.
+    let d = spawn_with_daemon_keys(dir.path(), "memory_budget_mb = 16");
+    let mut c = Client::connect(&d.socket).unwrap();
+    let big = "[[sweep]]\nname = \"two-hundred\"\nscheme = \"uniform\"\ncount = 200\nstart_ns = 0.0\nwidth_ns = 50.0\n";
+    c.request(
+        Command::LoadSweep {
+            toml: big.into(),
+            file: "big.toml".into(),
+        },
+        T,
+    )
+    .unwrap();
+    let mut raw = Client::connect(&d.socket).unwrap();
+    raw.subscribe(&["raw"]).unwrap();
+    wait_status(&mut c, "the raw subscriber counted", |s| {
+        s.counters.clients >= 2
+    });
+    let e = c
+        .request(
+            Command::Start {
+                sweep: Some("two-hundred".into()),
+            },
+            T,
+        )
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("too_large")
+            && e.contains("200 delays x 2400 pixels x 8 bytes x (4 sweeps in flight + 2 held for raw subscribers) = 22 MB")
+            && e.contains("at most 145 delays with raw subscribers"),
+        "{e}"
+    );
+    raw.request(Command::Unsubscribe, T).unwrap();
+    std::thread::sleep(Duration::from_millis(100));
+    c.request(
+        Command::Start {
+            sweep: Some("two-hundred".into()),
+        },
+        T,
+    )
+    .unwrap();
+    wait_status(&mut c, "the big sweep running", |s| {
+        s.delays_ps.len() == 200
+    });
+    let e = raw.subscribe(&["raw"]).unwrap_err().to_string();
+    assert!(
+        e.contains("too_large") && e.contains("with a raw subscriber"),
+        "{e}"
+    );
+    // Depth outputs are still served to the same client.
+    raw.subscribe(&["path"]).unwrap();
+    d.shutdown().unwrap();
+}

@@ -5,6 +5,7 @@ fn the_budget_refuses_a_sweep_that_cannot_fit_and_says_its_size() {
     let b = Budget {
         pixels: 640 * 240,
         in_flight: 4,
+        raw_ring: 4,
         bytes: 1024 << 20,
     };
     let sweep = |n: usize| Sweep {
@@ -26,6 +27,15 @@ fn the_budget_refuses_a_sweep_that_cannot_fit_and_says_its_size() {
     );
     assert!(e.contains("at most 218 delays here"), "{e}");
     assert!(b.check(&sweep(218)).is_ok() && b.check(&sweep(219)).is_err());
+    // With a raw subscriber the ring's sweeps count too: the calibration sweep no longer
+    // fits the default, the paper's 16 delays do.
+    assert!(b.check_raw("m16", 16).is_ok());
+    let e = b.check_raw("calibration", 201).unwrap_err();
+    assert!(
+        e.contains("201 delays x 153600 pixels x 8 bytes x (4 sweeps in flight + 4 held for raw subscribers) = 1885 MB")
+            && e.contains("at most 109 delays with raw subscribers"),
+        "{e}"
+    );
 }
 use crate::device::delay::DEFAULT_MAX_PS;
 
