@@ -193,10 +193,13 @@ impl<C: Camera> AcqLoop<C> {
                         }
                     }
                     if self.shared.raw_subscribers.load(Ordering::Relaxed) > 0 {
-                        let _ = self.raw_out.send(Arc::new(Handoff {
-                            sweep: r.sweep.name.clone(),
-                            raw: buf.clone(),
-                        }));
+                        let shared = &self.shared;
+                        shared.raw_ring.send(&shared.counters.client_drops, || {
+                            let _ = self.raw_out.send(Arc::new(Handoff {
+                                sweep: r.sweep.name.clone(),
+                                raw: buf.clone(),
+                            }));
+                        });
                     }
                     let h = Handoff {
                         sweep: r.sweep.name.clone(),

@@ -131,7 +131,9 @@ fn work(
                 shared.live().latencies.estimate.push(f.estimate_ms);
                 mark_plan(stage, &shared, f);
                 // No receiver is not an error: nobody is subscribed.
-                let _ = out.send(frame.clone());
+                shared.frame_ring.send(&c.client_drops, || {
+                    let _ = out.send(frame.clone());
+                });
                 // What a target sweep plans from (the pool makes another frame meanwhile).
                 *shared.last_frame.lock().unwrap_or_else(|p| p.into_inner()) = Some(frame.clone());
             }

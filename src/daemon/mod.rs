@@ -12,6 +12,7 @@ mod bench;
 pub mod config;
 pub mod depth;
 pub mod groups;
+pub mod lag;
 pub mod logging;
 pub mod notify;
 pub mod realtime;
@@ -181,6 +182,8 @@ fn serve<C: Camera + 'static>(
         cfg.camera.exposure_us,
     );
     shared.camera_info = setup.camera_info.clone();
+    shared.frame_ring = lag::Ring::new(cfg.daemon.client_queue);
+    shared.raw_ring = lag::Ring::new(cfg.daemon.client_queue);
     let shared = Arc::new(shared);
     let t = std::time::Instant::now();
     let first = load_sweeps(cfg, &shared, max_ps)?;

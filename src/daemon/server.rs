@@ -6,6 +6,7 @@
 //! acquisition.
 
 use super::acquire::{Control, Handoff};
+use super::lag;
 use super::refuse::{MAX_REFUSING, REFUSING};
 use super::state::Shared;
 use crate::socket::wire::{self, Command, ErrorBody, Event, Kind, Prelude, Reply, Request};
@@ -135,6 +136,10 @@ async fn client(stream: UnixStream, ctx: Arc<Ctx>, mut stop: watch::Receiver<boo
     let mut sub = Sub::default();
     let mut frames: Option<broadcast::Receiver<Arc<DepthOutput>>> = None;
     let mut raws: Option<broadcast::Receiver<Arc<Handoff>>> = None;
+    // This client's positions in the two rings, while it subscribes.
+    let mut frame_lag = None;
+    let mut raw_lag = None;
+    let drops_counter = &ctx.shared.counters.client_drops;
     let mut drops = 0u64;
     let mut buf = Vec::new();
     let mut converted = Vec::new();
@@ -162,14 +167,22 @@ async fn client(stream: UnixStream, ctx: Arc<Ctx>, mut stop: watch::Receiver<boo
                 let new = *subs.borrow_and_update();
                 count(&ctx.shared, sub, -1);
                 count(&ctx.shared, new, 1);
-                frames = new.wanted.iter().any(|&w| w).then(|| ctx.frames.subscribe());
+                (frames, frame_lag) = if new.wanted.iter().any(|&w| w) {
+                    let (rx, lag) = ctx.shared.frame_ring.subscribe(|| ctx.frames.subscribe());
+                    (Some(rx), Some(lag))
+                } else {
+                    (None, None)
+                };
                 let mut ok = true;
                 if new.raw && !sub.raw {
-                    raws = Some(ctx.raw.subscribe());
+                    let (rx, lag) = ctx.shared.raw_ring.subscribe(|| ctx.raw.subscribe());
+                    raws = Some(rx);
+                    raw_lag = Some(lag);
                     let setup = wire::encode(Kind::Setup, &ctx.setup, &[]);
                     ok = wr.write_all(&setup).await.is_ok();
                 } else if !new.raw {
                     raws = None;
+                    raw_lag = None;
                 }
                 sub = new;
                 ok
@@ -177,8 +190,16 @@ async fn client(stream: UnixStream, ctx: Arc<Ctx>, mut stop: watch::Receiver<boo
             f = recv_opt(&mut frames) => match f {
                 // Processed before this client asked for the z-depth (the geometry runs
                 // only for its subscribers): its first frame is the next sweep's.
-                Ok(f) if sub.wanted[0] && f.depth_left_out => true,
+                Ok(f) if sub.wanted[0] && f.depth_left_out => {
+                    if let Some(l) = &frame_lag {
+                        lag::received(l);
+                    }
+                    true
+                }
                 Ok(f) => {
+                    if let Some(l) = &frame_lag {
+                        lag::received(l);
+                    }
                     // The header from the client's buffer, the arrays straight from the
                     // shared frame (no copy on little-endian machines).
                     buf.clear();
@@ -199,20 +220,27 @@ async fn client(stream: UnixStream, ctx: Arc<Ctx>, mut stop: watch::Receiver<boo
                 }
                 Err(broadcast::error::RecvError::Lagged(n)) => {
                     drops += n;
-                    ctx.shared.counters.client_drops.fetch_add(n, Ordering::Relaxed);
+                    if let Some(l) = &frame_lag {
+                        lag::lagged(l, n, drops_counter);
+                    }
                     write_event(&mut wr, &Event::Dropped { frames: n, total: drops }).await.is_ok()
                 }
                 Err(broadcast::error::RecvError::Closed) => { frames = None; true }
             },
             r = recv_opt(&mut raws) => match r {
                 Ok(h) => {
+                    if let Some(l) = &raw_lag {
+                        lag::received(l);
+                    }
                     buf.clear();
                     encode_raw(&h, &ctx.shared, &mut buf);
                     wr.write_all(&buf).await.is_ok()
                 }
                 Err(broadcast::error::RecvError::Lagged(n)) => {
                     drops += n;
-                    ctx.shared.counters.client_drops.fetch_add(n, Ordering::Relaxed);
+                    if let Some(l) = &raw_lag {
+                        lag::lagged(l, n, drops_counter);
+                    }
                     write_event(&mut wr, &Event::Dropped { frames: n, total: drops }).await.is_ok()
                 }
                 Err(broadcast::error::RecvError::Closed) => { raws = None; true }

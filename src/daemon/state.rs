@@ -232,6 +232,10 @@ pub struct Shared {
     pub heartbeat_ms: AtomicU64,
     /// The camera's intrinsics, when a scene file gives the bench geometry.
     pub camera_info: Option<crate::depth::intrinsics::CameraInfo>,
+    /// The rings of depth frames and raw sweeps to clients, with their subscribers'
+    /// positions (losses counted when they happen).
+    pub frame_ring: super::lag::Ring,
+    pub raw_ring: super::lag::Ring,
 }
 
 impl Shared {
@@ -259,6 +263,8 @@ impl Shared {
             replan_wanted: AtomicBool::new(false),
             interrupt: Arc::new(AtomicBool::new(false)),
             camera_info: None,
+            frame_ring: super::lag::Ring::new(1),
+            raw_ring: super::lag::Ring::new(1),
             depth_subscribers: AtomicUsize::new(0),
             frame_subscribers: AtomicUsize::new(0),
             raw_subscribers: AtomicUsize::new(0),

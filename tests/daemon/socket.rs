@@ -454,3 +454,34 @@ fn raw_subscribers_count_against_the_memory_budget() {
     raw.subscribe(&["path"]).unwrap();
     d.shutdown().unwrap();
 }
+
+/// A client that stops reading has its losses counted as they happen (before, only at its
+/// next read: 8 counted while 152 or more were lost), and when it reads again it is told
+/// exactly what was counted.
+#[test]
+fn a_client_that_stops_reading_has_its_losses_counted_as_they_happen() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = spawn(dir.path(), "");
+    let mut idle = Client::connect(&d.socket).unwrap();
+    idle.subscribe(&ALL).unwrap();
+    let mut c = Client::connect(&d.socket).unwrap();
+    // Frames fill the kernel's buffer and the ring of 2, then are lost: counted while
+    // the client still reads nothing.
+    let s = wait_status(&mut c, "losses counted", |s| s.counters.client_drops >= 5);
+    assert!(s.counters.depth_frames > s.counters.client_drops);
+    c.request(Command::Stop, T).unwrap();
+    wait_status(&mut c, "idle", |s| {
+        s.state == pptof::daemon::state::RunState::Idle
+    });
+    std::thread::sleep(Duration::from_millis(300));
+    let counted = c.status().unwrap().counters.client_drops;
+    // Reading up, the client is told of as many as were counted.
+    while idle.next_frame(Duration::from_millis(500)).is_ok() {}
+    assert_eq!(idle.dropped, counted);
+    assert_eq!(
+        c.status().unwrap().counters.client_drops,
+        counted,
+        "counted once"
+    );
+    d.shutdown().unwrap();
+}
