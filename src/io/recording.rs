@@ -33,46 +33,73 @@ pub enum RecordError {
     Format { path: PathBuf, problem: String },
 }
 
-/// Writes a recording.
+/// Writes a recording: into `FILE.partial` while it is being made, renamed to `FILE` by
+/// [`Recorder::finish`]. A recording cut short (a full disk, a file-size limit, a killed
+/// recorder) is left as `FILE.partial`, whose whole sweeps replay; `FILE` itself is only
+/// ever a finished recording (an older one stays until the new one is whole).
 pub struct Recorder {
     path: PathBuf,
+    partial: PathBuf,
     out: BufWriter<File>,
     pub sweeps: usize,
 }
 
+/// Where a recording is written until it is finished: `FILE.partial` beside it.
+pub fn partial_path(path: &Path) -> PathBuf {
+    let mut name = path.as_os_str().to_owned();
+    name.push(".partial");
+    PathBuf::from(name)
+}
+
 impl Recorder {
-    /// Create `path` and write the setup.
+    /// Create `FILE.partial` and write the setup.
     pub fn create(path: &Path, setup: &Setup) -> Result<Recorder, RecordError> {
+        let partial = partial_path(path);
         let io = |source| RecordError::Io {
-            path: path.to_owned(),
+            path: partial.clone(),
             source,
         };
-        let mut out = BufWriter::new(File::create(path).map_err(io)?);
+        let mut out = BufWriter::new(File::create(&partial).map_err(io)?);
         out.write_all(&wire::encode(Kind::Setup, setup, &[]))
             .map_err(io)?;
         Ok(Recorder {
             path: path.to_owned(),
+            partial,
             out,
             sweeps: 0,
         })
+    }
+
+    /// The error of a failed write, saying where the whole sweeps so far are.
+    fn failed(&self, source: std::io::Error) -> RecordError {
+        RecordError::Format {
+            path: self.partial.clone(),
+            problem: format!(
+                "{source}; the recording stops here: its {} whole sweeps are in {} (replay it; \
+                 a sweep cut short at its end is reported and left out)",
+                self.sweeps,
+                self.partial.display()
+            ),
+        }
     }
 
     /// Append a raw sweep message as received.
     pub fn write(&mut self, m: &Message) -> Result<(), RecordError> {
         debug_assert_eq!(m.kind, Kind::Raw);
         let bytes = wire::encode(Kind::Raw, &m.header, &m.payload);
-        self.out
-            .write_all(&bytes)
-            .map_err(|source| RecordError::Io {
-                path: self.path.clone(),
-                source,
-            })?;
+        if let Err(e) = self.out.write_all(&bytes) {
+            return Err(self.failed(e));
+        }
         self.sweeps += 1;
         Ok(())
     }
 
+    /// Flush and rename `FILE.partial` to `FILE`; the sweeps recorded.
     pub fn finish(mut self) -> Result<usize, RecordError> {
-        self.out.flush().map_err(|source| RecordError::Io {
+        if let Err(e) = self.out.flush() {
+            return Err(self.failed(e));
+        }
+        std::fs::rename(&self.partial, &self.path).map_err(|source| RecordError::Io {
             path: self.path.clone(),
             source,
         })?;

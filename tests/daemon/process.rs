@@ -636,3 +636,55 @@ fn client_text_cannot_forge_log_lines_and_repeated_starts_are_rate_limited() {
         "{started} 'sweep started' lines for {starts} starts"
     );
 }
+
+#[test]
+fn a_recording_cut_by_a_file_size_limit_is_left_partial_and_replays_its_whole_sweeps() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = spawn(dir.path(), "");
+    let out = dir.path().join("cut.pptof");
+    // 2000 KiB: the setup (about 770 kB: the reference curve, the scene) and four of the
+    // small bench's 310 kB sweeps, not ten.
+    let o = std::process::Command::new("bash")
+        .arg("-c")
+        .arg(format!(
+            "ulimit -f 2000; exec {} record -n 10 --out {} --socket {}",
+            env!("CARGO_BIN_EXE_pptof"),
+            out.display(),
+            d.socket.display()
+        ))
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    let partial = dir.path().join("cut.pptof.partial");
+    assert!(
+        err.contains("File too large") && err.contains(&partial.display().to_string()),
+        "{err}"
+    );
+    assert!(
+        !out.exists(),
+        "an unfinished recording never takes the finished name"
+    );
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_pptof"))
+        .arg("replay")
+        .arg(&partial)
+        .arg("--out")
+        .arg(dir.path().join("replayed"))
+        .output()
+        .unwrap();
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout)
+        .unwrap_or_else(|e| panic!("{e}: {}", String::from_utf8_lossy(&o.stderr)));
+    assert!(v["frames"].as_u64().unwrap() >= 1, "{v}");
+    // A finished recording takes its name, and leaves no partial file.
+    let whole = dir.path().join("whole.pptof");
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_pptof"))
+        .args(["record", "-n", "1", "--out"])
+        .arg(&whole)
+        .arg("--socket")
+        .arg(&d.socket)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(whole.exists() && !dir.path().join("whole.pptof.partial").exists());
+    d.shutdown().unwrap();
+}
