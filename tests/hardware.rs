@@ -71,6 +71,22 @@ fn pmd_board_streams_frames() {
 }
 
 #[test]
+fn doctor_asks_the_pmd_board_who_it_is() {
+    let Some(_) = var("PPTOF_PMD") else { return };
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_pptof"))
+        .arg("doctor")
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        text.lines().any(
+            |l| l.starts_with("[ ok ] PMD board") && l.contains("answers as an IRS2877C board")
+        ),
+        "{text}"
+    );
+}
+
+#[test]
 fn uvc_board_streams_frames_through_v4l2() {
     let Some(path) = var("PPTOF_V4L2") else {
         return;

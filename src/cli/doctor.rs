@@ -120,6 +120,35 @@ fn ask_controller(path: &Path) -> Answer {
     }
 }
 
+/// Ask a PMD board who it is: its device info (wire format, firmware, sensor size) and its
+/// chip id, as the driver checks them on opening. `b` is the board of that usbfs node.
+fn ask_board(b: &crate::device::pmd::usb::FoundBoard) -> Answer {
+    use crate::device::pmd::{driver::PmdBoard, usb};
+    let ctx = match usb::context() {
+        Ok(c) => c,
+        Err(e) => return Answer::Unopened(e.to_string()),
+    };
+    let link = match usb::RusbLink::open(&ctx, &[(b.vid, b.pid, b.name)]) {
+        Ok(l) => l,
+        Err(e) => return Answer::Unopened(e.to_string()),
+    };
+    match PmdBoard::open(link) {
+        Ok(board) => {
+            let i = board.info;
+            Answer::Is(format!(
+                "an IRS2877C board: wire format {}, firmware {:#06x}, {} x {} pixels",
+                i.protocol, i.firmware, i.width, i.height
+            ))
+        }
+        Err(
+            e @ crate::device::pmd::driver::BoardError::Usb(
+                crate::device::pmd::link::UsbError::Timeout,
+            ),
+        ) => Answer::Silent(e.to_string()),
+        Err(e) => Answer::Stranger(e.to_string()),
+    }
+}
+
 /// The other processes that have `path` open ("pid 812 (pptofd)"), from /proc/*/fd; those
 /// whose descriptors this user may not read are not seen.
 fn holders(path: &Path) -> Vec<String> {
@@ -155,7 +184,13 @@ fn holders(path: &Path) -> Vec<String> {
 /// Owner, group and mode of a device node, whether this user can open it, and (with
 /// `ask`) who answers on it: a plain file, a port another program holds and a port where
 /// nothing answers are told apart.
-fn device(r: &mut Report, label: &str, path: &Path, group: &str, ask: Option<fn(&Path) -> Answer>) {
+fn device(
+    r: &mut Report,
+    label: &str,
+    path: &Path,
+    group: &str,
+    ask: Option<&dyn Fn(&Path) -> Answer>,
+) {
     let meta = match std::fs::metadata(path) {
         Ok(m) => m,
         Err(e) => {
@@ -260,18 +295,19 @@ pub fn run(a: Args) -> Result<(), CliError> {
             Ok(found) => {
                 for b in found {
                     let label = format!("PMD board {:04x}:{:04x} ({})", b.vid, b.pid, b.name);
-                    device(&mut r, &label, Path::new(&b.node()), &a.group, None);
+                    let ask = |_: &Path| ask_board(&b);
+                    device(&mut r, &label, Path::new(&b.node()), &a.group, Some(&ask));
                 }
             }
         },
     }
-    device(&mut r, "delayer", &a.psd, &a.group, Some(ask_delayer));
+    device(&mut r, "delayer", &a.psd, &a.group, Some(&ask_delayer));
     device(
         &mut r,
         "GPIB controller",
         &a.gpib,
         &a.group,
-        Some(ask_controller),
+        Some(&ask_controller),
     );
     // The udev rules.
     match std::fs::read_to_string(&a.rules) {
