@@ -364,8 +364,12 @@ fn doctor_explains_each_check_against_a_running_daemon() {
             .any(|l| l.starts_with(prefix) && l.contains(what))
     };
     // The running daemon holds its delayer: named, and not talked to behind its back.
-    let me = format!("held by pid {}", std::process::id());
-    assert!(line("[warn] delayer:", &me), "{text}");
+    let me = format!("pid {} (", std::process::id());
+    assert!(
+        text.lines()
+            .any(|l| l.starts_with("[warn] delayer:") && l.contains("held by") && l.contains(&me)),
+        "{text}"
+    );
     // The simulated delayer's pty is not in group pptof: the rules were not applied to it.
     assert!(
         line("[warn] delayer:", "udev rules were not applied"),

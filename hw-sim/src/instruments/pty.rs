@@ -6,6 +6,7 @@
 //! is connected. Unplugging closes both ends: the driver's next read or write fails as on a
 //! vanished USB adapter. Replugging makes a new pair and points the symlink at it.
 
+use nix::fcntl::{fcntl, FcntlArg, FdFlag};
 use nix::poll::{poll, PollFd, PollFlags, PollTimeout};
 use nix::pty::{openpty, OpenptyResult};
 use nix::sys::termios::{cfmakeraw, tcgetattr, tcsetattr, SetArg};
@@ -31,6 +32,11 @@ impl PtyPair {
     /// A new pair, slave in raw mode.
     pub fn open() -> std::io::Result<PtyPair> {
         let OpenptyResult { master, slave } = openpty(None, None).map_err(std::io::Error::from)?;
+        // openpty's descriptors are inherited by every program the process starts (a test
+        // harness starts many), which would then hold the simulated port too.
+        for fd in [&master, &slave] {
+            fcntl(fd, FcntlArg::F_SETFD(FdFlag::FD_CLOEXEC)).map_err(std::io::Error::from)?;
+        }
         let mut t = tcgetattr(&slave).map_err(std::io::Error::from)?;
         cfmakeraw(&mut t);
         tcsetattr(&slave, SetArg::TCSANOW, &t).map_err(std::io::Error::from)?;
@@ -77,4 +83,18 @@ pub fn relink(link: &Path, target: &Path) -> std::io::Result<()> {
     let _ = std::fs::remove_file(&tmp);
     std::os::unix::fs::symlink(target, &tmp)?;
     std::fs::rename(&tmp, link)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_ports_descriptors_are_not_inherited_by_programs_started_later() {
+        let p = PtyPair::open().unwrap();
+        for fd in [p.master.as_fd(), p._slave.as_fd()] {
+            let flags = FdFlag::from_bits_truncate(fcntl(fd, FcntlArg::F_GETFD).unwrap());
+            assert!(flags.contains(FdFlag::FD_CLOEXEC));
+        }
+    }
 }
