@@ -126,3 +126,33 @@ fn stability_has_no_row_that_is_neither_within_bound_nor_flagged() {
         assert_eq!(r[6], "true", "{r:?}");
     }
 }
+
+/// A study draws its progress bar on a terminal (util-linux's `script` gives it one) and
+/// nothing of the kind when stderr is a pipe, where the one line per study stays.
+#[test]
+fn progress_bars_are_drawn_on_a_terminal_only() {
+    let dir = tempfile::tempdir().unwrap();
+    let cmd = format!(
+        "{} study parametric --out {}",
+        env!("CARGO_BIN_EXE_pptof"),
+        dir.path().join("tty").display()
+    );
+    let o = std::process::Command::new("script")
+        .args(["-qec", &cmd, "/dev/null"])
+        .output()
+        .expect("script(1), from util-linux");
+    let tty = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{tty}");
+    assert!(tty.contains("parametric [") && tty.contains("6/6"), "{tty}");
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_pptof"))
+        .args(["study", "parametric", "--out"])
+        .arg(dir.path().join("pipe"))
+        .output()
+        .unwrap();
+    let piped = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{piped}");
+    assert!(
+        !piped.contains("parametric [") && piped.contains("study parametric done"),
+        "{piped}"
+    );
+}

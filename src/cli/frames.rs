@@ -17,6 +17,7 @@ use crate::io::npy;
 use crate::io::ply::CloudFrame;
 use crate::socket::client::Frame;
 use crate::stage::{DepthOutput, Setup, Stage, Worker};
+use crate::study::output::Progress;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
@@ -371,12 +372,16 @@ pub fn record(a: RecordArgs) -> Result<(), CliError> {
     let mut rec = crate::io::recording::Recorder::create(&a.out, &setup).map_err(rec_err)?;
     c.subscribe(&["raw"]).map_err(failed)?;
     let timeout = Duration::from_secs_f64(a.timeout);
+    let mut progress = Progress::new("record", a.count);
     while rec.sweeps < a.count {
         let m = c.next_message(Some(timeout)).map_err(failed)?;
         match m.kind {
             crate::socket::wire::Kind::Raw => {
                 rec.write(&m).map_err(rec_err)?;
-                eprintln!("pptof: recorded sweep {}/{}", rec.sweeps, a.count);
+                progress.tick();
+                if !progress.drawn() {
+                    eprintln!("pptof: recorded sweep {}/{}", rec.sweeps, a.count);
+                }
                 c.recycle(m.payload);
             }
             crate::socket::wire::Kind::Event => eprintln!("pptof: {}", m.header),
@@ -421,6 +426,7 @@ pub fn replay(a: ReplayArgs) -> Result<(), CliError> {
     // A recording cut short (a killed recorder, a full disk) keeps its whole sweeps: they
     // are replayed and written, and the damage is reported after them.
     let mut damaged = None;
+    let mut progress = Progress::counter("replay");
     while let Some(r) = rec.next_sweep() {
         let raw = match r {
             Ok((_, raw)) => raw,
@@ -446,7 +452,10 @@ pub fn replay(a: ReplayArgs) -> Result<(), CliError> {
             validity: out.validity.clone(),
         };
         set.push(out.width, out.height, set.frames as u64, o)?;
-        eprintln!("pptof: replayed sweep {}", set.frames);
+        progress.tick();
+        if !progress.drawn() {
+            eprintln!("pptof: replayed sweep {}", set.frames);
+        }
     }
     if set.frames == 0 {
         return Err(CliError::Input(match damaged {
