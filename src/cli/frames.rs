@@ -17,7 +17,7 @@ use crate::io::npy;
 use crate::io::ply::CloudFrame;
 use crate::socket::client::Frame;
 use crate::stage::{DepthOutput, Setup, Stage, Worker};
-use crate::study::output::Progress;
+use crate::study::progress::Progress;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 

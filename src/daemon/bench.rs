@@ -111,7 +111,7 @@ pub(super) fn run_until(
     ready: std::sync::mpsc::Sender<Ready>,
 ) -> Result<(), DaemonError> {
     let cfg = &opts.config;
-    super::server::check_free(opts.socket.as_ref().unwrap_or(&cfg.daemon.socket))?;
+    super::listen::check_free(opts.socket.as_ref().unwrap_or(&cfg.daemon.socket))?;
     match cfg.camera.backend {
         Backend::Sim => {
             let scene_path = cfg.scene.file.as_ref().expect("checked: sim has a scene");

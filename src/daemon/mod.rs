@@ -13,6 +13,7 @@ pub mod config;
 pub mod depth;
 pub mod groups;
 pub mod lag;
+mod listen;
 pub mod logging;
 pub mod notify;
 pub mod realtime;
@@ -232,7 +233,7 @@ fn serve<C: Camera + 'static>(
         .build()?;
     let listener = {
         let _g = rt.enter();
-        server::bind(&socket, cfg)?
+        listen::bind(&socket, cfg)?
     };
     let (control_tx, control_rx) = crossbeam_channel::unbounded::<Control>();
     let (stage_tx, stage_rx) = crossbeam_channel::bounded::<ToStage>(cfg.depth.queue);

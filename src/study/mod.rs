@@ -8,6 +8,7 @@ pub mod output;
 pub mod parametric;
 pub mod plan;
 pub mod population;
+pub mod progress;
 pub mod rmse;
 pub mod runtime;
 pub mod scene;

@@ -2,7 +2,8 @@
 //! correlation curves with R^2, and depth RMSE when each fitted model is the reference.
 
 use super::common::{measure, Source};
-use super::output::{line_plot, num, Csv, OutputError, Progress, Series};
+use super::output::{line_plot, num, Csv, OutputError, Series};
+use super::progress::Progress;
 use super::Size;
 use crate::depth::ml::{MlParams, MlPlan};
 use crate::depth::parametric::{fit, Model};

@@ -6,8 +6,9 @@
 //! delays with its frames averaged, estimated as the daemon does).
 
 use super::common::estimate_simulated;
-use super::output::{line_plot, num, Csv, OutputError, Progress, Series};
+use super::output::{line_plot, num, Csv, OutputError, Series};
 use super::population::{scene_planning, world_noise};
+use super::progress::Progress;
 use super::Size;
 use crate::depth::delay_set::{delay_set, Scheme};
 use crate::depth::placement::Placement;

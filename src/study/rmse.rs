@@ -4,7 +4,8 @@
 //! delays), box plots over realisations with the CRLB.
 
 use super::common::{db, delays, measure, Source, SETS};
-use super::output::{box_plot, num, quartiles, Csv, OutputError, Progress, Series};
+use super::output::{box_plot, num, quartiles, Csv, OutputError, Series};
+use super::progress::Progress;
 use super::Size;
 use crate::depth::crlb::crlb_path;
 use crate::depth::matched_filter::PaperPlan;
@@ -72,6 +73,8 @@ pub fn run(out: &Path, size: Size, seed: u64) -> Result<String, OutputError> {
                         let mut per_real = Vec::new();
                         let (mut se_all, mut cb_all, mut flagged, mut total) =
                             (0.0, 0.0, 0usize, 0usize);
+                        // The bound over every realisation, for an SNR where none is valid.
+                        let mut cb_every = 0.0;
                         for _ in 0..realisations {
                             let mut se = 0.0;
                             let mut count = 0;
@@ -99,6 +102,8 @@ pub fn run(out: &Path, size: Size, seed: u64) -> Result<String, OutputError> {
                                     _ => unreachable!(),
                                 };
                                 total += 1;
+                                let bound = crlb_path(curve, &ds, tau, a, sigma, Offset::Free);
+                                cb_every += bound.map_or(0.0, |c| c * c);
                                 let ok = matches!(
                                     est.validity,
                                     Validity::Valid | Validity::PeakOutsideWindow
@@ -111,8 +116,7 @@ pub fn run(out: &Path, size: Size, seed: u64) -> Result<String, OutputError> {
                                 se += e2;
                                 se_all += e2;
                                 count += 1;
-                                if let Some(c) = crlb_path(curve, &ds, tau, a, sigma, Offset::Free)
-                                {
+                                if let Some(c) = bound {
                                     cb_all += c * c;
                                 }
                             }
@@ -122,7 +126,13 @@ pub fn run(out: &Path, size: Size, seed: u64) -> Result<String, OutputError> {
                         }
                         let valid = (total - flagged).max(1) as f64;
                         let rmse = (se_all / valid).sqrt();
-                        let crlb = (cb_all / valid).sqrt();
+                        // Over the valid realisations, as the RMSE is; where none is valid (the
+                        // lowest SNRs), over all of them rather than a 0 drawn at -300 dB.
+                        let crlb = if total > flagged {
+                            (cb_all / valid).sqrt()
+                        } else {
+                            (cb_every / total.max(1) as f64).sqrt()
+                        };
                         let q = quartiles(&per_real);
                         csv.push(vec![
                             source.name().into(),
@@ -172,7 +182,8 @@ pub fn run(out: &Path, size: Size, seed: u64) -> Result<String, OutputError> {
          (mean s^2 / sigma^2), {realisations} realisations of {scenarios} random delays per cell. `paper`: eqs. 16-19 \
          in the paper's own setting (a Gaussian pulse, sigma 44.8 ns for OpenVLC and 10 ns for LiFiMAX, on its \
          sample grid, with on-grid delays spanning +-4 sigma); `ml`: the forward model's curves with off-grid \
-         delays (OpenVLC over 600 ns, LiFiMAX over 10 ns). Exact results (0 m) are drawn at -300 dB. Table: \
+         delays (OpenVLC over 600 ns, LiFiMAX over 10 ns). Exact results (0 m) are drawn at -300 dB; where no realisation is valid (the lowest SNRs) the \
+         bound is over all of them. Table: \
          `rmse.csv`; boxes are the quartiles and extremes over realisations, the line the CRLB (first set).\n\n{summary}"
     ))
 }

@@ -3,7 +3,8 @@
 //! gives the careful medians; this study repeats the measurement in one run.)
 
 use super::common::{measure, Source};
-use super::output::{line_plot, num, Csv, OutputError, Progress, Series};
+use super::output::{line_plot, num, Csv, OutputError, Series};
+use super::progress::Progress;
 use super::Size;
 use crate::depth::crlb::crlb_path;
 use crate::depth::frame::{DepthFrame, Estimator, Samples, Scratch, Sigma};

@@ -3,7 +3,8 @@
 //! 20 mm worst case. Both lamps: the default OpenVLC bench and its LiFiMAX version.
 
 use super::common::estimate_simulated;
-use super::output::{image_plot, num, Csv, OutputError, Progress};
+use super::output::{image_plot, num, Csv, OutputError};
+use super::progress::Progress;
 use super::Size;
 use crate::depth::accuracy::{Accuracy, Outputs, Truth};
 use crate::depth::geometry::{Bistatic, PixelRays};

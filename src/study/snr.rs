@@ -3,7 +3,8 @@
 //! over the realisations, d the total path.
 
 use super::common::{delays, measure, Source, SETS};
-use super::output::{line_plot, num, Csv, OutputError, Progress, Series};
+use super::output::{line_plot, num, Csv, OutputError, Series};
+use super::progress::Progress;
 use super::Size;
 use crate::depth::ml::{MlParams, MlPlan};
 use crate::depth::Validity;

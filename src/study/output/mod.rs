@@ -1,5 +1,5 @@
 //! What every study writes: CSV tables, PNG plots (800 x 600, labelled axes with units and a
-//! legend) and a short summary.md; and a progress bar on a terminal.
+//! legend) and a short summary.md.
 
 use plotters::prelude::*;
 use std::path::{Path, PathBuf};
@@ -11,7 +11,7 @@ pub const PLOT_SIZE: (u32, u32) = (800, 600);
 fn register_font() {
     static ONCE: std::sync::Once = std::sync::Once::new();
     ONCE.call_once(|| {
-        let font: &'static [u8] = include_bytes!("../../assets/DejaVuSans.ttf");
+        let font: &'static [u8] = include_bytes!("../../../assets/DejaVuSans.ttf");
         if plotters::style::register_font("sans-serif", FontStyle::Normal, font).is_err() {
             panic!("the embedded DejaVu Sans does not parse");
         }
@@ -80,7 +80,9 @@ pub struct Series {
     pub bound: bool,
 }
 
-const PALETTE: [RGBColor; 8] = [
+/// Series colours (matplotlib's tab10); past ten, the marker changes (see [`marker`]), so
+/// every series differs from every other in colour or marker.
+const PALETTE: [RGBColor; 10] = [
     RGBColor(31, 119, 180),
     RGBColor(255, 127, 14),
     RGBColor(44, 160, 44),
@@ -89,7 +91,137 @@ const PALETTE: [RGBColor; 8] = [
     RGBColor(140, 86, 75),
     RGBColor(227, 119, 194),
     RGBColor(127, 127, 127),
+    RGBColor(188, 189, 34),
+    RGBColor(23, 190, 207),
 ];
+
+/// Series `k`'s colour.
+fn colour(k: usize) -> RGBColor {
+    PALETTE[k % PALETTE.len()]
+}
+
+/// Series `k`'s markers at `pts`: circles, triangles, squares or crosses, by `k / 10`.
+fn draw_markers(chart: &mut Chart, k: usize, pts: &[(f64, f64)]) -> Result<(), String> {
+    let c = colour(k);
+    let e = |e: plotters::drawing::DrawingAreaErrorKind<_>| e.to_string();
+    let p = pts.iter().copied();
+    match (k / PALETTE.len()) % 4 {
+        0 => chart
+            .draw_series(p.map(|p| Circle::new(p, 3, c.filled())))
+            .map(|_| ()),
+        1 => chart
+            .draw_series(p.map(|p| TriangleMarker::new(p, 4, c.filled())))
+            .map(|_| ()),
+        2 => chart
+            .draw_series(
+                p.map(|p| EmptyElement::at(p) + Rectangle::new([(-3, -3), (3, 3)], c.filled())),
+            )
+            .map(|_| ()),
+        _ => chart
+            .draw_series(p.map(|p| Cross::new(p, 4, c.stroke_width(2))))
+            .map(|_| ()),
+    }
+    .map_err(e)
+}
+
+/// Series `k`'s marker in the legend panel at `at` (pixels).
+fn legend_marker(panel: &Area, k: usize, at: (i32, i32)) -> Result<(), String> {
+    let c = colour(k);
+    let e = |e: plotters::drawing::DrawingAreaErrorKind<_>| e.to_string();
+    match (k / PALETTE.len()) % 4 {
+        0 => panel.draw(&Circle::new(at, 3, c.filled())),
+        1 => panel.draw(&TriangleMarker::new(at, 4, c.filled())),
+        2 => panel.draw(&Rectangle::new(
+            [(at.0 - 3, at.1 - 3), (at.0 + 3, at.1 + 3)],
+            c.filled(),
+        )),
+        _ => panel.draw(&Cross::new(at, 4, c.stroke_width(2))),
+    }
+    .map_err(e)
+}
+
+/// A tick label: integers without a decimal point ("50", not "50.0"), small and large
+/// magnitudes in exponent form, the rest with the digits they need.
+fn tick(v: &f64) -> String {
+    let v = *v;
+    if v == 0.0 {
+        return "0".into();
+    }
+    let a = v.abs();
+    if !(1e-3..1e6).contains(&a) {
+        return format!("{v:.1e}");
+    }
+    if (v - v.round()).abs() < 1e-9 * a.max(1.0) {
+        return format!("{}", v.round() as i64);
+    }
+    let s = format!("{v:.4}");
+    s.trim_end_matches('0').trim_end_matches('.').to_string()
+}
+
+/// Height of the legend panel under the chart for `n` entries in two columns, pixels.
+fn legend_height(n: usize) -> u32 {
+    if n == 0 {
+        0
+    } else {
+        12 + 18 * n.div_ceil(2) as u32
+    }
+}
+
+/// An entry of the legend panel: its label, colour, and whether it is a line with markers
+/// (series `k`'s marker), a thin line (a bound) or a filled box.
+struct Entry {
+    label: String,
+    k: usize,
+    kind: EntryKind,
+}
+
+#[derive(Clone, Copy, PartialEq)]
+enum EntryKind {
+    Marked,
+    Thin,
+    Filled,
+}
+
+/// The legend in its own panel under the chart, never over the data: two columns of
+/// entries, each its sample (line, marker or box) and its label.
+fn draw_legend(panel: &Area, entries: &[Entry]) -> Result<(), String> {
+    let e = |e: plotters::drawing::DrawingAreaErrorKind<_>| e.to_string();
+    let (w, _) = panel.dim_in_pixel();
+    let col_w = (w as i32 - 40) / 2;
+    for (i, entry) in entries.iter().enumerate() {
+        let x = 30 + (i % 2) as i32 * col_w;
+        let y = 12 + (i / 2) as i32 * 18;
+        let c = colour(entry.k);
+        match entry.kind {
+            EntryKind::Filled => panel
+                .draw(&Rectangle::new(
+                    [(x, y - 5), (x + 22, y + 5)],
+                    c.mix(0.5).filled(),
+                ))
+                .map_err(e)?,
+            kind => {
+                let width = if kind == EntryKind::Thin { 1 } else { 2 };
+                panel
+                    .draw(&PathElement::new(
+                        vec![(x, y), (x + 22, y)],
+                        c.stroke_width(width),
+                    ))
+                    .map_err(e)?;
+                if kind == EntryKind::Marked {
+                    legend_marker(panel, entry.k, (x + 11, y))?;
+                }
+            }
+        }
+        panel
+            .draw(&Text::new(
+                entry.label.clone(),
+                (x + 30, y - 7),
+                ("sans-serif", 13).into_font(),
+            ))
+            .map_err(e)?;
+    }
+    Ok(())
+}
 
 fn save_png(path: &Path, buf: &[u8]) -> Result<(), OutputError> {
     image::save_buffer_with_format(
@@ -162,24 +294,15 @@ fn axes<'a, 'b>(
         .configure_mesh()
         .x_desc(x_label)
         .y_desc(y_label)
+        .x_label_formatter(&tick)
+        .y_label_formatter(&tick)
         .label_style(("sans-serif", 14))
         .draw()
         .map_err(|e| e.to_string())?;
     Ok(chart)
 }
 
-/// The legend box.
-fn legend<'a, 'b: 'a>(chart: &mut Chart<'a, 'b>) -> Result<(), String> {
-    chart
-        .configure_series_labels()
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK)
-        .label_font(("sans-serif", 13))
-        .draw()
-        .map_err(|e| e.to_string())
-}
-
-/// A line plot of `series` with titled, unit-labelled axes and a legend.
+/// A line plot of `series` with titled, unit-labelled axes and a legend under it.
 pub fn line_plot(
     path: &Path,
     title: &str,
@@ -190,9 +313,10 @@ pub fn line_plot(
     render(path, |root| {
         let xr = range(series.iter().flat_map(|s| s.points.iter().map(|p| p.0)));
         let yr = range(series.iter().flat_map(|s| s.points.iter().map(|p| p.1)));
-        let mut chart = axes(root, title, xr, yr, x_label, y_label)?;
+        let (top, panel) = root.split_vertically(PLOT_SIZE.1 - legend_height(series.len()));
+        let mut chart = axes(&top, title, xr, yr, x_label, y_label)?;
         for (k, s) in series.iter().enumerate() {
-            let color = PALETTE[k % PALETTE.len()];
+            let color = colour(k);
             let pts: Vec<(f64, f64)> = s
                 .points
                 .iter()
@@ -206,18 +330,25 @@ pub fn line_plot(
             };
             chart
                 .draw_series(LineSeries::new(pts.clone(), style))
-                .map_err(|e| e.to_string())?
-                .label(s.label.clone())
-                .legend(move |(x, y)| {
-                    PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(2))
-                });
+                .map_err(|e| e.to_string())?;
             if !s.bound {
-                chart
-                    .draw_series(pts.iter().map(|&p| Circle::new(p, 3, color.filled())))
-                    .map_err(|e| e.to_string())?;
+                draw_markers(&mut chart, k, &pts)?;
             }
         }
-        legend(&mut chart)
+        let entries: Vec<Entry> = series
+            .iter()
+            .enumerate()
+            .map(|(k, s)| Entry {
+                label: s.label.clone(),
+                k,
+                kind: if s.bound {
+                    EntryKind::Thin
+                } else {
+                    EntryKind::Marked
+                },
+            })
+            .collect();
+        draw_legend(&panel, &entries)
     })
 }
 
@@ -242,12 +373,14 @@ pub fn box_plot(
                 .flat_map(|b| b.1.iter().flat_map(|p| p.1))
                 .chain(lines.iter().flat_map(|l| l.points.iter().map(|p| p.1))),
         );
-        let mut chart = axes(root, title, xr, yr, x_label, y_label)?;
+        let entries_n = boxes.len() + lines.len();
+        let (top, panel) = root.split_vertically(PLOT_SIZE.1 - legend_height(entries_n));
+        let mut chart = axes(&top, title, xr, yr, x_label, y_label)?;
         let n = boxes.len().max(1) as f64;
         let dx = (xr.1 - xr.0) / 60.0;
         let e = |e: plotters::drawing::DrawingAreaErrorKind<_>| e.to_string();
-        for (k, (label, pts)) in boxes.iter().enumerate() {
-            let color = PALETTE[k % PALETTE.len()];
+        for (k, (_, pts)) in boxes.iter().enumerate() {
+            let color = colour(k);
             let shift = (k as f64 - (n - 1.0) / 2.0) * dx * 1.2;
             for &(x, q) in pts.iter().filter(|(_, q)| q.iter().all(|v| v.is_finite())) {
                 let x = x + shift;
@@ -270,33 +403,75 @@ pub fn box_plot(
                     )))
                     .map_err(e)?;
             }
-            chart
-                .draw_series(std::iter::empty::<Circle<(f64, f64), u32>>())
-                .map_err(e)?
-                .label(label.clone())
-                .legend(move |(x, y)| {
-                    Rectangle::new([(x, y - 5), (x + 14, y + 5)], color.mix(0.5).filled())
-                });
         }
         for (k, s) in lines.iter().enumerate() {
-            let color = PALETTE[(boxes.len() + k) % PALETTE.len()];
+            let color = colour(boxes.len() + k);
             chart
                 .draw_series(LineSeries::new(
                     s.points.iter().copied().filter(|p| p.1.is_finite()),
                     color.stroke_width(2),
                 ))
-                .map_err(e)?
-                .label(s.label.clone())
-                .legend(move |(x, y)| {
-                    PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(2))
-                });
+                .map_err(e)?;
         }
-        legend(&mut chart)
+        let entries: Vec<Entry> = boxes
+            .iter()
+            .enumerate()
+            .map(|(k, (label, _))| Entry {
+                label: label.clone(),
+                k,
+                kind: EntryKind::Filled,
+            })
+            .chain(lines.iter().enumerate().map(|(k, s)| Entry {
+                label: s.label.clone(),
+                k: boxes.len() + k,
+                kind: EntryKind::Thin,
+            }))
+            .collect();
+        draw_legend(&panel, &entries)
     })
 }
 
+/// Width of an image plot's colour bar panel, pixels.
+const COLOUR_BAR_W: u32 = 110;
+
+/// The colour of the false-colour maps at `t` in [0, 1] (clamped): blue to red.
+fn map_colour(t: f64) -> RGBAColor {
+    HSLColor(0.66 * (1.0 - t.clamp(0.0, 1.0)), 0.9, 0.5).to_rgba()
+}
+
+/// A vertical colour bar from `lo` (bottom) to `hi` (top) with its values and unit.
+fn colour_bar(panel: &Area, lo: f64, hi: f64, unit: &str) -> Result<(), String> {
+    let e = |e: plotters::drawing::DrawingAreaErrorKind<_>| e.to_string();
+    let (top, bottom) = (70, PLOT_SIZE.1 as i32 - 70);
+    let steps = 200;
+    for s in 0..steps {
+        let y0 = bottom - (bottom - top) * (s + 1) / steps;
+        let y1 = bottom - (bottom - top) * s / steps;
+        let t = (s as f64 + 0.5) / steps as f64;
+        panel
+            .draw(&Rectangle::new(
+                [(10, y0), (30, y1)],
+                map_colour(t).filled(),
+            ))
+            .map_err(e)?;
+    }
+    let font = ("sans-serif", 13).into_font();
+    for (v, y) in [
+        (hi, top),
+        (0.5 * (lo + hi), (top + bottom) / 2),
+        (lo, bottom),
+    ] {
+        panel
+            .draw(&Text::new(tick(&v), (36, y - 7), font.clone()))
+            .map_err(e)?;
+    }
+    panel
+        .draw(&Text::new(unit.to_string(), (10, top - 30), font))
+        .map_err(e)
+}
+
 /// A false-colour image of `values` (row-major `width` x `height`), NaN drawn grey, with a
-/// title and the value range in the caption.
+/// title and a colour bar of the value range (1st to 99th percentile) in `unit`.
 pub fn image_plot(
     path: &Path,
     title: &str,
@@ -315,8 +490,10 @@ pub fn image_plot(
                 .unwrap_or(f64::NAN)
         };
         let (lo, hi) = range([at(0.01), at(0.99)].into_iter());
-        let caption = format!("{title} (colours {lo:.4} .. {hi:.4} {unit}; grey = invalid)");
-        let mut chart = ChartBuilder::on(root)
+        let caption = format!("{title} (grey = invalid)");
+        let (map, bar) = root.split_horizontally(PLOT_SIZE.0 - COLOUR_BAR_W);
+        colour_bar(&bar, lo, hi, unit)?;
+        let mut chart = ChartBuilder::on(&map)
             .caption(caption, ("sans-serif", 18))
             .margin(12)
             .x_label_area_size(40)
@@ -336,8 +513,7 @@ pub fn image_plot(
             .map(|(r, c)| {
                 let v = values[r * width + c];
                 let color = if v.is_finite() {
-                    let t = ((v - lo) / (hi - lo)).clamp(0.0, 1.0);
-                    HSLColor(0.66 * (1.0 - t), 0.9, 0.5).to_rgba()
+                    map_colour((v - lo) / (hi - lo))
                 } else {
                     RGBColor(160, 160, 160).to_rgba()
                 };
@@ -349,68 +525,6 @@ pub fn image_plot(
         chart.draw_series(cells).map_err(|e| e.to_string())?;
         Ok(())
     })
-}
-
-/// A progress bar on stderr (indicatif) when it is a terminal, nothing otherwise: the
-/// studies and the long offline commands (`simulate`, `record`, `replay`) show one.
-pub struct Progress {
-    bar: indicatif::ProgressBar,
-}
-
-impl Progress {
-    /// A bar of `total` steps labelled `label`.
-    pub fn new(label: &str, total: usize) -> Progress {
-        let bar = indicatif::ProgressBar::with_draw_target(
-            Some(total.max(1) as u64),
-            indicatif::ProgressDrawTarget::stderr(),
-        );
-        bar.set_style(
-            indicatif::ProgressStyle::with_template(
-                "{prefix} [{bar:30}] {pos}/{len} {elapsed}, eta {eta} {msg}",
-            )
-            .expect("a valid template")
-            .progress_chars("#> "),
-        );
-        bar.set_prefix(label.to_string());
-        Progress { bar }
-    }
-
-    /// A counter without a known end (a recording's sweeps).
-    pub fn counter(label: &str) -> Progress {
-        let bar =
-            indicatif::ProgressBar::with_draw_target(None, indicatif::ProgressDrawTarget::stderr());
-        bar.set_style(
-            indicatif::ProgressStyle::with_template("{prefix} {spinner} {pos} {elapsed} {msg}")
-                .expect("a valid template"),
-        );
-        bar.set_prefix(label.to_string());
-        Progress { bar }
-    }
-
-    /// One step done.
-    pub fn tick(&mut self) {
-        self.bar.inc(1);
-        if self.bar.length().is_some_and(|n| self.bar.position() >= n) {
-            self.bar.finish();
-        }
-    }
-
-    /// A short note after the count (the current step's name).
-    pub fn note(&self, text: String) {
-        self.bar.set_message(text);
-    }
-
-    /// Whether the bar is drawn (stderr is a terminal): where it is not, commands print
-    /// their one line per step as before.
-    pub fn drawn(&self) -> bool {
-        !self.bar.is_hidden()
-    }
-}
-
-impl Drop for Progress {
-    fn drop(&mut self) {
-        self.bar.abandon();
-    }
 }
 
 /// Quartiles [min, q1, median, q3, max] of finite values (NaN if none).
@@ -427,3 +541,6 @@ pub fn quartiles(values: &[f64]) -> [f64; 5] {
     };
     [v[0], q(0.25), q(0.5), q(0.75), v[v.len() - 1]]
 }
+
+#[cfg(test)]
+mod tests;
