@@ -505,6 +505,8 @@ pub fn image_plot(
             .disable_mesh()
             .x_desc("column (pixel)")
             .y_desc("row (pixel)")
+            .x_label_formatter(&tick)
+            .y_label_formatter(&tick)
             .label_style(("sans-serif", 13))
             .draw()
             .map_err(|e| e.to_string())?;
