@@ -313,7 +313,9 @@ pub fn line_plot(
     render(path, |root| {
         let xr = range(series.iter().flat_map(|s| s.points.iter().map(|p| p.0)));
         let yr = range(series.iter().flat_map(|s| s.points.iter().map(|p| p.1)));
-        let (top, panel) = root.split_vertically(PLOT_SIZE.1 - legend_height(series.len()));
+        // Unlabelled series (the eye diagram's traces after the first) have no entry.
+        let labelled = series.iter().filter(|s| !s.label.is_empty()).count();
+        let (top, panel) = root.split_vertically(PLOT_SIZE.1 - legend_height(labelled));
         let mut chart = axes(&top, title, xr, yr, x_label, y_label)?;
         for (k, s) in series.iter().enumerate() {
             let color = colour(k);
@@ -338,6 +340,7 @@ pub fn line_plot(
         let entries: Vec<Entry> = series
             .iter()
             .enumerate()
+            .filter(|(_, s)| !s.label.is_empty())
             .map(|(k, s)| Entry {
                 label: s.label.clone(),
                 k,
