@@ -44,6 +44,17 @@ struct App {
     socket: PathBuf,
 }
 
+impl App {
+    /// The latest frame (shared, not copied).
+    fn latest(&self) -> Arc<feed::Latest> {
+        self.feed
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .latest
+            .clone()
+    }
+}
+
 pub fn view(a: ViewArgs) -> Result<(), CliError> {
     if !a.listen.ip().is_loopback() {
         eprintln!(
@@ -155,12 +166,7 @@ fn range(depth: &[f32], validity: &[u8]) -> Option<[f32; 2]> {
 }
 
 async fn frame(State(app): State<App>, UrlPath(output): UrlPath<String>) -> Response {
-    let latest = app
-        .feed
-        .lock()
-        .unwrap_or_else(|p| p.into_inner())
-        .latest
-        .clone();
+    let latest = app.latest();
     let Some(h) = &latest.header else {
         return (StatusCode::NOT_FOUND, "no frame yet").into_response();
     };
@@ -199,12 +205,7 @@ async fn frame(State(app): State<App>, UrlPath(output): UrlPath<String>) -> Resp
 }
 
 async fn points(State(app): State<App>) -> Response {
-    let latest = app
-        .feed
-        .lock()
-        .unwrap_or_else(|p| p.into_inner())
-        .latest
-        .clone();
+    let latest = app.latest();
     (
         [(header::CONTENT_TYPE, "application/octet-stream")],
         le_bytes(&latest.points),
