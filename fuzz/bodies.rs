@@ -93,9 +93,12 @@ pub fn sweeps(data: &[u8]) {
 
 /// Recordings (`pptof replay`'s input): whole sweeps, then at most one error.
 pub fn recording(data: &[u8]) {
-    let dir = std::env::temp_dir().join(format!("pptof-fuzz-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let path = dir.join(format!("{:?}.pptof", std::thread::current().id()));
+    // Recordings are read from a file: one per process and thread, removed after.
+    let path = std::env::temp_dir().join(format!(
+        "pptof-fuzz-{}-{:?}.pptof",
+        std::process::id(),
+        std::thread::current().id()
+    ));
     std::fs::write(&path, data).unwrap();
     if let Ok(mut rec) = pptof::io::recording::Recording::open(&path) {
         while let Some(r) = rec.next_sweep() {

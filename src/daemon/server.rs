@@ -522,10 +522,10 @@ fn handle(ctx: &Ctx, req: Request, subs: &watch::Sender<Sub>) -> Reply {
             }
         }
         Command::Subscribe { outputs } => match parse_outputs(&outputs) {
-            Ok((_, true)) if raw_too_large(ctx).is_some() => {
-                error(id, "too_large", raw_too_large(ctx).expect("checked"))
-            }
             Ok((wanted, raw)) => {
+                if let Some(e) = raw.then(|| raw_too_large(ctx)).flatten() {
+                    return error(id, "too_large", e);
+                }
                 let _ = subs.send(Sub { wanted, raw });
                 ok(id, Some(serde_json::json!({ "outputs": outputs })))
             }

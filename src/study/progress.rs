@@ -15,7 +15,7 @@ impl Progress {
         );
         bar.set_style(
             indicatif::ProgressStyle::with_template(
-                "{prefix} [{bar:30}] {pos}/{len} {elapsed}, eta {eta} {msg}",
+                "{prefix} [{bar:30}] {pos}/{len} {elapsed}, eta {eta}",
             )
             .expect("a valid template")
             .progress_chars("#> "),
@@ -29,7 +29,7 @@ impl Progress {
         let bar =
             indicatif::ProgressBar::with_draw_target(None, indicatif::ProgressDrawTarget::stderr());
         bar.set_style(
-            indicatif::ProgressStyle::with_template("{prefix} {spinner} {pos} {elapsed} {msg}")
+            indicatif::ProgressStyle::with_template("{prefix} {spinner} {pos} {elapsed}")
                 .expect("a valid template"),
         );
         bar.set_prefix(label.to_string());
@@ -42,11 +42,6 @@ impl Progress {
         if self.bar.length().is_some_and(|n| self.bar.position() >= n) {
             self.bar.finish();
         }
-    }
-
-    /// A short note after the count (the current step's name).
-    pub fn note(&self, text: String) {
-        self.bar.set_message(text);
     }
 
     /// Whether the bar is drawn (stderr is a terminal): where it is not, commands print

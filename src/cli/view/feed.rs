@@ -25,6 +25,10 @@ pub struct Latest {
     /// x, y, z of the valid pixels in the camera optical frame, metres (at most
     /// [`MAX_POINTS`]).
     pub points: Vec<f32>,
+    /// Valid pixels, and the range of their depths the colour map spans (once per frame,
+    /// not per request of the page).
+    pub valid: usize,
+    pub depth_range_m: Option<[f32; 2]>,
 }
 
 /// What the page is shown.
@@ -157,10 +161,28 @@ fn unpack(
         header: Some(frame.header.clone()),
         amplitude: get("amplitude")?,
         crlb: get("crlb")?,
+        valid: validity.iter().filter(|&&c| c == 0).count(),
+        depth_range_m: range(&depth, &validity),
         depth,
         validity,
         points,
     })
+}
+
+/// The 2nd and 98th percentiles of the valid depths (m), what the colour map spans.
+fn range(depth: &[f32], validity: &[u8]) -> Option<[f32; 2]> {
+    let mut v: Vec<f32> = depth
+        .iter()
+        .zip(validity)
+        .filter(|(z, &c)| c == 0 && z.is_finite())
+        .map(|(&z, _)| z)
+        .collect();
+    if v.is_empty() {
+        return None;
+    }
+    v.sort_by(f32::total_cmp);
+    let at = |q: f64| v[((v.len() - 1) as f64 * q).round() as usize];
+    Some([at(0.02), at(0.98)])
 }
 
 #[cfg(test)]
@@ -181,5 +203,13 @@ mod tests {
         f.arrived(t0 + Duration::from_millis(20_500));
         assert!((f.fps() - 2.0).abs() < 1e-9, "{}", f.fps());
         assert_eq!(f.frames, 7);
+    }
+
+    #[test]
+    fn the_colour_range_is_over_valid_depths_only() {
+        let depth = [0.25, 0.26, f32::NAN, 9.0, 0.27];
+        let validity = [0, 0, 0, 2, 0];
+        assert_eq!(range(&depth, &validity), Some([0.25, 0.27]));
+        assert_eq!(range(&[f32::NAN], &[0]), None);
     }
 }

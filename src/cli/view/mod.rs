@@ -142,27 +142,11 @@ async fn state(State(app): State<App>) -> Json<serde_json::Value> {
         "seconds_since_frame": f.last_arrival.map(|t| t.elapsed().as_secs_f64()),
         "status": f.status,
         "frame": header,
-        "depth_range_m": range(&latest.depth, &latest.validity),
+        "depth_range_m": latest.depth_range_m,
         "points": latest.points.len() / 3,
-        "valid": latest.validity.iter().filter(|&&c| c == 0).count(),
+        "valid": latest.valid,
         "pixels": latest.validity.len(),
     }))
-}
-
-/// The 2nd and 98th percentiles of the valid depths (m), what the colour map spans.
-fn range(depth: &[f32], validity: &[u8]) -> Option<[f32; 2]> {
-    let mut v: Vec<f32> = depth
-        .iter()
-        .zip(validity)
-        .filter(|(z, &c)| c == 0 && z.is_finite())
-        .map(|(&z, _)| z)
-        .collect();
-    if v.is_empty() {
-        return None;
-    }
-    v.sort_by(f32::total_cmp);
-    let at = |q: f64| v[((v.len() - 1) as f64 * q).round() as usize];
-    Some([at(0.02), at(0.98)])
 }
 
 async fn frame(State(app): State<App>, UrlPath(output): UrlPath<String>) -> Response {
@@ -261,18 +245,5 @@ async fn command(app: App, cmd: crate::socket::wire::Command) -> Response {
             Json(serde_json::json!({"ok": false, "error": e.to_string()})),
         )
             .into_response(),
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn the_colour_range_is_over_valid_depths_only() {
-        let depth = [0.25, 0.26, f32::NAN, 9.0, 0.27];
-        let validity = [0, 0, 0, 2, 0];
-        assert_eq!(range(&depth, &validity), Some([0.25, 0.27]));
-        assert_eq!(range(&[f32::NAN], &[0]), None);
     }
 }
