@@ -79,7 +79,7 @@ class Client:
             raise DaemonGone(f"cannot send `{cmd}` to pptofd: {e}") from e
         deadline = time.monotonic() + self.timeout
         while True:
-            kind, header, payload = self._read(deadline, f"the reply to `{cmd}`")
+            kind, header, payload = self._read(deadline, f"the reply to `{cmd}`", self.timeout)
             if kind == _wire.REPLY:
                 if header.get("id") not in (rid, 0):
                     continue
@@ -176,15 +176,17 @@ class Client:
         if kind in (_wire.DEPTH, _wire.EVENT):
             self._pending.append((kind, header, payload))
 
-    def _read(self, deadline: float, what: str) -> Tuple[int, Dict[str, Any], bytes]:
+    def _read(
+        self, deadline: float, what: str, allowed: float
+    ) -> Tuple[int, Dict[str, Any], bytes]:
         left = deadline - time.monotonic()
         if left <= 0:
-            raise Timeout(f"no {what} from pptofd within {self.timeout} s")
+            raise Timeout(f"no {what} from pptofd within {allowed} s")
         self._sock.settimeout(left)
         try:
             return _wire.read_message(self._sock)
         except Timeout as e:
-            raise Timeout(f"no {what} from pptofd within {self.timeout} s") from e
+            raise Timeout(f"no {what} from pptofd within {allowed} s") from e
 
     def _next_frame(self, wait: float) -> Tuple[Dict[str, Any], bytes]:
         deadline = time.monotonic() + wait
@@ -192,7 +194,7 @@ class Client:
             if self._pending:
                 kind, header, payload = self._pending.popleft()
             else:
-                kind, header, payload = self._read(deadline, "depth frame")
+                kind, header, payload = self._read(deadline, "depth frame", wait)
             if kind == _wire.DEPTH:
                 return header, payload
             if kind == _wire.EVENT:
