@@ -5,7 +5,9 @@
 use super::*;
 
 /// A sweep the size of the calibration (201 delays over the delayer's window) with frames
-/// enough per delay that it outlasts every deadline below on the small bench.
+/// enough per delay that it outlasts every deadline below on the small bench, on a fast
+/// machine too: at 40 frames per delay a CI machine finished it in 6.1 s, inside the
+/// watchdog test's 6.5 s watch; at 400 it takes about ten times that.
 const LONG: &str = r#"
 [[sweep]]
 name = "long"
@@ -13,7 +15,7 @@ scheme = "uniform"
 count = 201
 start_ns = 0.0
 width_ns = 50.0
-frames_per_delay = 40
+frames_per_delay = 400
 repeat = 1
 "#;
 
