@@ -147,15 +147,7 @@ impl MlPlan {
             debug_assert!(idx[l] + 1 < self.n_fine);
             let pr = self.fine.as_ptr().add(idx[l] * stride);
             let pm = lanes_buf.as_ptr().add(l * ps);
-            let mut i = 0;
-            while i < mp {
-                let x = _mm256_loadu_pd(pm.add(i));
-                a[0] = _mm256_fmadd_pd(x, _mm256_loadu_pd(pr.add(i)), a[0]);
-                a[1] = _mm256_fmadd_pd(x, _mm256_loadu_pd(pr.add(mp + i)), a[1]);
-                a[2] = _mm256_fmadd_pd(x, _mm256_loadu_pd(pr.add(2 * mp + i)), a[2]);
-                a[3] = _mm256_fmadd_pd(x, _mm256_loadu_pd(pr.add(3 * mp + i)), a[3]);
-                i += 4;
-            }
+            *a = v::fine_row_dots(pr, pm, mp);
         }
         let h = |q: usize| {
             w::join(
@@ -184,18 +176,8 @@ impl MlPlan {
             debug_assert!(j[l] + 1 < self.n_fine && lanes_buf.len() >= LANES8 * ps);
             let pr = self.fine.as_ptr().add(j[l] * 2 * mp);
             let pm = lanes_buf.as_ptr().add(l * ps);
-            let [h00, h10, h01, h11] = [0, 1, 2, 3].map(|q| v::splat(wt[q][l]));
-            let gl = v::splat(ga[l]);
-            let mut i = 0;
-            while i < mp {
-                let c = _mm256_mul_pd(h00, _mm256_loadu_pd(pr.add(i)));
-                let c = _mm256_fmadd_pd(h10, _mm256_loadu_pd(pr.add(mp + i)), c);
-                let c = _mm256_fmadd_pd(h01, _mm256_loadu_pd(pr.add(2 * mp + i)), c);
-                let c = _mm256_fmadd_pd(h11, _mm256_loadu_pd(pr.add(3 * mp + i)), c);
-                let r = _mm256_fnmadd_pd(gl, c, _mm256_loadu_pd(pm.add(i)));
-                *a = _mm256_fmadd_pd(r, r, *a);
-                i += 4;
-            }
+            let h = [0, 1, 2, 3].map(|q| v::splat(wt[q][l]));
+            *a = v::residual_row(pr, pm, h, v::splat(ga[l]), mp);
         }
         w::join(
             v::hsum4([acc[0], acc[1], acc[2], acc[3]]),

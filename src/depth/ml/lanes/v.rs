@@ -155,3 +155,53 @@ pub unsafe fn first_max_f32(acc: &[f32]) -> (usize, f32) {
     }
     (0, _mm256_cvtss_f32(mx))
 }
+
+/// One lane's dot products of its centred samples `pm` (`mp` of them, a multiple of four)
+/// with the four fine rows at `pr` (c(j), c'(j), c(j + 1), c'(j + 1), each `mp` long),
+/// summed four samples to a vector in sample order: the partial sums [`hsum4`] reduces.
+/// Shared by the four- and eight-lane fine searches so their sums agree bit for bit.
+///
+/// # Safety
+/// `pm` must be valid for `mp` reads and `pr` for `4 * mp`; AVX2 and FMA must be present.
+#[inline(always)]
+pub unsafe fn fine_row_dots(pr: *const f64, pm: *const f64, mp: usize) -> [__m256d; 4] {
+    let mut a = [_mm256_setzero_pd(); 4];
+    let mut i = 0;
+    while i < mp {
+        let x = _mm256_loadu_pd(pm.add(i));
+        a[0] = _mm256_fmadd_pd(x, _mm256_loadu_pd(pr.add(i)), a[0]);
+        a[1] = _mm256_fmadd_pd(x, _mm256_loadu_pd(pr.add(mp + i)), a[1]);
+        a[2] = _mm256_fmadd_pd(x, _mm256_loadu_pd(pr.add(2 * mp + i)), a[2]);
+        a[3] = _mm256_fmadd_pd(x, _mm256_loadu_pd(pr.add(3 * mp + i)), a[3]);
+        i += 4;
+    }
+    a
+}
+
+/// One lane's |m~ - g c^(tau)|^2 in partial sums of four: the template Hermite-interpolated
+/// from the four fine rows at `pr` with the weights `h` (h00, h10, h01, h11, splat), scaled
+/// by the gain `g` (splat) and taken from the samples at `pm`. Shared by both fine searches.
+///
+/// # Safety
+/// As [`fine_row_dots`].
+#[inline(always)]
+pub unsafe fn residual_row(
+    pr: *const f64,
+    pm: *const f64,
+    [h00, h10, h01, h11]: [__m256d; 4],
+    g: __m256d,
+    mp: usize,
+) -> __m256d {
+    let mut a = _mm256_setzero_pd();
+    let mut i = 0;
+    while i < mp {
+        let c = _mm256_mul_pd(h00, _mm256_loadu_pd(pr.add(i)));
+        let c = _mm256_fmadd_pd(h10, _mm256_loadu_pd(pr.add(mp + i)), c);
+        let c = _mm256_fmadd_pd(h01, _mm256_loadu_pd(pr.add(2 * mp + i)), c);
+        let c = _mm256_fmadd_pd(h11, _mm256_loadu_pd(pr.add(3 * mp + i)), c);
+        let r = _mm256_fnmadd_pd(g, c, _mm256_loadu_pd(pm.add(i)));
+        a = _mm256_fmadd_pd(r, r, a);
+        i += 4;
+    }
+    a
+}
