@@ -1,6 +1,7 @@
 //! The studies: each runs at a tiny size with its documented columns; `rmse` at its default
 //! size holds the bound; `stability` has no row that is neither within bound nor flagged;
-//! the PNGs decode and have the documented size.
+//! the PNGs decode, have the documented size and show every series they were given, with
+//! the legend below the data.
 
 use pptof::study::{run, Size, STUDIES};
 use std::path::Path;
@@ -88,6 +89,35 @@ fn every_study_runs_tiny_with_its_documented_columns_and_pngs() {
         assert!(out.join("summary.md").exists());
         let pngs = check_pngs(&out);
         assert!(pngs > 0 || *name == "stability", "{name} draws plots");
+        check_series_show(&out);
+    }
+}
+
+/// Every series of every line and box plot the study drew under `dir` shows: its colour
+/// among the pixels of the data area, and (if labelled) again in the legend panel below
+/// it, which is where the legend is and the data is not.
+fn check_series_show(dir: &Path) {
+    let drawn = pptof::study::output::drawn_under(dir);
+    for d in &drawn {
+        let img = image::open(&d.path).unwrap().to_rgb8();
+        let has = |c: [u8; 3], rows: std::ops::Range<u32>| {
+            rows.into_iter()
+                .any(|y| (0..img.width()).any(|x| img.get_pixel(x, y).0 == c))
+        };
+        for (label, c) in &d.series {
+            assert!(
+                has(*c, 0..d.data_rows),
+                "{}: series {label:?} ({c:?}) is not drawn",
+                d.path.display()
+            );
+            if !label.is_empty() {
+                assert!(
+                    has(*c, d.data_rows..img.height()),
+                    "{}: series {label:?} has no legend entry below the data",
+                    d.path.display()
+                );
+            }
+        }
     }
 }
 

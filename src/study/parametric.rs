@@ -2,7 +2,7 @@
 //! correlation curves with R^2, and depth RMSE when each fitted model is the reference.
 
 use super::common::{measure, Source};
-use super::output::{line_plot, num, Csv, OutputError, Series};
+use super::output::{line_plot, num, paper_table, Csv, OutputError, Scale, Series};
 use super::progress::Progress;
 use super::Size;
 use crate::depth::ml::{MlParams, MlPlan};
@@ -29,6 +29,7 @@ pub fn run(out: &Path, size: Size, seed: u64) -> Result<String, OutputError> {
     let mut csv = Csv::new(&COLUMNS);
     let mut progress = Progress::new("parametric", 6);
     let mut lines = String::new();
+    let mut rows = Vec::new();
     for source in Source::ALL {
         let (r, _) = source.model();
         // The windows the paper fits over (section VI-C: about 45 ns for OpenVLC) and the
@@ -53,7 +54,11 @@ pub fn run(out: &Path, size: Size, seed: u64) -> Result<String, OutputError> {
             bound: true,
         }];
         let delays: Vec<f64> = (0..4).map(|i| i as f64 * span / 3.0).collect();
-        for model in [Model::Gaussian, Model::Sines, Model::Fourier] {
+        let mut residuals = Vec::new();
+        for (model_index, model) in [Model::Gaussian, Model::Sines, Model::Fourier]
+            .into_iter()
+            .enumerate()
+        {
             let f = fit(model, &r, lo, hi);
             let (r2, conv, rm0, rm40) = match &f {
                 Some(f) => {
@@ -81,11 +86,21 @@ pub fn run(out: &Path, size: Size, seed: u64) -> Result<String, OutputError> {
                         }
                         (se / k.max(1) as f64).sqrt()
                     };
+                    // Fits that match the curve lie on one another: each model's markers sit at
+                    // its own third of the steps, so every one shows; their differences are
+                    // in the residual plot.
+                    let k = model_index as f64 / 3.0;
+                    let at = |i: usize| lo + (hi - lo) * ((i as f64 + k) / 60.0).min(1.0);
                     series.push(Series {
                         label: format!("{} fit, R^2 = {:.5}", model.name(), f.r_squared),
+                        points: (0..60).map(at).map(|t| (t * 1e9, f.eval(t))).collect(),
+                        bound: false,
+                    });
+                    residuals.push(Series {
+                        label: format!("{} fit - forward model", model.name()),
                         points: (0..200)
                             .map(|i| lo + (hi - lo) * i as f64 / 199.0)
-                            .map(|t| (t * 1e9, f.eval(t)))
+                            .map(|t| (t * 1e9, f.eval(t) - r.eval(t)))
                             .collect(),
                         bound: false,
                     });
@@ -110,15 +125,38 @@ pub fn run(out: &Path, size: Size, seed: u64) -> Result<String, OutputError> {
                 rm0,
                 rm40
             ));
+            let verdict = if r2 >= 0.9999 {
+                "reproduced: R^2 at least 0.9999"
+            } else if r2 >= 0.999 {
+                "close: R^2 between 0.999 and 0.9999"
+            } else {
+                "not reproduced: the model does not fit this curve"
+            };
+            rows.push([
+                format!("{} {}", source.name(), model.name()),
+                "R^2 = 0.9999 in almost all cases; depth up to a constant".into(),
+                format!("R^2 = {r2:.5}; noiseless depth RMSE {rm0:.4} m"),
+                format!("depth RMSE {rm40:.4} m at 40 dB"),
+                verdict.into(),
+            ]);
             progress.tick();
         }
         let name = format!("fits_{}.png", source.name());
         line_plot(
             &out.join(&name),
             &format!("{}: correlation and parametric fits", source.name()),
-            "lag (ns)",
-            "C (contrast)",
+            ("lag (ns)", "C (contrast)"),
             &series,
+            Scale::Linear,
+        )?;
+        lines.push_str(&format!("- ![{name}]({name})\n"));
+        let name = format!("fits_{}_residual.png", source.name());
+        line_plot(
+            &out.join(&name),
+            &format!("{}: fit minus forward model", source.name()),
+            ("lag (ns)", "C difference (contrast)"),
+            &residuals,
+            Scale::Linear,
         )?;
         lines.push_str(&format!("- ![{name}]({name})\n"));
     }
@@ -127,6 +165,9 @@ pub fn run(out: &Path, size: Size, seed: u64) -> Result<String, OutputError> {
         "# parametric (Figs 9-10)\n\nFits by Levenberg–Marquardt over the lags a 40 ns (OpenVLC) or 10 ns (LiFiMAX) \
          sweep meets; depth by `ml` with the fitted model as its reference, measurements from the forward model's \
          curve ({scenarios} delays). Much of the OpenVLC error is a constant (the paper's \"up to constant\"), which \
-         calibration's d_o absorbs. Table: `parametric.csv`.\n\n{lines}"
+         calibration's d_o absorbs. Table: `parametric.csv`.\n\n## Against the paper\n\nThe paper's setting is the \
+         fit to the noiseless curve (its Fig. 9) and depth from noiseless samples; the realistic one adds noise at \
+         40 dB (M = 4 uniform delays).\n\n{}\n{lines}",
+        paper_table(&rows)
     ))
 }

@@ -6,7 +6,7 @@
 //! delays with its frames averaged, estimated as the daemon does).
 
 use super::common::estimate_simulated;
-use super::output::{line_plot, num, Csv, OutputError, Series};
+use super::output::{line_plot, num, Csv, OutputError, Scale, Series};
 use super::population::{scene_planning, world_noise};
 use super::progress::Progress;
 use super::Size;
@@ -169,9 +169,9 @@ pub fn run(out: &Path, size: Size, seed: u64) -> Result<String, OutputError> {
     line_plot(
         &out.join("plan.png"),
         &format!("measured worst |z error| at {raw} raw frames (LiFiMAX bench, 0.24-0.28 m)"),
-        "delays M",
-        "worst |z error| (mm)",
+        ("delays M", "worst |z error| (mm)"),
         &measured_series,
+        Scale::Linear,
     )?;
     csv.write(&out.join("plan.csv"))?;
     let planned = problem.predict(&plan.delays, plan.frames_per_delay);

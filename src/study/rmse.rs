@@ -4,7 +4,7 @@
 //! delays), box plots over realisations with the CRLB.
 
 use super::common::{db, delays, measure, Source, SETS};
-use super::output::{box_plot, num, quartiles, Csv, OutputError, Series};
+use super::output::{box_plot, num, paper_table, quartiles, Csv, OutputError, Scale, Series};
 use super::progress::Progress;
 use super::Size;
 use crate::depth::crlb::crlb_path;
@@ -43,6 +43,8 @@ pub fn run(out: &Path, size: Size, seed: u64) -> Result<String, OutputError> {
     let mut csv = Csv::new(&COLUMNS);
     let mut progress = Progress::new("rmse", 2 * 2 * ms.len() * SETS.len());
     let mut summary = String::new();
+    // (source, estimator, m, set) -> (SNR dB, RMSE m, CRLB m) per SNR, for the table.
+    let mut cells: Vec<(Cell, Vec<Point>)> = Vec::new();
     for source in Source::ALL {
         let (model, model_window) = source.model();
         let (gauss, gauss_window, grid) = source.paper_setting();
@@ -64,13 +66,15 @@ pub fn run(out: &Path, size: Size, seed: u64) -> Result<String, OutputError> {
                     let mut scratch = vec![0.0; ml.as_ref().map_or(m, |p| p.scratch_len())];
                     let mut pts = Vec::new();
                     let mut bound = Vec::new();
+                    let mut cell = Vec::new();
                     for &snr in &snrs {
                         let mut rng = Rng::new(
                             seed ^ (snr as i64 as u64).wrapping_mul(31)
                                 ^ (m as u64) << 8
                                 ^ (si as u64) << 16,
                         );
-                        let mut per_real = Vec::new();
+                        // Each realisation's RMSE, in dB (the table) and in mm (the plot).
+                        let (mut per_real, mut per_real_mm) = (Vec::new(), Vec::new());
                         let (mut se_all, mut cb_all, mut flagged, mut total) =
                             (0.0, 0.0, 0usize, 0usize);
                         // The bound over every realisation, for an SNR where none is valid.
@@ -121,7 +125,9 @@ pub fn run(out: &Path, size: Size, seed: u64) -> Result<String, OutputError> {
                                 }
                             }
                             if count > 0 {
-                                per_real.push(db((se / count as f64).sqrt()));
+                                let r = (se / count as f64).sqrt();
+                                per_real.push(db(r));
+                                per_real_mm.push(r * 1e3);
                             }
                         }
                         let valid = (total - flagged).max(1) as f64;
@@ -149,9 +155,11 @@ pub fn run(out: &Path, size: Size, seed: u64) -> Result<String, OutputError> {
                             num(db(crlb)),
                             num(flagged as f64 / total.max(1) as f64),
                         ]);
-                        pts.push((snr, q));
-                        bound.push((snr, db(crlb)));
+                        pts.push((snr, quartiles(&per_real_mm)));
+                        cell.push((snr, if total > flagged { rmse } else { f64::NAN }, crlb));
+                        bound.push((snr, crlb * 1e3));
                     }
+                    cells.push(((source, estimator, m, set), cell));
                     boxes.push((set.to_string(), pts));
                     bound_lines.push(Series {
                         label: format!("CRLB, {set}"),
@@ -167,23 +175,109 @@ pub fn run(out: &Path, size: Size, seed: u64) -> Result<String, OutputError> {
                         "{} {estimator}, M = {m}: path RMSE over realisations",
                         source.name()
                     ),
-                    "measurement SNR (dB)",
-                    "path RMSE (dB, 10 log10 m)",
-                    &boxes,
-                    &bound_lines[..1],
+                    ("measurement SNR (dB)", "path RMSE (mm, log scale)"),
+                    (&boxes, &bound_lines[..1]),
+                    Scale::Log10,
                 )?;
                 summary.push_str(&format!("- ![{name}]({name})\n"));
             }
         }
     }
     csv.write(&out.join("rmse.csv"))?;
+    let table = paper_table(&table_rows(&cells));
     Ok(format!(
         "# rmse (Figs 6-7)\n\nPath RMSE in dB (10 log10 of metres, as the paper) against measurement SNR \
          (mean s^2 / sigma^2), {realisations} realisations of {scenarios} random delays per cell. `paper`: eqs. 16-19 \
          in the paper's own setting (a Gaussian pulse, sigma 44.8 ns for OpenVLC and 10 ns for LiFiMAX, on its \
          sample grid, with on-grid delays spanning +-4 sigma); `ml`: the forward model's curves with off-grid \
-         delays (OpenVLC over 600 ns, LiFiMAX over 10 ns). Exact results (0 m) are drawn at -300 dB; where no realisation is valid (the lowest SNRs) the \
+         delays (OpenVLC over 600 ns, LiFiMAX over 10 ns). The plots draw the RMSE in mm on a log axis: an exact result (0 m, -300 dB in the table) has no place on it, so a box is drawn only where its quartiles are above zero and its whisker then starts at the first quartile; where no realisation is valid (the lowest SNRs) the \
          bound is over all of them. Table: \
-         `rmse.csv`; boxes are the quartiles and extremes over realisations, the line the CRLB (first set).\n\n{summary}"
+         `rmse.csv`; boxes are the quartiles and extremes over realisations, the line the CRLB (first set).\n\n\
+         ## Against the paper\n\nThe paper's floors are those of on-grid truth: with the true delay on the \
+         reference's sample grid, the paper's estimator finds it exactly where its inner product is unbiased, and \
+         its RMSE is then its arithmetic's (the paper's -90 dB is 1 nm). Off the grid no estimator has a floor: the \
+         error follows the CRLB down. Paper's setting: the worst RMSE from 50 dB up; realistic: `ml` at 50 dB, with \
+         its CRLB.\n\n{table}\n{summary}"
     ))
+}
+
+/// A cell of the study: source, estimator, M and delay set.
+type Cell = (Source, &'static str, usize, &'static str);
+/// A cell's result at one SNR: (SNR dB, RMSE m, CRLB m).
+type Point = (f64, f64, f64);
+
+/// The paper's floor for a cell, dB (10 log10 m), where it gives one: LiFiMAX's Fig. 7
+/// (-90 uniform, -95 random, about -80 sparse); OpenVLC's Fig. 6 says "negligible" only.
+fn paper_floor_db(source: Source, set: &str) -> Option<f64> {
+    match (source, set) {
+        (Source::LiFiMax, "uniform") => Some(-90.0),
+        (Source::LiFiMax, "random") => Some(-95.0),
+        (Source::LiFiMax, _) => Some(-80.0),
+        _ => None,
+    }
+}
+
+/// An RMSE for the table: dB, exact, or none.
+fn show(m: f64) -> String {
+    if m == 0.0 {
+        "0 m (exact)".to_string()
+    } else if m.is_finite() {
+        format!("{:.1} dB", db(m))
+    } else {
+        "none valid".to_string()
+    }
+}
+
+/// The table's rows: one per source, set and M.
+fn table_rows(cells: &[(Cell, Vec<Point>)]) -> Vec<[String; 5]> {
+    let find = |key: Cell| {
+        cells
+            .iter()
+            .find(|(k, _)| *k == key)
+            .map_or(&[][..], |(_, v)| v.as_slice())
+    };
+    let mut rows = Vec::new();
+    for source in Source::ALL {
+        for set in SETS {
+            for m in [4usize, 8, 16] {
+                // The paper's setting: its worst RMSE from 50 dB up (its plateau); NaN if
+                // any of those SNRs had no valid estimate.
+                let plateau: Vec<f64> = find((source, "paper", m, set))
+                    .iter()
+                    .filter(|c| c.0 >= 50.0)
+                    .map(|c| c.1)
+                    .collect();
+                let floor = if plateau.iter().any(|v| v.is_nan()) {
+                    f64::NAN
+                } else {
+                    plateau.iter().copied().fold(0.0, f64::max)
+                };
+                let at50 = find((source, "ml", m, set))
+                    .iter()
+                    .find(|c| c.0 == 50.0)
+                    .copied();
+                let realistic = at50.map_or("-".into(), |c| {
+                    format!("{} (CRLB {})", show(c.1), show(c.2))
+                });
+                let expected = paper_floor_db(source, set);
+                let verdict = match expected {
+                    _ if floor.is_nan() => "not reproduced: estimates flagged".to_string(),
+                    _ if floor == 0.0 => "reproduced: exact, at or below any floor".to_string(),
+                    Some(p) if (db(floor) - p).abs() <= 5.0 => "reproduced within 5 dB".to_string(),
+                    None if db(floor) <= -60.0 => "reproduced: negligible (below 1 um)".to_string(),
+                    _ => format!(
+                        "not reproduced: the raw inner product (eq. 18) is biased by {floor:.2e} m"
+                    ),
+                };
+                rows.push([
+                    format!("{} {set}, M = {m}", source.name()),
+                    expected.map_or("negligible above 0 dB".into(), |p| format!("{p} dB")),
+                    show(floor),
+                    realistic,
+                    verdict,
+                ]);
+            }
+        }
+    }
+    rows
 }

@@ -3,7 +3,7 @@
 //! gives the careful medians; this study repeats the measurement in one run.)
 
 use super::common::{measure, Source};
-use super::output::{line_plot, num, Csv, OutputError, Series};
+use super::output::{line_plot_on, num, Csv, OutputError, Scale, Series};
 use super::progress::Progress;
 use super::Size;
 use crate::depth::crlb::crlb_path;
@@ -45,6 +45,9 @@ pub fn run(out: &Path, size: Size, seed: u64) -> Result<String, OutputError> {
         let mut sweep = vec![0.0f32; m * n];
         let mut truth = vec![0.0; n];
         let mut bound = vec![0.0; n];
+        // Each pixel's noise, given to the estimators as the daemon gives its noise model's
+        // (from its own residual, M = 4 leaves one degree of freedom and no usable bound).
+        let mut sigmas = vec![0.0; n];
         for p in 0..n {
             let tau = -r.peak_lag() + (0.1 + 0.8 * rng.uniform()) * window;
             let a = 500.0 * (1.0 + rng.uniform());
@@ -53,6 +56,7 @@ pub fn run(out: &Path, size: Size, seed: u64) -> Result<String, OutputError> {
                 sweep[i * n + p] = meas[i] as f32;
             }
             truth[p] = tau * SPEED_OF_LIGHT;
+            sigmas[p] = sigma;
             bound[p] = crlb_path(&r, &delays, tau, a, sigma, Offset::Free).unwrap_or(f64::NAN);
         }
         let mut estimators = vec![
@@ -92,7 +96,7 @@ pub fn run(out: &Path, size: Size, seed: u64) -> Result<String, OutputError> {
                 est.estimate_frame(
                     Samples::F32(&sweep),
                     None,
-                    Sigma::Residual,
+                    Sigma::PerPixel(&sigmas),
                     &mut scratch,
                     &mut frame,
                 );
@@ -129,18 +133,22 @@ pub fn run(out: &Path, size: Size, seed: u64) -> Result<String, OutputError> {
             });
         }
     }
-    line_plot(
+    line_plot_on(
         &out.join("runtime.png"),
         "error against run time (640x240, LiFiMAX, 40 dB)",
-        "milliseconds per frame (median of 3, all cores)",
-        "path RMSE / CRLB",
+        (
+            "milliseconds per frame (median of 3, all cores), log scale",
+            "path RMSE / CRLB, log scale",
+        ),
         &series,
+        (Scale::Log10, Scale::Log10),
     )?;
     csv.write(&out.join("runtime.csv"))?;
     Ok(format!(
         "# runtime: error against run time\n\n{w}x{h} synthetic LiFiMAX frames (uniform delays over 10 ns, random \
          delay and gain per pixel, 40 dB SNR), every estimator at M = 4 and 16 on {threads} threads; seconds are the \
-         median of 3 runs, the error is path RMSE over the CRLB at the truth. Table: `runtime.csv`.\n\n\
+         median of 3 runs with each pixel's noise sigma given (as the daemon gives its noise model's), the error is path RMSE over the CRLB at the truth, over the valid pixels. Both axes are logarithmic; a point is drawn a pixel larger than the next series' so that \
+         points on one spot all show. Table: `runtime.csv`.\n\n\
          - ![runtime.png](runtime.png)\n"
     ))
 }

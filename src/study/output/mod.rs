@@ -1,6 +1,16 @@
 //! What every study writes: CSV tables, PNG plots (800 x 600, labelled axes with units and a
 //! legend) and a short summary.md.
 
+mod drawn;
+mod legend;
+mod map;
+
+use drawn::note;
+pub use drawn::{drawn_under, Drawn};
+use legend::{draw_legend, legend_height, Entry, EntryKind};
+pub use map::image_plot;
+#[cfg(test)]
+use map::COLOUR_BAR_W;
 use plotters::prelude::*;
 use std::path::{Path, PathBuf};
 
@@ -63,13 +73,54 @@ impl Csv {
     }
 }
 
-/// Format a number for a CSV cell (NaN stays "NaN").
+/// Format a number for a CSV cell (NaN stays "NaN", infinities are "inf" and "-inf").
 pub fn num(v: f64) -> String {
     if v.is_finite() {
         format!("{v:.6e}")
-    } else {
+    } else if v.is_nan() {
         "NaN".into()
+    } else if v > 0.0 {
+        "inf".into()
+    } else {
+        "-inf".into()
     }
+}
+
+/// A summary's comparison with the paper: one row per quantity, with the paper's value,
+/// ours in the paper's setting (on-grid truth), ours in the realistic one, and the verdict.
+pub fn paper_table(rows: &[[String; 5]]) -> String {
+    let mut t = String::from(
+        "| quantity | paper | ours, paper's setting | ours, realistic | verdict |\n|---|---|---|---|---|\n",
+    );
+    for r in rows {
+        t.push_str(&format!("| {} |\n", r.join(" | ")));
+    }
+    t
+}
+
+/// How a plot's y axis maps its values.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Scale {
+    Linear,
+    /// Decades: values are drawn at log10(v) and labelled with v; values <= 0 (an exact
+    /// zero error, say) have no place on it and are not drawn.
+    Log10,
+}
+
+impl Scale {
+    fn to_axis(self, v: f64) -> f64 {
+        match self {
+            Scale::Linear => v,
+            Scale::Log10 if v > 0.0 => v.log10(),
+            Scale::Log10 => f64::NAN,
+        }
+    }
+}
+
+/// The colour of series `k`, as stored in the PNG.
+fn rgb(k: usize) -> [u8; 3] {
+    let c = colour(k);
+    [c.0, c.1, c.2]
 }
 
 /// One series of a line plot.
@@ -100,42 +151,29 @@ fn colour(k: usize) -> RGBColor {
     PALETTE[k % PALETTE.len()]
 }
 
-/// Series `k`'s markers at `pts`: circles, triangles, squares or crosses, by `k / 10`.
-fn draw_markers(chart: &mut Chart, k: usize, pts: &[(f64, f64)]) -> Result<(), String> {
+/// Series `k`'s markers at `pts`: circles, triangles, squares or crosses, by `k / 10`,
+/// `grow` pixels larger than the usual 3 (so that a marker drawn later, smaller, on the
+/// same spot leaves a ring of this one showing).
+fn draw_markers(chart: &mut Chart, k: usize, pts: &[(f64, f64)], grow: i32) -> Result<(), String> {
     let c = colour(k);
     let e = |e: plotters::drawing::DrawingAreaErrorKind<_>| e.to_string();
     let p = pts.iter().copied();
+    let r = 3 + grow;
     match (k / PALETTE.len()) % 4 {
         0 => chart
-            .draw_series(p.map(|p| Circle::new(p, 3, c.filled())))
+            .draw_series(p.map(|p| Circle::new(p, r, c.filled())))
             .map(|_| ()),
         1 => chart
-            .draw_series(p.map(|p| TriangleMarker::new(p, 4, c.filled())))
+            .draw_series(p.map(|p| TriangleMarker::new(p, r + 1, c.filled())))
             .map(|_| ()),
         2 => chart
             .draw_series(
-                p.map(|p| EmptyElement::at(p) + Rectangle::new([(-3, -3), (3, 3)], c.filled())),
+                p.map(|p| EmptyElement::at(p) + Rectangle::new([(-r, -r), (r, r)], c.filled())),
             )
             .map(|_| ()),
         _ => chart
-            .draw_series(p.map(|p| Cross::new(p, 4, c.stroke_width(2))))
+            .draw_series(p.map(|p| Cross::new(p, r + 1, c.stroke_width(2))))
             .map(|_| ()),
-    }
-    .map_err(e)
-}
-
-/// Series `k`'s marker in the legend panel at `at` (pixels).
-fn legend_marker(panel: &Area, k: usize, at: (i32, i32)) -> Result<(), String> {
-    let c = colour(k);
-    let e = |e: plotters::drawing::DrawingAreaErrorKind<_>| e.to_string();
-    match (k / PALETTE.len()) % 4 {
-        0 => panel.draw(&Circle::new(at, 3, c.filled())),
-        1 => panel.draw(&TriangleMarker::new(at, 4, c.filled())),
-        2 => panel.draw(&Rectangle::new(
-            [(at.0 - 3, at.1 - 3), (at.0 + 3, at.1 + 3)],
-            c.filled(),
-        )),
-        _ => panel.draw(&Cross::new(at, 4, c.stroke_width(2))),
     }
     .map_err(e)
 }
@@ -156,71 +194,6 @@ fn tick(v: &f64) -> String {
     }
     let s = format!("{v:.4}");
     s.trim_end_matches('0').trim_end_matches('.').to_string()
-}
-
-/// Height of the legend panel under the chart for `n` entries in two columns, pixels.
-fn legend_height(n: usize) -> u32 {
-    if n == 0 {
-        0
-    } else {
-        12 + 18 * n.div_ceil(2) as u32
-    }
-}
-
-/// An entry of the legend panel: its label, colour, and whether it is a line with markers
-/// (series `k`'s marker), a thin line (a bound) or a filled box.
-struct Entry {
-    label: String,
-    k: usize,
-    kind: EntryKind,
-}
-
-#[derive(Clone, Copy, PartialEq)]
-enum EntryKind {
-    Marked,
-    Thin,
-    Filled,
-}
-
-/// The legend in its own panel under the chart, never over the data: two columns of
-/// entries, each its sample (line, marker or box) and its label.
-fn draw_legend(panel: &Area, entries: &[Entry]) -> Result<(), String> {
-    let e = |e: plotters::drawing::DrawingAreaErrorKind<_>| e.to_string();
-    let (w, _) = panel.dim_in_pixel();
-    let col_w = (w as i32 - 40) / 2;
-    for (i, entry) in entries.iter().enumerate() {
-        let x = 30 + (i % 2) as i32 * col_w;
-        let y = 12 + (i / 2) as i32 * 18;
-        let c = colour(entry.k);
-        match entry.kind {
-            EntryKind::Filled => panel
-                .draw(&Rectangle::new(
-                    [(x, y - 5), (x + 22, y + 5)],
-                    c.mix(0.5).filled(),
-                ))
-                .map_err(e)?,
-            kind => {
-                let width = if kind == EntryKind::Thin { 1 } else { 2 };
-                panel
-                    .draw(&PathElement::new(
-                        vec![(x, y), (x + 22, y)],
-                        c.stroke_width(width),
-                    ))
-                    .map_err(e)?;
-                if kind == EntryKind::Marked {
-                    legend_marker(panel, entry.k, (x + 11, y))?;
-                }
-            }
-        }
-        panel
-            .draw(&Text::new(
-                entry.label.clone(),
-                (x + 30, y - 7),
-                ("sans-serif", 13).into_font(),
-            ))
-            .map_err(e)?;
-    }
-    Ok(())
 }
 
 fn save_png(path: &Path, buf: &[u8]) -> Result<(), OutputError> {
@@ -280,9 +253,24 @@ fn axes<'a, 'b>(
     title: &str,
     xr: (f64, f64),
     yr: (f64, f64),
-    x_label: &str,
-    y_label: &str,
+    (x_label, y_label): (&str, &str),
+    (x_scale, scale): (Scale, Scale),
 ) -> Result<Chart<'a, 'b>, String> {
+    // A log axis's ticks fall every fifth of a decade or so: two significant digits
+    // (1, 1.6, 2.5, 4, 6.3, 10) say where they are.
+    let decade = |v: &f64| {
+        let x = 10f64.powf(*v);
+        let digits = 1 - x.abs().log10().floor() as i32;
+        let r = 10f64.powi(digits);
+        tick(&((x * r).round() / r))
+    };
+    let pick = |s: Scale| -> &dyn Fn(&f64) -> String {
+        if s == Scale::Log10 {
+            &decade
+        } else {
+            &tick
+        }
+    };
     let mut chart = ChartBuilder::on(root)
         .caption(title, ("sans-serif", 22))
         .margin(12)
@@ -294,37 +282,82 @@ fn axes<'a, 'b>(
         .configure_mesh()
         .x_desc(x_label)
         .y_desc(y_label)
-        .x_label_formatter(&tick)
-        .y_label_formatter(&tick)
+        .x_label_formatter(pick(x_scale))
+        .y_label_formatter(pick(scale))
         .label_style(("sans-serif", 14))
         .draw()
         .map_err(|e| e.to_string())?;
     Ok(chart)
 }
 
-/// A line plot of `series` with titled, unit-labelled axes and a legend under it.
+/// A line plot of `series` with titled, unit-labelled axes (y on `scale`) and a legend
+/// under it.
 pub fn line_plot(
     path: &Path,
     title: &str,
-    x_label: &str,
-    y_label: &str,
+    labels: (&str, &str),
     series: &[Series],
+    scale: Scale,
 ) -> Result<(), OutputError> {
+    line_plot_on(path, title, labels, series, (Scale::Linear, scale))
+}
+
+/// [`line_plot`] with the x axis on a scale too (decades on both, for data spanning them).
+pub fn line_plot_on(
+    path: &Path,
+    title: &str,
+    (x_label, y_label): (&str, &str),
+    series: &[Series],
+    (x_scale, scale): (Scale, Scale),
+) -> Result<(), OutputError> {
+    // Unlabelled series (the eye diagram's traces after the first) have no entry.
+    let labelled = series.iter().filter(|s| !s.label.is_empty()).count();
+    let data_rows = PLOT_SIZE.1 - legend_height(labelled);
+    let on_axes = |s: &Series| -> Vec<(f64, f64)> {
+        s.points
+            .iter()
+            .map(|p| (x_scale.to_axis(p.0), scale.to_axis(p.1)))
+            .filter(|p| p.0.is_finite() && p.1.is_finite())
+            .collect()
+    };
+    // A series with nothing to draw (no valid estimate at all, say) is named in the title
+    // rather than left to look hidden.
+    let empty: Vec<&str> = series
+        .iter()
+        .filter(|s| !s.label.is_empty() && on_axes(s).is_empty())
+        .map(|s| s.label.as_str())
+        .collect();
+    let title = if empty.is_empty() {
+        title.to_string()
+    } else {
+        format!("{title} (no data: {})", empty.join(", "))
+    };
+    let title = title.as_str();
     render(path, |root| {
-        let xr = range(series.iter().flat_map(|s| s.points.iter().map(|p| p.0)));
-        let yr = range(series.iter().flat_map(|s| s.points.iter().map(|p| p.1)));
-        // Unlabelled series (the eye diagram's traces after the first) have no entry.
-        let labelled = series.iter().filter(|s| !s.label.is_empty()).count();
-        let (top, panel) = root.split_vertically(PLOT_SIZE.1 - legend_height(labelled));
-        let mut chart = axes(&top, title, xr, yr, x_label, y_label)?;
-        for (k, s) in series.iter().enumerate() {
-            let color = colour(k);
-            let pts: Vec<(f64, f64)> = s
-                .points
+        let xr = range(
+            series
                 .iter()
-                .copied()
-                .filter(|p| p.0.is_finite() && p.1.is_finite())
-                .collect();
+                .flat_map(|s| on_axes(s).into_iter().map(|p| p.0)),
+        );
+        let yr = range(
+            series
+                .iter()
+                .flat_map(|s| on_axes(s).into_iter().map(|p| p.1)),
+        );
+        let (top, panel) = root.split_vertically(data_rows);
+        let mut chart = axes(&top, title, xr, yr, (x_label, y_label), (x_scale, scale))?;
+        // Lone points (one per series, as in the runtime plot) are drawn after the lines,
+        // so no line covers them, and each a pixel larger than the next, so that points on
+        // one spot all show.
+        let lone = series.iter().filter(|s| s.points.len() == 1).count();
+        let mut lone_seen = 0;
+        let (single, lines): (Vec<_>, Vec<_>) = series
+            .iter()
+            .enumerate()
+            .partition(|(_, s)| s.points.len() == 1);
+        for (k, s) in lines.into_iter().chain(single) {
+            let color = colour(k);
+            let pts = on_axes(s);
             let style = if s.bound {
                 color.stroke_width(1)
             } else {
@@ -334,7 +367,13 @@ pub fn line_plot(
                 .draw_series(LineSeries::new(pts.clone(), style))
                 .map_err(|e| e.to_string())?;
             if !s.bound {
-                draw_markers(&mut chart, k, &pts)?;
+                let grow = if s.points.len() == 1 {
+                    lone.saturating_sub(1 + lone_seen) as i32
+                } else {
+                    0
+                };
+                lone_seen += usize::from(s.points.len() == 1);
+                draw_markers(&mut chart, k, &pts, grow)?;
             }
         }
         let entries: Vec<Entry> = series
@@ -352,22 +391,50 @@ pub fn line_plot(
             })
             .collect();
         draw_legend(&panel, &entries)
-    })
+    })?;
+    note(Drawn {
+        path: path.to_owned(),
+        series: series
+            .iter()
+            .enumerate()
+            .filter(|(_, s)| !on_axes(s).is_empty())
+            .map(|(k, s)| (s.label.clone(), rgb(k)))
+            .collect(),
+        data_rows,
+    });
+    Ok(())
 }
 
 /// One box-plot series: its label and (x, [min, q1, median, q3, max]) per box.
 pub type BoxSeries = (String, Vec<(f64, [f64; 5])>);
 
 /// Box plots at x positions: (x, [min, q1, median, q3, max]) per series, drawn as whiskers
-/// and boxes; `lines` (e.g. the CRLB) are overlaid.
+/// and boxes; `lines` (e.g. the CRLB) are overlaid; y on `scale` (a box with a value the
+/// scale cannot place is not drawn).
 pub fn box_plot(
     path: &Path,
     title: &str,
-    x_label: &str,
-    y_label: &str,
-    boxes: &[BoxSeries],
-    lines: &[Series],
+    (x_label, y_label): (&str, &str),
+    (boxes, lines): (&[BoxSeries], &[Series]),
+    scale: Scale,
 ) -> Result<(), OutputError> {
+    let boxes: Vec<BoxSeries> = boxes
+        .iter()
+        .map(|(label, pts)| {
+            let pts = pts.iter().map(|(x, q)| (*x, q.map(|v| scale.to_axis(v))));
+            (label.clone(), pts.collect())
+        })
+        .collect();
+    let lines: Vec<Series> = lines
+        .iter()
+        .map(|s| Series {
+            label: s.label.clone(),
+            points: s.points.iter().map(|p| (p.0, scale.to_axis(p.1))).collect(),
+            bound: s.bound,
+        })
+        .collect();
+    let entries_n = boxes.len() + lines.len();
+    let data_rows = PLOT_SIZE.1 - legend_height(entries_n);
     render(path, |root| {
         let xr = range(boxes.iter().flat_map(|b| b.1.iter().map(|p| p.0)));
         let yr = range(
@@ -376,16 +443,30 @@ pub fn box_plot(
                 .flat_map(|b| b.1.iter().flat_map(|p| p.1))
                 .chain(lines.iter().flat_map(|l| l.points.iter().map(|p| p.1))),
         );
-        let entries_n = boxes.len() + lines.len();
-        let (top, panel) = root.split_vertically(PLOT_SIZE.1 - legend_height(entries_n));
-        let mut chart = axes(&top, title, xr, yr, x_label, y_label)?;
+        let (top, panel) = root.split_vertically(data_rows);
+        let mut chart = axes(
+            &top,
+            title,
+            xr,
+            yr,
+            (x_label, y_label),
+            (Scale::Linear, scale),
+        )?;
         let n = boxes.len().max(1) as f64;
         let dx = (xr.1 - xr.0) / 60.0;
         let e = |e: plotters::drawing::DrawingAreaErrorKind<_>| e.to_string();
         for (k, (_, pts)) in boxes.iter().enumerate() {
             let color = colour(k);
             let shift = (k as f64 - (n - 1.0) / 2.0) * dx * 1.2;
-            for &(x, q) in pts.iter().filter(|(_, q)| q.iter().all(|v| v.is_finite())) {
+            // A minimum the scale cannot place (an exact zero on a log axis) leaves the
+            // whisker starting at the first quartile; nothing is drawn at a made-up value.
+            for &(x, mut q) in pts
+                .iter()
+                .filter(|(_, q)| q[1..].iter().all(|v| v.is_finite()))
+            {
+                if !q[0].is_finite() {
+                    q[0] = q[1];
+                }
                 let x = x + shift;
                 chart
                     .draw_series(std::iter::once(Rectangle::new(
@@ -431,105 +512,20 @@ pub fn box_plot(
             }))
             .collect();
         draw_legend(&panel, &entries)
-    })
-}
-
-/// Width of an image plot's colour bar panel, pixels.
-const COLOUR_BAR_W: u32 = 110;
-
-/// The colour of the false-colour maps at `t` in [0, 1] (clamped): blue to red.
-fn map_colour(t: f64) -> RGBAColor {
-    HSLColor(0.66 * (1.0 - t.clamp(0.0, 1.0)), 0.9, 0.5).to_rgba()
-}
-
-/// A vertical colour bar from `lo` (bottom) to `hi` (top) with its values and unit.
-fn colour_bar(panel: &Area, lo: f64, hi: f64, unit: &str) -> Result<(), String> {
-    let e = |e: plotters::drawing::DrawingAreaErrorKind<_>| e.to_string();
-    let (top, bottom) = (70, PLOT_SIZE.1 as i32 - 70);
-    let steps = 200;
-    for s in 0..steps {
-        let y0 = bottom - (bottom - top) * (s + 1) / steps;
-        let y1 = bottom - (bottom - top) * s / steps;
-        let t = (s as f64 + 0.5) / steps as f64;
-        panel
-            .draw(&Rectangle::new(
-                [(10, y0), (30, y1)],
-                map_colour(t).filled(),
-            ))
-            .map_err(e)?;
-    }
-    let font = ("sans-serif", 13).into_font();
-    for (v, y) in [
-        (hi, top),
-        (0.5 * (lo + hi), (top + bottom) / 2),
-        (lo, bottom),
-    ] {
-        panel
-            .draw(&Text::new(tick(&v), (36, y - 7), font.clone()))
-            .map_err(e)?;
-    }
-    panel
-        .draw(&Text::new(unit.to_string(), (10, top - 30), font))
-        .map_err(e)
-}
-
-/// A false-colour image of `values` (row-major `width` x `height`), NaN drawn grey, with a
-/// title and a colour bar of the value range (1st to 99th percentile) in `unit`.
-pub fn image_plot(
-    path: &Path,
-    title: &str,
-    unit: &str,
-    width: usize,
-    height: usize,
-    values: &[f64],
-) -> Result<(), OutputError> {
-    render(path, |root| {
-        // Colours span the 1st to 99th percentile, so a few outliers do not wash out the map.
-        let mut v: Vec<f64> = values.iter().copied().filter(|x| x.is_finite()).collect();
-        v.sort_by(f64::total_cmp);
-        let at = |p: f64| {
-            v.get(((v.len().max(1) - 1) as f64 * p) as usize)
-                .copied()
-                .unwrap_or(f64::NAN)
-        };
-        let (lo, hi) = range([at(0.01), at(0.99)].into_iter());
-        let caption = format!("{title} (grey = invalid)");
-        let (map, bar) = root.split_horizontally(PLOT_SIZE.0 - COLOUR_BAR_W);
-        colour_bar(&bar, lo, hi, unit)?;
-        let mut chart = ChartBuilder::on(&map)
-            .caption(caption, ("sans-serif", 18))
-            .margin(12)
-            .x_label_area_size(40)
-            .y_label_area_size(50)
-            .build_cartesian_2d(0.0..width as f64, height as f64..0.0)
-            .map_err(|e| e.to_string())?;
-        chart
-            .configure_mesh()
-            .disable_mesh()
-            .x_desc("column (pixel)")
-            .y_desc("row (pixel)")
-            .x_label_formatter(&tick)
-            .y_label_formatter(&tick)
-            .label_style(("sans-serif", 13))
-            .draw()
-            .map_err(|e| e.to_string())?;
-        let cells = (0..height)
-            .flat_map(|r| (0..width).map(move |c| (r, c)))
-            .map(|(r, c)| {
-                let v = values[r * width + c];
-                let color = if v.is_finite() {
-                    map_colour((v - lo) / (hi - lo))
-                } else {
-                    RGBColor(160, 160, 160).to_rgba()
-                };
-                Rectangle::new(
-                    [(c as f64, r as f64), (c as f64 + 1.0, r as f64 + 1.0)],
-                    color.filled(),
-                )
-            });
-        chart.draw_series(cells).map_err(|e| e.to_string())?;
-        Ok(())
-    })
+    })?;
+    let labels = boxes
+        .iter()
+        .map(|b| &b.0)
+        .chain(lines.iter().map(|l| &l.label));
+    note(Drawn {
+        path: path.to_owned(),
+        series: labels
+            .enumerate()
+            .map(|(k, l)| (l.clone(), rgb(k)))
+            .collect(),
+        data_rows,
+    });
+    Ok(())
 }
 
 /// Quartiles [min, q1, median, q3, max] of finite values (NaN if none).

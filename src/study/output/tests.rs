@@ -18,7 +18,7 @@ fn every_series_shows_and_the_legend_stays_out_of_the_data() {
             bound: k == 11,
         })
         .collect();
-    line_plot(&path, "t", "x", "y", &series).unwrap();
+    line_plot(&path, "t", ("x", "y"), &series, Scale::Linear).unwrap();
     let img = pixels(&path);
     let split = PLOT_SIZE.1 - legend_height(series.len());
     let has = |c: RGBColor, rows: std::ops::Range<u32>| {
