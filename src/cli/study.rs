@@ -2,7 +2,7 @@
 
 use super::CliError;
 use crate::study::{run as run_study, Size, STUDIES};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -39,21 +39,14 @@ pub fn run(a: Args) -> Result<(), CliError> {
             a.out.clone()
         };
         let t = std::time::Instant::now();
-        let summary =
-            run_study(name, &dir, size, a.seed).map_err(|e| CliError::Failed(e.to_string()))?;
+        run_study(name, &dir, size, a.seed).map_err(|e| CliError::Failed(e.to_string()))?;
         eprintln!(
             "pptof: study {name} done in {:.1} s -> {}",
             t.elapsed().as_secs_f64(),
             dir.display()
         );
         if names.len() > 1 {
-            index.push_str(&format!("## [{name}]({name}/summary.md)\n\n"));
-            for line in summary.lines().filter(|l| l.starts_with("- ![")) {
-                let rel = line.replacen("](", &format!("]({name}/"), 1);
-                index.push_str(&rel);
-                index.push('\n');
-            }
-            index.push('\n');
+            index.push_str(&index_entry(name, &dir).map_err(|e| CliError::Failed(e.to_string()))?);
         }
     }
     if names.len() > 1 {
@@ -66,4 +59,38 @@ pub fn run(a: Args) -> Result<(), CliError> {
         start.elapsed().as_secs_f64()
     );
     Ok(())
+}
+
+/// A study's part of `index.md`: its summary and every PNG in its folder, by name.
+fn index_entry(name: &str, dir: &Path) -> std::io::Result<String> {
+    let mut pngs: Vec<String> = std::fs::read_dir(dir)?
+        .filter_map(|e| e.ok())
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|f| f.ends_with(".png"))
+        .collect();
+    pngs.sort();
+    let mut s = format!("## [{name}]({name}/summary.md)\n\n");
+    for f in pngs {
+        s.push_str(&format!("- ![{f}]({name}/{f})\n"));
+    }
+    s.push('\n');
+    Ok(s)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_index_lists_every_image_of_a_study() {
+        let dir = tempfile::tempdir().unwrap();
+        for f in ["b.png", "a.png", "table.csv", "summary.md"] {
+            std::fs::write(dir.path().join(f), b"x").unwrap();
+        }
+        let entry = index_entry("scene", dir.path()).unwrap();
+        assert_eq!(
+            entry,
+            "## [scene](scene/summary.md)\n\n- ![a.png](scene/a.png)\n- ![b.png](scene/b.png)\n\n"
+        );
+    }
 }

@@ -7,7 +7,7 @@
 //! with its square root and drops the 1/2; we use the standard Q-function,
 //! Q(x) = erfc(x / sqrt 2) / 2, with BER = Q(sqrt SNR) for on-off keying at electrical SNR.
 
-use super::output::{line_plot, num, Csv, OutputError, Scale, Series};
+use super::output::{line_plot, num, paper_table, Csv, OutputError, Scale, Series};
 use super::Size;
 use hw_sim::channel::LosLink;
 use hw_sim::openvlc::OpenVlc;
@@ -128,6 +128,7 @@ pub fn run(out: &Path, size: Size, seed: u64) -> Result<String, OutputError> {
     let mut csv = Csv::new(&COLUMNS);
     let (mut snr_pts, mut ber_pts, mut thr_pts) = (Vec::new(), Vec::new(), Vec::new());
     let noise_w = NEP_W_PER_RTHZ * BANDWIDTH_HZ.sqrt();
+    let mut at_1m = None;
     for k in 1..=40 {
         let d = 0.1 * k as f64;
         let pr = P_T * link.eta(d);
@@ -146,6 +147,12 @@ pub fn run(out: &Path, size: Size, seed: u64) -> Result<String, OutputError> {
             ber_pts.push((d, ber));
         }
         thr_pts.push((d, thr / 1e3));
+        if k == 10 {
+            // The paper's formula as written: erfc(SNR / sqrt 2), the SNR where sqrt SNR
+            // belongs (it underflows to 0 past an SNR of about 38).
+            let paper_ber = erfc(snr / std::f64::consts::SQRT_2);
+            at_1m = Some((10.0 * snr.log10(), ber, paper_ber, thr));
+        }
     }
     line_plot(
         &out.join("link_snr.png"),
@@ -161,10 +168,7 @@ pub fn run(out: &Path, size: Size, seed: u64) -> Result<String, OutputError> {
     let near = ber_pts.first().map_or(f64::NAN, |p| p.0);
     line_plot(
         &out.join("link_ber.png"),
-        &format!(
-            "Manchester OOK: bit error rate ({} m on; below 1e-12 not drawn)",
-            num(near)
-        ),
+        &format!("Manchester OOK: bit error rate ({near:.1} m on; below 1e-12 not drawn)"),
         ("distance (m)", "BER = Q(sqrt SNR), log scale"),
         &[Series {
             label: "standard Q-function".into(),
@@ -194,6 +198,27 @@ pub fn run(out: &Path, size: Size, seed: u64) -> Result<String, OutputError> {
     let w = src.light();
     let spb = src.samples_per_bit;
     let mut eye_csv = Csv::new(&EYE_COLUMNS);
+    let mut rows = Vec::new();
+    if let Some((snr_db, ber, paper_ber, thr)) = at_1m {
+        rows.push([
+            "Fig. 11: BER at 1 m".to_string(),
+            "BER = Q_f(sqrt SNR), Q_f = erfc(SNR / sqrt 2); no value in the text".into(),
+            format!("{paper_ber:.1e} (its formula, SNR {snr_db:.1} dB)"),
+            format!("{ber:.1e} (standard Q)"),
+            "differs by design: the paper's formula is not a probability law".into(),
+        ]);
+        rows.push([
+            "Fig. 11: throughput at 1 m".to_string(),
+            "400 kbit/s (Table I)".into(),
+            "-".into(),
+            format!("{:.1} kbit/s", thr / 1e3),
+            if thr >= 0.99 * RATE_BPS {
+                "reproduced: the full rate".into()
+            } else {
+                "not reproduced: frames lost".into()
+            },
+        ]);
+    }
     let (mut vertical, mut horizontal) = (Vec::new(), Vec::new());
     let mut images = String::new();
     for (k, &d) in EYE_DISTANCES_M.iter().enumerate() {
@@ -210,6 +235,14 @@ pub fn run(out: &Path, size: Size, seed: u64) -> Result<String, OutputError> {
             num(h_open * bit_ns),
         ]);
         vertical.push((d, v_open));
+        let (v_clean, h_clean) = eye_openings(&w.samples, &w.samples, spb);
+        rows.push([
+            format!("Fig. 12: eye at {d} m"),
+            "vertical and horizontal openings (figure only)".into(),
+            format!("noiseless: vertical {v_clean:.2}, horizontal {h_clean:.2} bit"),
+            format!("link noise: vertical {v_open:.2}, horizontal {h_open:.2} bit"),
+            "no number in the paper's text to compare".into(),
+        ]);
         horizontal.push((d, h_open));
         let mut eye: Vec<Series> = noisy
             .chunks(2 * spb)
@@ -225,14 +258,13 @@ pub fn run(out: &Path, size: Size, seed: u64) -> Result<String, OutputError> {
             })
             .collect();
         if let Some(first) = eye.first_mut() {
-            first.label = format!("40 traces at {} m", num(d));
+            first.label = format!("40 traces at {d} m");
         }
-        let name = format!("eye_{}m.png", num(d));
+        let name = format!("eye_{d:.1}m.png");
         line_plot(
             &out.join(&name),
             &format!(
-                "OpenVLC eye at {} m: vertical {}, horizontal {} bit",
-                num(d),
+                "OpenVLC eye at {d} m: vertical {}, horizontal {} bit",
                 fmt2(v_open),
                 fmt2(h_open)
             ),
@@ -269,9 +301,10 @@ pub fn run(out: &Path, size: Size, seed: u64) -> Result<String, OutputError> {
         probability law; throughput = 400 kbit/s x the success rate of 1024-bit frames. The eye diagrams fold the \
         simulated waveform (LED tau 50 ns) with the link's noise at 0.5, 1, 1.5 and 2 m (the paper's text does not \
         give Fig. 12's distances); `eye.csv` has their vertical and horizontal openings (mu +- 3 sigma of the ones \
-        and zeros at each phase of the bit). Tables: `link.csv`, `eye.csv`.\n\n\
+        and zeros at each phase of the bit). Tables: `link.csv`, `eye.csv`.\n\n## Against the paper\n\n{}\n\
         - ![link_snr.png](link_snr.png)\n- ![link_ber.png](link_ber.png)\n- ![link_throughput.png](link_throughput.png)\n\
-        - ![eye_openings.png](eye_openings.png)\n{images}"
+        - ![eye_openings.png](eye_openings.png)\n{images}",
+        paper_table(&rows)
     ))
 }
 

@@ -13,7 +13,7 @@ use hw_sim::units::SPEED_OF_LIGHT;
 use std::path::Path;
 
 /// Columns of `parametric.csv`.
-pub const COLUMNS: [&str; 8] = [
+pub const COLUMNS: [&str; 10] = [
     "source",
     "model",
     "fit_from_s",
@@ -22,6 +22,8 @@ pub const COLUMNS: [&str; 8] = [
     "converged",
     "depth_rmse_m_noiseless",
     "depth_rmse_m_40db",
+    "valid_fraction_noiseless",
+    "valid_fraction_40db",
 ];
 
 pub fn run(out: &Path, size: Size, seed: u64) -> Result<String, OutputError> {
@@ -60,31 +62,44 @@ pub fn run(out: &Path, size: Size, seed: u64) -> Result<String, OutputError> {
             .enumerate()
         {
             let f = fit(model, &r, lo, hi);
-            let (r2, conv, rm0, rm40) = match &f {
+            let (r2, conv, (rm0, v0), (rm40, v40)) = match &f {
                 Some(f) => {
                     let curve = f.reference(4096).ok();
                     let plan = curve
                         .as_ref()
                         .and_then(|c| MlPlan::new(c, &delays, &MlParams::default()).ok());
-                    let rmse = |snr: Option<f64>| -> f64 {
-                        let Some(plan) = &plan else { return f64::NAN };
+                    // RMSE over the valid estimates and their fraction (NaN if none is valid).
+                    // Both runs tell the estimator the noise of a 40 dB measurement: with
+                    // M = 4 and three unknowns its own residual has one degree of freedom
+                    // and gives no bound, so it would mark every pixel invalid.
+                    let rmse = |snr: Option<f64>| -> (f64, f64) {
+                        let Some(plan) = &plan else {
+                            return (f64::NAN, 0.0);
+                        };
                         let mut scratch = vec![0.0; plan.scratch_len()];
                         let mut rng = Rng::new(seed);
                         let mut se = 0.0;
                         let mut k = 0;
                         for _ in 0..scenarios {
                             let tau = -r.peak_lag() + (0.2 + 0.6 * rng.uniform()) * span;
+                            let (noisy, sigma) =
+                                measure(&r, &delays, tau, 1.0, 0.0, 40.0, &mut rng);
                             let m = match snr {
-                                Some(s) => measure(&r, &delays, tau, 1.0, 0.0, s, &mut rng).0,
+                                Some(_) => noisy,
                                 None => delays.iter().map(|&s| r.eval(s - tau)).collect(),
                             };
-                            let e = plan.estimate(&m, None, &mut scratch);
+                            let e = plan.estimate(&m, Some(sigma), &mut scratch);
                             if matches!(e.validity, Validity::Valid | Validity::PeakOutsideWindow) {
                                 se += (e.path_m - tau * SPEED_OF_LIGHT).powi(2);
                                 k += 1;
                             }
                         }
-                        (se / k.max(1) as f64).sqrt()
+                        let rmse = if k == 0 {
+                            f64::NAN
+                        } else {
+                            (se / k as f64).sqrt()
+                        };
+                        (rmse, k as f64 / scenarios as f64)
                     };
                     // Fits that match the curve lie on one another: each model's markers sit at
                     // its own third of the steps, so every one shows; their differences are
@@ -106,7 +121,7 @@ pub fn run(out: &Path, size: Size, seed: u64) -> Result<String, OutputError> {
                     });
                     (f.r_squared, f.converged, rmse(None), rmse(Some(40.0)))
                 }
-                None => (f64::NAN, false, f64::NAN, f64::NAN),
+                None => (f64::NAN, false, (f64::NAN, 0.0), (f64::NAN, 0.0)),
             };
             csv.push(vec![
                 source.name().into(),
@@ -117,27 +132,46 @@ pub fn run(out: &Path, size: Size, seed: u64) -> Result<String, OutputError> {
                 conv.to_string(),
                 num(rm0),
                 num(rm40),
+                num(v0),
+                num(v40),
             ]);
             lines.push_str(&format!(
-                "- {} {}: R^2 = {r2:.6}; depth RMSE with it as the reference, M = 4: {:.4} m noiseless, {:.4} m at 40 dB\n",
+                "- {} {}: R^2 = {r2:.6}; depth RMSE with it as the reference, M = 4: {:.4} m noiseless ({:.0} % valid), \
+                 {:.4} m at 40 dB ({:.0} % valid)\n",
                 source.name(),
                 model.name(),
                 rm0,
-                rm40
+                100.0 * v0,
+                rm40,
+                100.0 * v40
             ));
-            let verdict = if r2 >= 0.9999 {
+            let fit_verdict = if r2 >= 0.9999 {
                 "reproduced: R^2 at least 0.9999"
             } else if r2 >= 0.999 {
                 "close: R^2 between 0.999 and 0.9999"
             } else {
                 "not reproduced: the model does not fit this curve"
             };
+            let verdict = if v40 == 0.0 {
+                format!(
+                    "{fit_verdict}; no depth: every estimate is flagged, the sweep's window fixes no \
+                     delay on this lobe"
+                )
+            } else {
+                fit_verdict.to_string()
+            };
             rows.push([
                 format!("{} {}", source.name(), model.name()),
                 "R^2 = 0.9999 in almost all cases; depth up to a constant".into(),
-                format!("R^2 = {r2:.5}; noiseless depth RMSE {rm0:.4} m"),
-                format!("depth RMSE {rm40:.4} m at 40 dB"),
-                verdict.into(),
+                format!(
+                    "R^2 = {r2:.5}; noiseless depth RMSE {rm0:.4} m ({:.0} % valid)",
+                    100.0 * v0
+                ),
+                format!(
+                    "depth RMSE {rm40:.4} m at 40 dB ({:.0} % valid)",
+                    100.0 * v40
+                ),
+                verdict,
             ]);
             progress.tick();
         }

@@ -3,7 +3,7 @@
 //! 20 mm worst case. Both lamps: the default OpenVLC bench and its LiFiMAX version.
 
 use super::common::estimate_simulated;
-use super::output::{image_plot, num, Csv, OutputError};
+use super::output::{image_plot, num, paper_table, Csv, OutputError};
 use super::progress::Progress;
 use super::Size;
 use crate::depth::accuracy::{Accuracy, Outputs, Truth};
@@ -58,6 +58,8 @@ pub fn run(out: &Path, size: Size, seed: u64) -> Result<String, OutputError> {
     ];
     let mut csv = Csv::new(&COLUMNS);
     let mut progress = Progress::new("scene", runs.len());
+    // (lamp, M, valid fraction, median, p99 and worst |z error|, within 3 CRLB) per run.
+    let mut results = Vec::new();
     let mut lines = String::new();
     for (k, (lamp, text, delays_ns)) in runs.iter().enumerate() {
         let cfg = SceneConfig::parse(&shrink(text), Path::new(&format!("{lamp}-25cm.toml")))
@@ -211,14 +213,60 @@ pub fn run(out: &Path, size: Size, seed: u64) -> Result<String, OutputError> {
             100.0 * w3,
         ));
         let _ = k;
+        results.push((
+            lamp,
+            delays.len(),
+            valid,
+            pick(0.5),
+            acc.quantile(0.99),
+            errs.last().copied(),
+            w3,
+        ));
         progress.tick();
     }
     csv.write(&out.join("scene.csv"))?;
+    let mm = |v: Option<f64>| {
+        v.filter(|v| v.is_finite())
+            .map_or("-".into(), |v| format!("{:.1} mm", v * 1e3))
+    };
+    let rows: Vec<[String; 5]> = results
+        .iter()
+        .filter(|r| r.1 == 4)
+        .map(|&(lamp, m, valid, median, p99, worst, w3)| {
+            let realistic = results
+                .iter()
+                .find(|r| r.0 == lamp && r.1 > m)
+                .map_or("-".into(), |r| {
+                    format!("M = {}: worst {}, p99 {}, median {}", r.1, mm(r.5), mm(r.4), mm(Some(r.3)))
+                });
+            let verdict = match worst {
+                _ if valid == 0.0 => "not reproduced: no valid pixel (the lobe is too wide for the window)".into(),
+                Some(x) if x <= 0.020 => "reproduced: worst within 20 mm".to_string(),
+                Some(x) => format!(
+                    "not reproduced: worst {:.0} mm; {:.1} % of valid paths within 3 of their reported CRLB",
+                    x * 1e3,
+                    100.0 * w3
+                ),
+                None => "not reproduced: no valid pixel".into(),
+            };
+            [
+                format!("{lamp} bench, Boehler star at 25 cm"),
+                "worst 20 mm (M = 4 uniform, real bench)".into(),
+                format!("M = 4: worst {}, p99 {}, median {}, {:.0} % valid", mm(worst), mm(p99), mm(Some(median)), 100.0 * valid),
+                realistic,
+                verdict,
+            ]
+        })
+        .collect();
+    let table = paper_table(&rows);
     Ok(format!(
         "# scene (Fig. 13)\n\nThe Boehler star 25 cm from the camera on the simulated bench (the paper's geometry), \
          sensor noise (shot, read, 12-bit ADC), `ml` with the model's reference and the sensor noise model \
          (light test and correlation test at 1e-6 per pixel, fit test at 1e-4), depth by eq. 22. Flagged pixels \
          (no light: the spokes' shadow; no signal: a modulation too faint or a lobe too wide for the window) are \
-         left out of the errors and drawn grey. Table: `scene.csv`; point clouds: `cloud_*.ply`.\n\n{lines}"
+         left out of the errors and drawn grey. Table: `scene.csv`; point clouds: `cloud_*.ply`.\n\n## Against the paper\n\n\
+         The paper's setting is its own: four uniform delays; the realistic column adds delays (16). A real \
+         bench's worst case is not a simulated one's; what the simulation can check is that each valid pixel is \
+         where its reported bound says (`path_within_3crlb`, the confidence figures).\n\n{table}\n{lines}"
     ))
 }

@@ -133,7 +133,9 @@ pub fn run(out: &Path, size: Size, seed: u64) -> Result<String, OutputError> {
          true delay on its sample grid, and `ml` with off-grid delays (OpenVLC over 600 ns, LiFiMAX over 10 ns). \
          Flagged pixels (no signal) are left out and counted in `snr.csv`; where every estimate is exact the depth \
          SNR is infinite (`inf` in the table, no point in the plot).\n\n## Against the paper\n\nThe paper's Fig. 8 (OpenVLC) shows the estimated-depth \
-         SNR constant above 0 dB of measurement SNR. Each row gives the depth SNR at 0, 20 and 100 dB.\n\n{table}\n{lines}"
+         SNR constant above 0 dB of measurement SNR. Each row gives the depth SNR at 0, 20 and 100 dB. The paper's \
+         estimator plateaus where its inner product is biased (see `rmse`): the error stops falling with the noise \
+         at the bias; `ml` has no bias and rises 10 dB per 10 dB.\n\n{table}\n{lines}"
     ))
 }
 
@@ -148,6 +150,8 @@ fn at(pts: &[(f64, f64)], snr: f64) -> f64 {
 fn show(v: f64) -> String {
     if v.is_infinite() {
         "exact".into()
+    } else if v.is_nan() {
+        "all flagged".into()
     } else {
         format!("{v:.0}")
     }
@@ -181,7 +185,7 @@ fn table_rows(cells: &[(Cell, Vec<(f64, f64)>)]) -> Vec<[String; 5]> {
                         .to_string()
                 } else if (p100 - p20).abs() <= 3.0 {
                     format!(
-                        "reproduced: constant within {:.1} dB from 20 dB up",
+                        "reproduced: constant within {:.1} dB from 20 dB up, at the bias of eq. 18",
                         (p100 - p20).abs()
                     )
                 } else {

@@ -187,7 +187,7 @@ fn tick(v: &f64) -> String {
     }
     let a = v.abs();
     if !(1e-3..1e6).contains(&a) {
-        return format!("{v:.1e}");
+        return format!("{v:.1e}").replace(".0e", "e");
     }
     if (v - v.round()).abs() < 1e-9 * a.max(1.0) {
         return format!("{}", v.round() as i64);

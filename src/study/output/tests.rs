@@ -41,6 +41,7 @@ fn integer_ticks_have_no_decimal_point() {
     assert_eq!(tick(&0.25), "0.25");
     assert_eq!(tick(&0.0), "0");
     assert_eq!(tick(&2.5e-5), "2.5e-5");
+    assert_eq!(tick(&1e-4), "1e-4");
 }
 
 #[test]
