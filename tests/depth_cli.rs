@@ -461,3 +461,46 @@ fn calibrate_over_a_plane_then_depth_with_the_calibrated_reference() {
     assert_eq!(o.status.code(), Some(2));
     assert!(stderr(&o).contains("intensity.npy"));
 }
+
+/// `simulate` and `depth` draw progress bars on a terminal (util-linux's `script` gives
+/// them one) and none when stderr is a pipe.
+#[test]
+fn simulate_and_depth_show_progress_on_a_terminal_only() {
+    let dir = tempfile::tempdir().unwrap();
+    let s = scene(dir.path());
+    let sim = dir.path().join("sim");
+    let bin = env!("CARGO_BIN_EXE_pptof");
+    let delays = "12,14,16,18,20,22";
+    let tty = |cmd: String| {
+        let o = Command::new("script")
+            .args(["-qec", &cmd, "/dev/null"])
+            .output()
+            .expect("script(1), from util-linux");
+        let text = String::from_utf8_lossy(&o.stdout).into_owned();
+        assert!(o.status.success(), "{text}");
+        text
+    };
+    let text = tty(format!(
+        "{bin} simulate --scene {s} --delays-ns {delays} --out {}",
+        sim.display()
+    ));
+    assert!(
+        text.contains("simulate [") && text.contains("6/6"),
+        "{text}"
+    );
+    let text = tty(format!(
+        "{bin} depth --in {} --out {}",
+        sim.display(),
+        dir.path().join("depth-tty").display()
+    ));
+    assert!(text.contains("depth [") && text.contains("3/3"), "{text}");
+    let o = pptof(&[
+        "depth",
+        "--in",
+        sim.to_str().unwrap(),
+        "--out",
+        dir.path().join("depth-pipe").to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(!stderr(&o).contains("depth ["), "{}", stderr(&o));
+}

@@ -482,6 +482,19 @@ impl World {
         seed: u64,
         frames: usize,
     ) -> Sweep {
+        self.sweep_averaged_with(delays_s, noise, seed, frames, |_| {})
+    }
+
+    /// [`World::sweep_averaged`], calling `done(j)` as each delay `j` is rendered (a long
+    /// simulation's progress); the sweep is the same.
+    pub fn sweep_averaged_with(
+        &self,
+        delays_s: &[f64],
+        noise: Noise,
+        seed: u64,
+        frames: usize,
+        mut done: impl FnMut(usize),
+    ) -> Sweep {
         let frames = frames.max(1);
         let (w, h) = (self.pixels.width, self.pixels.height);
         let n = w * h;
@@ -529,6 +542,7 @@ impl World {
             for (o, v) in out.sum[j * n..(j + 1) * n].iter_mut().zip(&u) {
                 *o = (v / k) as f32;
             }
+            done(j);
         }
         if let Noise::AwgnSnrDb(snr_db) = noise {
             let snr = 10f64.powf(snr_db / 10.0);

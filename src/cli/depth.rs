@@ -163,6 +163,8 @@ fn read(dir: &Path, name: &str) -> Result<npy::Array, CliError> {
 }
 
 pub fn run(a: Args) -> Result<(), CliError> {
+    // Three steps: reading and checking the files, estimating, writing the outputs.
+    let mut progress = crate::study::progress::Progress::new("depth", 3);
     let sweep = read(&a.input, "sweep.npy")?;
     let delays = read(&a.input, "delays.npy")?;
     let reference = read(&a.input, "reference.npy")?;
@@ -278,12 +280,14 @@ pub fn run(a: Args) -> Result<(), CliError> {
     } else {
         Samples::F64(&sweep.data)
     };
+    progress.tick();
     let start = Instant::now();
     estimator.estimate_frame(view, saturated.as_deref(), sigma, &mut scratch, &mut frame);
     if let Some(map) = &sigma_map {
         crate::depth::frame::mark_no_light(map, &mut frame.validity);
     }
     let seconds = start.elapsed().as_secs_f64();
+    progress.tick();
     ensure_dir(&a.out)?;
     let out = |f: &str| a.out.join(f);
     let depth = match &a.geometry {
@@ -309,6 +313,8 @@ pub fn run(a: Args) -> Result<(), CliError> {
         ),
         false => String::new(),
     };
+    progress.tick();
+    drop(progress);
     println!(
         "{{\"pixels\": {}, \"valid_fraction\": {:.6}, \"estimator_seconds\": {seconds:.6}, \"estimator\": \"{:?}\", \"delays\": {m}, \"threads\": {threads}, \"noise\": \"{}\", \"validity\": {{{}}}{truth}}}",
         w * h,

@@ -64,7 +64,10 @@ pub fn run(a: Args) -> Result<(), CliError> {
         delays.len()
     );
     let delays_s: Vec<f64> = delays.iter().map(|d| d.seconds()).collect();
-    let sweep = world.sweep_averaged(&delays_s, noise, a.seed, a.frames_per_delay as usize);
+    let mut progress = crate::study::progress::Progress::new("simulate", delays.len());
+    let frames = a.frames_per_delay as usize;
+    let sweep = world.sweep_averaged_with(&delays_s, noise, a.seed, frames, |_| progress.tick());
+    drop(progress);
     let m = delays.len();
     ensure_dir(&a.out)?;
     let out = |name: &str| a.out.join(name);

@@ -1,7 +1,7 @@
 //! Progress bars of the long work: the studies and the offline commands.
 
 /// A progress bar on stderr (indicatif) when it is a terminal, nothing otherwise: the
-/// studies and the long offline commands (`simulate`, `record`, `replay`) show one.
+/// studies and the offline commands (`simulate`, `depth`, `record`, `replay`) show one.
 pub struct Progress {
     bar: indicatif::ProgressBar,
 }
