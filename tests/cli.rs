@@ -36,17 +36,20 @@ fn simulate_writes_the_documented_layout() {
     let dir = tempfile::tempdir().unwrap();
     let scene = small_scene(dir.path(), |t| t);
     let out = dir.path().join("out");
-    let o = pptof(&[
-        "simulate",
-        "--scene",
-        &scene,
-        "--delays-ns",
-        "0,10,20.01,30,40",
-        "--seed",
-        "3",
-        "--out",
-        out.to_str().unwrap(),
-    ]);
+    let simulate = |out: &Path| {
+        pptof(&[
+            "simulate",
+            "--scene",
+            &scene,
+            "--delays-ns",
+            "0,10,20.01,30,40",
+            "--seed",
+            "3",
+            "--out",
+            out.to_str().unwrap(),
+        ])
+    };
+    let o = simulate(&out);
     assert!(o.status.success(), "{}", stderr(&o));
     let line = String::from_utf8(o.stdout).unwrap();
     assert!(
@@ -81,17 +84,7 @@ fn simulate_writes_the_documented_layout() {
     assert!(sweep.data.iter().chain(&inten.data).all(|v| v.is_finite()));
     // Same seed, same sweep; another seed, another noise.
     let again = dir.path().join("again");
-    let o = pptof(&[
-        "simulate",
-        "--scene",
-        &scene,
-        "--delays-ns",
-        "0,10,20.01,30,40",
-        "--seed",
-        "3",
-        "--out",
-        again.to_str().unwrap(),
-    ]);
+    let o = simulate(&again);
     assert!(o.status.success());
     assert_eq!(npy::read(&again.join("sweep.npy")).unwrap(), sweep);
 }

@@ -24,6 +24,28 @@ fn depth_placed(input: &Path, geometry: &str, out: &Path) -> Output {
     ])
 }
 
+/// `pptof simulate` of `scene` at `delays` (ns, comma-separated) into `out`; it must succeed.
+fn simulate(scene: &str, delays: &str, out: &Path) {
+    let o = pptof(&[
+        "simulate",
+        "--scene",
+        scene,
+        "--delays-ns",
+        delays,
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+}
+
+/// `m` delays `step` ns apart from `first` ns, comma-separated as `--delays-ns` takes them.
+fn delay_list(first: f64, step: f64, m: usize) -> String {
+    (0..m)
+        .map(|i| format!("{:.2}", first + i as f64 * step))
+        .collect::<Vec<_>>()
+        .join(",")
+}
+
 fn stderr(o: &Output) -> String {
     String::from_utf8_lossy(&o.stderr).to_string()
 }
@@ -79,20 +101,7 @@ fn simulate_then_depth_recovers_the_scene_within_its_bounds() {
     let dir = tempfile::tempdir().unwrap();
     let s = scene(dir.path());
     let sim = dir.path().join("sim");
-    let delays = (0..16)
-        .map(|i| format!("{}", 12.0 + i as f64 * 0.6))
-        .collect::<Vec<_>>()
-        .join(",");
-    let o = pptof(&[
-        "simulate",
-        "--scene",
-        &s,
-        "--delays-ns",
-        &delays,
-        "--out",
-        sim.to_str().unwrap(),
-    ]);
-    assert!(o.status.success(), "{}", stderr(&o));
+    simulate(&s, &delay_list(12.0, 0.6, 16), &sim);
     let out = dir.path().join("depth");
     let o = depth_placed(&sim, &s, &out);
     assert!(o.status.success(), "{}", stderr(&o));
@@ -358,20 +367,7 @@ fn calibrate_over_a_plane_then_depth_with_the_calibrated_reference() {
     );
     std::fs::write(&plane, plane_text).unwrap();
     let sim = dir.path().join("plane-sweep");
-    let delays = (0..=200)
-        .map(|i| format!("{:.2}", i as f64 * 0.25))
-        .collect::<Vec<_>>()
-        .join(",");
-    let o = pptof(&[
-        "simulate",
-        "--scene",
-        &plane,
-        "--delays-ns",
-        &delays,
-        "--out",
-        sim.to_str().unwrap(),
-    ]);
-    assert!(o.status.success(), "{}", stderr(&o));
+    simulate(&plane, &delay_list(0.0, 0.25, 201), &sim);
     let cal = dir.path().join("cal");
     let o = pptof(&[
         "calibrate",
@@ -397,22 +393,8 @@ fn calibrate_over_a_plane_then_depth_with_the_calibrated_reference() {
     assert!((d_o - 4.5).abs() < 0.01, "{line}");
     // Depth of the Boehler scene with the calibrated curve (d_o enters through the scene).
     let star = dir.path().join("star");
-    let d16 = (0..16)
-        .map(|i| format!("{}", 12.0 + i as f64 * 0.6))
-        .collect::<Vec<_>>()
-        .join(",");
     let s = scene(dir.path());
-    assert!(pptof(&[
-        "simulate",
-        "--scene",
-        &s,
-        "--delays-ns",
-        &d16,
-        "--out",
-        star.to_str().unwrap()
-    ])
-    .status
-    .success());
+    simulate(&s, &delay_list(12.0, 0.6, 16), &star);
     std::fs::copy(cal.join("reference.npy"), star.join("reference.npy")).unwrap();
     let out = dir.path().join("star-depth");
     let o = pptof(&[
