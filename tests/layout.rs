@@ -178,14 +178,17 @@ fn the_layer_check_finds_an_upward_import() {
 #[test]
 fn hw_sim_never_imports_pptof() {
     let sim = root().join("hw-sim");
-    let manifest = std::fs::read_to_string(sim.join("Cargo.toml")).unwrap();
-    assert!(
-        !manifest
-            .lines()
-            .any(|l| l.trim_start().starts_with("pptof")),
-        "hw-sim/Cargo.toml depends on pptof"
-    );
-    for f in rust_files(&sim.join("src")) {
+    for manifest in ["Cargo.toml", "royale/Cargo.toml"] {
+        let text = std::fs::read_to_string(sim.join(manifest)).unwrap();
+        assert!(
+            !text.lines().any(|l| l.trim_start().starts_with("pptof")),
+            "hw-sim/{manifest} depends on pptof"
+        );
+    }
+    for f in rust_files(&sim.join("src"))
+        .into_iter()
+        .chain(rust_files(&sim.join("royale/src")))
+    {
         let text = std::fs::read_to_string(&f).unwrap();
         assert!(
             !text.contains("pptof::"),
@@ -201,7 +204,7 @@ const MAX_LINES: usize = 600;
 #[test]
 fn long_files_say_why_at_their_top() {
     let mut long = Vec::new();
-    for dir in ["src", "hw-sim/src", "tests"] {
+    for dir in ["src", "hw-sim/src", "hw-sim/royale/src", "tests"] {
         for f in rust_files(&root().join(dir)) {
             let text = std::fs::read_to_string(&f).unwrap();
             let n = text.lines().count();

@@ -6,4 +6,5 @@ pub mod pmd;
 pub mod prologix;
 pub mod psd;
 pub mod pulsegen;
+pub mod royale;
 pub mod serial;

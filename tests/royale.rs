@@ -1,0 +1,235 @@
+//! The Royale backend against the simulated libroyale (`hw-sim/royale`, loaded at run time
+//! as pmd's would be): a missing library and a missing symbol named; no camera, a camera id
+//! not connected, access level 1 (the message names the activation code), an unsupported
+//! use case and an exposure out of limits refused with what is allowed; then frames of
+//! the right size and exposure, none poisoned (no use after the callback returned), frames
+//! arriving faster than they are read counted as drops (every frame the library delivered
+//! is a frame handed over or a drop), no call into the API from the callback, nothing
+//! allocated by the callback, and a disconnect seen.
+//!
+//! The simulated library's state is one per process, so the scenario is one test.
+
+use pptof::device::pmd::camera::Camera;
+use pptof::device::royale::abi;
+use pptof::device::royale::{RoyaleCamera, RoyaleError, Settings};
+use std::ffi::{c_char, CString};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU32, Ordering};
+use std::time::Duration;
+
+#[path = "common/counting.rs"]
+mod counting;
+use counting::{Counting, ALLOCS};
+
+#[global_allocator]
+static A: Counting = Counting;
+
+/// The simulated libroyale the workspace built (royale-sim is a dev-dependency, so it is
+/// built with the tests): the newest `libroyale*.so` beside this test's executable.
+fn library() -> PathBuf {
+    let exe = std::env::current_exe().unwrap();
+    let deps = exe.parent().unwrap();
+    let mut found: Vec<PathBuf> = [deps, deps.parent().unwrap()]
+        .iter()
+        .flat_map(|d| std::fs::read_dir(d).into_iter().flatten().flatten())
+        .map(|e| e.path())
+        .filter(|p| {
+            let n = p.file_name().unwrap().to_string_lossy();
+            n.starts_with("libroyale") && n.ends_with(".so")
+        })
+        .collect();
+    found.sort_by_key(|p| std::fs::metadata(p).and_then(|m| m.modified()).ok());
+    found
+        .pop()
+        .expect("the simulated libroyale.so, built with the tests (royale-sim)")
+}
+
+const SCENE: &str = r#"
+[source]
+kind = "lifimax"
+symbols = 256
+
+[emitter]
+position_m = [0.05, 0.473, 0.563]
+aim_m = [0.07, 0.215, 0.85]
+transmit_power_w = 2e-4
+
+[reference]
+position_m = [0.07, 0.235, 0.60]
+gain_v_per_a = 5e5
+
+[camera]
+position_m = [0.07, 0.215, 0.60]
+look_at_m = [0.07, 0.215, 0.85]
+width = 40
+height = 16
+pixel_pitch_m = [160e-6, 160e-6]
+
+[scene]
+depth_offset_m = 4.5
+
+[[object]]
+kind = "plane"
+point_m = [0.0, 0.0, 0.85]
+normal = [0.0, 0.0, -1.0]
+reflectivity = 0.8
+"#;
+
+static DELAY_PS: AtomicU32 = AtomicU32::new(21_000);
+
+extern "C" fn delay(_at_us: i64) -> u32 {
+    DELAY_PS.load(Ordering::SeqCst)
+}
+
+fn settings(lib: &Path, code: Option<&str>) -> Settings {
+    Settings {
+        library: lib.to_owned(),
+        activation_code: code.map(String::from),
+        camera_id: None,
+        use_case: "PPTOF_EXTREF_5FPS".into(),
+        a_frame: 0,
+        b_frame: 1,
+        registers: Vec::new(),
+        buffers: 4,
+    }
+}
+
+fn refused(s: Settings) -> RoyaleError {
+    match RoyaleCamera::open(s) {
+        Ok(_) => panic!("opened"),
+        Err(e) => e,
+    }
+}
+
+#[test]
+fn the_backend_through_every_refusal_then_frames_drops_and_a_disconnect() {
+    // No library, and a library that is not Royale's.
+    let e = refused(settings(Path::new("/no/such/libroyale.so"), None));
+    assert!(
+        matches!(e, RoyaleError::Library { .. }) && e.to_string().contains("/no/such/libroyale.so"),
+        "{e}"
+    );
+    let e = refused(settings(Path::new("libm.so.6"), None));
+    assert!(
+        e.to_string()
+            .contains("has no symbol `royale_camera_manager_create_with_code`"),
+        "{e}"
+    );
+
+    let lib = library();
+    let code = Some("SIM-LEVEL2");
+    // Nothing attached: Royale lists no camera.
+    let e = refused(settings(&lib, code));
+    assert!(matches!(e, RoyaleError::NoCamera), "{e}");
+
+    // SAFETY: the simulated library's own hooks, with the C types it exports.
+    let sim = unsafe { libloading::Library::new(&lib) }.unwrap();
+    let attach: libloading::Symbol<
+        unsafe extern "C" fn(*const c_char, u64, extern "C" fn(i64) -> u32, u32) -> u32,
+    > = unsafe { sim.get(b"pptof_sim_royale_attach") }.unwrap();
+    let knob: libloading::Symbol<unsafe extern "C" fn(*const c_char, i64) -> u32> =
+        unsafe { sim.get(b"pptof_sim_royale_set") }.unwrap();
+    let violations: libloading::Symbol<unsafe extern "C" fn() -> u64> =
+        unsafe { sim.get(b"pptof_sim_royale_violations") }.unwrap();
+    let sim_frames: libloading::Symbol<unsafe extern "C" fn() -> u64> =
+        unsafe { sim.get(b"pptof_sim_royale_frames") }.unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let scene = dir.path().join("plane.toml");
+    std::fs::write(&scene, SCENE).unwrap();
+    let scene = CString::new(scene.to_str().unwrap()).unwrap();
+    assert_eq!(unsafe { attach(scene.as_ptr(), 7, delay, 1) }, abi::SUCCESS);
+
+    // Level 1 without an activation code; a camera id that is not connected; a use case
+    // the camera does not have.
+    let e = refused(settings(&lib, None));
+    assert!(
+        matches!(e, RoyaleError::AccessLevel(1)) && e.to_string().contains("activation code"),
+        "{e}"
+    );
+    let mut s = settings(&lib, code);
+    s.camera_id = Some("SIM-2877C-0009".into());
+    let e = refused(s);
+    assert!(
+        e.to_string().contains("SIM-2877C-0009") && e.to_string().contains("SIM-2877C-0000"),
+        "{e}"
+    );
+    let mut s = settings(&lib, code);
+    s.use_case = "MODE_EXTREF_9000FPS".into();
+    let e = refused(s);
+    assert!(
+        e.to_string().contains("MODE_EXTREF_9000FPS")
+            && e.to_string().contains("PPTOF_EXTREF_5FPS"),
+        "{e}"
+    );
+    // Register writes need level 3: Royale's own text says why.
+    let mut s = settings(&lib, code);
+    s.registers = vec![("EXT_REF_ENABLE".into(), 1)];
+    let e = refused(s);
+    assert!(
+        e.to_string().contains("write_registers") && e.to_string().contains("5006"),
+        "{e}"
+    );
+
+    let mut cam = RoyaleCamera::open(settings(&lib, code)).unwrap();
+    assert_eq!(cam.size(), (40, 16));
+    assert_eq!(cam.id, "SIM-2877C-0000");
+    let e = cam.configure(20_000, 5.0).unwrap_err();
+    assert!(e.to_string().contains("10..=10000"), "{e}");
+    cam.configure(2_000, 40.0).unwrap();
+    cam.start().unwrap();
+    let mut last = 0;
+    for _ in 0..5 {
+        let f = cam.next_frame(Duration::from_secs(2)).unwrap();
+        assert_eq!((f.width, f.height, f.tap_a.len()), (40, 16, 640));
+        assert_eq!(f.exposure_us, 2_000);
+        assert!(f.timestamp_us > last);
+        last = f.timestamp_us;
+        assert!(
+            !f.tap_a.contains(&hw_sim_poison()) && !f.tap_b.contains(&hw_sim_poison()),
+            "a sample was read after the callback returned"
+        );
+        assert!(f.tap_a.iter().chain(&f.tap_b).all(|&v| v <= 4095));
+        assert!(
+            f.tap_a.iter().zip(&f.tap_b).any(|(a, b)| a != b),
+            "no signal"
+        );
+    }
+    // Not read for a second at 40 fps with 4 buffers: frames are dropped and counted, and
+    // the callback allocates nothing while it copies and drops.
+    let before = ALLOCS.load(Ordering::SeqCst);
+    std::thread::sleep(Duration::from_secs(1));
+    let during = ALLOCS.load(Ordering::SeqCst) - before;
+    assert_eq!(during, 0, "allocations on the callback path");
+    cam.stop().unwrap();
+    let c = &cam.counts;
+    let (delivered, dropped, malformed) = (
+        c.delivered.load(Ordering::SeqCst),
+        c.dropped.load(Ordering::SeqCst),
+        c.malformed.load(Ordering::SeqCst),
+    );
+    assert!(dropped > 10, "{dropped} drops");
+    assert_eq!(malformed, 0);
+    assert_eq!(delivered + dropped, unsafe { sim_frames() });
+    assert_eq!(
+        unsafe { violations() },
+        0,
+        "a call into Royale from the callback"
+    );
+
+    // A disconnect: Royale says so, and no frame comes.
+    cam.start().unwrap();
+    cam.next_frame(Duration::from_secs(2)).unwrap();
+    let key = CString::new("disconnect").unwrap();
+    assert_eq!(unsafe { knob(key.as_ptr(), 1) }, abi::SUCCESS);
+    assert!(!cam.is_connected());
+    while cam.next_frame(Duration::from_millis(300)).is_ok() {}
+    let e = cam.next_frame(Duration::from_millis(300)).unwrap_err();
+    assert!(e.to_string().contains("no frame"), "{e}");
+    let key = CString::new("reconnect").unwrap();
+    assert_eq!(unsafe { knob(key.as_ptr(), 1) }, abi::SUCCESS);
+    assert!(cam.is_connected());
+}
+
+fn hw_sim_poison() -> u16 {
+    0xDEAD
+}
