@@ -13,36 +13,19 @@ use pptof::device::pmd::camera::Camera;
 use pptof::device::royale::abi;
 use pptof::device::royale::{RoyaleCamera, RoyaleError, Settings};
 use std::ffi::{c_char, CString};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::sync::atomic::{AtomicU32, Ordering};
 use std::time::Duration;
 
+#[path = "bench/mod.rs"]
+mod bench;
 #[path = "common/counting.rs"]
 mod counting;
+use bench::royale_library as library;
 use counting::{Counting, ALLOCS};
 
 #[global_allocator]
 static A: Counting = Counting;
-
-/// The simulated libroyale the workspace built (royale-sim is a dev-dependency, so it is
-/// built with the tests): the newest `libroyale*.so` beside this test's executable.
-fn library() -> PathBuf {
-    let exe = std::env::current_exe().unwrap();
-    let deps = exe.parent().unwrap();
-    let mut found: Vec<PathBuf> = [deps, deps.parent().unwrap()]
-        .iter()
-        .flat_map(|d| std::fs::read_dir(d).into_iter().flatten().flatten())
-        .map(|e| e.path())
-        .filter(|p| {
-            let n = p.file_name().unwrap().to_string_lossy();
-            n.starts_with("libroyale") && n.ends_with(".so")
-        })
-        .collect();
-    found.sort_by_key(|p| std::fs::metadata(p).and_then(|m| m.modified()).ok());
-    found
-        .pop()
-        .expect("the simulated libroyale.so, built with the tests (royale-sim)")
-}
 
 const SCENE: &str = r#"
 [source]
@@ -200,6 +183,16 @@ fn the_backend_through_every_refusal_then_frames_drops_and_a_disconnect() {
     std::thread::sleep(Duration::from_secs(1));
     let during = ALLOCS.load(Ordering::SeqCst) - before;
     assert_eq!(during, 0, "allocations on the callback path");
+    // The frames lost show as a gap in the sequence, as a board's would.
+    let mut prev = cam.next_frame(Duration::from_secs(2)).unwrap().sequence;
+    let gap = loop {
+        let s = cam.next_frame(Duration::from_secs(2)).unwrap().sequence;
+        if s != prev + 1 {
+            break s - prev - 1;
+        }
+        prev = s;
+    };
+    assert!(gap > 10, "a gap of {gap} frames");
     cam.stop().unwrap();
     let c = &cam.counts;
     let (delivered, dropped, malformed) = (
@@ -210,6 +203,7 @@ fn the_backend_through_every_refusal_then_frames_drops_and_a_disconnect() {
     assert!(dropped > 10, "{dropped} drops");
     assert_eq!(malformed, 0);
     assert_eq!(delivered + dropped, unsafe { sim_frames() });
+    assert_eq!(c.seen.load(Ordering::SeqCst), delivered + dropped);
     assert_eq!(
         unsafe { violations() },
         0,
@@ -232,4 +226,48 @@ fn the_backend_through_every_refusal_then_frames_drops_and_a_disconnect() {
 
 fn hw_sim_poison() -> u16 {
     0xDEAD
+}
+
+/// `pptof board --royale` lists the cameras Royale sees with their access level and, asked,
+/// their use cases; no camera is an answer, a missing library an error naming it.
+#[test]
+fn board_royale_lists_cameras_and_use_cases() {
+    let lib = library();
+    let dir = tempfile::tempdir().unwrap();
+    let scene = dir.path().join("plane.toml");
+    std::fs::write(&scene, SCENE).unwrap();
+    let board = |args: &[&str], scene: Option<&Path>| {
+        let mut cmd = std::process::Command::new(env!("CARGO_BIN_EXE_pptof"));
+        cmd.args(["board", "--royale", "--library"])
+            .arg(&lib)
+            .args(args);
+        cmd.env_remove("PPTOF_SIM_ROYALE_SCENE")
+            .env_remove("PPTOF_ROYALE_CODE");
+        if let Some(s) = scene {
+            cmd.env("PPTOF_SIM_ROYALE_SCENE", s);
+        }
+        cmd.output().unwrap()
+    };
+    let o = board(&[], None);
+    assert!(o.status.success());
+    assert!(String::from_utf8_lossy(&o.stdout).contains("lists none"));
+    let o = board(&["--list-use-cases"], Some(&scene));
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{out}");
+    assert_eq!(
+        out.lines().collect::<Vec<_>>(),
+        [
+            "SIM-2877C-0000 (access level 1)",
+            "  MODE_9_5FPS",
+            "  PPTOF_EXTREF_5FPS"
+        ]
+    );
+    let o = board(&["--activation-code", "SIM-LEVEL2"], Some(&scene));
+    assert!(String::from_utf8_lossy(&o.stdout).contains("(access level 2)"));
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_pptof"))
+        .args(["board", "--royale", "--library", "/no/such/libroyale.so"])
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("/no/such/libroyale.so"));
 }

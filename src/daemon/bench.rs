@@ -114,20 +114,7 @@ pub(super) fn run_until(
     super::listen::check_free(opts.socket.as_ref().unwrap_or(&cfg.daemon.socket))?;
     match cfg.camera.backend {
         Backend::Sim => {
-            let scene_path = cfg.scene.file.as_ref().expect("checked: sim has a scene");
-            let scene = hw_sim::scene::SceneConfig::load(scene_path)
-                .map_err(|e| DaemonError::Scene(e.to_string()))?;
-            let world =
-                hw_sim::world::World::new(scene).map_err(|e| DaemonError::Scene(e.to_string()))?;
-            remove_stale_sim_dirs(&std::env::temp_dir());
-            let dir = std::env::temp_dir().join(format!(
-                "{SIM_DIR_PREFIX}{}-{}",
-                std::process::id(),
-                SIM_RUNS.fetch_add(1, std::sync::atomic::Ordering::Relaxed)
-            ));
-            std::fs::create_dir_all(&dir)?;
-            let bench = SimBench::start(world, &dir, cfg.sim.seed)
-                .map_err(|e| DaemonError::Sim(e.to_string()))?;
+            let (bench, dir) = start_sim_bench(cfg)?;
             bench
                 .board
                 .lock()
@@ -168,7 +155,137 @@ pub(super) fn run_until(
             serve(opts, b, None, None, stop, ready)
         }
         Backend::V4l2 => v4l2_bench(opts, stop, ready),
+        Backend::Royale => royale_bench(opts, stop, ready),
     }
+}
+
+/// The simulated bench of `[scene] file` and its folder (the instruments' pseudo-terminals).
+fn start_sim_bench(cfg: &Config) -> Result<(SimBench, std::path::PathBuf), DaemonError> {
+    let scene_path = cfg
+        .scene
+        .file
+        .as_ref()
+        .expect("checked: a simulated bench has a scene");
+    let scene = hw_sim::scene::SceneConfig::load(scene_path)
+        .map_err(|e| DaemonError::Scene(e.to_string()))?;
+    let world = hw_sim::world::World::new(scene).map_err(|e| DaemonError::Scene(e.to_string()))?;
+    remove_stale_sim_dirs(&std::env::temp_dir());
+    let dir = std::env::temp_dir().join(format!(
+        "{SIM_DIR_PREFIX}{}-{}",
+        std::process::id(),
+        SIM_RUNS.fetch_add(1, std::sync::atomic::Ordering::Relaxed)
+    ));
+    std::fs::create_dir_all(&dir)?;
+    let bench =
+        SimBench::start(world, &dir, cfg.sim.seed).map_err(|e| DaemonError::Sim(e.to_string()))?;
+    Ok((bench, dir))
+}
+
+/// The delay line of the simulated bench the simulated libroyale renders at.
+static SIM_DELAY: Mutex<Option<Arc<hw_sim::instruments::psd::DelayLine>>> = Mutex::new(None);
+
+/// The simulated libroyale's view of the delayer: the delay (ps) held at `at_us`
+/// (microseconds since the Unix epoch, Royale's timestamps).
+extern "C" fn sim_delay_at(at_us: i64) -> u32 {
+    let line = SIM_DELAY.lock().unwrap_or_else(|e| e.into_inner()).clone();
+    let Some(line) = line else { return 0 };
+    let now_us = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_micros() as i64);
+    let age = Duration::from_micros(now_us.saturating_sub(at_us).max(0) as u64);
+    match std::time::Instant::now().checked_sub(age) {
+        Some(t) => line.at(t),
+        None => line.get(),
+    }
+}
+
+/// Attach the simulated libroyale at `library` to the world of `scene` and the delay line
+/// in [`SIM_DELAY`] (its own symbol, which pmd's library does not have).
+fn attach_sim_royale(library: &Path, scene: &Path, seed: u64) -> Result<(), DaemonError> {
+    type Attach =
+        unsafe extern "C" fn(*const std::ffi::c_char, u64, extern "C" fn(i64) -> u32, u32) -> u32;
+    let fail = |detail: String| {
+        DaemonError::Board(format!(
+            "{}: [royale] simulate = true: {detail}",
+            library.display()
+        ))
+    };
+    // SAFETY: the simulated libroyale's initialisers have no requirements; the library
+    // stays loaded (the backend loads it again), so the symbol stays valid.
+    let lib = unsafe { libloading::Library::new(library) }.map_err(|e| fail(e.to_string()))?;
+    let attach: libloading::Symbol<'_, Attach> = unsafe { lib.get(b"pptof_sim_royale_attach") }
+        .map_err(|_| fail("not the simulated libroyale (no pptof_sim_royale_attach)".into()))?;
+    let scene = std::ffi::CString::new(scene.to_string_lossy().into_owned())
+        .map_err(|_| fail("the scene path holds a NUL byte".into()))?;
+    // SAFETY: the symbol has this C type in hw-sim/royale; the path outlives the call.
+    let status = unsafe { attach(scene.as_ptr(), seed, sim_delay_at, 1) };
+    if status != 0 {
+        return Err(fail(format!(
+            "attaching the scene failed (status {status})"
+        )));
+    }
+    std::mem::forget(lib);
+    Ok(())
+}
+
+/// pmd's SDK: the camera through `libroyale.so`, the same serial instruments; with
+/// `[royale] simulate`, the simulated libroyale over the simulated bench.
+fn royale_bench(
+    opts: Options,
+    stop: tokio::sync::watch::Receiver<bool>,
+    ready: std::sync::mpsc::Sender<Ready>,
+) -> Result<(), DaemonError> {
+    use crate::device::royale::RoyaleCamera;
+    let cfg = &opts.config;
+    let settings = cfg
+        .royale
+        .settings()
+        .map_err(|e| DaemonError::Board(format!("[royale] activation_code_file: {e}")))?;
+    let open = {
+        let settings = settings.clone();
+        move || RoyaleCamera::open(settings.clone())
+    };
+    let reopen = open.clone();
+    let connect: Box<dyn FnMut() -> Result<RoyaleCamera, BoardError> + Send> =
+        Box::new(move || reopen().map_err(|e| BoardError::Capture(e.to_string())));
+    if cfg.royale.simulate {
+        let (bench, dir) = start_sim_bench(cfg)?;
+        let (psd, pulse, note) = open_serial(cfg, &bench.psd_path(), &bench.gpib_path())?;
+        *SIM_DELAY.lock().unwrap_or_else(|e| e.into_inner()) = Some(bench.psd.delay_cell());
+        let scene = cfg
+            .scene
+            .file
+            .as_ref()
+            .expect("checked: simulate needs a scene");
+        attach_sim_royale(&settings.library, scene, cfg.sim.seed)?;
+        let camera = open().map_err(|e| DaemonError::Board(e.to_string()))?;
+        tracing::info!("Royale camera {} ({})", camera.id, settings.use_case);
+        let world = bench.world.clone();
+        let b = Bench {
+            acq: acquisition(cfg, psd, camera, pulse),
+            connect,
+            threshold_note: note,
+        };
+        let r = serve(
+            opts,
+            b,
+            Some(world),
+            Some(Arc::new(Mutex::new(bench))),
+            stop,
+            ready,
+        );
+        let _ = std::fs::remove_dir_all(&dir);
+        return r;
+    }
+    let (psd, pulse, note) = open_serial(cfg, &cfg.delayer.port, &cfg.threshold.port)?;
+    let camera = open().map_err(|e| DaemonError::Board(e.to_string()))?;
+    tracing::info!("Royale camera {} ({})", camera.id, settings.use_case);
+    let b = Bench {
+        acq: acquisition(cfg, psd, camera, pulse),
+        connect,
+        threshold_note: note,
+    };
+    serve(opts, b, None, None, stop, ready)
 }
 
 /// The UVC firmware variant: frames through V4L2, the same serial instruments.

@@ -177,6 +177,7 @@ fn serve<C: Camera + 'static>(
             Backend::Sim => "sim",
             Backend::Usb => "usb",
             Backend::V4l2 => "v4l2",
+            Backend::Royale => "royale",
         },
         bench.threshold_note.clone(),
         max_ps,

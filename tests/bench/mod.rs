@@ -104,3 +104,45 @@ pub fn truth(dir: &Path) -> hw_sim::world::World {
     let cfg = hw_sim::scene::SceneConfig::load(&dir.join("scene.toml")).unwrap();
     hw_sim::world::World::new(cfg).unwrap()
 }
+
+/// The simulated libroyale the workspace built (royale-sim is a dev-dependency, so it is
+/// built with the tests): the newest `libroyale*.so` beside this test's executable.
+pub fn royale_library() -> PathBuf {
+    let exe = std::env::current_exe().unwrap();
+    let deps = exe.parent().unwrap();
+    let mut found: Vec<PathBuf> = [deps, deps.parent().unwrap()]
+        .iter()
+        .flat_map(|d| std::fs::read_dir(d).into_iter().flatten().flatten())
+        .map(|e| e.path())
+        .filter(|p| {
+            let n = p.file_name().unwrap().to_string_lossy();
+            n.starts_with("libroyale") && n.ends_with(".so")
+        })
+        .collect();
+    found.sort_by_key(|p| std::fs::metadata(p).and_then(|m| m.modified()).ok());
+    found
+        .pop()
+        .expect("the simulated libroyale.so, built with the tests (royale-sim)")
+}
+
+/// The small bench's files with the camera through the simulated libroyale
+/// (`[royale] simulate`), at 45 frames per second.
+pub fn royale_bench_files(dir: &Path) -> PathBuf {
+    let extra = format!(
+        r#"
+[royale]
+library = "{}"
+activation_code = "SIM-LEVEL2"
+use_case = "PPTOF_EXTREF_5FPS"
+simulate = true
+"#,
+        royale_library().display()
+    );
+    let path = bench_files(dir, &extra);
+    let text = std::fs::read_to_string(&path).unwrap().replace(
+        "backend = \"sim\"",
+        "backend = \"royale\"\nframe_rate_hz = 45.0",
+    );
+    std::fs::write(&path, text).unwrap();
+    path
+}

@@ -94,4 +94,5 @@ mod install;
 mod interrupt;
 mod outputs;
 mod process;
+mod royale;
 mod socket;

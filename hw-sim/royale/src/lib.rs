@@ -4,7 +4,8 @@
 //!
 //! What it simulates:
 //! - cameras: none until the host attaches a world (`pptof_sim_royale_attach`, a symbol
-//!   pmd's library does not have), then that many;
+//!   pmd's library does not have), then that many; a process that cannot call it names the
+//!   scene in `PPTOF_SIM_ROYALE_SCENE` (one camera, the delay held at 0);
 //! - access levels from the activation code: `SIM-LEVEL2` gives raw data, `SIM-LEVEL3`
 //!   registers too, anything else level 1;
 //! - use cases `MODE_9_5FPS` (nine raw frames, the internal reference) and
@@ -194,8 +195,22 @@ pub extern "C" fn pptof_sim_royale_frames() -> u64 {
     FRAMES.load(Ordering::SeqCst)
 }
 
+/// The delay line of a library attached from the environment: none, 0 ps.
+extern "C" fn no_delay(_at_us: i64) -> u32 {
+    0
+}
+
 #[no_mangle]
 pub extern "C" fn royale_camera_manager_create_with_code(code: *const c_char) -> u64 {
+    // A process that cannot call the attach hook (`pptof board --royale`) names the scene
+    // in PPTOF_SIM_ROYALE_SCENE: one camera, no delayer.
+    if state().attached.is_none() {
+        if let Ok(scene) = std::env::var("PPTOF_SIM_ROYALE_SCENE") {
+            if let Ok(scene) = CString::new(scene) {
+                pptof_sim_royale_attach(scene.as_ptr(), 1, no_delay, 1);
+            }
+        }
+    }
     let level = match text(code).as_deref() {
         Some("SIM-LEVEL2") => abi::ACCESS_LEVEL2,
         Some("SIM-LEVEL3") => abi::ACCESS_LEVEL3,

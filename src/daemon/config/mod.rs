@@ -6,8 +6,10 @@
 use crate::depth::noise::SensorNoise;
 pub use depth::{DepthSection, EstimatorName, MixedTest, OffsetMode};
 use hw_sim::scene::locate;
+pub use royale::RoyaleSection;
 pub use sensor::{NoiseMode, SensorSection};
 use serde::Deserialize;
+pub use settle::SettleFrames;
 use std::path::{Path, PathBuf};
 
 /// The default config path of an installed daemon.
@@ -25,6 +27,8 @@ pub enum Backend {
     Usb,
     /// The UVC firmware variant through V4L2.
     V4l2,
+    /// pmd's SDK, `libroyale.so` (`[royale]`).
+    Royale,
 }
 
 /// How the threshold generator is driven.
@@ -70,41 +74,6 @@ impl Default for DaemonSection {
             client_queue: 4,
             log_level: "info".into(),
         }
-    }
-}
-
-/// `[camera] settle_frames`: `"auto"` or a count of frames.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum SettleFrames {
-    Auto,
-    Count(usize),
-}
-
-impl<'de> Deserialize<'de> for SettleFrames {
-    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
-        struct V;
-        impl serde::de::Visitor<'_> for V {
-            type Value = SettleFrames;
-            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
-                f.write_str("\"auto\" or a number of frames, 0 to 16")
-            }
-            fn visit_str<E: serde::de::Error>(self, v: &str) -> Result<SettleFrames, E> {
-                if v == "auto" {
-                    Ok(SettleFrames::Auto)
-                } else {
-                    Err(E::invalid_value(serde::de::Unexpected::Str(v), &self))
-                }
-            }
-            fn visit_i64<E: serde::de::Error>(self, v: i64) -> Result<SettleFrames, E> {
-                usize::try_from(v)
-                    .map(SettleFrames::Count)
-                    .map_err(|_| E::invalid_value(serde::de::Unexpected::Signed(v), &self))
-            }
-            fn visit_u64<E: serde::de::Error>(self, v: u64) -> Result<SettleFrames, E> {
-                Ok(SettleFrames::Count(v as usize))
-            }
-        }
-        d.deserialize_any(V)
     }
 }
 
@@ -255,6 +224,7 @@ pub struct Config {
     pub depth: DepthSection,
     pub sensor: SensorSection,
     pub sim: SimSection,
+    pub royale: RoyaleSection,
     /// The noise model in use (`[sensor] file`'s or the keys'), None for the residual;
     /// set by [`Config::parse`].
     #[serde(skip)]
@@ -347,6 +317,7 @@ impl Config {
         if let Some(p) = cfg.sensor.file.as_mut() {
             anchor(p)
         }
+        cfg.royale.anchor(anchor);
         Check { text, path }.run(&cfg)?;
         cfg.noise_model = match (cfg.sensor.noise, &cfg.sensor.file) {
             (NoiseMode::Residual, _) => None,
@@ -521,6 +492,10 @@ impl Check<'_> {
         file_exists("scene", "file", &c.scene.file)?;
         file_exists("calibration", "reference", &c.calibration.reference)?;
         file_exists("sweeps", "file", &c.sweeps.file)?;
+        if k.backend == Backend::Royale {
+            c.royale
+                .check(|key, value, allowed| self.fail("royale", key, value, allowed))?;
+        }
         if let Some(d_o) = c.calibration.depth_offset_m {
             self.range("calibration", "depth_offset_m", d_o, -100.0, 100.0)?;
         }
@@ -570,7 +545,7 @@ impl Check<'_> {
                 ));
             }
         }
-        if c.scene.file.is_none() && k.backend == Backend::Sim {
+        if c.scene.file.is_none() && (k.backend == Backend::Sim || c.royale.simulate) {
             return Err(self.fail(
                 "scene",
                 "file",
@@ -578,7 +553,7 @@ impl Check<'_> {
                 "a scene file: the sim backend renders it",
             ));
         }
-        if c.calibration.reference.is_none() && k.backend != Backend::Sim {
+        if c.calibration.reference.is_none() && k.backend != Backend::Sim && !c.royale.simulate {
             return Err(self.fail(
                 "calibration",
                 "reference",
@@ -594,6 +569,8 @@ impl Check<'_> {
 pub const DEFAULT_CONFIG: &str = include_str!("../../../config/pptofd.toml");
 
 mod depth;
+mod royale;
 mod sensor;
+mod settle;
 #[cfg(test)]
 mod tests;

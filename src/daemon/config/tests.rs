@@ -121,3 +121,50 @@ fn an_impossible_noise_model_names_its_file_line_and_range() {
     );
     assert_eq!(keys.unwrap().noise_model, Some(SensorNoise::default()));
 }
+
+#[test]
+fn the_royale_section_is_checked_when_its_backend_is_chosen() {
+    let dir = tempfile::tempdir().unwrap();
+    let lib = dir.path().join("libroyale.so");
+    std::fs::write(&lib, b"").unwrap();
+    let reference = dir.path().join("reference.npy");
+    std::fs::write(&reference, b"").unwrap();
+    let cfg = |royale: &str| {
+        format!(
+            "[camera]\nbackend = \"royale\"\n[calibration]\nreference = {:?}\n[royale]\n{royale}",
+            reference.display().to_string()
+        )
+    };
+    let e = parse(&cfg("camera_id = \"\"\n")).unwrap_err();
+    assert!(
+        e.to_string().contains("[royale] use_case = (missing)"),
+        "{e}"
+    );
+    let e = parse(&cfg(
+        "use_case = \"X\"\nlibrary = \"/no/such/libroyale.so\"\n",
+    ))
+    .unwrap_err();
+    assert!(
+        e.to_string()
+            .starts_with("/nonexistent/pptofd.toml:7: [royale] library"),
+        "{e}"
+    );
+    let e = parse(&cfg("use_case = \"X\"\na_frame = 1\nb_frame = 1\n")).unwrap_err();
+    assert!(
+        e.to_string().contains("two different raw-frame indices"),
+        "{e}"
+    );
+    let e = parse(&cfg("use_case = \"X\"\nactivation = \"1\"\n")).unwrap_err();
+    assert!(e.to_string().contains("activation_code"), "{e}");
+    let c = parse(&cfg(&format!(
+        "use_case = \"X\"\nlibrary = {:?}\nactivation_code = \"secret\"\n[[royale.registers]]\nname = \"EXT\"\nvalue = 1\n",
+        lib.display().to_string()
+    )))
+    .unwrap();
+    let s = c.royale.settings().unwrap();
+    assert_eq!(s.registers, vec![("EXT".to_string(), 1)]);
+    assert!(
+        !format!("{s:?}").contains("secret"),
+        "the code is never shown"
+    );
+}

@@ -10,7 +10,7 @@ use std::path::{Path, PathBuf};
 #[derive(Debug, thiserror::Error)]
 #[non_exhaustive]
 pub enum RoyaleError {
-    #[error("cannot load the Royale library {path}: {detail} (install pmd's Royale SDK, or name its libroyale.so in [royale] library)")]
+    #[error("cannot load the Royale library {path}: {detail} (install pmd's Royale SDK, or name its libroyale.so: [royale] library, or pptof board --library)")]
     Library { path: PathBuf, detail: String },
     #[error(
         "{path} has no symbol `{name}`: not a Royale library of CAPI version 31000 (Royale 3.x)"

@@ -23,8 +23,9 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
-/// What the backend is configured with (`[royale]` in the daemon's config).
-#[derive(Debug, Clone)]
+/// What the backend is configured with (`[royale]` in the daemon's config). Its `Debug`
+/// leaves the activation code out.
+#[derive(Clone)]
 pub struct Settings {
     pub library: PathBuf,
     /// Royale's activation code (level 2 for raw data); never logged.
@@ -42,6 +43,24 @@ pub struct Settings {
     pub buffers: usize,
 }
 
+impl std::fmt::Debug for Settings {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Settings")
+            .field("library", &self.library)
+            .field(
+                "activation_code",
+                &self.activation_code.as_ref().map(|_| "(set, not shown)"),
+            )
+            .field("camera_id", &self.camera_id)
+            .field("use_case", &self.use_case)
+            .field("a_frame", &self.a_frame)
+            .field("b_frame", &self.b_frame)
+            .field("registers", &self.registers)
+            .field("buffers", &self.buffers)
+            .finish()
+    }
+}
+
 /// The SDK's usual install locations, tried in order when `[royale] library` is not set.
 pub const DEFAULT_LIBRARIES: [&str; 3] = [
     "/opt/royale/bin/libroyale.so",
@@ -53,6 +72,9 @@ pub const DEFAULT_LIBRARIES: [&str; 3] = [
 struct Buffer {
     a: Vec<u16>,
     b: Vec<u16>,
+    /// The frame's place among all Royale delivered: a gap is a frame lost here, counted
+    /// by the acquisition as the board's drops are.
+    sequence: u32,
     timestamp_us: i64,
     exposure_us: u32,
 }
@@ -69,6 +91,8 @@ struct Slot {
 /// What the callback saw, for the acquisition and the tests.
 #[derive(Debug, Default)]
 pub struct Counts {
+    /// Callbacks so far (every frame Royale delivered).
+    pub seen: AtomicU64,
     /// Frames copied and handed over.
     pub delivered: AtomicU64,
     /// Frames that found no free buffer.
@@ -83,6 +107,7 @@ static SLOT: Mutex<Option<Slot>> = Mutex::new(None);
 extern "C" fn on_data(data: *mut ExtendedData) {
     let guard = SLOT.lock().unwrap_or_else(|e| e.into_inner());
     let Some(slot) = guard.as_ref() else { return };
+    let sequence = slot.counts.seen.fetch_add(1, Ordering::Relaxed) as u32;
     // SAFETY: Royale passes a valid extended-data pointer for the duration of the call;
     // every pointer inside is checked before it is read, and nothing is kept past return.
     let raw = unsafe {
@@ -122,9 +147,78 @@ extern "C" fn on_data(data: *mut ExtendedData) {
         };
     }
     buf.timestamp_us = raw.timestamp;
+    buf.sequence = sequence;
     if slot.full.try_send(buf).is_ok() {
         slot.counts.delivered.fetch_add(1, Ordering::Relaxed);
     }
+}
+
+/// A connected camera as Royale describes it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Found {
+    pub id: String,
+    pub access_level: u32,
+    pub use_cases: Vec<String>,
+}
+
+/// The cameras Royale sees through `library` with `activation_code`, each with its access
+/// level and use cases (for `pptof board --royale` and `pptof doctor`).
+pub fn survey(
+    library: &std::path::Path,
+    activation_code: Option<&str>,
+) -> Result<Vec<Found>, RoyaleError> {
+    let api = Api::load(library)?;
+    let code = api::c_string("the activation code", activation_code.unwrap_or(""))?;
+    // SAFETY (below): an open manager and camera handles, pointers to locals; every
+    // string array is taken and freed by take_strings, every handle destroyed.
+    let manager = unsafe { (api.create_with_code)(code.as_ptr()) };
+    if manager == 0 {
+        return Err(RoyaleError::Manager);
+    }
+    let mut n = 0u32;
+    let ids = unsafe {
+        let p = (api.get_connected)(manager, &mut n);
+        api.take_strings(p, n)
+    };
+    let mut out = Vec::new();
+    let mut result = Ok(());
+    for id in ids {
+        let cid = api::c_string("the camera id", &id)?;
+        let cam = unsafe { (api.create_camera)(manager, cid.as_ptr()) };
+        if cam == 0 {
+            result = Err(RoyaleError::Open(id));
+            break;
+        }
+        let r = unsafe {
+            let mut level = 0u32;
+            let (mut names, mut k) = (std::ptr::null_mut(), 0u32);
+            api.check("initialize", (api.initialize)(cam))
+                .and_then(|_| {
+                    api.check("get_access_level", (api.get_access_level)(cam, &mut level))
+                })
+                .and_then(|_| {
+                    api.check(
+                        "get_use_cases",
+                        (api.get_use_cases)(cam, &mut names, &mut k),
+                    )
+                })
+                .map(|_| Found {
+                    id: id.clone(),
+                    access_level: level,
+                    use_cases: api.take_strings(names, k),
+                })
+        };
+        unsafe { (api.destroy_camera)(cam) };
+        match r {
+            Ok(f) => out.push(f),
+            Err(e) => {
+                result = Err(e);
+                break;
+            }
+        }
+    }
+    unsafe { (api.destroy_manager)(manager) };
+    result.map(|_| out)
 }
 
 /// An open Royale camera as the acquisition's [`Camera`].
@@ -140,7 +234,6 @@ pub struct RoyaleCamera {
     full: Option<Receiver<Buffer>>,
     free: Option<Sender<Buffer>>,
     pub counts: Arc<Counts>,
-    sequence: u32,
     capturing: bool,
 }
 
@@ -170,7 +263,6 @@ impl RoyaleCamera {
             full: None,
             free: None,
             counts: Arc::new(Counts::default()),
-            sequence: 0,
             capturing: false,
         };
         let mut n = 0u32;
@@ -319,6 +411,7 @@ impl Camera for RoyaleCamera {
             let _ = free_tx.send(Buffer {
                 a: vec![0; n],
                 b: vec![0; n],
+                sequence: 0,
                 timestamp_us: 0,
                 exposure_us: 0,
             });
@@ -377,7 +470,7 @@ impl Camera for RoyaleCamera {
             .recv_timeout(timeout)
             .map_err(|_| BoardError::NoFrame(timeout))?;
         let frame = RawFrame {
-            sequence: self.sequence,
+            sequence: buf.sequence,
             timestamp_us: buf.timestamp_us.max(0) as u64,
             flags: FLAG_EXTERNAL_REFERENCE,
             width: self.width,
@@ -387,7 +480,6 @@ impl Camera for RoyaleCamera {
             tap_b: buf.b.clone(),
             metadata: Vec::new(),
         };
-        self.sequence = self.sequence.wrapping_add(1);
         if let Some(free) = &self.free {
             let _ = free.try_send(buf);
         }

@@ -1,0 +1,72 @@
+//! The daemon through the Royale backend on the simulated libroyale (`[royale] simulate`):
+//! depth frames as good as the simulated USB board's (within 3 CRLB, lit pixels valid, no
+//! unlit one), and a camera disconnected mid-sweep counted as a fault and recovered once
+//! Royale sees it again.
+
+use super::*;
+use bench::royale_bench_files;
+use std::ffi::{c_char, CString};
+
+#[test]
+fn the_royale_backend_serves_depth_within_its_bounds_and_recovers_from_a_disconnect() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = spawn_file(&royale_bench_files(dir.path()));
+    let world = truth(dir.path());
+    let mut c = Client::connect(&d.socket).unwrap();
+    assert_eq!(c.status().unwrap().backend, "royale");
+    c.subscribe(&ALL).unwrap();
+    let (mut judged, mut within, mut lit, mut lit_valid, mut unlit_valid) = (0, 0, 0, 0, 0);
+    for _ in 0..2 {
+        let f = c.next_frame(T).unwrap();
+        assert_eq!((f.header.width, f.header.height), (80, 30));
+        assert_eq!(f.header.delays_ps.len(), 16);
+        let path = f.f32s("path").unwrap().unwrap();
+        let crlb = f.f32s("crlb").unwrap().unwrap();
+        let v = f.validity().unwrap().unwrap();
+        for i in 0..path.len() {
+            let valid = v[i] == Validity::Valid as u8;
+            let is_lit = world.pixels.signal_e[i] > 0.0;
+            lit += is_lit as usize;
+            lit_valid += (is_lit && valid) as usize;
+            unlit_valid += (!is_lit && valid) as usize;
+            if valid && world.pixels.hit[i] {
+                judged += 1;
+                let e = (path[i] as f64 - world.pixels.truth_path_m[i]).abs();
+                within += (e <= 3.0 * crlb[i] as f64) as usize;
+            }
+        }
+    }
+    assert_eq!(unlit_valid, 0);
+    assert!(
+        lit_valid as f64 >= 0.98 * lit as f64,
+        "{lit_valid} of {lit}"
+    );
+    assert!(
+        within as f64 >= 0.97 * judged as f64,
+        "{within} of {judged} within 3 CRLB"
+    );
+    drop(c);
+
+    // Unplugged mid-sweep: a counted fault; plugged back, sweeps go on.
+    // SAFETY: the simulated library's own knob, with the C type it exports; the daemon
+    // in this process loaded the same library.
+    let lib = unsafe { libloading::Library::new(bench::royale_library()) }.unwrap();
+    let knob: libloading::Symbol<unsafe extern "C" fn(*const c_char, i64) -> u32> =
+        unsafe { lib.get(b"pptof_sim_royale_set") }.unwrap();
+    let mut c = Client::connect(&d.socket).unwrap();
+    let before = c.status().unwrap();
+    let key = CString::new("disconnect").unwrap();
+    assert_eq!(unsafe { knob(key.as_ptr(), 1) }, 0);
+    let s = wait_status(&mut c, "the disconnect counted", |s| {
+        s.counters.faults > before.counters.faults
+    });
+    assert!(s.last_fault.is_some(), "{s:?}");
+    std::thread::sleep(Duration::from_millis(500));
+    let key = CString::new("reconnect").unwrap();
+    assert_eq!(unsafe { knob(key.as_ptr(), 1) }, 0);
+    let after = s.counters.sweeps;
+    wait_status(&mut c, "sweeps after the camera came back", |s| {
+        s.counters.sweeps >= after + 2
+    });
+    d.shutdown().unwrap();
+}
