@@ -271,3 +271,50 @@ fn board_royale_lists_cameras_and_use_cases() {
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("/no/such/libroyale.so"));
 }
+
+/// `pptof doctor --royale` checks the library, the cameras Royale lists and their access
+/// level, each failure with what to do.
+#[test]
+fn doctor_checks_the_royale_camera_and_its_access_level() {
+    let lib = library();
+    let dir = tempfile::tempdir().unwrap();
+    let scene = dir.path().join("plane.toml");
+    std::fs::write(&scene, SCENE).unwrap();
+    let doctor = |lib: &Path, code: Option<&str>| {
+        let mut cmd = std::process::Command::new(env!("CARGO_BIN_EXE_pptof"));
+        cmd.args(["doctor", "--royale", "--royale-library"])
+            .arg(lib)
+            .args([
+                "--psd", "/no/psd", "--gpib", "/no/gpib", "--socket", "/no/sock",
+            ])
+            .env("PPTOF_SIM_ROYALE_SCENE", &scene)
+            .env_remove("PPTOF_ROYALE_CODE");
+        if let Some(c) = code {
+            cmd.env("PPTOF_ROYALE_CODE", c);
+        }
+        let o = cmd.output().unwrap();
+        assert!(!o.status.success(), "the serial checks fail here");
+        String::from_utf8_lossy(&o.stdout).into_owned()
+    };
+    let out = doctor(&lib, None);
+    assert!(
+        out.contains("[ ok ] Royale:") && out.contains("loaded"),
+        "{out}"
+    );
+    assert!(
+        out.contains("[FAIL] Royale camera SIM-2877C-0000: access level 1, raw data needs 2")
+            && out.contains("activation code"),
+        "{out}"
+    );
+    let out = doctor(&lib, Some("SIM-LEVEL2"));
+    assert!(
+        out.contains("[ ok ] Royale camera SIM-2877C-0000: access level 2, use cases MODE_9_5FPS, PPTOF_EXTREF_5FPS"),
+        "{out}"
+    );
+    let out = doctor(Path::new("/no/such/libroyale.so"), None);
+    assert!(
+        out.contains("[FAIL] Royale: cannot load the Royale library /no/such/libroyale.so")
+            && out.contains("--royale-library"),
+        "{out}"
+    );
+}

@@ -1,5 +1,6 @@
 //! `pptof doctor`: why "device not found" or "permission denied". Checks, line by line, the
-//! board on the USB bus, the two serial instruments behind their udev names (and asks each
+//! board on the USB bus (or, with `--royale`, the camera through pmd's SDK and its access
+//! level), the two serial instruments behind their udev names (and asks each
 //! who it is, unless another program holds its port), the udev rules,
 //! the `pptof` group and this user's membership, and the daemon behind its socket; each
 //! failure says what to do. Exit code 0 when nothing failed, 1 otherwise.
@@ -26,6 +27,21 @@ pub struct Args {
     /// The group that owns the devices and the socket.
     #[arg(long, default_value = "pptof")]
     group: String,
+    /// Check the camera through pmd's Royale SDK instead of the USB bus.
+    #[arg(long)]
+    royale: bool,
+    /// With --royale: the libroyale.so (default: the SDK's usual places).
+    #[arg(long, requires = "royale")]
+    royale_library: Option<PathBuf>,
+    /// With --royale: Royale's activation code (PPTOF_ROYALE_CODE keeps it off the
+    /// command line).
+    #[arg(
+        long,
+        requires = "royale",
+        env = "PPTOF_ROYALE_CODE",
+        hide_env_values = true
+    )]
+    activation_code: Option<String>,
 }
 
 /// The udev rules this version ships (udev/70-pptof.rules).
@@ -278,9 +294,66 @@ fn device(
     }
 }
 
+/// The camera through pmd's SDK: the library and its symbols, the cameras it lists, and
+/// each one's access level (raw data needs 2).
+fn royale(r: &mut Report, a: &Args) {
+    let section = crate::daemon::config::RoyaleSection {
+        library: a.royale_library.clone(),
+        ..Default::default()
+    };
+    let library = section.library_path();
+    use crate::device::royale::RoyaleError;
+    match crate::device::royale::survey(&library, a.activation_code.as_deref()) {
+        Err(e @ RoyaleError::Library { .. }) => r.fail(
+            format!("Royale: {e}"),
+            "install pmd's Royale SDK from the kit's medium, or name its libroyale.so with --royale-library",
+        ),
+        Err(e @ RoyaleError::Symbol { .. }) => r.fail(
+            format!("Royale: {e}"),
+            "this pptof needs Royale 3.x (CAPI 31000); install that SDK version",
+        ),
+        Err(e) => r.fail(format!("Royale: {e}"), "see `pptof board --royale`"),
+        Ok(found) if found.is_empty() => r.fail(
+            format!("Royale ({}): no camera connected", library.display()),
+            "check the board's power and cable, and that pmd's udev rules let this user open it",
+        ),
+        Ok(found) => {
+            r.ok(format!("Royale: {} loaded", library.display()));
+            for f in found {
+                if f.access_level >= 2 {
+                    r.ok(format!(
+                        "Royale camera {}: access level {}, use cases {}",
+                        f.id,
+                        f.access_level,
+                        f.use_cases.join(", ")
+                    ));
+                } else {
+                    r.fail(
+                        format!(
+                            "Royale camera {}: access level {}, raw data needs 2",
+                            f.id, f.access_level
+                        ),
+                        "give the activation code pmd sent with the kit: --activation-code or PPTOF_ROYALE_CODE (and [royale] activation_code_file in the daemon's config)",
+                    );
+                }
+            }
+        }
+    }
+}
+
 pub fn run(a: Args) -> Result<(), CliError> {
     let mut r = Report { failed: 0 };
     // The board.
+    if a.royale {
+        royale(&mut r, &a);
+    } else {
+        usb_board(&mut r, &a);
+    }
+    checks_after_the_camera(r, &a)
+}
+
+/// The board on the USB bus, each one asked who it is.
+fn usb_board(r: &mut Report, a: &Args) {
     match crate::device::pmd::usb::context() {
         Err(e) => r.fail(
             format!("USB: libusb is unavailable: {e}"),
@@ -296,11 +369,15 @@ pub fn run(a: Args) -> Result<(), CliError> {
                 for b in found {
                     let label = format!("PMD board {:04x}:{:04x} ({})", b.vid, b.pid, b.name);
                     let ask = |_: &Path| ask_board(&b);
-                    device(&mut r, &label, Path::new(&b.node()), &a.group, Some(&ask));
+                    device(r, &label, Path::new(&b.node()), &a.group, Some(&ask));
                 }
             }
         },
     }
+}
+
+/// The serial instruments, the udev rules, the group and the daemon.
+fn checks_after_the_camera(mut r: Report, a: &Args) -> Result<(), CliError> {
     device(&mut r, "delayer", &a.psd, &a.group, Some(&ask_delayer));
     device(
         &mut r,
