@@ -257,6 +257,7 @@ fn write_corpora() {
         mixed_false_alarm: None,
         mask_runs: None,
         camera_info: None,
+        lens: None,
     };
     let (m, n) = (4, 6);
     let diff: Vec<u8> = (0..m * n).flat_map(|i| (i as f32).to_le_bytes()).collect();

@@ -93,6 +93,7 @@ fn masked_worker(b: &Small, threads: usize, mask_runs: Option<Vec<u32>>) -> Work
         mixed_false_alarm: Some(1e-4),
         mask_runs,
         camera_info: None,
+        lens: None,
     })
     .unwrap();
     Worker::new(Arc::new(stage))

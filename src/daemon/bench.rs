@@ -36,6 +36,8 @@ pub(super) struct Bench<C: Camera> {
     pub(super) acq: Acquisition<C>,
     pub(super) connect: Box<dyn FnMut() -> Result<C, BoardError> + Send>,
     pub(super) threshold_note: String,
+    /// The camera's calibrated lens, where it reports one (Royale).
+    pub(super) lens: Option<crate::device::lens::Lens>,
 }
 
 /// Open the delayer and apply the threshold settings (serial instruments, any backend).
@@ -132,6 +134,7 @@ pub(super) fn run_until(
                     PmdBoard::open(crate::device::pmd::sim::SimLink(link.clone()))
                 }),
                 threshold_note: note,
+                lens: None,
             };
             let r = serve(opts, b, Some(world), Some(bench), stop, ready);
             let _ = std::fs::remove_dir_all(&dir);
@@ -151,6 +154,7 @@ pub(super) fn run_until(
                     link().map_err(BoardError::from).and_then(PmdBoard::open)
                 }),
                 threshold_note: note,
+                lens: None,
             };
             serve(opts, b, None, None, stop, ready)
         }
@@ -262,6 +266,7 @@ fn royale_bench(
         tracing::info!("Royale camera {} ({})", camera.id, settings.use_case);
         let world = bench.world.clone();
         let b = Bench {
+            lens: camera.lens(),
             acq: acquisition(cfg, psd, camera, pulse),
             connect,
             threshold_note: note,
@@ -281,6 +286,7 @@ fn royale_bench(
     let camera = open().map_err(|e| DaemonError::Board(e.to_string()))?;
     tracing::info!("Royale camera {} ({})", camera.id, settings.use_case);
     let b = Bench {
+        lens: camera.lens(),
         acq: acquisition(cfg, psd, camera, pulse),
         connect,
         threshold_note: note,
@@ -306,6 +312,7 @@ fn v4l2_bench(
             V4l2Board::open(&device).map_err(|e| BoardError::Capture(e.to_string()))
         }),
         threshold_note: note,
+        lens: None,
     };
     serve(opts, b, None, None, stop, ready)
 }

@@ -155,7 +155,7 @@ fn serve<C: Camera + 'static>(
 ) -> Result<(), DaemonError> {
     let cfg = &opts.config;
     let t = std::time::Instant::now();
-    let setup = stage_setup(cfg, world.as_deref())?;
+    let setup = stage_setup(cfg, world.as_deref(), bench.lens.as_ref())?;
     let t_setup = t.elapsed();
     let stage = Arc::new(Stage::new(setup.clone())?);
     tracing::info!(

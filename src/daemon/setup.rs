@@ -12,6 +12,7 @@ use crate::stage::{mask_runs, Setup, Stage, StageEstimator};
 pub(super) fn stage_setup(
     cfg: &Config,
     world: Option<&hw_sim::world::World>,
+    lens: Option<&crate::device::lens::Lens>,
 ) -> Result<Setup, DaemonError> {
     let reference: Vec<[f64; 2]> = match (&cfg.calibration.reference, world) {
         (Some(p), _) => {
@@ -40,7 +41,11 @@ pub(super) fn stage_setup(
             let parsed = hw_sim::scene::SceneConfig::parse(&text, p)
                 .map_err(|e| DaemonError::Scene(e.to_string()))?;
             let size = (parsed.camera.width, parsed.camera.height);
-            let info = crate::depth::intrinsics::CameraInfo::from_scene(&parsed);
+            // A camera's own lens (Royale's) replaces the scene's pinhole.
+            let info = match lens {
+                Some(l) => crate::depth::intrinsics::CameraInfo::from_lens(size.0, size.1, l),
+                None => crate::depth::intrinsics::CameraInfo::from_scene(&parsed),
+            };
             (
                 Some(text),
                 parsed.scene.depth_offset_m,
@@ -75,6 +80,7 @@ pub(super) fn stage_setup(
             None => None,
         },
         camera_info,
+        lens: lens.cloned(),
     })
 }
 

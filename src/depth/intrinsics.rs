@@ -7,7 +7,8 @@
 //! ((col - cx) z / fx, (row - cy) z / fy, z): ROS counts pixel coordinates from the centre
 //! of the top-left pixel, so its cx is the scene's principal point (counted from the
 //! sensor's corner) minus half a pixel. The simulated and scene cameras are pinholes, so the
-//! distortion (plumb_bob: k1, k2, t1, t2, k3) is zero.
+//! distortion (plumb_bob: k1, k2, t1, t2, k3) is zero, unless a camera's calibrated lens
+//! (`crate::device::lens`, Royale's) replaces the pinhole.
 
 use serde::{Deserialize, Serialize};
 
@@ -41,6 +42,14 @@ impl CameraInfo {
             distortion_coefficients: [0.0; 5],
             rectification_matrix: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
             projection_matrix: [fx, 0.0, cx, 0.0, 0.0, fy, cy, 0.0, 0.0, 0.0, 1.0, 0.0],
+        }
+    }
+
+    /// The intrinsics of a calibrated lens (its plumb-bob distortion included).
+    pub fn from_lens(width: usize, height: usize, lens: &crate::device::lens::Lens) -> CameraInfo {
+        CameraInfo {
+            distortion_coefficients: lens.plumb_bob(),
+            ..CameraInfo::pinhole(width, height, lens.focal_px, lens.centre_px)
         }
     }
 

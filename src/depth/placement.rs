@@ -25,6 +25,9 @@ pub struct Placement {
     info: CameraInfo,
     /// Depth offset d_o of eq. 21, m.
     pub depth_offset_m: f64,
+    /// Whether a lens with distortion replaced the pinhole: the camera-frame points then
+    /// follow the undistorted rays, not camera_info's pinhole.
+    lens_distorted: bool,
 }
 
 impl Placement {
@@ -60,7 +63,34 @@ impl Placement {
             rays,
             directions,
             depth_offset_m: depth_offset_m.unwrap_or(cfg.scene.depth_offset_m),
+            lens_distorted: false,
         }
+    }
+
+    /// The same bench seen through a calibrated `lens` instead of the scene's pinhole:
+    /// each pixel's observation vector is its undistorted ray, and camera_info carries
+    /// the lens (distortion included).
+    pub fn with_lens(mut self, lens: &crate::device::lens::Lens) -> Placement {
+        let axes = self.rays.axes;
+        self.directions = (0..self.height)
+            .flat_map(|r| (0..self.width).map(move |c| (c, r)))
+            .map(|(c, r)| {
+                let (x, y) = lens.undistort(c as f64, r as f64);
+                let u = axes[0] * x + axes[1] * y + axes[2];
+                u * (1.0 / u.dot(u).sqrt())
+            })
+            .collect();
+        self.terms = self
+            .directions
+            .iter()
+            .map(|&u| self.geo.ray_terms(u))
+            .collect();
+        self.forward = self.directions.iter().map(|&u| u.dot(axes[2])).collect();
+        self.rays.focal_px = lens.focal_px;
+        self.rays.principal = (lens.centre_px.0 + 0.5, lens.centre_px.1 + 0.5);
+        self.info = CameraInfo::from_lens(self.width, self.height, lens);
+        self.lens_distorted = lens.distorted();
+        self
     }
 
     /// The camera's position R, m.
@@ -126,6 +156,12 @@ impl Placement {
     /// down, z forward, metres; [`crate::depth::intrinsics`]): the reprojection of the
     /// depth image through [`Placement::camera_info`].
     pub fn camera_point(&self, i: usize, z: f64) -> Vec3 {
+        if self.lens_distorted {
+            let u = self.directions[i];
+            let [a, b, f] = self.rays.axes;
+            let s = z / u.dot(f);
+            return Vec3::new(u.dot(a) * s, u.dot(b) * s, z);
+        }
         let [x, y, z] = self.info.point(i % self.width, i / self.width, z);
         Vec3::new(x, y, z)
     }
@@ -172,5 +208,54 @@ impl Placement {
         let lo = (2.0 * r_lo - b).max(b);
         let hi = 2.0 * r_hi + b;
         (lo + self.depth_offset_m, hi + self.depth_offset_m)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::device::lens::Lens;
+
+    fn scene() -> SceneConfig {
+        let text = include_str!("../../config/scenes/lifimax-25cm.toml");
+        SceneConfig::parse(text, std::path::Path::new("lifimax-25cm.toml")).unwrap()
+    }
+
+    /// A lens equal to the scene's pinhole changes nothing; one with distortion moves the
+    /// rays off-centre (barrel: further out) and camera_info carries its coefficients.
+    #[test]
+    fn a_lens_replaces_the_pinhole_and_its_distortion_bends_the_rays() {
+        let cfg = scene();
+        let pin = Placement::from_scene(&cfg, None);
+        let info = pin.camera_info().clone();
+        let lens = Lens {
+            focal_px: info.focal(),
+            centre_px: info.centre(),
+            radial: [0.0; 3],
+            tangential: (0.0, 0.0),
+        };
+        let same = pin.clone().with_lens(&lens);
+        for i in [0, pin.width - 1, pin.width * pin.height / 2] {
+            let (a, b) = (pin.directions[i], same.directions[i]);
+            assert!((a - b).dot(a - b) < 1e-24, "pixel {i}");
+        }
+        assert_eq!(same.camera_info(), &info);
+        let barrel = Lens {
+            radial: [-0.2, 0.0, 0.0],
+            ..lens
+        };
+        let bent = pin.clone().with_lens(&barrel);
+        let corner = 0;
+        let forward = pin.rays.axes[2];
+        // The corner's undistorted ray leans further from the axis.
+        assert!(bent.directions[corner].dot(forward) < pin.directions[corner].dot(forward));
+        assert_eq!(
+            bent.camera_info().distortion_coefficients,
+            [-0.2, 0.0, 0.0, 0.0, 0.0]
+        );
+        // Its camera-frame point at z lies on that ray.
+        let p = bent.camera_point(corner, 0.5);
+        let (x, y) = barrel.undistort(0.0, 0.0);
+        assert!((p.x - x * 0.5).abs() < 1e-12 && (p.y - y * 0.5).abs() < 1e-12);
     }
 }

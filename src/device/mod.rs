@@ -2,6 +2,7 @@
 //! (pure encode / decode), its transport and its driver logic.
 
 pub mod delay;
+pub mod lens;
 pub mod pmd;
 pub mod prologix;
 pub mod psd;

@@ -298,6 +298,7 @@ mod tests {
             mixed_false_alarm: None,
             mask_runs: None,
             camera_info: None,
+            lens: None,
         };
         let path = dir.path().join("r.pptof");
         Recorder::create(&path, &setup).unwrap().finish().unwrap();

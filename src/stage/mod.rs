@@ -75,6 +75,9 @@ pub struct Setup {
     /// not use them, clients do (the Python package's `Frame.points()`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub camera_info: Option<crate::depth::intrinsics::CameraInfo>,
+    /// The camera's calibrated lens, replacing the scene's pinhole (a Royale camera's).
+    #[serde(default)]
+    pub lens: Option<crate::device::lens::Lens>,
 }
 
 /// A mask (true: needed) as alternating run lengths, the first of needed pixels.
@@ -144,7 +147,11 @@ impl Stage {
                 let cfg =
                     hw_sim::scene::SceneConfig::parse(text, std::path::Path::new("setup scene"))
                         .map_err(|e| StageError::Scene(e.to_string()))?;
-                Some(Placement::from_scene(&cfg, Some(setup.depth_offset_m)))
+                let p = Placement::from_scene(&cfg, Some(setup.depth_offset_m));
+                Some(match &setup.lens {
+                    Some(lens) => p.with_lens(lens),
+                    None => p,
+                })
             }
             None => None,
         };

@@ -13,7 +13,19 @@ fn the_royale_backend_serves_depth_within_its_bounds_and_recovers_from_a_disconn
     let d = spawn_file(&royale_bench_files(dir.path()));
     let world = truth(dir.path());
     let mut c = Client::connect(&d.socket).unwrap();
-    assert_eq!(c.status().unwrap().backend, "royale");
+    let s = c.status().unwrap();
+    assert_eq!(s.backend, "royale");
+    // The camera's own lens (Royale's lens parameters, the scene's pinhole here, in f32)
+    // is what camera_info reports.
+    let scene = hw_sim::scene::SceneConfig::load(&dir.path().join("scene.toml")).unwrap();
+    let pinhole = pptof::depth::intrinsics::CameraInfo::from_scene(&scene);
+    let info = s.camera_info.expect("camera_info");
+    for (a, b) in info.camera_matrix.iter().zip(&pinhole.camera_matrix) {
+        assert!(
+            (a - b).abs() < 1e-3 * b.abs().max(1.0),
+            "{info:?} vs {pinhole:?}"
+        );
+    }
     c.subscribe(&ALL).unwrap();
     let (mut judged, mut within, mut lit, mut lit_valid, mut unlit_valid) = (0, 0, 0, 0, 0);
     for _ in 0..2 {
