@@ -5,7 +5,7 @@
 //! the right size and exposure, none poisoned (no use after the callback returned), frames
 //! arriving faster than they are read counted as drops (every frame the library delivered
 //! is a frame handed over or a drop), no call into the API from the callback, nothing
-//! allocated by the callback, and a disconnect seen.
+//! allocated by the callback, and a disconnect seen through Royale's event.
 //!
 //! The simulated library's state is one per process, so the scenario is one test.
 
@@ -216,9 +216,17 @@ fn the_backend_through_every_refusal_then_frames_drops_and_a_disconnect() {
     let key = CString::new("disconnect").unwrap();
     assert_eq!(unsafe { knob(key.as_ptr(), 1) }, abi::SUCCESS);
     assert!(!cam.is_connected());
-    while cam.next_frame(Duration::from_millis(300)).is_ok() {}
-    let e = cam.next_frame(Duration::from_millis(300)).unwrap_err();
-    assert!(e.to_string().contains("no frame"), "{e}");
+    // Royale's event ends the wait at once (after the frames already handed over), rather
+    // than after the timeout.
+    let t0 = std::time::Instant::now();
+    let e = loop {
+        match cam.next_frame(Duration::from_secs(10)) {
+            Ok(_) => continue,
+            Err(e) => break e,
+        }
+    };
+    assert!(t0.elapsed() < Duration::from_secs(2), "{:?}", t0.elapsed());
+    assert!(e.to_string().contains("camera disconnected"), "{e}");
     let key = CString::new("reconnect").unwrap();
     assert_eq!(unsafe { knob(key.as_ptr(), 1) }, abi::SUCCESS);
     assert!(cam.is_connected());

@@ -103,6 +103,31 @@ pub struct Counts {
 
 static SLOT: Mutex<Option<Slot>> = Mutex::new(None);
 
+/// Royale's last event of error severity or worse (a disconnect, say), taken by the next
+/// [`RoyaleCamera::next_frame`] as its error.
+static FAILED: Mutex<Option<String>> = Mutex::new(None);
+
+/// Royale's event severities at and above which the camera is taken as lost.
+const EVENT_ERROR: u32 = 2;
+
+/// Royale's event listener: log every event; an error or worse ends the wait for frames.
+extern "C" fn on_event(severity: u32, text: *const std::ffi::c_char) {
+    let text = if text.is_null() {
+        String::from("(no text)")
+    } else {
+        // SAFETY: Royale passes a NUL-terminated text valid during the call.
+        unsafe { std::ffi::CStr::from_ptr(text) }
+            .to_string_lossy()
+            .into_owned()
+    };
+    if severity >= EVENT_ERROR {
+        tracing::warn!("Royale event (severity {severity}): {text}");
+        *FAILED.lock().unwrap_or_else(|e| e.into_inner()) = Some(text);
+    } else {
+        tracing::info!("Royale event (severity {severity}): {text}");
+    }
+}
+
 /// Royale's data listener: copy the two tap frames out, hand them over.
 extern "C" fn on_data(data: *mut ExtendedData) {
     let guard = SLOT.lock().unwrap_or_else(|e| e.into_inner());
@@ -461,6 +486,7 @@ impl Camera for RoyaleCamera {
                     "another Royale camera is capturing in this process (one at a time)".into(),
                 ));
             }
+            *FAILED.lock().unwrap_or_else(|e| e.into_inner()) = None;
             *slot = Some(Slot {
                 free: free_rx,
                 full: full_tx,
@@ -478,6 +504,12 @@ impl Camera for RoyaleCamera {
                 "register_data_listener",
                 (api.register_data_listener)(self.camera, Some(on_data)),
             )
+            .and_then(|_| {
+                api.check(
+                    "register_event_listener",
+                    (api.register_event_listener)(self.camera, Some(on_event)),
+                )
+            })
             .and_then(|_| api.check("start_capture", (api.start_capture)(self.camera)))
         };
         if let Err(e) = r {
@@ -504,9 +536,25 @@ impl Camera for RoyaleCamera {
             .full
             .as_ref()
             .ok_or_else(|| BoardError::Capture("capture is not started".into()))?;
-        let buf = full
-            .recv_timeout(timeout)
-            .map_err(|_| BoardError::NoFrame(timeout))?;
+        // Frames already handed over come first; then an error event ends the wait at once
+        // rather than after the timeout.
+        let deadline = std::time::Instant::now() + timeout;
+        let buf = loop {
+            if let Ok(b) = full.try_recv() {
+                break b;
+            }
+            if let Some(text) = FAILED.lock().unwrap_or_else(|e| e.into_inner()).take() {
+                return Err(BoardError::Capture(format!("Royale: {text}")));
+            }
+            let left = deadline.saturating_duration_since(std::time::Instant::now());
+            if left.is_zero() {
+                return Err(BoardError::NoFrame(timeout));
+            }
+            match full.recv_timeout(left.min(Duration::from_millis(50))) {
+                Ok(b) => break b,
+                Err(_) => continue,
+            }
+        };
         let frame = RawFrame {
             sequence: buf.sequence,
             timestamp_us: buf.timestamp_us.max(0) as u64,
