@@ -55,11 +55,7 @@ pub fn run(a: Args) -> Result<(), CliError> {
 }
 
 fn royale(a: &Args) -> Result<(), CliError> {
-    let section = crate::daemon::config::RoyaleSection {
-        library: a.library.clone(),
-        ..Default::default()
-    };
-    let library = section.library_path();
+    let library = crate::device::royale::library_path(a.library.as_deref());
     let found = crate::device::royale::survey(&library, a.activation_code.as_deref())
         .map_err(|e| CliError::Failed(e.to_string()))?;
     if found.is_empty() {

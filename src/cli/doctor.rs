@@ -297,11 +297,7 @@ fn device(
 /// The camera through pmd's SDK: the library and its symbols, the cameras it lists, and
 /// each one's access level (raw data needs 2).
 fn royale(r: &mut Report, a: &Args) {
-    let section = crate::daemon::config::RoyaleSection {
-        library: a.royale_library.clone(),
-        ..Default::default()
-    };
-    let library = section.library_path();
+    let library = crate::device::royale::library_path(a.royale_library.as_deref());
     use crate::device::royale::RoyaleError;
     match crate::device::royale::survey(&library, a.activation_code.as_deref()) {
         Err(e @ RoyaleError::Library { .. }) => r.fail(

@@ -20,6 +20,11 @@ fn the_royale_backend_serves_depth_within_its_bounds_and_recovers_from_a_disconn
     let scene = hw_sim::scene::SceneConfig::load(&dir.path().join("scene.toml")).unwrap();
     let pinhole = pptof::depth::intrinsics::CameraInfo::from_scene(&scene);
     let info = s.camera_info.expect("camera_info");
+    // The stage took the lens from the camera (the values alone would not tell: the
+    // simulated lens is the scene's pinhole).
+    let setup = c.setup().unwrap();
+    let lens = setup.lens.expect("the camera's lens in the stage's setup");
+    assert_eq!(lens.radial, [0.0; 3]);
     for (a, b) in info.camera_matrix.iter().zip(&pinhole.camera_matrix) {
         assert!(
             (a - b).abs() < 1e-3 * b.abs().max(1.0),

@@ -1,9 +1,9 @@
 //! `[royale]`: the camera through pmd's SDK (`[camera] backend = "royale"`,
 //! docs/royale.md).
 
-use crate::device::royale::{Settings, DEFAULT_LIBRARIES};
+use crate::device::royale::{library_path, Settings};
 use serde::Deserialize;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 /// A register write applied after the use case.
 #[derive(Debug, Clone, Deserialize)]
@@ -121,15 +121,7 @@ impl RoyaleSection {
     /// The library to load: the configured one, else the first of the SDK's usual places
     /// that exists, else the bare name for the loader's search path.
     pub fn library_path(&self) -> PathBuf {
-        if let Some(p) = &self.library {
-            return p.clone();
-        }
-        DEFAULT_LIBRARIES
-            .iter()
-            .map(Path::new)
-            .find(|p| p.is_absolute() && p.is_file())
-            .unwrap_or(Path::new(DEFAULT_LIBRARIES[DEFAULT_LIBRARIES.len() - 1]))
-            .to_owned()
+        library_path(self.library.as_deref())
     }
 
     /// The backend's settings, the activation code read from its file if one is named.

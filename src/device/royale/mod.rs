@@ -68,6 +68,22 @@ pub const DEFAULT_LIBRARIES: [&str; 3] = [
     "libroyale.so",
 ];
 
+/// The library to load: `configured`, else the first of [`DEFAULT_LIBRARIES`] that
+/// exists, else the bare name for the loader's search path.
+pub fn library_path(configured: Option<&std::path::Path>) -> PathBuf {
+    if let Some(p) = configured {
+        return p.to_owned();
+    }
+    DEFAULT_LIBRARIES
+        .iter()
+        .map(std::path::Path::new)
+        .find(|p| p.is_absolute() && p.is_file())
+        .unwrap_or(std::path::Path::new(
+            DEFAULT_LIBRARIES[DEFAULT_LIBRARIES.len() - 1],
+        ))
+        .to_owned()
+}
+
 /// One frame's buffers, pooled.
 struct Buffer {
     a: Vec<u16>,
@@ -150,19 +166,18 @@ extern "C" fn on_data(data: *mut ExtendedData) {
         slot.counts.malformed.fetch_add(1, Ordering::Relaxed);
         return;
     }
+    // SAFETY: raw_data holds nr_raw_frames pointers (fa and fb are below that count).
+    let (pa, pb) = unsafe { (*raw.raw_data.add(fa), *raw.raw_data.add(fb)) };
+    if pa.is_null() || pb.is_null() {
+        slot.counts.malformed.fetch_add(1, Ordering::Relaxed);
+        return;
+    }
     let Ok(mut buf) = slot.free.try_recv() else {
         slot.counts.dropped.fetch_add(1, Ordering::Relaxed);
         return;
     };
-    // SAFETY: raw_data holds nr_raw_frames pointers to width x height samples each.
+    // SAFETY: each plane holds width x height samples, valid during the call.
     unsafe {
-        let pa = *raw.raw_data.add(fa);
-        let pb = *raw.raw_data.add(fb);
-        if pa.is_null() || pb.is_null() {
-            slot.counts.malformed.fetch_add(1, Ordering::Relaxed);
-            let _ = slot.full.try_send(buf);
-            return;
-        }
         buf.a.copy_from_slice(std::slice::from_raw_parts(pa, n));
         buf.b.copy_from_slice(std::slice::from_raw_parts(pb, n));
         buf.exposure_us = if raw.exposure_times.is_null() || raw.nr_exposure_times as usize <= fa {
