@@ -17,7 +17,7 @@ fn now_us() -> i64 {
 pub(crate) fn capture(
     a: &Attached,
     run: &AtomicBool,
-    (exposure_us, fps, use_case, _id): (u32, u16, &'static str, String),
+    (exposure_us, fps, use_case): (u32, u16, &'static str),
     listener: ExtendedDataCallback,
 ) {
     let world = &a.world;

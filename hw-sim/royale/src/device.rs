@@ -288,7 +288,7 @@ pub extern "C" fn royale_camera_device_start_capture_v210(cam: u64) -> Status {
             return abi::RUNTIME_ERROR;
         }
         let run = Arc::new(AtomicBool::new(true));
-        let params = (c.exposure_us, c.frame_rate, use_case, c.id.clone());
+        let params = (c.exposure_us, c.frame_rate, use_case);
         let flag = run.clone();
         let t = std::thread::Builder::new()
             .name("royale-sim capture".into())

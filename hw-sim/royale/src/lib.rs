@@ -55,7 +55,6 @@ struct Attached {
 }
 
 struct Camera {
-    id: String,
     level: u32,
     initialized: bool,
     use_case: Option<&'static str>,
@@ -288,7 +287,6 @@ pub extern "C" fn royale_camera_manager_create_camera(mgr: u64, id: *const c_cha
     s.cameras.insert(
         h,
         Camera {
-            id,
             level,
             initialized: false,
             use_case: None,
