@@ -118,6 +118,57 @@ fn frames_match_the_forward_model_and_carry_the_delay_at_exposure_start() {
     assert_eq!(f2.timestamp_us - f1.timestamp_us, 200_000);
 }
 
+/// The Boehler bench at `w` x `h`, noiseless.
+fn world_of(w: usize, h: usize) -> Arc<World> {
+    let text = std::fs::read_to_string(BOEHLER)
+        .unwrap()
+        .replace("width = 640", &format!("width = {w}"))
+        .replace("height = 240", &format!("height = {h}"));
+    Arc::new(World::new(SceneConfig::parse(&text, Path::new("sized.toml")).unwrap()).unwrap())
+}
+
+#[test]
+fn frames_narrower_than_the_metadata_words_and_as_wide_as_the_protocol_allows_decode() {
+    // The metadata row is one row wide (five words: sequence, exposure, temperature): a
+    // frame 1, 2 or 4 pixels wide carries the words that fit (it used to panic the reader).
+    for (w, h) in [(1, 3), (2, 1), (4, 2), (5, 1), (4096, 1)] {
+        let world = world_of(w, h);
+        let delay = Arc::new(DelayLine::new(0));
+        let sim = Arc::new(Mutex::new(SimBoard::new(world, delay, 1)));
+        let mut b = PmdBoard::open(SimLink(sim)).unwrap();
+        b.configure(5000, 5.0, true).unwrap();
+        b.start().unwrap();
+        for k in 0..2u32 {
+            let f = b.next_frame(FRAME).unwrap();
+            assert_eq!((f.width, f.height, f.sequence), (w, h, k), "{w} x {h}");
+            assert_eq!((f.tap_a.len(), f.metadata.len()), (w * h, w));
+            assert_eq!(f.metadata[0], k as u16, "{w} x {h}: the sequence word");
+            if w >= 3 {
+                assert_eq!(f.metadata[2], 5000, "{w} x {h}: the exposure word");
+            }
+        }
+    }
+}
+
+#[test]
+fn an_injected_panic_unwinds_the_reader_and_the_board_goes_on_after_it() {
+    let (_w, _d, sim, mut b) = board();
+    b.configure(5000, 5.0, true).unwrap();
+    b.start().unwrap();
+    b.next_frame(FRAME).unwrap();
+    sim.lock().unwrap().faults.panic_next_frame = true;
+    let caught = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| b.next_frame(FRAME)));
+    let message = caught.unwrap_err();
+    assert!(message
+        .downcast_ref::<&str>()
+        .is_some_and(|m| m.contains("injected fault")));
+    // The board's lock is poisoned by the unwind; the link goes on, and so do frames.
+    let mut again = PmdBoard::open(SimLink(sim.clone())).unwrap();
+    again.configure(5000, 5.0, true).unwrap();
+    again.start().unwrap();
+    assert!(again.next_frame(FRAME).is_ok());
+}
+
 #[test]
 fn stalls_corruption_and_unplug() {
     let (_w, _d, sim, mut b) = board();
@@ -261,7 +312,7 @@ fn reopening_backs_off_until_the_board_is_back_and_not_on_permission_errors() {
     .unwrap();
     assert!(t.elapsed() < Duration::from_millis(100));
     assert!(
-        e.to_string().contains("udev/99-pptof.rules")
+        e.to_string().contains("udev/70-pptof.rules")
             && e.to_string().contains("/dev/bus/usb/003/007"),
         "{e}"
     );

@@ -79,7 +79,7 @@ class Client:
             raise DaemonGone(f"cannot send `{cmd}` to pptofd: {e}") from e
         deadline = time.monotonic() + self.timeout
         while True:
-            kind, header, payload = self._read(deadline, f"the reply to `{cmd}`", self.timeout)
+            kind, header, payload = self._read(deadline, f"reply to `{cmd}`", self.timeout)
             if kind == _wire.REPLY:
                 if header.get("id") not in (rid, 0):
                     continue

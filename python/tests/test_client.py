@@ -197,6 +197,31 @@ def test_garbage_from_a_peer_is_a_protocol_error(tmp_path):
     server.close()
 
 
+def test_a_silent_peer_is_a_timeout_that_names_the_reply_it_waited_for(tmp_path):
+    import socket
+    import threading
+
+    path = str(tmp_path / "silent.sock")
+    server = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    server.bind(path)
+    server.listen(1)
+
+    def serve():
+        conn, _ = server.accept()
+        conn.recv(4096)
+        time.sleep(1.0)
+        conn.close()
+
+    t = threading.Thread(target=serve)
+    t.start()
+    with pptof.connect(path, timeout=0.3) as cam:
+        with pytest.raises(pptof.Timeout) as e:
+            cam.status()
+    assert str(e.value) == "no reply to `status` from pptofd within 0.3 s", str(e.value)
+    t.join()
+    server.close()
+
+
 def test_the_environment_names_the_socket(daemon, monkeypatch):
     monkeypatch.setenv("PPTOF_SOCKET", daemon.socket)
     with pptof.connect() as cam:

@@ -240,6 +240,33 @@ fn refuse_idle(c: &mut crate::socket::client::Client) -> Result<(), CliError> {
     )))
 }
 
+/// Why no depth frame came within `t`, from the daemon's state: a bench at fault or a dead
+/// thread says so with the daemon's own words, a running sweep may just be long.
+fn no_frame_why(c: &mut crate::socket::client::Client, t: Duration) -> String {
+    use crate::daemon::state::RunState;
+    let within = format!("no depth frame from pptofd within {:.1} s", t.as_secs_f64());
+    let Ok(s) = c.status() else {
+        return format!("{within}, and it did not answer `status` either");
+    };
+    let fault = s.last_fault.as_ref().filter(|f| !f.recovered);
+    match (s.state, fault) {
+        (RunState::Faulted, f) => format!(
+            "{within}: it cannot make frames until restarted ({}); `journalctl -u pptofd` \
+             has the details",
+            f.map_or("a thread ended".into(), |f| f.message.clone())
+        ),
+        (_, Some(f)) => format!(
+            "{within}: its bench is at fault and it is trying to recover ({}: {}); \
+             `pptof status` and `pptof doctor` tell more",
+            f.kind, f.message
+        ),
+        _ => format!(
+            "{within} (its sweep is running: a long sweep needs a longer --timeout; \
+             `pptof status` shows its progress)"
+        ),
+    }
+}
+
 /// `-n` within 1..=`max` and `--timeout` within (0, 86400] s.
 fn check_count_and_timeout(count: usize, max: usize, timeout: f64) -> Result<(), CliError> {
     if !(1..=max).contains(&count) {
@@ -297,11 +324,7 @@ pub fn grab(a: GrabArgs) -> Result<(), CliError> {
             Ok(f) => f,
             Err(crate::socket::client::ClientError::Timeout(t)) => {
                 refuse_idle(&mut c)?;
-                return Err(CliError::Failed(format!(
-                    "no depth frame from pptofd within {:.1} s (its sweep is running: a long \
-                     sweep needs a longer --timeout; `pptof status` shows its progress)",
-                    t.as_secs_f64()
-                )));
+                return Err(CliError::Failed(no_frame_why(&mut c, t)));
             }
             Err(e) => return Err(failed(e)),
         };
@@ -424,12 +447,26 @@ pub fn replay(a: ReplayArgs) -> Result<(), CliError> {
     let t0 = Instant::now();
     let mut estimate_s = 0.0;
     // A recording cut short (a killed recorder, a full disk) keeps its whole sweeps: they
-    // are replayed and written, and the damage is reported after them.
+    // are replayed and written, and the damage is reported after them. A record whose
+    // checksum, delays or arrays are wrong is named and skipped, never replayed.
     let mut damaged = None;
+    let mut skipped: Vec<String> = Vec::new();
+    if !rec.checked {
+        eprintln!(
+            "pptof: {} was recorded before recordings carried checksums: damage to it cannot \
+             be detected",
+            a.file.display()
+        );
+    }
     let mut progress = Progress::counter("replay");
     while let Some(r) = rec.next_sweep() {
         let raw = match r {
             Ok((_, raw)) => raw,
+            Err(e) if e.skippable() => {
+                eprintln!("pptof: {e}");
+                skipped.push(e.to_string());
+                continue;
+            }
             Err(e) => {
                 damaged = Some(e.to_string());
                 break;
@@ -458,9 +495,10 @@ pub fn replay(a: ReplayArgs) -> Result<(), CliError> {
         }
     }
     if set.frames == 0 {
-        return Err(CliError::Input(match damaged {
-            Some(e) => format!("no whole sweep before the damage: {e}"),
-            None => format!("{}: no sweeps recorded", a.file.display()),
+        return Err(CliError::Input(match (damaged, skipped.first()) {
+            (Some(e), _) => format!("no whole sweep before the damage: {e}"),
+            (None, Some(e)) => format!("no whole sweep: every one is damaged, the first: {e}"),
+            (None, None) => format!("{}: no sweeps recorded", a.file.display()),
         }));
     }
     set.write(&a.out, placement.as_ref(), a.frame.frame)?;
@@ -473,16 +511,25 @@ pub fn replay(a: ReplayArgs) -> Result<(), CliError> {
     if let Some(t) = &a.truth {
         line["error"] = set.compare(t)?;
     }
+    line["checksums"] = serde_json::json!(rec.checked);
     if let Some(e) = &damaged {
         line["damaged_tail"] = serde_json::json!(e);
     }
+    if !skipped.is_empty() {
+        line["damaged_records"] = serde_json::json!(skipped);
+    }
     println!("{line}");
-    match damaged {
-        Some(e) => Err(CliError::Failed(format!(
+    match (damaged, skipped.len()) {
+        (Some(e), _) => Err(CliError::Failed(format!(
             "{} whole sweeps replayed into {}; the rest of the recording is damaged: {e}",
             set.frames,
             a.out.display()
         ))),
-        None => Ok(()),
+        (None, n) if n > 0 => Err(CliError::Failed(format!(
+            "{} whole sweeps replayed into {}; {n} damaged records skipped (named above)",
+            set.frames,
+            a.out.display()
+        ))),
+        _ => Ok(()),
     }
 }

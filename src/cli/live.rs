@@ -187,8 +187,17 @@ pub fn sweep(a: SweepArgs) -> Result<(), CliError> {
                     t,
                 )
                 .map_err(failed)?;
-            let names = r.and_then(|v| v.get("loaded").cloned()).unwrap_or_default();
-            println!("loaded {names}");
+            let r = r.unwrap_or_default();
+            println!("loaded {}", r.get("loaded").cloned().unwrap_or_default());
+            // Loaded, but the depth range of interest refuses them at `sweep start`.
+            if let Some(outside) = r.get("outside_range").and_then(|v| v.as_object()) {
+                for (name, why) in outside {
+                    eprintln!(
+                        "pptof: `{name}` cannot start under this daemon's depth range: {}",
+                        why.as_str().unwrap_or_default()
+                    );
+                }
+            }
         }
         SweepAction::Start { name } => {
             let r = c

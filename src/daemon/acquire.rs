@@ -6,7 +6,7 @@
 //! the status; frames lost to it show up as sequence gaps (board drops).
 
 use super::logging::{clean, now_ms, Repeats};
-use super::state::{RunState, Shared};
+use super::state::{panic_message, DaemonThread, RunState, Shared};
 use super::sweeps::Sweep;
 use crate::acquisition::{AcqError, Acquisition, RawSweep};
 use crate::device::delay::DelayPs;
@@ -87,153 +87,189 @@ struct Running {
     done: u32,
 }
 
+/// What the acquisition loop keeps from one turn to the next.
+#[derive(Default)]
+struct Turns {
+    running: Option<Running>,
+    exposure_override: Option<u32>,
+    /// A raw sweep buffer to fill next (one the stage had no room for, or an interrupted one).
+    spare: Option<RawSweep>,
+    last_start: Option<Instant>,
+}
+
+/// Whether the loop goes on after a turn.
+enum Flow {
+    Go,
+    Shutdown,
+}
+
 impl<C: Camera> AcqLoop<C> {
+    /// The thread's body: turns of the loop until `Control::Shutdown`, then the bench left
+    /// safe. A panic inside a turn (a driver's or a simulator's bug) is caught: it is a
+    /// counted fault with its message, the state says `faulted`, the sweep is abandoned and
+    /// the board reopened at the next `sweep start`; the thread goes on answering commands
+    /// and showing life to the watchdog.
     pub fn run(mut self) {
         // Stop, start and shutdown set the shared flag before they queue their command, so
         // the sweep in progress ends within a frame; every frame shows the watchdog life.
         self.acq.interrupt = Some(self.shared.interrupt.clone());
         let shared = self.shared.clone();
         self.acq.progress = Some(Box::new(move || shared.beat()));
-        let mut running: Option<Running> = None;
-        let mut exposure_override: Option<u32> = None;
-        let mut spare: Option<RawSweep> = None;
-        let mut last_start: Option<Instant> = None;
+        let mut t = Turns::default();
         loop {
-            self.shared.beat();
-            let cmd = if running.is_some() {
-                self.control.try_recv().ok()
-            } else {
-                match self.control.recv_timeout(Duration::from_millis(200)) {
-                    Ok(c) => Some(c),
-                    Err(RecvTimeoutError::Timeout) => None,
-                    Err(RecvTimeoutError::Disconnected) => Some(Control::Shutdown),
-                }
-            };
-            if let Some(cmd) = cmd {
-                self.shared.interrupt.store(false, Ordering::Release);
-                match cmd {
-                    Control::Shutdown => break,
-                    Control::Stop => {
-                        running = None;
-                        let _ = self.acq.board.stop();
-                        let mut l = self.shared.live();
-                        if l.state != RunState::Fault {
-                            l.state = RunState::Idle;
-                        }
-                        tracing::info!("acquisition stopped");
-                    }
-                    Control::SetExposure(us) => {
-                        exposure_override = Some(us);
-                        if let Some(r) = &running {
-                            let sweep = r.sweep.clone();
-                            running = self.begin(sweep, exposure_override);
-                        }
-                    }
-                    Control::Start(sweep) => {
-                        if !self.board_ok {
-                            self.board_ok = self.reopen_board();
-                        }
-                        running = if self.board_ok {
-                            self.begin(sweep, exposure_override)
-                        } else {
-                            None
-                        };
-                    }
-                }
-                continue;
-            }
-            let Some(r) = running.as_mut() else {
-                continue;
-            };
-            if !self.board_ok {
-                self.board_ok = self.reopen_board();
-                if self.board_ok {
-                    let sweep = r.sweep.clone();
-                    running = self.begin(sweep, exposure_override);
-                }
-                continue;
-            }
-            if let Some(t) = last_start {
-                let wait = self.tuning.min_period.saturating_sub(t.elapsed());
-                if !wait.is_zero() {
-                    self.pause(wait);
-                    continue;
-                }
-            }
-            last_start = Some(Instant::now());
-            let mut buf = spare
-                .take()
-                .or_else(|| self.free.try_recv().ok())
-                .unwrap_or_else(RawSweep::empty);
-            self.acq.params.frames_per_delay = r.sweep.frames_per_delay;
-            let t0 = Instant::now();
-            match self.acq.sweep_into(&r.delays, &mut buf) {
-                Ok(()) => {
-                    let c = &self.shared.counters;
-                    c.sweeps.fetch_add(1, Ordering::Relaxed);
-                    c.frames.fetch_add(buf.bench.used, Ordering::Relaxed);
-                    c.discarded_settle
-                        .fetch_add(buf.bench.discarded_settle, Ordering::Relaxed);
-                    c.discarded_late
-                        .fetch_add(buf.bench.discarded_late, Ordering::Relaxed);
-                    c.bench_us.fetch_add(
-                        buf.bench
-                            .last_end_us
-                            .saturating_sub(buf.bench.first_start_us),
-                        Ordering::Relaxed,
-                    );
-                    c.board_drops
-                        .fetch_add(buf.frames_dropped, Ordering::Relaxed);
-                    {
-                        let mut l = self.shared.live();
-                        l.latencies.sweep.push(t0.elapsed().as_secs_f64() * 1e3);
-                        l.state = RunState::Running;
-                        if let Some(f) = l.last_fault.as_mut() {
-                            f.recovered = true;
-                        }
-                    }
-                    if self.shared.raw_subscribers.load(Ordering::Relaxed) > 0 {
-                        let shared = &self.shared;
-                        shared.raw_ring.send(&shared.counters.client_drops, || {
-                            let _ = self.raw_out.send(Arc::new(Handoff {
-                                sweep: r.sweep.name.clone(),
-                                raw: buf.clone(),
-                            }));
-                        });
-                    }
-                    let h = Handoff {
-                        sweep: r.sweep.name.clone(),
-                        raw: buf,
-                    };
-                    if let Err(e) = self.to_stage.try_send(ToStage::Sweep(h)) {
-                        c.stage_drops.fetch_add(1, Ordering::Relaxed);
-                        if let ToStage::Sweep(h) = e.into_inner() {
-                            spare = Some(h.raw);
-                        }
-                    }
-                    r.done += 1;
-                    if r.sweep.repeat > 0 && r.done >= r.sweep.repeat {
-                        static FINISHED: Repeats = Repeats::new();
-                        if let Some(left_out) = FINISHED.allow(now_ms()) {
-                            tracing::info!(sweep = %clean(&r.sweep.name), runs = r.done, left_out, "sweep finished");
-                        }
-                        running = None;
-                        self.shared.live().state = RunState::Idle;
-                    }
-                }
-                Err(AcqError::Interrupted) => spare = Some(buf),
-                Err(e) => {
-                    spare = Some(buf);
-                    tracing::warn!(kind = e.kind(), "sweep failed: {e}");
-                    self.shared.fault(e.kind(), e.to_string());
-                    match e {
-                        AcqError::Board(_) | AcqError::FrameSize { .. } => self.board_ok = false,
-                        _ => self.pause(Duration::from_millis(100)),
-                    }
+            let turn = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| self.turn(&mut t)));
+            match turn {
+                Ok(Flow::Go) => {}
+                Ok(Flow::Shutdown) => break,
+                Err(payload) => {
+                    t.running = None;
+                    t.spare = None;
+                    self.board_ok = false;
+                    self.shared
+                        .thread_panicked(DaemonThread::Acquisition, &panic_message(&*payload));
                 }
             }
         }
         self.safe_state();
+    }
+
+    /// One turn: a command if one waits, else the next sweep of the one running.
+    fn turn(&mut self, t: &mut Turns) -> Flow {
+        self.shared.beat();
+        let cmd = if t.running.is_some() {
+            self.control.try_recv().ok()
+        } else {
+            match self.control.recv_timeout(Duration::from_millis(200)) {
+                Ok(c) => Some(c),
+                Err(RecvTimeoutError::Timeout) => None,
+                Err(RecvTimeoutError::Disconnected) => Some(Control::Shutdown),
+            }
+        };
+        if let Some(cmd) = cmd {
+            self.shared.interrupt.store(false, Ordering::Release);
+            match cmd {
+                Control::Shutdown => return Flow::Shutdown,
+                Control::Stop => {
+                    t.running = None;
+                    let _ = self.acq.board.stop();
+                    let mut l = self.shared.live();
+                    if l.state != RunState::Fault {
+                        l.state = RunState::Idle;
+                    }
+                    tracing::info!("acquisition stopped");
+                }
+                Control::SetExposure(us) => {
+                    t.exposure_override = Some(us);
+                    if let Some(r) = &t.running {
+                        let sweep = r.sweep.clone();
+                        t.running = self.begin(sweep, t.exposure_override);
+                    }
+                }
+                Control::Start(sweep) => {
+                    if !self.board_ok {
+                        self.board_ok = self.reopen_board();
+                    }
+                    t.running = if self.board_ok {
+                        self.begin(sweep, t.exposure_override)
+                    } else {
+                        None
+                    };
+                }
+            }
+            return Flow::Go;
+        }
+        let Some(r) = t.running.as_mut() else {
+            return Flow::Go;
+        };
+        if !self.board_ok {
+            self.board_ok = self.reopen_board();
+            if self.board_ok {
+                let sweep = r.sweep.clone();
+                t.running = self.begin(sweep, t.exposure_override);
+            }
+            return Flow::Go;
+        }
+        if let Some(last) = t.last_start {
+            let wait = self.tuning.min_period.saturating_sub(last.elapsed());
+            if !wait.is_zero() {
+                self.pause(wait);
+                return Flow::Go;
+            }
+        }
+        t.last_start = Some(Instant::now());
+        let mut buf = t
+            .spare
+            .take()
+            .or_else(|| self.free.try_recv().ok())
+            .unwrap_or_else(RawSweep::empty);
+        self.acq.params.frames_per_delay = r.sweep.frames_per_delay;
+        let t0 = Instant::now();
+        match self.acq.sweep_into(&r.delays, &mut buf) {
+            Ok(()) => {
+                let c = &self.shared.counters;
+                c.sweeps.fetch_add(1, Ordering::Relaxed);
+                c.frames.fetch_add(buf.bench.used, Ordering::Relaxed);
+                c.discarded_settle
+                    .fetch_add(buf.bench.discarded_settle, Ordering::Relaxed);
+                c.discarded_late
+                    .fetch_add(buf.bench.discarded_late, Ordering::Relaxed);
+                c.bench_us.fetch_add(
+                    buf.bench
+                        .last_end_us
+                        .saturating_sub(buf.bench.first_start_us),
+                    Ordering::Relaxed,
+                );
+                c.board_drops
+                    .fetch_add(buf.frames_dropped, Ordering::Relaxed);
+                {
+                    let mut l = self.shared.live();
+                    l.latencies.sweep.push(t0.elapsed().as_secs_f64() * 1e3);
+                    l.state = RunState::Running;
+                    if let Some(f) = l.last_fault.as_mut() {
+                        f.recovered = true;
+                    }
+                }
+                if self.shared.raw_subscribers.load(Ordering::Relaxed) > 0 {
+                    let shared = &self.shared;
+                    shared.raw_ring.send(&shared.counters.client_drops, || {
+                        let _ = self.raw_out.send(Arc::new(Handoff {
+                            sweep: r.sweep.name.clone(),
+                            raw: buf.clone(),
+                        }));
+                    });
+                }
+                let h = Handoff {
+                    sweep: r.sweep.name.clone(),
+                    raw: buf,
+                };
+                if let Err(e) = self.to_stage.try_send(ToStage::Sweep(h)) {
+                    c.stage_drops.fetch_add(1, Ordering::Relaxed);
+                    if let ToStage::Sweep(h) = e.into_inner() {
+                        t.spare = Some(h.raw);
+                    }
+                }
+                r.done += 1;
+                if r.sweep.repeat > 0 && r.done >= r.sweep.repeat {
+                    static FINISHED: Repeats = Repeats::new();
+                    if let Some(left_out) = FINISHED.allow(now_ms()) {
+                        tracing::info!(sweep = %clean(&r.sweep.name), runs = r.done, left_out, "sweep finished");
+                    }
+                    t.running = None;
+                    self.shared.live().state = RunState::Idle;
+                }
+            }
+            Err(AcqError::Interrupted) => t.spare = Some(buf),
+            Err(e) => {
+                t.spare = Some(buf);
+                tracing::warn!(kind = e.kind(), "sweep failed: {e}");
+                self.shared.fault(e.kind(), e.to_string());
+                match e {
+                    AcqError::Board(_) | AcqError::FrameSize { .. } => self.board_ok = false,
+                    _ => self.pause(Duration::from_millis(100)),
+                }
+            }
+        }
+        Flow::Go
     }
 
     /// Configure the board for `sweep` and start streaming; `None` if it cannot run.
@@ -294,6 +330,7 @@ impl<C: Camera> AcqLoop<C> {
             .to_stage
             .try_send(ToStage::Prepare(delays.clone(), size));
         self.shared.live().state = RunState::Running;
+        self.shared.thread_recovered(DaemonThread::Acquisition);
         // Clients can start sweeps as fast as they like: the line is rate-limited.
         static STARTED: Repeats = Repeats::new();
         if let Some(left_out) = STARTED.allow(now_ms()) {

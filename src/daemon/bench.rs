@@ -165,14 +165,7 @@ pub(super) fn run_until(
 
 /// The simulated bench of `[scene] file` and its folder (the instruments' pseudo-terminals).
 fn start_sim_bench(cfg: &Config) -> Result<(SimBench, std::path::PathBuf), DaemonError> {
-    let scene_path = cfg
-        .scene
-        .file
-        .as_ref()
-        .expect("checked: a simulated bench has a scene");
-    let scene = hw_sim::scene::SceneConfig::load(scene_path)
-        .map_err(|e| DaemonError::Scene(e.to_string()))?;
-    let world = hw_sim::world::World::new(scene).map_err(|e| DaemonError::Scene(e.to_string()))?;
+    let world = super::prepare::sim_world(cfg)?;
     remove_stale_sim_dirs(&std::env::temp_dir());
     let dir = std::env::temp_dir().join(format!(
         "{SIM_DIR_PREFIX}{}-{}",
@@ -262,7 +255,8 @@ fn royale_bench(
             .as_ref()
             .expect("checked: simulate needs a scene");
         attach_sim_royale(&settings.library, scene, cfg.sim.seed)?;
-        let camera = open().map_err(|e| DaemonError::Board(e.to_string()))?;
+        let mut camera = open().map_err(|e| DaemonError::Board(e.to_string()))?;
+        check_royale_camera(cfg, &mut camera)?;
         tracing::info!("Royale camera {} ({})", camera.id, settings.use_case);
         let world = bench.world.clone();
         let b = Bench {
@@ -283,7 +277,8 @@ fn royale_bench(
         return r;
     }
     let (psd, pulse, note) = open_serial(cfg, &cfg.delayer.port, &cfg.threshold.port)?;
-    let camera = open().map_err(|e| DaemonError::Board(e.to_string()))?;
+    let mut camera = open().map_err(|e| DaemonError::Board(e.to_string()))?;
+    check_royale_camera(cfg, &mut camera)?;
     tracing::info!("Royale camera {} ({})", camera.id, settings.use_case);
     let b = Bench {
         lens: camera.lens(),
@@ -292,6 +287,74 @@ fn royale_bench(
         threshold_note: note,
     };
     serve(opts, b, None, None, stop, ready)
+}
+
+/// What only the camera can tell, asked before anything runs: the config's exposure and
+/// frame rate within the camera's limits (Royale refuses what its use case cannot do), and
+/// `[royale] a_frame` / `b_frame` among the use case's raw frames (which Royale says only
+/// in a frame: one is captured). Each refusal names the config's line; a setting that can
+/// never work does not start a daemon that faults forever.
+fn check_royale_camera(
+    cfg: &Config,
+    camera: &mut crate::device::royale::RoyaleCamera,
+) -> Result<(), DaemonError> {
+    let text = std::fs::read_to_string(&cfg.origin).unwrap_or_default();
+    let refuse = |table: &str, key: &str, value: String, allowed: String| {
+        DaemonError::Config(super::config::ConfigError::Invalid(Box::new(
+            super::config::Located {
+                path: cfg.origin.clone(),
+                line: hw_sim::scene::locate(&text, table, 0, key),
+                table: table.into(),
+                key: key.into(),
+                value,
+                allowed,
+            },
+        )))
+    };
+    let c = &cfg.camera;
+    let fps = c.frame_rate_hz.min(1e6 / c.exposure_us.max(1) as f64);
+    if let Err(e) = camera.configure(c.exposure_us, fps) {
+        let e = e.to_string();
+        return Err(if e.contains("xposure") {
+            refuse(
+                "camera",
+                "exposure_us",
+                c.exposure_us.to_string(),
+                format!("what the camera takes ({e})"),
+            )
+        } else {
+            refuse(
+                "camera",
+                "frame_rate_hz",
+                c.frame_rate_hz.to_string(),
+                format!(
+                    "a rate the camera's use case `{}` runs at ({e})",
+                    cfg.royale.use_case
+                ),
+            )
+        });
+    }
+    let wait = Duration::from_millis(c.frame_timeout_ms).max(Duration::from_secs(2));
+    let k = camera.raw_frames_per_frame(wait).map_err(|e| {
+        DaemonError::Board(format!(
+            "a first frame, to learn the use case's raw frames: {e}"
+        ))
+    })?;
+    let (a, b) = (cfg.royale.a_frame, cfg.royale.b_frame);
+    if a.max(b) >= k {
+        let key = if a >= k { "a_frame" } else { "b_frame" };
+        return Err(refuse(
+            "royale",
+            key,
+            format!("{} (a_frame {a}, b_frame {b})", a.max(b)),
+            format!(
+                "a raw frame of the use case `{}`, which has {k}: 0 to {}",
+                cfg.royale.use_case,
+                k.saturating_sub(1)
+            ),
+        ));
+    }
+    Ok(())
 }
 
 /// The UVC firmware variant: frames through V4L2, the same serial instruments.

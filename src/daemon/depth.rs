@@ -4,7 +4,7 @@
 //! reused once no client holds it, so steady state allocates nothing.
 
 use super::acquire::ToStage;
-use super::state::Shared;
+use super::state::{panic_message, DaemonThread, Shared};
 use crate::acquisition::RawSweep;
 use crate::depth::planner::measured::achieved;
 use crate::socket::wire::Drops;
@@ -52,7 +52,14 @@ pub fn spawn(
                 .name(format!("pptof-depth-{k}"))
                 .spawn(move || {
                     scheduling(priority, &shared);
-                    work(Worker::new(stage.clone()), &stage, input, free, shared, out)
+                    let end = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                        work(&stage, input, free, &shared, out)
+                    }));
+                    // The hand-off closes when the acquisition ends (a shutdown); any other
+                    // end is a thread lost.
+                    if let Err(payload) = end {
+                        shared.thread_ended(DaemonThread::Depth, &panic_message(&*payload));
+                    }
                 })
         })
         .collect()
@@ -80,14 +87,17 @@ fn scheduling(priority: u8, shared: &Shared) {
     }
 }
 
+/// The worker's loop until the hand-off closes. A panic while a sweep is estimated is
+/// caught: a counted fault with its message (state `faulted` until the next frame), the
+/// sweep lost (counted as a stage error), the worker and its frame made anew.
 fn work(
-    mut worker: Worker,
-    stage: &Stage,
+    stage: &Arc<Stage>,
     input: Receiver<ToStage>,
     free: Sender<RawSweep>,
-    shared: Arc<Shared>,
+    shared: &Shared,
     out: broadcast::Sender<Arc<DepthOutput>>,
 ) {
+    let mut worker = Worker::new(stage.clone());
     let mut pool = Pool::default();
     for job in input.iter() {
         let h = match job {
@@ -117,8 +127,22 @@ fn work(
         }
         let mut frame = pool.take();
         let f = Arc::get_mut(&mut frame).expect("a pooled frame is unshared");
-        match worker.process(&h.raw, shared.wants_depth(), f) {
+        let processed = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            worker.process(&h.raw, shared.wants_depth(), f)
+        }));
+        let processed = match processed {
+            Ok(r) => r,
+            Err(payload) => {
+                shared.counters.stage_errors.fetch_add(1, Ordering::Relaxed);
+                shared.thread_panicked(DaemonThread::Depth, &panic_message(&*payload));
+                worker = Worker::new(stage.clone());
+                let _ = free.send(h.raw);
+                continue;
+            }
+        };
+        match processed {
             Ok(()) => {
+                shared.thread_recovered(DaemonThread::Depth);
                 let c = &shared.counters;
                 f.sequence = c.depth_frames.fetch_add(1, Ordering::Relaxed);
                 f.timestamp_ns = crate::stage::clock::now_ns();
@@ -129,7 +153,7 @@ fn work(
                     client: 0,
                 };
                 shared.live().latencies.estimate.push(f.estimate_ms);
-                mark_plan(stage, &shared, f);
+                mark_plan(stage, shared, f);
                 // No receiver is not an error: nobody is subscribed.
                 shared.frame_ring.send(&c.client_drops, || {
                     let _ = out.send(frame.clone());

@@ -16,6 +16,7 @@ pub mod lag;
 mod listen;
 pub mod logging;
 pub mod notify;
+mod prepare;
 pub mod realtime;
 mod refuse;
 pub mod server;
@@ -26,15 +27,13 @@ pub mod sweeps;
 mod target;
 
 use crate::device::pmd::camera::Camera;
-use crate::stage::Stage;
 use acquire::{AcqLoop, Control, ToStage, Tuning};
 use bench::{run_until, Bench};
 use config::{Backend, Config};
 use hw_sim::bench::SimBench;
 use notify::{Notifier, NotifyState};
-use setup::{locate_start, stage_setup, window_of_interest};
+pub use prepare::check;
 use state::{RunState, Shared};
-use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
@@ -154,24 +153,19 @@ fn serve<C: Camera + 'static>(
     ready: std::sync::mpsc::Sender<Ready>,
 ) -> Result<(), DaemonError> {
     let cfg = &opts.config;
-    let t = std::time::Instant::now();
-    let setup = stage_setup(cfg, world.as_deref(), bench.lens.as_ref())?;
-    let t_setup = t.elapsed();
-    let stage = Arc::new(Stage::new(setup.clone())?);
-    tracing::info!(
-        "depth stage: reference of {} rows in {:.0} ms, stage in {:.0} ms; noise: {}",
-        setup.reference.len(),
-        t_setup.as_secs_f64() * 1e3,
-        (t.elapsed() - t_setup).as_secs_f64() * 1e3,
-        match &setup.noise {
-            Some(n) => format!(
-                "model ({} e-/DN, {} e- read, dark {} DN)",
-                n.electrons_per_dn, n.read_noise_e, n.dark_offset_dn
-            ),
-            None => "each pixel's residual".into(),
-        }
-    );
-    let max_ps = bench.acq.psd.max_ps();
+    let prepared = prepare::prepare(
+        cfg,
+        world.as_deref(),
+        bench.lens.as_ref(),
+        bench.acq.psd.max_ps(),
+    )?;
+    let prepare::Prepared {
+        setup,
+        stage,
+        window,
+        library,
+        first,
+    } = prepared;
     let mut shared = Shared::new(
         match cfg.camera.backend {
             Backend::Sim => "sim",
@@ -180,49 +174,14 @@ fn serve<C: Camera + 'static>(
             Backend::Royale => "royale",
         },
         bench.threshold_note.clone(),
-        max_ps,
+        bench.acq.psd.max_ps(),
         cfg.camera.exposure_us,
     );
     shared.camera_info = setup.camera_info.clone();
     shared.frame_ring = lag::Ring::new(cfg.daemon.client_queue);
     shared.raw_ring = lag::Ring::new(cfg.daemon.client_queue);
+    *shared.library.get_mut().expect("fresh") = library;
     let shared = Arc::new(shared);
-    let t = std::time::Instant::now();
-    let first = load_sweeps(cfg, &shared, max_ps)?;
-    tracing::info!("sweeps loaded in {:.0} ms", t.elapsed().as_secs_f64() * 1e3);
-    let window = window_of_interest(cfg, &stage);
-    let planned_later = |s: &sweeps::Sweep| {
-        s.target.is_some().then(|| {
-            format!(
-                "sweep `{}` is a target sweep, planned from a depth frame when started: start \
-                 another sweep here and `pptof sweep start {}` once it runs",
-                s.name, s.name
-            )
-        })
-    };
-    if let Some(e) = first
-        .as_ref()
-        .and_then(|s| planned_later(s).or_else(|| s.check_window(window).err()))
-    {
-        return Err(DaemonError::Config(config::ConfigError::Invalid(Box::new(
-            config::Located {
-                path: cfg.origin.clone(),
-                line: locate_start(cfg),
-                table: "sweeps".into(),
-                key: "start".into(),
-                value: format!("{:?}", cfg.sweeps.start),
-                allowed: e,
-            },
-        ))));
-    }
-    if let Some((lo, hi)) = window {
-        tracing::info!(
-            "depth range {:?} m: sweeping only delays in {:.3}..{:.3} ns",
-            cfg.depth.range_m.unwrap_or_default(),
-            lo * 1e9,
-            hi * 1e9
-        );
-    }
     let socket = opts
         .socket
         .clone()
@@ -258,9 +217,20 @@ fn serve<C: Camera + 'static>(
         },
         board_ok: true,
     };
+    let acq_shared = shared.clone();
     let acq_thread = std::thread::Builder::new()
         .name("pptof-acq".into())
-        .spawn(move || acq.run())?;
+        .spawn(move || {
+            // A panic inside a turn is caught by the loop; one that escapes it (while
+            // leaving the bench safe) ends the thread, which nothing restarts.
+            let end = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| acq.run()));
+            if let Err(payload) = end {
+                acq_shared.thread_ended(
+                    state::DaemonThread::Acquisition,
+                    &state::panic_message(&*payload),
+                );
+            }
+        })?;
     let workers = depth::spawn(
         cfg.depth.workers,
         cfg.depth.realtime_priority,
@@ -281,7 +251,7 @@ fn serve<C: Camera + 'static>(
         raw: raw_tx,
         setup,
         max_clients: cfg.daemon.max_clients,
-        budget: budget(cfg),
+        budget: prepare::budget(cfg),
         idle: std::time::Duration::from_secs_f64(cfg.daemon.idle_timeout_s),
         frame_rate_hz: cfg.camera.frame_rate_hz,
         window_s: window,
@@ -291,6 +261,7 @@ fn serve<C: Camera + 'static>(
     let signals = opts.signals;
     let frame_timeout = Duration::from_millis(cfg.camera.frame_timeout_ms);
     let sweeps_file = cfg.sweeps.file.clone();
+    let reload_budget = ctx.budget;
     let (clients_stop, clients_stop_rx) = tokio::sync::watch::channel(false);
     let socket_for_log = socket.clone();
     rt.block_on(async move {
@@ -312,7 +283,7 @@ fn serve<C: Camera + 'static>(
             shared: shared.clone(),
             sim,
         });
-        let reload = || reload_sweeps(sweeps_file.as_deref(), &shared);
+        let reload = || reload_sweeps(sweeps_file.as_deref(), &shared, &reload_budget);
         let why = wait_for_stop(&mut stop, signals, reload).await;
         tracing::info!("stopping ({why})");
         let _ = notifier.notify(&[NotifyState::Stopping, NotifyState::Status("stopping")]);
@@ -326,102 +297,6 @@ fn serve<C: Camera + 'static>(
     drop(workers);
     let _ = std::fs::remove_file(&socket);
     tracing::info!("pptofd stopped");
-    Ok(())
-}
-
-/// The sweeps of `[sweeps] file` by name (checked against a delayer of `max_ps`), and the
-/// sweep to start with (`[sweeps] start`; None when it is empty), naming the config's line
-/// if it is unknown.
-fn read_sweeps(
-    cfg: &Config,
-    max_ps: u32,
-) -> Result<(BTreeMap<String, sweeps::Sweep>, Option<sweeps::Sweep>), DaemonError> {
-    let mut lib = BTreeMap::new();
-    if let Some(f) = &cfg.sweeps.file {
-        let budget = budget(cfg);
-        for s in sweeps::load(f, max_ps)? {
-            budget
-                .check(&s)
-                .map_err(|message| sweeps::SweepError::Parse {
-                    path: f.clone(),
-                    message,
-                })?;
-            lib.insert(s.name.clone(), s);
-        }
-    }
-    if cfg.sweeps.start.is_empty() {
-        return Ok((lib, None));
-    }
-    let first = lib.get(&cfg.sweeps.start).cloned().ok_or_else(|| {
-        config::ConfigError::Invalid(Box::new(config::Located {
-            path: cfg.origin.clone(),
-            line: locate_start(cfg),
-            table: "sweeps".into(),
-            key: "start".into(),
-            value: format!("{:?}", cfg.sweeps.start),
-            allowed: format!(
-                "a sweep of {}: {}",
-                cfg.sweeps
-                    .file
-                    .as_ref()
-                    .map_or(String::new(), |f| f.display().to_string()),
-                lib.keys().cloned().collect::<Vec<_>>().join(", ")
-            ),
-        }))
-    })?;
-    Ok((lib, Some(first)))
-}
-
-/// The memory budget of sweeps: `[daemon] memory_budget_mb` over the frame's pixels (the
-/// scene's camera, else the board's 640 x 240) and the raw sweeps that can wait at once.
-pub(crate) fn budget(cfg: &Config) -> sweeps::Budget {
-    let pixels = cfg
-        .scene
-        .file
-        .as_ref()
-        .and_then(|p| hw_sim::scene::SceneConfig::load(p).ok())
-        .map_or(640 * 240, |s| s.camera.width * s.camera.height);
-    sweeps::Budget {
-        pixels,
-        in_flight: cfg.depth.queue + cfg.depth.workers + 1,
-        raw_ring: cfg.daemon.client_queue,
-        bytes: cfg.daemon.memory_budget_mb << 20,
-    }
-}
-
-/// Load the sweeps into the daemon's library; the sweep to start with.
-fn load_sweeps(
-    cfg: &Config,
-    shared: &Shared,
-    max_ps: u32,
-) -> Result<Option<sweeps::Sweep>, DaemonError> {
-    let (lib, first) = read_sweeps(cfg, max_ps)?;
-    *shared.library.lock().expect("fresh") = lib;
-    Ok(first)
-}
-
-/// What `pptofd --check-config` checks beyond the file itself, as a start would: the sweeps
-/// file and its start sweep (against the delayer's nominal 0-50 ns, as no delayer is asked),
-/// and the socket's group.
-pub fn check(cfg: &Config) -> Result<(), DaemonError> {
-    read_sweeps(cfg, crate::device::delay::DEFAULT_MAX_PS)?;
-    let group = &cfg.daemon.socket_group;
-    if !group.is_empty() && groups::group_id(group).is_none() {
-        return Err(DaemonError::Config(config::ConfigError::Invalid(Box::new(
-            config::Located {
-                path: cfg.origin.clone(),
-                line: std::fs::read_to_string(&cfg.origin)
-                    .map(|t| hw_sim::scene::locate(&t, "daemon", 0, "socket_group"))
-                    .unwrap_or(0),
-                table: "daemon".into(),
-                key: "socket_group".into(),
-                value: format!("{group:?}"),
-                allowed: format!(
-                    "a group of this machine (create it: groupadd --system {group}), or \"\" for the daemon's own"
-                ),
-            },
-        ))));
-    }
     Ok(())
 }
 
@@ -439,10 +314,19 @@ async fn feed_watchdog(
     t.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     loop {
         t.tick().await;
-        if shared.heartbeat_age_ms() < alive_ms {
+        if watchdog_due(&shared, alive_ms) {
             let _ = notifier.notify(&[NotifyState::Watchdog]);
         }
     }
+}
+
+/// Whether the watchdog is fed now: the acquisition showed life within `alive_ms` and no
+/// thread of the daemon has ended (a caught panic is recovered from; a lost thread is not).
+fn watchdog_due(shared: &Shared, alive_ms: u64) -> bool {
+    shared.heartbeat_age_ms() < alive_ms
+        && !shared
+            .thread_ended
+            .load(std::sync::atomic::Ordering::Acquire)
 }
 
 /// Interrupt the sweep in progress, end the acquisition thread and give it up to 1.5 s
@@ -505,12 +389,12 @@ async fn wait_for_stop(
 /// SIGHUP: read the sweeps file again into the library (a sweep that runs goes on as it
 /// was loaded; a file that no longer parses leaves the library as it was). Everything
 /// else in the config is read at start only, and the log says so.
-fn reload_sweeps(file: Option<&std::path::Path>, shared: &Shared) {
+fn reload_sweeps(file: Option<&std::path::Path>, shared: &Shared, budget: &sweeps::Budget) {
     let Some(file) = file else {
         tracing::info!("SIGHUP: no [sweeps] file to reload; the rest of the config is read at start only (restart to change it)");
         return;
     };
-    match sweeps::load(file, shared.max_ps) {
+    match sweeps::load_within(file, shared.max_ps, budget) {
         Ok(loaded) => {
             let n = loaded.len();
             let mut lib = shared.library.lock().unwrap_or_else(|p| p.into_inner());

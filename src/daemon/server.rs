@@ -476,17 +476,19 @@ fn handle(ctx: &Ctx, req: Request, subs: &watch::Sender<Sub>) -> Reply {
             }
         }
         Command::LoadSweep { toml, file } => {
-            match super::sweeps::parse(&toml, std::path::Path::new(&file), shared.max_ps) {
+            let path = std::path::Path::new(&file);
+            match super::sweeps::parse_within(&toml, path, shared.max_ps, &ctx.budget) {
                 Ok(sweeps) => {
-                    if let Some(e) = sweeps.iter().find_map(|s| ctx.budget.check(s).err()) {
-                        return error(id, "too_large", e);
-                    }
-                    if let Some(e) = sweeps
+                    // As at start and on SIGHUP, a sweep the depth range of interest leaves
+                    // too few delays is loaded and refused when started; the reply says
+                    // which, and why.
+                    let outside: serde_json::Map<String, serde_json::Value> = sweeps
                         .iter()
-                        .find_map(|s| s.check_window(ctx.window_s).err())
-                    {
-                        return error(id, "out_of_range", e);
-                    }
+                        .filter_map(|s| {
+                            let e = s.check_window(ctx.window_s).err()?;
+                            Some((s.name.clone(), e.into()))
+                        })
+                        .collect();
                     let names: Vec<String> = sweeps.iter().map(|s| s.name.clone()).collect();
                     let mut lib = shared.library.lock().unwrap_or_else(|p| p.into_inner());
                     for s in sweeps {
@@ -501,7 +503,13 @@ fn handle(ctx: &Ctx, req: Request, subs: &watch::Sender<Sub>) -> Reply {
                             super::logging::clean(&names.join(", "))
                         );
                     }
-                    ok(id, Some(serde_json::json!({ "loaded": names })))
+                    ok(
+                        id,
+                        Some(serde_json::json!({ "loaded": names, "outside_range": outside })),
+                    )
+                }
+                Err(e @ super::sweeps::SweepError::TooLarge { .. }) => {
+                    error(id, "too_large", e.to_string())
                 }
                 Err(e) => error(id, "invalid_sweep", e.to_string()),
             }

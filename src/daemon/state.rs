@@ -155,6 +155,11 @@ pub enum RunState {
     Running,
     /// The bench failed; the acquisition is recovering.
     Fault,
+    /// A thread of the daemon panicked or ended ([`Live::thread_fault`] says which and why):
+    /// after a panic the acquisition waits for a `sweep start` and the depth stage goes on
+    /// with its next sweep; a thread that ended is gone, and the watchdog is no longer fed,
+    /// so systemd restarts the service.
+    Faulted,
     Stopping,
 }
 
@@ -187,6 +192,34 @@ pub struct Live {
     /// The plan of the running `scheme = "target"` sweep: what it was planned for and what
     /// it predicts (JSON, as `sweep start` replied).
     pub plan: Option<serde_json::Value>,
+    /// The thread whose panic the state shows as `faulted`, until it works again (the
+    /// acquisition: a sweep started; the depth stage: a frame made).
+    pub thread_fault: Option<DaemonThread>,
+}
+
+/// The daemon's supervised threads.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum DaemonThread {
+    Acquisition,
+    Depth,
+}
+
+impl DaemonThread {
+    pub fn name(self) -> &'static str {
+        match self {
+            DaemonThread::Acquisition => "acquisition",
+            DaemonThread::Depth => "depth",
+        }
+    }
+}
+
+/// A panic's message (what `panic!` was given), for a fault report.
+pub fn panic_message(payload: &(dyn std::any::Any + Send)) -> String {
+    payload
+        .downcast_ref::<&str>()
+        .map(|s| s.to_string())
+        .or_else(|| payload.downcast_ref::<String>().cloned())
+        .unwrap_or_else(|| "a panic without a message".into())
 }
 
 /// A target sweep running on its plan.
@@ -230,6 +263,9 @@ pub struct Shared {
     pub frame_subscribers: AtomicUsize,
     /// When the acquisition thread last showed life (ms since `started`), for the watchdog.
     pub heartbeat_ms: AtomicU64,
+    /// Set when a thread of the daemon ended before the daemon did: nothing restarts it,
+    /// so the watchdog goes unfed and systemd restarts the service.
+    pub thread_ended: AtomicBool,
     /// The camera's intrinsics, when a scene file gives the bench geometry.
     pub camera_info: Option<crate::depth::intrinsics::CameraInfo>,
     /// The rings of depth frames and raw sweeps to clients, with their subscribers'
@@ -255,6 +291,7 @@ impl Shared {
                 latencies: Latencies::default(),
                 depth_scheduling: "ordinary".into(),
                 plan: None,
+                thread_fault: None,
             }),
             library: Mutex::new(BTreeMap::new()),
             last_frame: Mutex::new(None),
@@ -269,6 +306,7 @@ impl Shared {
             frame_subscribers: AtomicUsize::new(0),
             raw_subscribers: AtomicUsize::new(0),
             heartbeat_ms: AtomicU64::new(0),
+            thread_ended: AtomicBool::new(false),
         }
     }
 
@@ -305,6 +343,50 @@ impl Shared {
         });
     }
 
+    /// A panic of `thread`, caught: a counted fault with its message, and the state
+    /// `faulted` until the thread works again ([`Shared::thread_recovered`]).
+    pub fn thread_panicked(&self, thread: DaemonThread, message: &str) {
+        tracing::error!("the {} thread panicked: {message}", thread.name());
+        self.fault(
+            "panic",
+            format!("the {} thread panicked: {message}", thread.name()),
+        );
+        self.live().thread_fault = Some(thread);
+    }
+
+    /// `thread` ended before the daemon did (`why`: its panic, or how it ended): nothing
+    /// restarts it, the state stays `faulted` and the watchdog goes unfed.
+    pub fn thread_ended(&self, thread: DaemonThread, why: &str) {
+        tracing::error!(
+            "the {} thread ended: {why}; the daemon cannot recover without a restart",
+            thread.name()
+        );
+        self.fault(
+            "thread",
+            format!(
+                "the {} thread ended ({why}); restart pptofd (systemd does once the watchdog \
+                 goes unfed)",
+                thread.name()
+            ),
+        );
+        self.live().thread_fault = Some(thread);
+        self.thread_ended.store(true, Ordering::Release);
+    }
+
+    /// `thread` works again after a panic: the state no longer says `faulted` for it.
+    pub fn thread_recovered(&self, thread: DaemonThread) {
+        if self.thread_ended.load(Ordering::Acquire) {
+            return;
+        }
+        let mut l = self.live();
+        if l.thread_fault == Some(thread) {
+            l.thread_fault = None;
+            if let Some(f) = l.last_fault.as_mut() {
+                f.recovered = true;
+            }
+        }
+    }
+
     /// Whether anyone wants the z-depth (the geometry runs only then).
     pub fn wants_depth(&self) -> bool {
         self.depth_subscribers.load(Ordering::Relaxed) > 0
@@ -324,7 +406,11 @@ impl Shared {
             version: env!("CARGO_PKG_VERSION").into(),
             protocol: crate::socket::wire::VERSION,
             backend: self.backend.clone(),
-            state: l.state,
+            state: if l.thread_fault.is_some() {
+                RunState::Faulted
+            } else {
+                l.state
+            },
             sweep: l.sweep.clone(),
             sweeps,
             delays_ps: l.delays_ps.clone(),

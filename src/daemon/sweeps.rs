@@ -147,7 +147,9 @@ impl Sweep {
         }
         let (lo, hi) = window_s.unwrap_or_default();
         Err(format!(
-            "sweep `{}`: the depth range of interest ([depth] range_m) sees only delays in              {:.2}-{:.2} ns, which keeps {kept} of its {} delays; allowed: at least {MIN_DELAYS}              there (widen range_m, or give the sweep delays in that window)",
+            "sweep `{}`: the depth range of interest ([depth] range_m) sees only delays in \
+             {:.2}-{:.2} ns, which keeps {kept} of its {} delays; allowed: at least {MIN_DELAYS} \
+             there (widen range_m, or give the sweep delays in that window)",
             self.name,
             lo * 1e9,
             hi * 1e9,
@@ -235,6 +237,8 @@ pub enum SweepError {
     },
     #[error("{path}: {message}")]
     Parse { path: PathBuf, message: String },
+    #[error("{path}: {message}")]
+    TooLarge { path: PathBuf, message: String },
     #[error("{path}:{line}: sweep `{sweep}`: `{key}`: {allowed}")]
     Invalid {
         path: PathBuf,
@@ -250,9 +254,38 @@ impl SweepError {
         match self {
             SweepError::Io { .. } => "io",
             SweepError::Parse { .. } => "parse",
+            SweepError::TooLarge { .. } => "too_large",
             SweepError::Invalid { .. } => "invalid",
         }
     }
+}
+
+/// Read and validate a sweeps file against a delayer of range `max_ps` and the memory
+/// `budget`: the one check of a sweeps file, at start, on SIGHUP and for `load_sweep` (a
+/// sweep's delays against the depth range of interest are checked when it starts).
+pub fn load_within(path: &Path, max_ps: u32, budget: &Budget) -> Result<Vec<Sweep>, SweepError> {
+    let text = std::fs::read_to_string(path).map_err(|source| SweepError::Io {
+        path: path.to_owned(),
+        source,
+    })?;
+    parse_within(&text, path, max_ps, budget)
+}
+
+/// [`load_within`] of a sweeps file's text; `path` names it in errors.
+pub fn parse_within(
+    text: &str,
+    path: &Path,
+    max_ps: u32,
+    budget: &Budget,
+) -> Result<Vec<Sweep>, SweepError> {
+    let sweeps = parse(text, path, max_ps)?;
+    if let Some(message) = sweeps.iter().find_map(|s| budget.check(s).err()) {
+        return Err(SweepError::TooLarge {
+            path: path.to_owned(),
+            message,
+        });
+    }
+    Ok(sweeps)
 }
 
 /// Read and validate a sweeps file against a delayer of range `max_ps`.

@@ -1,15 +1,22 @@
-//! Recordings of raw sweeps (`pptof record`, `pptof replay`): a file is the daemon's own
-//! messages back to back (docs/socket-protocol.md): one `Setup` (the depth stage: estimator,
-//! reference curve, bench geometry), then one `Raw` per sweep (tagged with its acknowledged
-//! delays, board sequence numbers and the threshold in force). A replay runs them through
-//! the same depth stage as the daemon (crate::stage).
+//! Recordings of raw sweeps (`pptof record`, `pptof replay`): a file is [`MAGIC`], then
+//! the daemon's own messages (docs/socket-protocol.md), each followed by the CRC-32 (IEEE,
+//! little-endian) of its bytes: one `Setup` (the depth stage: estimator, reference curve,
+//! bench geometry), then one `Raw` per sweep (tagged with its acknowledged delays, board
+//! sequence numbers and the threshold in force). A replay runs them through the same depth
+//! stage as the daemon (crate::stage).
+//!
+//! Reading checks every record: its checksum, its delays (on the delayer's 10 ps grid,
+//! within 0-50 ns, distinct, as a live sweep's) and its arrays (inside the payload, none
+//! overlapping another). A damaged record is named by its index and byte offset and
+//! skipped; damage to the framing itself ends the reading there. Recordings written before
+//! checksums (no magic: they start with the setup message) are still read, unchecked.
 
 use crate::acquisition::{BenchTime, RawSweep};
 use crate::device::delay::DelayPs;
 use crate::socket::wire::{self, Kind, Message, RawHeader, WireError};
 use crate::stage::Setup;
 use std::fs::File;
-use std::io::{BufReader, BufWriter, Write};
+use std::io::{BufRead, BufReader, BufWriter, Read, Write};
 use std::path::{Path, PathBuf};
 
 /// Why a recording could not be read or written.
@@ -31,6 +38,32 @@ pub enum RecordError {
     },
     #[error("{path}: {problem}")]
     Format { path: PathBuf, problem: String },
+    /// One record is damaged but the ones after it can be read: the reader has moved past.
+    #[error("{path}: record {index} at byte {offset}: {problem}")]
+    Record {
+        path: PathBuf,
+        index: usize,
+        offset: u64,
+        problem: String,
+    },
+}
+
+impl RecordError {
+    /// Whether reading can go on after this error (one damaged record, skipped).
+    pub fn skippable(&self) -> bool {
+        matches!(self, RecordError::Record { .. })
+    }
+}
+
+/// The first bytes of a recording with checksums.
+pub const MAGIC: &[u8; 8] = b"PPTOFRC2";
+
+/// A message as a record: its bytes, then their CRC-32.
+fn record_bytes(kind: Kind, header: &impl serde::Serialize, payload: &[u8]) -> Vec<u8> {
+    let mut bytes = wire::encode(kind, header, payload);
+    let crc = crc32fast::hash(&bytes);
+    bytes.extend_from_slice(&crc.to_le_bytes());
+    bytes
 }
 
 /// Writes a recording: into `FILE.partial` while it is being made, renamed to `FILE` by
@@ -60,7 +93,8 @@ impl Recorder {
             source,
         };
         let mut out = BufWriter::new(File::create(&partial).map_err(io)?);
-        out.write_all(&wire::encode(Kind::Setup, setup, &[]))
+        out.write_all(MAGIC).map_err(io)?;
+        out.write_all(&record_bytes(Kind::Setup, setup, &[]))
             .map_err(io)?;
         Ok(Recorder {
             path: path.to_owned(),
@@ -86,7 +120,7 @@ impl Recorder {
     /// Append a raw sweep message as received.
     pub fn write(&mut self, m: &Message) -> Result<(), RecordError> {
         debug_assert_eq!(m.kind, Kind::Raw);
-        let bytes = wire::encode(Kind::Raw, &m.header, &m.payload);
+        let bytes = record_bytes(Kind::Raw, &m.header, &m.payload);
         if let Err(e) = self.out.write_all(&bytes) {
             return Err(self.failed(e));
         }
@@ -142,6 +176,8 @@ pub fn raw_sweep(m: &Message) -> Result<(String, RawSweep), WireError> {
             h.sequences.len()
         )));
     }
+    check_delays(&h.delays_ps).map_err(WireError::Json)?;
+    check_disjoint(&[diff, sum, sat])?;
     Ok((
         h.sweep,
         RawSweep {
@@ -165,13 +201,83 @@ pub fn raw_sweep(m: &Message) -> Result<(String, RawSweep), WireError> {
     ))
 }
 
+/// Recorded delays as a live sweep's are: at least one, on the delayer's 10 ps grid,
+/// within its nominal 0-50 ns, no two the same.
+fn check_delays(delays_ps: &[u32]) -> Result<(), String> {
+    use crate::device::delay::{DEFAULT_MAX_PS, GRID_PS};
+    if delays_ps.is_empty() {
+        return Err("no delays".into());
+    }
+    if let Some(d) = delays_ps
+        .iter()
+        .find(|&&d| d > DEFAULT_MAX_PS || d % GRID_PS != 0)
+    {
+        return Err(format!(
+            "delay {d} ps; allowed: 0 to {DEFAULT_MAX_PS} ps on the {GRID_PS} ps grid"
+        ));
+    }
+    let mut sorted = delays_ps.to_vec();
+    sorted.sort_unstable();
+    if let Some(w) = sorted.windows(2).find(|w| w[0] == w[1]) {
+        return Err(format!(
+            "delay {} ps twice; allowed: distinct delays, as a sweep has",
+            w[0]
+        ));
+    }
+    Ok(())
+}
+
+/// The arrays of one payload lie apart: two that share bytes are a forged or damaged
+/// header (each alone may still fit inside the payload).
+fn check_disjoint(arrays: &[&wire::ArrayInfo]) -> Result<(), WireError> {
+    for (i, a) in arrays.iter().enumerate() {
+        for b in &arrays[i + 1..] {
+            let (a_end, b_end) = (
+                a.offset.saturating_add(a.bytes),
+                b.offset.saturating_add(b.bytes),
+            );
+            if a.offset < b_end && b.offset < a_end {
+                return Err(WireError::Array {
+                    name: b.name.clone(),
+                    problem: format!(
+                        "bytes {}..{b_end} overlap `{}` at {}..{a_end}",
+                        b.offset, a.name, a.offset
+                    ),
+                });
+            }
+        }
+    }
+    Ok(())
+}
+
+/// A reader that counts the bytes through it and their CRC-32.
+struct Counted<R> {
+    inner: R,
+    crc: crc32fast::Hasher,
+    offset: u64,
+}
+
+impl<R: Read> Read for Counted<R> {
+    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+        let n = self.inner.read(buf)?;
+        self.crc.update(&buf[..n]);
+        self.offset += n as u64;
+        Ok(n)
+    }
+}
+
 /// Reads a recording.
 pub struct Recording {
     path: PathBuf,
-    input: BufReader<File>,
+    input: Counted<BufReader<File>>,
     index: usize,
+    /// Whether its records carry checksums (a recording made before them does not).
+    pub checked: bool,
     pub setup: Setup,
 }
+
+/// One record as read: its message, or why not (`Ok(None)` at the end).
+type Read1 = Result<Option<(u64, Message)>, RecordError>;
 
 /// A recorded setup's values in the ranges the daemon's config allows: a replay runs them
 /// (a threads count of a million would start a million threads).
@@ -212,6 +318,53 @@ fn check_setup(s: &Setup) -> Result<(), String> {
     Ok(())
 }
 
+/// Record `index` of `input`: its message, its checksum checked where the recording has
+/// them.
+fn read_record(
+    input: &mut Counted<BufReader<File>>,
+    path: &Path,
+    index: usize,
+    checked: bool,
+) -> Read1 {
+    let offset = input.offset;
+    input.crc = crc32fast::Hasher::new();
+    let m = match wire::read_message(input, wire::MAX_PAYLOAD) {
+        Ok(Some(m)) => m,
+        Ok(None) => return Ok(None),
+        Err(source) => {
+            return Err(RecordError::Wire {
+                path: path.to_owned(),
+                index,
+                source,
+            })
+        }
+    };
+    if !checked {
+        return Ok(Some((offset, m)));
+    }
+    let computed = input.crc.clone().finalize();
+    let mut stored = [0u8; 4];
+    if let Err(e) = input.read_exact(&mut stored) {
+        return Err(RecordError::Format {
+            path: path.to_owned(),
+            problem: format!("record {index} at byte {offset}: its checksum is cut off ({e})"),
+        });
+    }
+    let stored = u32::from_le_bytes(stored);
+    if stored != computed {
+        return Err(RecordError::Record {
+            path: path.to_owned(),
+            index,
+            offset,
+            problem: format!(
+                "checksum {stored:08x}, its bytes give {computed:08x}: damaged since it was \
+                 written; skipped"
+            ),
+        });
+    }
+    Ok(Some((offset, m)))
+}
+
 impl Recording {
     pub fn open(path: &Path) -> Result<Recording, RecordError> {
         let file = File::open(path).map_err(|source| RecordError::Io {
@@ -219,60 +372,76 @@ impl Recording {
             source,
         })?;
         let mut input = BufReader::new(file);
-        let wire_err = |index, source| RecordError::Wire {
+        let io = |source| RecordError::Io {
             path: path.to_owned(),
-            index,
             source,
         };
-        let first = wire::read_message(&mut input, wire::MAX_PAYLOAD)
-            .map_err(|e| wire_err(0, e))?
-            .ok_or_else(|| RecordError::Format {
-                path: path.to_owned(),
-                problem: "empty file".into(),
-            })?;
-        if first.kind != Kind::Setup {
-            return Err(RecordError::Format {
-                path: path.to_owned(),
-                problem: format!(
-                    "starts with a message of kind {}, not the setup (6)",
-                    first.kind as u8
-                ),
-            });
+        let checked = input.fill_buf().map_err(io)?.starts_with(MAGIC);
+        if checked {
+            input.consume(MAGIC.len());
         }
-        let setup: Setup = first.header_as().map_err(|e| wire_err(0, e))?;
-        check_setup(&setup).map_err(|problem| RecordError::Format {
+        let mut input = Counted {
+            inner: input,
+            crc: crc32fast::Hasher::new(),
+            offset: if checked { MAGIC.len() as u64 } else { 0 },
+        };
+        let format = |problem: String| RecordError::Format {
             path: path.to_owned(),
             problem,
+        };
+        let first = match read_record(&mut input, path, 0, checked) {
+            Ok(Some((_, m))) => m,
+            Ok(None) => return Err(format("empty file".into())),
+            // The setup is the recording's key: without it nothing can be replayed.
+            Err(RecordError::Record { problem, .. }) => {
+                return Err(format(format!("its setup (record 0): {problem}")))
+            }
+            Err(e) => return Err(e),
+        };
+        if first.kind != Kind::Setup {
+            return Err(format(format!(
+                "starts with a message of kind {}, not the setup (6)",
+                first.kind as u8
+            )));
+        }
+        let setup: Setup = first.header_as().map_err(|source| RecordError::Wire {
+            path: path.to_owned(),
+            index: 0,
+            source,
         })?;
+        check_setup(&setup).map_err(format)?;
         Ok(Recording {
             path: path.to_owned(),
             input,
             index: 1,
+            checked,
             setup,
         })
     }
 
-    /// The next sweep, `None` at the end.
+    /// The next sweep, `None` at the end. A damaged record is an error that
+    /// [`RecordError::skippable`] says can be passed over (the next call reads on).
     pub fn next_sweep(&mut self) -> Option<Result<(String, RawSweep), RecordError>> {
         let index = self.index;
         self.index += 1;
-        let wire_err = |source| RecordError::Wire {
+        let (offset, m) = match read_record(&mut self.input, &self.path, index, self.checked) {
+            Ok(None) => return None,
+            Ok(Some(r)) => r,
+            Err(e) => return Some(Err(e)),
+        };
+        let damaged = |problem: String| RecordError::Record {
             path: self.path.clone(),
             index,
-            source,
+            offset,
+            problem,
         };
-        match wire::read_message(&mut self.input, wire::MAX_PAYLOAD) {
-            Ok(None) => None,
-            Ok(Some(m)) if m.kind == Kind::Raw => Some(raw_sweep(&m).map_err(wire_err)),
-            Ok(Some(m)) => Some(Err(RecordError::Format {
-                path: self.path.clone(),
-                problem: format!(
-                    "message {index} is of kind {}, not a raw sweep (5)",
-                    m.kind as u8
-                ),
-            })),
-            Err(e) => Some(Err(wire_err(e))),
+        if m.kind != Kind::Raw {
+            return Some(Err(damaged(format!(
+                "a message of kind {}, not a raw sweep (5); skipped",
+                m.kind as u8
+            ))));
         }
+        Some(raw_sweep(&m).map_err(|e| damaged(format!("{e}; skipped"))))
     }
 }
 

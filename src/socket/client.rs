@@ -59,6 +59,12 @@ impl Frame {
     }
 }
 
+/// Whether `path` is a Unix socket (false for a regular file, a folder, or nothing).
+fn is_socket(path: &Path) -> bool {
+    use std::os::unix::fs::FileTypeExt;
+    std::fs::metadata(path).is_ok_and(|m| m.file_type().is_socket())
+}
+
 /// One connection to the daemon.
 pub struct Client {
     stream: UnixStream,
@@ -77,6 +83,7 @@ impl Client {
             let hint = match e.kind() {
                 std::io::ErrorKind::NotFound => "Is pptofd running? (`systemctl status pptofd`; or start it with `pptofd --config config/sim.toml` and pass its --socket)",
                 std::io::ErrorKind::PermissionDenied => "The socket belongs to group pptof: `sudo usermod -aG pptof $USER`, then log in again (`pptof doctor` checks this)",
+                std::io::ErrorKind::ConnectionRefused if !is_socket(path) => "It is not a socket (a regular file or another kind of file): check the path given with --socket or $PPTOF_SOCKET",
                 std::io::ErrorKind::ConnectionRefused => "Nobody listens on it: the daemon stopped without removing its socket",
                 _ => "`pptof doctor` checks the daemon and its socket",
             };

@@ -281,10 +281,116 @@ fn a_recording_replays_to_the_frames_the_daemon_served() {
     }
 }
 
+/// A recording proves itself whole record by record: one flipped byte in a sweep's payload,
+/// a sweep whose delays are all the same and one whose arrays overlap (each forged with a
+/// valid checksum) are each named by record index and byte offset and skipped; the other
+/// sweeps replay and the exit status is 1.
+#[test]
+fn a_damaged_or_forged_record_is_named_and_skipped_never_replayed() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = spawn(dir.path(), "");
+    let mut c = Client::connect(&d.socket).unwrap();
+    let setup = c.setup().unwrap();
+    c.subscribe(&["raw"]).unwrap();
+    let mut raws = Vec::new();
+    while raws.len() < 3 {
+        let m = c.next_message(Some(T)).unwrap();
+        if m.kind == Kind::Raw {
+            raws.push(m);
+        }
+    }
+    d.shutdown().unwrap();
+    let write = |name: &str, msgs: &[wire::Message]| {
+        let file = dir.path().join(name);
+        let mut rec = pptof::io::recording::Recorder::create(&file, &setup).unwrap();
+        for m in msgs {
+            rec.write(m).unwrap();
+        }
+        rec.finish().unwrap();
+        file
+    };
+    let replay = |file: &std::path::Path| {
+        let out = dir.path().join(format!(
+            "{}-out",
+            file.file_name().unwrap().to_string_lossy()
+        ));
+        let o = std::process::Command::new(env!("CARGO_BIN_EXE_pptof"))
+            .args([
+                "replay",
+                file.to_str().unwrap(),
+                "--out",
+                out.to_str().unwrap(),
+            ])
+            .output()
+            .unwrap();
+        let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap_or_default();
+        (
+            o.status.code(),
+            v,
+            String::from_utf8_lossy(&o.stderr).into_owned(),
+        )
+    };
+    // Where record 2 (the second sweep) starts: the magic, the setup record and the first
+    // sweep's record before it.
+    let whole = write("whole.pptof", &raws);
+    let bytes = std::fs::read(&whole).unwrap();
+    let one = write("one.pptof", &raws[..1]);
+    let second_at = std::fs::metadata(&one).unwrap().len() as usize;
+    let two = write("two.pptof", &raws[..2]);
+    let third_at = std::fs::metadata(&two).unwrap().len() as usize;
+    let (code, v, err) = replay(&whole);
+    assert_eq!((code, v["frames"].as_u64()), (Some(0), Some(3)), "{err}");
+    assert_eq!(v["checksums"], true);
+
+    let mut flipped = bytes.clone();
+    flipped[(second_at + third_at) / 2] ^= 0x10;
+    let file = dir.path().join("flipped.pptof");
+    std::fs::write(&file, &flipped).unwrap();
+    let (code, v, err) = replay(&file);
+    assert_eq!(code, Some(1), "{err}");
+    assert_eq!(v["frames"], 2, "the two whole sweeps replay: {v}");
+    let named = format!("record 2 at byte {second_at}: checksum");
+    assert!(err.contains(&named), "{named:?} in {err}");
+    assert_eq!(
+        v["damaged_records"].as_array().map(Vec::len),
+        Some(1),
+        "{v}"
+    );
+
+    let forge = |edit: &dyn Fn(&mut serde_json::Value)| {
+        let mut m = raws[1].clone();
+        edit(&mut m.header);
+        vec![raws[0].clone(), m, raws[2].clone()]
+    };
+    let same = forge(&|h| {
+        let first = h["delays_ps"][0].clone();
+        for d in h["delays_ps"].as_array_mut().unwrap() {
+            *d = first.clone();
+        }
+    });
+    let overlapping = forge(&|h| {
+        let at = h["arrays"][0]["offset"].clone();
+        h["arrays"][1]["offset"] = at;
+    });
+    for (name, msgs, words) in [
+        ("same-delays.pptof", same, "twice; allowed: distinct delays"),
+        ("overlapping.pptof", overlapping, "overlap"),
+    ] {
+        let file = write(name, &msgs);
+        let (code, v, err) = replay(&file);
+        assert_eq!(code, Some(1), "{name}: {err}");
+        assert_eq!(v["frames"], 2, "{name}: {v}");
+        assert!(
+            err.contains(&format!("record 2 at byte {second_at}")) && err.contains(words),
+            "{name}: {err}"
+        );
+    }
+}
+
 /// A sweep the depth range of interest leaves with fewer than four delays is refused with
-/// the reason when loaded through the socket and when started (from the sweeps file), and
-/// as the config's start sweep the daemon does not start, naming the line; it never says
-/// "started" and then faults.
+/// the reason when started (from the sweeps file, or loaded through the socket, whose
+/// reply names it), and as the config's start sweep the daemon does not start, naming the
+/// line; it never says "started" and then faults.
 #[test]
 fn a_sweep_the_range_leaves_too_few_delays_is_refused_not_started() {
     let dir = tempfile::tempdir().unwrap();
@@ -314,15 +420,35 @@ fn a_sweep_the_range_leaves_too_few_delays_is_refused_not_started() {
         message.contains("`narrow`") && message.contains("keeps 0 of its 5 delays"),
         "{message}"
     );
+    // Loaded through the socket, the same file gets the verdict it got at start: loaded,
+    // with the reply naming the sweep the range refuses, and refused when started.
     let loaded = narrow.replace("\"narrow\"", "\"narrow2\"");
-    let (kind, message) = refused(c.request(
-        Command::LoadSweep {
-            toml: loaded,
-            file: "narrow2.toml".into(),
+    let reply = c
+        .request(
+            Command::LoadSweep {
+                toml: loaded,
+                file: "narrow2.toml".into(),
+            },
+            T,
+        )
+        .unwrap()
+        .unwrap();
+    assert_eq!(reply["loaded"], serde_json::json!(["narrow2"]), "{reply}");
+    let why = reply["outside_range"]["narrow2"]
+        .as_str()
+        .unwrap_or_default();
+    assert!(why.contains("keeps 0 of its 5 delays"), "{reply}");
+    assert!(
+        !why.contains("  "),
+        "no runs of spaces in the words: {why:?}"
+    );
+    let (kind, _) = refused(c.request(
+        Command::Start {
+            sweep: Some("narrow2".into()),
         },
         T,
     ));
-    assert_eq!(kind, "out_of_range", "{message}");
+    assert_eq!(kind, "out_of_range");
     let s: Status =
         serde_json::from_value(c.request(Command::Status, T).unwrap().unwrap()).unwrap();
     assert_eq!(s.state, pptof::daemon::state::RunState::Running);
@@ -331,7 +457,7 @@ fn a_sweep_the_range_leaves_too_few_delays_is_refused_not_started() {
         Some("small-16"),
         "the running sweep goes on"
     );
-    assert!(!s.sweeps.contains(&"narrow2".to_string()), "{:?}", s.sweeps);
+    assert!(s.sweeps.contains(&"narrow2".to_string()), "{:?}", s.sweeps);
     assert!(s.last_fault.is_none(), "{:?}", s.last_fault);
     d.shutdown().unwrap();
     // As the start sweep: no daemon, and the error names the config's line.

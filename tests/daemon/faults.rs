@@ -139,3 +139,109 @@ fn faults_mid_sweep_are_reported_counted_and_recovered_from() {
     );
     d.shutdown().unwrap();
 }
+
+/// A panic in the acquisition thread (injected in the simulated board, in the middle of a
+/// bulk read) is a counted fault: within a second the status says `faulted` with the
+/// panic's message, the daemon answers and the watchdog's heartbeat goes on; a `sweep
+/// start` reopens the board and the frames resume.
+#[test]
+fn a_panic_in_the_acquisition_thread_is_a_fault_the_status_names_and_a_start_recovers() {
+    use pptof::daemon::state::RunState;
+    let dir = tempfile::tempdir().unwrap();
+    let d = spawn(dir.path(), "");
+    let sim = d.sim.clone().unwrap();
+    let mut ctl = Client::connect(&d.socket).unwrap();
+    let mut frames = Client::connect(&d.socket).unwrap();
+    frames.subscribe(&["path", "validity"]).unwrap();
+    frames.next_frame(T).unwrap();
+    let faults = ctl.status().unwrap().counters.faults;
+    sim.lock()
+        .unwrap()
+        .board
+        .lock()
+        .unwrap()
+        .faults
+        .panic_next_frame = true;
+    let injected = Instant::now();
+    let s = wait_status(&mut ctl, "faulted", |s| s.state == RunState::Faulted);
+    assert!(
+        injected.elapsed() < Duration::from_secs(1),
+        "faulted after {:?}",
+        injected.elapsed()
+    );
+    let f = s.last_fault.as_ref().unwrap();
+    assert_eq!(f.kind, "panic");
+    assert!(
+        f.message.contains("the acquisition thread panicked")
+            && f.message
+                .contains("injected fault: the simulated board panicked"),
+        "{f:?}"
+    );
+    assert_eq!(s.counters.faults, faults + 1);
+    // The thread is alive: it answers, shows life, and is not taken for ended.
+    std::thread::sleep(Duration::from_millis(500));
+    assert!(
+        d.shared.heartbeat_age_ms() < 400,
+        "the acquisition still beats"
+    );
+    assert!(!d.shared.thread_ended.load(Ordering::Acquire));
+    let s = ctl.status().unwrap();
+    assert_eq!(s.state, RunState::Faulted, "faulted until a start");
+    ctl.request(
+        Command::Start {
+            sweep: Some("small-16".into()),
+        },
+        T,
+    )
+    .unwrap();
+    let s = wait_status(&mut ctl, "running again", |s| {
+        s.state == RunState::Running && s.counters.sweeps > 0
+    });
+    assert!(s.last_fault.unwrap().recovered);
+    let before = frames.next_frame(T).unwrap().header.sequence;
+    assert!(frames.next_frame(T).unwrap().header.sequence > before);
+    d.shutdown().unwrap();
+}
+
+/// Scenes 1, 2 and 4 pixels wide run (the simulated board's metadata row is narrower than
+/// its five words; it used to panic the acquisition); one 8192 wide, inside the scene's
+/// limits but beyond the board's 4096-pixel frames, is refused at check-config and at
+/// start alike, naming the scene file's line.
+#[test]
+fn every_documented_scene_width_runs_or_is_refused_cleanly() {
+    use pptof::daemon::state::RunState;
+    for width in [1usize, 2, 4] {
+        let dir = tempfile::tempdir().unwrap();
+        let cfg = bench_files(dir.path(), "");
+        let scene = std::fs::read_to_string(dir.path().join("scene.toml"))
+            .unwrap()
+            .replace("width = 80", &format!("width = {width}"));
+        std::fs::write(dir.path().join("scene.toml"), scene).unwrap();
+        pptof::daemon::check(&Config::load(&cfg).unwrap()).unwrap();
+        let d = spawn_file(&cfg);
+        let mut c = Client::connect(&d.socket).unwrap();
+        let s = wait_status(&mut c, "sweeps of a narrow scene", |s| {
+            s.counters.sweeps >= 2
+        });
+        assert_eq!(s.state, RunState::Running, "width {width}: {s:?}");
+        assert!(s.last_fault.is_none(), "width {width}: {:?}", s.last_fault);
+        d.shutdown().unwrap();
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = bench_files(dir.path(), "");
+    let scene = std::fs::read_to_string(dir.path().join("scene.toml"))
+        .unwrap()
+        .replace("width = 80", "width = 8192")
+        .replace("height = 30", "height = 2");
+    std::fs::write(dir.path().join("scene.toml"), scene).unwrap();
+    let checked = pptof::daemon::check(&Config::load(&cfg).unwrap())
+        .unwrap_err()
+        .to_string();
+    let started = try_spawn_file(&cfg).err().unwrap().to_string();
+    assert_eq!(checked, started);
+    assert!(
+        checked.contains("scene.toml:")
+            && checked.contains("width = 8192: the PMD board's frames are at most 4096"),
+        "{checked}"
+    );
+}

@@ -45,6 +45,9 @@ pub struct BoardFaults {
     pub corrupt_next_header: bool,
     /// Stamp every frame with exposure start 0 (a board whose clock does not run).
     pub frozen_clock: bool,
+    /// Panic while rendering the next frame: the caller's thread unwinds in the middle of a
+    /// bulk read (how a test kills the thread that reads the board).
+    pub panic_next_frame: bool,
 }
 
 /// Whether the external reference input sees a usable 0 / 1.8 V square wave: set by the
@@ -281,6 +284,9 @@ impl SimBoard {
 
     /// Render the next frame at the delay in effect now and encode it.
     fn render_frame(&mut self) {
+        if std::mem::take(&mut self.faults.panic_next_frame) {
+            panic!("injected fault: the simulated board panicked while rendering a frame");
+        }
         let exposure_us = self.regs[&REG_EXPOSURE_US] as u32;
         let period_us = (100_000_000 / self.regs[&REG_FRAME_RATE] as u64).max(exposure_us as u64);
         let external = self.regs[&REG_MODULATION] == 1;
@@ -343,12 +349,19 @@ impl SimBoard {
                 .collect::<Vec<u16>>()
         };
         let (ta, tb) = (tap(&self.a), tap(&self.b));
+        // The metadata row is one row wide: a frame narrower than its five words carries
+        // the ones that fit.
         let mut meta = vec![0u16; w];
-        meta[0] = self.sequence as u16;
-        meta[1] = (self.sequence >> 16) as u16;
-        meta[2] = exposure_us as u16;
-        meta[3] = (exposure_us >> 16) as u16;
-        meta[4] = 5500; // sensor temperature, 0.01 deg C
+        let words = [
+            self.sequence as u16,
+            (self.sequence >> 16) as u16,
+            exposure_us as u16,
+            (exposure_us >> 16) as u16,
+            5500, // sensor temperature, 0.01 deg C
+        ];
+        for (m, v) in meta.iter_mut().zip(words) {
+            *m = v;
+        }
         self.out = encode_frame(
             self.sequence,
             if self.faults.frozen_clock { 0 } else { start },

@@ -43,11 +43,31 @@ pub struct Feed {
     /// Arrival times of the last frames (for the frame rate).
     arrivals: VecDeque<Instant>,
     pub last_arrival: Option<Instant>,
+    /// When the daemon last answered (a status reply or a frame).
+    pub last_answer: Option<Instant>,
     pub status: Option<serde_json::Value>,
     pub latest: Arc<Latest>,
 }
 
+/// A daemon that has not answered for this long is shown as not answering, though its
+/// socket is still connected (stopped with SIGSTOP, or hung); it is asked every second.
+pub const SILENT_AFTER: Duration = Duration::from_millis(2500);
+
 impl Feed {
+    /// Connected and answering; else why not, in words.
+    pub fn answering(&self, now: Instant) -> Result<(), String> {
+        if !self.connected {
+            return Err(self.error.clone().unwrap_or_else(|| "no connection".into()));
+        }
+        match self.last_answer.map(|t| now.saturating_duration_since(t)) {
+            Some(age) if age > SILENT_AFTER => Err(format!(
+                "connected, but no answer for {:.0} s (is pptofd stopped or hung?)",
+                age.as_secs_f64()
+            )),
+            _ => Ok(()),
+        }
+    }
+
     /// Depth frames per second over the last 10 s (0 with fewer than two).
     pub fn fps(&self) -> f64 {
         match (self.arrivals.front(), self.arrivals.back()) {
@@ -61,6 +81,7 @@ impl Feed {
     fn arrived(&mut self, at: Instant) {
         self.frames += 1;
         self.last_arrival = Some(at);
+        self.last_answer = Some(at);
         self.arrivals.push_back(at);
         while self
             .arrivals
@@ -112,6 +133,7 @@ fn follow(socket: &std::path::Path, feed: &Mutex<Feed>) -> ClientError {
                     let mut f = lock();
                     f.connected = true;
                     f.error = None;
+                    f.last_answer = Some(Instant::now());
                     f.status = serde_json::to_value(&s).ok();
                 }
                 Err(e) => return e,
@@ -203,6 +225,18 @@ mod tests {
         f.arrived(t0 + Duration::from_millis(20_500));
         assert!((f.fps() - 2.0).abs() < 1e-9, "{}", f.fps());
         assert_eq!(f.frames, 7);
+    }
+
+    #[test]
+    fn a_daemon_that_stops_answering_is_shown_so_while_still_connected() {
+        let mut f = Feed::default();
+        let t0 = Instant::now();
+        assert!(f.answering(t0).is_err());
+        f.connected = true;
+        f.arrived(t0);
+        assert!(f.answering(t0 + Duration::from_secs(2)).is_ok());
+        let e = f.answering(t0 + Duration::from_secs(3)).unwrap_err();
+        assert!(e.contains("no answer for 3 s"), "{e}");
     }
 
     #[test]

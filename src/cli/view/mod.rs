@@ -7,14 +7,19 @@
 //! frame's array (little-endian float32 or uint8, H x W, with `x-sequence`, `x-width` and
 //! `x-height` headers); `/api/points` its valid pixels as x, y, z float32 triples in the
 //! camera optical frame; `POST /api/start` (JSON `{"sweep": name}` or `{}`) and
-//! `POST /api/stop`.
+//! `POST /api/stop`. Every request must name this viewer in its Host, and every POST must
+//! come from its own page ([`guard`]); connections are bounded in time and number
+//! ([`conns`]).
 
+mod conns;
 mod feed;
+mod guard;
 
 use super::live::{failed, SocketArg};
 use super::CliError;
-use axum::extract::{Path as UrlPath, State};
+use axum::extract::{Path as UrlPath, Request, State};
 use axum::http::{header, StatusCode};
+use axum::middleware::Next;
 use axum::response::{IntoResponse, Response};
 use axum::routing::{get, post};
 use axum::{Json, Router};
@@ -36,6 +41,11 @@ pub struct ViewArgs {
     /// reaches it can start and stop sweeps). Port 0 picks a free port.
     #[arg(long, default_value = "127.0.0.1:8765")]
     listen: SocketAddr,
+    /// A host name the page may also be reached by (e.g. this PC's name when `--listen`
+    /// is not loopback); requests naming any other host are refused (DNS rebinding).
+    /// Repeatable.
+    #[arg(long = "host", value_name = "NAME")]
+    hosts: Vec<String>,
 }
 
 #[derive(Clone)]
@@ -77,6 +87,15 @@ async fn serve(a: ViewArgs) -> Result<(), CliError> {
     let addr = listener
         .local_addr()
         .map_err(|e| CliError::Failed(format!("the viewer's address: {e}")))?;
+    let token =
+        guard::new_token().map_err(|e| CliError::Failed(format!("the viewer's token: {e}")))?;
+    let guard = guard::Guard::new(addr, &a.hosts, token);
+    // The page carries this run's token; its requests that change anything send it back.
+    let index: &'static str = Box::leak(
+        INDEX_HTML
+            .replace("{{token}}", &guard.token)
+            .into_boxed_str(),
+    );
     let app = App {
         feed: feed::start(a.socket.socket.clone()),
         socket: a.socket.socket.clone(),
@@ -84,7 +103,7 @@ async fn serve(a: ViewArgs) -> Result<(), CliError> {
     let router = Router::new()
         .route(
             "/",
-            get(|| async { page("text/html; charset=utf-8", INDEX_HTML) }),
+            get(move || async move { page("text/html; charset=utf-8", index) }),
         )
         .route(
             "/viewer.js",
@@ -99,19 +118,31 @@ async fn serve(a: ViewArgs) -> Result<(), CliError> {
         .route("/api/points", get(points))
         .route("/api/start", post(start))
         .route("/api/stop", post(stop))
-        .with_state(app);
+        .with_state(app)
+        .layer(axum::middleware::from_fn_with_state(guard, guarded));
     // The first line on stdout is the page's address (tests and scripts read it).
     println!("http://{addr}/");
     eprintln!(
         "pptof: the viewer of {} is at http://{addr}/ (Ctrl-C stops it)",
         a.socket.socket.display()
     );
-    axum::serve(listener, router)
-        .with_graceful_shutdown(async {
-            let _ = tokio::signal::ctrl_c().await;
-        })
-        .await
-        .map_err(|e| CliError::Failed(format!("the viewer's server: {e}")))
+    conns::serve(listener, router, async {
+        let _ = tokio::signal::ctrl_c().await;
+    })
+    .await;
+    Ok(())
+}
+
+/// Every request through the [`guard::Guard`] first; a refusal is its status and words.
+async fn guarded(State(guard): State<guard::Guard>, req: Request, next: Next) -> Response {
+    match guard.check(req.method(), req.headers()) {
+        Ok(()) => next.run(req).await,
+        Err((code, message)) => (
+            code,
+            Json(serde_json::json!({"ok": false, "error": message})),
+        )
+            .into_response(),
+    }
 }
 
 fn page(content_type: &'static str, body: &'static str) -> Response {
@@ -133,9 +164,10 @@ async fn state(State(app): State<App>) -> Json<serde_json::Value> {
     if let Some(h) = header.as_object_mut() {
         h.remove("arrays");
     }
+    let answering = f.answering(std::time::Instant::now());
     Json(serde_json::json!({
-        "connected": f.connected,
-        "error": f.error,
+        "connected": answering.is_ok(),
+        "error": answering.err(),
         "socket": app.socket.display().to_string(),
         "frames": f.frames,
         "fps": f.fps(),
@@ -206,7 +238,49 @@ struct StartBody {
     sweep: Option<String>,
 }
 
-async fn start(State(app): State<App>, Json(body): Json<StartBody>) -> Response {
+/// Largest body `POST /api/start` reads, bytes (a sweep's name is at most 64 characters).
+const MAX_BODY: usize = 4096;
+
+async fn start(State(app): State<App>, req: Request) -> Response {
+    let refuse = |code: StatusCode, error: String| {
+        (code, Json(serde_json::json!({"ok": false, "error": error}))).into_response()
+    };
+    let body = match tokio::time::timeout(
+        conns::DEADLINE,
+        axum::body::to_bytes(req.into_body(), MAX_BODY),
+    )
+    .await
+    {
+        Err(_) => {
+            return refuse(
+                StatusCode::REQUEST_TIMEOUT,
+                format!(
+                    "the body did not arrive within {} s",
+                    conns::DEADLINE.as_secs()
+                ),
+            )
+        }
+        Ok(Err(e)) => {
+            return refuse(
+                StatusCode::PAYLOAD_TOO_LARGE,
+                format!("the body: {e} (at most {MAX_BODY} bytes)"),
+            )
+        }
+        Ok(Ok(b)) => b,
+    };
+    let body: StartBody = if body.iter().all(u8::is_ascii_whitespace) {
+        StartBody { sweep: None }
+    } else {
+        match serde_json::from_slice(&body) {
+            Ok(b) => b,
+            Err(e) => {
+                return refuse(
+                    StatusCode::BAD_REQUEST,
+                    format!("the body: {e}; allowed: {{\"sweep\": NAME}} or {{}}"),
+                )
+            }
+        }
+    };
     command(
         app,
         crate::socket::wire::Command::Start { sweep: body.sweep },

@@ -14,7 +14,7 @@ pub enum UsbError {
     Disconnected,
     #[error("the device refused the request (pipe stall)")]
     Stall,
-    #[error("permission denied on {0}: install udev/99-pptof.rules, re-trigger udev (sudo udevadm control --reload && sudo udevadm trigger) and re-plug the board, or add yourself to the pptof group")]
+    #[error("permission denied on {0}: install udev/70-pptof.rules, re-trigger udev (sudo udevadm control --reload && sudo udevadm trigger) and re-plug the board, or add yourself to the pptof group")]
     Permission(String),
     #[error("no PMD board found ({0})")]
     NotFound(String),

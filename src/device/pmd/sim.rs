@@ -5,7 +5,9 @@ use hw_sim::instruments::pmd_board::{SimBoard, SimUsbError};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
-/// A link to a simulated board shared with the test or bench that drives its faults.
+/// A link to a simulated board shared with the test or bench that drives its faults. A
+/// panic inside the board (an injected fault) poisons its lock; the board's state is whole
+/// between operations, so the link goes on using it.
 #[derive(Clone)]
 pub struct SimLink(pub Arc<Mutex<SimBoard>>);
 
@@ -29,7 +31,7 @@ impl UsbLink for SimLink {
     ) -> Result<usize, UsbError> {
         self.0
             .lock()
-            .expect("board")
+            .unwrap_or_else(|p| p.into_inner())
             .control_in(request, value, index, buf)
             .map_err(map)
     }
@@ -44,7 +46,7 @@ impl UsbLink for SimLink {
     ) -> Result<usize, UsbError> {
         self.0
             .lock()
-            .expect("board")
+            .unwrap_or_else(|p| p.into_inner())
             .control_out(request, value, index, data)
             .map_err(map)
     }
@@ -52,7 +54,7 @@ impl UsbLink for SimLink {
     fn bulk_in(&mut self, endpoint: u8, buf: &mut [u8], _t: Duration) -> Result<usize, UsbError> {
         self.0
             .lock()
-            .expect("board")
+            .unwrap_or_else(|p| p.into_inner())
             .bulk_in(endpoint, buf)
             .map_err(map)
     }

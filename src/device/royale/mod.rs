@@ -117,6 +117,17 @@ pub struct Counts {
     pub dropped: AtomicU64,
     /// Callbacks without raw data of the expected shape.
     pub malformed: AtomicU64,
+    /// Raw frames per frame of the use case, as the last callback with raw data said.
+    pub raw_frames: AtomicU64,
+}
+
+/// Why the last malformed callback was refused, in words (read when frames stop coming).
+static MALFORMED: Mutex<Option<String>> = Mutex::new(None);
+
+/// Count a malformed callback and keep why.
+fn malformed(counts: &Counts, why: impl FnOnce() -> String) {
+    counts.malformed.fetch_add(1, Ordering::Relaxed);
+    *MALFORMED.lock().unwrap_or_else(|e| e.into_inner()) = Some(why());
 }
 
 static SLOT: Mutex<Option<Slot>> = Mutex::new(None);
@@ -157,21 +168,43 @@ extern "C" fn on_data(data: *mut ExtendedData) {
         match data.as_ref() {
             Some(d) if d.has_raw_data && !d.raw_data.is_null() => &*d.raw_data,
             _ => {
-                slot.counts.malformed.fetch_add(1, Ordering::Relaxed);
+                malformed(&slot.counts, || "Royale's frames carry no raw data".into());
                 return;
             }
         }
     };
     let (fa, fb) = slot.frames;
     let n = raw.width as usize * raw.height as usize;
-    if raw.raw_data.is_null() || fa.max(fb) >= raw.nr_raw_frames as usize || n != slot.pixels {
-        slot.counts.malformed.fetch_add(1, Ordering::Relaxed);
+    slot.counts
+        .raw_frames
+        .store(raw.nr_raw_frames as u64, Ordering::Relaxed);
+    if raw.raw_data.is_null() || fa.max(fb) >= raw.nr_raw_frames as usize {
+        let k = raw.nr_raw_frames;
+        malformed(&slot.counts, || {
+            format!(
+                "the use case's frames hold {k} raw frames (0 to {}), and [royale] a_frame = \
+                 {fa}, b_frame = {fb}",
+                k.saturating_sub(1)
+            )
+        });
+        return;
+    }
+    if n != slot.pixels {
+        let (w, h) = (raw.width, raw.height);
+        malformed(&slot.counts, || {
+            format!(
+                "raw frames of {w} x {h} pixels, {} pixels the camera said it has",
+                slot.pixels
+            )
+        });
         return;
     }
     // SAFETY: raw_data holds nr_raw_frames pointers (fa and fb are below that count).
     let (pa, pb) = unsafe { (*raw.raw_data.add(fa), *raw.raw_data.add(fb)) };
     if pa.is_null() || pb.is_null() {
-        slot.counts.malformed.fetch_add(1, Ordering::Relaxed);
+        malformed(&slot.counts, || {
+            "a tap's raw frame is a null pointer".into()
+        });
         return;
     }
     let Ok(mut buf) = slot.free.try_recv() else {
@@ -358,6 +391,25 @@ impl RoyaleCamera {
         }
     }
 
+    /// The raw frames per frame of the use case: capture until Royale's first frame
+    /// (within `timeout`), then stop. Royale says it only in its frames.
+    pub fn raw_frames_per_frame(&mut self, timeout: Duration) -> Result<usize, BoardError> {
+        let seen = self.counts.seen.load(Ordering::Relaxed);
+        Camera::start(self)?;
+        let deadline = std::time::Instant::now() + timeout;
+        while self.counts.seen.load(Ordering::Relaxed) == seen
+            && std::time::Instant::now() < deadline
+        {
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        let got = self.counts.seen.load(Ordering::Relaxed) > seen;
+        Camera::stop(self)?;
+        if !got {
+            return Err(BoardError::NoFrame(timeout));
+        }
+        Ok(self.counts.raw_frames.load(Ordering::Relaxed) as usize)
+    }
+
     /// Whether Royale still sees the camera.
     pub fn is_connected(&self) -> bool {
         let mut on = false;
@@ -488,6 +540,7 @@ impl Camera for RoyaleCamera {
         // Frames already handed over come first; then an error event ends the wait at once
         // rather than after the timeout.
         let deadline = std::time::Instant::now() + timeout;
+        let malformed_before = self.counts.malformed.load(Ordering::Relaxed);
         let buf = loop {
             if let Ok(b) = full.try_recv() {
                 break b;
@@ -497,6 +550,16 @@ impl Camera for RoyaleCamera {
             }
             let left = deadline.saturating_duration_since(std::time::Instant::now());
             if left.is_zero() {
+                // Frames that came but could not be used are not "no frame": say why.
+                let bad = self.counts.malformed.load(Ordering::Relaxed) - malformed_before;
+                if bad > 0 {
+                    let why = MALFORMED.lock().unwrap_or_else(|e| e.into_inner()).clone();
+                    return Err(BoardError::Capture(format!(
+                        "no usable frame within {timeout:?}: Royale delivered {bad}, none \
+                         usable: {}",
+                        why.unwrap_or_default()
+                    )));
+                }
                 return Err(BoardError::NoFrame(timeout));
             }
             match full.recv_timeout(left.min(Duration::from_millis(50))) {

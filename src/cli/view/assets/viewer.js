@@ -222,7 +222,10 @@ async function poll() {
 }
 
 async function command(path, body) {
-  const r = await fetch(path, { method: "POST", headers: { "content-type": "application/json" },
+  // This run's token (in the page the viewer served): the viewer refuses a change without it.
+  const token = document.querySelector('meta[name="pptof-token"]').content;
+  const r = await fetch(path, { method: "POST",
+    headers: { "content-type": "application/json", "x-pptof-token": token },
     body: JSON.stringify(body || {}) });
   const v = await r.json().catch(() => ({ ok: false, error: `HTTP ${r.status}` }));
   setText("command-result", v.ok ? "done" : v.error);
