@@ -107,6 +107,8 @@ pub fn recording(data: &[u8]) {
                     let n = raw.delays.len() * raw.width * raw.height;
                     assert_eq!((raw.diff.len(), raw.sum.len()), (n, n));
                 }
+                // A damaged record is passed over; the reading goes on after it.
+                Err(e) if e.skippable() => continue,
                 Err(_) => break,
             }
         }

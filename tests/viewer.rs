@@ -337,3 +337,180 @@ fn the_viewer_shows_live_depth_in_a_real_browser_and_a_stopped_daemon_as_stopped
         "{gone}"
     );
 }
+
+/// One raw HTTP/1.1 exchange with the viewer at `port`: `head` is the request without its
+/// final blank line (a Connection: close is added); the status code and the body.
+fn raw_http(port: u16, head: &str, body: &str) -> (u16, String) {
+    let mut s = TcpStream::connect(("127.0.0.1", port)).unwrap();
+    s.set_read_timeout(Some(Duration::from_secs(10))).unwrap();
+    write!(
+        s,
+        "{head}\r\nContent-Length: {}\r\nConnection: close\r\n\r\n{body}",
+        body.len()
+    )
+    .unwrap();
+    let mut reply = String::new();
+    let _ = s.read_to_string(&mut reply);
+    let code = reply
+        .split(' ')
+        .nth(1)
+        .and_then(|c| c.parse().ok())
+        .unwrap_or_else(|| panic!("no status line in {reply:?}"));
+    let body = reply
+        .split_once("\r\n\r\n")
+        .map_or("", |(_, b)| b)
+        .to_string();
+    (code, body)
+}
+
+/// `pptof view` under attack, as a page in the lab PC's browser could mount it: a
+/// cross-site form post and a request missing its Origin are 403, a request naming another
+/// host (DNS rebinding) is 421 for reads and changes alike, and none of them changes the
+/// daemon; the page's own request with this run's token works. 300 half-sent requests,
+/// against a viewer limited to 256 descriptors, leave the page loading within 2 s, and a
+/// half-sent request is closed after the 10 s header deadline.
+#[test]
+fn no_other_page_can_drive_the_viewer_and_slow_clients_cannot_lock_it() {
+    use pptof::daemon::state::RunState;
+    let dir = tempfile::tempdir().unwrap();
+    let daemon = bench::spawn(dir.path(), "");
+    let state = || daemon.shared.status().state;
+    let mut view = Kill(
+        Command::new("sh")
+            .arg("-c")
+            .arg("ulimit -n 256 && exec \"$0\" view --listen 127.0.0.1:0 --socket \"$1\"")
+            .arg(env!("CARGO_BIN_EXE_pptof"))
+            .arg(&daemon.socket)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap(),
+    );
+    let mut url = String::new();
+    BufReader::new(view.0.stdout.take().unwrap())
+        .read_line(&mut url)
+        .unwrap();
+    let port: u16 = url
+        .trim()
+        .trim_start_matches("http://127.0.0.1:")
+        .trim_end_matches('/')
+        .parse()
+        .unwrap();
+    let t0 = Instant::now();
+    while state() != RunState::Running {
+        assert!(t0.elapsed() < Duration::from_secs(20), "the daemon runs");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let host = format!("Host: 127.0.0.1:{port}");
+    let origin = format!("Origin: http://127.0.0.1:{port}");
+
+    // Half-sent requests, opened first: the page must still load past them.
+    let slow: Vec<TcpStream> = (0..300)
+        .map(|_| {
+            let mut s = TcpStream::connect(("127.0.0.1", port)).unwrap();
+            write!(s, "GET / HTTP/1.1\r\n{host}\r\nX-Slow: ").unwrap();
+            s
+        })
+        .collect();
+    let opened = Instant::now();
+    let t = Instant::now();
+    let (code, page) = raw_http(port, &format!("GET / HTTP/1.1\r\n{host}"), "");
+    for asset in ["/viewer.js", "/viewer.css", "/api/state"] {
+        let (c, _) = raw_http(port, &format!("GET {asset} HTTP/1.1\r\n{host}"), "");
+        assert_eq!(c, 200, "{asset}");
+    }
+    let load = t.elapsed();
+    assert_eq!(code, 200);
+    assert!(
+        load < Duration::from_secs(2),
+        "the page loads in {load:?} past 300 half-sent requests"
+    );
+
+    // A cross-site form: the browser sends the foreign Origin and a form body.
+    let form = "Content-Type: application/x-www-form-urlencoded";
+    for path in ["/api/stop", "/api/start"] {
+        let (code, body) = raw_http(
+            port,
+            &format!("POST {path} HTTP/1.1\r\n{host}\r\nOrigin: http://evil.example\r\n{form}"),
+            "sweep=wide",
+        );
+        assert_eq!(code, 403, "{path}: {body}");
+        assert!(body.contains("evil.example"), "{body}");
+    }
+    // No Origin at all, or the right Origin without this run's token.
+    let (code, _) = raw_http(port, &format!("POST /api/stop HTTP/1.1\r\n{host}"), "");
+    assert_eq!(code, 403);
+    let (code, body) = raw_http(
+        port,
+        &format!("POST /api/stop HTTP/1.1\r\n{host}\r\n{origin}\r\nX-Pptof-Token: 0000"),
+        "",
+    );
+    assert_eq!(code, 403, "{body}");
+    // DNS rebinding: the attacker's name for this address, for reads and changes.
+    let rebound = format!("Host: rebind.evil.example:{port}");
+    for (method, path) in [
+        ("GET", "/api/frame/depth"),
+        ("GET", "/"),
+        ("POST", "/api/start"),
+    ] {
+        let (code, _) = raw_http(
+            port,
+            &format!(
+                "{method} {path} HTTP/1.1\r\n{rebound}\r\nOrigin: http://rebind.evil.example:{port}\r\nContent-Type: application/json"
+            ),
+            "{}",
+        );
+        assert_eq!(code, 421, "{method} {path}");
+    }
+    assert_eq!(
+        state(),
+        RunState::Running,
+        "nothing above changed the daemon"
+    );
+    assert_eq!(daemon.shared.status().sweep.as_deref(), Some("small-16"));
+
+    // The page's own request, with the token it was served.
+    let token = page
+        .split("name=\"pptof-token\" content=\"")
+        .nth(1)
+        .and_then(|r| r.split('"').next())
+        .unwrap()
+        .to_string();
+    assert_eq!(token.len(), 32, "{token}");
+    let with_token = format!("{host}\r\n{origin}\r\nX-Pptof-Token: {token}");
+    let (code, body) = raw_http(
+        port,
+        &format!("POST /api/stop HTTP/1.1\r\n{with_token}"),
+        "",
+    );
+    assert_eq!(code, 200, "{body}");
+    let t0 = Instant::now();
+    while state() != RunState::Idle {
+        assert!(
+            t0.elapsed() < Duration::from_secs(10),
+            "stopped by the page"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let (code, body) = raw_http(
+        port,
+        &format!("POST /api/start HTTP/1.1\r\n{with_token}\r\nContent-Type: application/json"),
+        r#"{"sweep": "small-8"}"#,
+    );
+    assert_eq!(code, 200, "{body}");
+
+    // The newest half-sent request (never pushed out by a newer one) is closed at the
+    // header deadline, 10 s after it began.
+    let mut last = slow.into_iter().last().unwrap();
+    last.set_read_timeout(Some(Duration::from_secs(15)))
+        .unwrap();
+    let mut buf = [0u8; 512];
+    let n = last.read(&mut buf).unwrap_or(0);
+    let closed_after = opened.elapsed();
+    assert!(
+        closed_after > Duration::from_secs(9) && closed_after < Duration::from_secs(13),
+        "closed after {closed_after:?} ({} bytes: {:?})",
+        n,
+        String::from_utf8_lossy(&buf[..n])
+    );
+}

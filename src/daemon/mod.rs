@@ -48,6 +48,9 @@ pub enum DaemonError {
     Sweeps(#[from] sweeps::SweepError),
     #[error("scene: {0}")]
     Scene(String),
+    /// The depth stage's files: the reference, the mask.
+    #[error("{0}")]
+    Setup(String),
     #[error("the simulated bench: {0}")]
     Sim(String),
     #[error("the delayer: {0}")]

@@ -32,6 +32,7 @@ pub(super) fn prepare(
     lens: Option<&crate::device::lens::Lens>,
     max_ps: u32,
 ) -> Result<Prepared, DaemonError> {
+    check_group(cfg)?;
     let t = std::time::Instant::now();
     let setup = stage_setup(cfg, world, lens)?;
     let t_setup = t.elapsed();
@@ -81,6 +82,28 @@ pub(super) fn prepare(
         library,
         first,
     })
+}
+
+/// `[daemon] socket_group` names a group of this machine (or is empty).
+fn check_group(cfg: &Config) -> Result<(), DaemonError> {
+    let group = &cfg.daemon.socket_group;
+    if !group.is_empty() && groups::group_id(group).is_none() {
+        return Err(DaemonError::Config(config::ConfigError::Invalid(Box::new(
+            config::Located {
+                path: cfg.origin.clone(),
+                line: std::fs::read_to_string(&cfg.origin)
+                    .map(|t| hw_sim::scene::locate(&t, "daemon", 0, "socket_group"))
+                    .unwrap_or(0),
+                table: "daemon".into(),
+                key: "socket_group".into(),
+                value: format!("{group:?}"),
+                allowed: format!(
+                    "a group of this machine (create it: groupadd --system {group}), or \"\" for the daemon's own"
+                ),
+            },
+        ))));
+    }
+    Ok(())
 }
 
 /// `[sweeps] start` refused, with its line and why.
@@ -190,22 +213,5 @@ pub fn check(cfg: &Config) -> Result<(), DaemonError> {
         None,
         crate::device::delay::DEFAULT_MAX_PS,
     )?;
-    let group = &cfg.daemon.socket_group;
-    if !group.is_empty() && groups::group_id(group).is_none() {
-        return Err(DaemonError::Config(config::ConfigError::Invalid(Box::new(
-            config::Located {
-                path: cfg.origin.clone(),
-                line: std::fs::read_to_string(&cfg.origin)
-                    .map(|t| hw_sim::scene::locate(&t, "daemon", 0, "socket_group"))
-                    .unwrap_or(0),
-                table: "daemon".into(),
-                key: "socket_group".into(),
-                value: format!("{group:?}"),
-                allowed: format!(
-                    "a group of this machine (create it: groupadd --system {group}), or \"\" for the daemon's own"
-                ),
-            },
-        ))));
-    }
     Ok(())
 }

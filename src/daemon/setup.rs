@@ -16,10 +16,11 @@ pub(super) fn stage_setup(
 ) -> Result<Setup, DaemonError> {
     let reference: Vec<[f64; 2]> = match (&cfg.calibration.reference, world) {
         (Some(p), _) => {
-            let a = crate::io::npy::read(p).map_err(|e| DaemonError::Scene(e.to_string()))?;
+            let a = crate::io::npy::read(p)
+                .map_err(|e| DaemonError::Setup(format!("[calibration] reference {e}")))?;
             if a.shape.len() != 2 || a.shape[1] != 2 {
-                return Err(DaemonError::Scene(format!(
-                    "{}: shape {:?}; allowed: N x 2 (lag s, value)",
+                return Err(DaemonError::Setup(format!(
+                    "[calibration] reference {}: shape {:?}; allowed: N x 2 (lag s, value)",
                     p.display(),
                     a.shape
                 )));
@@ -37,7 +38,8 @@ pub(super) fn stage_setup(
     };
     let (scene_toml, scene_d_o, camera, camera_info) = match &cfg.scene.file {
         Some(p) => {
-            let text = std::fs::read_to_string(p)?;
+            let text = std::fs::read_to_string(p)
+                .map_err(|e| DaemonError::Scene(format!("{}: {e}", p.display())))?;
             let parsed = hw_sim::scene::SceneConfig::parse(&text, p)
                 .map_err(|e| DaemonError::Scene(e.to_string()))?;
             let size = (parsed.camera.width, parsed.camera.height);
@@ -91,7 +93,7 @@ pub(super) fn read_mask(
     path: &std::path::Path,
     camera: Option<(usize, usize)>,
 ) -> Result<Vec<bool>, DaemonError> {
-    let bad = |m: String| DaemonError::Scene(format!("[depth] mask {}: {m}", path.display()));
+    let bad = |m: String| DaemonError::Setup(format!("[depth] mask {}: {m}", path.display()));
     let is_png = path
         .extension()
         .is_some_and(|e| e.eq_ignore_ascii_case("png"));

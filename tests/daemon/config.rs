@@ -196,3 +196,280 @@ fn check_config_checks_what_a_start_would() {
     let (code, err) = check_config(|t| t);
     assert_eq!(code, Some(0), "{err}");
 }
+
+/// The shipped simulated bench's config (its scene at the small bench's size, so that a
+/// start takes a fraction of a second) in `dir`, serving on a socket there; the config's
+/// path.
+fn shipped_sim(dir: &Path) -> std::path::PathBuf {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("config");
+    std::fs::create_dir_all(dir.join("scenes")).unwrap();
+    std::fs::create_dir_all(dir.join("sweeps")).unwrap();
+    let scene = std::fs::read_to_string(root.join("scenes/lifimax-25cm.toml")).unwrap();
+    std::fs::write(
+        dir.join("scenes/lifimax-25cm.toml"),
+        bench::small_scene(&scene),
+    )
+    .unwrap();
+    std::fs::copy(
+        root.join("sweeps/paper.toml"),
+        dir.join("sweeps/paper.toml"),
+    )
+    .unwrap();
+    let text = std::fs::read_to_string(root.join("sim.toml"))
+        .unwrap()
+        .replace(
+            "socket = \"/tmp/pptof-sim.sock\"",
+            &format!("socket = \"{}\"", dir.join("pptof.sock").display()),
+        );
+    // The simulated world's own curve as a calibrated reference, computed once: the
+    // daemon would otherwise compute it at each start (2.5 s here).
+    static REFERENCE: std::sync::OnceLock<Vec<f64>> = std::sync::OnceLock::new();
+    let rows = REFERENCE.get_or_init(|| {
+        let cfg = hw_sim::scene::SceneConfig::load(&dir.join("scenes/lifimax-25cm.toml")).unwrap();
+        let w = hw_sim::world::World::new(cfg).unwrap();
+        let grid = pptof::depth::reference::default_lag_grid(w.source.default_window());
+        pptof::depth::reference::correlation_rows(&w.correlation, grid)
+    });
+    pptof::io::npy::write_f64(&dir.join("ref.npy"), &[rows.len() / 2, 2], rows).unwrap();
+    let path = dir.join("sim.toml");
+    std::fs::write(
+        &path,
+        format!("{text}\n[calibration]\nreference = \"ref.npy\"\n"),
+    )
+    .unwrap();
+    path
+}
+
+/// `pptofd --check-config` refuses what a start refuses and passes what starts: the shipped
+/// simulated bench's config with a handful of mutants per section (and in the files it
+/// names), each checked and then started in process; the verdicts agree, and where both
+/// refuse, the words are the same.
+#[test]
+fn check_config_and_start_agree_over_mutants_of_the_shipped_config() {
+    type Mutant = (&'static str, &'static str, Box<dyn Fn(&Path)>);
+    let edit = |file: &'static str, from: &'static str, to: &'static str| -> Box<dyn Fn(&Path)> {
+        Box::new(move |dir: &Path| {
+            let p = dir.join(file);
+            let t = std::fs::read_to_string(&p).unwrap();
+            assert!(t.contains(from), "{file} has {from:?}");
+            std::fs::write(&p, t.replacen(from, to, 1)).unwrap();
+        })
+    };
+    let write = |file: &'static str, text: &'static str| -> Box<dyn Fn(&Path)> {
+        Box::new(move |dir: &Path| std::fs::write(dir.join(file), text).unwrap())
+    };
+    let mutants: Vec<Mutant> = vec![
+        ("as shipped", "", Box::new(|_: &Path| {})),
+        (
+            "daemon",
+            "a group nobody has",
+            edit(
+                "sim.toml",
+                "socket_group = \"\"",
+                "socket_group = \"no-such-group-pptof\"",
+            ),
+        ),
+        (
+            "daemon",
+            "a budget the start sweep exceeds at the scene's own size",
+            Box::new(|dir: &Path| {
+                let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("config");
+                std::fs::copy(
+                    root.join("scenes/lifimax-25cm.toml"),
+                    dir.join("scenes/lifimax-25cm.toml"),
+                )
+                .unwrap();
+                let p = dir.join("sim.toml");
+                let t = std::fs::read_to_string(&p).unwrap();
+                std::fs::write(
+                    &p,
+                    t.replace(
+                        "socket_group = \"\"",
+                        "socket_group = \"\"\nmemory_budget_mb = 16",
+                    ),
+                )
+                .unwrap();
+            }),
+        ),
+        (
+            "daemon",
+            "a roomy budget",
+            edit(
+                "sim.toml",
+                "socket_group = \"\"",
+                "socket_group = \"\"\nmemory_budget_mb = 4096",
+            ),
+        ),
+        (
+            "camera",
+            "a slower camera",
+            edit("sim.toml", "frame_rate_hz = 5.0", "frame_rate_hz = 2.0"),
+        ),
+        (
+            "camera",
+            "an exposure too long",
+            edit("sim.toml", "exposure_us = 5000", "exposure_us = 60000"),
+        ),
+        (
+            "scene",
+            "no such scene",
+            edit("sim.toml", "scenes/lifimax-25cm.toml", "scenes/none.toml"),
+        ),
+        (
+            "scene",
+            "a garbage scene",
+            write("scenes/lifimax-25cm.toml", "garbage [[["),
+        ),
+        (
+            "scene",
+            "a scene too wide for the board",
+            edit("scenes/lifimax-25cm.toml", "width = 80", "width = 8192"),
+        ),
+        (
+            "scene",
+            "a scene with a zero width",
+            edit("scenes/lifimax-25cm.toml", "width = 80", "width = 0"),
+        ),
+        (
+            "scene",
+            "a scene with an unknown key",
+            edit(
+                "scenes/lifimax-25cm.toml",
+                "width = 80",
+                "width = 80\nwidht = 81",
+            ),
+        ),
+        (
+            "sweeps",
+            "an unknown start sweep",
+            edit("sim.toml", "start = \"lifimax-m16\"", "start = \"nope\""),
+        ),
+        (
+            "sweeps",
+            "a start sweep outside the depth range",
+            edit(
+                "sim.toml",
+                "start = \"lifimax-m16\"",
+                "start = \"openvlc-m4\"",
+            ),
+        ),
+        (
+            "sweeps",
+            "another start sweep",
+            edit(
+                "sim.toml",
+                "start = \"lifimax-m16\"",
+                "start = \"lifimax-ruler8\"",
+            ),
+        ),
+        (
+            "sweeps",
+            "a garbage sweeps file",
+            write("sweeps/paper.toml", "[sweep.bad]\nname = 1"),
+        ),
+        (
+            "depth",
+            "a range no sweep sees",
+            edit("sim.toml", "range_m = [0.1, 1.0]", "range_m = [5.0, 6.0]"),
+        ),
+        (
+            "depth",
+            "a mask that is no file",
+            edit(
+                "sim.toml",
+                "range_m = [0.1, 1.0]",
+                "range_m = [0.1, 1.0]\nmask = \"nope.npy\"",
+            ),
+        ),
+        (
+            "calibration",
+            "a reference that is not N x 2",
+            Box::new(|dir: &Path| {
+                pptof::io::npy::write_f64(&dir.join("ref.npy"), &[3], &[1.0, 2.0, 3.0]).unwrap();
+            }),
+        ),
+        (
+            "sim",
+            "another seed",
+            edit("sim.toml", "seed = 1", "seed = 2"),
+        ),
+    ];
+    let (mut passed, mut refused) = (0, 0);
+    for (section, what, mutate) in &mutants {
+        let dir = tempfile::tempdir().unwrap();
+        let path = shipped_sim(dir.path());
+        mutate(dir.path());
+        let verdict = Config::load(&path)
+            .map_err(|e| e.to_string())
+            .and_then(|cfg| {
+                let checked = pptof::daemon::check(&cfg).map_err(|e| e.to_string());
+                let started = bench::try_spawn_file(&path)
+                    .map(|d| d.shutdown().unwrap())
+                    .map_err(|e| e.to_string());
+                assert_eq!(
+                    checked, started,
+                    "[{section}] {what}: check-config and start disagree"
+                );
+                checked
+            });
+        match verdict {
+            Ok(()) => passed += 1,
+            Err(e) => {
+                refused += 1;
+                assert!(
+                    e.contains(".toml") || e.contains(".npy"),
+                    "[{section}] {what}: names no file: {e}"
+                );
+            }
+        }
+    }
+    assert_eq!(
+        (passed, refused),
+        (5, mutants.len() - 5),
+        "the mutants that should pass do"
+    );
+}
+
+/// `sweep load config/sweeps/paper.toml` on the shipped simulated bench gets the verdict
+/// that file got at start: every sweep loaded, `openvlc-m4` (whose delays the depth range
+/// of interest leaves too few) named as refused at `start`, and refused when started.
+#[test]
+fn sweep_load_of_the_shipped_sweeps_agrees_with_the_start() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = bench::spawn_file(&shipped_sim(dir.path()));
+    let mut c = Client::connect(&d.socket).unwrap();
+    let loaded_at_start = c.status().unwrap().sweeps;
+    let file = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/sweeps/paper.toml");
+    let reply = c
+        .request(
+            Command::LoadSweep {
+                toml: std::fs::read_to_string(&file).unwrap(),
+                file: file.display().to_string(),
+            },
+            T,
+        )
+        .unwrap()
+        .unwrap();
+    let mut loaded: Vec<String> = serde_json::from_value(reply["loaded"].clone()).unwrap();
+    loaded.sort();
+    assert_eq!(loaded, loaded_at_start, "{reply}");
+    let outside = reply["outside_range"].as_object().unwrap();
+    assert_eq!(
+        outside.keys().collect::<Vec<_>>(),
+        ["openvlc-m4"],
+        "{reply}"
+    );
+    match c.request(
+        Command::Start {
+            sweep: Some("openvlc-m4".into()),
+        },
+        T,
+    ) {
+        Err(ClientError::Refused { kind, message, .. }) => {
+            assert_eq!(kind, "out_of_range");
+            assert_eq!(Some(&message.as_str().into()), outside.get("openvlc-m4"));
+        }
+        other => panic!("not refused: {other:?}"),
+    }
+    d.shutdown().unwrap();
+}

@@ -245,3 +245,43 @@ fn every_documented_scene_width_runs_or_is_refused_cleanly() {
         "{checked}"
     );
 }
+
+/// `pptof grab` while the board is unplugged says the bench is at fault and why, not that
+/// a sweep is running.
+#[test]
+fn grab_while_the_board_is_unplugged_says_so() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = spawn(dir.path(), "");
+    let mut ctl = Client::connect(&d.socket).unwrap();
+    wait_status(&mut ctl, "running", |s| s.counters.sweeps > 0);
+    d.sim
+        .clone()
+        .unwrap()
+        .lock()
+        .unwrap()
+        .board
+        .lock()
+        .unwrap()
+        .unplug();
+    wait_status(&mut ctl, "board lost", |s| {
+        s.last_fault
+            .as_ref()
+            .is_some_and(|f| f.kind == "board" && !f.recovered)
+    });
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_pptof"))
+        .args(["grab", "-n", "1", "--timeout", "1.5", "--socket"])
+        .arg(&d.socket)
+        .arg("--out")
+        .arg(dir.path().join("grab"))
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("its bench is at fault")
+            && err.contains("board")
+            && !err.contains("its sweep is running"),
+        "{err}"
+    );
+    d.shutdown().unwrap();
+}

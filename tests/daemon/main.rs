@@ -1,8 +1,8 @@
 //! pptofd end to end on the simulated bench, in process and as a process, one file per
 //! subject: depth against the ground truth (depth), injected faults (faults), the socket
 //! under abuse and load (socket), the process under systemd and its client commands
-//! (process), what the client tools write (outputs), config files (config), and what a lab PC
-//! installs (install). One test crate,
+//! (process), what the client tools write (outputs), recordings (recording), config files
+//! (config), and what a lab PC installs (install). One test crate,
 //! so the daemon and its bench are linked once.
 
 use pptof::daemon::config::Config;
@@ -94,5 +94,6 @@ mod install;
 mod interrupt;
 mod outputs;
 mod process;
+mod recording;
 mod royale;
 mod socket;

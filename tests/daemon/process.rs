@@ -207,6 +207,19 @@ fn the_client_commands_grab_record_and_replay_through_the_process() {
         .unwrap();
     assert_eq!(out.status.code(), Some(1));
     assert!(String::from_utf8_lossy(&out.stderr).contains("Is pptofd running?"));
+    // A socket path that is a regular file is said to be one, not a daemon gone.
+    std::fs::write(&socket, "not a socket").unwrap();
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_pptof"))
+        .args(["status", "--socket"])
+        .arg(&socket)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1));
+    assert!(
+        err.contains("It is not a socket") && !err.contains("stopped without removing"),
+        "{err}"
+    );
 }
 
 #[test]

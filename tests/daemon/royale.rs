@@ -7,8 +7,13 @@ use super::*;
 use bench::royale_bench_files;
 use std::ffi::{c_char, CString};
 
+/// Royale's callback state is one slot per process (its callback has no user pointer), so
+/// one daemon at a time in this test process may hold a Royale camera.
+static ONE_CAMERA: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 #[test]
 fn the_royale_backend_serves_depth_within_its_bounds_and_recovers_from_a_disconnect() {
+    let _one = ONE_CAMERA.lock().unwrap_or_else(|p| p.into_inner());
     let dir = tempfile::tempdir().unwrap();
     let d = spawn_file(&royale_bench_files(dir.path()));
     let world = truth(dir.path());
@@ -86,4 +91,38 @@ fn the_royale_backend_serves_depth_within_its_bounds_and_recovers_from_a_disconn
         s.counters.sweeps >= after + 2
     });
     d.shutdown().unwrap();
+}
+
+/// Royale settings that can never work do not start a daemon that faults forever: tap
+/// frames the use case does not have (`a_frame = 9` on its two raw frames) and a frame rate
+/// beyond the camera's 45 fps are refused at start, naming the config's line and what the
+/// camera allows.
+#[test]
+fn royale_settings_the_camera_cannot_run_are_refused_at_start() {
+    let _one = ONE_CAMERA.lock().unwrap_or_else(|p| p.into_inner());
+    for (what, from, to, words) in [
+        (
+            "a tap frame the use case lacks",
+            "simulate = true",
+            "simulate = true\na_frame = 9",
+            "[royale] a_frame = 9 (a_frame 9, b_frame 1): allowed: a raw frame of the use case `PPTOF_EXTREF_5FPS`, which has 2: 0 to 1",
+        ),
+        (
+            "a frame rate beyond the camera's",
+            "frame_rate_hz = 45.0",
+            "frame_rate_hz = 60.0",
+            "[camera] frame_rate_hz = 60: allowed: a rate the camera's use case `PPTOF_EXTREF_5FPS` runs at",
+        ),
+    ] {
+        let dir = tempfile::tempdir().unwrap();
+        let path = bench::royale_bench_files(dir.path());
+        let text = std::fs::read_to_string(&path).unwrap();
+        assert!(text.contains(from), "{from}");
+        std::fs::write(&path, text.replacen(from, to, 1)).unwrap();
+        let e = bench::try_spawn_file(&path)
+            .err()
+            .unwrap_or_else(|| panic!("{what}: started"))
+            .to_string();
+        assert!(e.contains("pptofd.toml:") && e.contains(words), "{what}: {e}");
+    }
 }

@@ -65,7 +65,7 @@ impl Guard {
     /// Whether `host` (a Host header's value) names this viewer.
     fn host_ok(&self, host: &str) -> bool {
         let host = host.to_ascii_lowercase();
-        if self.hosts.iter().any(|h| *h == host) {
+        if self.hosts.contains(&host) {
             return true;
         }
         if !self.any_ip {
