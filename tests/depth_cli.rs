@@ -486,3 +486,64 @@ fn simulate_and_depth_show_progress_on_a_terminal_only() {
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(!stderr(&o).contains("depth ["), "{}", stderr(&o));
 }
+
+/// Saturation follows the camera's ADC: a 16-bit room (the shipped `room-16bit.toml`, the
+/// middle 80 x 30 of its pixels, its long exposure putting taps past 12 bits) flags
+/// nothing saturated at its own 16 bits, which `simulate` writes into `adc.toml`, while
+/// judged at the board's 12 bits (`--saturation 8062`) every lit pixel is saturated, and
+/// the JSON line and stderr say so.
+#[test]
+fn saturation_follows_the_camera_s_adc_and_an_all_saturated_frame_says_so() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let text = std::fs::read_to_string(root.join("config/scenes/room-16bit.toml"))
+        .unwrap()
+        .replace("width = 640", "width = 80")
+        .replace("height = 240", "height = 30");
+    let scene = dir.path().join("room-16bit.toml");
+    std::fs::write(&scene, text).unwrap();
+    let sweep = dir.path().join("sweep");
+    simulate(scene.to_str().unwrap(), &delay_list(16.0, 0.6, 16), &sweep);
+    let adc = std::fs::read_to_string(sweep.join("adc.toml")).unwrap();
+    assert!(adc.contains("adc_bits = 16"), "{adc}");
+    let sum = pptof::io::npy::read(&sweep.join("intensity.npy")).unwrap();
+    let brightest = sum.data.iter().fold(0.0f64, |m, &v| m.max(v));
+    assert!(
+        brightest > 2.0 * 4031.0,
+        "the scene puts taps past 12 bits: {brightest}"
+    );
+    let run = |extra: &[&str], out: &str| {
+        let out = dir.path().join(out);
+        let mut args = vec![
+            "depth",
+            "--in",
+            sweep.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ];
+        args.extend_from_slice(extra);
+        let o = pptof(&args);
+        assert!(o.status.success(), "{}", stderr(&o));
+        let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+        (v, stderr(&o))
+    };
+    let (own, err) = run(&[], "own");
+    assert_eq!(own["saturation"]["pixels"], 0, "{own}");
+    assert_eq!(own["saturation"]["all_lit_saturated"], false);
+    assert!(
+        own["saturation"]["from"]
+            .as_str()
+            .unwrap()
+            .contains("16 bits"),
+        "{own}"
+    );
+    assert!(own["validity"]["valid"].as_u64() > Some(0), "{own}");
+    assert!(!err.contains("every lit pixel"), "{err}");
+    let (board, err) = run(&["--saturation", "8062"], "board");
+    assert_eq!(board["saturation"]["all_lit_saturated"], true, "{board}");
+    assert_eq!(board["validity"]["valid"], 0, "{board}");
+    assert!(
+        err.contains("every lit pixel") && err.contains("adc.toml"),
+        "{err}"
+    );
+}

@@ -230,6 +230,28 @@ fn the_backend_through_every_refusal_then_frames_drops_and_a_disconnect() {
     let key = CString::new("reconnect").unwrap();
     assert_eq!(unsafe { knob(key.as_ptr(), 1) }, abi::SUCCESS);
     assert!(cam.is_connected());
+    drop(cam);
+
+    // Tap frames the use case does not have: a frame tells how many it has, and a stream
+    // of frames none of which can be used is an error that says why, not "no frame".
+    let mut s = settings(&lib, code);
+    s.a_frame = 9;
+    let mut cam = RoyaleCamera::open(s).unwrap();
+    cam.configure(2_000, 40.0).unwrap();
+    assert_eq!(cam.raw_frames_per_frame(Duration::from_secs(2)).unwrap(), 2);
+    cam.start().unwrap();
+    let e = cam
+        .next_frame(Duration::from_millis(500))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("none usable")
+            && e.contains(
+                "the use case's frames hold 2 raw frames (0 to 1), and [royale] a_frame = 9"
+            ),
+        "{e}"
+    );
+    cam.stop().unwrap();
 }
 
 fn hw_sim_poison() -> u16 {

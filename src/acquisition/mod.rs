@@ -30,7 +30,8 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-/// Full scale of the board's 12-bit taps: a tap at this value is saturated.
+/// Full scale of the board's 12-bit taps: a tap at this value is saturated (the default of
+/// [`AcquisitionParams::tap_full_scale`]; `[sensor] adc_bits` sets another camera's).
 pub const TAP_FULL_SCALE: u16 = 4095;
 
 /// The states of one delay's acquisition.
@@ -76,6 +77,8 @@ pub struct AcquisitionParams {
     pub settle: Settle,
     /// Longest wait for one frame.
     pub frame_timeout: Duration,
+    /// A tap at or above this is saturated (the camera's ADC full scale, DN).
+    pub tap_full_scale: u16,
 }
 
 impl Default for AcquisitionParams {
@@ -86,6 +89,7 @@ impl Default for AcquisitionParams {
                 margin: DEFAULT_SETTLE_MARGIN,
             },
             frame_timeout: Duration::from_secs(2),
+            tap_full_scale: TAP_FULL_SCALE,
         }
     }
 }
@@ -485,6 +489,7 @@ impl<C: Camera> Acquisition<C> {
                                 &mut out.diff[j * n..(j + 1) * n],
                                 &mut out.sum[j * n..(j + 1) * n],
                                 &mut out.saturated,
+                                self.params.tap_full_scale,
                             );
                             out.sequences[j].push(tagged.frame.sequence);
                         }
@@ -529,6 +534,7 @@ fn accumulate(
     diff: &mut [f32],
     sum: &mut [f32],
     saturated: &mut [bool],
+    full_scale: u16,
 ) {
     let taps = t.frame.tap_a.iter().zip(&t.frame.tap_b);
     for (i, (&a, &b)) in taps.enumerate() {
@@ -540,6 +546,6 @@ fn accumulate(
             diff[i] += d;
             sum[i] += s;
         }
-        saturated[i] |= a >= TAP_FULL_SCALE || b >= TAP_FULL_SCALE;
+        saturated[i] |= a >= full_scale || b >= full_scale;
     }
 }

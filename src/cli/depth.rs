@@ -12,6 +12,7 @@
 //! stdout.
 
 use super::cloud::{write_cloud, FrameArg};
+use super::saturation::{sum_mask, tap_mask, Adc};
 use super::{ensure_dir, CliError};
 use crate::depth::frame::{DepthFrame, Estimator, Samples, Scratch, Sigma};
 use crate::depth::matched_filter::PaperPlan;
@@ -123,9 +124,12 @@ pub struct Args {
     /// confidence figures in the JSON line.
     #[arg(long)]
     truth: bool,
-    /// A + B at or above this flags a pixel saturated (hw-sim's sensor: 2 (4095 - 64)).
-    #[arg(long, default_value_t = 8062.0)]
-    saturation: f64,
+    /// A + B (less the black levels) at or above this flags a pixel saturated, instead of
+    /// a tap at the ADC's full scale as `DIR/adc.toml` gives it (`pptof simulate` writes
+    /// it from the scene's `adc_bits`; without one, the board's 12 bits above a black
+    /// level of 64 DN).
+    #[arg(long)]
+    saturation: Option<f64>,
     /// Worker threads [default: the machine's cores].
     #[arg(long)]
     threads: Option<usize>,
@@ -233,7 +237,11 @@ pub fn run(a: Args) -> Result<(), CliError> {
         )));
     }
     let intensity = read_intensity(&a.input, &sweep.shape)?;
-    let saturated = intensity.as_ref().map(|i| saturation_mask(i, a.saturation));
+    let adc = Adc::beside(&a.input)?;
+    let saturated = intensity.as_ref().map(|i| match a.saturation {
+        Some(level) => sum_mask(i, level),
+        None => tap_mask(&sweep.data, i, &adc.unwrap_or(Adc::BOARD)),
+    });
     let (sigma_map, source) = noise(&a, intensity.as_ref(), w * h)?;
     let modulation = a.modulation_false_alarm.unwrap_or(a.false_alarm);
     if !(modulation > 0.0 && modulation < 1.0) {
@@ -299,13 +307,8 @@ pub fn run(a: Args) -> Result<(), CliError> {
     npy::write_u8(&out("validity.npy"), &[h, w], &frame.validity)?;
     npy::write_f32(&out("amplitude.npy"), &[h, w], &narrow(&frame.amplitude))?;
     npy::write_f32(&out("crlb.npy"), &[h, w], &narrow(&frame.crlb_m))?;
-    let counts: Vec<String> = Validity::ALL
-        .iter()
-        .map(|v| {
-            let n = frame.validity.iter().filter(|&&c| c == *v as u8).count();
-            format!("\"{}\": {n}", v.reason())
-        })
-        .collect();
+    let counts = serde_json::Value::Object(Validity::counts(&frame.validity));
+    let saturation = saturation_note(&a, adc, &frame.validity);
     let truth = match a.truth {
         true => format!(
             ", \"truth\": {}",
@@ -316,14 +319,52 @@ pub fn run(a: Args) -> Result<(), CliError> {
     progress.tick();
     drop(progress);
     println!(
-        "{{\"pixels\": {}, \"valid_fraction\": {:.6}, \"estimator_seconds\": {seconds:.6}, \"estimator\": \"{:?}\", \"delays\": {m}, \"threads\": {threads}, \"noise\": \"{}\", \"validity\": {{{}}}{truth}}}",
+        "{{\"pixels\": {}, \"valid_fraction\": {:.6}, \"estimator_seconds\": {seconds:.6}, \"estimator\": \"{:?}\", \"delays\": {m}, \"threads\": {threads}, \"noise\": \"{}\", \"validity\": {counts}, \"saturation\": {saturation}{truth}}}",
         w * h,
         frame.valid_fraction(),
         a.estimator,
         source.name(),
-        counts.join(", ")
     );
     Ok(())
+}
+
+/// The saturation level used and what it flagged, for the JSON line; a frame where every
+/// lit pixel is saturated is said on stderr too (the ADC named wrongly, or the exposure far
+/// too long).
+fn saturation_note(a: &Args, adc: Option<Adc>, validity: &[u8]) -> serde_json::Value {
+    let saturated = validity
+        .iter()
+        .filter(|&&c| c == Validity::Saturated as u8)
+        .count();
+    let lit = validity
+        .iter()
+        .filter(|&&c| c != Validity::NoLight as u8 && c != Validity::NotNeeded as u8)
+        .count();
+    let all = saturated > 0 && saturated == lit;
+    let (level, from) = match (a.saturation, adc) {
+        (Some(level), _) => (format!("A + B >= {level} DN"), "--saturation".to_string()),
+        (None, Some(adc)) => (
+            format!("a tap >= {} DN above black", adc.tap_full_scale_dn()),
+            format!("{} ({} bits)", super::saturation::ADC_FILE, adc.adc_bits),
+        ),
+        (None, None) => (
+            format!("a tap >= {} DN above black", Adc::BOARD.tap_full_scale_dn()),
+            "the board's 12 bits (no adc.toml beside the sweep)".to_string(),
+        ),
+    };
+    if all {
+        eprintln!(
+            "pptof: every lit pixel ({lit}) is saturated at {level}, from {from}: a camera \
+             with a deeper ADC needs its adc.toml beside the sweep (or --saturation), else \
+             the exposure is too long"
+        );
+    }
+    serde_json::json!({
+        "level": level,
+        "from": from,
+        "pixels": saturated,
+        "all_lit_saturated": all,
+    })
 }
 
 /// Each pixel's sigma as `--noise` and `--sigma` ask, and where it came from.
@@ -494,18 +535,6 @@ fn read_intensity(dir: &Path, shape: &[usize]) -> Result<Option<npy::Array>, Cli
         )));
     }
     Ok(Some(a))
-}
-
-/// Pixels with any A + B sample at or above `level`.
-fn saturation_mask(intensity: &npy::Array, level: f64) -> Vec<bool> {
-    let pixels = intensity.shape[1] * intensity.shape[2];
-    let mut mask = vec![false; pixels];
-    for (k, &v) in intensity.data.iter().enumerate() {
-        if v >= level {
-            mask[k % pixels] = true;
-        }
-    }
-    mask
 }
 
 /// Place every valid path in 3-D with the scene's camera and emitter (eqs. 20-22).

@@ -36,6 +36,15 @@ struct FrameSet {
 }
 
 impl FrameSet {
+    /// Each frame's count of every validity code, by name.
+    fn validity_counts(&self) -> serde_json::Value {
+        let n = (self.width * self.height).max(1);
+        self.validity
+            .chunks(n)
+            .map(|f| serde_json::Value::Object(Validity::counts(f)))
+            .collect()
+    }
+
     fn push(&mut self, w: usize, h: usize, seq: u64, o: Outputs) -> Result<(), CliError> {
         if self.frames > 0 && (w, h) != (self.width, self.height) {
             return Err(CliError::Failed(format!(
@@ -363,6 +372,7 @@ pub fn grab(a: GrabArgs) -> Result<(), CliError> {
         "raw_frames_discarded": discarded,
         "drops": last_drops,
         "client_dropped": c.dropped,
+        "validity": set.validity_counts(),
         "out": a.out.display().to_string(),
     });
     if let Some(t) = &a.truth {
@@ -506,6 +516,7 @@ pub fn replay(a: ReplayArgs) -> Result<(), CliError> {
         "frames": set.frames,
         "seconds": t0.elapsed().as_secs_f64(),
         "seconds_in_estimator": estimate_s,
+        "validity": set.validity_counts(),
         "out": a.out.display().to_string(),
     });
     if let Some(t) = &a.truth {

@@ -15,6 +15,7 @@ mod plan;
 mod psd;
 mod pulsegen;
 pub(crate) mod reference;
+mod saturation;
 mod simulate;
 mod study;
 mod view;

@@ -8,7 +8,9 @@
 //! truth arrays hold 0 elsewhere) and `truth_lit.npy` (uint8 H x W, 1 where the lamp's
 //! light reaches what the pixel sees: signal electrons above 0), and with `[camera]
 //! subpixels` above 1 `truth_mixed.npy` (uint8 H x W, 1 where the pixel's footprint holds
-//! paths more than 1 mm apart). The truth path and depth are the pixel centre's ray's.
+//! paths more than 1 mm apart), and `adc.toml` (the camera's ADC depth and black level, by
+//! which `pptof depth` judges saturation). The truth path and depth are the pixel centre's
+//! ray's.
 
 use super::{ensure_dir, load_scene, CliError};
 use crate::device::delay::{DelayPs, DEFAULT_MAX_PS};
@@ -74,6 +76,20 @@ pub fn run(a: Args) -> Result<(), CliError> {
     npy::write_f32(&out("sweep.npy"), &[m, h, w], &sweep.diff)?;
     npy::write_f32(&out("intensity.npy"), &[m, h, w], &sweep.sum)?;
     npy::write_f64(&out("delays.npy"), &[m], &delays_s)?;
+    // The camera's ADC, so `pptof depth` flags saturation at this camera's full scale.
+    let adc = super::saturation::Adc {
+        adc_bits: (world.sensor.full_scale_dn + 1.0).log2().round() as u32,
+        black_level_dn: match noise {
+            Noise::Sensor => world.sensor.black_level_dn,
+            _ => 0.0,
+        },
+    };
+    std::fs::write(out(super::saturation::ADC_FILE), adc.to_toml()).map_err(|e| {
+        CliError::Failed(format!(
+            "{}: {e}",
+            out(super::saturation::ADC_FILE).display()
+        ))
+    })?;
     let grid = super::reference::lag_grid(world.source.default_window(), None)?;
     let rows = crate::depth::reference::correlation_rows(&world.correlation, grid);
     npy::write_f64(&out("reference.npy"), &[grid.2, 2], &rows)?;

@@ -100,6 +100,7 @@ fn acquisition<C: Camera>(
                 SettleFrames::Count(n) => Settle::Frames(n),
             },
             frame_timeout: Duration::from_millis(cfg.camera.frame_timeout_ms),
+            tap_full_scale: cfg.sensor.tap_full_scale(),
         },
     );
     acq.threshold = Some(settings);

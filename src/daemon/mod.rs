@@ -194,9 +194,13 @@ fn serve<C: Camera + 'static>(
         .thread_name("pptofd-io")
         .enable_all()
         .build()?;
-    let listener = {
+    // SIGTERM, SIGINT and SIGHUP are taken before the socket appears: a client (or
+    // systemd) may signal as soon as it can connect, and a signal without its handler
+    // would kill the daemon with its socket left behind.
+    let (listener, signals) = {
         let _g = rt.enter();
-        listen::bind(&socket, cfg)?
+        let signals = opts.signals.then(Signals::take).flatten();
+        (listen::bind(&socket, cfg)?, signals)
     };
     let (control_tx, control_rx) = crossbeam_channel::unbounded::<Control>();
     let (stage_tx, stage_rx) = crossbeam_channel::bounded::<ToStage>(cfg.depth.queue);
@@ -261,7 +265,6 @@ fn serve<C: Camera + 'static>(
         stage: stage.clone(),
     });
     let notifier = opts.notifier.clone();
-    let signals = opts.signals;
     let frame_timeout = Duration::from_millis(cfg.camera.frame_timeout_ms);
     let sweeps_file = cfg.sweeps.file.clone();
     let reload_budget = ctx.budget;
@@ -359,23 +362,38 @@ pub fn stuck_after(frame_timeout: Duration) -> Duration {
     frame_timeout + Duration::from_secs(1)
 }
 
+/// The daemon's signals, taken from the default actions.
+struct Signals {
+    term: tokio::signal::unix::Signal,
+    int: tokio::signal::unix::Signal,
+    hup: tokio::signal::unix::Signal,
+}
+
+impl Signals {
+    /// SIGTERM, SIGINT and SIGHUP, or `None` if they cannot be taken (inside a runtime).
+    fn take() -> Option<Signals> {
+        use tokio::signal::unix::{signal, SignalKind};
+        Some(Signals {
+            term: signal(SignalKind::terminate()).ok()?,
+            int: signal(SignalKind::interrupt()).ok()?,
+            hup: signal(SignalKind::hangup()).ok()?,
+        })
+    }
+}
+
 /// Wait for the external stop, or SIGTERM / SIGINT; returns what it was. SIGHUP calls
 /// `reload` and goes on waiting.
 async fn wait_for_stop(
     stop: &mut tokio::sync::watch::Receiver<bool>,
-    signals: bool,
+    signals: Option<Signals>,
     reload: impl Fn(),
 ) -> &'static str {
-    use tokio::signal::unix::{signal, SignalKind};
-    if !signals {
-        let _ = stop.wait_for(|&s| s).await;
-        return "asked to stop";
-    }
-    let (Ok(mut term), Ok(mut int), Ok(mut hup)) = (
-        signal(SignalKind::terminate()),
-        signal(SignalKind::interrupt()),
-        signal(SignalKind::hangup()),
-    ) else {
+    let Some(Signals {
+        mut term,
+        mut int,
+        mut hup,
+    }) = signals
+    else {
         let _ = stop.wait_for(|&s| s).await;
         return "asked to stop";
     };
@@ -412,5 +430,38 @@ fn reload_sweeps(file: Option<&std::path::Path>, shared: &Shared, budget: &sweep
         Err(e) => {
             tracing::warn!("SIGHUP: the sweeps file was not reloaded, the loaded sweeps stay: {e}")
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The watchdog is fed while the acquisition beats, through a caught panic (a fault the
+    /// daemon recovers from), and never once a thread has ended.
+    #[test]
+    fn the_watchdog_goes_unfed_only_when_a_thread_has_ended() {
+        let shared = Shared::new("sim", String::new(), 50_000, 5000);
+        shared.beat();
+        assert!(watchdog_due(&shared, 1000));
+        shared.thread_panicked(state::DaemonThread::Depth, "boom");
+        assert_eq!(shared.status().state, RunState::Faulted);
+        assert!(
+            watchdog_due(&shared, 1000),
+            "a caught panic is recovered from"
+        );
+        shared.thread_recovered(state::DaemonThread::Depth);
+        assert_ne!(shared.status().state, RunState::Faulted);
+        shared.thread_ended(state::DaemonThread::Acquisition, "boom");
+        shared.beat();
+        assert!(!watchdog_due(&shared, 1000));
+        shared.thread_recovered(state::DaemonThread::Acquisition);
+        let s = shared.status();
+        assert_eq!(s.state, RunState::Faulted, "an ended thread stays faulted");
+        assert!(s
+            .last_fault
+            .unwrap()
+            .message
+            .contains("the acquisition thread ended (boom)"));
     }
 }

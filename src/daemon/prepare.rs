@@ -178,9 +178,21 @@ pub(super) fn sim_world(cfg: &Config) -> Result<hw_sim::world::World, DaemonErro
     };
     let scene =
         hw_sim::scene::SceneConfig::load(path).map_err(|e| DaemonError::Scene(e.to_string()))?;
+    let text = std::fs::read_to_string(path).unwrap_or_default();
+    // Both simulated cameras (the board's wire format and the simulated libroyale) carry
+    // 12-bit taps: a deeper scene ADC would be clipped without a word.
+    if scene.sensor.adc_bits > 12 {
+        return Err(DaemonError::Scene(format!(
+            "{}:{}: [sensor] adc_bits = {}: the simulated cameras' taps are 12-bit; allowed \
+             on the simulated bench: 1 to 12 (a real camera's depth is the config's [sensor] \
+             adc_bits)",
+            path.display(),
+            hw_sim::scene::locate(&text, "sensor", 0, "adc_bits"),
+            scene.sensor.adc_bits
+        )));
+    }
     if cfg.camera.backend == Backend::Sim {
         let max = crate::device::pmd::protocol::MAX_SIDE;
-        let text = std::fs::read_to_string(path).unwrap_or_default();
         for (key, v) in [
             ("width", scene.camera.width),
             ("height", scene.camera.height),

@@ -69,6 +69,24 @@ impl Validity {
     pub fn is_valid(self) -> bool {
         self == Validity::Valid
     }
+
+    /// How many of `codes` carry each code, by [`Validity::reason`], every code named (0
+    /// where none has it); a byte that is no code is counted as "unknown".
+    pub fn counts(codes: &[u8]) -> serde_json::Map<String, serde_json::Value> {
+        let mut n = [0u64; 256];
+        for &c in codes {
+            n[c as usize] += 1;
+        }
+        let mut out: serde_json::Map<String, serde_json::Value> = Validity::ALL
+            .iter()
+            .map(|&v| (v.reason().to_string(), n[v as usize].into()))
+            .collect();
+        let unknown: u64 = n[Validity::ALL.len()..].iter().sum();
+        if unknown > 0 {
+            out.insert("unknown".into(), unknown.into());
+        }
+        out
+    }
 }
 
 /// One pixel's estimate. Units: metres for paths, the sweep's units for gain and offset.
@@ -134,5 +152,21 @@ impl Offset {
             Offset::Free => 3,
             Offset::Zero => 2,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn codes_are_counted_by_name_every_code_named() {
+        let c = Validity::counts(&[0, 0, 8, 2, 200]);
+        assert_eq!(c["valid"], 2);
+        assert_eq!(c["mixed"], 1);
+        assert_eq!(c["peak outside the swept window"], 1);
+        assert_eq!(c["no light"], 0);
+        assert_eq!(c["unknown"], 1);
+        assert_eq!(c.len(), Validity::ALL.len() + 1);
     }
 }

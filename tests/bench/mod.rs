@@ -49,9 +49,27 @@ pub fn small_scene(scene: &str) -> String {
         .replace("transmit_power_w = 0.015", "transmit_power_w = 2.5e-4")
 }
 
+/// The small bench's correlation curve, as the daemon computes it from the simulated world
+/// (`[calibration] reference` absent): computed once per test process and written beside
+/// each bench as the lab's calibrated reference would be, since computing it takes 2.5 s
+/// of every daemon start here. The curve depends on the lamp and the reference chain only,
+/// which no test changes. `config/sim.toml` and the process tests of the shipped configs
+/// still take the world's own curve.
+pub fn write_reference(scene: &str, path: &Path) {
+    static ROWS: std::sync::OnceLock<Vec<f64>> = std::sync::OnceLock::new();
+    let rows = ROWS.get_or_init(|| {
+        let cfg = hw_sim::scene::SceneConfig::parse(scene, Path::new("scene.toml")).unwrap();
+        let w = hw_sim::world::World::new(cfg).unwrap();
+        let grid = pptof::depth::reference::default_lag_grid(w.source.default_window());
+        pptof::depth::reference::correlation_rows(&w.correlation, grid)
+    });
+    pptof::io::npy::write_f64(path, &[rows.len() / 2, 2], rows).unwrap();
+}
+
 /// A small LiFiMAX bench (80 x 30 pixels, the same field of view) and its config.
 pub fn bench_files(dir: &Path, extra: &str) -> PathBuf {
     let scene = small_scene(&std::fs::read_to_string(LIFIMAX).unwrap());
+    write_reference(&scene, &dir.join("reference.npy"));
     std::fs::write(dir.join("scene.toml"), scene).unwrap();
     std::fs::write(dir.join("sweeps.toml"), SWEEPS).unwrap();
     let cfg = format!(
@@ -72,6 +90,9 @@ file = "scene.toml"
 [sweeps]
 file = "sweeps.toml"
 start = "small-16"
+
+[calibration]
+reference = "reference.npy"
 {extra}
 "#,
         dir.join("pptof.sock").display()

@@ -221,16 +221,8 @@ fn shipped_sim(dir: &Path) -> std::path::PathBuf {
             "socket = \"/tmp/pptof-sim.sock\"",
             &format!("socket = \"{}\"", dir.join("pptof.sock").display()),
         );
-    // The simulated world's own curve as a calibrated reference, computed once: the
-    // daemon would otherwise compute it at each start (2.5 s here).
-    static REFERENCE: std::sync::OnceLock<Vec<f64>> = std::sync::OnceLock::new();
-    let rows = REFERENCE.get_or_init(|| {
-        let cfg = hw_sim::scene::SceneConfig::load(&dir.join("scenes/lifimax-25cm.toml")).unwrap();
-        let w = hw_sim::world::World::new(cfg).unwrap();
-        let grid = pptof::depth::reference::default_lag_grid(w.source.default_window());
-        pptof::depth::reference::correlation_rows(&w.correlation, grid)
-    });
-    pptof::io::npy::write_f64(&dir.join("ref.npy"), &[rows.len() / 2, 2], rows).unwrap();
+    // The simulated world's own curve as a calibrated reference (bench::write_reference).
+    bench::write_reference(&bench::small_scene(&scene), &dir.join("ref.npy"));
     let path = dir.join("sim.toml");
     std::fs::write(
         &path,
@@ -329,6 +321,15 @@ fn check_config_and_start_agree_over_mutants_of_the_shipped_config() {
             "scene",
             "a scene with a zero width",
             edit("scenes/lifimax-25cm.toml", "width = 80", "width = 0"),
+        ),
+        (
+            "scene",
+            "a 16-bit scene ADC on the 12-bit simulated board",
+            edit(
+                "scenes/lifimax-25cm.toml",
+                "quantize = true",
+                "quantize = true\nadc_bits = 16",
+            ),
         ),
         (
             "scene",

@@ -532,6 +532,7 @@ impl Check<'_> {
         }
         self.rate("depth", "mixed_false_alarm", p.mixed_false_alarm)?;
         file_exists("sensor", "file", &c.sensor.file)?;
+        self.range("sensor", "adc_bits", c.sensor.adc_bits, 1, 16)?;
         if let Err(e) = c.sensor.keys_model().check() {
             return Err(self.fail("sensor", e.key, e.value.to_string(), e.allowed));
         }

@@ -30,6 +30,9 @@ pub struct SensorSection {
     pub dark_offset_dn: f64,
     /// Whether the taps are whole DN.
     pub quantized: bool,
+    /// Bits of the taps' ADC: a tap at 2^adc_bits - 1 is saturated (the PMD board's and
+    /// the simulated cameras' taps are 12-bit).
+    pub adc_bits: u32,
 }
 
 impl Default for SensorSection {
@@ -42,11 +45,17 @@ impl Default for SensorSection {
             read_noise_e: d.read_noise_e,
             dark_offset_dn: d.dark_offset_dn,
             quantized: d.quantized,
+            adc_bits: 12,
         }
     }
 }
 
 impl SensorSection {
+    /// A tap's full scale, DN.
+    pub fn tap_full_scale(&self) -> u16 {
+        ((1u32 << self.adc_bits.clamp(1, 16)) - 1) as u16
+    }
+
     /// The model the keys describe (the file's is read by [`super::Config::parse`]).
     pub fn keys_model(&self) -> SensorNoise {
         SensorNoise {
