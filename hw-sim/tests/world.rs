@@ -395,3 +395,46 @@ fn a_shorter_exposure_collects_proportionally_less_light() {
         }
     }
 }
+
+/// Every shipped scene builds its world, and each room scene's optical axis meets its
+/// target where the file's comment says: the centre pixel's total path (lamp -> target ->
+/// camera, with d_o) is the "target front" figure of its header, to the comment's 0.1 ns.
+#[test]
+fn every_shipped_scene_builds_and_the_rooms_say_their_target_paths_right() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/scenes");
+    let mut rooms = 0;
+    for e in std::fs::read_dir(&dir).unwrap() {
+        let path = e.unwrap().path();
+        let text = std::fs::read_to_string(&path).unwrap();
+        let world = World::new(SceneConfig::parse(&text, &path).unwrap())
+            .unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+        let Some(stated) = text
+            .split("target front ")
+            .nth(1)
+            .and_then(|r| r.split(" ns").next())
+            .and_then(|v| v.parse::<f64>().ok())
+        else {
+            continue;
+        };
+        rooms += 1;
+        let p = &world.pixels;
+        // The centre of the image lies between pixels: the four around it straddle the
+        // optical axis; their mean path is the axis's to well below 0.1 ns.
+        let (w, h) = (p.width, p.height);
+        let around = [
+            (h / 2 - 1) * w + w / 2 - 1,
+            (h / 2 - 1) * w + w / 2,
+            (h / 2) * w + w / 2 - 1,
+            (h / 2) * w + w / 2,
+        ];
+        assert!(around.iter().all(|&i| p.hit[i]), "{}", path.display());
+        let ns =
+            around.iter().map(|&i| p.truth_path_m[i]).sum::<f64>() / 4.0 / SPEED_OF_LIGHT * 1e9;
+        assert!(
+            (ns - stated).abs() < 0.06,
+            "{}: the axis's path is {ns:.3} ns, the header says {stated}",
+            path.display()
+        );
+    }
+    assert_eq!(rooms, 8, "the shipped room scenes");
+}
