@@ -241,15 +241,18 @@ fn base64_decodes_what_chromedriver_sends() {
     assert_eq!(base64_decode("TWFu"), b"Man");
 }
 
-#[test]
-fn the_viewer_shows_live_depth_in_a_real_browser_and_a_stopped_daemon_as_stopped() {
-    let dir = tempfile::tempdir().unwrap();
-    let daemon = bench::spawn(dir.path(), "");
-    let world = bench::truth(dir.path());
+/// `pptof view` of the daemon at `socket` on a free loopback port, under a limit of
+/// `descriptors` open files if given; the process and the page's address it printed.
+fn view(socket: &std::path::Path, descriptors: Option<u32>) -> (Kill, String) {
+    let limit = descriptors.map_or(String::new(), |n| format!("ulimit -n {n} && "));
     let mut view = Kill(
-        Command::new(env!("CARGO_BIN_EXE_pptof"))
-            .args(["view", "--listen", "127.0.0.1:0", "--socket"])
-            .arg(&daemon.socket)
+        Command::new("sh")
+            .arg("-c")
+            .arg(format!(
+                "{limit}exec \"$0\" view --listen 127.0.0.1:0 --socket \"$1\""
+            ))
+            .arg(env!("CARGO_BIN_EXE_pptof"))
+            .arg(socket)
             .stdout(Stdio::piped())
             .stderr(Stdio::null())
             .spawn()
@@ -261,6 +264,15 @@ fn the_viewer_shows_live_depth_in_a_real_browser_and_a_stopped_daemon_as_stopped
         .unwrap();
     let url = url.trim().to_string();
     assert!(url.starts_with("http://127.0.0.1:"), "{url}");
+    (view, url)
+}
+
+#[test]
+fn the_viewer_shows_live_depth_in_a_real_browser_and_a_stopped_daemon_as_stopped() {
+    let dir = tempfile::tempdir().unwrap();
+    let daemon = bench::spawn(dir.path(), "");
+    let world = bench::truth(dir.path());
+    let (_view, url) = view(&daemon.socket, None);
 
     let browser = Browser::start();
     browser.go(&url);
@@ -375,23 +387,8 @@ fn no_other_page_can_drive_the_viewer_and_slow_clients_cannot_lock_it() {
     let dir = tempfile::tempdir().unwrap();
     let daemon = bench::spawn(dir.path(), "");
     let state = || daemon.shared.status().state;
-    let mut view = Kill(
-        Command::new("sh")
-            .arg("-c")
-            .arg("ulimit -n 256 && exec \"$0\" view --listen 127.0.0.1:0 --socket \"$1\"")
-            .arg(env!("CARGO_BIN_EXE_pptof"))
-            .arg(&daemon.socket)
-            .stdout(Stdio::piped())
-            .stderr(Stdio::null())
-            .spawn()
-            .unwrap(),
-    );
-    let mut url = String::new();
-    BufReader::new(view.0.stdout.take().unwrap())
-        .read_line(&mut url)
-        .unwrap();
+    let (_view, url) = view(&daemon.socket, Some(256));
     let port: u16 = url
-        .trim()
         .trim_start_matches("http://127.0.0.1:")
         .trim_end_matches('/')
         .parse()
