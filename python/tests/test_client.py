@@ -171,11 +171,12 @@ def test_errors_name_the_cause(tmp_path, monkeypatch):
     assert "env.sock" in str(e.value)
 
 
-def test_garbage_from_a_peer_is_a_protocol_error(tmp_path):
+def _fake_peer(path, reply, linger):
+    """A peer on `path` that reads one request, sends `reply` and closes after `linger` s;
+    the thread serving it and its listening socket."""
     import socket
     import threading
 
-    path = str(tmp_path / "fake.sock")
     server = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
     server.bind(path)
     server.listen(1)
@@ -183,12 +184,18 @@ def test_garbage_from_a_peer_is_a_protocol_error(tmp_path):
     def serve():
         conn, _ = server.accept()
         conn.recv(4096)
-        conn.sendall(struct.pack("<4sBBHII", b"HTTP", 1, 2, 0, 2, 0) + b"{}")
-        time.sleep(0.5)
+        conn.sendall(reply)
+        time.sleep(linger)
         conn.close()
 
     t = threading.Thread(target=serve)
     t.start()
+    return t, server
+
+
+def test_garbage_from_a_peer_is_a_protocol_error(tmp_path):
+    path = str(tmp_path / "fake.sock")
+    t, server = _fake_peer(path, struct.pack("<4sBBHII", b"HTTP", 1, 2, 0, 2, 0) + b"{}", 0.5)
     with pptof.connect(path, timeout=5) as cam:
         with pytest.raises(pptof.ProtocolError) as e:
             cam.status()
@@ -198,22 +205,8 @@ def test_garbage_from_a_peer_is_a_protocol_error(tmp_path):
 
 
 def test_a_silent_peer_is_a_timeout_that_names_the_reply_it_waited_for(tmp_path):
-    import socket
-    import threading
-
     path = str(tmp_path / "silent.sock")
-    server = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
-    server.bind(path)
-    server.listen(1)
-
-    def serve():
-        conn, _ = server.accept()
-        conn.recv(4096)
-        time.sleep(1.0)
-        conn.close()
-
-    t = threading.Thread(target=serve)
-    t.start()
+    t, server = _fake_peer(path, b"", 1.0)
     with pptof.connect(path, timeout=0.3) as cam:
         with pytest.raises(pptof.Timeout) as e:
             cam.status()
