@@ -417,6 +417,7 @@ fn no_other_page_can_drive_the_viewer_and_slow_clients_cannot_lock_it() {
         assert_eq!(c, 200, "{asset}");
     }
     let load = t.elapsed();
+    eprintln!("the page and its three requests past 300 half-sent ones: {load:?}");
     assert_eq!(code, 200);
     assert!(
         load < Duration::from_secs(2),
@@ -504,6 +505,7 @@ fn no_other_page_can_drive_the_viewer_and_slow_clients_cannot_lock_it() {
     let mut buf = [0u8; 512];
     let n = last.read(&mut buf).unwrap_or(0);
     let closed_after = opened.elapsed();
+    eprintln!("a half-sent request closed after {closed_after:?}");
     assert!(
         closed_after > Duration::from_secs(9) && closed_after < Duration::from_secs(13),
         "closed after {closed_after:?} ({} bytes: {:?})",
