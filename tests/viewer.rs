@@ -1,6 +1,6 @@
 //! `pptof view` in a real browser: Debian's Chromium, headless, driven through
 //! chromedriver's WebDriver protocol (plain HTTP/1.1 and JSON, spoken here over a
-//! `TcpStream`), against a daemon on the small simulated bench. scripts/setup-debian
+//! `TcpStream`), against a daemon on the small simulated bench. scripts/setup-debian-tests
 //! installs both (packages chromium and chromium-driver); without them this test fails
 //! and says so.
 //!
@@ -86,7 +86,7 @@ impl Browser {
             assert!(
                 std::path::Path::new(p).exists(),
                 "{p} is missing: the viewer's test needs Debian's chromium and chromium-driver \
-                 (scripts/setup-debian installs them)"
+                 (scripts/setup-debian-tests installs them)"
             );
         }
         let port = free_port();

@@ -13,7 +13,7 @@ use std::path::{Path, PathBuf};
 #[derive(Debug, clap::Args)]
 pub struct Args {
     /// The daemon's socket.
-    #[arg(long, default_value = crate::daemon::config::DEFAULT_SOCKET)]
+    #[arg(long, env = "PPTOF_SOCKET", default_value = crate::daemon::config::DEFAULT_SOCKET)]
     socket: PathBuf,
     /// The delayer's device path.
     #[arg(long, default_value = "/dev/pptof-psd")]

@@ -147,8 +147,11 @@ impl FrameSet {
     }
 
     /// Errors against a scene's ground truth, as JSON fields.
-    fn compare(&self, truth: &Path) -> Result<serde_json::Value, CliError> {
-        let cfg = hw_sim::scene::SceneConfig::load(truth)?;
+    fn compare(
+        &self,
+        truth: &Path,
+        cfg: hw_sim::scene::SceneConfig,
+    ) -> Result<serde_json::Value, CliError> {
         let world = hw_sim::world::World::new(cfg)?;
         let px = &world.pixels;
         if (px.width, px.height) != (self.width, self.height) {
@@ -309,8 +312,15 @@ pub struct GrabArgs {
     frame: FrameArg,
 }
 
+/// The `--truth` scene, read before any frame is taken: a scene that cannot be read is
+/// refused before the work, not after it.
+fn truth_scene(path: Option<&Path>) -> Result<Option<hw_sim::scene::SceneConfig>, CliError> {
+    Ok(path.map(hw_sim::scene::SceneConfig::load).transpose()?)
+}
+
 pub fn grab(a: GrabArgs) -> Result<(), CliError> {
     check_count_and_timeout(a.count, 10_000, a.timeout)?;
+    let truth = truth_scene(a.truth.as_deref())?;
     let mut c = a.socket.connect()?;
     let setup = c.setup().map_err(failed)?;
     let placement = placement_of(&setup)?;
@@ -375,8 +385,8 @@ pub fn grab(a: GrabArgs) -> Result<(), CliError> {
         "validity": set.validity_counts(),
         "out": a.out.display().to_string(),
     });
-    if let Some(t) = &a.truth {
-        line["error"] = set.compare(t)?;
+    if let (Some(t), Some(cfg)) = (&a.truth, truth) {
+        line["error"] = set.compare(t, cfg)?;
     }
     println!("{line}");
     Ok(())
@@ -444,6 +454,7 @@ pub struct ReplayArgs {
 }
 
 pub fn replay(a: ReplayArgs) -> Result<(), CliError> {
+    let truth = truth_scene(a.truth.as_deref())?;
     let rec_err = |e: crate::io::recording::RecordError| CliError::Input(e.to_string());
     let mut rec = crate::io::recording::Recording::open(&a.file).map_err(rec_err)?;
     let placement = placement_of(&rec.setup)?;
@@ -519,8 +530,8 @@ pub fn replay(a: ReplayArgs) -> Result<(), CliError> {
         "validity": set.validity_counts(),
         "out": a.out.display().to_string(),
     });
-    if let Some(t) = &a.truth {
-        line["error"] = set.compare(t)?;
+    if let (Some(t), Some(cfg)) = (&a.truth, truth) {
+        line["error"] = set.compare(t, cfg)?;
     }
     line["checksums"] = serde_json::json!(rec.checked);
     if let Some(e) = &damaged {

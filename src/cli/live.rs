@@ -11,7 +11,12 @@ use std::time::{Duration, Instant};
 #[derive(Debug, Clone, clap::Args)]
 pub struct SocketArg {
     /// The daemon's socket.
-    #[arg(long, global = true, default_value = crate::daemon::config::DEFAULT_SOCKET)]
+    #[arg(
+        long,
+        global = true,
+        env = "PPTOF_SOCKET",
+        default_value = crate::daemon::config::DEFAULT_SOCKET
+    )]
     pub socket: PathBuf,
 }
 
@@ -163,9 +168,21 @@ pub struct SweepArgs {
 enum SweepAction {
     /// Load (or replace) the sweeps of a TOML file; they are validated by the daemon
     /// against its delayer before anything moves.
-    Load { file: PathBuf },
+    #[command(after_help = "Example: pptof sweep load config/sweeps/paper.toml\n\n\
+        The file holds [[sweep]] tables (config/sweeps/paper.toml shows every scheme); a sweep \
+        that the daemon's depth range leaves too few delays is loaded, named here, and refused \
+        when started.")]
+    Load {
+        /// The sweeps file (TOML: [[sweep]] tables, each with its name and delays).
+        file: PathBuf,
+    },
     /// Start a sweep by name (default: the last one run).
-    Start { name: Option<String> },
+    #[command(after_help = "Example: pptof sweep start lifimax-m16\n\n\
+        `pptof status` lists the loaded sweeps; a running sweep is cut short within a frame.")]
+    Start {
+        /// The sweep's name, as loaded (`pptof status` lists them).
+        name: Option<String>,
+    },
     /// Stop sweeping (the current delay is abandoned).
     Stop,
 }

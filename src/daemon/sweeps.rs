@@ -389,9 +389,19 @@ fn target(s: &SweepConfig, bad: &dyn Fn(&str, String) -> SweepError) -> Result<T
 
 /// Parse and validate sweeps text; `path` names it in errors.
 pub fn parse(text: &str, path: &Path, max_ps: u32) -> Result<Vec<Sweep>, SweepError> {
-    let file: SweepFile = toml::from_str(text).map_err(|e| SweepError::Parse {
-        path: path.to_owned(),
-        message: e.to_string().trim_end().replace("TOML parse error at ", ""),
+    let file: SweepFile = toml::from_str(text).map_err(|e| {
+        let mut message = e.to_string().trim_end().replace("TOML parse error at ", "");
+        // `[sweep.NAME]` makes `sweep` a table, where the file holds an array of them.
+        if message.contains("invalid type: map, expected a sequence") {
+            message.push_str(
+                "\nallowed: each sweep as a [[sweep]] table (two brackets: one of an array \
+                 of tables) with its name inside, `name = \"...\"`, not [sweep.NAME]",
+            );
+        }
+        SweepError::Parse {
+            path: path.to_owned(),
+            message,
+        }
     })?;
     let mut out: Vec<Sweep> = Vec::new();
     for (i, s) in file.sweep.iter().enumerate() {

@@ -45,7 +45,7 @@ fn the_udev_rules_and_the_unit_grant_group_access_only() {
 }
 
 /// The unit as systemd reads it: `systemd-analyze verify` (Debian's systemd, which
-/// scripts/setup-debian installs) on a copy whose ExecStart names an executable that exists
+/// scripts/setup-debian-tests installs) on a copy whose ExecStart names an executable that exists
 /// here, since the daemon is not installed, prints nothing: no unknown key, no value it
 /// ignores (it reports those on stderr and still exits 0).
 #[test]
@@ -64,7 +64,9 @@ fn systemd_reads_the_unit_without_a_complaint() {
         .arg("verify")
         .arg(&path)
         .output()
-        .expect("systemd-analyze (Debian's systemd package; scripts/setup-debian installs it)");
+        .expect(
+            "systemd-analyze (Debian's systemd package; scripts/setup-debian-tests installs it)",
+        );
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(
         out.status.success() && stderr.trim().is_empty(),
@@ -84,7 +86,9 @@ fn systemd_rates_the_unit_exposure_at_most_two() {
     let out = std::process::Command::new("systemd-analyze")
         .args(["security", "--offline=true", "--no-pager", unit])
         .output()
-        .expect("systemd-analyze (Debian's systemd package; scripts/setup-debian installs it)");
+        .expect(
+            "systemd-analyze (Debian's systemd package; scripts/setup-debian-tests installs it)",
+        );
     let text = String::from_utf8_lossy(&out.stdout);
     let level: f64 = text
         .lines()

@@ -160,3 +160,32 @@ fn a_recording_cut_by_a_file_size_limit_is_left_partial_and_replays_its_whole_sw
     assert!(whole.exists() && !dir.path().join("whole.pptof.partial").exists());
     d.shutdown().unwrap();
 }
+
+/// The client takes its socket from `$PPTOF_SOCKET` as the Python package does, and a
+/// `--truth` scene that cannot be read is refused before a frame is grabbed (nothing is
+/// written).
+#[test]
+fn the_client_honours_pptof_socket_and_checks_its_truth_scene_first() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = spawn(dir.path(), "");
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_pptof"))
+        .args(["status", "--json"])
+        .env("PPTOF_SOCKET", &d.socket)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let s: Status = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(s.backend, "sim");
+    let out = dir.path().join("grab");
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_pptof"))
+        .args(["grab", "-n", "1", "--truth", "/no/such/scene.toml", "--out"])
+        .arg(&out)
+        .env("PPTOF_SOCKET", &d.socket)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(err.contains("/no/such/scene.toml"), "{err}");
+    assert!(!out.exists(), "nothing grabbed or written");
+    d.shutdown().unwrap();
+}

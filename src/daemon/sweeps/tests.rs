@@ -139,6 +139,18 @@ fn target_sweeps_parse_and_their_keys_are_checked() {
 
 #[test]
 fn bad_sweeps_name_file_line_key_and_range() {
+    // A table per sweep instead of the array of them: the error says how to write it.
+    let e = parse(
+        "[sweep.bad]\nname = \"bad\"\nscheme = \"uniform\"\n",
+        Path::new("s.toml"),
+        DEFAULT_MAX_PS,
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(
+        e.starts_with("s.toml: line 1") && e.contains("each sweep as a [[sweep]] table"),
+        "{e}"
+    );
     let e = parse(
         &FILE.replace("width_ns = 37.5", "width_ns = 60"),
         Path::new("s.toml"),
