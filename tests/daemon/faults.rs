@@ -3,15 +3,30 @@
 
 use super::*;
 
-#[test]
-fn faults_mid_sweep_are_reported_counted_and_recovered_from() {
-    let dir = tempfile::tempdir().unwrap();
-    let d = spawn(dir.path(), "");
+/// A daemon on the small bench in `dir` serving depth frames: the daemon, its simulated
+/// bench, a control client, a client subscribed to path and validity, and its first frame.
+fn serving(
+    dir: &Path,
+) -> (
+    Handle,
+    std::sync::Arc<std::sync::Mutex<hw_sim::bench::SimBench>>,
+    Client,
+    Client,
+    pptof::socket::client::Frame,
+) {
+    let d = spawn(dir, "");
     let sim = d.sim.clone().unwrap();
-    let mut ctl = Client::connect(&d.socket).unwrap();
+    let ctl = Client::connect(&d.socket).unwrap();
     let mut frames = Client::connect(&d.socket).unwrap();
     frames.subscribe(&["path", "validity"]).unwrap();
     let first = frames.next_frame(T).unwrap();
+    (d, sim, ctl, frames, first)
+}
+
+#[test]
+fn faults_mid_sweep_are_reported_counted_and_recovered_from() {
+    let dir = tempfile::tempdir().unwrap();
+    let (d, sim, mut ctl, mut frames, first) = serving(dir.path());
     assert_eq!(first.header.drops.board, 0);
 
     // A corrupted frame on the wire: one board drop, and the frames carry the count.
@@ -148,12 +163,7 @@ fn faults_mid_sweep_are_reported_counted_and_recovered_from() {
 fn a_panic_in_the_acquisition_thread_is_a_fault_the_status_names_and_a_start_recovers() {
     use pptof::daemon::state::RunState;
     let dir = tempfile::tempdir().unwrap();
-    let d = spawn(dir.path(), "");
-    let sim = d.sim.clone().unwrap();
-    let mut ctl = Client::connect(&d.socket).unwrap();
-    let mut frames = Client::connect(&d.socket).unwrap();
-    frames.subscribe(&["path", "validity"]).unwrap();
-    frames.next_frame(T).unwrap();
+    let (d, sim, mut ctl, mut frames, _) = serving(dir.path());
     let faults = ctl.status().unwrap().counters.faults;
     sim.lock()
         .unwrap()
