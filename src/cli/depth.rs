@@ -63,6 +63,30 @@ pub enum MixedArg {
     Off,
 }
 
+/// `--ambiguity`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum AmbiguityArg {
+    /// The distant-hypothesis test at --ambiguity-false-alarm.
+    Test,
+    /// None: the window's own maximum is taken whatever lies beyond it.
+    Off,
+}
+
+/// `A,B` as two finite numbers with A <= B.
+fn parse_pair(text: &str) -> Result<(f64, f64), String> {
+    let bad = || format!("{text:?}: allowed: two numbers NEAR,FAR with 0 <= NEAR <= FAR");
+    let (a, b) = text.split_once(',').ok_or_else(bad)?;
+    let (a, b): (f64, f64) = (
+        a.trim().parse().map_err(|_| bad())?,
+        b.trim().parse().map_err(|_| bad())?,
+    );
+    if a.is_finite() && b.is_finite() && 0.0 <= a && a <= b {
+        Ok((a, b))
+    } else {
+        Err(bad())
+    }
+}
+
 #[derive(Debug, clap::Args)]
 pub struct Args {
     /// Directory with sweep.npy, delays.npy, reference.npy (the layout `pptof simulate` writes).
@@ -120,6 +144,22 @@ pub struct Args {
     /// The rate at which the fit test flags a pixel with a single echo.
     #[arg(long, default_value_t = 1e-4)]
     mixed_false_alarm: f64,
+    /// The distant-hypothesis test (docs/depth.md, "Surfaces beyond the window"): a valid
+    /// delay must fit clearly better than every delay of another lobe the scene can
+    /// produce; else code 10 ("ambiguous"), or 2 where that delay fits better and lies
+    /// beyond the window.
+    #[arg(long, value_enum, default_value_t = AmbiguityArg::Test)]
+    ambiguity: AmbiguityArg,
+    /// The rate at which a surface at another lobe's delay passes the distant-hypothesis
+    /// test as valid.
+    #[arg(long, default_value_t = 1e-6)]
+    ambiguity_false_alarm: f64,
+    /// The z-depths of the nearest and farthest surfaces the camera can see, metres
+    /// (`NEAR,FAR`; needs --geometry): the distant-hypothesis test considers only the
+    /// paths they can produce [default: from the camera itself to beyond every lag the
+    /// reference covers].
+    #[arg(long, value_parser = parse_pair, value_name = "NEAR,FAR")]
+    surfaces_m: Option<(f64, f64)>,
     /// Compare with the truth_*.npy files `pptof simulate` wrote beside the sweep: the
     /// confidence figures in the JSON line.
     #[arg(long)]
@@ -260,12 +300,23 @@ pub fn run(a: Args) -> Result<(), CliError> {
         )));
     }
     let fit = (a.mixed == MixedArg::Fit).then_some(a.mixed_false_alarm);
+    if !(a.ambiguity_false_alarm > 0.0 && a.ambiguity_false_alarm < 1.0) {
+        return Err(input(format!(
+            "--ambiguity-false-alarm {}: allowed: above 0 and below 1",
+            a.ambiguity_false_alarm
+        )));
+    }
+    let distant = match a.ambiguity {
+        AmbiguityArg::Test => Some((a.ambiguity_false_alarm, surface_paths(&a, w, h)?)),
+        AmbiguityArg::Off => None,
+    };
     let estimator = build(
         a.estimator,
         &curve,
         &delays.data,
         offset,
         (correlation_rate, fit),
+        distant,
     )?;
     let sigma = match (a.sigma, &sigma_map) {
         (Some(s), _) => Sigma::Constant(s),
@@ -462,6 +513,28 @@ fn compare(dir: &Path, frame: &DepthFrame, depth: Option<&[f64]>) -> Result<Stri
     Ok(acc.to_json().to_string())
 }
 
+/// The total paths (metres) the scene can produce, for the distant-hypothesis test: with
+/// --geometry from the camera itself (the shortest path the bench allows) to the farthest
+/// surface of --surfaces-m, if given; None without --geometry.
+fn surface_paths(a: &Args, w: usize, h: usize) -> Result<Option<(f64, f64)>, CliError> {
+    let Some(scene) = &a.geometry else {
+        return match a.surfaces_m {
+            Some(_) => Err(input(
+                "--surfaces-m: needs --geometry (the bench that turns depths into paths)".into(),
+            )),
+            None => Ok(None),
+        };
+    };
+    let cfg = hw_sim::scene::SceneConfig::load(scene)?;
+    if (cfg.camera.width, cfg.camera.height) != (w, h) {
+        return Ok(None);
+    }
+    let p = Placement::from_scene(&cfg, None);
+    let (near, far) = a.surfaces_m.unwrap_or((0.0, f64::INFINITY));
+    let (lo, hi) = p.path_bounds(near, if far.is_finite() { far } else { 0.0 });
+    Ok(Some((lo, if far.is_finite() { hi } else { f64::INFINITY })))
+}
+
 /// The estimator named on the command line for this reference and delay set.
 fn build(
     name: EstimatorName,
@@ -469,11 +542,15 @@ fn build(
     delays: &[f64],
     offset: Offset,
     (false_alarm, fit_false_alarm): (f64, Option<f64>),
+    distant: Option<(f64, Option<(f64, f64)>)>,
 ) -> Result<Estimator, CliError> {
+    let c = hw_sim::units::SPEED_OF_LIGHT;
     let params = MlParams {
         offset,
         false_alarm,
         fit_false_alarm,
+        distant_false_alarm: distant.map(|(rate, _)| rate),
+        distant_range_s: distant.and_then(|(_, r)| r.map(|(lo, hi)| (lo / c, hi / c))),
         ..MlParams::default()
     };
     let plan_err =

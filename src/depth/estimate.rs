@@ -33,11 +33,15 @@ pub enum Validity {
     Mixed = 8,
     /// Not needed: the pixel mask (`[depth] mask`) leaves it out; it was not estimated.
     NotNeeded = 9,
+    /// Ambiguous: a delay of another lobe (a side lobe of a farther or nearer surface, or
+    /// a secondary peak near detection) fits the samples nearly as well
+    /// ([`crate::depth::ml`]'s distant-hypothesis test).
+    Ambiguous = 10,
 }
 
 impl Validity {
     /// All codes, in order.
-    pub const ALL: [Validity; 10] = [
+    pub const ALL: [Validity; 11] = [
         Validity::Valid,
         Validity::NoSignal,
         Validity::PeakOutsideWindow,
@@ -48,6 +52,7 @@ impl Validity {
         Validity::NoLight,
         Validity::Mixed,
         Validity::NotNeeded,
+        Validity::Ambiguous,
     ];
 
     /// The reason in words, for logs and documents.
@@ -63,6 +68,7 @@ impl Validity {
             Validity::NoLight => "no light",
             Validity::Mixed => "mixed",
             Validity::NotNeeded => "not needed",
+            Validity::Ambiguous => "ambiguous",
         }
     }
 

@@ -139,6 +139,68 @@ fn unneeded(out: &mut OutputSlices, k: usize, sigma: &Sigma, p: usize, n: usize)
     }
 }
 
+/// The distant-hypothesis test ([`MlPlan::distant_check`]) on the valid ones of pixels
+/// p..p + n, stored at k..k + n of `out` by the vector kernels (the per-pixel estimator
+/// runs it itself). Each valid pixel's samples are read again from the planes.
+#[allow(clippy::too_many_arguments)]
+#[inline]
+fn distant(
+    plan: &MlPlan,
+    sweep: Samples,
+    pixels: usize,
+    p: usize,
+    k: usize,
+    n: usize,
+    sigma: &Sigma,
+    scratch: &mut Scratch,
+    out: &mut OutputSlices,
+) {
+    if plan.distant_scratch_len() == 0 {
+        return;
+    }
+    let m = plan.delays();
+    if !out.validity[k..k + n].contains(&(Validity::Valid as u8)) {
+        return;
+    }
+    // The block's samples pixel-major, each plane's run of n pixels read once.
+    let block = &mut scratch.block.as_mut()[..m * n];
+    for i in 0..m {
+        match sweep {
+            Samples::F32(v) => {
+                for (j, &x) in v[i * pixels + p..][..n].iter().enumerate() {
+                    block[j * m + i] = x as f64;
+                }
+            }
+            Samples::F64(v) => {
+                for (j, &x) in v[i * pixels + p..][..n].iter().enumerate() {
+                    block[j * m + i] = x;
+                }
+            }
+        }
+    }
+    for j in 0..n {
+        if out.validity[k + j] != Validity::Valid as u8 {
+            continue;
+        }
+        let samples = &scratch.block.as_mut()[j * m..(j + 1) * m];
+        let est = PixelEstimate {
+            path_m: out.path_m[k + j],
+            amplitude: out.amplitude[k + j],
+            offset: out.offset[k + j],
+            crlb_path_m: Some(out.crlb_m[k + j]).filter(|c| c.is_finite()),
+            validity: Validity::Valid,
+        };
+        let work = scratch.work.as_mut();
+        let at = work.len() - plan.distant_scratch_len();
+        let checked = plan.distant_check(samples, sigma.at(p + j), est, &mut work[at..]);
+        if !checked.validity.is_valid() {
+            out.validity[k + j] = checked.validity as u8;
+            out.path_m[k + j] = f64::NAN;
+            out.crlb_m[k + j] = f64::NAN;
+        }
+    }
+}
+
 /// Store pixel k's estimate: path and bound NaN unless valid.
 #[inline(always)]
 fn write(out: &mut OutputSlices, k: usize, est: PixelEstimate) {
@@ -167,6 +229,8 @@ pub struct OutputSlices<'a> {
 #[repr(align(128))]
 pub struct Scratch {
     samples: Lines,
+    /// A vector block's samples, pixel-major, for the distant-hypothesis test.
+    block: Lines,
     work: Lines,
     lanes: LaneResults,
     wide: WideResults,
@@ -177,6 +241,7 @@ impl Scratch {
     pub fn new(estimator: &Estimator) -> Scratch {
         Scratch {
             samples: Lines::new(estimator.delays() * LANES),
+            block: Lines::new(estimator.delays() * WIDE.max(LANES)),
             work: Lines::new(estimator.scratch_len()),
             lanes: LaneResults::default(),
             wide: WideResults::default(),
@@ -328,6 +393,7 @@ impl Estimator {
                     let s = sigma.lanes(p, &mut buf).map(|s| sanitised(s, masked));
                     plan.estimate_wide(v, pixels, p, s, scratch.work.as_mut(), r);
                     store(&mut out, k, r, saturated.map(|s| &s[p..p + WIDE]));
+                    distant(plan, sweep, pixels, p, k, WIDE, &sigma, scratch, &mut out);
                     if masked > 0 {
                         unneeded(&mut out, k, &sigma, p, WIDE);
                     }
@@ -356,6 +422,7 @@ impl Estimator {
                 let s = sigma.lanes(p, &mut buf).map(|s| sanitised(s, masked));
                 plan.estimate_lanes(samples, s, scratch.work.as_mut(), r);
                 store(&mut out, k, r, saturated.map(|s| &s[p..p + LANES]));
+                distant(plan, sweep, pixels, p, k, LANES, &sigma, scratch, &mut out);
                 if masked > 0 {
                     unneeded(&mut out, k, &sigma, p, LANES);
                 }

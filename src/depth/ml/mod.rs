@@ -23,6 +23,7 @@
 //! The Cramér–Rao bound is tabulated too: var(tau) >= sigma^2 / (a^2 h(tau)) with
 //! h = |P_perp u'|^2 ([`crate::depth::crlb`]).
 
+mod distant;
 mod fine8;
 mod kernel;
 mod lanes;
@@ -65,6 +66,14 @@ pub struct MlParams {
     pub fit_false_alarm: Option<f64>,
     /// Upper bound on the fine grid size (memory: 2 M f64 per point).
     pub max_fine_points: usize,
+    /// The distant-hypothesis test (module `distant`): the rate at which a surface at
+    /// another lobe's delay (beyond the window, or a secondary peak inside it) passes as
+    /// valid. None: no test.
+    pub distant_false_alarm: Option<f64>,
+    /// The delays tau (seconds, total path / c) the scene can produce, which the test
+    /// considers; None: every positive delay the reference covers (a path is never
+    /// negative).
+    pub distant_range_s: Option<(f64, f64)>,
 }
 
 impl Default for MlParams {
@@ -76,6 +85,8 @@ impl Default for MlParams {
             false_alarm: 1e-6,
             fit_false_alarm: None,
             max_fine_points: 1 << 18,
+            distant_false_alarm: Some(1e-6),
+            distant_range_s: None,
         }
     }
 }
@@ -216,6 +227,8 @@ pub struct MlPlan {
     avx2: bool,
     /// Whether [`MlPlan::estimate_wide`] runs its AVX-512 build.
     avx512: bool,
+    /// The distant-hypothesis test's grid, None without the test.
+    distant: Option<Box<distant::Distant>>,
 }
 
 impl MlPlan {
@@ -278,6 +291,7 @@ impl MlPlan {
             no_signal_ratio: None,
             avx2: avx2_available(),
             avx512: avx512_available(),
+            distant: None,
         };
         let mut u = vec![0.0; m];
         let mut du = vec![0.0; m];
@@ -342,6 +356,11 @@ impl MlPlan {
         }
         plan.coarse_padded = k;
         plan.start_fit = plan.start_fit();
+        plan.distant = params.distant_false_alarm.and_then(|rate| {
+            let range = params.distant_range_s.unwrap_or((0.0, f64::INFINITY));
+            let h = plan.coarse as f64 * step;
+            distant::Distant::new(reference, delays, params.offset, range, h, rate).map(Box::new)
+        });
         Ok(plan)
     }
 
@@ -515,7 +534,7 @@ impl MlPlan {
     /// [`MlPlan::estimate_wide`] need: per lane Mp + the (padded) coarse points, M more, and
     /// the sixteen pixels' rows of the wide search.
     pub fn scratch_len(&self) -> usize {
-        self.lanes_scratch_len() + self.wide_scratch_len()
+        self.lanes_scratch_len() + self.wide_scratch_len() + self.distant_scratch_len()
     }
 
     /// The part of the scratch [`MlPlan::estimate_lanes`] uses.

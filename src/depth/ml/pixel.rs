@@ -11,7 +11,22 @@ impl MlPlan {
     ///
     /// On x86-64 machines with AVX2 and FMA the same code runs compiled for them (chosen at
     /// run time); elsewhere the portable build runs. Results agree to rounding.
+    ///
+    /// A valid estimate then faces the distant-hypothesis test
+    /// ([`MlPlan::distant_check`]).
     pub fn estimate(&self, m: &[f64], sigma: Option<f64>, scratch: &mut [f64]) -> PixelEstimate {
+        let est = self.estimate_local(m, sigma, scratch);
+        let at = scratch.len() - self.distant_scratch_len();
+        self.distant_check(m, sigma, est, &mut scratch[at..])
+    }
+
+    /// [`MlPlan::estimate`] without the distant-hypothesis test.
+    pub fn estimate_local(
+        &self,
+        m: &[f64],
+        sigma: Option<f64>,
+        scratch: &mut [f64],
+    ) -> PixelEstimate {
         #[cfg(target_arch = "x86_64")]
         {
             if self.avx2 {

@@ -466,7 +466,7 @@ mod tests {
                     lanes.estimate_wide(&planes, pixels, p, sigma, &mut s2, &mut b);
                     assert!(same(&a, &b), "M = {m}, {offset:?}: {a:?} vs {b:?}");
                     for k in 0..WIDE {
-                        let one = wide.estimate(&rows[p + k], sigma.map(|s| s[k]), &mut s2);
+                        let one = wide.estimate_local(&rows[p + k], sigma.map(|s| s[k]), &mut s2);
                         assert!(
                             agrees(&a, k, &one),
                             "M = {m}, {offset:?}: pixel {k} of {a:?} vs {one:?}"

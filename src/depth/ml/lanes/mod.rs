@@ -216,7 +216,7 @@ impl MlPlan {
         for (i, s) in samples.iter_mut().enumerate() {
             *s = m[i * LANES + l];
         }
-        self.estimate(samples, sigma, work)
+        self.estimate_local(samples, sigma, work)
     }
 
     #[cfg(target_arch = "x86_64")]

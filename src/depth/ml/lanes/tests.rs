@@ -123,7 +123,7 @@ fn lanes_agree_with_the_per_pixel_estimator() {
             let sigma = (round % 3 == 0).then_some(&per_lane[..]);
             plan.estimate_lanes(&lane_major, sigma, &mut s1, &mut out);
             for (l, p) in px.iter().enumerate() {
-                let one = plan.estimate(p, sigma.map(|s| s[l]), &mut s2);
+                let one = plan.estimate_local(p, sigma.map(|s| s[l]), &mut s2);
                 assert!(
                     agrees(&out, l, &one),
                     "M = {m}, {offset:?}: lane {l} of {out:?} vs {one:?} from {p:?}"

@@ -1,0 +1,494 @@
+//! The distant-hypothesis test: a valid delay must fit the samples clearly better than
+//! every delay of another lobe, inside the window or beyond it.
+//!
+//! **Why.** A LiFi correlation is not one peak: LiFiMAX's has side lobes 19.6 ns either
+//! side of its main lobe at 0.62 of its height, and further ones beyond. The ML search
+//! looks for the main lobe inside the swept window (the delays tau whose peak s = tau +
+//! lag_peak lies between the first and last delay). A surface whose path lies a lobe
+//! spacing beyond the window (a back wall behind the target) puts its side lobe there, and
+//! over a window narrower than the lobe spacing the side lobe and a main lobe have the
+//! same shape: measured on the 9 ns windows of 16 delays 0.6 ns apart, the best in-window
+//! template matches a template from 20 ns further with correlation 0.99996. Such a pixel
+//! fits the window as well as a real target does and came back valid, 6 m off.
+//!
+//! **The test.** Let c^(tau) be the unit templates of the plan (the `ml` module comment)
+//! and g(tau) = <m~, c^(tau)>. Besides the refined maximum tau^ (g_in = g(tau^)), g is
+//! evaluated on a grid of spacing h (the coarse search's, a main-lobe width / 8) over
+//! every delay the scene can produce: the reference's whole domain, or the path range a
+//! bench states ([`Distant::new`]). The main peak's basin is the run of grid points
+//! around tau^ over which g falls monotonically away from it; every local maximum of g
+//! outside the basin is a rival hypothesis tau_k, its value g_k taken at the parabola
+//! through it and its neighbours. Twice the log-likelihood ratio of the window's fit over
+//! the rival's (noise sigma, gains free) is (g_in^2 - g_k^2) / sigma^2, and the pixel stays
+//! valid only when, for every rival,
+//!
+//! g_in^2 - g_k^2 > z^2 sigma^2,   Q(z) = the stated rate.
+//!
+//! Under a rival's truth (a surface at tau_k with gain a, A = a |u~(tau_k)| / sigma),
+//! g_k ~ A and g_in ~ rho A with rho = <c^(tau^), c^(tau_k)>, and g_in - g_k is Gaussian
+//! with mean -A (1 - rho) sigma and variance 2 (1 - rho) sigma^2. The left side then
+//! exceeds z^2 sigma^2 with probability Q(z^2 / (A (1 + rho)) + A (1 - rho)) /
+//! sqrt(2 (1 - rho))), largest at A = z / sqrt(1 - rho^2), where it is Q(z sqrt(2 / (1 +
+//! rho))) <= Q(z): the rate holds for every gain and every rival (the rival's own
+//! maximisation over its lobe, one more degree of freedom, is neglected). A rival that
+//! fits better and lies beyond the window makes the pixel [`Validity::PeakOutsideWindow`];
+//! otherwise it is [`Validity::Ambiguous`]. A real target passes once A^2 (1 - rho^2) >
+//! z^2: over a window narrower than the lobe spacing rho is near 1 and the test asks for
+//! an SNR the samples rarely have, so such a delay set cannot tell a target from a side
+//! lobe and its pixels say so rather than guess. Delays spanning a lobe spacing, or a
+//! stated range of surfaces that leaves the far ones out, make the rivals distinct.
+//!
+//! The same test catches the threshold effect's gross errors: near detection, noise can
+//! lift a secondary peak of g inside the window above the true one; such pixels are close
+//! calls between two lobes and become ambiguous instead of valid 6 m off.
+
+use super::*;
+
+/// Grid points per block of the sums: two AVX2 registers of single precision.
+const BLOCK: usize = 16;
+
+/// The rival hypotheses of one plan: grid delays and their unit templates.
+#[derive(Debug, Clone)]
+pub(super) struct Distant {
+    /// Grid delays tau_k, seconds, ascending.
+    taus: Vec<f64>,
+    /// c^(tau_k) in blocks of [`BLOCK`] grid points, sample-major within a block: sample
+    /// i of point b BLOCK + l at (b M + i) BLOCK + l (zeros where the template is
+    /// constant, and for the padding past the last point), so a block's g are BLOCK
+    /// accumulators kept in registers over the M samples. Single precision: g to a few
+    /// parts in 10^7 of |m~|, far inside the test's margin of z sigma.
+    rows: Vec<f32>,
+    /// z of the test: the normal quantile of 1 - the stated rate.
+    z: f64,
+    /// A rival lies farther than this from tau^, seconds: half a main-lobe width, so the
+    /// main lobe's own flanks are never rivals.
+    reach: f64,
+    /// How far the parabola through a lobe's top three grid points can fall short of the
+    /// lobe's maximum, per unit |m~| (see [`Distant::parabola_slack`]).
+    epsilon: f64,
+}
+
+impl Distant {
+    /// The grid over `range` (seconds; cut to the delays whose samples all stay inside
+    /// the reference's domain) at spacing `h`, for the plan's delays and offset. None when
+    /// the range holds fewer than three grid points.
+    pub(super) fn new(
+        reference: &ReferenceCurve,
+        delays: &[f64],
+        offset: Offset,
+        range: (f64, f64),
+        h: f64,
+        rate: f64,
+    ) -> Option<Distant> {
+        let reach = 0.5 * reference.main_lobe_width();
+        let (lo, hi) = reference.domain();
+        let smin = delays.iter().copied().fold(f64::INFINITY, f64::min);
+        let smax = delays.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        let from = range.0.max(smax - hi);
+        let to = range.1.min(smin - lo);
+        if !(h > 0.0 && to - from >= 2.0 * h) {
+            return None;
+        }
+        let n = ((to - from) / h).floor() as usize + 1;
+        let m = delays.len();
+        let taus: Vec<f64> = (0..n).map(|k| from + k as f64 * h).collect();
+        let mut rows = vec![0f32; n.div_ceil(BLOCK) * BLOCK * m];
+        for (k, &tau) in taus.iter().enumerate() {
+            let (b, l) = (k / BLOCK, k % BLOCK);
+            for (i, v) in template(reference, delays, offset, tau)
+                .into_iter()
+                .enumerate()
+            {
+                rows[(b * m + i) * BLOCK + l] = v as f32;
+            }
+        }
+        let p = if rate.is_nan() {
+            1e-6
+        } else {
+            rate.clamp(1e-300, 0.5)
+        };
+        let z = detection::bisect(0.0, 40.0, |z| detection::normal_tail(z) > p);
+        let mut d = Distant {
+            taus,
+            rows,
+            z,
+            reach,
+            epsilon: 0.0,
+        };
+        d.epsilon = d.parabola_slack(reference, delays, offset);
+        Some(d)
+    }
+
+    /// The parabola's shortfall: for noiseless unit pixels m~ = c^(tau') at delays tau'
+    /// every h / 16 over the grid, the largest 1 - (the peak of the parabola through the
+    /// grid point nearest tau' and its neighbours), doubled, plus 1e-5 for the single-
+    /// precision sums. Noise adds to g a function of tau as smooth as the templates, so
+    /// the same margin covers it to first order. The test takes a rival's maximum as its
+    /// parabola's peak plus this times |m~|: a rival it cannot tell from the fit is
+    /// counted, never missed (at the price of a few pixels marked ambiguous that a finer
+    /// search would keep).
+    fn parabola_slack(&self, reference: &ReferenceCurve, delays: &[f64], offset: Offset) -> f64 {
+        let (m, n) = (delays.len(), self.taus.len());
+        let h = self.taus[1] - self.taus[0];
+        let g = |k: usize, t: &[f64]| -> f64 {
+            let (b, l) = (k / BLOCK, k % BLOCK);
+            (0..m)
+                .map(|i| t[i] * self.rows[(b * m + i) * BLOCK + l] as f64)
+                .sum()
+        };
+        let mut worst: f64 = 0.0;
+        for q in 16..(n - 1) * 16 {
+            let tau = self.taus[0] + q as f64 * h / 16.0;
+            let t = template(reference, delays, offset, tau);
+            let k = ((q + 8) / 16).clamp(1, n - 2);
+            let (left, mid, right) = (g(k - 1, &t), g(k, &t), g(k + 1, &t));
+            if !(mid >= left && mid >= right) {
+                continue;
+            }
+            let curv = left - 2.0 * mid + right;
+            let peak = if curv < 0.0 {
+                mid - 0.125 * (right - left).powi(2) / curv
+            } else {
+                mid
+            };
+            let top: f64 = t.iter().map(|v| v * v).sum::<f64>().sqrt();
+            worst = worst.max(top - peak);
+        }
+        2.0 * worst + 1e-5
+    }
+
+    /// Grid points of the test.
+    pub(super) fn len(&self) -> usize {
+        self.taus.len()
+    }
+
+    /// Scratch for g: the grid points rounded up to whole blocks.
+    pub(super) fn padded(&self) -> usize {
+        self.taus.len().div_ceil(BLOCK) * BLOCK
+    }
+
+    /// g at every grid point (and the padding) for the centred samples `mt` (M values)
+    /// into `g` ([`Distant::padded`] values).
+    /// Also each block's largest g into `tops` (one per block), so the scan skips the
+    /// blocks no rival reaches.
+    #[inline(always)]
+    fn sums(&self, mt: &[f32], g: &mut [f32], tops: &mut [f32]) {
+        let m = mt.len();
+        for ((gb, rows), top) in g
+            .chunks_exact_mut(BLOCK)
+            .zip(self.rows.chunks_exact(m * BLOCK))
+            .zip(tops.iter_mut())
+        {
+            let mut acc = [0.0f32; BLOCK];
+            for (&x, row) in mt.iter().zip(rows.chunks_exact(BLOCK)) {
+                for (a, &c) in acc.iter_mut().zip(row) {
+                    *a += x * c;
+                }
+            }
+            gb.copy_from_slice(&acc);
+            *top = acc
+                .iter()
+                .fold(f32::NEG_INFINITY, |t, &v| if v > t { v } else { t });
+        }
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn sums_avx2(&self, mt: &[f32], g: &mut [f32], tops: &mut [f32]) {
+        self.sums(mt, g, tops)
+    }
+}
+
+/// The unit template c^(tau) (centred with a free offset), zeros where it is constant.
+fn template(reference: &ReferenceCurve, delays: &[f64], offset: Offset, tau: f64) -> Vec<f64> {
+    let u: Vec<f64> = delays.iter().map(|&s| reference.eval(s - tau)).collect();
+    let mu = match offset {
+        Offset::Free => mean(&u),
+        Offset::Zero => 0.0,
+    };
+    let norm = u.iter().map(|v| (v - mu).powi(2)).sum::<f64>().sqrt();
+    if norm > 0.0 {
+        u.iter().map(|v| (v - mu) / norm).collect()
+    } else {
+        vec![0.0; u.len()]
+    }
+}
+
+impl MlPlan {
+    /// The distant-hypothesis test on a valid estimate `est` of the samples `m` (see the
+    /// module comment), with the noise `sigma` if known (else from the fit's residual).
+    /// Returns the estimate unchanged, or marked [`Validity::Ambiguous`] or
+    /// [`Validity::PeakOutsideWindow`] (path and bound kept, as that code keeps them).
+    /// `g` is scratch of at least [`MlPlan::distant_scratch_len`] values.
+    pub fn distant_check(
+        &self,
+        m: &[f64],
+        sigma: Option<f64>,
+        est: PixelEstimate,
+        g: &mut [f64],
+    ) -> PixelEstimate {
+        let Some(d) = &self.distant else {
+            return est;
+        };
+        if !est.validity.is_valid() {
+            return est;
+        }
+        let mm = self.m;
+        let mu = match self.offset {
+            Offset::Free => mean(m),
+            Offset::Zero => 0.0,
+        };
+        let tau = est.path_m / SPEED_OF_LIGHT;
+        let j = ((tau - self.tau0) / self.step).round();
+        if j.is_nan() || j < 0.0 {
+            return est;
+        }
+        let j = (j as usize).min(self.n_fine - 1);
+        let c_in = &self.fine[j * 2 * self.mp..][..mm];
+        let (mut g_in, mut energy) = (0.0, 0.0);
+        for (&v, &c) in m.iter().zip(c_in) {
+            let x = v - mu;
+            g_in += x * c;
+            energy += x * x;
+        }
+        let dof = mm - self.offset.unknowns();
+        let s = match sigma {
+            Some(s) => s,
+            None if dof > 0 => ((energy - g_in * g_in).max(0.0) / dof as f64).sqrt(),
+            None => return est,
+        };
+        if !(s > 0.0 && s.is_finite()) {
+            return est;
+        }
+        // A rival below this fails to make the pixel ambiguous.
+        let floor = g_in * g_in - d.z * d.z * s * s;
+        // The grid's g lies below a lobe's maximum by at most the coarse search's slack
+        // |m~| (see `MlPlan::coarse_slack`, the same spacing; doubled, as it was measured
+        // on the window's templates).
+        let norm = energy.sqrt();
+        let slack = 2.0 * self.coarse_slack * norm;
+        let (n, padded) = (d.len(), d.padded());
+        let blocks = padded / BLOCK;
+        let halves = (padded + mm + blocks).div_ceil(2);
+        let scratch = &mut g[..halves];
+        // SAFETY: `scratch` is `halves` f64, whose bytes are 2 halves f32 at an alignment
+        // of 8 >= 4, borrowed mutably through it.
+        let single = unsafe {
+            std::slice::from_raw_parts_mut(scratch.as_mut_ptr().cast::<f32>(), 2 * halves)
+        };
+        let (g32, rest) = single.split_at_mut(padded);
+        let (mt, tops) = rest.split_at_mut(mm);
+        let tops = &mut tops[..blocks];
+        for (t, &v) in mt.iter_mut().zip(m) {
+            *t = (v - mu) as f32;
+        }
+        #[cfg(target_arch = "x86_64")]
+        if self.avx2 {
+            // SAFETY: `avx2` is set only when the CPU reports AVX2 and FMA.
+            unsafe { d.sums_avx2(mt, g32, tops) };
+        } else {
+            d.sums(mt, g32, tops);
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        d.sums(mt, g32, tops);
+        let g = &g32[..n];
+        // A grid point below `cut` lies under `floor` wherever its lobe's maximum is.
+        let cut = floor.max(0.0).sqrt() - slack - d.epsilon * norm;
+        let mut verdict = Validity::Valid;
+        let cut32 = cut as f32;
+        let candidates = (0..blocks)
+            .filter(|&b| tops[b] >= cut32)
+            .flat_map(|b| b * BLOCK..((b + 1) * BLOCK).min(n));
+        for k in candidates {
+            if g[k] < cut32 || (d.taus[k] - tau).abs() <= d.reach {
+                continue;
+            }
+            let gk = g[k] as f64;
+            let left = if k > 0 {
+                g[k - 1] as f64
+            } else {
+                f64::NEG_INFINITY
+            };
+            let right = if k + 1 < n {
+                g[k + 1] as f64
+            } else {
+                f64::NEG_INFINITY
+            };
+            if !(gk >= left && gk >= right) {
+                continue;
+            }
+            let mut peak = gk;
+            if left.is_finite() && right.is_finite() {
+                let curv = left - 2.0 * gk + right;
+                if curv < 0.0 {
+                    peak -= 0.125 * (right - left).powi(2) / curv;
+                }
+            }
+            let upper = peak + d.epsilon * norm;
+            if upper <= 0.0 || upper * upper < floor {
+                continue;
+            }
+            let beyond = d.taus[k] < self.inside.0 || d.taus[k] > self.inside.1;
+            if peak > g_in && beyond {
+                verdict = Validity::PeakOutsideWindow;
+                break;
+            }
+            verdict = Validity::Ambiguous;
+        }
+        PixelEstimate {
+            validity: verdict,
+            ..est
+        }
+    }
+
+    /// Scratch [`MlPlan::distant_check`] needs: g at every grid point (in whole blocks),
+    /// the M centred samples and each block's largest g, in single precision (two per
+    /// value).
+    pub fn distant_scratch_len(&self) -> usize {
+        self.distant.as_ref().map_or(0, |d| {
+            (d.padded() + self.m + d.padded() / BLOCK).div_ceil(2)
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A correlation with LiFiMAX's lobe structure: lobes every 19.6 ns under an envelope
+    /// that leaves the first side lobes at 0.62 of the peak, over +-100 ns.
+    fn lobed() -> ReferenceCurve {
+        ReferenceCurve::from_fn(-100e-9, 100e-9, 20001, |x| {
+            (-(x / 28.4e-9).powi(2)).exp() * (std::f64::consts::TAU * x / 19.6e-9).cos()
+        })
+        .unwrap()
+    }
+
+    fn run(
+        plan: &MlPlan,
+        c: &ReferenceCurve,
+        delays: &[f64],
+        tau: f64,
+        a: f64,
+        seed: u64,
+    ) -> Vec<PixelEstimate> {
+        let mut rng = hw_sim::rng::Rng::new(seed);
+        let mut work = vec![0.0; plan.scratch_len()];
+        (0..2000)
+            .map(|_| {
+                let x: Vec<f64> = delays
+                    .iter()
+                    .map(|&s| a * c.eval(s - tau) + 5.0 + rng.normal())
+                    .collect();
+                plan.estimate(&x, Some(1.0), &mut work)
+            })
+            .collect()
+    }
+
+    fn valid(e: &[PixelEstimate]) -> usize {
+        e.iter().filter(|e| e.validity.is_valid()).count()
+    }
+
+    /// Over a 9 ns window a surface one lobe spacing beyond it fits as a target would:
+    /// without the test nearly every such pixel is valid, 5.9 m of path off; with it none
+    /// is, at any brightness.
+    #[test]
+    fn a_side_lobe_of_a_surface_beyond_a_narrow_window_is_never_valid() {
+        let c = lobed();
+        let delays: Vec<f64> = (0..16).map(|i| (17.5 + 0.6 * i as f64) * 1e-9).collect();
+        let with = MlPlan::new(&c, &delays, &MlParams::default()).unwrap();
+        let without = MlPlan::new(
+            &c,
+            &delays,
+            &MlParams {
+                distant_false_alarm: None,
+                ..MlParams::default()
+            },
+        )
+        .unwrap();
+        let beyond = 22e-9 + 19.6e-9;
+        for (i, a) in [30.0, 100.0, 300.0, 1000.0, 3000.0].into_iter().enumerate() {
+            let off = run(&without, &c, &delays, beyond, a, i as u64);
+            assert!(
+                valid(&off) > 1900,
+                "a = {a}: {} valid without the test",
+                valid(&off)
+            );
+            let on = run(&with, &c, &delays, beyond, a, i as u64);
+            assert_eq!(valid(&on), 0, "a = {a}");
+        }
+    }
+
+    /// Delays spanning more than a lobe spacing tell the lobes apart: targets inside the
+    /// window stay valid and within their bound, and a surface beyond it is never valid
+    /// (it is "peak outside the window" or ambiguous).
+    #[test]
+    fn a_wide_window_keeps_its_targets_and_refuses_the_surfaces_beyond_it() {
+        let c = lobed();
+        let delays: Vec<f64> = (0..16).map(|i| 3e-9 * i as f64).collect();
+        let plan = MlPlan::new(&c, &delays, &MlParams::default()).unwrap();
+        for (i, tau) in [5e-9, 12e-9, 22.5e-9, 31e-9, 40e-9].into_iter().enumerate() {
+            let e = run(&plan, &c, &delays, tau, 300.0, 10 + i as u64);
+            assert!(valid(&e) >= 1990, "tau {tau:e}: {} valid", valid(&e));
+            for e in e.iter().filter(|e| e.validity.is_valid()) {
+                let err = (e.path_m - tau * SPEED_OF_LIGHT).abs();
+                assert!(err < 5.0 * e.crlb_path_m.unwrap(), "tau {tau:e}: {e:?}");
+            }
+        }
+        for tau in [64e-9, 70e-9] {
+            let e = run(&plan, &c, &delays, tau, 300.0, 3);
+            assert_eq!(valid(&e), 0, "tau {tau:e}");
+        }
+    }
+
+    /// The stated rate holds at every brightness: at 5 %, over gains that put the
+    /// amplitude A = a |u~| / sigma from below to far above the worst case z / sqrt(1 -
+    /// rho^2), a surface one lobe spacing beyond the window passes at most at 5 % (plus
+    /// three binomial standard deviations).
+    #[test]
+    fn the_rate_holds_at_the_worst_brightness() {
+        let c = lobed();
+        let delays: Vec<f64> = (0..16).map(|i| (17.5 + 0.6 * i as f64) * 1e-9).collect();
+        let rate = 0.05;
+        let plan = MlPlan::new(
+            &c,
+            &delays,
+            &MlParams {
+                distant_false_alarm: Some(rate),
+                ..MlParams::default()
+            },
+        )
+        .unwrap();
+        let beyond = 22e-9 + 19.6e-9;
+        let limit = rate + 3.0 * (rate * (1.0 - rate) / 2000.0).sqrt();
+        let mut worst: f64 = 0.0;
+        for (i, a) in [100.0, 300.0, 1e3, 3e3, 1e4, 3e4, 1e5]
+            .into_iter()
+            .enumerate()
+        {
+            let e = run(&plan, &c, &delays, beyond, a, 20 + i as u64);
+            let passed = valid(&e) as f64 / e.len() as f64;
+            worst = worst.max(passed);
+            assert!(passed <= limit, "a = {a}: {passed} passed");
+        }
+        // Not by refusing everything: at the same rate a window that spans a lobe spacing
+        // keeps its own targets.
+        let wide: Vec<f64> = (0..16).map(|i| 3e-9 * i as f64).collect();
+        let plan = MlPlan::new(
+            &c,
+            &wide,
+            &MlParams {
+                distant_false_alarm: Some(rate),
+                ..MlParams::default()
+            },
+        )
+        .unwrap();
+        let e = run(&plan, &c, &wide, 22e-9, 300.0, 40);
+        assert!(
+            valid(&e) > 1990,
+            "{} of the window's own targets valid",
+            valid(&e)
+        );
+        eprintln!("worst pass rate of the surface beyond: {worst}");
+    }
+}
