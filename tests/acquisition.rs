@@ -125,7 +125,14 @@ fn a_sweep_on_the_simulated_bench_gives_depth_within_its_bounds() {
     let reference =
         ReferenceCurve::new((0..12_001).map(|i| table.lag(i)).collect(), table.values).unwrap();
     let seconds: Vec<f64> = delays.iter().map(|d| d.seconds()).collect();
-    let est = Estimator::Ml(MlPlan::new(&reference, &seconds, &MlParams::default()).unwrap());
+    // The bench's surfaces (the star and its backdrop) as a lab would state them: the
+    // distant-hypothesis test then weighs only the paths they have.
+    let params = MlParams {
+        distant_false_alarm: Some(1e-6),
+        distant_range_s: pptof::study::common::surface_delays(&bench.world),
+        ..MlParams::default()
+    };
+    let est = Estimator::Ml(MlPlan::new(&reference, &seconds, &params).unwrap());
     let mut out = DepthFrame::new(80, 30);
     let mut scratch = vec![Scratch::new(&est), Scratch::new(&est)];
     est.estimate_frame(
@@ -227,7 +234,14 @@ fn without_the_generator_the_board_sees_no_reference_and_depth_says_no_signal() 
     let reference =
         ReferenceCurve::new((0..12_001).map(|i| table.lag(i)).collect(), table.values).unwrap();
     let seconds: Vec<f64> = delays.iter().map(|d| d.seconds()).collect();
-    let est = Estimator::Ml(MlPlan::new(&reference, &seconds, &MlParams::default()).unwrap());
+    // The bench's surfaces (the star and its backdrop) as a lab would state them: the
+    // distant-hypothesis test then weighs only the paths they have.
+    let params = MlParams {
+        distant_false_alarm: Some(1e-6),
+        distant_range_s: pptof::study::common::surface_delays(&bench.world),
+        ..MlParams::default()
+    };
+    let est = Estimator::Ml(MlPlan::new(&reference, &seconds, &params).unwrap());
     let mut out = DepthFrame::new(80, 30);
     let mut scratch = vec![Scratch::new(&est)];
     est.estimate_frame(

@@ -53,7 +53,10 @@ fn refused(input: &Path, args: &[&str], out: &Path) -> String {
     String::from_utf8_lossy(&o.stderr).to_string()
 }
 
-/// `pptof depth --truth` with `extra` options: its JSON line.
+/// `pptof depth --truth` with `extra` options: its JSON line. The bench is a dark box
+/// (nothing beyond the backdrop at 40 cm), which `--surfaces-m 0.1,1.0` states unless
+/// `extra` says otherwise: its 9 ns windows cannot tell a target from a side lobe of a
+/// farther wall, so without it every pixel would be ambiguous.
 fn depth(dir: &Path, extra: &[&str]) -> Value {
     let out = dir.join("out");
     let mut args = vec![
@@ -66,6 +69,12 @@ fn depth(dir: &Path, extra: &[&str]) -> Value {
         "--out",
         out.to_str().unwrap(),
     ];
+    if !extra
+        .iter()
+        .any(|a| a.starts_with("--surfaces-m") || a.starts_with("--ambiguity"))
+    {
+        args.extend_from_slice(&["--surfaces-m", "0.1,1.0"]);
+    }
     args.extend_from_slice(extra);
     let o = pptof(&args);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));

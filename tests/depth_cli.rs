@@ -11,7 +11,8 @@ fn pptof(args: &[&str]) -> Output {
         .expect("run pptof")
 }
 
-/// `pptof depth` on the sweep in `input`, placing points with the scene `geometry`.
+/// `pptof depth` on the sweep in `input`, placing points with the scene `geometry`, a dark
+/// box with nothing beyond 1 m (`--surfaces-m`), as the test benches are.
 fn depth_placed(input: &Path, geometry: &str, out: &Path) -> Output {
     pptof(&[
         "depth",
@@ -19,6 +20,8 @@ fn depth_placed(input: &Path, geometry: &str, out: &Path) -> Output {
         input.to_str().unwrap(),
         "--geometry",
         geometry,
+        "--surfaces-m",
+        "0.1,1.0",
         "--out",
         out.to_str().unwrap(),
     ])
@@ -403,6 +406,8 @@ fn calibrate_over_a_plane_then_depth_with_the_calibrated_reference() {
         star.to_str().unwrap(),
         "--geometry",
         &s,
+        "--surfaces-m",
+        "0.1,1.0",
         "--out",
         out.to_str().unwrap(),
     ]);
@@ -487,8 +492,8 @@ fn simulate_and_depth_show_progress_on_a_terminal_only() {
     assert!(!stderr(&o).contains("depth ["), "{}", stderr(&o));
 }
 
-/// Saturation follows the camera's ADC: a 16-bit room (the shipped `room-16bit.toml`, the
-/// middle 80 x 30 of its pixels, its long exposure putting taps past 12 bits) flags
+/// Saturation follows the camera's ADC: a 16-bit room (the shipped `room-16bit.toml` at 80
+/// x 30 pixels over the same view, its long exposure putting taps past 12 bits) flags
 /// nothing saturated at its own 16 bits, which `simulate` writes into `adc.toml`, while
 /// judged at the board's 12 bits (`--saturation 8062`) every lit pixel is saturated, and
 /// the JSON line and stderr say so.
@@ -503,7 +508,9 @@ fn saturation_follows_the_camera_s_adc_and_an_all_saturated_frame_says_so() {
     let scene = dir.path().join("room-16bit.toml");
     std::fs::write(&scene, text).unwrap();
     let sweep = dir.path().join("sweep");
-    simulate(scene.to_str().unwrap(), &delay_list(16.0, 0.6, 16), &sweep);
+    // Delays over 45 ns, more than the lobe spacing, so the room's far walls are told from
+    // the target (a 9 ns window in a room is ambiguous, docs/depth.md).
+    simulate(scene.to_str().unwrap(), &delay_list(0.0, 3.0, 16), &sweep);
     let adc = std::fs::read_to_string(sweep.join("adc.toml")).unwrap();
     assert!(adc.contains("adc_bits = 16"), "{adc}");
     let sum = pptof::io::npy::read(&sweep.join("intensity.npy")).unwrap();

@@ -82,7 +82,8 @@ fn a_worst_case_plan_holds_on_the_daemon_in_fewer_raw_frames() {
     assert!(uniform > raw, "{p}");
     let cfg = format!(
         "[daemon]\nsocket = \"{}\"\nsocket_group = \"\"\n[camera]\nbackend = \"sim\"\n\
-         [scene]\nfile = \"{SCENE}\"\n[sweeps]\nfile = \"planned.toml\"\nstart = \"planned\"\n",
+         [scene]\nfile = \"{SCENE}\"\n[sweeps]\nfile = \"planned.toml\"\nstart = \"planned\"\n\
+         [depth]\nsurfaces_m = [0.1, 1.0]\n",
         dir.path().join("pptof.sock").display()
     );
     std::fs::write(dir.path().join("pptofd.toml"), cfg).unwrap();
@@ -170,6 +171,8 @@ fn a_p99_plan_holds_in_at_most_forty_raw_frames() {
         sim.to_str().unwrap(),
         "--geometry",
         SCENE,
+        "--surfaces-m",
+        "0.1,1.0",
         "--frames-per-delay",
         &k,
         "--truth",

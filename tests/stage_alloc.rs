@@ -91,6 +91,9 @@ fn masked_worker(b: &Small, threads: usize, mask_runs: Option<Vec<u32>>) -> Work
         false_alarm: 1e-6,
         modulation_false_alarm: 1e-6,
         mixed_false_alarm: Some(1e-4),
+        // The distant-hypothesis test over the dark box's surfaces, as config/sim.toml.
+        ambiguity_false_alarm: Some(1e-6),
+        surfaces_m: Some([0.1, 1.0]),
         mask_runs,
         camera_info: None,
         lens: None,

@@ -10,7 +10,7 @@ from .errors import ProtocolError
 
 #: Validity codes (the daemon's docs/depth.md).
 VALID, NO_SIGNAL, OUTSIDE_WINDOW, NOT_CONVERGED, SATURATED, NAN_INPUT = 0, 1, 2, 3, 4, 5
-DEGENERATE_GEOMETRY, NO_LIGHT, MIXED, NOT_NEEDED = 6, 7, 8, 9
+DEGENERATE_GEOMETRY, NO_LIGHT, MIXED, NOT_NEEDED, AMBIGUOUS = 6, 7, 8, 9, 10
 
 _DTYPES = {"<f4": np.float32, "|u1": np.uint8}
 

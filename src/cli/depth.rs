@@ -11,7 +11,7 @@
 //! (camera optical frame, or `--frame world`) and `camera_info.yaml`. One line of JSON on
 //! stdout.
 
-use super::cloud::{write_cloud, FrameArg};
+use super::cloud::FrameArg;
 use super::saturation::{sum_mask, tap_mask, Adc};
 use super::{ensure_dir, CliError};
 use crate::depth::frame::{DepthFrame, Estimator, Samples, Scratch, Sigma};
@@ -24,7 +24,6 @@ use crate::depth::reference::ReferenceCurve;
 use crate::depth::{Offset, Validity};
 use crate::device::delay::{DelayPs, DEFAULT_MAX_PS};
 use crate::io::npy::{self, Dtype};
-use crate::io::ply::CloudFrame;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -350,7 +349,12 @@ pub fn run(a: Args) -> Result<(), CliError> {
     ensure_dir(&a.out)?;
     let out = |f: &str| a.out.join(f);
     let depth = match &a.geometry {
-        Some(scene) => Some(place(scene, &mut frame, &a.out, a.frame.frame)?),
+        Some(scene) => Some(super::cloud::place(
+            scene,
+            &mut frame,
+            &a.out,
+            a.frame.frame,
+        )?),
         None => None,
     };
     let narrow = |v: &[f64]| -> Vec<f32> { v.iter().map(|&x| x as f32).collect() };
@@ -359,7 +363,7 @@ pub fn run(a: Args) -> Result<(), CliError> {
     npy::write_f32(&out("amplitude.npy"), &[h, w], &narrow(&frame.amplitude))?;
     npy::write_f32(&out("crlb.npy"), &[h, w], &narrow(&frame.crlb_m))?;
     let counts = serde_json::Value::Object(Validity::counts(&frame.validity));
-    let saturation = saturation_note(&a, adc, &frame.validity);
+    let saturation = super::saturation::note(a.saturation, adc, &frame.validity);
     let truth = match a.truth {
         true => format!(
             ", \"truth\": {}",
@@ -377,45 +381,6 @@ pub fn run(a: Args) -> Result<(), CliError> {
         source.name(),
     );
     Ok(())
-}
-
-/// The saturation level used and what it flagged, for the JSON line; a frame where every
-/// lit pixel is saturated is said on stderr too (the ADC named wrongly, or the exposure far
-/// too long).
-fn saturation_note(a: &Args, adc: Option<Adc>, validity: &[u8]) -> serde_json::Value {
-    let saturated = validity
-        .iter()
-        .filter(|&&c| c == Validity::Saturated as u8)
-        .count();
-    let lit = validity
-        .iter()
-        .filter(|&&c| c != Validity::NoLight as u8 && c != Validity::NotNeeded as u8)
-        .count();
-    let all = saturated > 0 && saturated == lit;
-    let (level, from) = match (a.saturation, adc) {
-        (Some(level), _) => (format!("A + B >= {level} DN"), "--saturation".to_string()),
-        (None, Some(adc)) => (
-            format!("a tap >= {} DN above black", adc.tap_full_scale_dn()),
-            format!("{} ({} bits)", super::saturation::ADC_FILE, adc.adc_bits),
-        ),
-        (None, None) => (
-            format!("a tap >= {} DN above black", Adc::BOARD.tap_full_scale_dn()),
-            "the board's 12 bits (no adc.toml beside the sweep)".to_string(),
-        ),
-    };
-    if all {
-        eprintln!(
-            "pptof: every lit pixel ({lit}) is saturated at {level}, from {from}: a camera \
-             with a deeper ADC needs its adc.toml beside the sweep (or --saturation), else \
-             the exposure is too long"
-        );
-    }
-    serde_json::json!({
-        "level": level,
-        "from": from,
-        "pixels": saturated,
-        "all_lit_saturated": all,
-    })
 }
 
 /// Each pixel's sigma as `--noise` and `--sigma` ask, and where it came from.
@@ -612,44 +577,4 @@ fn read_intensity(dir: &Path, shape: &[usize]) -> Result<Option<npy::Array>, Cli
         )));
     }
     Ok(Some(a))
-}
-
-/// Place every valid path in 3-D with the scene's camera and emitter (eqs. 20-22).
-fn place(
-    scene: &Path,
-    frame: &mut DepthFrame,
-    dir: &Path,
-    cloud_frame: CloudFrame,
-) -> Result<Vec<f64>, CliError> {
-    let out = |f: &str| dir.join(f);
-    let cfg = hw_sim::scene::SceneConfig::load(scene)?;
-    let k = &cfg.camera;
-    if (k.width, k.height) != (frame.width, frame.height) {
-        return Err(input(format!(
-            "{}: the camera is {}x{} but the sweep is {}x{}",
-            scene.display(),
-            k.width,
-            k.height,
-            frame.width,
-            frame.height
-        )));
-    }
-    let placement = Placement::from_scene(&cfg, None);
-    let mut depth = vec![f64::NAN; frame.path_m.len()];
-    placement.place(frame, |i, _, z| depth[i] = z);
-    // The file's float32 values are what the cloud and its reprojection share.
-    let depth32: Vec<f32> = depth.iter().map(|&z| z as f32).collect();
-    npy::write_f32(&out("depth.npy"), &[frame.height, frame.width], &depth32)?;
-    let io = |e: std::io::Error, f: &str| {
-        CliError::Failed(format!("cannot write {}: {e}", out(f).display()))
-    };
-    crate::io::depth_png::write_depth_png(&out("depth.png"), frame.width, frame.height, &depth)
-        .map_err(|e| io(e, "depth.png"))?;
-    let points = depth32
-        .iter()
-        .enumerate()
-        .filter(|(_, z)| z.is_finite())
-        .map(|(i, &z)| (i, z as f64, frame.amplitude[i] as f32));
-    write_cloud(dir, &placement, cloud_frame, points)?;
-    Ok(depth)
 }

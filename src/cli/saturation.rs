@@ -4,6 +4,7 @@
 //! all taken for saturated at the 12-bit board's full scale.
 
 use super::CliError;
+use crate::depth::Validity;
 use crate::io::npy;
 use std::path::Path;
 
@@ -97,6 +98,46 @@ pub fn sum_mask(sum: &npy::Array, level: f64) -> Vec<bool> {
         }
     }
     mask
+}
+
+/// `pptof depth`'s saturation level (`--saturation`, else the ADC) and what it flagged, for
+/// its JSON line; a frame where every
+/// lit pixel is saturated is said on stderr too (the ADC named wrongly, or the exposure far
+/// too long).
+pub fn note(level: Option<f64>, adc: Option<Adc>, validity: &[u8]) -> serde_json::Value {
+    let saturated = validity
+        .iter()
+        .filter(|&&c| c == Validity::Saturated as u8)
+        .count();
+    let lit = validity
+        .iter()
+        .filter(|&&c| c != Validity::NoLight as u8 && c != Validity::NotNeeded as u8)
+        .count();
+    let all = saturated > 0 && saturated == lit;
+    let (level, from) = match (level, adc) {
+        (Some(level), _) => (format!("A + B >= {level} DN"), "--saturation".to_string()),
+        (None, Some(adc)) => (
+            format!("a tap >= {} DN above black", adc.tap_full_scale_dn()),
+            format!("{} ({} bits)", ADC_FILE, adc.adc_bits),
+        ),
+        (None, None) => (
+            format!("a tap >= {} DN above black", Adc::BOARD.tap_full_scale_dn()),
+            "the board's 12 bits (no adc.toml beside the sweep)".to_string(),
+        ),
+    };
+    if all {
+        eprintln!(
+            "pptof: every lit pixel ({lit}) is saturated at {level}, from {from}: a camera \
+             with a deeper ADC needs its adc.toml beside the sweep (or --saturation), else \
+             the exposure is too long"
+        );
+    }
+    serde_json::json!({
+        "level": level,
+        "from": from,
+        "pixels": saturated,
+        "all_lit_saturated": all,
+    })
 }
 
 #[cfg(test)]

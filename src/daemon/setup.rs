@@ -2,7 +2,7 @@
 //! simulated world's own), the bench geometry, the estimator; and the sample delays that
 //! can see the configured depth range (scene economy).
 
-use super::config::{Config, EstimatorName, MixedTest, OffsetMode};
+use super::config::{AmbiguityTest, Config, EstimatorName, MixedTest, OffsetMode};
 use super::DaemonError;
 use crate::depth::reference::{correlation_rows, default_lag_grid};
 use crate::io::npy::Dtype;
@@ -77,6 +77,11 @@ pub(super) fn stage_setup(
             MixedTest::Fit => Some(cfg.depth.mixed_false_alarm),
             MixedTest::Off => None,
         },
+        ambiguity_false_alarm: match cfg.depth.ambiguity {
+            AmbiguityTest::Test => Some(cfg.depth.ambiguity_false_alarm),
+            AmbiguityTest::Off => None,
+        },
+        surfaces_m: cfg.depth.surfaces_m,
         mask_runs: match &cfg.depth.mask {
             Some(p) => Some(mask_runs(&read_mask(p, camera)?)),
             None => None,

@@ -9,6 +9,7 @@ pub mod detection;
 pub mod estimate;
 pub mod frame;
 pub mod geometry;
+pub mod inputs;
 pub mod intrinsics;
 pub mod matched_filter;
 pub mod ml;

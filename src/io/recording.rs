@@ -298,10 +298,22 @@ fn check_setup(s: &Setup) -> Result<(), String> {
             ));
         }
     }
-    if let Some(p) = s.mixed_false_alarm {
-        if !(p > 0.0 && p < 1.0) {
+    for (key, p) in [
+        ("mixed_false_alarm", s.mixed_false_alarm),
+        ("ambiguity_false_alarm", s.ambiguity_false_alarm),
+    ] {
+        if let Some(p) = p {
+            if !(p > 0.0 && p < 1.0) {
+                return Err(format!(
+                    "the setup's {key} = {p}: allowed: above 0 and below 1"
+                ));
+            }
+        }
+    }
+    if let Some([near, far]) = s.surfaces_m {
+        if !(near.is_finite() && far.is_finite() && 0.0 <= near && near < far) {
             return Err(format!(
-                "the setup's mixed_false_alarm = {p}: allowed: above 0 and below 1"
+                "the setup's surfaces_m = [{near}, {far}]: allowed: 0 <= near < far"
             ));
         }
     }
@@ -465,6 +477,8 @@ mod tests {
             false_alarm: 1e-6,
             modulation_false_alarm: 1e-6,
             mixed_false_alarm: None,
+            ambiguity_false_alarm: None,
+            surfaces_m: None,
             mask_runs: None,
             camera_info: None,
             lens: None,

@@ -67,6 +67,16 @@ pub struct Setup {
     /// with one echo; None: no test.
     #[serde(default)]
     pub mixed_false_alarm: Option<f64>,
+    /// The distant-hypothesis test ([`crate::depth::ml`], code 10 "ambiguous"): the rate at
+    /// which a surface at another lobe's delay passes as valid; None: no test (and what
+    /// recordings made before it replay with).
+    #[serde(default)]
+    pub ambiguity_false_alarm: Option<f64>,
+    /// The z-depths of the nearest and farthest surfaces the camera can see, m: the test
+    /// considers only the paths they can produce (with the bench geometry); None: from the
+    /// camera itself to every lag the reference covers.
+    #[serde(default)]
+    pub surfaces_m: Option<[f64; 2]>,
     /// The pixel mask as runs: lengths of alternating needed and not-needed pixels, row
     /// major, starting with needed ones (see [`mask_runs`]); None: every pixel.
     #[serde(default)]
@@ -138,6 +148,17 @@ pub struct Stage {
 }
 
 impl Stage {
+    /// The delays tau (s) the scene's surfaces can produce, for the distant-hypothesis
+    /// test: the paths of z-depths in `surfaces_m` (from 0 to beyond every lag when not
+    /// given) through the bench geometry; None without one.
+    pub fn surface_delays(&self) -> Option<(f64, f64)> {
+        let p = self.placement.as_ref()?;
+        let [near, far] = self.setup.surfaces_m.unwrap_or([0.0, f64::INFINITY]);
+        let (lo, hi) = p.path_bounds(near, far);
+        let c = hw_sim::units::SPEED_OF_LIGHT;
+        Some((lo / c, hi / c))
+    }
+
     pub fn new(setup: Setup) -> Result<Stage, StageError> {
         let rows: Vec<f64> = setup.reference.iter().flatten().copied().collect();
         let reference =
@@ -384,6 +405,8 @@ impl Worker {
                             None => s.false_alarm,
                         },
                         fit_false_alarm: s.mixed_false_alarm,
+                        distant_false_alarm: s.ambiguity_false_alarm,
+                        distant_range_s: self.stage.surface_delays(),
                         ..MlParams::default()
                     },
                 )

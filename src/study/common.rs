@@ -59,9 +59,26 @@ pub fn db(metres: f64) -> f64 {
     }
 }
 
+/// The delays (s) of the paths the world's surfaces have, the shortest to the longest
+/// pixel's; None where no pixel sees a surface.
+pub fn surface_delays(world: &World) -> Option<(f64, f64)> {
+    let (lo, hi) = world
+        .pixels
+        .truth_path_m
+        .iter()
+        .filter(|p| p.is_finite() && **p > 0.0)
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &p| {
+            (a.min(p), b.max(p))
+        });
+    let c = hw_sim::units::SPEED_OF_LIGHT;
+    (lo <= hi).then_some((lo / c, hi / c))
+}
+
 /// A simulated sweep (`frames` frames averaged per delay) estimated as the daemon does: the
-/// ML estimator with the fit test for mixed pixels, each pixel's sigma from the world's own
-/// sensor model on its A + B, and the light test (unlit pixels are code 7).
+/// ML estimator with the fit test for mixed pixels and the distant-hypothesis test over the
+/// paths the world's surfaces have (as a lab states its room in `[depth] surfaces_m`),
+/// each pixel's sigma from the world's own sensor model on its A + B, and the light test
+/// (unlit pixels are code 7).
 pub fn estimate_simulated(
     world: &World,
     reference: &ReferenceCurve,
@@ -74,6 +91,8 @@ pub fn estimate_simulated(
     world_noise(world).light_map(&sweep.sum, frames, 1e-6, &mut sigma);
     let params = MlParams {
         fit_false_alarm: Some(1e-4),
+        distant_false_alarm: Some(1e-6),
+        distant_range_s: surface_delays(world),
         ..MlParams::default()
     };
     let est = Estimator::Ml(MlPlan::new(reference, delays_s, &params).expect("a valid delay set"));

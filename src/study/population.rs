@@ -99,6 +99,8 @@ pub fn scene_planning(
         &delays,
         &MlParams {
             offset: Offset::Free,
+            // Noise-free amplitudes over the window of the paths themselves: no rivals.
+            distant_false_alarm: None,
             ..MlParams::default()
         },
     )

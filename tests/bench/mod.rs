@@ -67,7 +67,19 @@ pub fn write_reference(scene: &str, path: &Path) {
 }
 
 /// A small LiFiMAX bench (80 x 30 pixels, the same field of view) and its config.
+///
+/// The bench is the paper's dark box (the star, a backdrop, nothing beyond 1 m), and the
+/// config says so (`[depth] surfaces_m = [0.1, 1.0]`, added to `extra`'s `[depth]` or as
+/// one), as `config/sim.toml` does: its 9 ns sweeps cannot tell a target from a side lobe
+/// of a farther wall, so without it every pixel would be ambiguous.
 pub fn bench_files(dir: &Path, extra: &str) -> PathBuf {
+    let extra = if extra.contains("surfaces_m") {
+        extra.to_string()
+    } else if extra.contains("[depth]\n") {
+        extra.replacen("[depth]\n", "[depth]\nsurfaces_m = [0.1, 1.0]\n", 1)
+    } else {
+        format!("{extra}\n[depth]\nsurfaces_m = [0.1, 1.0]\n")
+    };
     let scene = small_scene(&std::fs::read_to_string(LIFIMAX).unwrap());
     write_reference(&scene, &dir.join("reference.npy"));
     std::fs::write(dir.join("scene.toml"), scene).unwrap();

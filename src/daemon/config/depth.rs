@@ -43,6 +43,16 @@ pub struct DepthSection {
     pub mixed: MixedTest,
     /// How often the fit test flags a pixel with one echo.
     pub mixed_false_alarm: f64,
+    /// The distant-hypothesis test: a valid delay must fit clearly better than every
+    /// other lobe's delay the scene can produce (code 10, "ambiguous", otherwise).
+    pub ambiguity: AmbiguityTest,
+    /// The rate at which a surface at another lobe's delay passes the test as valid.
+    pub ambiguity_false_alarm: f64,
+    /// The z-depths [near, far] of the nearest and farthest surfaces the camera can see,
+    /// m: the test considers only the paths they can produce. Not given: from the camera
+    /// itself to every lag the reference covers (a narrow window then cannot tell a target
+    /// from a side lobe of a far wall, and says so).
+    pub surfaces_m: Option<[f64; 2]>,
     /// The pixels the scene needs: an NPY (uint8 or bool, H x W) or a PNG (8- or 16-bit
     /// grayscale) of the sensor's size, nonzero where needed; the others are not estimated
     /// and get validity 9, "not needed".
@@ -55,6 +65,15 @@ pub struct DepthSection {
 pub enum MixedTest {
     /// The goodness of fit under the known noise: a residual beyond the chi^2 quantile.
     Fit,
+    Off,
+}
+
+/// Whether the distant-hypothesis test runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum AmbiguityTest {
+    /// At `ambiguity_false_alarm`.
+    Test,
     Off,
 }
 
@@ -72,6 +91,9 @@ impl Default for DepthSection {
             modulation_false_alarm: None,
             mixed: MixedTest::Fit,
             mixed_false_alarm: 1e-4,
+            ambiguity: AmbiguityTest::Test,
+            ambiguity_false_alarm: 1e-6,
+            surfaces_m: None,
             mask: None,
         }
     }

@@ -4,7 +4,7 @@
 //! relative to the config file's folder.
 
 use crate::depth::noise::SensorNoise;
-pub use depth::{DepthSection, EstimatorName, MixedTest, OffsetMode};
+pub use depth::{AmbiguityTest, DepthSection, EstimatorName, MixedTest, OffsetMode};
 use hw_sim::scene::locate;
 pub use royale::RoyaleSection;
 pub use sensor::{NoiseMode, SensorSection};
@@ -531,6 +531,17 @@ impl Check<'_> {
             self.rate("depth", "modulation_false_alarm", r)?;
         }
         self.rate("depth", "mixed_false_alarm", p.mixed_false_alarm)?;
+        self.rate("depth", "ambiguity_false_alarm", p.ambiguity_false_alarm)?;
+        if let Some([near, far]) = p.surfaces_m {
+            if !(near.is_finite() && far.is_finite() && 0.0 <= near && near < far && far <= 1e3) {
+                return Err(self.fail(
+                    "depth",
+                    "surfaces_m",
+                    format!("[{near}, {far}]"),
+                    "[near, far] with 0 <= near < far <= 1000 m",
+                ));
+            }
+        }
         file_exists("sensor", "file", &c.sensor.file)?;
         self.range("sensor", "adc_bits", c.sensor.adc_bits, 1, 16)?;
         if let Err(e) = c.sensor.keys_model().check() {

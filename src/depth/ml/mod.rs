@@ -68,7 +68,9 @@ pub struct MlParams {
     pub max_fine_points: usize,
     /// The distant-hypothesis test (module `distant`): the rate at which a surface at
     /// another lobe's delay (beyond the window, or a secondary peak inside it) passes as
-    /// valid. None: no test.
+    /// valid. None (the default here: the bare estimator of one lobe, whose tests compare
+    /// it with the bound): no test. The daemon and `pptof depth` run it at 1e-6 unless
+    /// told otherwise (`[depth] ambiguity`, `--ambiguity`).
     pub distant_false_alarm: Option<f64>,
     /// The delays tau (seconds, total path / c) the scene can produce, which the test
     /// considers; None: every positive delay the reference covers (a path is never
@@ -85,7 +87,7 @@ impl Default for MlParams {
             false_alarm: 1e-6,
             fit_false_alarm: None,
             max_fine_points: 1 << 18,
-            distant_false_alarm: Some(1e-6),
+            distant_false_alarm: None,
             distant_range_s: None,
         }
     }

@@ -81,13 +81,7 @@ fn predictions_match_the_estimator_at_the_worst_tau() {
             g(*a).total_cmp(&g(*b))
         })
         .unwrap();
-    // The estimator the prediction is of: one lobe's, without the distant-hypothesis test
-    // (the setting has no surface beyond the window).
-    let params = MlParams {
-        distant_false_alarm: None,
-        ..MlParams::default()
-    };
-    let plan = MlPlan::new(&r, &ds, &params).unwrap();
+    let plan = MlPlan::new(&r, &ds, &MlParams::default()).unwrap();
     let mut work = vec![0.0; plan.scratch_len()];
     let mut rng = Rng::new(17);
     let mut errors = Vec::with_capacity(n);

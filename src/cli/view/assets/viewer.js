@@ -11,6 +11,7 @@ const CODES = [
   ["valid", "#2a7"], ["no signal", "#333"], ["peak outside the window", "#c60"],
   ["not converged", "#a3c"], ["saturated", "#fff"], ["NaN input", "#f0f"],
   ["degenerate geometry", "#08c"], ["no light", "#000"], ["mixed", "#fc0"], ["not needed", "#777"],
+  ["ambiguous", "#e35"],
 ];
 
 // Turbo colour map (Mikhailov's polynomial fit), t in [0, 1] -> [r, g, b] 0..255.
