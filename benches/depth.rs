@@ -88,6 +88,44 @@ fn estimators(r: &ReferenceCurve, delays: &[f64]) -> Vec<(&'static str, Estimato
                 .unwrap(),
             ),
         ),
+        // With the distant-hypothesis test as the daemon runs it when no surfaces are
+        // stated: every lag the reference covers is a rival.
+        (
+            "ml-model-distant",
+            Estimator::Ml(
+                MlPlan::new(
+                    r,
+                    delays,
+                    &MlParams {
+                        fit_false_alarm: Some(1e-4),
+                        distant_false_alarm: Some(1e-6),
+                        ..MlParams::default()
+                    },
+                )
+                .unwrap(),
+            ),
+        ),
+        // The same with the surfaces stated (`[depth] surfaces_m`): the frame's paths, the
+        // window's delays and half a lobe either side.
+        (
+            "ml-model-stated",
+            Estimator::Ml(
+                MlPlan::new(
+                    r,
+                    delays,
+                    &MlParams {
+                        fit_false_alarm: Some(1e-4),
+                        distant_false_alarm: Some(1e-6),
+                        distant_range_s: Some((
+                            delays[0] - 0.5 * r.main_lobe_width(),
+                            delays[delays.len() - 1] + 0.5 * r.main_lobe_width(),
+                        )),
+                        ..MlParams::default()
+                    },
+                )
+                .unwrap(),
+            ),
+        ),
         (
             "paper",
             Estimator::Paper(PaperPlan::new(r, delays, Offset::Free).unwrap()),
@@ -120,7 +158,7 @@ fn depth(c: &mut Criterion) {
         g.sample_size(10);
         for (name, est) in estimators(&r, &f.delays) {
             let sigma = match name {
-                "ml-model" => Sigma::PerPixel(&f.sigma),
+                "ml-model" | "ml-model-distant" | "ml-model-stated" => Sigma::PerPixel(&f.sigma),
                 _ => Sigma::Residual,
             };
             let mut scratch: Vec<Scratch> = (0..threads).map(|_| Scratch::new(&est)).collect();

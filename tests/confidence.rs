@@ -220,3 +220,115 @@ fn mixed_pixels_do_not_break_the_bound() {
     assert!(f(&v, "unmixed_lit_valid_fraction") >= 0.95, "{v}");
     assert!(f(&v, "unlit_valid") <= 2.0, "{v}");
 }
+
+/// `pptof depth --truth` on a room sweep `dir`, placed with its own `scene`: the JSON line.
+fn depth_room(dir: &Path, scene: &Path, extra: &[&str]) -> Value {
+    let out = dir.join("out");
+    let mut args = vec![
+        "depth",
+        "--in",
+        dir.to_str().unwrap(),
+        "--geometry",
+        scene.to_str().unwrap(),
+        "--truth",
+        "--out",
+        out.to_str().unwrap(),
+    ];
+    args.extend_from_slice(extra);
+    let o = pptof(&args);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    serde_json::from_slice(&o.stdout).expect("one JSON line")
+}
+
+/// Valid pixels whose true path puts the correlation peak beyond the swept delays (the
+/// reference peaks at zero lag), with how far beyond the farthest is (ns) and the largest
+/// error of theirs in bounds.
+fn valid_beyond_window(dir: &Path) -> (usize, f64, f64) {
+    let read = |f: &str| pptof::io::npy::read(&dir.join(f)).unwrap().data;
+    let (delays, truth) = (read("delays.npy"), read("truth_path.npy"));
+    let (validity, path, crlb) = (
+        read("out/validity.npy"),
+        read("out/path.npy"),
+        read("out/crlb.npy"),
+    );
+    let (lo, hi) = (delays[0], delays[delays.len() - 1]);
+    let c = 299_792_458.0;
+    let (mut n, mut far, mut bounds) = (0, 0.0f64, 0.0f64);
+    for i in 0..truth.len() {
+        let tau = truth[i] / c;
+        if validity[i] == 0.0 && (tau < lo || tau > hi) {
+            n += 1;
+            far = far.max((tau - hi).max(lo - tau) * 1e9);
+            bounds = bounds.max((path[i] - truth[i]).abs() / crlb[i]);
+        }
+    }
+    (n, far, bounds)
+}
+
+/// In a room (`config/scenes/room-1m.toml`: a back wall 3 m behind the target, a floor
+/// and a side wall) a 9 ns window cannot tell the target from the back wall's side lobe,
+/// and with no surfaces stated every pixel says so (code 10) instead of coming back valid
+/// 5.9 m off (14,304 such pixels before the test). Sixteen delays over 45 ns, more than
+/// the lobe spacing, tell the lobes apart: measured 125,503 valid (81.7 %), 99.71 % within
+/// 3 bounds, one pixel at 5.27 bounds, none unlit, none whose peak lies beyond the window;
+/// with the room stated (`--surfaces-m 0.3,6`) 150,163 valid (97.8 %).
+#[test]
+fn a_room_s_far_wall_is_never_taken_for_the_target() {
+    let tmp = tempfile::tempdir().unwrap();
+    let scene = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/scenes/room-1m.toml");
+    let list = |first: f64, step: f64| -> String {
+        (0..16)
+            .map(|i| format!("{:.2}", first + step * i as f64))
+            .collect::<Vec<_>>()
+            .join(",")
+    };
+    let narrow = simulate_scene(tmp.path(), "narrow", &scene, &list(15.5, 0.6), 1);
+    let v = depth_room(&narrow, &scene, &[]);
+    assert_eq!(v["validity"]["valid"], 0, "{v}");
+    assert!(v["validity"]["ambiguous"].as_u64() > Some(20_000), "{v}");
+    // Without the test the back wall's side lobe is valid, metres off (in z: 3.97 m).
+    let off = depth_room(&narrow, &scene, &["--ambiguity", "off"]);
+    assert!(f(&off, "path_beyond_5crlb") > 0.3, "{off}");
+    assert!(f(&off, "worst_abs_error_m") > 3.0, "{off}");
+
+    let wide = simulate_scene(tmp.path(), "wide", &scene, &list(0.0, 3.0), 1);
+    let v = depth_room(&wide, &scene, &[]);
+    assert_eq!(f(&v, "unlit_valid"), 0.0, "{v}");
+    assert!(v["validity"]["valid"].as_u64() > Some(120_000), "{v}");
+    assert!(f(&v, "path_within_3crlb") >= 0.995, "{v}");
+    assert!(f(&v, "path_beyond_5crlb") <= 1e-5, "{v}");
+    assert!(f(&v, "worst_abs_error_m") < 0.3, "{v}");
+    let (n, far, bounds) = valid_beyond_window(&wide);
+    assert_eq!(
+        n, 0,
+        "{n} valid beyond the window, up to {far} ns, {bounds} bounds"
+    );
+    let stated = depth_room(&wide, &scene, &["--surfaces-m", "0.3,6"]);
+    assert!(
+        stated["validity"]["valid"].as_u64() > Some(145_000),
+        "{stated}"
+    );
+    assert!(f(&stated, "path_within_3crlb") >= 0.995, "{stated}");
+    assert!(f(&stated, "path_beyond_5crlb") <= 1e-5, "{stated}");
+}
+
+/// The 2 m room's back wall lies past the 45 ns of the delays: the pixels whose peak falls
+/// at most a sixth of a lobe past the last delay are valid and hold their bound (the
+/// window's edge), none farther. Measured with the room stated: 121,480 valid, 960 of them
+/// up to 0.79 ns past the edge, at most 3.99 bounds off; 99.69 % within 3 bounds.
+#[test]
+fn surfaces_just_past_the_window_hold_their_bound_and_farther_ones_are_not_valid() {
+    let tmp = tempfile::tempdir().unwrap();
+    let scene = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/scenes/room-2m.toml");
+    let delays: Vec<String> = (0..16).map(|i| format!("{:.2}", 3.0 * i as f64)).collect();
+    let dir = simulate_scene(tmp.path(), "wide", &scene, &delays.join(","), 1);
+    let v = depth_room(&dir, &scene, &["--surfaces-m", "0.3,6"]);
+    assert_eq!(f(&v, "unlit_valid"), 0.0, "{v}");
+    assert!(f(&v, "path_within_3crlb") >= 0.995, "{v}");
+    assert_eq!(f(&v, "path_beyond_5crlb"), 0.0, "{v}");
+    let (n, far, bounds) = valid_beyond_window(&dir);
+    assert!(
+        n > 0 && far < 1.2 && bounds < 5.0,
+        "{n} valid beyond, {far} ns, {bounds} bounds"
+    );
+}
