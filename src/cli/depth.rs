@@ -11,6 +11,7 @@
 //! (camera optical frame, or `--frame world`) and `camera_info.yaml`. One line of JSON on
 //! stdout.
 
+use super::ambiguity::{ambiguity_note, parse_pair, surface_paths, AmbiguityArg};
 use super::cloud::FrameArg;
 use super::saturation::{sum_mask, tap_mask, Adc};
 use super::{ensure_dir, CliError};
@@ -19,7 +20,6 @@ use crate::depth::matched_filter::PaperPlan;
 use crate::depth::ml::{MlParams, MlPlan};
 use crate::depth::noise::{NoiseSource, SensorNoise};
 use crate::depth::parametric::{fit, Model};
-use crate::depth::placement::Placement;
 use crate::depth::reference::ReferenceCurve;
 use crate::depth::{Offset, Validity};
 use crate::device::delay::{DelayPs, DEFAULT_MAX_PS};
@@ -60,30 +60,6 @@ pub enum MixedArg {
     Fit,
     /// None.
     Off,
-}
-
-/// `--ambiguity`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-enum AmbiguityArg {
-    /// The distant-hypothesis test at --ambiguity-false-alarm.
-    Test,
-    /// None: the window's own maximum is taken whatever lies beyond it.
-    Off,
-}
-
-/// `A,B` as two finite numbers with A <= B.
-fn parse_pair(text: &str) -> Result<(f64, f64), String> {
-    let bad = || format!("{text:?}: allowed: two numbers NEAR,FAR with 0 <= NEAR <= FAR");
-    let (a, b) = text.split_once(',').ok_or_else(bad)?;
-    let (a, b): (f64, f64) = (
-        a.trim().parse().map_err(|_| bad())?,
-        b.trim().parse().map_err(|_| bad())?,
-    );
-    if a.is_finite() && b.is_finite() && 0.0 <= a && a <= b {
-        Ok((a, b))
-    } else {
-        Err(bad())
-    }
 }
 
 #[derive(Debug, clap::Args)]
@@ -306,7 +282,10 @@ pub fn run(a: Args) -> Result<(), CliError> {
         )));
     }
     let distant = match a.ambiguity {
-        AmbiguityArg::Test => Some((a.ambiguity_false_alarm, surface_paths(&a, w, h)?)),
+        AmbiguityArg::Test => Some((
+            a.ambiguity_false_alarm,
+            surface_paths(a.geometry.as_deref(), a.surfaces_m, w, h)?,
+        )),
         AmbiguityArg::Off => None,
     };
     let estimator = build(
@@ -317,6 +296,7 @@ pub fn run(a: Args) -> Result<(), CliError> {
         (correlation_rate, fit),
         distant,
     )?;
+    let ambiguity = ambiguity_note(&estimator, distant.map(|(rate, _)| rate));
     let sigma = match (a.sigma, &sigma_map) {
         (Some(s), _) => Sigma::Constant(s),
         (None, Some(map)) => Sigma::PerPixel(map),
@@ -374,7 +354,7 @@ pub fn run(a: Args) -> Result<(), CliError> {
     progress.tick();
     drop(progress);
     println!(
-        "{{\"pixels\": {}, \"valid_fraction\": {:.6}, \"estimator_seconds\": {seconds:.6}, \"estimator\": \"{:?}\", \"delays\": {m}, \"threads\": {threads}, \"noise\": \"{}\", \"validity\": {counts}, \"saturation\": {saturation}{truth}}}",
+        "{{\"pixels\": {}, \"valid_fraction\": {:.6}, \"estimator_seconds\": {seconds:.6}, \"estimator\": \"{:?}\", \"delays\": {m}, \"threads\": {threads}, \"noise\": \"{}\", \"validity\": {counts}, \"saturation\": {saturation}, \"ambiguity\": {ambiguity}{truth}}}",
         w * h,
         frame.valid_fraction(),
         a.estimator,
@@ -476,28 +456,6 @@ fn compare(dir: &Path, frame: &DepthFrame, depth: Option<&[f64]>) -> Result<Stri
     );
     debug_assert_eq!(acc.pixels, n);
     Ok(acc.to_json().to_string())
-}
-
-/// The total paths (metres) the scene can produce, for the distant-hypothesis test: with
-/// --geometry from the camera itself (the shortest path the bench allows) to the farthest
-/// surface of --surfaces-m, if given; None without --geometry.
-fn surface_paths(a: &Args, w: usize, h: usize) -> Result<Option<(f64, f64)>, CliError> {
-    let Some(scene) = &a.geometry else {
-        return match a.surfaces_m {
-            Some(_) => Err(input(
-                "--surfaces-m: needs --geometry (the bench that turns depths into paths)".into(),
-            )),
-            None => Ok(None),
-        };
-    };
-    let cfg = hw_sim::scene::SceneConfig::load(scene)?;
-    if (cfg.camera.width, cfg.camera.height) != (w, h) {
-        return Ok(None);
-    }
-    let p = Placement::from_scene(&cfg, None);
-    let (near, far) = a.surfaces_m.unwrap_or((0.0, f64::INFINITY));
-    let (lo, hi) = p.path_bounds(near, if far.is_finite() { far } else { 0.0 });
-    Ok(Some((lo, if far.is_finite() { hi } else { f64::INFINITY })))
 }
 
 /// The estimator named on the command line for this reference and delay set.

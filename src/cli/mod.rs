@@ -4,6 +4,7 @@
 //! what is wrong and what is allowed; 1 any other failure (a file that cannot be written,
 //! an instrument that refuses, times out or is not there).
 
+mod ambiguity;
 mod board;
 mod calibrate;
 mod cloud;

@@ -410,7 +410,19 @@ impl Worker {
                         ..MlParams::default()
                     },
                 )
-                .map_err(fail)?,
+                .map_err(fail)
+                .inspect(|plan| {
+                    if let Some((rho, snr)) = plan.distant_closest().filter(|(r, _)| *r > 0.999) {
+                        tracing::warn!(
+                            delays_ps = ?delays.iter().map(|d| d.0).collect::<Vec<_>>(),
+                            "these delays cannot tell a target from another lobe of the \
+                             correlation (a side lobe of a farther surface looks the same, \
+                             correlation {rho:.5}): a pixel needs an SNR of {snr:.0} to be \
+                             valid, so nearly all will be ambiguous (validity 10); sweep \
+                             across the lobe spacing or state [depth] surfaces_m"
+                        );
+                    }
+                })?,
             ),
             StageEstimator::Paper => Estimator::Paper(
                 PaperPlan::new(&self.stage.reference, &secs, offset).map_err(fail)?,

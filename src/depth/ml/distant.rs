@@ -66,6 +66,8 @@ pub(super) struct Distant {
     /// How far the parabola through a lobe's top three grid points can fall short of the
     /// lobe's maximum, per unit |m~| (see [`Distant::parabola_slack`]).
     epsilon: f64,
+    /// [`Distant::closest_rival`].
+    closest: f64,
 }
 
 impl Distant {
@@ -114,9 +116,46 @@ impl Distant {
             z,
             reach,
             epsilon: 0.0,
+            closest: 0.0,
         };
         d.epsilon = d.parabola_slack(reference, delays, offset);
+        d.closest = d.closest_rival(
+            reference,
+            delays,
+            offset,
+            (smin - reference.peak_lag(), smax - reference.peak_lag()),
+        );
         Some(d)
+    }
+
+    /// The largest <c^(tau), c^(tau_k)> between a delay tau inside the window (`inside`,
+    /// nine points across it) and a rival grid point farther than `reach`: how alike the
+    /// window's targets and the scene's other lobes look. Near 1 the test can pass almost
+    /// no pixel (see the module comment).
+    fn closest_rival(
+        &self,
+        reference: &ReferenceCurve,
+        delays: &[f64],
+        offset: Offset,
+        inside: (f64, f64),
+    ) -> f64 {
+        let m = delays.len();
+        let mut worst: f64 = -1.0;
+        for q in 0..9 {
+            let tau = inside.0 + (inside.1 - inside.0) * q as f64 / 8.0;
+            let t = template(reference, delays, offset, tau);
+            for (k, &tk) in self.taus.iter().enumerate() {
+                if (tk - tau).abs() <= self.reach {
+                    continue;
+                }
+                let (b, l) = (k / BLOCK, k % BLOCK);
+                let rho: f64 = (0..m)
+                    .map(|i| t[i] * self.rows[(b * m + i) * BLOCK + l] as f64)
+                    .sum();
+                worst = worst.max(rho);
+            }
+        }
+        worst
     }
 
     /// The parabola's shortfall: for noiseless unit pixels m~ = c^(tau') at delays tau'
@@ -339,6 +378,19 @@ impl MlPlan {
             validity: verdict,
             ..est
         }
+    }
+
+    /// With the distant-hypothesis test, how alike a target inside the window and the
+    /// closest rival lobe look (their templates' correlation, up to 1) and the SNR a
+    /// target needs to pass, A = z / sqrt(1 - rho^2) in noise units of its template's
+    /// norm: near 1 and huge for a window narrower than the lobe spacing with far surfaces
+    /// possible. None without the test or without rivals.
+    pub fn distant_closest(&self) -> Option<(f64, f64)> {
+        let d = self.distant.as_ref()?;
+        (d.closest > -1.0).then(|| {
+            let r = d.closest.min(1.0);
+            (r, d.z / (1.0 - r * r).max(1e-300).sqrt())
+        })
     }
 
     /// Scratch [`MlPlan::distant_check`] needs: g at every grid point (in whole blocks),
