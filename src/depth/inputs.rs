@@ -15,7 +15,7 @@ pub enum Sigma<'a> {
 }
 
 /// A per-pixel sigma ([`Sigma::PerPixel`]) that says the pixel is not needed (the pixel
-/// mask): it is not estimated and gets [`Validity::NotNeeded`]. Whole blocks of such
+/// mask): it is not estimated and gets [`crate::depth::Validity::NotNeeded`]. Whole blocks of such
 /// pixels cost no estimation time.
 pub const NOT_NEEDED: f64 = f64::NEG_INFINITY;
 
