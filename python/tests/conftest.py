@@ -71,6 +71,11 @@ file = "scene.toml"
 [sweeps]
 file = "sweeps.toml"
 start = "small-16"
+
+# The bench is the paper's dark box, nothing beyond 1 m (as config/sim.toml says): its
+# 9 ns sweeps cannot tell a target from a farther wall's side lobe otherwise.
+[depth]
+surfaces_m = [0.1, 1.0]
 {extra}
 """
         )
