@@ -67,6 +67,22 @@ fn frame(r: &ReferenceCurve, m: usize) -> Frame {
 
 fn estimators(r: &ReferenceCurve, delays: &[f64]) -> Vec<(&'static str, Estimator)> {
     let params = MlParams::default();
+    // The daemon's estimator with the distant-hypothesis test over `range` (s).
+    let model = |range: Option<(f64, f64)>| {
+        Estimator::Ml(
+            MlPlan::new(
+                r,
+                delays,
+                &MlParams {
+                    fit_false_alarm: Some(1e-4),
+                    distant_false_alarm: Some(1e-6),
+                    distant_range_s: range,
+                    ..MlParams::default()
+                },
+            )
+            .unwrap(),
+        )
+    };
     let mut out = vec![
         (
             "ml",
@@ -89,42 +105,15 @@ fn estimators(r: &ReferenceCurve, delays: &[f64]) -> Vec<(&'static str, Estimato
             ),
         ),
         // With the distant-hypothesis test as the daemon runs it when no surfaces are
-        // stated: every lag the reference covers is a rival.
-        (
-            "ml-model-distant",
-            Estimator::Ml(
-                MlPlan::new(
-                    r,
-                    delays,
-                    &MlParams {
-                        fit_false_alarm: Some(1e-4),
-                        distant_false_alarm: Some(1e-6),
-                        ..MlParams::default()
-                    },
-                )
-                .unwrap(),
-            ),
-        ),
-        // The same with the surfaces stated (`[depth] surfaces_m`): the frame's paths, the
-        // window's delays and half a lobe either side.
+        // stated (every lag the reference covers is a rival), and with the surfaces stated
+        // (`[depth] surfaces_m`) as the frame's paths: the window and half a lobe either side.
+        ("ml-model-distant", model(None)),
         (
             "ml-model-stated",
-            Estimator::Ml(
-                MlPlan::new(
-                    r,
-                    delays,
-                    &MlParams {
-                        fit_false_alarm: Some(1e-4),
-                        distant_false_alarm: Some(1e-6),
-                        distant_range_s: Some((
-                            delays[0] - 0.5 * r.main_lobe_width(),
-                            delays[delays.len() - 1] + 0.5 * r.main_lobe_width(),
-                        )),
-                        ..MlParams::default()
-                    },
-                )
-                .unwrap(),
-            ),
+            model(Some((
+                delays[0] - 0.5 * r.main_lobe_width(),
+                delays[delays.len() - 1] + 0.5 * r.main_lobe_width(),
+            ))),
         ),
         (
             "paper",

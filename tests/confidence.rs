@@ -58,27 +58,14 @@ fn refused(input: &Path, args: &[&str], out: &Path) -> String {
 /// `extra` says otherwise: its 9 ns windows cannot tell a target from a side lobe of a
 /// farther wall, so without it every pixel would be ambiguous.
 fn depth(dir: &Path, extra: &[&str]) -> Value {
-    let out = dir.join("out");
-    let mut args = vec![
-        "depth",
-        "--in",
-        dir.to_str().unwrap(),
-        "--geometry",
-        SCENE,
-        "--truth",
-        "--out",
-        out.to_str().unwrap(),
-    ];
+    let mut args = Vec::from(extra);
     if !extra
         .iter()
         .any(|a| a.starts_with("--surfaces-m") || a.starts_with("--ambiguity"))
     {
         args.extend_from_slice(&["--surfaces-m", "0.1,1.0"]);
     }
-    args.extend_from_slice(extra);
-    let o = pptof(&args);
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    serde_json::from_slice(&o.stdout).expect("one JSON line")
+    depth_in(dir, Path::new(SCENE), &args)
 }
 
 fn f(v: &Value, key: &str) -> f64 {
@@ -221,8 +208,8 @@ fn mixed_pixels_do_not_break_the_bound() {
     assert!(f(&v, "unlit_valid") <= 2.0, "{v}");
 }
 
-/// `pptof depth --truth` on a room sweep `dir`, placed with its own `scene`: the JSON line.
-fn depth_room(dir: &Path, scene: &Path, extra: &[&str]) -> Value {
+/// `pptof depth --truth` on the sweep in `dir`, placed with `scene`, with `extra`: the JSON line.
+fn depth_in(dir: &Path, scene: &Path, extra: &[&str]) -> Value {
     let out = dir.join("out");
     let mut args = vec![
         "depth",
@@ -283,16 +270,16 @@ fn a_room_s_far_wall_is_never_taken_for_the_target() {
             .join(",")
     };
     let narrow = simulate_scene(tmp.path(), "narrow", &scene, &list(15.5, 0.6), 1);
-    let v = depth_room(&narrow, &scene, &[]);
+    let v = depth_in(&narrow, &scene, &[]);
     assert_eq!(v["validity"]["valid"], 0, "{v}");
     assert!(v["validity"]["ambiguous"].as_u64() > Some(20_000), "{v}");
     // Without the test the back wall's side lobe is valid, metres off (in z: 3.97 m).
-    let off = depth_room(&narrow, &scene, &["--ambiguity", "off"]);
+    let off = depth_in(&narrow, &scene, &["--ambiguity", "off"]);
     assert!(f(&off, "path_beyond_5crlb") > 0.3, "{off}");
     assert!(f(&off, "worst_abs_error_m") > 3.0, "{off}");
 
     let wide = simulate_scene(tmp.path(), "wide", &scene, &list(0.0, 3.0), 1);
-    let v = depth_room(&wide, &scene, &[]);
+    let v = depth_in(&wide, &scene, &[]);
     assert_eq!(f(&v, "unlit_valid"), 0.0, "{v}");
     assert!(v["validity"]["valid"].as_u64() > Some(120_000), "{v}");
     assert!(f(&v, "path_within_3crlb") >= 0.995, "{v}");
@@ -303,7 +290,7 @@ fn a_room_s_far_wall_is_never_taken_for_the_target() {
         n, 0,
         "{n} valid beyond the window, up to {far} ns, {bounds} bounds"
     );
-    let stated = depth_room(&wide, &scene, &["--surfaces-m", "0.3,6"]);
+    let stated = depth_in(&wide, &scene, &["--surfaces-m", "0.3,6"]);
     assert!(
         stated["validity"]["valid"].as_u64() > Some(145_000),
         "{stated}"
@@ -322,7 +309,7 @@ fn surfaces_just_past_the_window_hold_their_bound_and_farther_ones_are_not_valid
     let scene = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/scenes/room-2m.toml");
     let delays: Vec<String> = (0..16).map(|i| format!("{:.2}", 3.0 * i as f64)).collect();
     let dir = simulate_scene(tmp.path(), "wide", &scene, &delays.join(","), 1);
-    let v = depth_room(&dir, &scene, &["--surfaces-m", "0.3,6"]);
+    let v = depth_in(&dir, &scene, &["--surfaces-m", "0.3,6"]);
     assert_eq!(f(&v, "unlit_valid"), 0.0, "{v}");
     assert!(f(&v, "path_within_3crlb") >= 0.995, "{v}");
     assert_eq!(f(&v, "path_beyond_5crlb"), 0.0, "{v}");

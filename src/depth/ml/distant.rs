@@ -438,16 +438,12 @@ mod tests {
     }
 
     /// The test as the daemon runs it.
-    const TESTED: MlParams = MlParams {
-        offset: Offset::Free,
-        coarse_per_lobe: 8.0,
-        fine_per_lobe: 256.0,
-        false_alarm: 1e-6,
-        fit_false_alarm: None,
-        max_fine_points: 1 << 18,
-        distant_false_alarm: Some(1e-6),
-        distant_range_s: None,
-    };
+    fn tested() -> MlParams {
+        MlParams {
+            distant_false_alarm: Some(1e-6),
+            ..MlParams::default()
+        }
+    }
 
     fn valid(e: &[PixelEstimate]) -> usize {
         e.iter().filter(|e| e.validity.is_valid()).count()
@@ -460,7 +456,7 @@ mod tests {
     fn a_side_lobe_of_a_surface_beyond_a_narrow_window_is_never_valid() {
         let c = lobed();
         let delays: Vec<f64> = (0..16).map(|i| (17.5 + 0.6 * i as f64) * 1e-9).collect();
-        let with = MlPlan::new(&c, &delays, &TESTED).unwrap();
+        let with = MlPlan::new(&c, &delays, &tested()).unwrap();
         let without = MlPlan::new(&c, &delays, &MlParams::default()).unwrap();
         let beyond = 22e-9 + 19.6e-9;
         for (i, a) in [30.0, 100.0, 300.0, 1000.0, 3000.0].into_iter().enumerate() {
@@ -482,7 +478,7 @@ mod tests {
     fn a_wide_window_keeps_its_targets_and_refuses_the_surfaces_beyond_it() {
         let c = lobed();
         let delays: Vec<f64> = (0..16).map(|i| 3e-9 * i as f64).collect();
-        let plan = MlPlan::new(&c, &delays, &TESTED).unwrap();
+        let plan = MlPlan::new(&c, &delays, &tested()).unwrap();
         for (i, tau) in [5e-9, 12e-9, 22.5e-9, 31e-9, 40e-9].into_iter().enumerate() {
             let e = run(&plan, &c, &delays, tau, 300.0, 10 + i as u64);
             assert!(valid(&e) >= 1990, "tau {tau:e}: {} valid", valid(&e));
