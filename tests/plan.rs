@@ -63,8 +63,8 @@ fn quantile(sorted: &[f64], q: f64) -> f64 {
     sorted[((sorted.len() - 1) as f64 * q).round() as usize]
 }
 
-/// The worst-case plan: at most 100 raw frames (a uniform set over the same window needs
-/// more), loaded by the daemon as written; the daemon running it uses exactly its raw
+/// The worst-case plan (met by 90 % of frames): at most 120 raw frames (a uniform set over
+/// the same window needs more), loaded by the daemon as written; the daemon running it uses exactly its raw
 /// frames (none discarded), reports bench seconds within 5 % of raw frames / 5 fps, and its
 /// frames' valid pixels have p99 |z error| <= 20 mm and worst <= 25 mm.
 #[test]
@@ -76,7 +76,8 @@ fn a_worst_case_plan_holds_on_the_daemon_in_fewer_raw_frames() {
     let k = p["frames_per_delay"].as_u64().unwrap();
     let m = p["delays_ns"].as_array().unwrap().len() as u64;
     assert_eq!(raw, m * k);
-    assert!(raw <= 100, "{p}");
+    assert!(raw <= 120, "{p}");
+    assert_eq!(p["confidence"].as_f64(), Some(0.9), "{p}");
     assert!(p["predicted_max_m"].as_f64().unwrap() <= 0.020, "{p}");
     let uniform = p["uniform_raw_frames_for_target"].as_u64().unwrap();
     assert!(uniform > raw, "{p}");

@@ -9,7 +9,9 @@
 use super::{load_scene, CliError};
 use crate::daemon::sweeps;
 use crate::depth::noise::SensorNoise;
-use crate::depth::planner::{Limits, Plan, PlanError, Prediction, Problem, Quantile, MIN_DELAYS};
+use crate::depth::planner::{
+    Limits, Plan, PlanError, Prediction, Problem, Quantile, DEFAULT_CONFIDENCE, MIN_DELAYS,
+};
 use crate::device::delay::{DelayPs, DEFAULT_MAX_PS};
 use crate::io::whole::write_whole;
 use crate::study::population::{scene_planning, world_noise};
@@ -39,6 +41,10 @@ pub struct Args {
     /// pixels, the 99th percentile or the median.
     #[arg(long, value_enum, default_value_t = QuantileArg::Max)]
     quantile: QuantileArg,
+    /// With `--quantile max`: the share of frames whose worst pixel meets the target
+    /// (0.5 plans the median frame's worst error).
+    #[arg(long, default_value_t = DEFAULT_CONFIDENCE)]
+    confidence: f64,
     /// Most delays in the sweep.
     #[arg(long, default_value_t = 16)]
     max_delays: usize,
@@ -133,7 +139,7 @@ fn cheapest_uniform(
 /// The sweep file of `plan`, with a comment saying what it was planned for.
 fn sweep_file(a: &Args, plan: &Plan, q: Quantile, scene: &str) -> String {
     format!(
-        "# Planned by `pptof plan`: scene {scene}, z-depth {range} m, target {t} mm ({q}).\n\
+        "# Planned by `pptof plan`: scene {scene}, z-depth {range} m, target {t} mm ({q}{c}).\n\
          # Predicted |z error|: median {med:.2} mm, p99 {p99:.2} mm, max {max:.2} mm;\n\
          # {raw} raw frames, {secs:.1} s at {fps} fps.\n\
          [[sweep]]\n\
@@ -146,6 +152,10 @@ fn sweep_file(a: &Args, plan: &Plan, q: Quantile, scene: &str) -> String {
         range = a.range_m,
         t = a.target_mm,
         q = q.name(),
+        c = q.confidence().map_or(String::new(), |c| format!(
+            " in {:.0} % of frames",
+            c * 100.0
+        )),
         med = plan.predicted.median_m * 1e3,
         p99 = plan.predicted.p99_m * 1e3,
         max = plan.predicted.max_m * 1e3,
@@ -191,8 +201,22 @@ pub fn run(a: Args) -> Result<(), CliError> {
             a.max_frames_per_delay
         )));
     }
+    if !Quantile::valid_confidence(a.confidence) {
+        return Err(input(format!(
+            "--confidence {}: allowed: a share of frames above 0 and below 1, e.g. 0.9",
+            a.confidence
+        )));
+    }
+    if a.quantile != QuantileArg::Max && a.confidence != DEFAULT_CONFIDENCE {
+        return Err(input(format!(
+            "--confidence {} is for --quantile max: p99 and median are statistics of each frame",
+            a.confidence
+        )));
+    }
     let q = match a.quantile {
-        QuantileArg::Max => Quantile::Max,
+        QuantileArg::Max => Quantile::Max {
+            confidence: a.confidence,
+        },
         QuantileArg::P99 => Quantile::P99,
         QuantileArg::Median => Quantile::Median,
     };
@@ -233,7 +257,7 @@ pub fn run(a: Args) -> Result<(), CliError> {
         e => CliError::Failed(e.to_string()),
     })?;
     let uniform = Problem::uniform(plan.delays.len(), limits.window_ps);
-    let uniform_predicted = problem.predict(&uniform, plan.frames_per_delay);
+    let uniform_predicted = problem.predict(&uniform, plan.frames_per_delay, a.confidence);
     let cheapest = cheapest_uniform(&problem, limits.window_ps, target, q, &limits);
     if let Some(out) = &a.out {
         let text = sweep_file(&a, &plan, q, &scene_name);
@@ -243,11 +267,12 @@ pub fn run(a: Args) -> Result<(), CliError> {
             .map_err(|e| CliError::Failed(format!("cannot write {}: {e}", out.display())))?;
     }
     println!(
-        "{{\"quantile\": \"{}\", \"target_m\": {target}, \"pixels\": {}, \"window_ns\": [{}, {}], \
+        "{{\"quantile\": \"{}\", \"confidence\": {}, \"target_m\": {target}, \"pixels\": {}, \"window_ns\": [{}, {}], \
          \"delays_ns\": {}, \"frames_per_delay\": {}, \"raw_frames\": {}, \"bench_seconds\": {:.3}, {}, \
          \"uniform\": {{\"delays_ns\": {}, \"frames_per_delay\": {}, \"raw_frames\": {}, {}}}, \
          \"uniform_raw_frames_for_target\": {}}}",
         q.name(),
+        q.confidence().map_or("null".into(), |c| c.to_string()),
         planning.pixels,
         limits.window_ps.0 as f64 / 1e3,
         limits.window_ps.1 as f64 / 1e3,

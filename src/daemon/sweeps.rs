@@ -1,7 +1,8 @@
 //! Delay sweeps scripted in TOML (`config/sweeps/*.toml`): named sweeps with a scheme
 //! (uniform, random, sparse-ruler, explicit), a count, a window, frames per delay, the
 //! exposure and how often to repeat; or `scheme = "target"` with `target_mm`, `quantile`
-//! (max | p99 | median), `range_m` and the planner's limits (`max_delays` 16,
+//! (max | p99 | median), `confidence` (with max: the share of frames whose worst pixel
+//! meets the target, 0.9), `range_m` and the planner's limits (`max_delays` 16,
 //! `max_frames_per_delay` 100, `min_spacing_ns` 0.2) and `replan_above` (1.25: plan again
 //! when three frames in a row achieve worse than the target times this; 0 never), whose
 //! delays and frames per delay are planned when it starts (`super::target`). Every sweep is validated against the delayer's range
@@ -21,7 +22,7 @@
 //! ```
 
 use crate::depth::delay_set::{delay_set, DelaySetError, Scheme};
-use crate::depth::planner::Quantile;
+use crate::depth::planner::{Quantile, DEFAULT_CONFIDENCE};
 use crate::device::delay::DelayPs;
 use hw_sim::scene::locate;
 use serde::Deserialize;
@@ -63,6 +64,9 @@ pub struct SweepConfig {
     pub target_mm: Option<f64>,
     /// scheme = "target": which statistic of the |z error| (max | p99 | median).
     pub quantile: Option<String>,
+    /// scheme = "target", quantile = "max": the share of frames whose worst pixel meets
+    /// the target (0.9).
+    pub confidence: Option<f64>,
     /// scheme = "target": the z-depth range of interest, m.
     pub range_m: Option<[f64; 2]>,
     /// scheme = "target": the planner's limits.
@@ -331,11 +335,29 @@ fn target(s: &SweepConfig, bad: &dyn Fn(&str, String) -> SweepError) -> Result<T
         ));
     }
     let quantile = match s.quantile.as_deref().unwrap_or("max") {
-        "max" => Quantile::Max,
+        "max" => Quantile::Max {
+            confidence: s.confidence.unwrap_or(DEFAULT_CONFIDENCE),
+        },
         "p99" => Quantile::P99,
         "median" => Quantile::Median,
         q => return Err(bad("quantile", format!("{q:?}; allowed: max, p99, median"))),
     };
+    match (quantile.confidence(), s.confidence) {
+        (Some(c), _) if !Quantile::valid_confidence(c) => {
+            return Err(bad(
+                "confidence",
+                format!("{c}; allowed: a share of frames above 0 and below 1, e.g. 0.9"),
+            ))
+        }
+        (None, Some(_)) => {
+            return Err(bad(
+                "confidence",
+                "allowed only with quantile = \"max\": p99 and median are statistics of each frame"
+                    .into(),
+            ))
+        }
+        _ => {}
+    }
     let [near, far] = s.range_m.ok_or_else(|| {
         bad(
             "range_m",
@@ -439,6 +461,7 @@ pub fn parse(text: &str, path: &Path, max_ps: u32) -> Result<Vec<Sweep>, SweepEr
             for (k, present) in [
                 ("target_mm", s.target_mm.is_some()),
                 ("quantile", s.quantile.is_some()),
+                ("confidence", s.confidence.is_some()),
                 ("range_m", s.range_m.is_some()),
                 ("max_delays", s.max_delays.is_some()),
                 ("max_frames_per_delay", s.max_frames_per_delay.is_some()),

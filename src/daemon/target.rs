@@ -54,6 +54,7 @@ pub fn plan(
     let info = serde_json::json!({
         "target_mm": t.target_m * 1e3,
         "quantile": t.quantile.name(),
+        "confidence": t.quantile.confidence(),
         "range_m": [t.range_m.0, t.range_m.1],
         "delays_ns": plan.delays.iter().map(|d| d.0 as f64 / 1e3).collect::<Vec<_>>(),
         "frames_per_delay": plan.frames_per_delay,

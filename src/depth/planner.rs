@@ -17,8 +17,9 @@
 //! factors h_i = c (sigma_i / a_i) |dz/dpath|_i, and the predicted quantile of |z error|
 //! is q(D, K) = G(D) Q(h) / sqrt(K), where G(D) is the worst g over the taus of the range
 //! and Q(h) the quantile of |N(0, h_i^2)| over the pixels: for `p99` the x with
-//! mean_i P(|e_i| > x) = 0.01, for `median` 0.5, and for `max` the median of the largest
-//! of the pixels' errors, sum_i ln(1 - P(|e_i| > x)) = ln(1/2).
+//! mean_i P(|e_i| > x) = 0.01, for `median` 0.5, and for `max` the error the largest of
+//! the pixels' errors stays within in a stated fraction c of frames (the confidence,
+//! default 0.9), sum_i ln(1 - P(|e_i| > x)) = ln c.
 //!
 //! **The search.** For each M from [`MIN_DELAYS`] to the limit, a coordinate descent on
 //! the delayer's grid (a 50 ps scan, then 10 ps) minimises G(D) with the delays at least
@@ -43,22 +44,48 @@ pub const MAX_SAMPLES: usize = 20_000;
 /// requires of any sweep.
 pub const MIN_DELAYS: usize = 4;
 
+/// The share of frames whose worst pixel a `max` plan keeps within its target, unless
+/// stated.
+pub const DEFAULT_CONFIDENCE: f64 = 0.9;
+
 /// Which statistic of the scene's |z error| the target bounds.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Quantile {
-    /// The largest error over the scene's pixels (its median over noise draws).
-    Max,
+    /// The largest error over the scene's pixels, met by a fraction `confidence` of frames
+    /// (0 < confidence < 1; 0.5 is the median of a frame's worst error).
+    Max {
+        confidence: f64,
+    },
     P99,
     Median,
 }
 
 impl Quantile {
+    /// The largest error, met by [`DEFAULT_CONFIDENCE`] of frames.
+    pub const MAX: Quantile = Quantile::Max {
+        confidence: DEFAULT_CONFIDENCE,
+    };
+
     pub fn name(self) -> &'static str {
         match self {
-            Quantile::Max => "max",
+            Quantile::Max { .. } => "max",
             Quantile::P99 => "p99",
             Quantile::Median => "median",
         }
+    }
+
+    /// The share of frames the target holds for: `max`'s confidence; p99 and median are
+    /// statistics over the pixels of each frame and have none (`None`).
+    pub fn confidence(self) -> Option<f64> {
+        match self {
+            Quantile::Max { confidence } => Some(confidence),
+            _ => None,
+        }
+    }
+
+    /// A confidence is a probability strictly between 0 and 1.
+    pub fn valid_confidence(c: f64) -> bool {
+        c.is_finite() && 0.0 < c && c < 1.0
     }
 }
 
@@ -135,12 +162,12 @@ impl Population {
         let exceed = |x: f64, h: f64| (2.0 * normal_tail(x / h)).min(1.0);
         let excess = |x: f64| -> f64 {
             match q {
-                Quantile::Max => {
+                Quantile::Max { confidence } => {
                     self.factors
                         .iter()
                         .map(|&h| w * (-exceed(x, h)).ln_1p())
                         .sum::<f64>()
-                        + std::f64::consts::LN_2
+                        - confidence.ln()
                 }
                 Quantile::P99 => {
                     self.factors.iter().map(|&h| w * exceed(x, h)).sum::<f64>() - 0.01 * n
@@ -150,13 +177,13 @@ impl Population {
                 }
             }
         };
-        // Max: the excess rises from ln 2 - inf to ln 2 as x grows; the others fall.
+        // Max: the excess rises from -inf to -ln c > 0 as x grows; the others fall.
         let (mut lo, mut hi) = (0.0, hmax * 40.0);
         for _ in 0..100 {
             let mid = 0.5 * (lo + hi);
             let e = excess(mid);
             let above = match q {
-                Quantile::Max => e < 0.0,
+                Quantile::Max { .. } => e < 0.0,
                 _ => e > 0.0,
             };
             if above {
@@ -193,7 +220,7 @@ pub struct Prediction {
 impl Prediction {
     pub fn get(&self, q: Quantile) -> f64 {
         match q {
-            Quantile::Max => self.max_m,
+            Quantile::Max { .. } => self.max_m,
             Quantile::P99 => self.p99_m,
             Quantile::Median => self.median_m,
         }
@@ -245,14 +272,17 @@ impl Problem<'_> {
         worst
     }
 
-    /// The predicted errors of `delays` with `frames` frames per delay.
-    pub fn predict(&self, delays: &[DelayPs], frames: usize) -> Prediction {
+    /// The predicted errors of `delays` with `frames` frames per delay, the max one met by
+    /// a fraction `confidence` of frames.
+    pub fn predict(&self, delays: &[DelayPs], frames: usize, confidence: f64) -> Prediction {
         let ds: Vec<f64> = delays.iter().map(|d| d.seconds()).collect();
         let g = self.worst_bound(&ds) / (frames.max(1) as f64).sqrt();
         Prediction {
             median_m: g * self.population.quantile_factor(Quantile::Median),
             p99_m: g * self.population.quantile_factor(Quantile::P99),
-            max_m: g * self.population.quantile_factor(Quantile::Max),
+            max_m: g * self
+                .population
+                .quantile_factor(Quantile::Max { confidence }),
         }
     }
 
@@ -273,6 +303,14 @@ impl Problem<'_> {
         if self.population.is_empty() {
             return Err(PlanError::EmptyPopulation);
         }
+        let confidence = match q.confidence() {
+            Some(c) if !Quantile::valid_confidence(c) => {
+                return Err(PlanError::Input(format!(
+                    "confidence {c}: allowed: a share of frames above 0 and below 1"
+                )))
+            }
+            c => c.unwrap_or(DEFAULT_CONFIDENCE),
+        };
         let qf = self.population.quantile_factor(q);
         let (lo, hi) = limits.window_ps;
         let spacing = limits.min_spacing_ps.max(STEP_PS);
@@ -302,7 +340,7 @@ impl Problem<'_> {
             };
             if best.as_ref().is_none_or(|b| m * k < b.raw_frames()) {
                 best = Some(Plan {
-                    predicted: self.predict(&set, k),
+                    predicted: self.predict(&set, k, confidence),
                     delays: set,
                     frames_per_delay: k,
                 });

@@ -12,7 +12,7 @@ use super::progress::Progress;
 use super::Size;
 use crate::depth::delay_set::{delay_set, Scheme};
 use crate::depth::placement::Placement;
-use crate::depth::planner::{Limits, Quantile};
+use crate::depth::planner::{Limits, Quantile, DEFAULT_CONFIDENCE};
 use crate::depth::reference::ReferenceCurve;
 use crate::depth::Validity;
 use crate::device::delay::DelayPs;
@@ -113,7 +113,7 @@ pub fn run(out: &Path, size: Size, seed: u64) -> Result<String, OutputError> {
         min_spacing_ps: 200,
     };
     let plan = problem
-        .plan(TARGET, Quantile::Max, &limits)
+        .plan(TARGET, Quantile::MAX, &limits)
         .map_err(|e| err(out, e))?;
     let raw = plan.raw_frames();
     let mut sets: Vec<(String, Vec<DelayPs>, usize)> =
@@ -132,7 +132,7 @@ pub fn run(out: &Path, size: Size, seed: u64) -> Result<String, OutputError> {
     let mut progress = Progress::new("plan", sets.len());
     let mut measured_series: Vec<Series> = Vec::new();
     for (name, delays, k) in &sets {
-        let predicted = problem.predict(delays, *k);
+        let predicted = problem.predict(delays, *k, DEFAULT_CONFIDENCE);
         let (p99, worst) = measure(&world, &planning.reference, &placement, delays, *k, seed);
         let ns: Vec<String> = delays
             .iter()
@@ -174,7 +174,7 @@ pub fn run(out: &Path, size: Size, seed: u64) -> Result<String, OutputError> {
         Scale::Linear,
     )?;
     csv.write(&out.join("plan.csv"))?;
-    let planned = problem.predict(&plan.delays, plan.frames_per_delay);
+    let planned = problem.predict(&plan.delays, plan.frames_per_delay, DEFAULT_CONFIDENCE);
     Ok(format!(
         "# plan: the sweep planner\n\nThe simulated LiFiMAX Boehler bench (its sensor's gain and noise), \
          z-depth 0.24-0.28 m, target {} mm worst |z error|. The plan: {} delays x {} frames = {raw} raw \

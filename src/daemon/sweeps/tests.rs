@@ -95,7 +95,7 @@ fn target_sweeps_parse_and_their_keys_are_checked() {
         s[0].target,
         Some(Target {
             target_m: 0.02,
-            quantile: Quantile::Max,
+            quantile: Quantile::MAX,
             range_m: (0.24, 0.28),
             max_delays: 16,
             max_frames_per_delay: 100,
@@ -117,6 +117,26 @@ fn target_sweeps_parse_and_their_keys_are_checked() {
     assert!(
         e.contains("t.toml:6") && e.contains("allowed: max, p99, median"),
         "{e}"
+    );
+    let e = err(format!("{t}confidence = 1.0\n"));
+    assert!(
+        e.contains("t.toml:6") && e.contains("`confidence`") && e.contains("below 1"),
+        "{e}"
+    );
+    let e = err(format!("{t}quantile = \"p99\"\nconfidence = 0.95\n"));
+    assert!(
+        e.contains("t.toml:7") && e.contains("only with quantile = \"max\""),
+        "{e}"
+    );
+    let c = parse(
+        &format!("{t}confidence = 0.99\n"),
+        Path::new("t.toml"),
+        DEFAULT_MAX_PS,
+    )
+    .unwrap();
+    assert_eq!(
+        c[0].target.as_ref().unwrap().quantile,
+        Quantile::Max { confidence: 0.99 }
     );
     let e = err(t.replace("[0.24, 0.28]", "[0.28, 0.24]"));
     assert!(

@@ -23,7 +23,7 @@ fn limits(window_ps: (u32, u32)) -> Limits {
 }
 
 /// Q(h) for n equal pixels against the closed forms: the median and p99 of |N(0, 1)|, and
-/// the median of the largest of n, (1 - 2 Q(x))^n = 1/2.
+/// the quantile c of the largest of n, (1 - 2 Q(x))^n = c, at c = 0.5 and the default 0.9.
 #[test]
 fn the_quantile_factors_are_those_of_the_normal() {
     let pop = Population::new(
@@ -34,13 +34,17 @@ fn the_quantile_factors_are_those_of_the_normal() {
     );
     assert!((pop.quantile_factor(Quantile::Median) - 0.674_49).abs() < 1e-4);
     assert!((pop.quantile_factor(Quantile::P99) - 2.575_83).abs() < 1e-4);
-    let x = pop.quantile_factor(Quantile::Max);
-    let p = (1.0 - 2.0 * normal_tail(x)).powi(1000);
+    let half = pop.quantile_factor(Quantile::Max { confidence: 0.5 });
+    let p = (1.0 - 2.0 * normal_tail(half)).powi(1000);
     assert!((p - 0.5).abs() < 1e-6, "{p}");
+    let x = pop.quantile_factor(Quantile::MAX);
+    let p = (1.0 - 2.0 * normal_tail(x)).powi(1000);
+    assert!((p - 0.9).abs() < 1e-6, "{p}");
+    assert!(x > half);
     // Weighted: 10 entries standing for 100 pixels each are 1000 pixels.
     let w = Population::new(&[1.0; 10], &[1.0 / SPEED_OF_LIGHT; 10], &[1.0; 10], 100.0);
     assert_eq!(w.pixels(), 1000.0);
-    assert!((w.quantile_factor(Quantile::Max) - x).abs() < 1e-9);
+    assert!((w.quantile_factor(Quantile::MAX) - x).abs() < 1e-9);
     // Dark pixels (a = 0), NaN noise and zero factors are left out.
     let mixed = Population::new(
         &[0.0, 1.0, f64::NAN, 1.0],
@@ -71,7 +75,7 @@ fn predictions_match_the_estimator_at_the_worst_tau() {
     };
     let delays = Problem::uniform(5, window);
     let k = 4;
-    let predicted = problem.predict(&delays, k);
+    let predicted = problem.predict(&delays, k, 0.5);
     let ds: Vec<f64> = delays.iter().map(|d| d.seconds()).collect();
     let worst = taus
         .iter()
@@ -120,12 +124,12 @@ fn a_plan_is_the_cheapest_that_meets_the_target() {
         population: &pop,
         taus,
     };
-    for q in [Quantile::Max, Quantile::P99, Quantile::Median] {
+    for q in [Quantile::MAX, Quantile::P99, Quantile::Median] {
         let target = 0.002;
         let p = problem.plan(target, q, &limits(window)).unwrap();
         assert!(p.predicted.get(q) <= target, "{q:?}: {p:?}");
         if p.frames_per_delay > 1 {
-            let fewer = problem.predict(&p.delays, p.frames_per_delay - 1);
+            let fewer = problem.predict(&p.delays, p.frames_per_delay - 1, DEFAULT_CONFIDENCE);
             assert!(fewer.get(q) > target, "{q:?}: {p:?}");
         }
         let ps: Vec<u32> = p.delays.iter().map(|d| d.0).collect();
@@ -161,7 +165,7 @@ fn what_cannot_be_planned_is_refused_with_the_reason() {
         taus: taus.clone(),
     };
     assert_eq!(
-        p.plan(0.01, Quantile::Max, &limits(window)),
+        p.plan(0.01, Quantile::MAX, &limits(window)),
         Err(PlanError::EmptyPopulation)
     );
     let pop = Population::new(&[1.0], &[0.05], &[0.5], 1.0);
@@ -175,20 +179,93 @@ fn what_cannot_be_planned_is_refused_with_the_reason() {
         ..limits(window)
     };
     assert!(matches!(
-        p.plan(0.01, Quantile::Max, &narrow),
+        p.plan(0.01, Quantile::MAX, &narrow),
         Err(PlanError::WindowTooNarrow { .. })
     ));
     let few = Limits {
         max_frames_per_delay: 2,
         ..limits(window)
     };
-    let e = p.plan(1e-6, Quantile::Max, &few).unwrap_err();
+    let e = p.plan(1e-6, Quantile::MAX, &few).unwrap_err();
     assert!(matches!(e, PlanError::Unreachable { .. }), "{e}");
     assert!(e.to_string().contains("best:"), "{e}");
     for bad in [0.0, -1.0, f64::NAN, f64::INFINITY] {
         assert!(matches!(
-            p.plan(bad, Quantile::Max, &limits(window)),
+            p.plan(bad, Quantile::MAX, &limits(window)),
             Err(PlanError::Input(_))
         ));
     }
+    for bad in [0.0, 1.0, -0.5, 1.5, f64::NAN] {
+        let e = p
+            .plan(0.01, Quantile::Max { confidence: bad }, &limits(window))
+            .unwrap_err();
+        assert!(
+            matches!(&e, PlanError::Input(m) if m.contains("confidence")),
+            "{bad}: {e}"
+        );
+    }
+}
+
+/// `max` at a confidence c is met by that share of frames: 400 frames of 500 pixels of two
+/// brightnesses at the range's worst tau through the ML estimator, each frame's worst
+/// |z error| against the predicted max. At c = 0.9 the share of frames within it is
+/// 0.9 +- 4 binomial standard deviations (0.06), at c = 0.5 it is 0.5 +- 0.1, and the 0.9
+/// prediction exceeds the 0.5 one.
+#[test]
+fn a_max_plan_is_met_by_its_confidence_of_frames() {
+    let (r, window, taus) = setting();
+    let n = 500;
+    // Bright enough that the estimator is efficient: at 4x this noise the frames' worst
+    // errors have heavier tails than the bound's Gaussian (the threshold effect; 0.71 and
+    // 0.24 of frames within the 0.9 and 0.5 predictions), which the planner does not model.
+    let kinds = [(1.0, 0.005), (3.0, 0.0075)];
+    let amp: Vec<f64> = (0..n).map(|i| kinds[i % 2].0).collect();
+    let sig: Vec<f64> = (0..n).map(|i| kinds[i % 2].1).collect();
+    let dz = 0.5;
+    let pop = Population::new(&amp, &sig, &vec![dz; n], 1.0);
+    let problem = Problem {
+        reference: &r,
+        population: &pop,
+        taus: taus.clone(),
+    };
+    let delays = Problem::uniform(6, window);
+    let ds: Vec<f64> = delays.iter().map(|d| d.seconds()).collect();
+    let bound = |t: f64| crlb_tau(&r, &ds, t, 1.0, 1.0, Offset::Free).unwrap();
+    let worst = taus
+        .iter()
+        .copied()
+        .max_by(|a, b| bound(*a).total_cmp(&bound(*b)))
+        .unwrap();
+    let at_90 = problem.predict(&delays, 1, 0.9).max_m;
+    let at_50 = problem.predict(&delays, 1, 0.5).max_m;
+    assert!(at_90 > at_50, "{at_90} vs {at_50}");
+    let plan = MlPlan::new(&r, &ds, &MlParams::default()).unwrap();
+    let mut work = vec![0.0; plan.scratch_len()];
+    let mut rng = Rng::new(29);
+    let mut m = vec![0.0; ds.len()];
+    let frames = 400;
+    let (mut within_90, mut within_50) = (0, 0);
+    for _ in 0..frames {
+        let mut frame_worst = 0.0f64;
+        for i in 0..n {
+            for (mj, &s) in m.iter_mut().zip(&ds) {
+                *mj = amp[i] * r.eval(s - worst) + 0.3 + sig[i] * rng.normal();
+            }
+            let e = plan.estimate(&m, Some(sig[i]), &mut work);
+            assert!(e.validity.is_valid(), "{:?}", e.validity);
+            frame_worst = frame_worst.max(((e.path_m - worst * SPEED_OF_LIGHT) * dz).abs());
+        }
+        within_90 += usize::from(frame_worst <= at_90);
+        within_50 += usize::from(frame_worst <= at_50);
+    }
+    let share_90 = within_90 as f64 / frames as f64;
+    let share_50 = within_50 as f64 / frames as f64;
+    assert!(
+        (share_90 - 0.9).abs() <= 0.06,
+        "{share_90} of frames within {at_90}"
+    );
+    assert!(
+        (share_50 - 0.5).abs() <= 0.1,
+        "{share_50} of frames within {at_50}"
+    );
 }
