@@ -8,7 +8,7 @@ class PptofError(Exception):
 
 class DaemonError(PptofError):
     """The daemon refused a request; ``kind`` and ``message`` are the daemon's own (for
-    example ``unknown_sweep``, ``invalid_sweep``, ``busy``, ``cannot_plan``)."""
+    example ``unknown_sweep``, ``invalid_sweep``, ``busy``, ``cannot_plan``, ``uncalibrated``)."""
 
     def __init__(self, command: str, kind: str, message: str) -> None:
         super().__init__(f"pptofd refused `{command}` ({kind}): {message}")

@@ -39,10 +39,17 @@ fn main() {
     if let Some(p) = &args.check_config {
         let checked = Config::load(p)
             .map_err(|e| e.to_string())
-            .and_then(|c| daemon::check(&c).map_err(|e| e.to_string()));
+            .and_then(|c| daemon::check(&c).map(|()| c).map_err(|e| e.to_string()));
         match checked {
-            Ok(()) => {
-                println!("{}: ok", p.display());
+            Ok(c) => {
+                match c.calibration.reference.as_ref().filter(|r| !r.exists()) {
+                    Some(r) => println!(
+                        "{}: ok; it starts {}",
+                        p.display(),
+                        daemon::calibration::uncalibrated_note(r)
+                    ),
+                    None => println!("{}: ok", p.display()),
+                }
                 return;
             }
             Err(e) => {

@@ -33,7 +33,6 @@ impl Pool {
 pub fn spawn(
     n: usize,
     priority: u8,
-    stage: Arc<Stage>,
     input: Receiver<ToStage>,
     free: Sender<RawSweep>,
     shared: Arc<Shared>,
@@ -41,19 +40,14 @@ pub fn spawn(
 ) -> std::io::Result<Vec<std::thread::JoinHandle<()>>> {
     (0..n)
         .map(|k| {
-            let (stage, input, free, shared, out) = (
-                stage.clone(),
-                input.clone(),
-                free.clone(),
-                shared.clone(),
-                out.clone(),
-            );
+            let (input, free, shared, out) =
+                (input.clone(), free.clone(), shared.clone(), out.clone());
             std::thread::Builder::new()
                 .name(format!("pptof-depth-{k}"))
                 .spawn(move || {
                     scheduling(priority, &shared);
                     let end = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-                        work(&stage, input, free, &shared, out)
+                        work(input, free, &shared, out)
                     }));
                     // The hand-off closes when the acquisition ends (a shutdown); any other
                     // end is a thread lost.
@@ -87,22 +81,39 @@ fn scheduling(priority: u8, shared: &Shared) {
     }
 }
 
+/// The worker of the stage in the calibration slot now: `held` kept while its generation
+/// is current, made anew when a calibration swapped the stage; `None` while uncalibrated.
+fn current_worker<'a>(
+    shared: &Shared,
+    held: &'a mut Option<(u64, Worker)>,
+) -> Option<&'a mut Worker> {
+    let current = shared.calibration.get()?;
+    let stage = current.stage.clone()?;
+    if held.as_ref().is_none_or(|(g, _)| *g != current.generation) {
+        *held = Some((current.generation, Worker::new(stage)));
+    }
+    held.as_mut().map(|(_, w)| w)
+}
+
 /// The worker's loop until the hand-off closes. A panic while a sweep is estimated is
 /// caught: a counted fault with its message (state `faulted` until the next frame), the
-/// sweep lost (counted as a stage error), the worker and its frame made anew.
+/// sweep lost (counted as a stage error), the worker and its frame made anew. While the
+/// daemon is uncalibrated, sweeps are counted (`sweeps_uncalibrated`) and returned.
 fn work(
-    stage: &Arc<Stage>,
     input: Receiver<ToStage>,
     free: Sender<RawSweep>,
     shared: &Shared,
     out: broadcast::Sender<Arc<DepthOutput>>,
 ) {
-    let mut worker = Worker::new(stage.clone());
+    let mut held: Option<(u64, Worker)> = None;
     let mut pool = Pool::default();
     for job in input.iter() {
         let h = match job {
             ToStage::Sweep(h) => h,
             ToStage::Prepare(delays, size) => {
+                let Some(worker) = current_worker(shared, &mut held) else {
+                    continue;
+                };
                 // The first sweep's output frame, sized now.
                 let mut frame = pool.take();
                 if let Some(f) = Arc::get_mut(&mut frame) {
@@ -115,6 +126,11 @@ fn work(
                 continue;
             }
         };
+        let Some(worker) = current_worker(shared, &mut held) else {
+            shared.counters.uncalibrated.fetch_add(1, Ordering::Relaxed);
+            let _ = free.send(h.raw);
+            continue;
+        };
         if shared.frame_subscribers.load(Ordering::Relaxed) == 0 {
             // Nobody reads depth frames: nothing is estimated (raw subscribers and
             // recorders had the sweep already), and the status counts it.
@@ -125,6 +141,7 @@ fn work(
             let _ = free.send(h.raw);
             continue;
         }
+        let stage = worker.stage().clone();
         let mut frame = pool.take();
         let f = Arc::get_mut(&mut frame).expect("a pooled frame is unshared");
         let processed = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
@@ -135,7 +152,7 @@ fn work(
             Err(payload) => {
                 shared.counters.stage_errors.fetch_add(1, Ordering::Relaxed);
                 shared.thread_panicked(DaemonThread::Depth, &panic_message(&*payload));
-                worker = Worker::new(stage.clone());
+                held = None;
                 let _ = free.send(h.raw);
                 continue;
             }
@@ -153,7 +170,7 @@ fn work(
                     client: 0,
                 };
                 shared.live().latencies.estimate.push(f.estimate_ms);
-                mark_plan(stage, shared, f);
+                mark_plan(&stage, shared, f);
                 // No receiver is not an error: nobody is subscribed.
                 shared.frame_ring.send(&c.client_drops, || {
                     let _ = out.send(frame.clone());

@@ -9,6 +9,7 @@
 
 pub mod acquire;
 mod bench;
+pub mod calibration;
 pub mod config;
 pub mod depth;
 pub mod groups;
@@ -181,6 +182,9 @@ fn serve<C: Camera + 'static>(
         cfg.camera.exposure_us,
     );
     shared.camera_info = setup.camera_info.clone();
+    shared.calibration.reference = cfg.calibration.reference.clone();
+    shared.calibration.fixed_offset_m = cfg.calibration.depth_offset_m;
+    shared.calibration.replace(setup, stage);
     shared.frame_ring = lag::Ring::new(cfg.daemon.client_queue);
     shared.raw_ring = lag::Ring::new(cfg.daemon.client_queue);
     *shared.library.get_mut().expect("fresh") = library;
@@ -241,7 +245,6 @@ fn serve<C: Camera + 'static>(
     let workers = depth::spawn(
         cfg.depth.workers,
         cfg.depth.realtime_priority,
-        stage.clone(),
         stage_rx,
         free_tx,
         shared.clone(),
@@ -256,13 +259,11 @@ fn serve<C: Camera + 'static>(
         control: control_tx.clone(),
         frames: frames_tx,
         raw: raw_tx,
-        setup,
         max_clients: cfg.daemon.max_clients,
         budget: prepare::budget(cfg),
         idle: std::time::Duration::from_secs_f64(cfg.daemon.idle_timeout_s),
         frame_rate_hz: cfg.camera.frame_rate_hz,
         window_s: window,
-        stage: stage.clone(),
     });
     let notifier = opts.notifier.clone();
     let frame_timeout = Duration::from_millis(cfg.camera.frame_timeout_ms);

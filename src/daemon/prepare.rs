@@ -15,7 +15,8 @@ use std::sync::Arc;
 /// What a start has ready before its threads run.
 pub(super) struct Prepared {
     pub setup: Setup,
-    pub stage: Arc<Stage>,
+    /// None: uncalibrated (`[calibration] reference` not written yet).
+    pub stage: Option<Arc<Stage>>,
     /// Sample delays of interest (s), from `[depth] range_m`.
     pub window: Option<(f64, f64)>,
     /// The sweeps of `[sweeps] file` by name.
@@ -36,10 +37,20 @@ pub(super) fn prepare(
     let t = std::time::Instant::now();
     let setup = stage_setup(cfg, world, lens)?;
     let t_setup = t.elapsed();
-    let stage = Arc::new(Stage::new(setup.clone())?);
+    let stage = match &cfg.calibration.reference {
+        Some(p) if setup.reference.is_empty() => {
+            tracing::warn!(
+                "{}; depth is refused until then, raw sweeps and recording run",
+                super::calibration::uncalibrated_note(p)
+            );
+            None
+        }
+        _ => Some(Arc::new(Stage::new(setup.clone())?)),
+    };
     tracing::info!(
-        "depth stage: reference of {} rows in {:.0} ms, stage in {:.0} ms; noise: {}",
+        "depth stage: reference of {} rows (d_o {:.4} m) in {:.0} ms, stage in {:.0} ms; noise: {}",
         setup.reference.len(),
+        setup.depth_offset_m,
         t_setup.as_secs_f64() * 1e3,
         (t.elapsed() - t_setup).as_secs_f64() * 1e3,
         match &setup.noise {
@@ -50,7 +61,12 @@ pub(super) fn prepare(
             None => "each pixel's residual".into(),
         }
     );
-    let window = window_of_interest(cfg, &stage);
+    let window = stage.as_ref().and_then(|s| window_of_interest(cfg, s));
+    if stage.is_none() && cfg.depth.range_m.is_some() {
+        tracing::warn!(
+            "[depth] range_m: not applied while uncalibrated (the delays that see it follow              from the reference); it applies from the next start once calibrated"
+        );
+    }
     let (library, first) = read_sweeps(cfg, max_ps)?;
     let planned_later = |s: &sweeps::Sweep| {
         s.target.is_some().then(|| {

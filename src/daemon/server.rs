@@ -25,7 +25,6 @@ pub struct Ctx {
     pub control: Sender<Control>,
     pub frames: broadcast::Sender<Arc<DepthOutput>>,
     pub raw: broadcast::Sender<Arc<Handoff>>,
-    pub setup: Setup,
     pub max_clients: usize,
     /// The memory a sweep loaded through the socket must fit.
     pub budget: super::sweeps::Budget,
@@ -35,8 +34,22 @@ pub struct Ctx {
     pub frame_rate_hz: f64,
     /// The sample delays that can see the depth range of interest (s), if one is set.
     pub window_s: Option<(f64, f64)>,
-    /// The depth stage (its reference and geometry plan target sweeps).
-    pub stage: Arc<crate::stage::Stage>,
+}
+
+impl Ctx {
+    /// The depth stage's setup now (its reference empty while uncalibrated).
+    pub fn setup(&self) -> Setup {
+        self.shared
+            .calibration
+            .get()
+            .map(|c| c.setup.clone())
+            .expect("the daemon serves once its stage is prepared")
+    }
+
+    /// The depth stage now; `None` while uncalibrated.
+    pub fn stage(&self) -> Option<Arc<crate::stage::Stage>> {
+        self.shared.calibration.get().and_then(|c| c.stage.clone())
+    }
 }
 
 /// What a client subscribed to.
@@ -178,7 +191,7 @@ async fn client(stream: UnixStream, ctx: Arc<Ctx>, mut stop: watch::Receiver<boo
                     let (rx, lag) = ctx.shared.raw_ring.subscribe(|| ctx.raw.subscribe());
                     raws = Some(rx);
                     raw_lag = Some(lag);
-                    let setup = wire::encode(Kind::Setup, &ctx.setup, &[]);
+                    let setup = wire::encode(Kind::Setup, &ctx.setup(), &[]);
                     ok = wr.write_all(&setup).await.is_ok();
                 } else if !new.raw {
                     raws = None;
@@ -429,7 +442,7 @@ async fn read_loop(
                     .counters
                     .bad_messages
                     .fetch_add(1, Ordering::Relaxed);
-                error(id, "bad_request", format!("{e}; commands: status, start, stop, load_sweep, set_exposure, subscribe, unsubscribe, setup"))
+                error(id, "bad_request", format!("{e}; commands: status, start, stop, load_sweep, set_exposure, subscribe, unsubscribe, setup, set_reference"))
             }
         };
         if replies.send(reply_bytes(&reply)).await.is_err() {
@@ -534,6 +547,10 @@ fn handle(ctx: &Ctx, req: Request, subs: &watch::Sender<Sub>) -> Reply {
                 if let Some(e) = raw.then(|| raw_too_large(ctx)).flatten() {
                     return error(id, "too_large", e);
                 }
+                if wanted.iter().any(|&w| w) && ctx.stage().is_none() {
+                    let why = shared.calibration_status().note.unwrap_or_default();
+                    return error(id, "uncalibrated", why);
+                }
                 let _ = subs.send(Sub { wanted, raw });
                 ok(id, Some(serde_json::json!({ "outputs": outputs })))
             }
@@ -545,8 +562,16 @@ fn handle(ctx: &Ctx, req: Request, subs: &watch::Sender<Sub>) -> Reply {
         }
         Command::Setup => ok(
             id,
-            Some(serde_json::to_value(&ctx.setup).expect("setup serialises")),
+            Some(serde_json::to_value(ctx.setup()).expect("setup serialises")),
         ),
+        Command::SetReference {
+            reference,
+            depth_offset_m,
+        } => tokio::task::block_in_place(|| {
+            super::calibration::take(&shared.calibration, &reference, depth_offset_m)
+                .map(|r| ok(id, Some(r)))
+                .unwrap_or_else(|(kind, e)| error(id, kind, e))
+        }),
     }
 }
 

@@ -1,6 +1,7 @@
 //! The depth stage's setup from the config: the reference curve (calibrated, or the
-//! simulated world's own), the bench geometry, the estimator; and the sample delays that
-//! can see the configured depth range (scene economy).
+//! simulated world's own; none yet where the configured file does not exist: the daemon
+//! starts uncalibrated, `super::calibration`), the bench geometry, the estimator; and the
+//! sample delays that can see the configured depth range (scene economy).
 
 use super::config::{AmbiguityTest, Config, EstimatorName, MixedTest, OffsetMode};
 use super::DaemonError;
@@ -8,13 +9,15 @@ use crate::depth::reference::{correlation_rows, default_lag_grid};
 use crate::io::npy::Dtype;
 use crate::stage::{mask_runs, Setup, Stage, StageEstimator};
 
-/// The stage's setup from the config (and the simulated world's own curve on the sim).
+/// The stage's setup from the config (and the simulated world's own curve on the sim); its
+/// reference is empty where `[calibration] reference` names a file not written yet.
 pub(super) fn stage_setup(
     cfg: &Config,
     world: Option<&hw_sim::world::World>,
     lens: Option<&crate::device::lens::Lens>,
 ) -> Result<Setup, DaemonError> {
     let reference: Vec<[f64; 2]> = match (&cfg.calibration.reference, world) {
+        (Some(p), _) if !p.exists() => Vec::new(),
         (Some(p), _) => {
             let a = crate::io::npy::read(p)
                 .map_err(|e| DaemonError::Setup(format!("[calibration] reference {e}")))?;
@@ -65,7 +68,13 @@ pub(super) fn stage_setup(
         zero_offset: cfg.depth.offset == OffsetMode::Zero,
         reference,
         scene_toml,
-        depth_offset_m: cfg.calibration.depth_offset_m.unwrap_or(scene_d_o),
+        depth_offset_m: match (cfg.calibration.depth_offset_m, &cfg.calibration.reference) {
+            (Some(d_o), _) => d_o,
+            (None, Some(p)) if p.exists() => super::calibration::read_offset(p)
+                .map_err(|e| DaemonError::Setup(format!("[calibration] reference's d_o {e}")))?
+                .unwrap_or(scene_d_o),
+            _ => scene_d_o,
+        },
         threads: cfg.depth.threads,
         noise: cfg.noise_model,
         false_alarm: cfg.depth.false_alarm,

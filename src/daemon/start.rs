@@ -40,8 +40,12 @@ pub(super) fn start(
                         .unwrap_or_else(|p| p.into_inner())
                         .clone();
                     // Planning takes about a second: off the reactor's turn.
+                    let Some(stage) = ctx.stage() else {
+                        let why = shared.calibration_status().note.unwrap_or_default();
+                        return error(id, "cannot_plan", why);
+                    };
                     let planned = tokio::task::block_in_place(|| {
-                        super::target::plan(&ctx.stage, last.as_deref(), &s, t)
+                        super::target::plan(&stage, last.as_deref(), &s, t)
                     });
                     match planned {
                         Ok((s, info)) => (s, Some(info)),

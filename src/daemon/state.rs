@@ -32,6 +32,8 @@ pub struct Counters {
     pub depth_frames: AtomicU64,
     /// Sweeps not estimated because no client subscribed to a depth output.
     pub not_estimated: AtomicU64,
+    /// Sweeps not estimated because the daemon has no reference curve yet.
+    pub uncalibrated: AtomicU64,
     /// Target sweeps planned again because their frames fell short.
     pub replans: AtomicU64,
     /// Depth frames (or raw sweeps) lost by slow clients, summed over clients.
@@ -66,6 +68,9 @@ pub struct CounterSnapshot {
     /// Sweeps not estimated: no client subscribed to a depth output.
     #[serde(default)]
     pub sweeps_not_estimated: u64,
+    /// Sweeps not estimated because the daemon had no reference curve yet.
+    #[serde(default)]
+    pub sweeps_uncalibrated: u64,
     /// Target sweeps planned again because their frames fell short of the plan.
     #[serde(default)]
     pub replans: u64,
@@ -90,6 +95,7 @@ impl Counters {
             stage_errors: g(&self.stage_errors),
             depth_frames: g(&self.depth_frames),
             sweeps_not_estimated: g(&self.not_estimated),
+            sweeps_uncalibrated: g(&self.uncalibrated),
             replans: g(&self.replans),
             client_drops: g(&self.client_drops),
             faults: g(&self.faults),
@@ -272,6 +278,8 @@ pub struct Shared {
     /// positions (losses counted when they happen).
     pub frame_ring: super::lag::Ring,
     pub raw_ring: super::lag::Ring,
+    /// The depth stage and its setup, swapped when a calibration arrives.
+    pub calibration: super::calibration::Slot,
 }
 
 impl Shared {
@@ -307,7 +315,13 @@ impl Shared {
             raw_subscribers: AtomicUsize::new(0),
             heartbeat_ms: AtomicU64::new(0),
             thread_ended: AtomicBool::new(false),
+            calibration: Default::default(),
         }
+    }
+
+    /// What the status says of the calibration now.
+    pub fn calibration_status(&self) -> super::calibration::CalibrationStatus {
+        super::calibration::status(&self.calibration)
     }
 
     pub fn live(&self) -> std::sync::MutexGuard<'_, Live> {
@@ -427,6 +441,7 @@ impl Shared {
             depth_scheduling: l.depth_scheduling.clone(),
             plan: l.plan.clone(),
             camera_info: self.camera_info.clone(),
+            calibration: self.calibration_status(),
         }
     }
 }
@@ -466,4 +481,7 @@ pub struct Status {
     /// The camera's intrinsics in ROS camera_info form (absent without a scene file).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub camera_info: Option<crate::depth::intrinsics::CameraInfo>,
+    /// Whether depth can be estimated: the reference in use, or why there is none.
+    #[serde(default)]
+    pub calibration: super::calibration::CalibrationStatus,
 }

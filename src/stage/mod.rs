@@ -337,6 +337,11 @@ pub struct Worker {
 }
 
 impl Worker {
+    /// The stage this worker runs.
+    pub fn stage(&self) -> &Arc<Stage> {
+        &self.stage
+    }
+
     pub fn new(stage: Arc<Stage>) -> Worker {
         Worker {
             stage,

@@ -87,6 +87,7 @@ fn signal(child: &std::process::Child, sig: &str) {
     assert!(ok.success());
 }
 
+mod calibrate;
 mod config;
 mod depth;
 mod faults;

@@ -9,7 +9,7 @@ use std::ffi::{c_char, CString};
 
 /// Royale's callback state is one slot per process (its callback has no user pointer), so
 /// one daemon at a time in this test process may hold a Royale camera.
-static ONE_CAMERA: std::sync::Mutex<()> = std::sync::Mutex::new(());
+pub(crate) static ONE_CAMERA: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
 #[test]
 fn the_royale_backend_serves_depth_within_its_bounds_and_recovers_from_a_disconnect() {

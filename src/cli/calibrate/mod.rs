@@ -8,6 +8,11 @@
 //! d_o and the pixels used. The sweep should be dark-room (no ambient light) and cover the
 //! correlation peak.
 //!
+//! `pptof calibrate --live --plane SCENE.toml` does the same through the daemon (see
+//! [`live`]): it runs the calibration sweep, calibrates from it and hands the curve and d_o
+//! to the daemon, which writes them where its config says and estimates with them from
+//! the next sweep on, without a restart.
+//!
 //! `pptof calibrate noise` measures the sensor's noise model instead (see [`noise`]).
 
 use super::{ensure_dir, CliError};
@@ -17,6 +22,7 @@ use hw_sim::primitives::first_hit;
 use hw_sim::scene::SceneConfig;
 use std::path::PathBuf;
 
+mod live;
 mod noise;
 
 #[derive(Debug, clap::Args)]
@@ -25,8 +31,29 @@ pub struct Args {
     #[command(subcommand)]
     what: Option<What>,
     /// Directory with sweep.npy, intensity.npy and delays.npy of a sweep over the plane.
-    #[arg(long = "in", required = true)]
+    #[arg(long = "in", required_unless_present = "live", conflicts_with = "live")]
     input: Option<PathBuf>,
+    /// Through the running daemon instead of files: run its calibration sweep over the
+    /// plane, calibrate, and hand the curve and d_o to the daemon (which writes them to its
+    /// `[calibration] reference` and uses them from the next sweep on).
+    #[arg(long)]
+    live: bool,
+    /// With --live: the delays, START,WIDTH,COUNT in ns (uniform, on the delayer's 10 ps
+    /// grid), run as sweeps of at most 40 delays so each fits the daemon's memory budget
+    /// with a raw subscriber.
+    #[arg(long, default_value = "0,50,201", requires = "live")]
+    delays_ns: String,
+    /// With --live: raw frames averaged at each delay.
+    #[arg(long, default_value_t = 4, requires = "live")]
+    frames_per_delay: usize,
+    /// With --live: a sweep of the daemon's to run whole instead of --delays-ns.
+    #[arg(long, requires = "live", conflicts_with = "delays_ns")]
+    sweep: Option<String>,
+    /// With --live: give up when the sweep has not arrived after this long, s.
+    #[arg(long, default_value_t = 300.0, requires = "live")]
+    timeout: f64,
+    #[command(flatten)]
+    socket: super::live::SocketArg,
     /// Scene file describing the bench and the plane (its camera, emitter and objects).
     #[arg(long, required = true)]
     plane: Option<PathBuf>,
@@ -36,8 +63,8 @@ pub struct Args {
     /// A + B range of usable samples, DN: darker or brighter (saturated) pixels are skipped.
     #[arg(long, num_args = 2, default_values_t = [100.0, 8062.0])]
     sum_range: Vec<f64>,
-    /// Output directory for reference.npy.
-    #[arg(long, required = true)]
+    /// Output directory for reference.npy (and reference.toml, its d_o).
+    #[arg(long, required_unless_present = "live", conflicts_with = "live")]
     out: Option<PathBuf>,
 }
 
@@ -62,6 +89,16 @@ struct Reference {
 pub fn run(a: Args) -> Result<(), CliError> {
     match a.what {
         Some(What::Noise(n)) => noise::run(n),
+        None if a.live => live::run(live::Live {
+            plane: a.plane.expect("required by clap"),
+            bin_ps: a.bin_ps,
+            sum_range: (a.sum_range[0], a.sum_range[1]),
+            delays_ns: a.delays_ns,
+            frames_per_delay: a.frames_per_delay,
+            sweep: a.sweep,
+            timeout: a.timeout,
+            socket: a.socket,
+        }),
         None => reference(Reference {
             input: a.input.expect("required by clap"),
             plane: a.plane.expect("required by clap"),
@@ -106,25 +143,8 @@ fn reference(a: Reference) -> Result<(), CliError> {
     }
     super::depth::check_delays(&delays.data)
         .map_err(|e| input(format!("{}: {e}", a.input.join("delays.npy").display())))?;
-    let scene = SceneConfig::load(&a.plane)?;
-    if (scene.camera.width, scene.camera.height) != (w, h) {
-        return Err(input(format!(
-            "{}: the camera is {}x{} but the sweep is {w}x{h}",
-            a.plane.display(),
-            scene.camera.width,
-            scene.camera.height
-        )));
-    }
-    let cam = scene.camera();
-    let objects = scene.primitives();
-    let e = scene.emitter.position_m;
-    let paths: Vec<f64> = (0..h)
-        .flat_map(|row| (0..w).map(move |col| (row, col)))
-        .map(|(row, col)| {
-            let ray = cam.ray(col, row);
-            first_hit(&objects, &ray).map_or(f64::NAN, |hit| (e - ray.at(hit.t)).norm() + hit.t)
-        })
-        .collect();
+    let scene = load_plane(&a.plane, (w, h))?;
+    let paths = plane_paths(&scene);
     let cal = calibrate(
         &sweep.data,
         &sum.data,
@@ -142,7 +162,9 @@ fn reference(a: Reference) -> Result<(), CliError> {
         .zip(cal.reference.values())
         .flat_map(|(&x, &y)| [x, y])
         .collect();
-    npy::write_f64(&a.out.join("reference.npy"), &[rows.len() / 2, 2], &rows)?;
+    let pairs: Vec<[f64; 2]> = rows.chunks_exact(2).map(|r| [r[0], r[1]]).collect();
+    crate::daemon::calibration::write(&a.out.join("reference.npy"), &pairs, cal.depth_offset_m)
+        .map_err(CliError::Failed)?;
     println!(
         "{{\"depth_offset_m\": {:.6}, \"pixels_used\": {}, \"reference_rows\": {}}}",
         cal.depth_offset_m,
@@ -150,4 +172,34 @@ fn reference(a: Reference) -> Result<(), CliError> {
         rows.len() / 2
     );
     Ok(())
+}
+
+/// The plane's scene file, its camera checked against the sweep's `w` x `h`.
+fn load_plane(path: &std::path::Path, (w, h): (usize, usize)) -> Result<SceneConfig, CliError> {
+    let scene = SceneConfig::load(path)?;
+    if (scene.camera.width, scene.camera.height) != (w, h) {
+        return Err(CliError::Input(format!(
+            "{}: the camera is {}x{} but the sweep is {w}x{h}",
+            path.display(),
+            scene.camera.width,
+            scene.camera.height
+        )));
+    }
+    Ok(scene)
+}
+
+/// Every pixel's geometric path over the plane, |E - T| + |T - R| (m, d_o excluded; NaN
+/// where its ray meets nothing).
+fn plane_paths(scene: &SceneConfig) -> Vec<f64> {
+    let cam = scene.camera();
+    let objects = scene.primitives();
+    let e = scene.emitter.position_m;
+    let (w, h) = (scene.camera.width, scene.camera.height);
+    (0..h)
+        .flat_map(|row| (0..w).map(move |col| (row, col)))
+        .map(|(row, col)| {
+            let ray = cam.ray(col, row);
+            first_hit(&objects, &ray).map_or(f64::NAN, |hit| (e - ray.at(hit.t)).norm() + hit.t)
+        })
+        .collect()
 }

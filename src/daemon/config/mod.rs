@@ -490,7 +490,16 @@ impl Check<'_> {
             _ => Ok(()),
         };
         file_exists("scene", "file", &c.scene.file)?;
-        file_exists("calibration", "reference", &c.calibration.reference)?;
+        if let Some(p) = &c.calibration.reference {
+            calibration::check_reference(p).map_err(|allowed| {
+                self.fail(
+                    "calibration",
+                    "reference",
+                    format!("{:?}", p.display().to_string()),
+                    allowed,
+                )
+            })?;
+        }
         file_exists("sweeps", "file", &c.sweeps.file)?;
         if k.backend == Backend::Royale {
             c.royale
@@ -580,6 +589,7 @@ impl Check<'_> {
 /// The config `--print-default-config` prints: every key, with its default and meaning.
 pub const DEFAULT_CONFIG: &str = include_str!("../../../config/pptofd.toml");
 
+mod calibration;
 mod depth;
 mod royale;
 mod sensor;

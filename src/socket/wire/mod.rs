@@ -443,6 +443,13 @@ pub enum Command {
     Unsubscribe,
     /// The depth stage's setup: estimator, reference curve, bench geometry.
     Setup,
+    /// A calibration measured over a plane (`pptof calibrate --live`): the reference curve
+    /// as [lag s, value] rows and the depth offset d_o, m. Written to the config's
+    /// `[calibration] reference` and taken by the depth stage without a restart.
+    SetReference {
+        reference: Vec<[f64; 2]>,
+        depth_offset_m: f64,
+    },
 }
 
 /// A request: an id chosen by the client, echoed in the reply, and the command.
@@ -470,6 +477,7 @@ impl Request {
             "start" => &["sweep"],
             "load_sweep" => &["toml", "file"],
             "set_exposure" => &["exposure_us"],
+            "set_reference" => &["reference", "depth_offset_m"],
             "subscribe" => &["outputs"],
             _ => &[],
         };

@@ -1,0 +1,234 @@
+//! A lab bench from no reference to calibrated depth, through the lab path: the Royale
+//! backend on the simulated libroyale (no `[sim]`), its `[calibration] reference` not
+//! written yet. The daemon starts uncalibrated (depth refused with the reason, raw sweeps
+//! run), `pptof calibrate --live` calibrates over the plane the camera sees and hands the
+//! curve to the daemon, which serves depth within its bounds without a restart and starts
+//! calibrated from the files it wrote.
+
+use super::royale::ONE_CAMERA;
+use super::*;
+
+/// The small bench's scene with its star and backdrop replaced by one plane 25 cm in front
+/// of the camera, tilted 17 degrees about the vertical (so its pixels' paths spread over
+/// the lag and fill in the curve between delays).
+fn plane_scene(dir: &Path) -> String {
+    let scene = std::fs::read_to_string(dir.join("scene.toml")).unwrap();
+    let head = &scene[..scene.find("[[object]]").unwrap()];
+    format!(
+        "{head}[[object]]\nkind = \"plane\"\npoint_m = [0.07, 0.215, 0.85]\n\
+         normal = [0.3, 0.0, -1.0]\nreflectivity = 0.8\n"
+    )
+}
+
+fn pptof(args: &[&str]) -> std::process::Output {
+    std::process::Command::new(env!("CARGO_BIN_EXE_pptof"))
+        .args(args)
+        .output()
+        .unwrap()
+}
+
+#[test]
+fn an_uncalibrated_bench_calibrates_live_and_serves_depth_within_its_bounds() {
+    let _one = ONE_CAMERA.lock().unwrap_or_else(|p| p.into_inner());
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = bench::royale_bench_files(dir.path());
+    std::fs::write(dir.path().join("scene.toml"), plane_scene(dir.path())).unwrap();
+    std::fs::create_dir(dir.path().join("state")).unwrap();
+    let text = std::fs::read_to_string(&cfg).unwrap();
+    assert!(text.contains("reference = \"reference.npy\""));
+    std::fs::write(
+        &cfg,
+        text.replace(
+            "reference = \"reference.npy\"",
+            "reference = \"state/reference.npy\"",
+        )
+        .replace("start = \"small-16\"", "start = \"\""),
+    )
+    .unwrap();
+    let reference = dir.path().join("state/reference.npy");
+
+    // Uncalibrated: it starts, says why depth is refused, and refuses depth with it.
+    let d = spawn_file(&cfg);
+    let mut c = Client::connect(&d.socket).unwrap();
+    let s = c.status().unwrap();
+    assert_eq!(s.backend, "royale");
+    assert!(!s.calibration.calibrated, "{:?}", s.calibration);
+    let note = s.calibration.note.clone().unwrap();
+    assert!(
+        note.contains("state/reference.npy") && note.contains("pptof calibrate --live"),
+        "{note}"
+    );
+    match c.subscribe(&["depth"]) {
+        Err(ClientError::Refused { kind, message, .. }) => {
+            assert_eq!(kind, "uncalibrated");
+            assert!(message.contains("pptof calibrate --live"), "{message}");
+        }
+        other => panic!("depth while uncalibrated: {other:?}"),
+    }
+    drop(c);
+
+    // The calibration, as a lab runs it.
+    let out = pptof(&[
+        "calibrate",
+        "--live",
+        "--plane",
+        dir.path().join("scene.toml").to_str().unwrap(),
+        "--socket",
+        d.socket.to_str().unwrap(),
+    ]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    assert!(stderr.contains("calibration sweep 6/6"), "{stderr}");
+    let line: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    println!("calibrate --live: {line}");
+    assert_eq!(line["sweeps"], 6);
+    assert_eq!(line["delays"], 201);
+    assert_eq!(line["pixels_used"], 80 * 30, "{line}");
+    let world = truth(dir.path());
+    let scene_d_o = hw_sim::scene::SceneConfig::load(&dir.path().join("scene.toml"))
+        .unwrap()
+        .scene
+        .depth_offset_m;
+    // The calibrated curve peaks at zero lag, so its d_o is the scene's plus c times the
+    // model curve's peak lag.
+    let x_m = world.correlation.table(-5e-9, 1e-12, 10_001).peak_lag();
+    let expect = scene_d_o + x_m * hw_sim::units::SPEED_OF_LIGHT;
+    let d_o = line["depth_offset_m"].as_f64().unwrap();
+    assert!((d_o - expect).abs() < 0.002, "d_o {d_o} vs {expect}");
+    assert!(reference.is_file() && dir.path().join("state/reference.toml").is_file());
+    let rows = line["daemon"]["rows"].as_u64().unwrap() as usize;
+    assert!(rows >= 100, "{line}");
+
+    // Calibrated without a restart: depth within its bounds.
+    let mut c = Client::connect(&d.socket).unwrap();
+    let s = c.status().unwrap();
+    assert!(s.calibration.calibrated, "{:?}", s.calibration);
+    assert_eq!(s.calibration.rows, rows);
+    assert_eq!(s.counters.sweeps_uncalibrated, 6);
+    c.subscribe(&ALL).unwrap();
+    c.request(
+        Command::Start {
+            sweep: Some("small-16".into()),
+        },
+        T,
+    )
+    .unwrap();
+    let (mut judged, mut within, mut lit, mut lit_valid, mut unlit_valid) = (0, 0, 0, 0, 0);
+    let mut errors = Vec::new();
+    let mut frames = 0;
+    while frames < 2 {
+        let f = c.next_frame(T).unwrap();
+        if f.header.sweep != "small-16" {
+            continue;
+        }
+        frames += 1;
+        let path = f.f32s("path").unwrap().unwrap();
+        let crlb = f.f32s("crlb").unwrap().unwrap();
+        let v = f.validity().unwrap().unwrap();
+        for i in 0..path.len() {
+            let valid = v[i] == Validity::Valid as u8;
+            let is_lit = world.pixels.signal_e[i] > 0.0;
+            lit += is_lit as usize;
+            lit_valid += (is_lit && valid) as usize;
+            unlit_valid += (!is_lit && valid) as usize;
+            if valid && world.pixels.hit[i] {
+                judged += 1;
+                // Paths less each curve's own d_o: the calibrated curve's lag origin differs
+                // from the model's by x_m, and its d_o by c x_m.
+                let e = ((path[i] as f64 - d_o) - (world.pixels.truth_path_m[i] - scene_d_o)).abs();
+                errors.push(e);
+                within += (e <= 3.0 * crlb[i] as f64) as usize;
+            }
+        }
+    }
+    errors.sort_by(f64::total_cmp);
+    println!(
+        "calibrated frames: {lit_valid} of {lit} lit valid, {within} of {judged} within 3 CRLB, \
+         median |path error| {:.2} mm",
+        errors[errors.len() / 2] * 1e3
+    );
+    assert_eq!(unlit_valid, 0);
+    assert!(
+        lit_valid as f64 >= 0.98 * lit as f64,
+        "{lit_valid} of {lit}"
+    );
+    assert!(
+        within as f64 >= 0.97 * judged as f64,
+        "{within} of {judged} within 3 CRLB"
+    );
+    drop(c);
+    d.shutdown().unwrap();
+
+    // And the next start is calibrated from what was written.
+    let d = spawn_file(&cfg);
+    let mut c = Client::connect(&d.socket).unwrap();
+    let s = c.status().unwrap();
+    assert!(s.calibration.calibrated, "{:?}", s.calibration);
+    assert_eq!(s.calibration.rows, rows);
+    assert!((s.calibration.depth_offset_m - d_o).abs() < 1e-12);
+    drop(c);
+    d.shutdown().unwrap();
+}
+
+/// `set_reference` refuses what the stage could not use and changes nothing: a curve with
+/// lags out of order, a d_o that is not finite, and a daemon with nowhere to write one.
+#[test]
+fn a_bad_calibration_is_refused_and_nothing_changes() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = spawn(dir.path(), "");
+    let mut c = Client::connect(&d.socket).unwrap();
+    let before = c.setup().unwrap();
+    let good: Vec<[f64; 2]> = (0..16)
+        .map(|i| [i as f64 * 1e-9, (i as f64 * 0.3).cos()])
+        .collect();
+    let mut swapped = good.clone();
+    swapped.swap(3, 4);
+    for (rows, d_o, words) in [
+        (swapped, 6.0, "reference"),
+        (good.clone(), f64::MAX, "depth_offset_m"),
+    ] {
+        match c.request(
+            Command::SetReference {
+                reference: rows,
+                depth_offset_m: d_o,
+            },
+            T,
+        ) {
+            Err(ClientError::Refused { kind, message, .. }) => {
+                assert_eq!(kind, "bad_request");
+                assert!(message.contains(words), "{message}");
+            }
+            other => panic!("{words}: {other:?}"),
+        }
+    }
+    assert_eq!(c.setup().unwrap(), before);
+    let written = std::fs::read(dir.path().join("reference.npy")).unwrap();
+    // A daemon on the simulated world's own curve (no reference file) has nowhere to
+    // write one.
+    let dir2 = tempfile::tempdir().unwrap();
+    let cfg = bench_files(dir2.path(), "");
+    let text = std::fs::read_to_string(&cfg).unwrap();
+    std::fs::write(&cfg, text.replace("reference = \"reference.npy\"\n", "")).unwrap();
+    let d2 = spawn_file(&cfg);
+    let mut c2 = Client::connect(&d2.socket).unwrap();
+    match c2.request(
+        Command::SetReference {
+            reference: good,
+            depth_offset_m: 6.0,
+        },
+        T,
+    ) {
+        Err(ClientError::Refused { kind, message, .. }) => {
+            assert_eq!(kind, "bad_request");
+            assert!(message.contains("nowhere"), "{message}");
+        }
+        other => panic!("{other:?}"),
+    }
+    assert_eq!(
+        std::fs::read(dir.path().join("reference.npy")).unwrap(),
+        written
+    );
+    drop((c, c2));
+    d.shutdown().unwrap();
+    d2.shutdown().unwrap();
+}
