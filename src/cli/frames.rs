@@ -226,17 +226,11 @@ fn from_frame(f: &Frame) -> Result<Outputs, CliError> {
     })
 }
 
+/// The daemon's placement: its scene, with the camera's own lens where it has one.
 fn placement_of(setup: &Setup) -> Result<Option<Placement>, CliError> {
-    match &setup.scene_toml {
-        Some(text) => {
-            let cfg = hw_sim::scene::SceneConfig::parse(text, Path::new("the daemon's scene"))?;
-            Ok(Some(Placement::from_scene(
-                &cfg,
-                Some(setup.depth_offset_m),
-            )))
-        }
-        None => Ok(None),
-    }
+    setup
+        .placement()
+        .map_err(|e| CliError::Failed(format!("the daemon's scene: {e}")))
 }
 
 /// An error saying what to do when the daemon runs no sweep (so no frame will come).

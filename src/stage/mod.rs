@@ -90,6 +90,25 @@ pub struct Setup {
     pub lens: Option<crate::device::lens::Lens>,
 }
 
+impl Setup {
+    /// The bench geometry the stage places depth with: the scene's, its pinhole replaced by
+    /// the camera's own lens where the camera reported one (Royale's), d_o the setup's.
+    /// Clients that place a frame (grab, replay) take it from here too, so their clouds and
+    /// camera_info are the daemon's. `None` without a scene file.
+    pub fn placement(&self) -> Result<Option<Placement>, String> {
+        let Some(text) = &self.scene_toml else {
+            return Ok(None);
+        };
+        let cfg = hw_sim::scene::SceneConfig::parse(text, std::path::Path::new("setup scene"))
+            .map_err(|e| e.to_string())?;
+        let p = Placement::from_scene(&cfg, Some(self.depth_offset_m));
+        Ok(Some(match &self.lens {
+            Some(lens) => p.with_lens(lens),
+            None => p,
+        }))
+    }
+}
+
 /// A mask (true: needed) as alternating run lengths, the first of needed pixels.
 pub fn mask_runs(needed: &[bool]) -> Vec<u32> {
     let mut runs = Vec::new();
@@ -163,19 +182,7 @@ impl Stage {
         let rows: Vec<f64> = setup.reference.iter().flatten().copied().collect();
         let reference =
             ReferenceCurve::from_rows(&rows).map_err(|e| StageError::Reference(e.to_string()))?;
-        let placement = match &setup.scene_toml {
-            Some(text) => {
-                let cfg =
-                    hw_sim::scene::SceneConfig::parse(text, std::path::Path::new("setup scene"))
-                        .map_err(|e| StageError::Scene(e.to_string()))?;
-                let p = Placement::from_scene(&cfg, Some(setup.depth_offset_m));
-                Some(match &setup.lens {
-                    Some(lens) => p.with_lens(lens),
-                    None => p,
-                })
-            }
-            None => None,
-        };
+        let placement = setup.placement().map_err(StageError::Scene)?;
         let needed = setup.mask_runs.as_deref().map(mask_from_runs);
         if let (Some(m), Some(p)) = (&needed, &placement) {
             if m.len() != p.width * p.height {

@@ -126,3 +126,98 @@ fn royale_settings_the_camera_cannot_run_are_refused_at_start() {
         assert!(e.contains("pptofd.toml:") && e.contains(words), "{what}: {e}");
     }
 }
+
+/// Sets a knob of the simulated libroyale and puts it back to 0 when dropped, so a failed
+/// test leaves the next one the scene's own lens.
+struct Knob {
+    set: unsafe extern "C" fn(*const c_char, i64) -> u32,
+    key: CString,
+    _lib: libloading::Library,
+}
+
+impl Knob {
+    fn set(key: &str, value: i64) -> Knob {
+        // SAFETY: the simulated library's own knob, with the C type it exports; the daemon
+        // in this process loads the same library (one copy, so one state).
+        let lib = unsafe { libloading::Library::new(bench::royale_library()) }.unwrap();
+        let set = *unsafe {
+            lib.get::<unsafe extern "C" fn(*const c_char, i64) -> u32>(b"pptof_sim_royale_set")
+        }
+        .unwrap();
+        let key = CString::new(key).unwrap();
+        assert_eq!(unsafe { set(key.as_ptr(), value) }, 0);
+        Knob {
+            set,
+            key,
+            _lib: lib,
+        }
+    }
+}
+
+impl Drop for Knob {
+    fn drop(&mut self) {
+        // SAFETY: as in `set`; the library is still loaded (held in `_lib`).
+        unsafe { (self.set)(self.key.as_ptr(), 0) };
+    }
+}
+
+/// A camera whose lens is not the scene's pinhole (its principal point 1.0 px right and
+/// 0.5 px down of the scene's): the status, `pptof grab`'s camera_info.yaml and a replay of
+/// a recording all carry the camera's lens, and each cloud is the reprojection of its
+/// depth image through that camera_info within 1e-6 m.
+#[test]
+fn grab_and_replay_write_the_camera_s_own_lens_and_their_clouds_reproject_from_it() {
+    let _one = ONE_CAMERA.lock().unwrap_or_else(|p| p.into_inner());
+    let _x = Knob::set("principal_x_mpx", 1000);
+    let _y = Knob::set("principal_y_mpx", 500);
+    let dir = tempfile::tempdir().unwrap();
+    let d = spawn_file(&royale_bench_files(dir.path()));
+    let scene = hw_sim::scene::SceneConfig::load(&dir.path().join("scene.toml")).unwrap();
+    let pinhole = pptof::depth::intrinsics::CameraInfo::from_scene(&scene);
+    let info = Client::connect(&d.socket)
+        .unwrap()
+        .status()
+        .unwrap()
+        .camera_info
+        .unwrap();
+    let (cx, cy) = (info.camera_matrix[2], info.camera_matrix[5]);
+    assert!(
+        (cx - pinhole.camera_matrix[2] - 1.0).abs() < 1e-4,
+        "{info:?}"
+    );
+    assert!(
+        (cy - pinhole.camera_matrix[5] - 0.5).abs() < 1e-4,
+        "{info:?}"
+    );
+    let socket = d.socket.clone();
+    let run = |args: &[&str]| {
+        let o = std::process::Command::new(env!("CARGO_BIN_EXE_pptof"))
+            .args(args)
+            .env("PPTOF_SOCKET", &socket)
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    };
+    let grab = dir.path().join("grab");
+    let rec = dir.path().join("s.pptof");
+    run(&["grab", "-n", "2", "--out", grab.to_str().unwrap()]);
+    run(&["record", "-n", "2", "--out", rec.to_str().unwrap()]);
+    d.shutdown().unwrap();
+    let replay = dir.path().join("replay");
+    run(&[
+        "replay",
+        rec.to_str().unwrap(),
+        "--out",
+        replay.to_str().unwrap(),
+    ]);
+    for out in [&grab, &replay] {
+        let yaml = std::fs::read_to_string(out.join("camera_info.yaml")).unwrap();
+        let k = super::outputs::yaml_matrix(&yaml, "camera_matrix");
+        assert!(
+            (k[2] - cx).abs() < 1e-9 && (k[5] - cy).abs() < 1e-9,
+            "{}: {k:?} vs the camera's cx {cx}, cy {cy}",
+            out.display()
+        );
+        super::outputs::cloud_is_the_reprojection_of_the_depth(out, 2);
+    }
+}

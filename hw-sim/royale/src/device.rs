@@ -142,7 +142,8 @@ pub extern "C" fn royale_camera_device_get_max_sensor_height_v220(cam: u64, h: *
     })
 }
 
-/// The scene camera's pinhole in pixels, no distortion (two zero radial terms).
+/// The scene camera's pinhole in pixels, no distortion (two zero radial terms), its
+/// principal point moved by the `principal_*_mpx` knobs.
 #[no_mangle]
 pub extern "C" fn royale_camera_device_get_lens_parameters_v210(
     cam: u64,
@@ -156,14 +157,15 @@ pub extern "C" fn royale_camera_device_get_lens_parameters_v210(
             return abi::INVALID_VALUE;
         }
         let cam = &a.world.camera;
+        let (dx, dy) = crate::principal_offset_px();
         let radial = Box::into_raw(vec![0.0f32; 2].into_boxed_slice()) as *mut f32;
         // SAFETY: the caller's struct, checked non-null.
         unsafe {
             *out = abi::LensParameters {
                 // Pixel centres at integers from 0 (the scene counts pixel edges).
                 principal_point: abi::PairFloat {
-                    first: (cam.principal_point.0 - 0.5) as f32,
-                    second: (cam.principal_point.1 - 0.5) as f32,
+                    first: (cam.principal_point.0 - 0.5 + dx) as f32,
+                    second: (cam.principal_point.1 - 0.5 + dy) as f32,
                 },
                 focal_length: abi::PairFloat {
                     first: (cam.focal_length / cam.pitch.0) as f32,

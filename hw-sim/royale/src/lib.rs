@@ -11,7 +11,10 @@
 //! - use cases `MODE_9_5FPS` (nine raw frames, the internal reference) and
 //!   `PPTOF_EXTREF_5FPS` (two raw frames: tap A, then tap B, against the external reference
 //!   the delayer drives); exposure 10..=10000 us, frame rates 1..=45;
-//! - lens parameters from the scene's pinhole (no distortion);
+//! - lens parameters from the scene's pinhole (no distortion), or a calibration that
+//!   differs from it (`pptof_sim_royale_set("principal_x_mpx", N)` and `principal_y_mpx`
+//!   move the principal point it reports by N thousandths of a pixel: a camera whose lens
+//!   is not the scene's);
 //! - frames rendered by the world at the delay the host's delay line held when each
 //!   exposure began, delivered to the extended data listener on a capture thread of its own,
 //!   at the frame rate;
@@ -158,10 +161,31 @@ pub extern "C" fn pptof_sim_royale_attach(
     }
 }
 
-/// The simulation's knobs: `disconnect` (1 unplugs every camera), `reconnect`.
+/// How far the reported principal point is from the scene's, thousandths of a pixel.
+static PRINCIPAL_OFFSET_MPX: [std::sync::atomic::AtomicI64; 2] = [
+    std::sync::atomic::AtomicI64::new(0),
+    std::sync::atomic::AtomicI64::new(0),
+];
+
+/// The reported principal point's offset from the scene's, pixels.
+pub(crate) fn principal_offset_px() -> (f64, f64) {
+    let g = |k: usize| PRINCIPAL_OFFSET_MPX[k].load(Ordering::SeqCst) as f64 * 1e-3;
+    (g(0), g(1))
+}
+
+/// The simulation's knobs: `disconnect` (1 unplugs every camera), `reconnect`,
+/// `principal_x_mpx` and `principal_y_mpx` (the lens it reports from then on).
 #[no_mangle]
-pub extern "C" fn pptof_sim_royale_set(key: *const c_char, _value: i64) -> Status {
+pub extern "C" fn pptof_sim_royale_set(key: *const c_char, value: i64) -> Status {
     match text(key).as_deref() {
+        Some("principal_x_mpx") => {
+            PRINCIPAL_OFFSET_MPX[0].store(value, Ordering::SeqCst);
+            abi::SUCCESS
+        }
+        Some("principal_y_mpx") => {
+            PRINCIPAL_OFFSET_MPX[1].store(value, Ordering::SeqCst);
+            abi::SUCCESS
+        }
         Some("disconnect") => {
             CONNECTED.store(false, Ordering::SeqCst);
             let mut s = state();
