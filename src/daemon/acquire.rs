@@ -281,6 +281,9 @@ impl<C: Camera> AcqLoop<C> {
             l.sweep = Some(sweep.name.clone());
             l.delays_ps = delays.iter().map(|d| d.0).collect();
             l.exposure_us = exposure;
+            // A new start (or exposure) is judged again by its first depth frame.
+            l.judged_sweep = None;
+            l.sweep_note = None;
         }
         // The server refuses such a sweep before it gets here; a sweep that still does is
         // a fault, never a silent start.

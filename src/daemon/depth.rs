@@ -171,6 +171,7 @@ fn work(
                 };
                 shared.live().latencies.estimate.push(f.estimate_ms);
                 mark_plan(&stage, shared, f);
+                judge_first_frame(shared, f);
                 // No receiver is not an error: nobody is subscribed.
                 shared.frame_ring.send(&c.client_drops, || {
                     let _ = out.send(frame.clone());
@@ -186,6 +187,20 @@ fn work(
         }
         pool.0.push(frame);
         let _ = free.send(h.raw);
+    }
+}
+
+/// The first depth frame of each sweep run: a note in the log and the status when it
+/// leaves almost no pixel valid (`super::judge`), cleared when a sweep's first frame does.
+fn judge_first_frame(shared: &Shared, f: &DepthOutput) {
+    let mut live = shared.live();
+    if live.judged_sweep.as_deref() == Some(f.sweep.as_str()) {
+        return;
+    }
+    live.judged_sweep = Some(f.sweep.clone());
+    live.sweep_note = super::judge::first_frame_note(&f.sweep, &f.validity);
+    if let Some(note) = &live.sweep_note {
+        tracing::warn!("{note}");
     }
 }
 

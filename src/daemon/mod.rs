@@ -13,6 +13,7 @@ pub mod calibration;
 pub mod config;
 pub mod depth;
 pub mod groups;
+pub mod judge;
 pub mod lag;
 mod listen;
 pub mod logging;

@@ -201,6 +201,10 @@ pub struct Live {
     /// The thread whose panic the state shows as `faulted`, until it works again (the
     /// acquisition: a sweep started; the depth stage: a frame made).
     pub thread_fault: Option<DaemonThread>,
+    /// The sweep whose first depth frame was judged last (`super::judge`), and what it
+    /// said of the sweep when it left almost no pixel valid.
+    pub judged_sweep: Option<String>,
+    pub sweep_note: Option<String>,
 }
 
 /// The daemon's supervised threads.
@@ -300,6 +304,8 @@ impl Shared {
                 depth_scheduling: "ordinary".into(),
                 plan: None,
                 thread_fault: None,
+                judged_sweep: None,
+                sweep_note: None,
             }),
             library: Mutex::new(BTreeMap::new()),
             last_frame: Mutex::new(None),
@@ -442,6 +448,7 @@ impl Shared {
             plan: l.plan.clone(),
             camera_info: self.camera_info.clone(),
             calibration: self.calibration_status(),
+            sweep_note: l.sweep_note.clone(),
         }
     }
 }
@@ -484,4 +491,8 @@ pub struct Status {
     /// Whether depth can be estimated: the reference in use, or why there is none.
     #[serde(default)]
     pub calibration: super::calibration::CalibrationStatus,
+    /// Set when the running sweep's first depth frame left almost no pixel valid: how
+    /// many were, why, and what to change (`super::judge`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sweep_note: Option<String>,
 }

@@ -455,3 +455,62 @@ fn the_pixel_mask_from_the_config_leaves_its_pixels_out() {
         "{e}"
     );
 }
+
+/// A sweep whose first depth frame leaves almost no pixel valid is said at once: four
+/// delays at 40-49 ns, past the correlation peak of the bench's surfaces, give a status
+/// note naming the sweep, its valid count, its commonest reasons and what to change; the
+/// next sweep, whose first frame is mostly valid, clears it.
+#[test]
+fn a_sweep_that_cannot_reach_depth_here_is_said_by_its_first_frame() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = spawn(dir.path(), "");
+    let mut c = Client::connect(&d.socket).unwrap();
+    c.request(
+        Command::LoadSweep {
+            toml: "[[sweep]]\nname = \"late\"\nscheme = \"uniform\"\ncount = 4\nstart_ns = 40.0\nwidth_ns = 9.0\n".into(),
+            file: "late.toml".into(),
+        },
+        T,
+    )
+    .unwrap();
+    c.subscribe(&["validity"]).unwrap();
+    let frame_of = |c: &mut Client, name: &str| loop {
+        let f = c.next_frame(T).unwrap();
+        if f.header.sweep == name {
+            return f;
+        }
+    };
+    c.request(
+        Command::Start {
+            sweep: Some("late".into()),
+        },
+        T,
+    )
+    .unwrap();
+    let f = frame_of(&mut c, "late");
+    let v = f.validity().unwrap().unwrap();
+    let valid = v.iter().filter(|&&x| x == Validity::Valid as u8).count();
+    assert!(valid * 100 < v.len(), "{valid} of {} valid", v.len());
+    let s = wait_status(&mut c, "the first frame judged", |s| s.sweep_note.is_some());
+    let note = s.sweep_note.unwrap();
+    println!("{note}");
+    assert!(
+        note.starts_with(&format!(
+            "sweep `late`: its first depth frame has {valid} of {} pixels valid (",
+            v.len()
+        )),
+        "{note}"
+    );
+    c.request(
+        Command::Start {
+            sweep: Some("small-16".into()),
+        },
+        T,
+    )
+    .unwrap();
+    frame_of(&mut c, "small-16");
+    let s = wait_status(&mut c, "the note cleared", |s| s.sweep_note.is_none());
+    assert_eq!(s.sweep.as_deref(), Some("small-16"));
+    drop(c);
+    d.shutdown().unwrap();
+}
