@@ -27,7 +27,7 @@ pub fn first_frame_note(name: &str, validity: &[u8]) -> Option<String> {
         .map(|&v| (n[v as usize], v))
         .filter(|(k, _)| *k > 0)
         .collect();
-    reasons.sort_by(|a, b| b.0.cmp(&a.0));
+    reasons.sort_by_key(|r| std::cmp::Reverse(r.0));
     let listed: Vec<String> = reasons
         .iter()
         .take(3)
