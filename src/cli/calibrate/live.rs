@@ -6,8 +6,8 @@
 //!    over 0-50 ns) as sweeps of at most [`CHUNK`] delays, so that each fits the daemon's
 //!    memory budget with a raw subscriber (201 delays of 640 x 240 would not at the
 //!    default 1024 MB); or one sweep of the daemon's, whole (`--sweep`).
-//! 2. Joins the raw sweeps and subtracts the black level of the daemon's noise model from
-//!    A + B.
+//! 2. Joins the raw sweeps, leaves out the pixels the daemon flagged saturated in any
+//!    frame, and subtracts the black level of the daemon's noise model from A + B.
 //! 3. Calibrates against the plane's geometry as `pptof calibrate --in` does.
 //! 4. Sends the curve and d_o (`set_reference`): the daemon writes them whole to its
 //!    reference file and estimates with them from the next sweep on.
@@ -210,6 +210,9 @@ pub(super) fn run(a: Live) -> Result<(), CliError> {
                         j.delays.extend(part.delays);
                         j.diff.extend(part.diff);
                         j.sum.extend(part.sum);
+                        for (s, p) in j.saturated.iter_mut().zip(&part.saturated) {
+                            *s |= *p;
+                        }
                         j
                     }
                 });
@@ -224,11 +227,17 @@ pub(super) fn run(a: Live) -> Result<(), CliError> {
     let diff: Vec<f64> = raw.diff.iter().map(|&v| v as f64).collect();
     let sum: Vec<f64> = raw.sum.iter().map(|&v| v as f64 - dark).collect();
     let delays: Vec<f64> = raw.delays.iter().map(|d| d.seconds()).collect();
+    // A pixel with a tap at full scale in any frame has no true ratio: left out.
+    let mut paths = plane_paths(&plane);
+    for (p, _) in paths.iter_mut().zip(&raw.saturated).filter(|(_, &s)| s) {
+        *p = f64::NAN;
+    }
+    let saturated = raw.saturated.iter().filter(|&&s| s).count();
     let cal = calibrate(
         &diff,
         &sum,
         &delays,
-        &plane_paths(&plane),
+        &paths,
         a.bin_ps * 1e-12,
         a.sum_range,
     )
@@ -258,6 +267,7 @@ pub(super) fn run(a: Live) -> Result<(), CliError> {
             "pixels_used": cal.pixels_used,
             "delays": m,
             "black_level_dn": dark,
+            "pixels_saturated": saturated,
             "daemon": taken,
         })
     );
