@@ -10,7 +10,8 @@ from __future__ import annotations
 import json
 import socket
 import struct
-from typing import Any, Dict, Tuple
+import time
+from typing import Any, Dict, Optional, Tuple
 
 from .errors import DaemonGone, ProtocolError, Timeout
 
@@ -18,6 +19,7 @@ PRELUDE = struct.Struct("<4sBBHII")
 MAGIC = b"PPTF"
 VERSION = 1
 REQUEST, REPLY, DEPTH, EVENT, RAW, SETUP = 1, 2, 3, 4, 5, 6
+KINDS = (REQUEST, REPLY, DEPTH, EVENT, RAW, SETUP)
 MAX_HEADER = 1 << 20
 MAX_PAYLOAD = 256 << 20
 
@@ -28,11 +30,22 @@ def encode_request(header: Dict[str, Any]) -> bytes:
     return PRELUDE.pack(MAGIC, VERSION, REQUEST, 0, len(body), 0) + body
 
 
-def _recv_exact(sock: socket.socket, n: int, what: str) -> bytes:
+def _recv_exact(sock: socket.socket, n: int, what: str, deadline: Optional[float]) -> bytes:
+    """``n`` bytes, all of them by ``deadline`` (time.monotonic(); None: no limit): a peer
+    that trickles them a byte at a time cannot hold the caller past it."""
     buf = bytearray(n)
     view = memoryview(buf)
     got = 0
     while got < n:
+        if deadline is not None:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                if got == 0 and what == "prelude":
+                    raise Timeout("no message from pptofd in time")
+                raise Timeout(f"pptofd stopped sending in the middle of a message ({what})")
+            sock.settimeout(left)
+        else:
+            sock.settimeout(None)
         try:
             k = sock.recv_into(view[got:], n - got)
         except socket.timeout as e:
@@ -49,26 +62,30 @@ def _recv_exact(sock: socket.socket, n: int, what: str) -> bytes:
     return bytes(buf)
 
 
-def read_message(sock: socket.socket) -> Tuple[int, Dict[str, Any], bytes]:
-    """The next message: (kind, header, payload). Raises DaemonGone, Timeout or
-    ProtocolError."""
+def read_message(
+    sock: socket.socket, deadline: Optional[float] = None
+) -> Tuple[int, Dict[str, Any], bytes]:
+    """The next message, whole by ``deadline`` (time.monotonic(); None: no limit):
+    (kind, header, payload). Raises DaemonGone, Timeout or ProtocolError, never anything
+    else."""
     magic, version, kind, reserved, hlen, plen = PRELUDE.unpack(
-        _recv_exact(sock, PRELUDE.size, "prelude")
+        _recv_exact(sock, PRELUDE.size, "prelude", deadline)
     )
     if magic != MAGIC:
         raise ProtocolError(f"not a pptof message: magic {magic!r}")
     if version != VERSION:
         raise ProtocolError(f"protocol version {version}; this package speaks {VERSION}")
-    if reserved != 0 or hlen > MAX_HEADER or plen > MAX_PAYLOAD:
+    if reserved != 0 or hlen > MAX_HEADER or plen > MAX_PAYLOAD or kind not in KINDS:
         raise ProtocolError(
-            f"a malformed prelude: reserved {reserved}, header {hlen} B, payload {plen} B"
+            f"a malformed prelude: kind {kind}, reserved {reserved}, header {hlen} B, "
+            f"payload {plen} B"
         )
-    raw = _recv_exact(sock, hlen, "header")
+    raw = _recv_exact(sock, hlen, "header", deadline)
     try:
         header = json.loads(raw)
-    except ValueError as e:
+    except (ValueError, RecursionError) as e:
         raise ProtocolError(f"a header that is not JSON: {e}") from e
     if not isinstance(header, dict):
         raise ProtocolError("a header that is not a JSON object")
-    payload = _recv_exact(sock, plen, "payload") if plen else b""
+    payload = _recv_exact(sock, plen, "payload", deadline) if plen else b""
     return kind, header, payload

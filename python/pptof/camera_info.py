@@ -105,3 +105,13 @@ class CameraInfo:
         x = (u - self.cx) * z / self.fx
         y = (v - self.cy) * z / self.fy
         return np.stack([x, y, z], axis=1)
+
+    def points_organized(self, depth: np.ndarray) -> np.ndarray:
+        """A z-depth image (H x W, metres) as H x W x 3 points (float64, metres) in the
+        camera optical frame, NaN where the depth is not finite."""
+        depth = np.asarray(depth, dtype=np.float64)
+        if depth.shape != (self.height, self.width):
+            raise ValueError(f"a {depth.shape} depth image for a {self.width} x {self.height} camera")
+        v, u = np.mgrid[0 : self.height, 0 : self.width]
+        z = np.where(np.isfinite(depth), depth, np.nan)
+        return np.stack([(u - self.cx) * z / self.fx, (v - self.cy) * z / self.fy, z], axis=2)

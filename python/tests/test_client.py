@@ -29,6 +29,23 @@ def test_a_grabbed_frame_is_depth_in_metres_with_nan_where_invalid(daemon):
         assert f.sweep == "small-16" and len(f.delays_ps) == 16
         assert f.bench_seconds > 0 and f.latency_ms > 0 and f.timestamp_ns > 1.7e18
         assert f.drops["board"] == 0
+        # The raw frames' exposure and when the last reached the daemon.
+        assert f.exposure_us == 5000
+        assert 0 < f.raw_completed_ns <= f.timestamp_ns
+        first, last = f.board_sequences
+        assert last >= first + 15
+
+
+def test_organized_points_keep_the_pixel_mapping(daemon):
+    with pptof.connect(daemon.socket) as cam:
+        f = cam.grab(1)[0]
+    cloud = f.points(organized=True)
+    assert cloud.shape == (30, 80, 3)
+    valid = f.validity == pptof.Validity.VALID
+    assert np.isnan(cloud[~valid]).all() and np.isfinite(cloud[valid]).all()
+    # The same points as the unorganised cloud, in row-major order.
+    assert np.array_equal(cloud[valid], f.points())
+    assert (cloud[valid][:, 2] == f.depth[valid]).all()
 
 
 def test_points_are_the_valid_pixels_in_the_camera_optical_frame(daemon):
@@ -108,9 +125,11 @@ def test_commands_load_start_stop_and_exposure(daemon):
         with pytest.raises(pptof.DaemonError) as e:
             cam.sweep_load('[[sweep]]\nname = "bad"\nscheme = "uniform"\ncount = 0\n', file="bad.toml")
         assert e.value.kind == "invalid_sweep" and "bad.toml" in e.value.message
-        with pytest.raises(pptof.DaemonError) as e:
-            cam.set_exposure(0)
-        assert e.value.kind == "bad_request"
+        # An exposure no camera takes is refused here, with the range, before it is sent.
+        for bad in (0, -5, 50_001, 4000.5, True):
+            with pytest.raises(ValueError) as e:
+                cam.set_exposure(bad)
+            assert "1 to 50000" in str(e.value)
         # The connection is still good after the refusals.
         assert cam.status()["state"] in ("running", "idle")
         with pytest.raises(ValueError):

@@ -107,6 +107,9 @@ pub struct BenchTime {
     pub discarded_settle: u64,
     /// Frames discarded because their exposure began before the acknowledgement.
     pub discarded_late: u64,
+    /// The exposure of the sweep's last frame as the board reported it, µs (0 where it
+    /// did not: a recording made before it was kept).
+    pub exposure_us: u32,
 }
 
 impl BenchTime {
@@ -355,6 +358,7 @@ impl<C: Camera> Acquisition<C> {
             bench.first_start_us = f.timestamp_us;
         }
         bench.last_end_us = f.timestamp_us + f.exposure_us as u64;
+        bench.exposure_us = f.exposure_us;
     }
 
     /// Run one sweep over `delays` (on the delayer's grid, validated by the caller).

@@ -195,6 +195,8 @@ pub fn raw_sweep(m: &Message) -> Result<(String, RawSweep), WireError> {
                 used: h.raw_frames_used,
                 discarded_settle: h.raw_frames_discarded_settle,
                 discarded_late: h.raw_frames_discarded_late,
+                // Raw sweeps do not carry it: replayed frames leave it out.
+                exposure_us: 0,
             },
             completed: None,
         },

@@ -104,11 +104,17 @@ struct HeaderRef<'a> {
     bench_seconds: f64,
     raw_frames_used: u64,
     raw_frames_discarded: u64,
+    #[serde(skip_serializing_if = "is_zero")]
+    exposure_us: u32,
     #[serde(skip_serializing_if = "Option::is_none")]
     plan: Option<&'a serde_json::Value>,
     #[serde(skip_serializing_if = "Option::is_none")]
     achieved_m: Option<f64>,
     arrays: Arrays<'a>,
+}
+
+fn is_zero(v: &u32) -> bool {
+    *v == 0
 }
 
 impl DepthOutput {
@@ -187,6 +193,7 @@ impl DepthOutput {
             bench_seconds: self.bench.seconds(),
             raw_frames_used: self.bench.used,
             raw_frames_discarded: self.bench.discarded(),
+            exposure_us: self.bench.exposure_us,
             plan: self.plan.as_deref(),
             achieved_m: self.achieved_m,
             arrays: Arrays(&arrays),

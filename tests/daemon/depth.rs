@@ -22,6 +22,8 @@ fn depth_frames_match_the_ground_truth_within_three_crlb() {
         assert_eq!(f.header.sweep, "small-16");
         assert_eq!(f.header.delays_ps.len(), 16);
         assert_eq!((f.header.width, f.header.height), (80, 30));
+        // The raw frames' exposure, as the board reported it.
+        assert_eq!(f.header.exposure_us, 5000);
         let path = f.f32s("path").unwrap().unwrap();
         let crlb = f.f32s("crlb").unwrap().unwrap();
         let depth = f.f32s("depth").unwrap().unwrap();

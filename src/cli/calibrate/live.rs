@@ -233,15 +233,10 @@ pub(super) fn run(a: Live) -> Result<(), CliError> {
         *p = f64::NAN;
     }
     let saturated = raw.saturated.iter().filter(|&&s| s).count();
-    let cal = calibrate(
-        &diff,
-        &sum,
-        &delays,
-        &paths,
-        a.bin_ps * 1e-12,
-        a.sum_range,
-    )
-    .map_err(|e| CliError::Failed(format!("the calibration over {}: {e}", a.plane.display())))?;
+    let cal =
+        calibrate(&diff, &sum, &delays, &paths, a.bin_ps * 1e-12, a.sum_range).map_err(|e| {
+            CliError::Failed(format!("the calibration over {}: {e}", a.plane.display()))
+        })?;
     let rows: Vec<[f64; 2]> = cal
         .reference
         .lags()

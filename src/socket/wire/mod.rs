@@ -384,6 +384,10 @@ pub struct FrameHeader {
     /// before a delay change was acknowledged).
     #[serde(default)]
     pub raw_frames_discarded: u64,
+    /// The exposure of the sweep's raw frames as the board reported it, µs (absent where
+    /// it did not: 0).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub exposure_us: u32,
     /// A `scheme = "target"` sweep's plan (as `start` replied), on its frames only.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub plan: Option<serde_json::Value>,
@@ -392,6 +396,10 @@ pub struct FrameHeader {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub achieved_m: Option<f64>,
     pub arrays: Vec<ArrayInfo>,
+}
+
+fn is_zero(v: &u32) -> bool {
+    *v == 0
 }
 
 /// The header of a raw sweep (`Kind::Raw`): arrays `diff` and `sum`, f32 M x H x W.
