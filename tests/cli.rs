@@ -349,3 +349,38 @@ fn doctor_tells_a_plain_file_a_held_port_and_a_silent_port_apart() {
         "{text}"
     );
 }
+
+/// Every subcommand's help ends with an example of itself, and every subcommand the
+/// top-level help lists is checked (a new one without an example fails here).
+#[test]
+fn every_subcommand_s_help_has_an_example_of_itself() {
+    let top = Command::new(env!("CARGO_BIN_EXE_pptof"))
+        .arg("--help")
+        .output()
+        .unwrap();
+    let text = String::from_utf8(top.stdout).unwrap();
+    let names: Vec<&str> = text
+        .lines()
+        .skip_while(|l| !l.starts_with("Commands:"))
+        .skip(1)
+        .take_while(|l| l.starts_with("  "))
+        .filter_map(|l| l.split_whitespace().next())
+        .filter(|n| *n != "help")
+        .collect();
+    assert!(names.len() >= 17, "{names:?}");
+    for name in names {
+        let o = Command::new(env!("CARGO_BIN_EXE_pptof"))
+            .args([name, "--help"])
+            .output()
+            .unwrap();
+        let help = String::from_utf8(o.stdout).unwrap();
+        let example = help
+            .split("Example:\n")
+            .nth(1)
+            .unwrap_or_else(|| panic!("`pptof {name} --help` has no example:\n{help}"));
+        assert!(
+            example.trim_start().starts_with(&format!("pptof {name} ")),
+            "`pptof {name}`'s example is of another command: {example}"
+        );
+    }
+}

@@ -15,8 +15,9 @@ pub struct Args {
     /// With --royale: each camera's use cases too (the name `[royale] use_case` takes).
     #[arg(long, requires = "royale")]
     list_use_cases: bool,
-    /// With --royale: the libroyale.so to load (default: the SDK's usual places).
-    #[arg(long, requires = "royale")]
+    /// With --royale: the libroyale.so to load (default: the SDK's usual places); also
+    /// spelled --royale-library, as `pptof doctor` names it.
+    #[arg(long, visible_alias = "royale-library", requires = "royale")]
     library: Option<std::path::PathBuf>,
     /// With --royale: Royale's activation code (access level 2 and up); the environment
     /// variable PPTOF_ROYALE_CODE keeps it off the command line.

@@ -446,6 +446,32 @@ fn checks_after_the_camera(mut r: Report, a: &Args) -> Result<(), CliError> {
                     "see `journalctl -u pptofd` for the sequence of events",
                 );
             }
+            let cal = &s.calibration;
+            if cal.calibrated {
+                r.ok(format!(
+                    "calibration: {} rows{}, d_o {:.4} m",
+                    cal.rows,
+                    cal.reference.as_ref().map_or(
+                        " (the simulated world's own curve)".into(),
+                        |p| format!(" from {}", p.display())
+                    ),
+                    cal.depth_offset_m
+                ));
+            } else {
+                r.fail(
+                    format!(
+                        "calibration: {}",
+                        cal.note.as_deref().unwrap_or("uncalibrated")
+                    ),
+                    "pptof calibrate --live --plane PLANE.toml (docs/calibrate.md)",
+                );
+            }
+            if let Some(note) = &s.sweep_note {
+                r.warn(
+                    note.clone(),
+                    "docs/depth.md, \"A sweep that cannot reach depth on its bench\"",
+                );
+            }
         }
         Err(e) => r.fail(
             format!("pptofd: {e}"),

@@ -5,7 +5,9 @@
 //! `path.npy` (float32 N x H x W, total path c tau, metres), `amplitude.npy`, `crlb.npy`
 //! (float32 N x H x W, metres), `validity.npy` (uint8 N x H x W, docs/depth.md's codes),
 //! and from the per-pixel median over the N frames `depth.png` (16-bit, millimetres,
-//! 0 = invalid) and `cloud.ply`. With `--truth SCENE` the depth is compared with the scene's
+//! 0 = invalid) and `cloud.ply`. The median of a pixel is over its valid frames only (a
+//! pixel valid in none is left out), and the cloud's `intensity` is the mean amplitude
+//! over the same frames. With `--truth SCENE` the depth is compared with the scene's
 //! ground truth and the errors printed in the JSON line.
 
 use super::cloud::{write_cloud, FrameArg};
@@ -135,11 +137,12 @@ impl FrameSet {
                 .enumerate()
                 .filter(|(_, z)| z.is_finite())
                 .map(|(i, &z)| {
-                    let amp = (0..self.frames)
+                    // Over the frames the median's depths came from: the valid ones.
+                    let valid: Vec<f32> = (0..self.frames)
+                        .filter(|&k| self.validity[k * n + i] == Validity::Valid as u8)
                         .map(|k| self.amplitude[k * n + i])
-                        .sum::<f32>()
-                        / self.frames as f32;
-                    (i, z, amp)
+                        .collect();
+                    (i, z, valid.iter().sum::<f32>() / valid.len().max(1) as f32)
                 });
             write_cloud(out, p, frame, points)?;
         }

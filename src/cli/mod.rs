@@ -85,40 +85,71 @@ struct Cli {
 #[derive(Debug, Subcommand)]
 enum Command {
     /// Write a source's correlation curve C(x) as float64 N x 2 (lag in seconds, value).
+    #[command(after_help = "Example:\n  pptof reference --source lifimax --out lifimax.npy")]
     Reference(reference::Args),
     /// Simulate a delay sweep of a scene into NPY files.
+    #[command(
+        after_help = "Example:\n  pptof simulate --scene config/scenes/lifimax-25cm.toml --delays-ns 17.5,20.5,23.5,26.5 --out sweep"
+    )]
     Simulate(simulate::Args),
     /// Estimate depth from a sweep (sweep.npy, delays.npy, reference.npy).
+    #[command(
+        after_help = "Example:\n  pptof depth --in sweep --geometry config/scenes/lifimax-25cm.toml --surfaces-m 0.1,1.0 --truth --out depth"
+    )]
     Depth(depth::Args),
     /// The reference curve and the depth offset d_o from a sweep over a known plane.
+    #[command(
+        after_help = "Example:\n  pptof calibrate --live --plane config/scenes/calibration-plane.toml   (through the daemon; docs/calibrate.md)\n  pptof calibrate --in sweep --plane config/scenes/calibration-plane.toml --out cal"
+    )]
     Calibrate(calibrate::Args),
     /// Read or set the picosecond delayer's delay.
+    #[command(after_help = "Example:\n  pptof psd --port /dev/pptof-psd set 20.5ns")]
     Psd(psd::Args),
     /// Program or read the threshold generator (via a Prologix GPIB-USB controller).
+    #[command(after_help = "Example:\n  pptof pulsegen --port /dev/pptof-gpib query")]
     Pulsegen(pulsegen::Args),
     /// The PMD boards on the USB bus.
+    #[command(after_help = "Example:\n  pptof board --list")]
     Board(board::Args),
     /// Plan a sweep: the delays and frames per delay that reach a depth precision in the
     /// fewest raw frames, written as a sweep file.
+    #[command(
+        after_help = "Example:\n  pptof plan --scene config/scenes/lifimax-25cm.toml --range-m 0.24,0.28 --target-mm 20 --out planned.toml"
+    )]
     Plan(plan::Args),
     /// Reproduce the paper's studies: CSV tables, PNG plots and a summary.md.
+    #[command(
+        after_help = "Example:\n  pptof study rmse --out studies   (`pptof study all --out studies` runs every one)"
+    )]
     Study(study::Args),
     /// The daemon's state, counters, latencies and last fault.
+    #[command(after_help = "Example:\n  pptof status --json")]
     Status(live::StatusArgs),
     /// Live rates and drops from the daemon, one line per interval.
+    #[command(after_help = "Example:\n  pptof watch --interval 1 --count 10")]
     Watch(live::WatchArgs),
     /// Load, start or stop the daemon's sweeps.
+    #[command(
+        after_help = "Example:\n  pptof sweep load config/sweeps/paper.toml && pptof sweep start lifimax-m16"
+    )]
     Sweep(live::SweepArgs),
     /// Grab depth frames from the daemon: depth.npy, depth.png (16-bit mm), cloud.ply, ...
+    #[command(after_help = "Example:\n  pptof grab -n 5 --out first")]
     Grab(frames::GrabArgs),
     /// Record raw sweeps from the daemon into a file.
+    #[command(after_help = "Example:\n  pptof record -n 10 --out session.pptof")]
     Record(frames::RecordArgs),
     /// Run a recording through the daemon's depth stage into files.
+    #[command(after_help = "Example:\n  pptof replay session.pptof --out replayed")]
     Replay(frames::ReplayArgs),
     /// Check the board, the serial instruments, udev, the group and the daemon.
+    #[command(
+        after_help = "Example:\n  pptof doctor   (pptof doctor --royale for a camera through pmd's Royale SDK)"
+    )]
     Doctor(doctor::Args),
     /// A live viewer of the daemon as a local web page (depth, amplitude, CRLB, validity,
     /// points; figures; start and stop).
+    #[command(after_help = "Example:\n  pptof view   (then open the address it prints)")]
     View(view::ViewArgs),
 }
 

@@ -3,7 +3,8 @@
 //! written yet. The daemon starts uncalibrated (depth refused with the reason, raw sweeps
 //! run), `pptof calibrate --live` calibrates over the plane the camera sees and hands the
 //! curve to the daemon, which serves depth within its bounds without a restart and starts
-//! calibrated from the files it wrote.
+//! calibrated from the files it wrote; `pptof doctor` fails on the calibration alone before
+//! and passes every check after.
 
 use super::royale::ONE_CAMERA;
 use super::*;
@@ -25,6 +26,63 @@ fn pptof(args: &[&str]) -> std::process::Output {
         .args(args)
         .output()
         .unwrap()
+}
+
+/// `pptof doctor` on the bench: its simulated instruments, the repository's udev rules as
+/// installed, this user's own group; its output contains `line`, and every other check
+/// passes (the instruments the daemon holds are warnings): all ok once calibrated, the
+/// calibration the one failure before.
+fn doctor_says(d: &Handle, dir: &Path, line: &str) {
+    let (psd, gpib) = {
+        let b = d
+            .sim
+            .as_ref()
+            .expect("the simulated instruments")
+            .lock()
+            .unwrap();
+        (b.psd_path(), b.gpib_path())
+    };
+    let rules = dir.join("70-pptof.rules");
+    std::fs::write(&rules, pptof::cli::doctor_rules()).unwrap();
+    let group = std::process::Command::new("id")
+        .arg("-gn")
+        .output()
+        .unwrap();
+    let group = String::from_utf8(group.stdout).unwrap();
+    // The simulated libroyale in the doctor's own process sees the camera through the
+    // scene the environment names (pmd's sees the one on the USB bus).
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_pptof"))
+        .env("PPTOF_SIM_ROYALE_SCENE", dir.join("scene.toml"))
+        .args([
+            "doctor",
+            "--socket",
+            d.socket.to_str().unwrap(),
+            "--psd",
+            psd.to_str().unwrap(),
+            "--gpib",
+            gpib.to_str().unwrap(),
+            "--rules",
+            rules.to_str().unwrap(),
+            "--group",
+            group.trim(),
+            "--royale",
+            "--royale-library",
+            bench::royale_library().to_str().unwrap(),
+            "--activation-code",
+            "SIM-LEVEL2",
+        ])
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&out.stdout);
+    println!("{text}");
+    assert!(text.contains(line), "{text}");
+    let fails = text.lines().filter(|l| l.starts_with("[FAIL]")).count();
+    let calibrated = line.starts_with("[ ok ]");
+    assert_eq!(fails, usize::from(!calibrated), "{text}");
+    assert_eq!(out.status.success(), calibrated, "{text}");
+    if calibrated {
+        assert!(text.contains("all checks passed"), "{text}");
+    }
 }
 
 #[test]
@@ -49,6 +107,7 @@ fn an_uncalibrated_bench_calibrates_live_and_serves_depth_within_its_bounds() {
 
     // Uncalibrated: it starts, says why depth is refused, and refuses depth with it.
     let d = spawn_file(&cfg);
+    doctor_says(&d, dir.path(), "[FAIL] calibration: uncalibrated");
     let mut c = Client::connect(&d.socket).unwrap();
     let s = c.status().unwrap();
     assert_eq!(s.backend, "royale");
@@ -157,6 +216,7 @@ fn an_uncalibrated_bench_calibrates_live_and_serves_depth_within_its_bounds() {
         "{within} of {judged} within 3 CRLB"
     );
     drop(c);
+    doctor_says(&d, dir.path(), "[ ok ] calibration: ");
     d.shutdown().unwrap();
 
     // And the next start is calibrated from what was written.

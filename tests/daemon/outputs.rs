@@ -42,6 +42,7 @@ pub fn cloud_is_the_reprojection_of_the_depth(dir: &Path, frames: usize) {
     assert!(yaml.contains("distortion_model: plumb_bob"), "{yaml}");
     let (fx, cx, fy, cy) = (k[0], k[2], k[4], k[5]);
     let depth = pptof::io::npy::read(&dir.join("depth.npy")).unwrap();
+    let amplitude = pptof::io::npy::read(&dir.join("amplitude.npy")).unwrap();
     let validity = pptof::io::npy::read(&dir.join("validity.npy")).unwrap();
     let (h, w) = (depth.shape[1], depth.shape[2]);
     assert!(
@@ -49,14 +50,23 @@ pub fn cloud_is_the_reprojection_of_the_depth(dir: &Path, frames: usize) {
         "{yaml}"
     );
     let mut expected = Vec::new();
+    let mut intensity = Vec::new();
     for i in 0..w * h {
-        let mut z: Vec<f64> = (0..frames)
+        let valid: Vec<usize> = (0..frames)
             .filter(|&f| validity.data[f * w * h + i] == 0.0)
-            .map(|f| depth.data[f * w * h + i])
             .collect();
+        let mut z: Vec<f64> = valid.iter().map(|&f| depth.data[f * w * h + i]).collect();
         if z.is_empty() {
             continue;
         }
+        // The cloud's intensity: the mean amplitude over the frames the median is of.
+        intensity.push(
+            valid
+                .iter()
+                .map(|&f| amplitude.data[f * w * h + i])
+                .sum::<f64>()
+                / valid.len() as f64,
+        );
         z.sort_by(f64::total_cmp);
         let m = z.len() / 2;
         let z = if z.len().is_multiple_of(2) {
@@ -77,6 +87,13 @@ pub fn cloud_is_the_reprojection_of_the_depth(dir: &Path, frames: usize) {
         .flat_map(|(p, e)| (0..3).map(move |k| (p[k] as f64 - e[k]).abs()))
         .fold(0.0, f64::max);
     assert!(worst < 1e-6, "cloud and reprojection differ by {worst} m");
+    for (p, want) in points.iter().zip(&intensity) {
+        assert!(
+            p[3].is_finite() && (p[3] as f64 - want).abs() <= 1e-4 * want.abs().max(1.0),
+            "intensity {} vs the valid frames' mean amplitude {want}",
+            p[3]
+        );
+    }
 }
 
 #[test]
