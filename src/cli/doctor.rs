@@ -339,6 +339,16 @@ fn royale(r: &mut Report, a: &Args) {
 
 pub fn run(a: Args) -> Result<(), CliError> {
     let mut r = Report { failed: 0 };
+    if simulated_bench_only(&a) {
+        r.ok(format!(
+            "bench: pptofd on {} runs the simulated bench (backend sim): its delayer, \
+             generator and board are in its process, so there is no device, udev rule or \
+             group to check (name one with --psd, --gpib, --rules or --royale to check it \
+             anyway)",
+            a.socket.display()
+        ));
+        return daemon_checks(r, &a);
+    }
     // The board.
     if a.royale {
         royale(&mut r, &a);
@@ -424,7 +434,25 @@ fn checks_after_the_camera(mut r: Report, a: &Args) -> Result<(), CliError> {
             }
         }
     }
-    // The daemon.
+    daemon_checks(r, &a)
+}
+
+/// Whether the checks are of a daemon on the simulated bench alone: it answers with
+/// backend `sim`, and no device was named on the command line (each is its default).
+fn simulated_bench_only(a: &Args) -> bool {
+    let defaults = a.psd == Path::new("/dev/pptof-psd")
+        && a.gpib == Path::new("/dev/pptof-gpib")
+        && a.rules == Path::new("/etc/udev/rules.d/70-pptof.rules")
+        && !a.royale;
+    defaults
+        && crate::socket::client::Client::connect(&a.socket)
+            .and_then(|mut c| c.status())
+            .is_ok_and(|s| s.backend == "sim")
+}
+
+/// The daemon's own checks: it answers, no fault stands, it is calibrated; then the
+/// verdict.
+fn daemon_checks(mut r: Report, a: &Args) -> Result<(), CliError> {
     match crate::socket::client::Client::connect(&a.socket).and_then(|mut c| c.status()) {
         Ok(s) => {
             r.ok(format!(

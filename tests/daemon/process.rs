@@ -322,6 +322,21 @@ fn doctor_explains_each_check_against_a_running_daemon() {
         "{text}"
     );
     let _ = gpib;
+    // Named no device, against the simulated bench: nothing to check but the daemon, and
+    // every check passes (a demo user's `pptof doctor` is green).
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_pptof"))
+        .arg("doctor")
+        .arg("--socket")
+        .arg(&d.socket)
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{text}");
+    assert!(
+        text.starts_with("[ ok ] bench: ") && text.contains("backend sim"),
+        "{text}"
+    );
+    assert!(text.trim_end().ends_with("all checks passed"), "{text}");
     d.shutdown().unwrap();
 }
 
