@@ -434,7 +434,7 @@ fn checks_after_the_camera(mut r: Report, a: &Args) -> Result<(), CliError> {
             }
         }
     }
-    daemon_checks(r, &a)
+    daemon_checks(r, a)
 }
 
 /// Whether the checks are of a daemon on the simulated bench alone: it answers with
