@@ -155,6 +155,17 @@ impl Browser {
         r["value"].clone()
     }
 
+    fn run_with(&self, script: &str, args: &[Value]) -> Value {
+        let path = format!("/session/{}/execute/sync", self.session);
+        let v = http(
+            self.port,
+            "POST",
+            &path,
+            Some(&json!({"script": script, "args": args})),
+        );
+        v["value"].clone()
+    }
+
     fn click(&self, css: &str) {
         let find = format!("/session/{}/element", self.session);
         let r = http(
@@ -204,6 +215,8 @@ impl Drop for Browser {
 /// how many distinct colours the image canvas holds (1 when blank).
 const PAGE_STATE: &str = r#"
 const t = (id) => document.getElementById(id).textContent;
+// Drawn on the page, as the user sees it (not merely marked hidden).
+const shown = (id) => getComputedStyle(document.getElementById(id)).display !== "none";
 const c = document.getElementById("image");
 const d = c.getContext("2d").getImageData(0, 0, c.width, c.height).data;
 const colours = new Set();
@@ -212,7 +225,31 @@ return {frames: Number(t("frame-counter")), min: t("colorbar-min"), max: t("colo
         unit: t("colorbar-unit"), badge: t("daemon-state"), state: t("run-state"),
         banner: document.getElementById("banner").hidden ? "" : t("banner"),
         colours: colours.size, sweep: t("sweep-name"), delays: t("delays"),
-        valid: t("valid")};
+        valid: t("valid"), legend: shown("legend"), bar: shown("colorbar"),
+        output: document.getElementById("output").value};
+"#;
+
+/// Switch the page's view to `output`.
+fn show(browser: &Browser, output: &str) {
+    browser.run(&format!(
+        r#"const s = document.getElementById("output"); s.value = "{output}"; s.onchange(); return 0;"#
+    ));
+}
+
+/// The cursor over the first valid pixel at or after index `from`: the pixel's index and
+/// the readout the page shows for it.
+const READOUT: &str = r#"
+const c = document.getElementById("image");
+const from = arguments[0];
+const w = c.width, h = c.height;
+// The validity the page drew from is in the image's colours: ask the page's own arrays.
+const v = frame.validity;
+let i = from;
+while (i < v.length && v[i] !== 0) i++;
+const r = c.getBoundingClientRect();
+const x = r.left + ((i % w) + 0.5) * r.width / w, y = r.top + (Math.floor(i / w) + 0.5) * r.height / h;
+c.dispatchEvent(new MouseEvent("mousemove", {clientX: x, clientY: y, bubbles: true}));
+return {i: i, text: document.getElementById("readout").textContent};
 "#;
 
 fn base64_decode(s: &str) -> Vec<u8> {
@@ -306,19 +343,90 @@ fn the_viewer_shows_live_depth_in_a_real_browser_and_a_stopped_daemon_as_stopped
         lo > tmin - 30.0 && hi < tmax + 30.0 && lo < hi,
         "colour bar {lo}..{hi} mm, the scene {tmin:.1}..{tmax:.1} mm"
     );
-    // The other views draw too; validity shows its legend instead of a colour bar.
-    browser.run(
-        r#"const s = document.getElementById("output"); s.value = "validity"; s.onchange(); return 0;"#,
+    // The depth view has its colour bar and no legend.
+    assert_eq!(
+        (now["bar"].as_bool(), now["legend"].as_bool()),
+        (Some(true), Some(false)),
+        "{now}"
     );
-    browser.wait("the validity view", Duration::from_secs(10), |v| {
-        v["min"] == "" && v["colours"].as_u64() >= Some(2)
-    });
-    browser.run(
-        r#"const s = document.getElementById("output"); s.value = "depth"; s.onchange(); return 0;"#,
+    // The cursor's readout: the pixel's depth (against the ground truth), amplitude,
+    // CRLB and validity name.
+    let centre = world.pixels.hit.len() / 2;
+    let r = browser.run_with(READOUT, &[json!(centre)]);
+    let i = r["i"].as_u64().unwrap() as usize;
+    let text = r["text"].as_str().unwrap();
+    let (col, row) = (i % 80, i / 80);
+    assert!(
+        text.starts_with(&format!("({col}, {row}): depth ")) && text.ends_with(", valid"),
+        "{text}"
     );
-    browser.wait("the depth view again", Duration::from_secs(10), |v| {
-        v["unit"] == "mm"
+    let depth_mm: f64 = text
+        .split("depth ")
+        .nth(1)
+        .and_then(|t| t.split(" mm").next())
+        .unwrap()
+        .parse()
+        .unwrap();
+    assert!(
+        (depth_mm - world.pixels.truth_depth_m[i] * 1e3).abs() < 50.0,
+        "{text} vs the truth {:.1} mm",
+        world.pixels.truth_depth_m[i] * 1e3
+    );
+    assert!(
+        text.contains(" DN, CRLB ") && text.contains(" mm, valid"),
+        "{text}"
+    );
+    // Each view shows what it should: validity its legend (every swatch coloured and
+    // outlined) and no colour bar; the others a colour bar and no legend.
+    for (output, legend) in [
+        ("validity", true),
+        ("crlb", false),
+        ("amplitude", false),
+        ("depth", false),
+    ] {
+        show(&browser, output);
+        let v = browser.wait(output, Duration::from_secs(10), |v| {
+            v["output"] == output && v["legend"].as_bool() == Some(legend)
+        });
+        assert_eq!(v["bar"].as_bool(), Some(!legend), "{output}: {v}");
+        assert_eq!(v["min"] == "", legend, "{output}: {v}");
+        if legend {
+            let swatches = browser.run(
+                r##"return Array.from(document.querySelectorAll("#legend i")).map((e) => {
+                     const s = getComputedStyle(e);
+                     return [s.backgroundColor, s.borderTopWidth, e.parentElement.textContent];
+                   });"##,
+            );
+            let swatches = swatches.as_array().unwrap();
+            assert_eq!(swatches.len(), 11, "{swatches:?}");
+            for sw in swatches {
+                let (bg, border) = (sw[0].as_str().unwrap(), sw[1].as_str().unwrap());
+                assert!(
+                    bg != "rgb(255, 255, 255)" && bg != "rgba(0, 0, 0, 0)" && border != "0px",
+                    "a swatch that does not show: {sw}"
+                );
+            }
+        }
+    }
+    // A fixed range replaces the percentiles.
+    browser.run(
+        r#"document.getElementById("range-min").value = "200";
+           document.getElementById("range-max").value = "300";
+           const f = document.getElementById("fixed-range"); f.checked = true; f.onchange(); return 0;"#,
+    );
+    let fixed = browser.wait("the fixed range", Duration::from_secs(10), |v| {
+        v["min"] == "200.0" && v["max"] == "300.0"
     });
+    assert_eq!(fixed["unit"], "mm");
+    // The 3-D view: axes and a zoom that the wheel changes.
+    let zoom = |b: &Browser| b.run(r#"return document.getElementById("points-zoom").textContent;"#);
+    let before = zoom(&browser);
+    assert!(before.as_str().unwrap().contains("zoom 1.00x"), "{before}");
+    browser.run(
+        r#"document.getElementById("points").dispatchEvent(new WheelEvent("wheel", {deltaY: -500, cancelable: true})); return 0;"#,
+    );
+    let after = zoom(&browser);
+    assert!(after.as_str().unwrap().contains("zoom 1.65x"), "{after}");
     if let Ok(path) = std::env::var("PPTOF_VIEWER_SCREENSHOT") {
         std::fs::write(path, browser.screenshot_png()).unwrap();
     }

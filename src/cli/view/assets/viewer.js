@@ -9,7 +9,7 @@ const STALE_S = 5;
 // Validity codes (docs/depth.md) and their colours.
 const CODES = [
   ["valid", "#2a7"], ["no signal", "#333"], ["peak outside the window", "#c60"],
-  ["not converged", "#a3c"], ["saturated", "#fff"], ["NaN input", "#f0f"],
+  ["not converged", "#a3c"], ["saturated", "#fdf6a0"], ["NaN input", "#f0f"],
   ["degenerate geometry", "#08c"], ["no light", "#000"], ["mixed", "#fc0"], ["not needed", "#777"],
   ["ambiguous", "#e35"],
 ];
@@ -26,7 +26,11 @@ function turbo(t) {
 let lastSequence = null;
 let lastState = null;
 let points = new Float32Array(0);
-let yaw = 0.6, pitch = 0.3;
+let yaw = 0.6, pitch = 0.3, zoom = 1;
+// The latest frame's arrays, for the image and the cursor's readout.
+let frame = { width: 0, height: 0, validity: null, depth: null, amplitude: null, crlb: null };
+// The colour map's range of the view drawn last, in its display units.
+let shownRange = null;
 
 function percentileRange(values, valid) {
   const v = [];
@@ -64,12 +68,37 @@ function drawLegend() {
   $("colorbar-unit").textContent = "";
 }
 
-async function drawImage(output, width, height) {
-  const [valResp, dataResp] = await Promise.all([
-    fetch("api/frame/validity"), fetch(`api/frame/${output}`),
-  ]);
-  if (!valResp.ok || !dataResp.ok) return;
-  const validity = new Uint8Array(await valResp.arrayBuffer());
+// Display units of each output: its scale from the frame's values, and its unit.
+const UNITS = { depth: [1000, "mm"], crlb: [1000, "mm"], amplitude: [1, "DN"] };
+
+async function fetchFrame(width, height) {
+  const names = ["validity", "depth", "amplitude", "crlb"];
+  const replies = await Promise.all(names.map((n) => fetch(`api/frame/${n}`)));
+  if (replies.some((r) => !r.ok)) return false;
+  const bufs = await Promise.all(replies.map((r) => r.arrayBuffer()));
+  frame = {
+    width, height,
+    validity: new Uint8Array(bufs[0]),
+    depth: new Float32Array(bufs[1]),
+    amplitude: new Float32Array(bufs[2]),
+    crlb: new Float32Array(bufs[3]),
+  };
+  return true;
+}
+
+// The colour map's range, in the output's display units: the fixed one when ticked and
+// sensible, else the 2nd to 98th percentile of the valid values.
+function colourRange(values, valid, scale) {
+  if ($("fixed-range").checked) {
+    const lo = parseFloat($("range-min").value), hi = parseFloat($("range-max").value);
+    if (Number.isFinite(lo) && Number.isFinite(hi) && hi > lo) return [lo / scale, hi / scale];
+  }
+  return percentileRange(values, valid);
+}
+
+function drawImage(output) {
+  const { width, height, validity } = frame;
+  if (!validity || validity.length !== width * height) return;
   const c = $("image");
   if (c.width !== width || c.height !== height) { c.width = width; c.height = height; }
   const g = c.getContext("2d");
@@ -86,11 +115,14 @@ async function drawImage(output, width, height) {
       const [r, gg, b] = rgb[validity[i]] || [255, 0, 0];
       px.set([r, gg, b, 255], 4 * i);
     }
+    shownRange = null;
+    $("range-unit").textContent = "";
     drawLegend();
   } else {
-    const values = new Float32Array(await dataResp.arrayBuffer());
+    const values = frame[output];
+    const [scale, unit] = UNITS[output];
     const valid = Array.from(validity, (v) => v === 0);
-    const range = percentileRange(values, valid);
+    const range = colourRange(values, valid, scale);
     const [lo, hi] = range || [0, 1];
     const span = hi > lo ? hi - lo : 1;
     for (let i = 0; i < values.length; i++) {
@@ -104,12 +136,33 @@ async function drawImage(output, width, height) {
         px.set([v, v, v, 255], 4 * i);
       }
     }
+    $("range-unit").textContent = unit;
     if (range) {
-      const metres = output !== "amplitude";
-      drawColorbar(lo, hi, metres ? "mm" : "DN", metres ? 1000 : 1);
+      shownRange = [lo * scale, hi * scale];
+      drawColorbar(lo, hi, unit, scale);
+    } else {
+      shownRange = null;
+      drawLegend();
     }
   }
   g.putImageData(img, 0, 0);
+}
+
+// What the cursor is over: the pixel and its depth, amplitude, CRLB and validity.
+function readout(e) {
+  const c = $("image"), { width, height, validity } = frame;
+  if (!validity) return;
+  const r = c.getBoundingClientRect();
+  const col = Math.floor((e.clientX - r.left) * width / r.width);
+  const row = Math.floor((e.clientY - r.top) * height / r.height);
+  if (col < 0 || row < 0 || col >= width || row >= height) return;
+  const i = row * width + col;
+  const code = validity[i];
+  const name = CODES[code] ? CODES[code][0] : `code ${code}`;
+  const mm = (v) => Number.isFinite(v) ? `${(v * 1000).toFixed(1)} mm` : "—";
+  const dn = (v) => Number.isFinite(v) ? `${v.toFixed(1)} DN` : "—";
+  $("readout").textContent = `(${col}, ${row}): depth ${mm(frame.depth[i])}, ` +
+    `amplitude ${dn(frame.amplitude[i])}, CRLB ${mm(frame.crlb[i])}, ${name}`;
 }
 
 async function fetchPoints() {
@@ -136,17 +189,34 @@ function drawPoints() {
     extent = Math.max(extent, Math.abs(points[3 * i] - cx), Math.abs(points[3 * i + 1] - cy),
       Math.abs(points[3 * i + 2] - cz));
   }
-  const s = 0.45 * Math.min(c.width, c.height) / extent;
+  const s = zoom * 0.45 * Math.min(c.width, c.height) / extent;
   const [cyaw, syaw, cp, sp] = [Math.cos(yaw), Math.sin(yaw), Math.cos(pitch), Math.sin(pitch)];
+  const project = (x, y, z) => {
+    const x1 = cyaw * x + syaw * z, z1 = -syaw * x + cyaw * z;
+    return [c.width / 2 + s * x1, c.height / 2 + s * (cp * y - sp * z1)];
+  };
   const zspan = zmax > zmin ? zmax - zmin : 1;
   for (let i = 0; i < n; i++) {
-    const x = points[3 * i] - cx, y = points[3 * i + 1] - cy, z = points[3 * i + 2] - cz;
-    const x1 = cyaw * x + syaw * z, z1 = -syaw * x + cyaw * z;
-    const y1 = cp * y - sp * z1;
+    const [u, v] = project(points[3 * i] - cx, points[3 * i + 1] - cy, points[3 * i + 2] - cz);
     const [r, gg, b] = turbo((points[3 * i + 2] - zmin) / zspan);
     g.fillStyle = `rgb(${r},${gg},${b})`;
-    g.fillRect(c.width / 2 + s * x1, c.height / 2 + s * y1, 1.5, 1.5);
+    g.fillRect(u, v, 1.5, 1.5);
   }
+  // Axes through the cloud's centre, each as long as its half extent, labelled.
+  const len = extent;
+  const [ou, ov] = project(0, 0, 0);
+  g.lineWidth = 2;
+  g.font = "12px monospace";
+  [["x", [len, 0, 0], "#f55"], ["y", [0, len, 0], "#5f5"], ["z", [0, 0, len], "#59f"]]
+    .forEach(([name, [x, y, z], colour]) => {
+      const [u, v] = project(x, y, z);
+      g.strokeStyle = colour;
+      g.fillStyle = colour;
+      g.beginPath(); g.moveTo(ou, ov); g.lineTo(u, v); g.stroke();
+      g.fillText(name, u + 3, v - 3);
+    });
+  $("points-zoom").textContent =
+    `axes ${(len * 1000).toFixed(0)} mm long from the cloud's centre (z ${(cz * 1000).toFixed(0)} mm); zoom ${zoom.toFixed(2)}x`;
 }
 
 function setText(id, text) { $(id).textContent = text; }
@@ -209,7 +279,7 @@ async function poll() {
     const f = s.frame;
     if (f && f.sequence !== undefined && f.sequence !== lastSequence) {
       lastSequence = f.sequence;
-      await drawImage($("output").value, f.width, f.height);
+      if (await fetchFrame(f.width, f.height)) drawImage($("output").value);
       await fetchPoints();
     }
   } catch (e) {
@@ -234,10 +304,22 @@ async function command(path, body) {
 
 $("start").onclick = () => command("api/start", { sweep: $("sweep").value || null });
 $("stop").onclick = () => command("api/stop");
-$("output").onchange = () => {
-  if (lastState && lastState.frame && lastState.frame.width) {
-    drawImage($("output").value, lastState.frame.width, lastState.frame.height);
+$("output").onchange = () => drawImage($("output").value);
+$("image").onmousemove = readout;
+// Ticking the fixed range starts it at the range shown, so the map does not jump.
+$("fixed-range").onchange = () => {
+  if ($("fixed-range").checked && shownRange &&
+      !($("range-min").value && $("range-max").value)) {
+    $("range-min").value = shownRange[0].toFixed(1);
+    $("range-max").value = shownRange[1].toFixed(1);
   }
+  drawImage($("output").value);
+};
+$("range-min").onchange = $("range-max").onchange = () => drawImage($("output").value);
+$("points").onwheel = (e) => {
+  e.preventDefault();
+  zoom = Math.min(50, Math.max(0.1, zoom * Math.exp(-e.deltaY * 0.001)));
+  drawPoints();
 };
 let drag = null;
 $("points").onmousedown = (e) => { drag = [e.clientX, e.clientY]; };
