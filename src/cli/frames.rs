@@ -396,9 +396,14 @@ pub struct RecordArgs {
     /// Raw sweeps to record.
     #[arg(short = 'n', long, default_value_t = 1)]
     count: usize,
-    /// The recording (created or replaced).
+    /// The recording (created or replaced); with --npy, a folder.
     #[arg(long)]
     out: PathBuf,
+    /// Write each sweep as NPY files in OUT/0000, OUT/0001, ... (sweep.npy, intensity.npy,
+    /// delays.npy, saturated.npy, black_level.toml), the files `pptof depth --in` and
+    /// `pptof calibrate --in` and `calibrate noise` read, instead of a recording.
+    #[arg(long)]
+    npy: bool,
     /// Give up when no sweep arrives for this long, s.
     #[arg(long, default_value_t = 60.0)]
     timeout: f64,
@@ -406,6 +411,9 @@ pub struct RecordArgs {
 
 pub fn record(a: RecordArgs) -> Result<(), CliError> {
     check_count_and_timeout(a.count, 100_000, a.timeout)?;
+    if a.npy {
+        return record_npy(a);
+    }
     let mut c = a.socket.connect()?;
     let setup = c.setup().map_err(failed)?;
     let rec_err = |e: crate::io::recording::RecordError| CliError::Failed(e.to_string());
@@ -432,6 +440,42 @@ pub fn record(a: RecordArgs) -> Result<(), CliError> {
     println!(
         "{}",
         serde_json::json!({"sweeps": n, "client_dropped": c.dropped, "out": a.out.display().to_string()})
+    );
+    Ok(())
+}
+
+/// `record --npy`: each raw sweep into its own folder of NPY files.
+fn record_npy(a: RecordArgs) -> Result<(), CliError> {
+    let mut c = a.socket.connect()?;
+    let setup = c.setup().map_err(failed)?;
+    let dark = setup.noise.map(|n| n.dark_offset_dn);
+    c.subscribe(&["raw"]).map_err(failed)?;
+    let timeout = Duration::from_secs_f64(a.timeout);
+    let mut progress = Progress::new("record", a.count);
+    let mut n = 0;
+    while n < a.count {
+        let m = c.next_message(Some(timeout)).map_err(failed)?;
+        match m.kind {
+            crate::socket::wire::Kind::Raw => {
+                let (_, raw) = crate::io::recording::raw_sweep(&m).map_err(|e| {
+                    CliError::Failed(format!("the daemon's raw sweep is malformed: {e}"))
+                })?;
+                let dir = a.out.join(format!("{n:04}"));
+                super::record_npy::write_sweep(&dir, &raw, dark, &setup.reference)?;
+                n += 1;
+                progress.tick();
+                if !progress.drawn() {
+                    eprintln!("pptof: recorded sweep {n}/{}", a.count);
+                }
+                c.recycle(m.payload);
+            }
+            crate::socket::wire::Kind::Event => eprintln!("pptof: {}", m.header),
+            _ => {}
+        }
+    }
+    println!(
+        "{}",
+        serde_json::json!({"sweeps": n, "client_dropped": c.dropped, "out": a.out.display().to_string(), "format": "npy"})
     );
     Ok(())
 }

@@ -15,6 +15,7 @@ mod live;
 mod plan;
 mod psd;
 mod pulsegen;
+mod record_npy;
 pub(crate) mod reference;
 mod saturation;
 mod simulate;

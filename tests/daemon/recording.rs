@@ -1,6 +1,6 @@
 //! Recordings of the daemon's raw sweeps: replayed, they give the frames the daemon
 //! served; cut anywhere, their whole sweeps replay; damaged or forged records are named and
-//! skipped.
+//! skipped; recorded as NPY folders, they feed the offline tools.
 
 use super::*;
 
@@ -226,4 +226,84 @@ fn a_damaged_or_forged_record_is_named_and_skipped_never_replayed() {
             "{name}: {err}"
         );
     }
+}
+
+/// `pptof record --npy`: each raw sweep as the NPY folder the offline tools read. Its
+/// delays are the sweep's, its A + B keeps the black level `black_level.toml` states, and
+/// `pptof depth --in` of it (told that black level) places the star at the ground truth's
+/// depth.
+#[test]
+fn a_sweep_recorded_as_npy_feeds_the_offline_tools() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = spawn(dir.path(), "");
+    let world = truth(dir.path());
+    let out = dir.path().join("npy");
+    let socket = d.socket.clone();
+    let run = |args: &[&str]| {
+        let o = std::process::Command::new(env!("CARGO_BIN_EXE_pptof"))
+            .args(args)
+            .env("PPTOF_SOCKET", &socket)
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        serde_json::from_slice::<serde_json::Value>(&o.stdout).unwrap()
+    };
+    let line = run(&["record", "--npy", "-n", "2", "--out", out.to_str().unwrap()]);
+    assert_eq!(
+        (line["sweeps"].as_u64(), line["format"].as_str()),
+        (Some(2), Some("npy"))
+    );
+    d.shutdown().unwrap();
+    let first = out.join("0000");
+    for f in [
+        "sweep.npy",
+        "intensity.npy",
+        "delays.npy",
+        "saturated.npy",
+        "reference.npy",
+    ] {
+        assert!(first.join(f).is_file(), "{f}");
+    }
+    assert!(out.join("0001/sweep.npy").is_file());
+    let delays = pptof::io::npy::read(&first.join("delays.npy")).unwrap();
+    assert_eq!(delays.shape, vec![16]);
+    assert!((delays.data[0] - 17.5e-9).abs() < 1e-15 && (delays.data[15] - 26.5e-9).abs() < 1e-15);
+    let black = std::fs::read_to_string(first.join("black_level.toml")).unwrap();
+    assert!(black.contains("dark_offset_dn = 128.0"), "{black}");
+    let sum = pptof::io::npy::read(&first.join("intensity.npy")).unwrap();
+    assert_eq!(sum.shape, vec![16, 30, 80]);
+    // A pixel the lamp does not reach reads the black level (and the room's ambient light).
+    let unlit = (0..80 * 30)
+        .find(|&i| world.pixels.signal_e[i] == 0.0)
+        .unwrap();
+    assert!((128.0..200.0).contains(&sum.data[unlit]), "{}", sum.data[unlit]);
+    let depth_dir = dir.path().join("depth");
+    let scene = dir.path().join("scene.toml");
+    run(&[
+        "depth",
+        "--in",
+        first.to_str().unwrap(),
+        "--geometry",
+        scene.to_str().unwrap(),
+        "--surfaces-m",
+        "0.1,1.0",
+        "--dark-offset-dn",
+        "128",
+        "--out",
+        depth_dir.to_str().unwrap(),
+    ]);
+    let z = pptof::io::npy::read(&depth_dir.join("depth.npy")).unwrap();
+    let mut errors: Vec<f64> = (0..80 * 30)
+        .filter(|&i| z.data[i].is_finite() && world.pixels.hit[i])
+        .map(|i| (z.data[i] - world.pixels.truth_depth_m[i]).abs())
+        .collect();
+    assert!(errors.len() > 80 * 30 / 2, "{} valid", errors.len());
+    errors.sort_by(f64::total_cmp);
+    let median = errors[errors.len() / 2];
+    println!(
+        "record --npy, then pptof depth: {} valid, median |z error| {:.1} mm",
+        errors.len(),
+        median * 1e3
+    );
+    assert!(median < 0.03, "median |z error| {median} m");
 }

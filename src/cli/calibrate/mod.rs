@@ -1,8 +1,9 @@
 //! `pptof calibrate`: the reference curve and the depth offset d_o from a sweep over a plane
 //! at a known distance (paper section VI-E; docs/depth.md).
 //!
-//! Reads `DIR/sweep.npy` (A - B), `DIR/intensity.npy` (A + B less the black level) and
-//! `DIR/delays.npy`; the scene file gives the camera, the emitter and the plane (its
+//! Reads `DIR/sweep.npy` (A - B), `DIR/intensity.npy` (A + B less the black level, or
+//! with the black level `DIR/black_level.toml` states, as `pptof record --npy` writes it)
+//! and `DIR/delays.npy`; the scene file gives the camera, the emitter and the plane (its
 //! objects), from which every pixel's geometric path |E - T| + |T - R| follows. Writes
 //! `OUT/reference.npy` (float64 N x 2, peak at zero lag) and prints one line of JSON with
 //! d_o and the pixels used. The sweep should be dark-room (no ambient light) and cover the
@@ -118,7 +119,12 @@ fn reference(a: Reference) -> Result<(), CliError> {
         )));
     }
     let sweep = npy::read(&a.input.join("sweep.npy"))?;
-    let sum = npy::read(&a.input.join("intensity.npy"))?;
+    let mut sum = npy::read(&a.input.join("intensity.npy"))?;
+    // A sweep `pptof record --npy` wrote keeps the black level and says what it is.
+    let black = super::record_npy::black_level(&a.input)?;
+    if black != 0.0 {
+        sum.data.iter_mut().for_each(|v| *v -= black);
+    }
     let delays = npy::read(&a.input.join("delays.npy"))?;
     let [m, h, w] = sweep.shape[..] else {
         return Err(input(format!(
