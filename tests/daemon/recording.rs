@@ -276,7 +276,11 @@ fn a_sweep_recorded_as_npy_feeds_the_offline_tools() {
     let unlit = (0..80 * 30)
         .find(|&i| world.pixels.signal_e[i] == 0.0)
         .unwrap();
-    assert!((128.0..200.0).contains(&sum.data[unlit]), "{}", sum.data[unlit]);
+    assert!(
+        (128.0..200.0).contains(&sum.data[unlit]),
+        "{}",
+        sum.data[unlit]
+    );
     let depth_dir = dir.path().join("depth");
     let scene = dir.path().join("scene.toml");
     run(&[
