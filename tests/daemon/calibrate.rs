@@ -172,8 +172,9 @@ fn an_uncalibrated_bench_calibrates_live_and_serves_depth_within_its_bounds() {
         T,
     )
     .unwrap();
-    let (mut judged, mut within, mut lit, mut lit_valid, mut unlit_valid) = (0, 0, 0, 0, 0);
-    let mut errors = Vec::new();
+    // Paths less each curve's own d_o: the calibrated curve's lag origin differs from the
+    // model's by x_m, and its d_o by c x_m.
+    let mut tally = Tally::default();
     let mut frames = 0;
     while frames < 2 {
         let f = c.next_frame(T).unwrap();
@@ -181,40 +182,18 @@ fn an_uncalibrated_bench_calibrates_live_and_serves_depth_within_its_bounds() {
             continue;
         }
         frames += 1;
-        let path = f.f32s("path").unwrap().unwrap();
-        let crlb = f.f32s("crlb").unwrap().unwrap();
-        let v = f.validity().unwrap().unwrap();
-        for i in 0..path.len() {
-            let valid = v[i] == Validity::Valid as u8;
-            let is_lit = world.pixels.signal_e[i] > 0.0;
-            lit += is_lit as usize;
-            lit_valid += (is_lit && valid) as usize;
-            unlit_valid += (!is_lit && valid) as usize;
-            if valid && world.pixels.hit[i] {
-                judged += 1;
-                // Paths less each curve's own d_o: the calibrated curve's lag origin differs
-                // from the model's by x_m, and its d_o by c x_m.
-                let e = ((path[i] as f64 - d_o) - (world.pixels.truth_path_m[i] - scene_d_o)).abs();
-                errors.push(e);
-                within += (e <= 3.0 * crlb[i] as f64) as usize;
-            }
-        }
+        tally.add(&world, &f, d_o - scene_d_o);
     }
-    errors.sort_by(f64::total_cmp);
+    tally.errors.sort_by(f64::total_cmp);
     println!(
-        "calibrated frames: {lit_valid} of {lit} lit valid, {within} of {judged} within 3 CRLB, \
-         median |path error| {:.2} mm",
-        errors[errors.len() / 2] * 1e3
+        "calibrated frames: {} of {} lit valid, {} of {} within 3 CRLB, median |path error| {:.2} mm",
+        tally.lit_valid,
+        tally.lit,
+        tally.within,
+        tally.judged,
+        tally.errors[tally.errors.len() / 2] * 1e3
     );
-    assert_eq!(unlit_valid, 0);
-    assert!(
-        lit_valid as f64 >= 0.98 * lit as f64,
-        "{lit_valid} of {lit}"
-    );
-    assert!(
-        within as f64 >= 0.97 * judged as f64,
-        "{within} of {judged} within 3 CRLB"
-    );
+    tally.assert_holds();
     drop(c);
     doctor_says(&d, dir.path(), "[ ok ] calibration: ");
     d.shutdown().unwrap();

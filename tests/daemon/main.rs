@@ -45,6 +45,70 @@ fn wait_status(
     }
 }
 
+/// A frame's pixels against the world's truth: lit pixels and how many are valid, unlit
+/// ones valid, and the valid ones on a surface within 3 CRLB of the true path less
+/// `offset` (m: a calibrated curve's d_o differs from the scene's), with their errors.
+#[derive(Debug, Default)]
+struct Tally {
+    lit: usize,
+    lit_valid: usize,
+    unlit_valid: usize,
+    judged: usize,
+    within: usize,
+    errors: Vec<f64>,
+}
+
+impl Tally {
+    fn add(&mut self, world: &hw_sim::world::World, f: &pptof::socket::client::Frame, offset: f64) {
+        let path = f.f32s("path").unwrap().unwrap();
+        let crlb = f.f32s("crlb").unwrap().unwrap();
+        let v = f.validity().unwrap().unwrap();
+        for i in 0..path.len() {
+            let valid = v[i] == Validity::Valid as u8;
+            let is_lit = world.pixels.signal_e[i] > 0.0;
+            self.lit += is_lit as usize;
+            self.lit_valid += (is_lit && valid) as usize;
+            self.unlit_valid += (!is_lit && valid) as usize;
+            if valid && world.pixels.hit[i] {
+                self.judged += 1;
+                let e = (path[i] as f64 - offset - world.pixels.truth_path_m[i]).abs();
+                self.errors.push(e);
+                self.within += (e <= 3.0 * crlb[i] as f64) as usize;
+            }
+        }
+    }
+
+    /// No unlit pixel valid, at least 98 % of lit ones valid, at least 97 % of the judged
+    /// within 3 CRLB.
+    fn assert_holds(&self) {
+        assert_eq!(self.unlit_valid, 0);
+        assert!(
+            self.lit_valid as f64 >= 0.98 * self.lit as f64,
+            "{} of {} lit valid",
+            self.lit_valid,
+            self.lit
+        );
+        assert!(
+            self.within as f64 >= 0.97 * self.judged as f64,
+            "{} of {} within 3 CRLB",
+            self.within,
+            self.judged
+        );
+    }
+}
+
+/// `pptof ARGS` against the daemon at `socket` (`$PPTOF_SOCKET`), which must succeed; its
+/// stdout.
+fn pptof_at(socket: &Path, args: &[&str]) -> Vec<u8> {
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_pptof"))
+        .args(args)
+        .env("PPTOF_SOCKET", socket)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    o.stdout
+}
+
 /// A daemon process, killed if the test ends early (a panic must not leave it running).
 struct Reaper(std::process::Child);
 

@@ -240,13 +240,7 @@ fn a_sweep_recorded_as_npy_feeds_the_offline_tools() {
     let out = dir.path().join("npy");
     let socket = d.socket.clone();
     let run = |args: &[&str]| {
-        let o = std::process::Command::new(env!("CARGO_BIN_EXE_pptof"))
-            .args(args)
-            .env("PPTOF_SOCKET", &socket)
-            .output()
-            .unwrap();
-        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-        serde_json::from_slice::<serde_json::Value>(&o.stdout).unwrap()
+        serde_json::from_slice::<serde_json::Value>(&pptof_at(&socket, args)).unwrap()
     };
     let line = run(&["record", "--npy", "-n", "2", "--out", out.to_str().unwrap()]);
     assert_eq!(

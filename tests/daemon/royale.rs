@@ -37,36 +37,14 @@ fn the_royale_backend_serves_depth_within_its_bounds_and_recovers_from_a_disconn
         );
     }
     c.subscribe(&ALL).unwrap();
-    let (mut judged, mut within, mut lit, mut lit_valid, mut unlit_valid) = (0, 0, 0, 0, 0);
+    let mut tally = Tally::default();
     for _ in 0..2 {
         let f = c.next_frame(T).unwrap();
         assert_eq!((f.header.width, f.header.height), (80, 30));
         assert_eq!(f.header.delays_ps.len(), 16);
-        let path = f.f32s("path").unwrap().unwrap();
-        let crlb = f.f32s("crlb").unwrap().unwrap();
-        let v = f.validity().unwrap().unwrap();
-        for i in 0..path.len() {
-            let valid = v[i] == Validity::Valid as u8;
-            let is_lit = world.pixels.signal_e[i] > 0.0;
-            lit += is_lit as usize;
-            lit_valid += (is_lit && valid) as usize;
-            unlit_valid += (!is_lit && valid) as usize;
-            if valid && world.pixels.hit[i] {
-                judged += 1;
-                let e = (path[i] as f64 - world.pixels.truth_path_m[i]).abs();
-                within += (e <= 3.0 * crlb[i] as f64) as usize;
-            }
-        }
+        tally.add(&world, &f, 0.0);
     }
-    assert_eq!(unlit_valid, 0);
-    assert!(
-        lit_valid as f64 >= 0.98 * lit as f64,
-        "{lit_valid} of {lit}"
-    );
-    assert!(
-        within as f64 >= 0.97 * judged as f64,
-        "{within} of {judged} within 3 CRLB"
-    );
+    tally.assert_holds();
     drop(c);
 
     // Unplugged mid-sweep: a counted fault; plugged back, sweeps go on.
@@ -190,14 +168,7 @@ fn grab_and_replay_write_the_camera_s_own_lens_and_their_clouds_reproject_from_i
         "{info:?}"
     );
     let socket = d.socket.clone();
-    let run = |args: &[&str]| {
-        let o = std::process::Command::new(env!("CARGO_BIN_EXE_pptof"))
-            .args(args)
-            .env("PPTOF_SOCKET", &socket)
-            .output()
-            .unwrap();
-        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    };
+    let run = |args: &[&str]| pptof_at(&socket, args);
     let grab = dir.path().join("grab");
     let rec = dir.path().join("s.pptof");
     run(&["grab", "-n", "2", "--out", grab.to_str().unwrap()]);
