@@ -99,10 +99,11 @@ pub struct Args {
     /// Read noise of one tap, electrons RMS (hw-sim's sensor: 5).
     #[arg(long, default_value_t = 5.0)]
     read_noise_e: f64,
-    /// What intensity.npy reads without light, DN (0: `pptof simulate` writes A + B less
-    /// the black level).
-    #[arg(long, default_value_t = 0.0)]
-    dark_offset_dn: f64,
+    /// What intensity.npy reads without light, DN [default: the black level the folder's
+    /// black_level.toml states (`pptof record --npy` writes it), else 0: `pptof simulate`
+    /// writes A + B less the black level].
+    #[arg(long)]
+    dark_offset_dn: Option<f64>,
     /// Detection's false-alarm rate per pixel (docs/depth.md): of the light test with the
     /// sensor model, of the correlation test without it.
     #[arg(long, default_value_t = 1e-6)]
@@ -390,7 +391,10 @@ fn noise(
             let m = SensorNoise {
                 electrons_per_dn: a.gain_e_per_dn,
                 read_noise_e: a.read_noise_e,
-                dark_offset_dn: a.dark_offset_dn,
+                dark_offset_dn: match a.dark_offset_dn {
+                    Some(d) => d,
+                    None => super::record_npy::black_level(&a.input)?,
+                },
                 quantized: true,
             };
             m.check().map_err(|e| {

@@ -230,8 +230,8 @@ fn a_damaged_or_forged_record_is_named_and_skipped_never_replayed() {
 
 /// `pptof record --npy`: each raw sweep as the NPY folder the offline tools read. Its
 /// delays are the sweep's, its A + B keeps the black level `black_level.toml` states, and
-/// `pptof depth --in` of it (told that black level) places the star at the ground truth's
-/// depth.
+/// `pptof depth --in` of it (which reads that black level) places the star at the ground
+/// truth's depth.
 #[test]
 fn a_sweep_recorded_as_npy_feeds_the_offline_tools() {
     let dir = tempfile::tempdir().unwrap();
@@ -285,8 +285,6 @@ fn a_sweep_recorded_as_npy_feeds_the_offline_tools() {
         scene.to_str().unwrap(),
         "--surfaces-m",
         "0.1,1.0",
-        "--dark-offset-dn",
-        "128",
         "--out",
         depth_dir.to_str().unwrap(),
     ]);
