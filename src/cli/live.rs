@@ -103,6 +103,27 @@ pub fn status(a: StatusArgs) -> Result<(), CliError> {
         ),
         None => println!("faults 0"),
     }
+    let cal = &s.calibration;
+    if cal.calibrated {
+        println!(
+            "calibration: calibrated, {} rows{}, d_o {:.4} m",
+            cal.rows,
+            cal.reference.as_ref().map_or(
+                " (the simulated world's own curve)".into(),
+                |p| format!(" from {}", p.display())
+            ),
+            cal.depth_offset_m
+        );
+    } else {
+        println!(
+            "calibration: {}; sweeps not estimated meanwhile {}",
+            cal.note.as_deref().unwrap_or("uncalibrated"),
+            c.sweeps_uncalibrated
+        );
+    }
+    if let Some(note) = &s.sweep_note {
+        println!("note: {note}");
+    }
     Ok(())
 }
 

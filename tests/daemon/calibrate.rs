@@ -108,6 +108,8 @@ fn an_uncalibrated_bench_calibrates_live_and_serves_depth_within_its_bounds() {
     // Uncalibrated: it starts, says why depth is refused, and refuses depth with it.
     let d = spawn_file(&cfg);
     doctor_says(&d, dir.path(), "[FAIL] calibration: uncalibrated");
+    let status = String::from_utf8(pptof_at(&d.socket, &["status"])).unwrap();
+    assert!(status.contains("\ncalibration: uncalibrated: "), "{status}");
     let mut c = Client::connect(&d.socket).unwrap();
     let s = c.status().unwrap();
     assert_eq!(s.backend, "royale");
@@ -196,6 +198,11 @@ fn an_uncalibrated_bench_calibrates_live_and_serves_depth_within_its_bounds() {
     tally.assert_holds();
     drop(c);
     doctor_says(&d, dir.path(), "[ ok ] calibration: ");
+    let status = String::from_utf8(pptof_at(&d.socket, &["status"])).unwrap();
+    assert!(
+        status.contains(&format!("\ncalibration: calibrated, {rows} rows from ")),
+        "{status}"
+    );
     d.shutdown().unwrap();
 
     // And the next start is calibrated from what was written.
