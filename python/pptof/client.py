@@ -128,9 +128,9 @@ class Client:
                 raise DaemonError(cmd, str(err.get("kind", "unknown")), str(err.get("message", "")))
             self._keep(kind, header, payload)
 
-    def _object(self, cmd: str) -> Dict[str, Any]:
+    def _object(self, cmd: str, **fields: Any) -> Dict[str, Any]:
         """A command whose result is a JSON object."""
-        r = self.request(cmd)
+        r = self.request(cmd, **fields)
         if not isinstance(r, dict):
             raise ProtocolError(f"`{cmd}` answered {type(r).__name__}, not an object")
         return r
@@ -159,18 +159,15 @@ class Client:
     def sweep_load(self, toml: str, file: str = "sweeps.toml") -> List[str]:
         """Load sweeps from a sweeps file's text; returns their names. ``file`` names it in
         the daemon's messages."""
-        r = self.request("load_sweep", toml=toml, file=file)
-        loaded = r.get("loaded") if isinstance(r, dict) else None
+        r = self._object("load_sweep", toml=toml, file=file)
+        loaded = r.get("loaded")
         if not isinstance(loaded, list):
             raise ProtocolError(f"`load_sweep` answered {r!r}, without the names loaded")
         return [str(n) for n in loaded]
 
     def sweep_start(self, name: Optional[str] = None) -> Dict[str, Any]:
         """Start a sweep (by default the one run last); a sweep in progress is cut short."""
-        r = self.request("start", **({"sweep": name} if name is not None else {}))
-        if not isinstance(r, dict):
-            raise ProtocolError(f"`start` answered {r!r}, not an object")
-        return r
+        return self._object("start", **({"sweep": name} if name is not None else {}))
 
     def sweep_stop(self) -> None:
         """Abandon the sweep in progress; the acquisition goes idle."""

@@ -1,11 +1,14 @@
 """A simulated pptofd for the package's tests: the small LiFiMAX bench the Rust tests run
 (80 x 30 pixels of the Boehler scene at 25 cm, the same field of view), started as a
 process from the workspace's release build ($PPTOFD, else target/release/pptofd)."""
+import json
 import os
 import pathlib
 import signal
 import socket
+import struct
 import subprocess
+import threading
 import time
 
 import pytest
@@ -123,3 +126,72 @@ def own_daemon(tmp_path):
     d = Daemon(tmp_path)
     yield d
     d.stop()
+
+
+# Fake peers: pptof messages, and a server that answers requests from a script.
+
+PRELUDE = struct.Struct("<4sBBHII")
+
+
+def message(kind, header, payload=b"", magic=b"PPTF", version=1, reserved=0):
+    body = header if isinstance(header, bytes) else json.dumps(header).encode()
+    return PRELUDE.pack(magic, version, kind, reserved, len(body), len(payload)) + body + payload
+
+
+def reply(rid, result=None, ok=True, **extra):
+    return message(2, {"id": rid, "ok": ok, "result": result, **extra})
+
+
+class Peer:
+    """A fake pptofd on ``path``: it answers the n-th request with ``script[n]`` (bytes, or
+    a callable of the request's id returning bytes) and keeps the connection open until
+    the client closes it."""
+
+    def __init__(self, path, script, process=False):
+        self.server = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        self.server.bind(path)
+        self.server.listen(1)
+        self.script = list(script)
+        # In a process of its own, the peer's memory is not the client's (tracemalloc).
+        if process:
+            import multiprocessing
+
+            self.thread = multiprocessing.get_context("fork").Process(target=self.serve, daemon=True)
+        else:
+            self.thread = threading.Thread(target=self.serve, daemon=True)
+        self.thread.start()
+
+    def requests(self, conn):
+        buf = b""
+        while True:
+            while len(buf) < 16:
+                chunk = conn.recv(65536)
+                if not chunk:
+                    return
+                buf += chunk
+            hlen = struct.unpack_from("<I", buf, 8)[0]
+            while len(buf) < 16 + hlen:
+                chunk = conn.recv(65536)
+                if not chunk:
+                    return
+                buf += chunk
+            yield json.loads(buf[16 : 16 + hlen])
+            buf = buf[16 + hlen :]
+
+    def serve(self):
+        conn, _ = self.server.accept()
+        try:
+            for n, req in enumerate(self.requests(conn)):
+                step = self.script[n] if n < len(self.script) else reply(req["id"])
+                data = step(req["id"]) if callable(step) else step
+                conn.sendall(data)
+        except OSError:
+            pass
+        finally:
+            conn.close()
+
+    def close(self):
+        self.server.close()
+        if hasattr(self.thread, "terminate"):
+            self.thread.terminate()
+        self.thread.join(5)

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import pptof
-from conftest import PPTOF
+from conftest import PPTOF, Peer
 
 
 def test_a_grabbed_frame_is_depth_in_metres_with_nan_where_invalid(daemon):
@@ -190,48 +190,24 @@ def test_errors_name_the_cause(tmp_path, monkeypatch):
     assert "env.sock" in str(e.value)
 
 
-def _fake_peer(path, reply, linger):
-    """A peer on `path` that reads one request, sends `reply` and closes after `linger` s;
-    the thread serving it and its listening socket."""
-    import socket
-    import threading
-
-    server = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
-    server.bind(path)
-    server.listen(1)
-
-    def serve():
-        conn, _ = server.accept()
-        conn.recv(4096)
-        conn.sendall(reply)
-        time.sleep(linger)
-        conn.close()
-
-    t = threading.Thread(target=serve)
-    t.start()
-    return t, server
-
-
 def test_garbage_from_a_peer_is_a_protocol_error(tmp_path):
     path = str(tmp_path / "fake.sock")
-    t, server = _fake_peer(path, struct.pack("<4sBBHII", b"HTTP", 1, 2, 0, 2, 0) + b"{}", 0.5)
+    peer = Peer(path, [struct.pack("<4sBBHII", b"HTTP", 1, 2, 0, 2, 0) + b"{}"])
     with pptof.connect(path, timeout=5) as cam:
         with pytest.raises(pptof.ProtocolError) as e:
             cam.status()
     assert "magic" in str(e.value)
-    t.join()
-    server.close()
+    peer.close()
 
 
 def test_a_silent_peer_is_a_timeout_that_names_the_reply_it_waited_for(tmp_path):
     path = str(tmp_path / "silent.sock")
-    t, server = _fake_peer(path, b"", 1.0)
+    peer = Peer(path, [b""])
     with pptof.connect(path, timeout=0.3) as cam:
         with pytest.raises(pptof.Timeout) as e:
             cam.status()
     assert str(e.value) == "no reply to `status` from pptofd within 0.3 s", str(e.value)
-    t.join()
-    server.close()
+    peer.close()
 
 
 def test_the_environment_names_the_socket(daemon, monkeypatch):

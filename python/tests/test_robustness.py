@@ -2,9 +2,7 @@
 malformed reply, frame or event is a PptofError (never another exception), a peer that
 trickles a reply cannot hold the client past its deadline, and a subscriber that reads
 slowly while frames pour in keeps a bounded queue."""
-import json
 import socket
-import struct
 import threading
 import time
 import tracemalloc
@@ -13,17 +11,7 @@ import warnings
 import pytest
 
 import pptof
-
-PRELUDE = struct.Struct("<4sBBHII")
-
-
-def message(kind, header, payload=b"", magic=b"PPTF", version=1, reserved=0):
-    body = header if isinstance(header, bytes) else json.dumps(header).encode()
-    return PRELUDE.pack(magic, version, kind, reserved, len(body), len(payload)) + body + payload
-
-
-def reply(rid, result=None, ok=True, **extra):
-    return message(2, {"id": rid, "ok": ok, "result": result, **extra})
+from conftest import PRELUDE, Peer, message, reply
 
 
 def depth_frame(seq, w, h, name="validity", dtype="|u1", **over):
@@ -39,61 +27,6 @@ def depth_frame(seq, w, h, name="validity", dtype="|u1", **over):
     }
     header.update(over)
     return message(3, header, b"\0" * size)
-
-
-class Peer:
-    """A fake pptofd on ``path``: it answers the n-th request with ``script[n]`` (bytes, or
-    a callable of the request's id returning bytes) and keeps the connection open until
-    the client closes it."""
-
-    def __init__(self, path, script, process=False):
-        self.server = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
-        self.server.bind(path)
-        self.server.listen(1)
-        self.script = list(script)
-        # In a process of its own, the peer's memory is not the client's (tracemalloc).
-        if process:
-            import multiprocessing
-
-            self.thread = multiprocessing.get_context("fork").Process(target=self.serve, daemon=True)
-        else:
-            self.thread = threading.Thread(target=self.serve, daemon=True)
-        self.thread.start()
-
-    def requests(self, conn):
-        buf = b""
-        while True:
-            while len(buf) < 16:
-                chunk = conn.recv(65536)
-                if not chunk:
-                    return
-                buf += chunk
-            hlen = struct.unpack_from("<I", buf, 8)[0]
-            while len(buf) < 16 + hlen:
-                chunk = conn.recv(65536)
-                if not chunk:
-                    return
-                buf += chunk
-            yield json.loads(buf[16 : 16 + hlen])
-            buf = buf[16 + hlen :]
-
-    def serve(self):
-        conn, _ = self.server.accept()
-        try:
-            for n, req in enumerate(self.requests(conn)):
-                step = self.script[n] if n < len(self.script) else reply(req["id"])
-                data = step(req["id"]) if callable(step) else step
-                conn.sendall(data)
-        except OSError:
-            pass
-        finally:
-            conn.close()
-
-    def close(self):
-        self.server.close()
-        if hasattr(self.thread, "terminate"):
-            self.thread.terminate()
-        self.thread.join(5)
 
 
 # Replies to `status` that no daemon sends.

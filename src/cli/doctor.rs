@@ -476,15 +476,7 @@ fn daemon_checks(mut r: Report, a: &Args) -> Result<(), CliError> {
             }
             let cal = &s.calibration;
             if cal.calibrated {
-                r.ok(format!(
-                    "calibration: {} rows{}, d_o {:.4} m",
-                    cal.rows,
-                    cal.reference.as_ref().map_or(
-                        " (the simulated world's own curve)".into(),
-                        |p| format!(" from {}", p.display())
-                    ),
-                    cal.depth_offset_m
-                ));
+                r.ok(format!("calibration: {}", cal.summary()));
             } else {
                 r.fail(
                     format!(

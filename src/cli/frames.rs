@@ -411,31 +411,27 @@ pub struct RecordArgs {
 
 pub fn record(a: RecordArgs) -> Result<(), CliError> {
     check_count_and_timeout(a.count, 100_000, a.timeout)?;
-    if a.npy {
-        return record_npy(a);
-    }
     let mut c = a.socket.connect()?;
     let setup = c.setup().map_err(failed)?;
+    if a.npy {
+        // Each raw sweep into its own folder of NPY files.
+        let dark = setup.noise.map(|n| n.dark_offset_dn);
+        each_raw(&mut c, &a, |m, n| {
+            let (_, raw) = crate::io::recording::raw_sweep(m).map_err(|e| {
+                CliError::Failed(format!("the daemon's raw sweep is malformed: {e}"))
+            })?;
+            let dir = a.out.join(format!("{n:04}"));
+            super::record_npy::write_sweep(&dir, &raw, dark, &setup.reference)
+        })?;
+        println!(
+            "{}",
+            serde_json::json!({"sweeps": a.count, "client_dropped": c.dropped, "out": a.out.display().to_string(), "format": "npy"})
+        );
+        return Ok(());
+    }
     let rec_err = |e: crate::io::recording::RecordError| CliError::Failed(e.to_string());
     let mut rec = crate::io::recording::Recorder::create(&a.out, &setup).map_err(rec_err)?;
-    c.subscribe(&["raw"]).map_err(failed)?;
-    let timeout = Duration::from_secs_f64(a.timeout);
-    let mut progress = Progress::new("record", a.count);
-    while rec.sweeps < a.count {
-        let m = c.next_message(Some(timeout)).map_err(failed)?;
-        match m.kind {
-            crate::socket::wire::Kind::Raw => {
-                rec.write(&m).map_err(rec_err)?;
-                progress.tick();
-                if !progress.drawn() {
-                    eprintln!("pptof: recorded sweep {}/{}", rec.sweeps, a.count);
-                }
-                c.recycle(m.payload);
-            }
-            crate::socket::wire::Kind::Event => eprintln!("pptof: {}", m.header),
-            _ => {}
-        }
-    }
+    each_raw(&mut c, &a, |m, _| rec.write(m).map_err(rec_err))?;
     let n = rec.finish().map_err(rec_err)?;
     println!(
         "{}",
@@ -444,11 +440,13 @@ pub fn record(a: RecordArgs) -> Result<(), CliError> {
     Ok(())
 }
 
-/// `record --npy`: each raw sweep into its own folder of NPY files.
-fn record_npy(a: RecordArgs) -> Result<(), CliError> {
-    let mut c = a.socket.connect()?;
-    let setup = c.setup().map_err(failed)?;
-    let dark = setup.noise.map(|n| n.dark_offset_dn);
+/// Subscribe to raw sweeps and hand `a.count` of them to `keep` (with their index from 0),
+/// with progress on stderr and the daemon's events said there too.
+fn each_raw(
+    c: &mut crate::socket::client::Client,
+    a: &RecordArgs,
+    mut keep: impl FnMut(&crate::socket::wire::Message, usize) -> Result<(), CliError>,
+) -> Result<(), CliError> {
     c.subscribe(&["raw"]).map_err(failed)?;
     let timeout = Duration::from_secs_f64(a.timeout);
     let mut progress = Progress::new("record", a.count);
@@ -457,11 +455,7 @@ fn record_npy(a: RecordArgs) -> Result<(), CliError> {
         let m = c.next_message(Some(timeout)).map_err(failed)?;
         match m.kind {
             crate::socket::wire::Kind::Raw => {
-                let (_, raw) = crate::io::recording::raw_sweep(&m).map_err(|e| {
-                    CliError::Failed(format!("the daemon's raw sweep is malformed: {e}"))
-                })?;
-                let dir = a.out.join(format!("{n:04}"));
-                super::record_npy::write_sweep(&dir, &raw, dark, &setup.reference)?;
+                keep(&m, n)?;
                 n += 1;
                 progress.tick();
                 if !progress.drawn() {
@@ -473,10 +467,6 @@ fn record_npy(a: RecordArgs) -> Result<(), CliError> {
             _ => {}
         }
     }
-    println!(
-        "{}",
-        serde_json::json!({"sweeps": n, "client_dropped": c.dropped, "out": a.out.display().to_string(), "format": "npy"})
-    );
     Ok(())
 }
 

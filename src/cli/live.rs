@@ -105,15 +105,7 @@ pub fn status(a: StatusArgs) -> Result<(), CliError> {
     }
     let cal = &s.calibration;
     if cal.calibrated {
-        println!(
-            "calibration: calibrated, {} rows{}, d_o {:.4} m",
-            cal.rows,
-            cal.reference.as_ref().map_or(
-                " (the simulated world's own curve)".into(),
-                |p| format!(" from {}", p.display())
-            ),
-            cal.depth_offset_m
-        );
+        println!("calibration: calibrated, {}", cal.summary());
     } else {
         println!(
             "calibration: {}; sweeps not estimated meanwhile {}",

@@ -82,6 +82,22 @@ pub struct CalibrationStatus {
     pub note: Option<String>,
 }
 
+impl CalibrationStatus {
+    /// The curve in use in words: its rows, where it came from and d_o ("1608 rows from
+    /// /var/lib/pptof/reference.npy, d_o 6.0002 m"), as `pptof status` and `doctor` say it.
+    pub fn summary(&self) -> String {
+        format!(
+            "{} rows{}, d_o {:.4} m",
+            self.rows,
+            self.reference.as_ref().map_or(
+                " (the simulated world's own curve)".into(),
+                |p| format!(" from {}", p.display())
+            ),
+            self.depth_offset_m
+        )
+    }
+}
+
 /// Why depth is refused on a daemon without its reference, and what to do about it.
 pub fn uncalibrated_note(path: &Path) -> String {
     format!(

@@ -38,7 +38,7 @@ pub(super) fn prepare(
     let setup = stage_setup(cfg, world, lens)?;
     let t_setup = t.elapsed();
     let stage = match &cfg.calibration.reference {
-        Some(p) if setup.reference.is_empty() => {
+        Some(p) if !p.exists() => {
             tracing::warn!(
                 "{}; depth is refused until then, raw sweeps and recording run",
                 super::calibration::uncalibrated_note(p)

@@ -10,7 +10,7 @@ use super::lag;
 use super::refuse::{MAX_REFUSING, REFUSING};
 use super::state::Shared;
 use crate::socket::wire::{self, Command, ErrorBody, Event, Kind, Prelude, Reply, Request};
-use crate::stage::{parse_outputs, DepthOutput, Setup, Wanted};
+use crate::stage::{parse_outputs, DepthOutput, Wanted};
 use crossbeam_channel::Sender;
 use std::sync::atomic::Ordering;
 use std::sync::Arc;
@@ -37,12 +37,11 @@ pub struct Ctx {
 }
 
 impl Ctx {
-    /// The depth stage's setup now (its reference empty while uncalibrated).
-    pub fn setup(&self) -> Setup {
+    /// The depth stage and its setup now (the setup's reference empty while uncalibrated).
+    pub fn current(&self) -> Arc<super::calibration::Current> {
         self.shared
             .calibration
             .get()
-            .map(|c| c.setup.clone())
             .expect("the daemon serves once its stage is prepared")
     }
 
@@ -191,7 +190,7 @@ async fn client(stream: UnixStream, ctx: Arc<Ctx>, mut stop: watch::Receiver<boo
                     let (rx, lag) = ctx.shared.raw_ring.subscribe(|| ctx.raw.subscribe());
                     raws = Some(rx);
                     raw_lag = Some(lag);
-                    let setup = wire::encode(Kind::Setup, &ctx.setup(), &[]);
+                    let setup = wire::encode(Kind::Setup, &ctx.current().setup, &[]);
                     ok = wr.write_all(&setup).await.is_ok();
                 } else if !new.raw {
                     raws = None;
@@ -562,7 +561,7 @@ fn handle(ctx: &Ctx, req: Request, subs: &watch::Sender<Sub>) -> Reply {
         }
         Command::Setup => ok(
             id,
-            Some(serde_json::to_value(ctx.setup()).expect("setup serialises")),
+            Some(serde_json::to_value(&ctx.current().setup).expect("setup serialises")),
         ),
         Command::SetReference {
             reference,

@@ -14,7 +14,7 @@
 //!
 //! Prints one line of JSON: d_o, the pixels used, the rows, and where the daemon wrote them.
 
-use super::{load_plane, plane_paths, CliError};
+use super::{check_plane, plane_paths, CliError};
 use crate::acquisition::RawSweep;
 use crate::cli::live::{failed, SocketArg};
 use crate::depth::calibration::calibrate;
@@ -222,7 +222,7 @@ pub(super) fn run(a: Live) -> Result<(), CliError> {
     };
     let _ = c.request(Command::Unsubscribe, Duration::from_secs(5));
     let (w, h, m) = (raw.width, raw.height, raw.delays.len());
-    load_plane(&a.plane, (w, h))?;
+    check_plane(&plane, &a.plane, (w, h))?;
     eprintln!("pptof: {m} delays over {w} x {h} pixels; calibrating ...");
     let diff: Vec<f64> = raw.diff.iter().map(|&v| v as f64).collect();
     let sum: Vec<f64> = raw.sum.iter().map(|&v| v as f64 - dark).collect();

@@ -181,8 +181,18 @@ fn reference(a: Reference) -> Result<(), CliError> {
 }
 
 /// The plane's scene file, its camera checked against the sweep's `w` x `h`.
-fn load_plane(path: &std::path::Path, (w, h): (usize, usize)) -> Result<SceneConfig, CliError> {
+fn load_plane(path: &std::path::Path, size: (usize, usize)) -> Result<SceneConfig, CliError> {
     let scene = SceneConfig::load(path)?;
+    check_plane(&scene, path, size)?;
+    Ok(scene)
+}
+
+/// The plane's camera (`path` names it) is the sweep's `w` x `h`.
+fn check_plane(
+    scene: &SceneConfig,
+    path: &std::path::Path,
+    (w, h): (usize, usize),
+) -> Result<(), CliError> {
     if (scene.camera.width, scene.camera.height) != (w, h) {
         return Err(CliError::Input(format!(
             "{}: the camera is {}x{} but the sweep is {w}x{h}",
@@ -191,7 +201,7 @@ fn load_plane(path: &std::path::Path, (w, h): (usize, usize)) -> Result<SceneCon
             scene.camera.height
         )));
     }
-    Ok(scene)
+    Ok(())
 }
 
 /// Every pixel's geometric path over the plane, |E - T| + |T - R| (m, d_o excluded; NaN

@@ -22,6 +22,24 @@ fn limits(window_ps: (u32, u32)) -> Limits {
     }
 }
 
+/// `n` pixels cycling through `kinds` of (amplitude, one frame's noise), all with
+/// |dz/dpath| = `dz`: their amplitudes, noises and population.
+fn pixels(kinds: &[(f64, f64)], n: usize, dz: f64) -> (Vec<f64>, Vec<f64>, Population) {
+    let amp: Vec<f64> = (0..n).map(|i| kinds[i % kinds.len()].0).collect();
+    let sig: Vec<f64> = (0..n).map(|i| kinds[i % kinds.len()].1).collect();
+    let pop = Population::new(&amp, &sig, &vec![dz; n], 1.0);
+    (amp, sig, pop)
+}
+
+/// The tau of `taus` whose bound with delays `ds` (s) is the worst.
+fn worst_tau(r: &ReferenceCurve, ds: &[f64], taus: &[f64]) -> f64 {
+    let bound = |t: f64| crlb_tau(r, ds, t, 1.0, 1.0, Offset::Free).unwrap();
+    taus.iter()
+        .copied()
+        .max_by(|a, b| bound(*a).total_cmp(&bound(*b)))
+        .unwrap()
+}
+
 /// Q(h) for n equal pixels against the closed forms: the median and p99 of |N(0, 1)|, and
 /// the quantile c of the largest of n, (1 - 2 Q(x))^n = c, at c = 0.5 and the default 0.9.
 #[test]
@@ -63,11 +81,8 @@ fn the_quantile_factors_are_those_of_the_normal() {
 fn predictions_match_the_estimator_at_the_worst_tau() {
     let (r, window, taus) = setting();
     let n = 20_000;
-    let kinds = [(1.0, 0.02), (2.0, 0.02), (4.0, 0.05)];
-    let amp: Vec<f64> = (0..n).map(|i| kinds[i % 3].0).collect();
-    let sig: Vec<f64> = (0..n).map(|i| kinds[i % 3].1).collect();
     let dz = 0.5;
-    let pop = Population::new(&amp, &sig, &vec![dz; n], 1.0);
+    let (amp, sig, pop) = pixels(&[(1.0, 0.02), (2.0, 0.02), (4.0, 0.05)], n, dz);
     let problem = Problem {
         reference: &r,
         population: &pop,
@@ -77,14 +92,7 @@ fn predictions_match_the_estimator_at_the_worst_tau() {
     let k = 4;
     let predicted = problem.predict(&delays, k, 0.5);
     let ds: Vec<f64> = delays.iter().map(|d| d.seconds()).collect();
-    let worst = taus
-        .iter()
-        .copied()
-        .max_by(|a, b| {
-            let g = |t: f64| crlb_tau(&r, &ds, t, 1.0, 1.0, Offset::Free).unwrap();
-            g(*a).total_cmp(&g(*b))
-        })
-        .unwrap();
+    let worst = worst_tau(&r, &ds, &taus);
     let plan = MlPlan::new(&r, &ds, &MlParams::default()).unwrap();
     let mut work = vec![0.0; plan.scratch_len()];
     let mut rng = Rng::new(17);
@@ -218,11 +226,8 @@ fn a_max_plan_is_met_by_its_confidence_of_frames() {
     // Bright enough that the estimator is efficient: at 4x this noise the frames' worst
     // errors have heavier tails than the bound's Gaussian (the threshold effect; 0.71 and
     // 0.24 of frames within the 0.9 and 0.5 predictions), which the planner does not model.
-    let kinds = [(1.0, 0.005), (3.0, 0.0075)];
-    let amp: Vec<f64> = (0..n).map(|i| kinds[i % 2].0).collect();
-    let sig: Vec<f64> = (0..n).map(|i| kinds[i % 2].1).collect();
     let dz = 0.5;
-    let pop = Population::new(&amp, &sig, &vec![dz; n], 1.0);
+    let (amp, sig, pop) = pixels(&[(1.0, 0.005), (3.0, 0.0075)], n, dz);
     let problem = Problem {
         reference: &r,
         population: &pop,
@@ -230,12 +235,7 @@ fn a_max_plan_is_met_by_its_confidence_of_frames() {
     };
     let delays = Problem::uniform(6, window);
     let ds: Vec<f64> = delays.iter().map(|d| d.seconds()).collect();
-    let bound = |t: f64| crlb_tau(&r, &ds, t, 1.0, 1.0, Offset::Free).unwrap();
-    let worst = taus
-        .iter()
-        .copied()
-        .max_by(|a, b| bound(*a).total_cmp(&bound(*b)))
-        .unwrap();
+    let worst = worst_tau(&r, &ds, &taus);
     let at_90 = problem.predict(&delays, 1, 0.9).max_m;
     let at_50 = problem.predict(&delays, 1, 0.5).max_m;
     assert!(at_90 > at_50, "{at_90} vs {at_50}");
