@@ -113,6 +113,9 @@ pub fn status(a: StatusArgs) -> Result<(), CliError> {
             c.sweeps_uncalibrated
         );
     }
+    if !cal.noise.is_empty() {
+        println!("noise model: {}", cal.noise);
+    }
     if let Some(note) = &s.sweep_note {
         println!("note: {note}");
     }

@@ -9,14 +9,20 @@
 //! as `<reference>.toml` (`depth_offset_m = ...`), and read from there at start unless the
 //! config states `[calibration] depth_offset_m` (which then wins, as it does over the scene
 //! file's).
+//!
+//! The sensor's noise model is kept the same way: a `[sensor] file` not written yet means
+//! the `[sensor]` keys' model until `set_noise` (what `pptof calibrate noise --live` sends
+//! after its dark and flat sweeps) writes the file whole and swaps in a stage whose
+//! detection and CRLB use the measured model.
 
+use crate::depth::noise::SensorNoise;
 use crate::depth::reference::ReferenceCurve;
 use crate::io::whole::partial_path;
 use crate::stage::{Setup, Stage};
 use serde::{Deserialize, Serialize};
 use std::io::Write;
 use std::path::{Path, PathBuf};
-use std::sync::{Arc, RwLock};
+use std::sync::{Arc, Mutex, RwLock};
 
 /// The stage the depth workers run now, with the setup it was built from.
 #[derive(Debug)]
@@ -40,6 +46,10 @@ pub struct Slot {
     /// `[calibration] depth_offset_m` when the config states it: it wins over a
     /// calibration's d_o, now and at every start.
     pub fixed_offset_m: Option<f64>,
+    /// `[sensor] file`: where a measured noise model is read from and written to.
+    pub noise_file: Option<PathBuf>,
+    /// Held while a calibration replaces the stage, so two at once do not lose one.
+    update: Mutex<()>,
 }
 
 impl Slot {
@@ -80,6 +90,13 @@ pub struct CalibrationStatus {
     /// While uncalibrated: why, and what to do.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub note: Option<String>,
+    /// The noise model behind detection and the CRLB, in words (its values and where they
+    /// came from), as [`noise_summary`] says it.
+    #[serde(default)]
+    pub noise: String,
+    /// `[sensor] file`: where a measured noise model is kept (absent: nowhere).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub noise_file: Option<PathBuf>,
 }
 
 impl CalibrationStatus {
@@ -107,6 +124,28 @@ pub fn uncalibrated_note(path: &Path) -> String {
     )
 }
 
+/// The noise model `noise` (None: the residual) and where it came from, in words: "2.50
+/// e-/DN, read noise 7.00 e-, dark 128.0 DN, measured (/var/lib/pptof/noise.toml)".
+pub fn noise_summary(noise: Option<&SensorNoise>, file: Option<&Path>) -> String {
+    let Some(n) = noise else {
+        return "each pixel's fit residual ([sensor] noise = \"residual\")".into();
+    };
+    format!(
+        "{:.3} e-/DN, read noise {:.2} e-, dark {:.1} DN, {}",
+        n.electrons_per_dn,
+        n.read_noise_e,
+        n.dark_offset_dn,
+        match file {
+            Some(p) if p.is_file() => format!("measured ({})", p.display()),
+            Some(p) => format!(
+                "from the [sensor] keys ({} not measured yet: `pptof calibrate noise --live`)",
+                p.display()
+            ),
+            None => "from the [sensor] keys".into(),
+        }
+    )
+}
+
 /// What the status says of the calibration in `slot` now.
 pub fn status(slot: &Slot) -> CalibrationStatus {
     let current = slot.get();
@@ -120,6 +159,11 @@ pub fn status(slot: &Slot) -> CalibrationStatus {
             (Some(p), false) => Some(uncalibrated_note(p)),
             _ => None,
         },
+        noise: noise_summary(
+            current.as_ref().and_then(|c| c.setup.noise.as_ref()),
+            slot.noise_file.as_deref(),
+        ),
+        noise_file: slot.noise_file.clone(),
     }
 }
 
@@ -135,11 +179,13 @@ pub fn take(
     let Some(path) = slot.reference.as_ref() else {
         return Err((
             "bad_request",
-            "[calibration] reference is not set in the daemon's config: nowhere to keep a              calibration (this bench estimates against its simulated world's own curve)"
+            "[calibration] reference is not set in the daemon's config: nowhere to keep a \
+             calibration (this bench estimates against its simulated world's own curve)"
                 .into(),
         ));
     };
     check(rows, depth_offset_m).map_err(|e| ("bad_request", e))?;
+    let _one = slot.update.lock().unwrap_or_else(|p| p.into_inner());
     let Some(current) = slot.get() else {
         return Err(("shutting_down", "the depth stage is not prepared".into()));
     };
@@ -168,6 +214,61 @@ pub fn take(
         "rows": rows.len(),
         "depth_offset_m": setup.depth_offset_m,
         "calibrated_depth_offset_m": depth_offset_m,
+        "generation": generation,
+    }))
+}
+
+/// `set_noise`: check the model, rebuild the stage with it (if calibrated; before anything
+/// is written), write it whole to `[sensor] file` and swap it in; from the next sweep on,
+/// detection and the CRLB use it. The result names the file and the model in use.
+pub fn take_noise(
+    slot: &Slot,
+    noise: SensorNoise,
+    comment: &str,
+) -> Result<serde_json::Value, (&'static str, String)> {
+    let Some(path) = slot.noise_file.as_ref() else {
+        return Err((
+            "bad_request",
+            "[sensor] file is not set in the daemon's config: nowhere to keep a noise model \
+             (set it, e.g. file = \"/var/lib/pptof/noise.toml\", and restart)"
+                .into(),
+        ));
+    };
+    noise
+        .check()
+        .map_err(|e| ("bad_request", format!("the noise model: {e}")))?;
+    let _one = slot.update.lock().unwrap_or_else(|p| p.into_inner());
+    let Some(current) = slot.get() else {
+        return Err(("shutting_down", "the depth stage is not prepared".into()));
+    };
+    if current.setup.noise.is_none() {
+        return Err((
+            "bad_request",
+            "[sensor] noise = \"residual\": the daemon takes each pixel's noise from its fit \
+             residual, not from a model (set noise = \"model\" and restart to use one)"
+                .into(),
+        ));
+    }
+    let mut setup = current.setup.clone();
+    setup.noise = Some(noise);
+    let stage = match current.stage {
+        Some(_) => Some(Arc::new(
+            Stage::new(setup.clone()).map_err(|e| ("bad_request", e.to_string()))?,
+        )),
+        None => None,
+    };
+    let text = noise.to_toml(comment);
+    crate::io::whole::write_whole(path, |f| f.write_all(text.as_bytes()))
+        .map_err(|e| ("write_failed", format!("{}: {e}", path.display())))?;
+    let generation = slot.replace(setup, stage);
+    tracing::info!(
+        "noise model measured: {} written to {}; detection and the CRLB use it from the next sweep",
+        noise_summary(Some(&noise), None),
+        path.display()
+    );
+    Ok(serde_json::json!({
+        "noise_file": path.display().to_string(),
+        "noise": noise,
         "generation": generation,
     }))
 }

@@ -185,6 +185,7 @@ fn serve<C: Camera + 'static>(
     shared.camera_info = setup.camera_info.clone();
     shared.calibration.reference = cfg.calibration.reference.clone();
     shared.calibration.fixed_offset_m = cfg.calibration.depth_offset_m;
+    shared.calibration.noise_file = cfg.sensor.file.clone();
     shared.calibration.replace(setup, stage);
     shared.frame_ring = lag::Ring::new(cfg.daemon.client_queue);
     shared.raw_ring = lag::Ring::new(cfg.daemon.client_queue);

@@ -441,7 +441,7 @@ async fn read_loop(
                     .counters
                     .bad_messages
                     .fetch_add(1, Ordering::Relaxed);
-                error(id, "bad_request", format!("{e}; commands: status, start, stop, load_sweep, set_exposure, subscribe, unsubscribe, setup, set_reference"))
+                error(id, "bad_request", format!("{e}; commands: status, start, stop, load_sweep, set_exposure, subscribe, unsubscribe, setup, set_reference, set_noise"))
             }
         };
         if replies.send(reply_bytes(&reply)).await.is_err() {
@@ -568,6 +568,17 @@ fn handle(ctx: &Ctx, req: Request, subs: &watch::Sender<Sub>) -> Reply {
             depth_offset_m,
         } => tokio::task::block_in_place(|| {
             super::calibration::take(&shared.calibration, &reference, depth_offset_m)
+                .map(|r| ok(id, Some(r)))
+                .unwrap_or_else(|(kind, e)| error(id, kind, e))
+        }),
+        Command::SetNoise { noise, comment } => tokio::task::block_in_place(|| {
+            let noise = crate::depth::noise::SensorNoise {
+                electrons_per_dn: noise.electrons_per_dn,
+                read_noise_e: noise.read_noise_e,
+                dark_offset_dn: noise.dark_offset_dn,
+                quantized: noise.quantized,
+            };
+            super::calibration::take_noise(&shared.calibration, noise, &comment)
                 .map(|r| ok(id, Some(r)))
                 .unwrap_or_else(|(kind, e)| error(id, kind, e))
         }),

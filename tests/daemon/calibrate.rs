@@ -216,8 +216,9 @@ fn an_uncalibrated_bench_calibrates_live_and_serves_depth_within_its_bounds() {
     d.shutdown().unwrap();
 }
 
-/// `set_reference` refuses what the stage could not use and changes nothing: a curve with
-/// lags out of order, a d_o that is not finite, and a daemon with nowhere to write one.
+/// `set_reference` and `set_noise` refuse what the stage could not use and change nothing:
+/// a curve with lags out of order, a d_o that is not finite, an impossible noise model,
+/// and a daemon with nowhere to write either.
 #[test]
 fn a_bad_calibration_is_refused_and_nothing_changes() {
     let dir = tempfile::tempdir().unwrap();
@@ -274,7 +275,185 @@ fn a_bad_calibration_is_refused_and_nothing_changes() {
         std::fs::read(dir.path().join("reference.npy")).unwrap(),
         written
     );
+    // A noise model: an impossible one, and one with nowhere to go (no `[sensor] file`).
+    let model = |k: f64| Command::SetNoise {
+        noise: pptof::socket::wire::NoiseModel {
+            electrons_per_dn: k,
+            read_noise_e: 5.0,
+            dark_offset_dn: 128.0,
+            quantized: true,
+        },
+        comment: String::new(),
+    };
+    for (c, k, words) in [
+        (&mut c, 1.0, "nowhere to keep a noise model"),
+        (&mut c2, -1.0, "nowhere to keep a noise model"),
+    ] {
+        match c.request(model(k), T) {
+            Err(ClientError::Refused { kind, message, .. }) => {
+                assert_eq!(kind, "bad_request");
+                assert!(message.contains(words), "{message}");
+            }
+            other => panic!("{other:?}"),
+        }
+    }
+    assert_eq!(c.setup().unwrap(), before);
+    let dir3 = tempfile::tempdir().unwrap();
+    let d3 = spawn(dir3.path(), "[sensor]\nfile = \"noise.toml\"\n");
+    let mut c3 = Client::connect(&d3.socket).unwrap();
+    let before3 = c3.setup().unwrap();
+    match c3.request(model(-1.0), T) {
+        Err(ClientError::Refused { kind, message, .. }) => {
+            assert_eq!(kind, "bad_request");
+            assert!(message.contains("electrons_per_dn"), "{message}");
+        }
+        other => panic!("{other:?}"),
+    }
+    assert_eq!(c3.setup().unwrap(), before3);
+    assert!(!dir3.path().join("noise.toml").exists());
+    drop(c3);
+    d3.shutdown().unwrap();
     drop((c, c2));
     d.shutdown().unwrap();
     d2.shutdown().unwrap();
+}
+
+/// The words on `stderr` up to the line that contains `words` (which must come).
+fn read_until(stderr: &mut impl std::io::BufRead, words: &str) -> String {
+    let mut seen = String::new();
+    loop {
+        let mut line = String::new();
+        assert!(
+            stderr.read_line(&mut line).unwrap() > 0,
+            "no `{words}` in: {seen}"
+        );
+        seen.push_str(&line);
+        if line.contains(words) {
+            return seen;
+        }
+    }
+}
+
+/// A bench on its data sheet's guess of the noise (4 e-/DN where the sensor has 1: each
+/// pixel's sigma half its truth, so the CRLB promises twice the precision the frames
+/// have) measures its sensor live, as a lab does: `pptof calibrate noise --live` asks for
+/// the lens cap (the simulated libroyale's `lens_capped` knob), runs the dark sweep, asks
+/// for the lens open, runs the flat one, and hands the model to the daemon, which writes
+/// its `[sensor] file` and holds the CRLB with it without a restart; the next start reads
+/// the file.
+#[test]
+fn a_bench_measures_its_noise_live_and_its_bounds_hold_with_it() {
+    let _one = ONE_CAMERA.lock().unwrap_or_else(|p| p.into_inner());
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = bench::royale_bench_files(dir.path());
+    std::fs::create_dir(dir.path().join("state")).unwrap();
+    let text = std::fs::read_to_string(&cfg).unwrap();
+    std::fs::write(
+        &cfg,
+        format!("{text}\n[sensor]\nfile = \"state/noise.toml\"\nelectrons_per_dn = 4.0\n"),
+    )
+    .unwrap();
+    let file = dir.path().join("state/noise.toml");
+    let world = truth(dir.path());
+    let d = spawn_file(&cfg);
+    let mut c = Client::connect(&d.socket).unwrap();
+    let s = c.status().unwrap();
+    assert!(
+        s.calibration.noise.starts_with("4.000 e-/DN")
+            && s.calibration.noise.contains("not measured yet"),
+        "{}",
+        s.calibration.noise
+    );
+    // The CRLB on the guess: too small for the frames' errors.
+    let tally_of = |c: &mut Client| {
+        c.subscribe(&ALL).unwrap();
+        c.request(
+            Command::Start {
+                sweep: Some("small-16".into()),
+            },
+            T,
+        )
+        .unwrap();
+        let mut tally = Tally::default();
+        let mut frames = 0;
+        while frames < 2 {
+            let f = c.next_frame(T).unwrap();
+            if f.header.sweep == "small-16" {
+                frames += 1;
+                tally.add(&world, &f, 0.0);
+            }
+        }
+        c.request(Command::Stop, T).unwrap();
+        c.request(Command::Unsubscribe, T).unwrap();
+        tally
+    };
+    let guess = tally_of(&mut c);
+    println!(
+        "on the guess: {} of {} within 3 CRLB",
+        guess.within, guess.judged
+    );
+    assert!(
+        (guess.within as f64) < 0.9 * guess.judged as f64,
+        "{guess:?}"
+    );
+
+    // The calibration, answering its prompts.
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_pptof"))
+        .args(["calibrate", "noise", "--live", "--socket"])
+        .arg(&d.socket)
+        .stdin(std::process::Stdio::piped())
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut stdin = child.stdin.take().unwrap();
+    let mut stderr = std::io::BufReader::new(child.stderr.take().unwrap());
+    read_until(&mut stderr, "dark sweep: cap the lens");
+    let cap = super::royale::Knob::set("lens_capped", 1);
+    std::io::Write::write_all(&mut stdin, b"\n").unwrap();
+    read_until(&mut stderr, "flat sweep: open the lens");
+    drop(cap);
+    std::io::Write::write_all(&mut stdin, b"\n").unwrap();
+    let out = child.wait_with_output().unwrap();
+    let mut rest = String::new();
+    std::io::Read::read_to_string(&mut stderr, &mut rest).unwrap();
+    assert!(out.status.success(), "{rest}");
+    let line: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    println!("calibrate noise --live: {line}");
+    let k = line["electrons_per_dn"].as_f64().unwrap();
+    let read = line["read_noise_e"].as_f64().unwrap();
+    let dark = line["dark_offset_dn"].as_f64().unwrap();
+    let truth = &world.sensor;
+    assert!((k / truth.electrons_per_dn - 1.0).abs() < 0.05, "{line}");
+    assert!((read / truth.read_noise_e - 1.0).abs() < 0.15, "{line}");
+    assert!((dark - 2.0 * truth.black_level_dn).abs() < 1.0, "{line}");
+
+    // Taken without a restart, written whole, and the bounds hold with it.
+    let measured = pptof::depth::noise::SensorNoise::load(&file).unwrap();
+    assert_eq!(measured.electrons_per_dn, k);
+    assert_eq!(c.setup().unwrap().noise, Some(measured));
+    let s = c.status().unwrap();
+    assert!(
+        s.calibration.noise.contains("measured (") && s.calibration.noise.contains("noise.toml"),
+        "{}",
+        s.calibration.noise
+    );
+    let printed = String::from_utf8(pptof_at(&d.socket, &["status"])).unwrap();
+    assert!(
+        printed.contains(&format!("\nnoise model: {:.3} e-/DN", k)),
+        "{printed}"
+    );
+    let after = tally_of(&mut c);
+    println!(
+        "measured: {} of {} within 3 CRLB",
+        after.within, after.judged
+    );
+    after.assert_holds();
+    drop(c);
+    d.shutdown().unwrap();
+    let d = spawn_file(&cfg);
+    let mut c = Client::connect(&d.socket).unwrap();
+    assert_eq!(c.setup().unwrap().noise, Some(measured));
+    drop(c);
+    d.shutdown().unwrap();
 }

@@ -130,11 +130,18 @@ fn the_shipped_configs_use_only_known_keys() {
         e.contains("[calibration] reference") && e.contains("an existing file"),
         "{e}"
     );
-    let with_ref = text.replace(
-        "reference = \"/var/lib/pptof/reference.npy\"",
-        "reference = \"scenes/boehler-25cm.toml\"",
-    );
+    let with_ref = text
+        .replace(
+            "reference = \"/var/lib/pptof/reference.npy\"",
+            "reference = \"scenes/boehler-25cm.toml\"",
+        )
+        .replace(
+            "file = \"/var/lib/pptof/noise.toml\"",
+            "file = \"scenes/noise-not-measured-yet.toml\"",
+        );
     let cfg = Config::parse(&with_ref, &root.join("config/pptofd.toml")).unwrap();
+    // The noise model not measured yet: the keys' until `pptof calibrate noise --live`.
+    assert_eq!(cfg.noise_model, Some(cfg.sensor.keys_model()));
     assert_eq!(cfg.socket_mode(), 0o660);
     assert_eq!(cfg.daemon.socket_group, "pptof");
 }

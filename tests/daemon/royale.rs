@@ -107,14 +107,14 @@ fn royale_settings_the_camera_cannot_run_are_refused_at_start() {
 
 /// Sets a knob of the simulated libroyale and puts it back to 0 when dropped, so a failed
 /// test leaves the next one the scene's own lens.
-struct Knob {
+pub(crate) struct Knob {
     set: unsafe extern "C" fn(*const c_char, i64) -> u32,
     key: CString,
     _lib: libloading::Library,
 }
 
 impl Knob {
-    fn set(key: &str, value: i64) -> Knob {
+    pub(crate) fn set(key: &str, value: i64) -> Knob {
         // SAFETY: the simulated library's own knob, with the C type it exports; the daemon
         // in this process loads the same library (one copy, so one state).
         let lib = unsafe { libloading::Library::new(bench::royale_library()) }.unwrap();

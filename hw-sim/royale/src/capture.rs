@@ -2,7 +2,7 @@
 //! held when its exposure began, handed to the listener and poisoned when it returns.
 
 use crate::abi::{self, ExtendedDataCallback};
-use crate::{Attached, FRAMES, IN_CALLBACK, POISON};
+use crate::{Attached, FRAMES, IN_CALLBACK, LENS_CAPPED, POISON};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
@@ -46,14 +46,23 @@ pub(crate) fn capture(
         let began = now_us();
         let delay_ps = (a.delay)(began);
         let seed = a.seed ^ seq.wrapping_mul(0x9E37_79B9_7F4A_7C15);
-        world.render_taps(
-            &renderer,
-            delay_ps as f64 * 1e-12,
-            &sensor,
-            seed,
-            &mut ta,
-            &mut tb,
-        );
+        if LENS_CAPPED.load(Ordering::SeqCst) {
+            // No light: each tap its black level, read noise and rounding.
+            let mut rng = hw_sim::rng::Rng::new(seed);
+            for (a, b) in ta.iter_mut().zip(tb.iter_mut()) {
+                *a = sensor.read_tap(0.0, &mut rng);
+                *b = sensor.read_tap(0.0, &mut rng);
+            }
+        } else {
+            world.render_taps(
+                &renderer,
+                delay_ps as f64 * 1e-12,
+                &sensor,
+                seed,
+                &mut ta,
+                &mut tb,
+            );
+        }
         exps.fill(exposure_us);
         let tap = |v: f64| v.clamp(0.0, 4095.0) as u16;
         if frames == 2 {

@@ -15,6 +15,8 @@
 //!   differs from it (`pptof_sim_royale_set("principal_x_mpx", N)` and `principal_y_mpx`
 //!   move the principal point it reports by N thousandths of a pixel: a camera whose lens
 //!   is not the scene's);
+//! - a lens cap (`pptof_sim_royale_set("lens_capped", 1)`): no light reaches the sensor,
+//!   each tap reads its black level, read noise and rounding only (a dark sweep);
 //! - frames rendered by the world at the delay the host's delay line held when each
 //!   exposure began, delivered to the extended data listener on a capture thread of its own,
 //!   at the frame rate;
@@ -173,8 +175,12 @@ pub(crate) fn principal_offset_px() -> (f64, f64) {
     (g(0), g(1))
 }
 
+/// Whether the lens is capped (no light on the sensor).
+pub(crate) static LENS_CAPPED: AtomicBool = AtomicBool::new(false);
+
 /// The simulation's knobs: `disconnect` (1 unplugs every camera), `reconnect`,
-/// `principal_x_mpx` and `principal_y_mpx` (the lens it reports from then on).
+/// `principal_x_mpx` and `principal_y_mpx` (the lens it reports from then on),
+/// `lens_capped` (1: no light reaches the sensor; 0: the scene again).
 #[no_mangle]
 pub extern "C" fn pptof_sim_royale_set(key: *const c_char, value: i64) -> Status {
     match text(key).as_deref() {
@@ -184,6 +190,10 @@ pub extern "C" fn pptof_sim_royale_set(key: *const c_char, value: i64) -> Status
         }
         Some("principal_y_mpx") => {
             PRINCIPAL_OFFSET_MPX[1].store(value, Ordering::SeqCst);
+            abi::SUCCESS
+        }
+        Some("lens_capped") => {
+            LENS_CAPPED.store(value != 0, Ordering::SeqCst);
             abi::SUCCESS
         }
         Some("disconnect") => {

@@ -27,7 +27,7 @@ use std::time::{Duration, Instant};
 pub const CHUNK: usize = 40;
 
 /// The name the calibration's sweeps are loaded under (each replaces the last).
-const SWEEP_NAME: &str = "pptof-calibrate";
+pub(super) const SWEEP_NAME: &str = "pptof-calibrate";
 
 /// The live calibration's arguments, once clap has checked them.
 pub(super) struct Live {
@@ -74,7 +74,7 @@ fn uniform_delays(text: &str) -> Result<Vec<f64>, CliError> {
 }
 
 /// A calibration sweep's TOML: `delays` (ns) at `frames` frames each, run once.
-fn sweep_toml(delays: &[f64], frames: usize, exposure_us: u32) -> String {
+pub(super) fn sweep_toml(delays: &[f64], frames: usize, exposure_us: u32) -> String {
     let list: Vec<String> = delays.iter().map(|d| format!("{d:.2}")).collect();
     format!(
         "[[sweep]]\nname = \"{SWEEP_NAME}\"\nscheme = \"explicit\"\ndelays_ns = [{}]\n\
@@ -85,7 +85,7 @@ fn sweep_toml(delays: &[f64], frames: usize, exposure_us: u32) -> String {
 
 /// Start `name` and wait (until `deadline`) for its raw sweep; a sweep of another name (one
 /// cut short by the start) is passed over.
-fn run_sweep(
+pub(super) fn run_sweep(
     c: &mut crate::socket::client::Client,
     name: &str,
     deadline: Instant,

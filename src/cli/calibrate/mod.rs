@@ -14,7 +14,8 @@
 //! to the daemon, which writes them where its config says and estimates with them from
 //! the next sweep on, without a restart.
 //!
-//! `pptof calibrate noise` measures the sensor's noise model instead (see [`noise`]).
+//! `pptof calibrate noise` measures the sensor's noise model instead (see [`noise`]), from
+//! files or through the daemon (`--live`, see [`noise_live`]).
 
 use super::{ensure_dir, CliError};
 use crate::depth::calibration::calibrate;
@@ -25,6 +26,7 @@ use std::path::PathBuf;
 
 mod live;
 mod noise;
+mod noise_live;
 
 #[derive(Debug, clap::Args)]
 #[command(args_conflicts_with_subcommands = true, subcommand_negates_reqs = true)]
@@ -75,6 +77,9 @@ enum What {
     /// The sensor's noise model (conversion gain, read noise, dark offset) from a dark and
     /// a flat sweep by the photon-transfer method; writes the file `[sensor] file` and
     /// `pptof depth --noise-file` read.
+    #[command(
+        after_help = "Example:\n  pptof calibrate noise --live   (through the daemon: it asks for the lens cap; docs/calibrate.md)\n  pptof calibrate noise --dark dark/0000 --flat flat/0000 --out noise.toml"
+    )]
     Noise(noise::Args),
 }
 
@@ -89,7 +94,7 @@ struct Reference {
 
 pub fn run(a: Args) -> Result<(), CliError> {
     match a.what {
-        Some(What::Noise(n)) => noise::run(n),
+        Some(What::Noise(n)) => noise::run(n, a.socket),
         None if a.live => live::run(live::Live {
             plane: a.plane.expect("required by clap"),
             bin_ps: a.bin_ps,

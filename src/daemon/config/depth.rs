@@ -1,5 +1,6 @@
 //! `[depth]`: the estimator, its threads, and what a valid pixel must pass.
 
+use super::{Check, ConfigError};
 use serde::Deserialize;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
@@ -96,5 +97,42 @@ impl Default for DepthSection {
             surfaces_m: None,
             mask: None,
         }
+    }
+}
+
+impl Check<'_> {
+    /// `[depth]`'s values within their ranges.
+    pub(super) fn depth(&self, p: &DepthSection) -> Result<(), ConfigError> {
+        self.range("depth", "workers", p.workers, 1, 64)?;
+        self.range("depth", "threads", p.threads, 0, 256)?;
+        self.range("depth", "queue", p.queue, 1, 64)?;
+        self.range("depth", "realtime_priority", p.realtime_priority, 0, 99)?;
+        if !(p.false_alarm > 0.0 && p.false_alarm <= 0.1) {
+            return Err(self.fail(
+                "depth",
+                "false_alarm",
+                p.false_alarm.to_string(),
+                "above 0, at most 0.1 (per pixel, e.g. 1e-6)",
+            ));
+        }
+        if let Some(r) = p.modulation_false_alarm {
+            self.rate("depth", "modulation_false_alarm", r)?;
+        }
+        self.rate("depth", "mixed_false_alarm", p.mixed_false_alarm)?;
+        self.rate("depth", "ambiguity_false_alarm", p.ambiguity_false_alarm)?;
+        for (key, span) in [("surfaces_m", p.surfaces_m), ("range_m", p.range_m)] {
+            if let Some([near, far]) = span {
+                if !(near.is_finite() && far.is_finite() && 0.0 <= near && near < far && far <= 1e3)
+                {
+                    return Err(self.fail(
+                        "depth",
+                        key,
+                        format!("[{near}, {far}]"),
+                        "[near, far] with 0 <= near < far <= 1000 m",
+                    ));
+                }
+            }
+        }
+        Ok(())
     }
 }

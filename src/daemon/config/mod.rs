@@ -321,6 +321,8 @@ impl Config {
         Check { text, path }.run(&cfg)?;
         cfg.noise_model = match (cfg.sensor.noise, &cfg.sensor.file) {
             (NoiseMode::Residual, _) => None,
+            // Not written yet: the keys' model until `pptof calibrate noise --live`.
+            (NoiseMode::Model, Some(p)) if !p.exists() => Some(cfg.sensor.keys_model()),
             (NoiseMode::Model, Some(p)) => {
                 Some(SensorNoise::load(p).map_err(ConfigError::NoiseFile)?)
             }
@@ -337,6 +339,9 @@ impl Config {
 
 /// Longest path a Unix socket can bind (sun_path holds 108 bytes with its closing NUL).
 pub const SOCKET_PATH_MAX: usize = 107;
+
+/// A check of a file a live calibration writes: `Ok`, or what is allowed.
+type LaterCheck = fn(&Path) -> Result<(), &'static str>;
 
 struct Check<'a> {
     text: &'a str,
@@ -490,16 +495,24 @@ impl Check<'_> {
             _ => Ok(()),
         };
         file_exists("scene", "file", &c.scene.file)?;
-        if let Some(p) = &c.calibration.reference {
-            calibration::check_reference(p).map_err(|allowed| {
+        // Files a live calibration writes: there, or to be written in a folder that is.
+        let later = |table: &str, key: &str, p: &Option<PathBuf>, check: LaterCheck| match p {
+            Some(p) => check(p).map_err(|allowed| {
                 self.fail(
-                    "calibration",
-                    "reference",
+                    table,
+                    key,
                     format!("{:?}", p.display().to_string()),
                     allowed,
                 )
-            })?;
-        }
+            }),
+            None => Ok(()),
+        };
+        later(
+            "calibration",
+            "reference",
+            &c.calibration.reference,
+            calibration::check_reference,
+        )?;
         file_exists("sweeps", "file", &c.sweeps.file)?;
         if k.backend == Backend::Royale {
             c.royale
@@ -523,49 +536,14 @@ impl Check<'_> {
             0,
             3_600_000,
         )?;
-        let p = &c.depth;
-        self.range("depth", "workers", p.workers, 1, 64)?;
-        self.range("depth", "threads", p.threads, 0, 256)?;
-        self.range("depth", "queue", p.queue, 1, 64)?;
-        self.range("depth", "realtime_priority", p.realtime_priority, 0, 99)?;
-        if !(p.false_alarm > 0.0 && p.false_alarm <= 0.1) {
-            return Err(self.fail(
-                "depth",
-                "false_alarm",
-                p.false_alarm.to_string(),
-                "above 0, at most 0.1 (per pixel, e.g. 1e-6)",
-            ));
-        }
-        if let Some(r) = p.modulation_false_alarm {
-            self.rate("depth", "modulation_false_alarm", r)?;
-        }
-        self.rate("depth", "mixed_false_alarm", p.mixed_false_alarm)?;
-        self.rate("depth", "ambiguity_false_alarm", p.ambiguity_false_alarm)?;
-        if let Some([near, far]) = p.surfaces_m {
-            if !(near.is_finite() && far.is_finite() && 0.0 <= near && near < far && far <= 1e3) {
-                return Err(self.fail(
-                    "depth",
-                    "surfaces_m",
-                    format!("[{near}, {far}]"),
-                    "[near, far] with 0 <= near < far <= 1000 m",
-                ));
-            }
-        }
-        file_exists("sensor", "file", &c.sensor.file)?;
-        self.range("sensor", "adc_bits", c.sensor.adc_bits, 1, 16)?;
-        if let Err(e) = c.sensor.keys_model().check() {
-            return Err(self.fail("sensor", e.key, e.value.to_string(), e.allowed));
-        }
-        if let Some([near, far]) = p.range_m {
-            if !(near.is_finite() && far.is_finite() && 0.0 <= near && near < far && far <= 1e3) {
-                return Err(self.fail(
-                    "depth",
-                    "range_m",
-                    format!("[{near}, {far}]"),
-                    "[near, far] with 0 <= near < far <= 1000 m",
-                ));
-            }
-        }
+        self.depth(&c.depth)?;
+        later(
+            "sensor",
+            "file",
+            &c.sensor.file,
+            calibration::check_noise_file,
+        )?;
+        self.sensor(&c.sensor)?;
         if c.scene.file.is_none() && (k.backend == Backend::Sim || c.royale.simulate) {
             return Err(self.fail(
                 "scene",

@@ -1,6 +1,7 @@
 //! `[sensor]`: the sensor's noise model, from its keys or from the file `pptof calibrate
 //! noise` wrote.
 
+use super::{Check, ConfigError};
 use crate::depth::noise::SensorNoise;
 use serde::Deserialize;
 use std::path::PathBuf;
@@ -64,5 +65,16 @@ impl SensorSection {
             dark_offset_dn: self.dark_offset_dn,
             quantized: self.quantized,
         }
+    }
+}
+
+impl Check<'_> {
+    /// `[sensor]`'s keys within their ranges (its file is read by [`super::Config::parse`]).
+    pub(super) fn sensor(&self, s: &SensorSection) -> Result<(), ConfigError> {
+        self.range("sensor", "adc_bits", s.adc_bits, 1, 16)?;
+        if let Err(e) = s.keys_model().check() {
+            return Err(self.fail("sensor", e.key, e.value.to_string(), e.allowed));
+        }
+        Ok(())
     }
 }

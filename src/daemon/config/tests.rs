@@ -120,6 +120,24 @@ fn an_impossible_noise_model_names_its_file_line_and_range() {
         &dir.path().join("p.toml"),
     );
     assert_eq!(keys.unwrap().noise_model, Some(SensorNoise::default()));
+    // Not written yet, in a folder that exists: the keys' model until a live calibration
+    // writes it; in a folder that does not, refused with what is allowed.
+    let later = Config::parse(
+        "[scene]\nfile = \"scene.toml\"\n[sensor]\nfile = \"later.toml\"\nread_noise_e = 6\n",
+        &dir.path().join("pptofd.toml"),
+    )
+    .unwrap();
+    assert_eq!(later.noise_model.unwrap().read_noise_e, 6.0);
+    let e = Config::parse(
+        "[scene]\nfile = \"scene.toml\"\n[sensor]\nfile = \"no/such/noise.toml\"\n",
+        &dir.path().join("pptofd.toml"),
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(
+        e.contains("pptofd.toml:4: [sensor] file") && e.contains("calibrate noise --live"),
+        "{e}"
+    );
 }
 
 #[test]

@@ -458,6 +458,29 @@ pub enum Command {
         reference: Vec<[f64; 2]>,
         depth_offset_m: f64,
     },
+    /// A noise model measured by photon transfer (`pptof calibrate noise --live`), with a
+    /// comment saying how: written to the config's `[sensor] file` and taken by the depth
+    /// stage (detection, the CRLB) without a restart.
+    SetNoise {
+        noise: NoiseModel,
+        #[serde(default)]
+        comment: String,
+    },
+}
+
+/// A sensor noise model on the wire (`set_noise`): the four numbers of the daemon's
+/// `[sensor]` model, checked by the daemon before it takes them.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NoiseModel {
+    /// Conversion gain, electrons per DN.
+    pub electrons_per_dn: f64,
+    /// Read noise of one tap, electrons RMS.
+    pub read_noise_e: f64,
+    /// A + B with no light, DN.
+    pub dark_offset_dn: f64,
+    /// Whether the taps are whole DN.
+    pub quantized: bool,
 }
 
 /// A request: an id chosen by the client, echoed in the reply, and the command.
@@ -486,6 +509,7 @@ impl Request {
             "load_sweep" => &["toml", "file"],
             "set_exposure" => &["exposure_us"],
             "set_reference" => &["reference", "depth_offset_m"],
+            "set_noise" => &["noise", "comment"],
             "subscribe" => &["outputs"],
             _ => &[],
         };
