@@ -101,9 +101,19 @@ fn a_worst_case_plan_holds_on_the_daemon_in_fewer_raw_frames() {
     let mut c = Client::connect(&d.socket).unwrap();
     c.subscribe(&["depth", "validity"]).unwrap();
     let mut all = Vec::new();
+    let mut ended_us = 0;
     for _ in 0..2 {
         let f = c.next_frame(Duration::from_secs(60)).unwrap();
         assert_eq!(f.header.sweep, "planned");
+        // The exposure window on the board's clock: its length the bench time, and each
+        // frame's light collected after the last one's.
+        let [start, end] = f.header.exposure_board_us;
+        assert!(
+            start >= ended_us && end > start,
+            "{start}..{end} after {ended_us}"
+        );
+        assert!(((end - start) as f64 * 1e-6 - f.header.bench_seconds).abs() < 1e-9);
+        ended_us = end;
         assert_eq!(
             (f.header.raw_frames_used, f.header.raw_frames_discarded),
             (raw, 0)

@@ -2,7 +2,7 @@
 from __future__ import annotations
 
 import enum
-from typing import Any, Dict, List, Optional
+from typing import Any, Dict, List, Optional, Tuple
 
 import numpy as np
 
@@ -160,6 +160,22 @@ class Frame:
         transfer."""
         v = self.header.get("raw_completed_ns")
         return int(v) if isinstance(v, int) and not isinstance(v, bool) and v > 0 else None
+
+    @property
+    def exposure_board_us(self) -> Optional[Tuple[int, int]]:
+        """The raw frames' exposure window on the board's clock, microseconds: the first
+        frame's exposure start and the last one's end (None where the board did not say).
+        Unlike `timestamp_ns` (the daemon's clock when it made the depth frame), this is
+        when the light was collected."""
+        v = self.header.get("exposure_board_us")
+        if (
+            isinstance(v, list)
+            and len(v) == 2
+            and all(isinstance(x, int) and not isinstance(x, bool) and x >= 0 for x in v)
+            and v[1] > 0
+        ):
+            return (int(v[0]), int(v[1]))
+        return None
 
     @property
     def board_sequences(self) -> List[int]:

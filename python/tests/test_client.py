@@ -32,6 +32,8 @@ def test_a_grabbed_frame_is_depth_in_metres_with_nan_where_invalid(daemon):
         # The raw frames' exposure and when the last reached the daemon.
         assert f.exposure_us == 5000
         assert 0 < f.raw_completed_ns <= f.timestamp_ns
+        start, end = f.exposure_board_us
+        assert end > start and abs((end - start) * 1e-6 - f.bench_seconds) < 1e-9
         first, last = f.board_sequences
         assert last >= first + 15
 

@@ -152,8 +152,9 @@ def test_a_trickling_peer_is_a_timeout_within_one_and_a_half_timeouts(tmp_path):
 
 def test_a_slow_subscriber_keeps_a_bounded_queue_and_hears_of_its_drops(tmp_path):
     """Frames of 3 MB pour in while the subscriber asks for the status after each frame
-    and sleeps 0.1 s: the peer sends ten frames before each status reply, so a client
-    that kept every frame would hold 9 more (27 MB) each time, over 1 GB in the 6 s. The
+    and sleeps 1 s, for 60 s (the case that held 274 MB of stale frames before the queue
+    was bounded): the peer sends ten frames before each status reply, so a client that
+    kept every frame would hold 9 more (27 MB) each time, over 1.5 GB in the minute. The
     queue of 4 keeps the client's memory under 50 MB, drops are warned of and counted,
     and the frames it reads stay recent."""
     path = str(tmp_path / "flood.sock")
@@ -176,13 +177,13 @@ def test_a_slow_subscriber_keeps_a_bounded_queue_and_hears_of_its_drops(tmp_path
             cam.setup()
             t0 = time.monotonic()
             got = []
-            while time.monotonic() - t0 < 6.0:
+            while time.monotonic() - t0 < 60.0:
                 cam.status()
                 f = cam.poll()
                 assert f is not None
                 got.append(f.sequence)
                 del f
-                time.sleep(0.1)
+                time.sleep(1.0)
             _, peak = tracemalloc.get_traced_memory()
             dropped_here = cam.dropped_here
     tracemalloc.stop()

@@ -102,6 +102,7 @@ struct HeaderRef<'a> {
     latency_ms: f64,
     noise: &'static str,
     bench_seconds: f64,
+    exposure_board_us: [u64; 2],
     raw_frames_used: u64,
     raw_frames_discarded: u64,
     #[serde(skip_serializing_if = "is_zero")]
@@ -191,6 +192,7 @@ impl DepthOutput {
                 .map_or(0.0, |t| t.elapsed().as_secs_f64() * 1e3),
             noise: self.noise.map_or("residual", |n| n.name()),
             bench_seconds: self.bench.seconds(),
+            exposure_board_us: [self.bench.first_start_us, self.bench.last_end_us],
             raw_frames_used: self.bench.used,
             raw_frames_discarded: self.bench.discarded(),
             exposure_us: self.bench.exposure_us,

@@ -377,6 +377,11 @@ pub struct FrameHeader {
     /// last frame's exposure end (0 where the board did not say).
     #[serde(default)]
     pub bench_seconds: f64,
+    /// The exposure window of the raw frames on the board's clock, µs: the first raw
+    /// frame's exposure start and the last one's exposure end ([0, 0] where the board did
+    /// not say). Its difference is `bench_seconds`.
+    #[serde(default)]
+    pub exposure_board_us: [u64; 2],
     /// Raw frames averaged into the sweep.
     #[serde(default)]
     pub raw_frames_used: u64,
