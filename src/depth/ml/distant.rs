@@ -38,6 +38,14 @@
 //! lobe and its pixels say so rather than guess. Delays spanning a lobe spacing, or a
 //! stated range of surfaces that leaves the far ones out, make the rivals distinct.
 //!
+//! **The screen.** Most valid pixels are bright enough that no rival can come close, and
+//! for those the grid is skipped: with r = m~ - g_in c^(tau^), every rival's g is at most
+//! g_in rho + |r| sqrt(1 - rho^2), rho the largest correlation of c^(tau^) with a rival
+//! (tabulated per fine delay, with the grid's and the parabola's slack added), so when that
+//! bound squared stays below g_in^2 - z^2 sigma^2 the pixel passes as the full test would
+//! pass it (tested verdict for verdict). On the synthetic bench frame (M = 16, 640 x 240,
+//! surfaces stated) it took the test's cost from 2.5x to 1.66x the estimator without it.
+//!
 //! The same test catches the threshold effect's gross errors: near detection, noise can
 //! lift a secondary peak of g inside the window above the true one; such pixels are close
 //! calls between two lobes and become ambiguous instead of valid 6 m off.
@@ -68,6 +76,29 @@ pub(super) struct Distant {
     epsilon: f64,
     /// [`Distant::closest_rival`].
     closest: f64,
+    /// Per fine delay j of the plan: the largest <c^(tau_j), c^(tau_k)> over the grid
+    /// points farther than `reach`, plus the grid's and the parabola's slack (so it bounds
+    /// the correlation with any rival delay), capped at 1. The screen of
+    /// [`MlPlan::distant_check`] (see [`screen_passes`]).
+    rho_max: Vec<f32>,
+}
+
+/// Whether a pixel passes the test without its grid of g: with r = m~ - g_in c^(tau^)
+/// (orthogonal to the unit template), every rival's g = g_in rho + <r, c^(tau_k)> <= g_in
+/// rho + |r| sqrt(1 - rho^2), which increases with rho up to g_in / |m~|; so when the
+/// pixel's own fit correlation g_in / |m~| exceeds `rho_max`, no rival's g exceeds B = g_in
+/// rho_max + |r| sqrt(1 - rho_max^2), and B^2 below `floor` (= g_in^2 - z^2 sigma^2) passes
+/// the pixel as the full test would. A bright pixel of a window whose rivals look unlike
+/// its target passes here, at the cost of a few multiplications instead of M per grid point.
+#[inline]
+fn screen_passes(g_in: f64, energy: f64, floor: f64, rho_max: f64) -> bool {
+    let norm = energy.sqrt();
+    if !(floor > 0.0 && g_in > 0.0 && g_in > rho_max * norm) {
+        return false;
+    }
+    let r = (energy - g_in * g_in).max(0.0).sqrt();
+    let b = g_in * rho_max + r * (1.0 - rho_max * rho_max).max(0.0).sqrt();
+    b <= 0.0 || b * b < floor
 }
 
 impl Distant {
@@ -117,6 +148,7 @@ impl Distant {
             reach,
             epsilon: 0.0,
             closest: 0.0,
+            rho_max: Vec::new(),
         };
         d.epsilon = d.parabola_slack(reference, delays, offset);
         d.closest = d.closest_rival(
@@ -194,6 +226,44 @@ impl Distant {
             worst = worst.max(top - peak);
         }
         2.0 * worst + 1e-5
+    }
+
+    /// [`Distant::rho_max`] for the plan's fine templates (`fine`, rows of `stride` values
+    /// from `tau0` every `step` seconds, the unit template first), with the coarse grid's
+    /// slack `coarse_slack` per unit |m~|.
+    pub(super) fn set_screen(
+        &mut self,
+        fine: &[f64],
+        stride: usize,
+        (tau0, step): (f64, f64),
+        m: usize,
+        coarse_slack: f64,
+    ) {
+        let margin = 2.0 * coarse_slack + self.epsilon;
+        let n = fine.len() / stride;
+        self.rho_max = (0..n)
+            .map(|j| {
+                let c = &fine[j * stride..][..m];
+                let tau = tau0 + j as f64 * step;
+                let mut worst = f64::NEG_INFINITY;
+                for (k, &tk) in self.taus.iter().enumerate() {
+                    if (tk - tau).abs() <= self.reach {
+                        continue;
+                    }
+                    let (b, l) = (k / BLOCK, k % BLOCK);
+                    let rho: f64 = (0..m)
+                        .map(|i| c[i] * self.rows[(b * m + i) * BLOCK + l] as f64)
+                        .sum();
+                    worst = worst.max(rho);
+                }
+                // No rival at all: nothing to bound (the full test finds none either).
+                if worst == f64::NEG_INFINITY || !margin.is_finite() {
+                    1.0
+                } else {
+                    (worst + margin).min(1.0) as f32
+                }
+            })
+            .collect();
     }
 
     /// Grid points of the test.
@@ -301,6 +371,11 @@ impl MlPlan {
         }
         // A rival below this fails to make the pixel ambiguous.
         let floor = g_in * g_in - d.z * d.z * s * s;
+        if screen_passes(g_in, energy, floor, d.rho_max[j] as f64) {
+            #[cfg(test)]
+            tests::SCREENED.with(|n| n.set(n.get() + 1));
+            return est;
+        }
         // The grid's g lies below a lobe's maximum by at most the coarse search's slack
         // |m~| (see `MlPlan::coarse_slack`, the same spacing; doubled, as it was measured
         // on the window's templates).
@@ -406,6 +481,11 @@ impl MlPlan {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    thread_local! {
+        /// Pixels this thread's checks passed by the screen alone.
+        pub(super) static SCREENED: std::cell::Cell<usize> = const { std::cell::Cell::new(0) };
+    }
 
     /// A correlation with LiFiMAX's lobe structure: lobes every 19.6 ns under an envelope
     /// that leaves the first side lobes at 0.62 of the peak, over +-100 ns.
@@ -542,5 +622,60 @@ mod tests {
             valid(&e)
         );
         eprintln!("worst pass rate of the surface beyond: {worst}");
+    }
+
+    /// The screen passes only what the full grid would: over windows narrow (its rivals
+    /// stated within half a lobe, as the daemon's benches run it) and wide, targets from
+    /// below detection to bright, inside the window, at its edges and one lobe spacing
+    /// beyond it, every verdict with the screen is the verdict without it; and it spares
+    /// the grid for most bright pixels (else it saves nothing).
+    #[test]
+    fn the_screen_decides_as_the_full_grid_does() {
+        let c = lobed();
+        let narrow: Vec<f64> = (0..16).map(|i| (17.5 + 0.6 * i as f64) * 1e-9).collect();
+        let wide: Vec<f64> = (0..16).map(|i| 3e-9 * i as f64).collect();
+        let half = 0.5 * c.main_lobe_width();
+        let stated = MlParams {
+            distant_range_s: Some((17.5e-9 - half, 26.5e-9 + half)),
+            ..tested()
+        };
+        let (mut screened, mut bright) = (0, 0);
+        for (delays, params, taus) in [
+            (
+                &narrow,
+                &stated,
+                vec![17.6e-9, 20e-9, 22e-9, 26.4e-9, 27.5e-9],
+            ),
+            (&narrow, &tested(), vec![20e-9, 22e-9 + 19.6e-9]),
+            (&wide, &tested(), vec![1e-9, 12e-9, 22.5e-9, 44e-9, 64e-9]),
+        ] {
+            let plan = MlPlan::new(&c, delays, params).unwrap();
+            let mut full = plan.clone();
+            full.distant.as_mut().unwrap().rho_max.fill(1.0);
+            for (i, &tau) in taus.iter().enumerate() {
+                for (q, a) in [8.0, 15.0, 30.0, 100.0, 1000.0].into_iter().enumerate() {
+                    let seed = (i * 10 + q) as u64;
+                    let before = SCREENED.with(|n| n.get());
+                    let on = run(&plan, &c, delays, tau, a, seed);
+                    let passed = SCREENED.with(|n| n.get()) - before;
+                    let off = run(&full, &c, delays, tau, a, seed);
+                    assert_eq!(SCREENED.with(|n| n.get()), before + passed);
+                    for (x, y) in on.iter().zip(&off) {
+                        assert_eq!(x.validity, y.validity, "tau {tau:e}, a {a}: {x:?} {y:?}");
+                    }
+                    // The bright targets that stay valid (none of the narrow window
+                    // without stated surfaces: there every pixel is a close call).
+                    if a >= 100.0 && tau < 30e-9 {
+                        bright += valid(&on);
+                        screened += passed;
+                    }
+                }
+            }
+        }
+        eprintln!("screened {screened} of {bright} bright valid pixels");
+        assert!(
+            screened * 2 > bright,
+            "{screened} of {bright} bright valid pixels screened"
+        );
     }
 }

@@ -363,6 +363,15 @@ impl MlPlan {
             let h = plan.coarse as f64 * step;
             distant::Distant::new(reference, delays, params.offset, range, h, rate).map(Box::new)
         });
+        if let Some(d) = plan.distant.as_mut() {
+            d.set_screen(
+                &plan.fine,
+                2 * mp,
+                (plan.tau0, plan.step),
+                m,
+                plan.coarse_slack,
+            );
+        }
         Ok(plan)
     }
 
