@@ -361,6 +361,118 @@ impl<C: Camera> Acquisition<C> {
         bench.exposure_us = f.exposure_us;
     }
 
+    /// One delay of a sweep: set `wanted`, await its acknowledgement, settle, and capture
+    /// `frames` frames, each handed to `keep` with its index; returns the acknowledged
+    /// delay. The frames read (kept or discarded) are noted in `bench`, the sequence gaps
+    /// in `dropped`.
+    pub(crate) fn capture_delay(
+        &mut self,
+        wanted: DelayPs,
+        frames: usize,
+        (bench, first, dropped): (&mut BenchTime, &mut bool, &mut u64),
+        mut keep: impl FnMut(&TaggedFrame, usize),
+    ) -> Result<DelayPs, AcqError> {
+        let (w, h) = self.board.size();
+        let mut state = State::Set;
+        let mut acked = wanted;
+        let mut acked_at = Instant::now();
+        while state != State::Done {
+            if self.interrupted() {
+                return Err(AcqError::Interrupted);
+            }
+            self.beat();
+            if self.keep_trace {
+                self.trace.push((wanted, state));
+            }
+            state = match state {
+                State::Set if self.held == Some(wanted) => {
+                    // Held already since its acknowledgement: read back that it still is
+                    // (a unit that was power-cycled holds 0), and nothing changes, so
+                    // nothing settles.
+                    match self.psd.acknowledge(wanted) {
+                        Ok(d) => {
+                            acked = d;
+                            acked_at = self.held_since;
+                            State::Capture
+                        }
+                        Err(PsdError::Mismatch { .. }) => {
+                            self.held = None;
+                            State::Set
+                        }
+                        Err(e) => {
+                            self.held = None;
+                            return Err(e.into());
+                        }
+                    }
+                }
+                State::Set => {
+                    self.held = None;
+                    self.psd.send_delay(wanted)?;
+                    State::AwaitAck
+                }
+                State::AwaitAck => {
+                    acked = self.psd.acknowledge(wanted)?;
+                    acked_at = Instant::now();
+                    self.held = Some(acked);
+                    self.held_since = acked_at;
+                    State::Settle
+                }
+                State::Settle => {
+                    if let Settle::Frames(n) = self.params.settle {
+                        for _ in 0..n {
+                            let f = self.frame(dropped)?;
+                            Self::clock_frame(bench, first, &f);
+                            bench.discarded_settle += 1;
+                        }
+                    }
+                    State::Capture
+                }
+                State::Capture => {
+                    let mut late = 0;
+                    for k in 0..frames {
+                        let mut f = self.frame(dropped)?;
+                        Self::clock_frame(bench, first, &f);
+                        if let Settle::Auto { margin } = self.params.settle {
+                            let before = late;
+                            while late < MAX_LATE && self.before_ack(&f, acked_at, margin) {
+                                bench.discarded_late += 1;
+                                late += 1;
+                                f = self.frame(dropped)?;
+                                Self::clock_frame(bench, first, &f);
+                            }
+                            if late == MAX_LATE && before < MAX_LATE {
+                                tracing::warn!(
+                                    "{MAX_LATE} frames in a row looked exposed before the \
+                                     delay's acknowledgement: the board's clock does not \
+                                     advance with the host's; keeping the next frame"
+                                );
+                            }
+                        }
+                        bench.used += 1;
+                        if (f.width, f.height) != (w, h) {
+                            return Err(AcqError::FrameSize {
+                                want: (w, h),
+                                got: (f.width, f.height),
+                            });
+                        }
+                        let tagged = TaggedFrame {
+                            frame: f,
+                            delay: acked,
+                            threshold: self.threshold,
+                        };
+                        keep(&tagged, k);
+                    }
+                    State::Done
+                }
+                State::Done => State::Done,
+            };
+        }
+        if self.keep_trace {
+            self.trace.push((wanted, State::Done));
+        }
+        Ok(acked)
+    }
+
     /// Run one sweep over `delays` (on the delayer's grid, validated by the caller).
     pub fn sweep(&mut self, delays: &[DelayPs]) -> Result<RawSweep, AcqError> {
         let mut out = RawSweep::empty();
@@ -397,122 +509,32 @@ impl<C: Camera> Acquisition<C> {
         out.completed = None;
         let mut dropped = 0;
         let mut first = true;
+        let frames = self.params.frames_per_delay.max(1);
+        let full_scale = self.params.tap_full_scale;
         for (j, &wanted) in delays.iter().enumerate() {
-            let mut state = State::Set;
-            let mut acked = wanted;
-            let mut acked_at = Instant::now();
             out.sequences[j].clear();
-            while state != State::Done {
-                if self.interrupted() {
-                    return Err(AcqError::Interrupted);
+            let (diff, sum) = (
+                &mut out.diff[j * n..(j + 1) * n],
+                &mut out.sum[j * n..(j + 1) * n],
+            );
+            let (saturated, sequences) = (&mut out.saturated, &mut out.sequences[j]);
+            let acked = self.capture_delay(
+                wanted,
+                frames,
+                (&mut out.bench, &mut first, &mut dropped),
+                |tagged, k| {
+                    accumulate(tagged, k == 0, diff, sum, saturated, full_scale);
+                    sequences.push(tagged.frame.sequence);
+                },
+            )?;
+            if frames > 1 {
+                let k = frames as f32;
+                for v in out.diff[j * n..(j + 1) * n]
+                    .iter_mut()
+                    .chain(out.sum[j * n..(j + 1) * n].iter_mut())
+                {
+                    *v /= k;
                 }
-                self.beat();
-                if self.keep_trace {
-                    self.trace.push((wanted, state));
-                }
-                state = match state {
-                    State::Set if self.held == Some(wanted) => {
-                        // Held already since its acknowledgement: read back that it still
-                        // is (a unit that was power-cycled holds 0), and nothing changes,
-                        // so nothing settles.
-                        match self.psd.acknowledge(wanted) {
-                            Ok(d) => {
-                                acked = d;
-                                acked_at = self.held_since;
-                                State::Capture
-                            }
-                            Err(PsdError::Mismatch { .. }) => {
-                                self.held = None;
-                                State::Set
-                            }
-                            Err(e) => {
-                                self.held = None;
-                                return Err(e.into());
-                            }
-                        }
-                    }
-                    State::Set => {
-                        self.held = None;
-                        self.psd.send_delay(wanted)?;
-                        State::AwaitAck
-                    }
-                    State::AwaitAck => {
-                        acked = self.psd.acknowledge(wanted)?;
-                        acked_at = Instant::now();
-                        self.held = Some(acked);
-                        self.held_since = acked_at;
-                        State::Settle
-                    }
-                    State::Settle => {
-                        if let Settle::Frames(n) = self.params.settle {
-                            for _ in 0..n {
-                                let f = self.frame(&mut dropped)?;
-                                Self::clock_frame(&mut out.bench, &mut first, &f);
-                                out.bench.discarded_settle += 1;
-                            }
-                        }
-                        State::Capture
-                    }
-                    State::Capture => {
-                        let frames = self.params.frames_per_delay.max(1);
-                        let mut late = 0;
-                        for k in 0..frames {
-                            let mut f = self.frame(&mut dropped)?;
-                            Self::clock_frame(&mut out.bench, &mut first, &f);
-                            if let Settle::Auto { margin } = self.params.settle {
-                                let before = late;
-                                while late < MAX_LATE && self.before_ack(&f, acked_at, margin) {
-                                    out.bench.discarded_late += 1;
-                                    late += 1;
-                                    f = self.frame(&mut dropped)?;
-                                    Self::clock_frame(&mut out.bench, &mut first, &f);
-                                }
-                                if late == MAX_LATE && before < MAX_LATE {
-                                    tracing::warn!(
-                                        "{MAX_LATE} frames in a row looked exposed before the \
-                                         delay's acknowledgement: the board's clock does not \
-                                         advance with the host's; keeping the next frame"
-                                    );
-                                }
-                            }
-                            out.bench.used += 1;
-                            if (f.width, f.height) != (w, h) {
-                                return Err(AcqError::FrameSize {
-                                    want: (w, h),
-                                    got: (f.width, f.height),
-                                });
-                            }
-                            let tagged = TaggedFrame {
-                                frame: f,
-                                delay: acked,
-                                threshold: self.threshold,
-                            };
-                            accumulate(
-                                &tagged,
-                                k == 0,
-                                &mut out.diff[j * n..(j + 1) * n],
-                                &mut out.sum[j * n..(j + 1) * n],
-                                &mut out.saturated,
-                                self.params.tap_full_scale,
-                            );
-                            out.sequences[j].push(tagged.frame.sequence);
-                        }
-                        if frames > 1 {
-                            let k = frames as f32;
-                            for v in out.diff[j * n..(j + 1) * n]
-                                .iter_mut()
-                                .chain(out.sum[j * n..(j + 1) * n].iter_mut())
-                            {
-                                *v /= k;
-                            }
-                        }
-                        State::Done
-                    }
-                    State::Done => State::Done,
-                };
-            }
-            if self.keep_trace {
-                self.trace.push((wanted, State::Done));
             }
             out.delays.push(acked);
         }
