@@ -19,6 +19,8 @@
 //! discarding: a board clock that runs slow, a buffered frame, a late reply all discard,
 //! never keep. [`Settle::Frames`] discards a fixed count after every change instead.
 
+pub use rolling::Rolling;
+
 use crate::device::delay::DelayPs;
 use crate::device::pmd::camera::Camera;
 use crate::device::pmd::driver::BoardError;
@@ -544,6 +546,25 @@ impl<C: Camera> Acquisition<C> {
     }
 }
 
+impl<C: Camera> Acquisition<C> {
+    /// One raw frame of a rolling sweep: captured at `r`'s next delay (set, acknowledged
+    /// and settled as in a block sweep, so a frame exposed before the acknowledgement is
+    /// discarded and counted) and put into the window in place of that delay's oldest.
+    pub fn rolling_step(&mut self, r: &mut Rolling) -> Result<(), AcqError> {
+        let wanted = r.next_delay();
+        let full_scale = self.params.tap_full_scale;
+        let mut since = std::mem::take(&mut r.since);
+        let mut dropped = r.dropped;
+        let mut first = since.used == 0;
+        let step = self.capture_delay(wanted, 1, (&mut since, &mut first, &mut dropped), |t, _| {
+            r.push(t, full_scale)
+        });
+        r.since = since;
+        r.dropped = dropped;
+        step.map(|_| ())
+    }
+}
+
 /// Microseconds from `from` to `to` on the host's clock, negative if `to` is earlier.
 fn signed_us(to: Instant, from: Instant) -> i128 {
     match to.checked_duration_since(from) {
@@ -575,3 +596,5 @@ fn accumulate(
         saturated[i] |= a >= full_scale || b >= full_scale;
     }
 }
+
+mod rolling;

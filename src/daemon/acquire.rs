@@ -8,7 +8,7 @@
 use super::logging::{clean, now_ms, Repeats};
 use super::state::{panic_message, DaemonThread, RunState, Shared};
 use super::sweeps::Sweep;
-use crate::acquisition::{AcqError, Acquisition, RawSweep};
+use crate::acquisition::{AcqError, Acquisition, RawSweep, Rolling};
 use crate::device::delay::DelayPs;
 use crate::device::pmd::camera::Camera;
 use crate::device::pmd::driver::BoardError;
@@ -84,7 +84,10 @@ pub struct AcqLoop<C: Camera> {
 struct Running {
     sweep: Sweep,
     delays: Vec<DelayPs>,
+    /// Sweeps (rolling: depth frames) published so far.
     done: u32,
+    /// A rolling sweep's window (None for a block sweep).
+    window: Option<Rolling>,
 }
 
 /// What the acquisition loop keeps from one turn to the next.
@@ -189,6 +192,9 @@ impl<C: Camera> AcqLoop<C> {
             }
             return Flow::Go;
         }
+        if r.window.is_some() {
+            return self.rolling_turn(t);
+        }
         if let Some(last) = t.last_start {
             let wait = self.tuning.min_period.saturating_sub(last.elapsed());
             if !wait.is_zero() {
@@ -206,56 +212,16 @@ impl<C: Camera> AcqLoop<C> {
         let t0 = Instant::now();
         match self.acq.sweep_into(&r.delays, &mut buf) {
             Ok(()) => {
-                let c = &self.shared.counters;
-                c.sweeps.fetch_add(1, Ordering::Relaxed);
-                c.frames.fetch_add(buf.bench.used, Ordering::Relaxed);
-                c.discarded_settle
-                    .fetch_add(buf.bench.discarded_settle, Ordering::Relaxed);
-                c.discarded_late
-                    .fetch_add(buf.bench.discarded_late, Ordering::Relaxed);
-                c.bench_us.fetch_add(
+                self.shared.counters.bench_us.fetch_add(
                     buf.bench
                         .last_end_us
                         .saturating_sub(buf.bench.first_start_us),
                     Ordering::Relaxed,
                 );
-                c.board_drops
-                    .fetch_add(buf.frames_dropped, Ordering::Relaxed);
-                {
-                    let mut l = self.shared.live();
-                    l.latencies.sweep.push(t0.elapsed().as_secs_f64() * 1e3);
-                    l.state = RunState::Running;
-                    if let Some(f) = l.last_fault.as_mut() {
-                        f.recovered = true;
-                    }
-                }
-                if self.shared.raw_subscribers.load(Ordering::Relaxed) > 0 {
-                    let shared = &self.shared;
-                    shared.raw_ring.send(&shared.counters.client_drops, || {
-                        let _ = self.raw_out.send(Arc::new(Handoff {
-                            sweep: r.sweep.name.clone(),
-                            raw: buf.clone(),
-                        }));
-                    });
-                }
-                let h = Handoff {
-                    sweep: r.sweep.name.clone(),
-                    raw: buf,
-                };
-                if let Err(e) = self.to_stage.try_send(ToStage::Sweep(h)) {
-                    c.stage_drops.fetch_add(1, Ordering::Relaxed);
-                    if let ToStage::Sweep(h) = e.into_inner() {
-                        t.spare = Some(h.raw);
-                    }
-                }
-                r.done += 1;
+                let used = buf.bench.used;
+                self.publish(&mut t.spare, r, buf, used, t0);
                 if r.sweep.repeat > 0 && r.done >= r.sweep.repeat {
-                    static FINISHED: Repeats = Repeats::new();
-                    if let Some(left_out) = FINISHED.allow(now_ms()) {
-                        tracing::info!(sweep = %clean(&r.sweep.name), runs = r.done, left_out, "sweep finished");
-                    }
-                    t.running = None;
-                    self.shared.live().state = RunState::Idle;
+                    self.finished(t);
                 }
             }
             Err(AcqError::Interrupted) => t.spare = Some(buf),
@@ -270,6 +236,112 @@ impl<C: Camera> AcqLoop<C> {
             }
         }
         Flow::Go
+    }
+
+    /// One raw frame of a rolling sweep into its window and, once every delay holds its
+    /// frames, the window to the depth stage as a sweep (no pacing: the camera's rate is
+    /// the point).
+    fn rolling_turn(&mut self, t: &mut Turns) -> Flow {
+        let r = t.running.as_mut().expect("a running sweep");
+        let window = r.window.as_mut().expect("a rolling sweep");
+        let t0 = Instant::now();
+        match self.acq.rolling_step(window) {
+            Ok(()) => {
+                // Every raw frame is counted as it is used, the window's first ones too.
+                let c = &self.shared.counters;
+                c.frames.fetch_add(1, Ordering::Relaxed);
+                if !window.full() {
+                    return Flow::Go;
+                }
+                let mut buf = t
+                    .spare
+                    .take()
+                    .or_else(|| self.free.try_recv().ok())
+                    .unwrap_or_else(RawSweep::empty);
+                window.window_into(&mut buf);
+                // The bench time the stream advanced by: this frame's exposure period
+                // (each window overlaps the last but for one frame).
+                c.bench_us.fetch_add(
+                    (1e6 / self.tuning.frame_rate_hz.max(1e-3)) as u64,
+                    Ordering::Relaxed,
+                );
+                self.publish(&mut t.spare, r, buf, 0, t0);
+                if r.sweep.repeat > 0 && r.done >= r.sweep.repeat {
+                    self.finished(t);
+                }
+            }
+            Err(AcqError::Interrupted) => {}
+            Err(e) => {
+                tracing::warn!(kind = e.kind(), "rolling sweep failed: {e}");
+                self.shared.fault(e.kind(), e.to_string());
+                match e {
+                    AcqError::Board(_) | AcqError::FrameSize { .. } => self.board_ok = false,
+                    _ => self.pause(Duration::from_millis(100)),
+                }
+            }
+        }
+        Flow::Go
+    }
+
+    /// A sweep (or a rolling window) done: counted (with `frames` raw frames not counted
+    /// yet), shown to raw subscribers, handed to the depth stage (a full hand-off drops it,
+    /// counted, and keeps its buffer in `spare`).
+    fn publish(
+        &mut self,
+        spare: &mut Option<RawSweep>,
+        r: &mut Running,
+        buf: RawSweep,
+        frames: u64,
+        t0: Instant,
+    ) {
+        let c = &self.shared.counters;
+        c.sweeps.fetch_add(1, Ordering::Relaxed);
+        c.frames.fetch_add(frames, Ordering::Relaxed);
+        c.discarded_settle
+            .fetch_add(buf.bench.discarded_settle, Ordering::Relaxed);
+        c.discarded_late
+            .fetch_add(buf.bench.discarded_late, Ordering::Relaxed);
+        c.board_drops
+            .fetch_add(buf.frames_dropped, Ordering::Relaxed);
+        {
+            let mut l = self.shared.live();
+            l.latencies.sweep.push(t0.elapsed().as_secs_f64() * 1e3);
+            l.state = RunState::Running;
+            if let Some(f) = l.last_fault.as_mut() {
+                f.recovered = true;
+            }
+        }
+        if self.shared.raw_subscribers.load(Ordering::Relaxed) > 0 {
+            let shared = &self.shared;
+            shared.raw_ring.send(&shared.counters.client_drops, || {
+                let _ = self.raw_out.send(Arc::new(Handoff {
+                    sweep: r.sweep.name.clone(),
+                    raw: buf.clone(),
+                }));
+            });
+        }
+        let h = Handoff {
+            sweep: r.sweep.name.clone(),
+            raw: buf,
+        };
+        if let Err(e) = self.to_stage.try_send(ToStage::Sweep(h)) {
+            c.stage_drops.fetch_add(1, Ordering::Relaxed);
+            if let ToStage::Sweep(h) = e.into_inner() {
+                *spare = Some(h.raw);
+            }
+        }
+        r.done += 1;
+    }
+
+    /// The running sweep has run its `repeat`: the acquisition goes idle.
+    fn finished(&mut self, t: &mut Turns) {
+        if let Some(r) = t.running.take() {
+            static FINISHED: Repeats = Repeats::new();
+            if let Some(left_out) = FINISHED.allow(now_ms()) {
+                tracing::info!(sweep = %clean(&r.sweep.name), runs = r.done, left_out, "sweep finished");
+            }
+        }
+        self.shared.live().state = RunState::Idle;
     }
 
     /// Configure the board for `sweep` and start streaming; `None` if it cannot run.
@@ -345,10 +417,14 @@ impl<C: Camera> AcqLoop<C> {
                 "sweep started"
             );
         }
+        let window = sweep
+            .rolling
+            .then(|| Rolling::new(&delays, sweep.frames_per_delay, size));
         Some(Running {
             sweep,
             delays,
             done: 0,
+            window,
         })
     }
 

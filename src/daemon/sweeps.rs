@@ -76,6 +76,10 @@ pub struct SweepConfig {
     /// scheme = "target": re-plan when three frames in a row achieve worse than the
     /// target times this (0: never).
     pub replan_above: Option<f64>,
+    /// Cycle the delays one raw frame each and publish a depth frame after every raw
+    /// frame from each delay's last `frames_per_delay` frames (`crate::acquisition::Rolling`).
+    #[serde(default)]
+    pub rolling: bool,
 }
 
 fn one() -> usize {
@@ -103,6 +107,9 @@ pub struct Sweep {
     pub repeat: u32,
     /// scheme = "target": what to plan for; `delays` is empty until it is planned.
     pub target: Option<Target>,
+    /// A rolling sweep: a depth frame after every raw frame, from each delay's last
+    /// `frames_per_delay` frames; `repeat` counts those depth frames.
+    pub rolling: bool,
 }
 
 /// The precision a `scheme = "target"` sweep asks for, and the planner's limits.
@@ -188,6 +195,30 @@ impl Budget {
     /// Whether `s` fits, and if not its size against the budget in words.
     pub fn check(&self, s: &Sweep) -> Result<(), String> {
         let need = self.sweep_bytes(s.delays.len());
+        if s.rolling {
+            let window = crate::acquisition::Rolling::bytes(
+                s.delays.len(),
+                s.frames_per_delay.max(1),
+                self.pixels,
+            ) as u64;
+            if need + window <= self.bytes {
+                return Ok(());
+            }
+            return Err(format!(
+                "sweep `{}`: rolling, a window of {} delays x {} frames x {} pixels = {} MB \
+                 (9 bytes per pixel and frame, 16 per pixel and delay for its running sums) \
+                 and {} sweeps in flight = {} MB; allowed: at most [daemon] memory_budget_mb \
+                 = {} MB (fewer delays or frames_per_delay)",
+                s.name,
+                s.delays.len(),
+                s.frames_per_delay.max(1),
+                self.pixels,
+                window.div_ceil(1 << 20),
+                self.in_flight,
+                need.div_ceil(1 << 20),
+                self.bytes >> 20,
+            ));
+        }
         if need <= self.bytes {
             return Ok(());
         }
@@ -501,6 +532,7 @@ pub fn parse(text: &str, path: &Path, max_ps: u32) -> Result<Vec<Sweep>, SweepEr
                 exposure_us: s.exposure_us,
                 repeat: s.repeat,
                 target: Some(target(s, &bad)?),
+                rolling: s.rolling,
             });
             continue;
         }
@@ -576,6 +608,7 @@ pub fn parse(text: &str, path: &Path, max_ps: u32) -> Result<Vec<Sweep>, SweepEr
             exposure_us: s.exposure_us,
             repeat: s.repeat,
             target: None,
+            rolling: s.rolling,
         });
     }
     if out.is_empty() {

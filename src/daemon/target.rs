@@ -73,6 +73,7 @@ pub fn plan(
             exposure_us: sweep.exposure_us,
             repeat: sweep.repeat,
             target: Some(t.clone()),
+            rolling: sweep.rolling,
         },
         info,
     ))

@@ -584,9 +584,10 @@ impl Worker {
         out.depth_offset_m = self.stage.setup.depth_offset_m;
         out.delays_ps.clear();
         out.delays_ps.extend(raw.delays.iter().map(|d| d.0));
-        let first = raw.sequences.first().and_then(|s| s.first()).copied();
-        let last = raw.sequences.last().and_then(|s| s.last()).copied();
-        out.board_sequences = [first.unwrap_or(0), last.unwrap_or(0)];
+        // The oldest and newest raw frame: a block sweep's first and last, a rolling
+        // window's across its delays.
+        let seqs = raw.sequences.iter().flatten().copied();
+        out.board_sequences = [seqs.clone().min().unwrap_or(0), seqs.max().unwrap_or(0)];
         out.completed = raw.completed;
         out.bench = raw.bench;
         out.estimate_ms = t0.elapsed().as_secs_f64() * 1e3;

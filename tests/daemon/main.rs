@@ -160,5 +160,6 @@ mod interrupt;
 mod outputs;
 mod process;
 mod recording;
+mod rolling;
 mod royale;
 mod socket;

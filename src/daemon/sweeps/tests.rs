@@ -15,6 +15,7 @@ fn the_budget_refuses_a_sweep_that_cannot_fit_and_says_its_size() {
         exposure_us: 5000,
         repeat: 0,
         target: None,
+        rolling: false,
     };
     // The calibration sweep (201 delays) fits the default 1 GB at 640 x 240.
     assert!(b.check(&sweep(201)).is_ok());

@@ -1,0 +1,143 @@
+//! Rolling sweeps on the lab path at the camera's rate: the simulated libroyale at 45
+//! frames per second, a depth frame after every raw frame once the window is full, each
+//! as accurate as a block sweep of the same delays, and each naming the raw frames it
+//! holds.
+
+use super::royale::ONE_CAMERA;
+use super::*;
+
+/// The small bench's sweeps with a rolling one of the same 16 delays as `small-16`.
+const ROLLING: &str = "\n[[sweep]]\nname = \"rolling-16\"\nscheme = \"uniform\"\ncount = 16\n\
+    start_ns = 17.5\nwidth_ns = 9.0\nrolling = true\n";
+
+/// |path error| of every valid pixel on a surface, and the frame's count of them.
+fn errors(world: &hw_sim::world::World, f: &pptof::socket::client::Frame) -> Vec<f64> {
+    let path = f.f32s("path").unwrap().unwrap();
+    let v = f.validity().unwrap().unwrap();
+    (0..path.len())
+        .filter(|&i| v[i] == Validity::Valid as u8 && world.pixels.hit[i])
+        .map(|i| (path[i] as f64 - world.pixels.truth_path_m[i]).abs())
+        .collect()
+}
+
+fn quantile(v: &mut [f64], q: f64) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[((v.len() - 1) as f64 * q).round() as usize]
+}
+
+#[test]
+fn a_rolling_sweep_publishes_a_depth_frame_per_raw_frame_as_accurate_as_a_block_one() {
+    let _one = ONE_CAMERA.lock().unwrap_or_else(|p| p.into_inner());
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = bench::royale_bench_files(dir.path());
+    let sweeps = std::fs::read_to_string(dir.path().join("sweeps.toml")).unwrap();
+    std::fs::write(dir.path().join("sweeps.toml"), format!("{sweeps}{ROLLING}")).unwrap();
+    let text = std::fs::read_to_string(&cfg).unwrap();
+    // The simulated libroyale hands over each frame within about a millisecond of its
+    // exposure: the board's-clock rule needs no more margin than that (the default 20 ms,
+    // a bound for USB at 5 fps, would discard every frame that follows a change at 45 fps).
+    let text = text
+        .replace("start = \"small-16\"", "start = \"\"")
+        .replace(
+            "frame_rate_hz = 45.0",
+            "frame_rate_hz = 45.0\nsettle_margin_ms = 2",
+        );
+    assert!(text.contains("settle_margin_ms = 2"));
+    std::fs::write(&cfg, text).unwrap();
+    let world = truth(dir.path());
+    let d = spawn_file(&cfg);
+    let mut c = Client::connect(&d.socket).unwrap();
+    c.subscribe(&["path", "validity"]).unwrap();
+
+    // Block frames of the same delays first.
+    c.request(
+        Command::Start {
+            sweep: Some("small-16".into()),
+        },
+        T,
+    )
+    .unwrap();
+    let mut block = Vec::new();
+    let mut got = 0;
+    while got < 6 {
+        let f = c.next_frame(T).unwrap();
+        if f.header.sweep == "small-16" {
+            got += 1;
+            block.extend(errors(&world, &f));
+        }
+    }
+    c.request(Command::Stop, T).unwrap();
+
+    let before = c.status().unwrap().counters;
+    c.request(
+        Command::Start {
+            sweep: Some("rolling-16".into()),
+        },
+        T,
+    )
+    .unwrap();
+    let mut rolling = Vec::new();
+    let mut frames = Vec::new();
+    let (mut latency_ms, mut daemon_ms) = (Vec::new(), Vec::new());
+    let t0 = Instant::now();
+    while t0.elapsed() < Duration::from_secs(4) {
+        let f = c.next_frame(T).unwrap();
+        if f.header.sweep != "rolling-16" {
+            continue;
+        }
+        let now_ns = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .unwrap()
+            .as_nanos() as f64;
+        // The simulated libroyale's board clock is the host's, in µs since the epoch.
+        latency_ms.push((now_ns - f.header.exposure_board_us[1] as f64 * 1e3) * 1e-6);
+        daemon_ms.push((now_ns - f.header.raw_completed_ns as f64) * 1e-6);
+        rolling.extend(errors(&world, &f));
+        frames.push(f.header);
+    }
+    c.request(Command::Stop, T).unwrap();
+    let after = c.status().unwrap().counters;
+    let raw = after.frames - before.frames;
+    let published = after.sweeps - before.sweeps;
+    let lost = after.stage_drops - before.stage_drops;
+    let (bm, b99) = (quantile(&mut block, 0.5), quantile(&mut block, 0.99));
+    let (rm, r99) = (quantile(&mut rolling, 0.5), quantile(&mut rolling, 0.99));
+    let lat = quantile(&mut latency_ms, 0.5);
+    let through = quantile(&mut daemon_ms, 0.5);
+    println!(
+        "rolling: {} depth frames received, {published} published of {raw} raw frames used \
+         ({lost} stage drops, {} late discards); median latency {lat:.1} ms from the newest \
+         exposure's end, {through:.1} ms from its arrival; |path error| \
+         median {:.2} / {:.2} mm, p99 {:.2} / {:.2} mm (rolling / block)",
+        frames.len(),
+        after.raw_frames_discarded_late - before.raw_frames_discarded_late,
+        rm * 1e3,
+        bm * 1e3,
+        r99 * 1e3,
+        b99 * 1e3
+    );
+    // Every raw frame after the first window's 16 published a window, each within a
+    // frame period (22 ms at 45 fps) and 15 ms of its newest exposure's end.
+    assert!(raw > 100, "{raw} raw frames in 4 s at 45 fps");
+    assert!(
+        published as f64 >= 0.9 * (raw - 15) as f64,
+        "{published} of {raw}"
+    );
+    assert!(lat <= 1e3 / 45.0 + 15.0, "median latency {lat} ms");
+    // Each names its raw frames: consecutive windows overlap but for one new frame.
+    for w in frames.windows(2) {
+        let ([a0, a1], [b0, b1]) = (w[0].board_sequences, w[1].board_sequences);
+        assert!(
+            b1 > a1 && b0 > a0,
+            "{:?} then {:?}",
+            w[0].board_sequences,
+            w[1].board_sequences
+        );
+        assert_eq!(w[0].delays_ps.len(), 16);
+        assert!(w[1].exposure_board_us[1] > w[0].exposure_board_us[1]);
+    }
+    assert!((rm / bm - 1.0).abs() <= 0.05, "median {rm} vs {bm}");
+    assert!((r99 / b99 - 1.0).abs() <= 0.05, "p99 {r99} vs {b99}");
+    drop(c);
+    d.shutdown().unwrap();
+}
