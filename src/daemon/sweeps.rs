@@ -5,7 +5,9 @@
 //! meets the target, 0.9), `range_m` and the planner's limits (`max_delays` 16,
 //! `max_frames_per_delay` 100, `min_spacing_ns` 0.2) and `replan_above` (1.25: plan again
 //! when three frames in a row achieve worse than the target times this; 0 never), whose
-//! delays and frames per delay are planned when it starts (`super::target`). Every sweep is validated against the delayer's range
+//! delays and frames per delay are planned when it starts (`super::target`). Any sweep may
+//! be `rolling = true`: a depth frame after every raw frame (`crate::acquisition::Rolling`).
+//! Every sweep is validated against the delayer's range
 //! and 10 ps grid before anything moves; an error names the file, the line, the key and
 //! what is allowed.
 //!

@@ -141,3 +141,73 @@ fn a_rolling_sweep_publishes_a_depth_frame_per_raw_frame_as_accurate_as_a_block_
     drop(c);
     d.shutdown().unwrap();
 }
+
+/// One rolling run of `seconds` on the simulated libroyale at `fps` with the board's-clock
+/// margin `margin_ms` and the delayer `late_ms` slower than hw-sim's (about 2 ms to
+/// acknowledge at 115200 baud): raw frames used and discarded as late.
+fn discards(fps: u32, margin_ms: u32, late_ms: u32, seconds: f64) -> (u64, u64) {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = bench::royale_bench_files(dir.path());
+    let sweeps = std::fs::read_to_string(dir.path().join("sweeps.toml")).unwrap();
+    std::fs::write(dir.path().join("sweeps.toml"), format!("{sweeps}{ROLLING}")).unwrap();
+    let text = std::fs::read_to_string(&cfg).unwrap().replace(
+        "frame_rate_hz = 45.0",
+        &format!("frame_rate_hz = {fps}.0\nsettle_margin_ms = {margin_ms}"),
+    );
+    std::fs::write(&cfg, text.replace("start = \"small-16\"", "start = \"\"")).unwrap();
+    let d = spawn_file(&cfg);
+    d.sim
+        .as_ref()
+        .unwrap()
+        .lock()
+        .unwrap()
+        .psd
+        .faults()
+        .late_ms
+        .store(late_ms, Ordering::SeqCst);
+    let mut c = Client::connect(&d.socket).unwrap();
+    let before = c.status().unwrap().counters;
+    c.request(
+        Command::Start {
+            sweep: Some("rolling-16".into()),
+        },
+        T,
+    )
+    .unwrap();
+    std::thread::sleep(Duration::from_secs_f64(seconds));
+    c.request(Command::Stop, T).unwrap();
+    let after = c.status().unwrap().counters;
+    drop(c);
+    d.shutdown().unwrap();
+    (
+        after.frames - before.frames,
+        after.raw_frames_discarded_late - before.raw_frames_discarded_late,
+    )
+}
+
+/// A delay change per raw frame fits between two exposures when the acknowledgement and
+/// the margin do: at 45 fps (22 ms between exposure starts, 5 ms exposures) nothing is
+/// discarded with a margin of 2 ms, every other frame with the default 20 ms (the frame
+/// after a change looks exposed before it), two of three with a delayer 20 ms slower (its
+/// acknowledgement takes longer than a frame); at 20 fps (50 ms) the default margin fits.
+#[test]
+fn delay_changes_at_the_camera_s_rate_discard_only_where_the_gap_is_too_short() {
+    let _one = ONE_CAMERA.lock().unwrap_or_else(|p| p.into_inner());
+    let mut table = String::new();
+    for (fps, margin, late, (lo, hi)) in [
+        (45, 2, 0, (0.0, 0.02)),
+        (45, 20, 0, (0.4, 0.6)),
+        (45, 2, 20, (0.5, 0.75)),
+        (20, 20, 0, (0.0, 0.02)),
+    ] {
+        let (used, late_discards) = discards(fps, margin, late, 2.5);
+        let rate = late_discards as f64 / (used + late_discards) as f64;
+        table.push_str(&format!(
+            "{fps} fps, margin {margin} ms, delayer +{late} ms: {used} used, {late_discards} discarded ({:.0} %)\n",
+            rate * 100.0
+        ));
+        assert!(used > 20, "{table}");
+        assert!((lo..=hi).contains(&rate), "{table}");
+    }
+    println!("{table}");
+}

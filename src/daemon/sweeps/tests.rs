@@ -37,6 +37,48 @@ fn the_budget_refuses_a_sweep_that_cannot_fit_and_says_its_size() {
             && e.contains("at most 109 delays with raw subscribers"),
         "{e}"
     );
+    // A rolling sweep holds its window besides: 16 delays x 4 frames fit the default at
+    // 640 x 240 (about 125 MB), 16 x 100 do not, and the refusal gives the numbers.
+    let rolling = |k: usize| Sweep {
+        frames_per_delay: k,
+        rolling: true,
+        ..sweep(16)
+    };
+    assert!(b.check(&rolling(4)).is_ok());
+    let e = b.check(&rolling(100)).unwrap_err();
+    assert!(
+        e.starts_with(
+            "sweep `n16`: rolling, a window of 16 delays x 100 frames x 153600 pixels = 2148 MB"
+        ) && e.contains("memory_budget_mb = 1024 MB"),
+        "{e}"
+    );
+}
+
+/// `rolling = true` is read, for a block sweep's keys and a target's; anything but a
+/// boolean is refused with the file and line.
+#[test]
+fn rolling_is_a_sweep_key() {
+    let text = "[[sweep]]\nname = \"r\"\nscheme = \"uniform\"\ncount = 8\nwidth_ns = 9.0\n\
+                frames_per_delay = 2\nrolling = true\n";
+    let s = parse(text, Path::new("s.toml"), DEFAULT_MAX_PS).unwrap();
+    assert!(s[0].rolling && s[0].frames_per_delay == 2);
+    let e = parse(
+        &text.replace("rolling = true", "rolling = \"yes\""),
+        Path::new("s.toml"),
+        DEFAULT_MAX_PS,
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(e.contains("s.toml") && e.contains("rolling"), "{e}");
+    assert!(
+        !parse(
+            &text.replace("rolling = true\n", ""),
+            Path::new("s.toml"),
+            DEFAULT_MAX_PS
+        )
+        .unwrap()[0]
+            .rolling
+    );
 }
 use crate::device::delay::DEFAULT_MAX_PS;
 
