@@ -361,17 +361,10 @@ impl MlPlan {
         plan.distant = params.distant_false_alarm.and_then(|rate| {
             let range = params.distant_range_s.unwrap_or((0.0, f64::INFINITY));
             let h = plan.coarse as f64 * step;
-            distant::Distant::new(reference, delays, params.offset, range, h, rate).map(Box::new)
+            let mut d = distant::Distant::new(reference, delays, params.offset, range, h, rate)?;
+            d.set_screen(&plan.fine, 2 * mp, (plan.tau0, step), m, plan.coarse_slack);
+            Some(Box::new(d))
         });
-        if let Some(d) = plan.distant.as_mut() {
-            d.set_screen(
-                &plan.fine,
-                2 * mp,
-                (plan.tau0, plan.step),
-                m,
-                plan.coarse_slack,
-            );
-        }
         Ok(plan)
     }
 

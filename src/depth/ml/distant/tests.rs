@@ -1,0 +1,200 @@
+//! The distant-hypothesis test against side lobes, its rate and its screen.
+
+use super::*;
+
+thread_local! {
+    /// Pixels this thread's checks passed by the screen alone.
+    pub(super) static SCREENED: std::cell::Cell<usize> = const { std::cell::Cell::new(0) };
+}
+
+/// A correlation with LiFiMAX's lobe structure: lobes every 19.6 ns under an envelope
+/// that leaves the first side lobes at 0.62 of the peak, over +-100 ns.
+fn lobed() -> ReferenceCurve {
+    ReferenceCurve::from_fn(-100e-9, 100e-9, 20001, |x| {
+        (-(x / 28.4e-9).powi(2)).exp() * (std::f64::consts::TAU * x / 19.6e-9).cos()
+    })
+    .unwrap()
+}
+
+fn run(
+    plan: &MlPlan,
+    c: &ReferenceCurve,
+    delays: &[f64],
+    tau: f64,
+    a: f64,
+    seed: u64,
+) -> Vec<PixelEstimate> {
+    let mut rng = hw_sim::rng::Rng::new(seed);
+    let mut work = vec![0.0; plan.scratch_len()];
+    (0..2000)
+        .map(|_| {
+            let x: Vec<f64> = delays
+                .iter()
+                .map(|&s| a * c.eval(s - tau) + 5.0 + rng.normal())
+                .collect();
+            plan.estimate(&x, Some(1.0), &mut work)
+        })
+        .collect()
+}
+
+/// The test as the daemon runs it.
+fn tested() -> MlParams {
+    MlParams {
+        distant_false_alarm: Some(1e-6),
+        ..MlParams::default()
+    }
+}
+
+fn valid(e: &[PixelEstimate]) -> usize {
+    e.iter().filter(|e| e.validity.is_valid()).count()
+}
+
+/// Over a 9 ns window a surface one lobe spacing beyond it fits as a target would:
+/// without the test nearly every such pixel is valid, 5.9 m of path off; with it none
+/// is, at any brightness.
+#[test]
+fn a_side_lobe_of_a_surface_beyond_a_narrow_window_is_never_valid() {
+    let c = lobed();
+    let delays: Vec<f64> = (0..16).map(|i| (17.5 + 0.6 * i as f64) * 1e-9).collect();
+    let with = MlPlan::new(&c, &delays, &tested()).unwrap();
+    let without = MlPlan::new(&c, &delays, &MlParams::default()).unwrap();
+    let beyond = 22e-9 + 19.6e-9;
+    for (i, a) in [30.0, 100.0, 300.0, 1000.0, 3000.0].into_iter().enumerate() {
+        let off = run(&without, &c, &delays, beyond, a, i as u64);
+        assert!(
+            valid(&off) > 1900,
+            "a = {a}: {} valid without the test",
+            valid(&off)
+        );
+        let on = run(&with, &c, &delays, beyond, a, i as u64);
+        assert_eq!(valid(&on), 0, "a = {a}");
+    }
+}
+
+/// Delays spanning more than a lobe spacing tell the lobes apart: targets inside the
+/// window stay valid and within their bound, and a surface beyond it is never valid
+/// (it is "peak outside the window" or ambiguous).
+#[test]
+fn a_wide_window_keeps_its_targets_and_refuses_the_surfaces_beyond_it() {
+    let c = lobed();
+    let delays: Vec<f64> = (0..16).map(|i| 3e-9 * i as f64).collect();
+    let plan = MlPlan::new(&c, &delays, &tested()).unwrap();
+    for (i, tau) in [5e-9, 12e-9, 22.5e-9, 31e-9, 40e-9].into_iter().enumerate() {
+        let e = run(&plan, &c, &delays, tau, 300.0, 10 + i as u64);
+        assert!(valid(&e) >= 1990, "tau {tau:e}: {} valid", valid(&e));
+        for e in e.iter().filter(|e| e.validity.is_valid()) {
+            let err = (e.path_m - tau * SPEED_OF_LIGHT).abs();
+            assert!(err < 5.0 * e.crlb_path_m.unwrap(), "tau {tau:e}: {e:?}");
+        }
+    }
+    for tau in [64e-9, 70e-9] {
+        let e = run(&plan, &c, &delays, tau, 300.0, 3);
+        assert_eq!(valid(&e), 0, "tau {tau:e}");
+    }
+}
+
+/// The stated rate holds at every brightness: at 5 %, over gains that put the
+/// amplitude A = a |u~| / sigma from below to far above the worst case z / sqrt(1 -
+/// rho^2), a surface one lobe spacing beyond the window passes at most at 5 % (plus
+/// three binomial standard deviations).
+#[test]
+fn the_rate_holds_at_the_worst_brightness() {
+    let c = lobed();
+    let delays: Vec<f64> = (0..16).map(|i| (17.5 + 0.6 * i as f64) * 1e-9).collect();
+    let rate = 0.05;
+    let plan = MlPlan::new(
+        &c,
+        &delays,
+        &MlParams {
+            distant_false_alarm: Some(rate),
+            ..MlParams::default()
+        },
+    )
+    .unwrap();
+    let beyond = 22e-9 + 19.6e-9;
+    let limit = rate + 3.0 * (rate * (1.0 - rate) / 2000.0).sqrt();
+    let mut worst: f64 = 0.0;
+    for (i, a) in [100.0, 300.0, 1e3, 3e3, 1e4, 3e4, 1e5]
+        .into_iter()
+        .enumerate()
+    {
+        let e = run(&plan, &c, &delays, beyond, a, 20 + i as u64);
+        let passed = valid(&e) as f64 / e.len() as f64;
+        worst = worst.max(passed);
+        assert!(passed <= limit, "a = {a}: {passed} passed");
+    }
+    // Not by refusing everything: at the same rate a window that spans a lobe spacing
+    // keeps its own targets.
+    let wide: Vec<f64> = (0..16).map(|i| 3e-9 * i as f64).collect();
+    let plan = MlPlan::new(
+        &c,
+        &wide,
+        &MlParams {
+            distant_false_alarm: Some(rate),
+            ..MlParams::default()
+        },
+    )
+    .unwrap();
+    let e = run(&plan, &c, &wide, 22e-9, 300.0, 40);
+    assert!(
+        valid(&e) > 1990,
+        "{} of the window's own targets valid",
+        valid(&e)
+    );
+    eprintln!("worst pass rate of the surface beyond: {worst}");
+}
+
+/// The screen passes only what the full grid would: over windows narrow (its rivals
+/// stated within half a lobe, as the daemon's benches run it) and wide, targets from
+/// below detection to bright, inside the window, at its edges and one lobe spacing
+/// beyond it, every verdict with the screen is the verdict without it; and it spares
+/// the grid for most bright pixels (else it saves nothing).
+#[test]
+fn the_screen_decides_as_the_full_grid_does() {
+    let c = lobed();
+    let narrow: Vec<f64> = (0..16).map(|i| (17.5 + 0.6 * i as f64) * 1e-9).collect();
+    let wide: Vec<f64> = (0..16).map(|i| 3e-9 * i as f64).collect();
+    let half = 0.5 * c.main_lobe_width();
+    let stated = MlParams {
+        distant_range_s: Some((17.5e-9 - half, 26.5e-9 + half)),
+        ..tested()
+    };
+    let (mut screened, mut bright) = (0, 0);
+    for (delays, params, taus) in [
+        (
+            &narrow,
+            &stated,
+            vec![17.6e-9, 20e-9, 22e-9, 26.4e-9, 27.5e-9],
+        ),
+        (&narrow, &tested(), vec![20e-9, 22e-9 + 19.6e-9]),
+        (&wide, &tested(), vec![1e-9, 12e-9, 22.5e-9, 44e-9, 64e-9]),
+    ] {
+        let plan = MlPlan::new(&c, delays, params).unwrap();
+        let mut full = plan.clone();
+        full.distant.as_mut().unwrap().rho_max.fill(1.0);
+        for (i, &tau) in taus.iter().enumerate() {
+            for (q, a) in [8.0, 15.0, 30.0, 100.0, 1000.0].into_iter().enumerate() {
+                let seed = (i * 10 + q) as u64;
+                let before = SCREENED.with(|n| n.get());
+                let on = run(&plan, &c, delays, tau, a, seed);
+                let passed = SCREENED.with(|n| n.get()) - before;
+                let off = run(&full, &c, delays, tau, a, seed);
+                assert_eq!(SCREENED.with(|n| n.get()), before + passed);
+                for (x, y) in on.iter().zip(&off) {
+                    assert_eq!(x.validity, y.validity, "tau {tau:e}, a {a}: {x:?} {y:?}");
+                }
+                // The bright targets that stay valid (none of the narrow window
+                // without stated surfaces: there every pixel is a close call).
+                if a >= 100.0 && tau < 30e-9 {
+                    bright += valid(&on);
+                    screened += passed;
+                }
+            }
+        }
+    }
+    eprintln!("screened {screened} of {bright} bright valid pixels");
+    assert!(
+        screened * 2 > bright,
+        "{screened} of {bright} bright valid pixels screened"
+    );
+}
