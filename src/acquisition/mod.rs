@@ -550,6 +550,8 @@ impl<C: Camera> Acquisition<C> {
     /// One raw frame of a rolling sweep: captured at `r`'s next delay (set, acknowledged
     /// and settled as in a block sweep, so a frame exposed before the acknowledgement is
     /// discarded and counted) and put into the window in place of that delay's oldest.
+    /// Then the following delay is set and acknowledged at once, before the caller works
+    /// on the window: the change then falls in the gap before the next exposure.
     pub fn rolling_step(&mut self, r: &mut Rolling) -> Result<(), AcqError> {
         let wanted = r.next_delay();
         let full_scale = self.params.tap_full_scale;
@@ -561,7 +563,12 @@ impl<C: Camera> Acquisition<C> {
         });
         r.since = since;
         r.dropped = dropped;
-        step.map(|_| ())
+        step?;
+        let next = r.next_delay();
+        if self.held != Some(next) {
+            self.preset(next)?;
+        }
+        Ok(())
     }
 }
 

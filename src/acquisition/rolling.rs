@@ -47,9 +47,10 @@ pub struct Rolling {
     /// Per delay: frames held (up to K), and the slot the next one replaces.
     count: Vec<usize>,
     head: Vec<usize>,
-    /// Per delay and pixel, the sums of the frames held.
-    acc_diff: Vec<i64>,
-    acc_sum: Vec<i64>,
+    /// Per delay and pixel, the sums of the frames held (at most 1000 frames of 16-bit
+    /// taps: within an i32, and within an f32's exact integers for up to 2048 12-bit ones).
+    acc_diff: Vec<i32>,
+    acc_sum: Vec<i32>,
     /// Per pixel, the frames held with a saturated tap.
     saturated: Vec<u32>,
     /// Read since the last window was taken: frames discarded, sequence gaps.
@@ -87,8 +88,8 @@ impl Rolling {
     /// Bytes a window of `m` delays, `k` frames each, of `pixels` pixels holds: the
     /// memory budget's measure of a rolling sweep.
     pub fn bytes(m: usize, k: usize, pixels: usize) -> usize {
-        // Two i32 planes and a flag per frame held, two i64 sums per delay, a count.
-        m * k * pixels * (4 + 4 + 1) + m * pixels * 16 + pixels * 4
+        // Two i32 planes and a flag per frame held, two i32 sums per delay, a count.
+        m * k * pixels * (4 + 4 + 1) + m * pixels * 8 + pixels * 4
     }
 
     /// The delay the next frame is to be captured at.
@@ -127,15 +128,15 @@ impl Rolling {
             let (d, s) = (a as i32 - b as i32, a as i32 + b as i32);
             let sat = a >= full_scale || b >= full_scale;
             if full {
-                ad[i] -= rd[i] as i64;
-                asum[i] -= rs[i] as i64;
+                ad[i] -= rd[i];
+                asum[i] -= rs[i];
                 self.saturated[i] -= rsat[i] as u32;
             }
             rd[i] = d;
             rs[i] = s;
             rsat[i] = sat;
-            ad[i] += d as i64;
-            asum[i] += s as i64;
+            ad[i] += d;
+            asum[i] += s;
             self.saturated[i] += sat as u32;
         }
         self.held[slot] = Held {
@@ -164,10 +165,16 @@ impl Rolling {
         out.diff.resize(m * n, 0.0);
         out.sum.resize(m * n, 0.0);
         for j in 0..m {
-            let c = self.count[j].max(1) as f64;
-            for i in 0..n {
-                out.diff[j * n + i] = (self.acc_diff[j * n + i] as f64 / c) as f32;
-                out.sum[j * n + i] = (self.acc_sum[j * n + i] as f64 / c) as f32;
+            let c = self.count[j].max(1) as f32;
+            let plane = j * n..(j + 1) * n;
+            for (o, &a) in out.diff[plane.clone()]
+                .iter_mut()
+                .zip(&self.acc_diff[plane.clone()])
+            {
+                *o = a as f32 / c;
+            }
+            for (o, &a) in out.sum[plane.clone()].iter_mut().zip(&self.acc_sum[plane]) {
+                *o = a as f32 / c;
             }
         }
         out.saturated.clear();
@@ -264,8 +271,8 @@ mod tests {
                         let (a, b) = (f.frame.tap_a[i] as f64, f.frame.tap_b[i] as f64);
                         (d + a - b, s + a + b)
                     });
-                    assert_eq!(out.diff[j * n + i], (d / k as f64) as f32);
-                    assert_eq!(out.sum[j * n + i], (s / k as f64) as f32);
+                    assert_eq!(out.diff[j * n + i], d as f32 / k as f32);
+                    assert_eq!(out.sum[j * n + i], s as f32 / k as f32);
                 }
             }
             let window: Vec<&TaggedFrame> = all.iter().rev().take(m * k).collect();

@@ -40,7 +40,7 @@ impl Budget {
             }
             return Err(format!(
                 "sweep `{}`: rolling, a window of {} delays x {} frames x {} pixels = {} MB \
-                 (9 bytes per pixel and frame, 16 per pixel and delay for its running sums) \
+                 (9 bytes per pixel and frame, 8 per pixel and delay for its running sums) \
                  and {} sweeps in flight = {} MB; allowed: at most [daemon] memory_budget_mb \
                  = {} MB (fewer delays or frames_per_delay)",
                 s.name,

@@ -38,7 +38,7 @@ fn the_budget_refuses_a_sweep_that_cannot_fit_and_says_its_size() {
         "{e}"
     );
     // A rolling sweep holds its window besides: 16 delays x 4 frames fit the default at
-    // 640 x 240 (about 125 MB), 16 x 100 do not, and the refusal gives the numbers.
+    // 640 x 240 (about 104 MB), 16 x 100 do not, and the refusal gives the numbers.
     let rolling = |k: usize| Sweep {
         frames_per_delay: k,
         rolling: true,
@@ -48,7 +48,7 @@ fn the_budget_refuses_a_sweep_that_cannot_fit_and_says_its_size() {
     let e = b.check(&rolling(100)).unwrap_err();
     assert!(
         e.starts_with(
-            "sweep `n16`: rolling, a window of 16 delays x 100 frames x 153600 pixels = 2148 MB"
+            "sweep `n16`: rolling, a window of 16 delays x 100 frames x 153600 pixels = 2129 MB"
         ) && e.contains("memory_budget_mb = 1024 MB"),
         "{e}"
     );
