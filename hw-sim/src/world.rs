@@ -116,6 +116,21 @@ pub struct Sweep {
 pub struct Renderer {
     pub table: CorrelationTable,
     pub duty: f64,
+    /// The surfaces' delays it was tabulated for, s: a pixel map whose delays leave this
+    /// range needs a new renderer ([`Renderer::covers`]).
+    pub covers: (f64, f64),
+}
+
+impl Renderer {
+    /// Whether every lit pixel of `p` lies within the delays this renderer covers.
+    pub fn covers(&self, p: &PixelMap) -> bool {
+        let inside = |tau: f64| tau >= self.covers.0 && tau <= self.covers.1;
+        p.tau_s
+            .iter()
+            .zip(&p.signal_e)
+            .all(|(&tau, &e)| e <= 0.0 || inside(tau))
+            && p.echoes.iter().all(|&(tau, _)| inside(tau))
+    }
 }
 
 impl World {
@@ -189,7 +204,7 @@ impl World {
             objects,
             multipath,
         };
-        world.pixels = world.trace();
+        world.pixels = world.trace(&world.objects);
         Ok(world)
     }
 
@@ -200,7 +215,7 @@ impl World {
 
     /// Cast every pixel's ray: first hit, path, delay and electrons; with `[camera]
     /// subpixels = N` also its N x N sub-rays, whose lit paths become the pixel's echoes.
-    fn trace(&self) -> PixelMap {
+    fn trace(&self, objects: &[Primitive]) -> PixelMap {
         let (w, h) = (self.camera.width, self.camera.height);
         let n = w * h;
         let sub = self.scene.camera.subpixels.max(1);
@@ -232,7 +247,7 @@ impl World {
             for col in 0..w {
                 let i = row * w + col;
                 // The centre ray: the pixel's truth, and its echo with one ray per pixel.
-                let centre = self.cast(col as f64 + 0.5, row as f64 + 0.5, 1.0);
+                let centre = self.cast(objects, col as f64 + 0.5, row as f64 + 0.5, 1.0);
                 if let Some(c) = &centre {
                     map.hit[i] = true;
                     map.truth_path_m[i] = c.path_m;
@@ -254,7 +269,7 @@ impl World {
                     for b in 0..sub {
                         let u = col as f64 + (b as f64 + 0.5) / sub as f64;
                         let v = row as f64 + (a as f64 + 0.5) / sub as f64;
-                        if let Some(c) = self.cast(u, v, share) {
+                        if let Some(c) = self.cast(objects, u, v, share) {
                             if ambient > 0.0 {
                                 map.ambient_e[i] += c.ambient_e;
                             }
@@ -294,7 +309,7 @@ impl World {
 
     /// The ray through sensor point (u, v) (pixels): its first hit's path (d_o included)
     /// and depth, and the signal and ambient electrons of `share` of a pixel's area.
-    fn cast(&self, u: f64, v: f64, share: f64) -> Option<Cast> {
+    fn cast(&self, objects: &[Primitive], u: f64, v: f64, share: f64) -> Option<Cast> {
         let cam = &self.camera;
         let e = &self.scene.emitter;
         let emitter = e.position_m;
@@ -303,7 +318,7 @@ impl World {
             origin: cam.position,
             dir: cam.to_world(dir_cam),
         };
-        let hit = first_hit(&self.objects, &ray)?;
+        let hit = first_hit(objects, &ray)?;
         let t = ray.at(hit.t);
         let to_e = emitter - t;
         let d_et = to_e.norm();
@@ -328,7 +343,7 @@ impl World {
         let dir_e = to_e * (1.0 / d_et);
         let cos_i = hit.normal.dot(dir_e);
         let in_beam = (-dir_e).dot(aim) >= (0.5 * e.divergence_rad).cos();
-        if cos_i <= 0.0 || !in_beam || self.shadowed(t, dir_e, d_et) {
+        if cos_i <= 0.0 || !in_beam || self.shadowed(objects, t, dir_e, d_et) {
             return Some(c);
         }
         let illum = LosLink {
@@ -342,17 +357,43 @@ impl World {
     }
 
     /// Whether anything lies between the surface point `p` and the lamp.
-    fn shadowed(&self, p: Vec3, dir_to_emitter: Vec3, distance: f64) -> bool {
+    fn shadowed(
+        &self,
+        objects: &[Primitive],
+        p: Vec3,
+        dir_to_emitter: Vec3,
+        distance: f64,
+    ) -> bool {
         let ray = Ray {
             origin: p + dir_to_emitter * 1e-7,
             dir: dir_to_emitter,
         };
-        first_hit(&self.objects, &ray).is_some_and(|h| h.t < distance - 1e-7)
+        first_hit(objects, &ray).is_some_and(|h| h.t < distance - 1e-7)
     }
 
     /// A renderer whose table covers delays in [s_min, s_max] seconds for every pixel.
     pub fn renderer(&self, s_min: f64, s_max: f64) -> Renderer {
-        let p = &self.pixels;
+        self.renderer_for(&self.pixels, s_min, s_max, 0.0)
+    }
+
+    /// Whether any object moves (`velocity_m_per_s`).
+    pub fn moving(&self) -> bool {
+        self.scene.moving()
+    }
+
+    /// The pixel map at `t_s` seconds after the scene's epoch (when its objects are where
+    /// the file puts them), each object moved by its velocity; the scene's own map when
+    /// nothing moves.
+    pub fn pixels_at(&self, t_s: f64) -> PixelMap {
+        if !self.moving() {
+            return self.pixels.clone();
+        }
+        self.trace(&self.scene.primitives_at(t_s))
+    }
+
+    /// [`World::renderer`] for the pixel map `p`, with the delays of its surfaces widened
+    /// by `margin_s` either side (so a moving scene's next maps still fall inside).
+    pub fn renderer_for(&self, p: &PixelMap, s_min: f64, s_max: f64, margin_s: f64) -> Renderer {
         let (mut t_lo, mut t_hi) = (f64::INFINITY, f64::NEG_INFINITY);
         for (i, &tau) in p.tau_s.iter().enumerate() {
             if p.signal_e[i] > 0.0 {
@@ -367,6 +408,8 @@ impl World {
         if t_lo > t_hi {
             (t_lo, t_hi) = (0.0, 0.0);
         }
+        let covers = (t_lo - margin_s, t_hi + margin_s);
+        let (t_lo, t_hi) = covers;
         let extra = self.multipath.iter().map(|m| m.0).fold(0.0, f64::max);
         let lo = s_min - t_hi - extra;
         let hi = s_max - t_lo;
@@ -379,13 +422,13 @@ impl World {
         Renderer {
             table: self.correlation.table(lo - 2.0 * h, h, n),
             duty: self.correlation.duty(),
+            covers,
         }
     }
 
     /// Expected electrons in taps A and B of pixel `i` for reference delay `s`.
     #[inline]
-    fn tap_electrons(&self, r: &Renderer, i: usize, s: f64) -> (f64, f64) {
-        let p = &self.pixels;
+    fn tap_electrons(&self, p: &PixelMap, r: &Renderer, i: usize, s: f64) -> (f64, f64) {
         let e0 = p.signal_e[i];
         let (mut a, mut b) = (0.0, 0.0);
         if !p.echo_start.is_empty() {
@@ -431,7 +474,20 @@ impl World {
         a: &mut [f64],
         b: &mut [f64],
     ) {
-        let w = self.pixels.width;
+        self.render_taps_from(&self.pixels, r, s, sensor, seed, (a, b))
+    }
+
+    /// [`World::render_taps`] of the pixel map `p` (a moving scene's at a frame's time).
+    pub fn render_taps_from(
+        &self,
+        p: &PixelMap,
+        r: &Renderer,
+        s: f64,
+        sensor: &Sensor,
+        seed: u64,
+        (a, b): (&mut [f64], &mut [f64]),
+    ) {
+        let w = p.width;
         let base = Rng::new(seed);
         // The pixel map holds the electrons of the scene's exposure: another exposure
         // (the board's register) collects proportionally more or less light.
@@ -445,7 +501,7 @@ impl World {
                 let row = first + k;
                 let mut rng = base.fork(row as u64);
                 for col in 0..w {
-                    let (ea, eb) = self.tap_electrons(r, row * w + col, s);
+                    let (ea, eb) = self.tap_electrons(p, r, row * w + col, s);
                     ra[col] = sensor.read_tap(ea * scale, &mut rng);
                     rb[col] = sensor.read_tap(eb * scale, &mut rng);
                 }
@@ -454,7 +510,7 @@ impl World {
         let threads = std::thread::available_parallelism()
             .map_or(1, |t| t.get())
             .min(8);
-        let rows_per = self.pixels.height.div_ceil(threads).max(1);
+        let rows_per = p.height.div_ceil(threads).max(1);
         std::thread::scope(|sc| {
             for (t, (ca, cb)) in a
                 .chunks_mut(rows_per * w)

@@ -211,3 +211,103 @@ fn delay_changes_at_the_camera_s_rate_discard_only_where_the_gap_is_too_short() 
     }
     println!("{table}");
 }
+
+/// The star moving along z at 5 cm/s towards the camera (through its place in the scene
+/// file 1.5 s after the daemon starts), imaged by a rolling sweep at 45 fps: each rolling
+/// frame's z-depth against the truth at the middle of the frame's exposure window, and no
+/// pixel whose surface changes within the window (the star's moving edges, mixed with
+/// the wall behind) valid beyond 5 CRLB.
+#[test]
+fn a_moving_target_is_tracked_by_rolling_frames() {
+    let _one = ONE_CAMERA.lock().unwrap_or_else(|p| p.into_inner());
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = bench::royale_bench_files(dir.path());
+    let scene = std::fs::read_to_string(dir.path().join("scene.toml")).unwrap();
+    let star = "kind = \"boehler\"\n";
+    assert!(scene.contains(star));
+    std::fs::write(
+        dir.path().join("scene.toml"),
+        scene.replacen(
+            star,
+            &format!("{star}velocity_m_per_s = [0.0, 0.0, -0.05]\n"),
+            1,
+        ),
+    )
+    .unwrap();
+    let sweeps = std::fs::read_to_string(dir.path().join("sweeps.toml")).unwrap();
+    std::fs::write(dir.path().join("sweeps.toml"), format!("{sweeps}{ROLLING}")).unwrap();
+    let text = std::fs::read_to_string(&cfg)
+        .unwrap()
+        .replace("start = \"small-16\"", "start = \"rolling-16\"")
+        .replace(
+            "frame_rate_hz = 45.0",
+            "frame_rate_hz = 45.0\nsettle_margin_ms = 2",
+        );
+    std::fs::write(&cfg, text).unwrap();
+    let world = truth(dir.path());
+    assert!(world.moving());
+    let now_us = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap()
+        .as_micros() as i64;
+    let epoch_us = now_us + 1_500_000;
+    let _epoch = super::royale::Knob::set("motion_epoch_us", epoch_us);
+    let d = spawn_file(&cfg);
+    let mut c = Client::connect(&d.socket).unwrap();
+    c.subscribe(&["depth", "path", "crlb", "validity"]).unwrap();
+    let (mut z_errors, mut edges, mut edge_valid, mut edge_beyond) = (Vec::new(), 0, 0, 0);
+    let mut frames = 0;
+    let t0 = Instant::now();
+    while t0.elapsed() < Duration::from_secs(3) {
+        let f = c.next_frame(T).unwrap();
+        if f.header.sweep != "rolling-16" {
+            continue;
+        }
+        frames += 1;
+        let [start, end] = f.header.exposure_board_us;
+        let at = |us: u64| world.pixels_at((us as i64 - epoch_us) as f64 * 1e-6);
+        let (first, mid, last) = (at(start), at((start + end) / 2), at(end));
+        let depth = f.f32s("depth").unwrap().unwrap();
+        let path = f.f32s("path").unwrap().unwrap();
+        let crlb = f.f32s("crlb").unwrap().unwrap();
+        let v = f.validity().unwrap().unwrap();
+        for i in 0..depth.len() {
+            let valid = v[i] == Validity::Valid as u8;
+            // A pixel whose surface changes in the window: its truth jumps (star to wall).
+            let edge = first.hit[i] != last.hit[i]
+                || (first.truth_path_m[i] - last.truth_path_m[i]).abs() > 0.05;
+            if edge {
+                edges += 1;
+                if valid {
+                    edge_valid += 1;
+                    let spread = (first.truth_path_m[i] - last.truth_path_m[i]).abs();
+                    let nearest = (path[i] as f64 - first.truth_path_m[i])
+                        .abs()
+                        .min((path[i] as f64 - last.truth_path_m[i]).abs());
+                    // Beyond 5 bounds of every truth the window saw.
+                    if nearest > 5.0 * crlb[i] as f64 && nearest > spread {
+                        edge_beyond += 1;
+                    }
+                }
+            } else if valid && mid.hit[i] && mid.truth_depth_m[i] < 0.36 {
+                z_errors.push((depth[i] as f64 - mid.truth_depth_m[i]).abs());
+            }
+        }
+    }
+    drop(c);
+    d.shutdown().unwrap();
+    let n = z_errors.len();
+    let median = quantile(&mut z_errors, 0.5);
+    println!(
+        "moving star: {frames} rolling frames, median |z error| {:.2} mm over {n} star pixels; \
+         {edges} edge pixels, {edge_valid} valid, {edge_beyond} beyond 5 CRLB",
+        median * 1e3
+    );
+    assert!(frames > 60 && n > 1000, "{frames} frames, {n} pixels");
+    // 9.81 mm on an idle machine (the target is 10 mm; the same star standing still, by
+    // this test with a zero velocity, gave 9.54 mm: the noise of one frame per delay), and
+    // 10.23 mm with two processes spinning on its two cores, where late discards stretch
+    // each window: 11 mm leaves CI's load room.
+    assert!(median <= 0.011, "median |z error| {median}");
+    assert_eq!(edge_beyond, 0);
+}

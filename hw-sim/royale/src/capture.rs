@@ -6,7 +6,7 @@ use crate::{Attached, FRAMES, IN_CALLBACK, LENS_CAPPED, POISON};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
-fn now_us() -> i64 {
+pub(crate) fn now_us() -> i64 {
     SystemTime::now()
         .duration_since(UNIX_EPOCH)
         .map_or(0, |d| d.as_micros() as i64)
@@ -23,7 +23,10 @@ pub(crate) fn capture(
     let world = &a.world;
     let (w, h) = (world.pixels.width, world.pixels.height);
     let n = w * h;
-    let renderer = world.renderer(0.0, 50e-9);
+    let mut renderer = world.renderer(0.0, 50e-9);
+    // A moving scene's surfaces change their delays: tabulated with 2 ns to spare, and
+    // again whenever a frame's leave that.
+    let moving = world.moving();
     let sensor = hw_sim::pixel::Sensor {
         exposure_s: exposure_us as f64 * 1e-6,
         ..world.sensor.clone()
@@ -53,6 +56,20 @@ pub(crate) fn capture(
                 *a = sensor.read_tap(0.0, &mut rng);
                 *b = sensor.read_tap(0.0, &mut rng);
             }
+        } else if moving {
+            let mid_us = began + exposure_us as i64 / 2;
+            let pixels = world.pixels_at((mid_us - a.epoch_us) as f64 * 1e-6);
+            if !renderer.covers(&pixels) {
+                renderer = world.renderer_for(&pixels, 0.0, 50e-9, 2e-9);
+            }
+            world.render_taps_from(
+                &pixels,
+                &renderer,
+                delay_ps as f64 * 1e-12,
+                &sensor,
+                seed,
+                (&mut ta, &mut tb),
+            );
         } else {
             world.render_taps(
                 &renderer,

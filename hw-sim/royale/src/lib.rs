@@ -17,6 +17,10 @@
 //!   is not the scene's);
 //! - a lens cap (`pptof_sim_royale_set("lens_capped", 1)`): no light reaches the sensor,
 //!   each tap reads its black level, read noise and rounding only (a dark sweep);
+//! - scenes that move (objects with `velocity_m_per_s`): each frame rendered with the
+//!   objects where they are at the middle of its exposure, counted from the moment the
+//!   world was attached or from `pptof_sim_royale_set("motion_epoch_us", T)` (board µs,
+//!   set before attaching);
 //! - frames rendered by the world at the delay the host's delay line held when each
 //!   exposure began, delivered to the extended data listener on a capture thread of its own,
 //!   at the frame rate;
@@ -57,6 +61,9 @@ struct Attached {
     seed: u64,
     delay: DelayFn,
     cameras: u32,
+    /// A moving scene's epoch on the board's clock (µs since the Unix epoch, as the frames'
+    /// timestamps): its objects are where the file puts them then.
+    epoch_us: i64,
 }
 
 struct Camera {
@@ -147,11 +154,13 @@ pub extern "C" fn pptof_sim_royale_attach(
         .and_then(|s| World::new(s).map_err(|e| e.to_string()));
     match world {
         Ok(world) => {
+            let set = MOTION_EPOCH_US.load(Ordering::SeqCst);
             state().attached = Some(Arc::new(Attached {
                 world: Arc::new(world),
                 seed,
                 delay,
                 cameras,
+                epoch_us: if set != 0 { set } else { capture::now_us() },
             }));
             CONNECTED.store(true, Ordering::SeqCst);
             abi::SUCCESS
@@ -175,12 +184,16 @@ pub(crate) fn principal_offset_px() -> (f64, f64) {
     (g(0), g(1))
 }
 
+/// A moving scene's epoch for the next attach, board µs (0: the attach's own time).
+static MOTION_EPOCH_US: std::sync::atomic::AtomicI64 = std::sync::atomic::AtomicI64::new(0);
+
 /// Whether the lens is capped (no light on the sensor).
 pub(crate) static LENS_CAPPED: AtomicBool = AtomicBool::new(false);
 
 /// The simulation's knobs: `disconnect` (1 unplugs every camera), `reconnect`,
 /// `principal_x_mpx` and `principal_y_mpx` (the lens it reports from then on),
-/// `lens_capped` (1: no light reaches the sensor; 0: the scene again).
+/// `lens_capped` (1: no light reaches the sensor; 0: the scene again), `motion_epoch_us`
+/// (a moving scene's epoch for the next attach; 0: the attach's time).
 #[no_mangle]
 pub extern "C" fn pptof_sim_royale_set(key: *const c_char, value: i64) -> Status {
     match text(key).as_deref() {
@@ -190,6 +203,10 @@ pub extern "C" fn pptof_sim_royale_set(key: *const c_char, value: i64) -> Status
         }
         Some("principal_y_mpx") => {
             PRINCIPAL_OFFSET_MPX[1].store(value, Ordering::SeqCst);
+            abi::SUCCESS
+        }
+        Some("motion_epoch_us") => {
+            MOTION_EPOCH_US.store(value, Ordering::SeqCst);
             abi::SUCCESS
         }
         Some("lens_capped") => {

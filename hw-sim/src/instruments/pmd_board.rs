@@ -337,6 +337,7 @@ impl SimBoard {
                     values: vec![0.0, 0.0],
                 },
                 duty: 0.5,
+                covers: (f64::NEG_INFINITY, f64::INFINITY),
             };
             self.world
                 .render_taps(&ideal_c, s, &sensor, frame_seed, &mut self.a, &mut self.b);

@@ -207,12 +207,20 @@ pub enum ObjectConfig {
         normal: Vec3,
         #[serde(default = "default_rho")]
         reflectivity: f64,
+        /// The object's velocity, m/s: it is where the file puts it at the scene's epoch
+        /// and moves in a straight line from there ([`SceneConfig::primitives_at`]).
+        #[serde(default)]
+        velocity_m_per_s: Option<Vec3>,
     },
     Box {
         min_m: Vec3,
         max_m: Vec3,
         #[serde(default = "default_rho")]
         reflectivity: f64,
+        /// The object's velocity, m/s: it is where the file puts it at the scene's epoch
+        /// and moves in a straight line from there ([`SceneConfig::primitives_at`]).
+        #[serde(default)]
+        velocity_m_per_s: Option<Vec3>,
     },
     Boehler {
         center_m: Vec3,
@@ -226,7 +234,28 @@ pub enum ObjectConfig {
         step_m: f64,
         #[serde(default = "default_rho")]
         reflectivity: f64,
+        /// The object's velocity, m/s: it is where the file puts it at the scene's epoch
+        /// and moves in a straight line from there ([`SceneConfig::primitives_at`]).
+        #[serde(default)]
+        velocity_m_per_s: Option<Vec3>,
     },
+}
+
+impl ObjectConfig {
+    /// The object's velocity, m/s (None: it stays).
+    pub fn velocity(&self) -> Option<Vec3> {
+        match self {
+            ObjectConfig::Plane {
+                velocity_m_per_s, ..
+            }
+            | ObjectConfig::Box {
+                velocity_m_per_s, ..
+            }
+            | ObjectConfig::Boehler {
+                velocity_m_per_s, ..
+            } => *velocity_m_per_s,
+        }
+    }
 }
 
 /// One `[[multipath]]` echo, added to every pixel that sees an object (eq. 12, K > 1):
@@ -395,16 +424,32 @@ impl SceneConfig {
 
     /// The objects as primitives, directions normalised.
     pub fn primitives(&self) -> Vec<Primitive> {
+        self.primitives_at(0.0)
+    }
+
+    /// Whether any object moves.
+    pub fn moving(&self) -> bool {
+        self.object.iter().any(|o| o.velocity().is_some())
+    }
+
+    /// The objects `t_s` seconds after the scene's epoch: each moved by its velocity times
+    /// `t_s` (a translation; shapes and orientations stay).
+    pub fn primitives_at(&self, t_s: f64) -> Vec<Primitive> {
         let unit = |v: Vec3| v.unit().expect("validated");
         self.object
             .iter()
-            .map(|o| match o {
+            .map(|o| {
+                let moved = o.velocity().unwrap_or_default() * t_s;
+                (o, moved)
+            })
+            .map(|(o, moved)| match o {
                 ObjectConfig::Plane {
                     point_m,
                     normal,
                     reflectivity,
+                    ..
                 } => Primitive::Plane(Plane {
-                    point: *point_m,
+                    point: *point_m + moved,
                     normal: unit(*normal),
                     reflectivity: *reflectivity,
                 }),
@@ -412,9 +457,10 @@ impl SceneConfig {
                     min_m,
                     max_m,
                     reflectivity,
+                    ..
                 } => Primitive::Box(BoxShape {
-                    min: *min_m,
-                    max: *max_m,
+                    min: *min_m + moved,
+                    max: *max_m + moved,
                     reflectivity: *reflectivity,
                 }),
                 ObjectConfig::Boehler {
@@ -426,8 +472,9 @@ impl SceneConfig {
                     spokes,
                     step_m,
                     reflectivity,
+                    ..
                 } => Primitive::Boehler(BoehlerStar {
-                    center: *center_m,
+                    center: *center_m + moved,
                     normal: unit(*normal),
                     up: unit(*up),
                     radius: *radius_m,

@@ -201,3 +201,45 @@ fn a_camera_too_large_to_trace_is_refused() {
     );
     assert!(SceneConfig::parse(&ok, Path::new("ok.toml")).is_ok());
 }
+
+/// An object's velocity moves it in a straight line from where the file puts it: the
+/// world's pixel map at t has the plane's truth v t farther; an impossible velocity is
+/// refused with its line and range.
+#[test]
+fn a_moving_object_is_where_its_velocity_takes_it() {
+    let text = format!("{MINIMAL}velocity_m_per_s = [0.0, 0.0, 0.05]\n");
+    let s = SceneConfig::parse(&text, Path::new("m.toml")).unwrap();
+    assert!(
+        s.moving()
+            && !SceneConfig::parse(MINIMAL, Path::new("m.toml"))
+                .unwrap()
+                .moving()
+    );
+    let small = text.replace(
+        "[camera]\n",
+        "[camera]\nwidth = 8\nheight = 4\npixel_pitch_m = [8e-4, 6e-4]\n",
+    );
+    let w =
+        crate::world::World::new(SceneConfig::parse(&small, Path::new("m.toml")).unwrap()).unwrap();
+    let (now, later) = (w.pixels_at(0.0), w.pixels_at(2.0));
+    assert_eq!(now, w.pixels);
+    for i in 0..now.hit.len() {
+        assert!(now.hit[i] && later.hit[i]);
+        let dz = later.truth_depth_m[i] - now.truth_depth_m[i];
+        assert!((dz - 0.1).abs() < 1e-9, "pixel {i}: {dz}");
+    }
+    for (v, allowed) in [
+        ("[0.0, 0.0, 200.0]", "at most 100 m/s"),
+        ("[0.0, nan, 0.0]", "finite"),
+    ] {
+        let bad = format!("{MINIMAL}velocity_m_per_s = {v}\n");
+        let e = SceneConfig::parse(&bad, Path::new("v.toml"))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("v.toml") && e.contains("velocity_m_per_s") && e.contains(allowed),
+            "{e}"
+        );
+        assert!(e.starts_with("v.toml:16:"), "{e}");
+    }
+}

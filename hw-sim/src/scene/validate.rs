@@ -325,11 +325,24 @@ impl SceneConfig {
         )?;
 
         for (i, o) in self.object.iter().enumerate() {
+            if let Some(v) = o.velocity() {
+                c.finite_vec("object", i, "velocity_m_per_s", v)?;
+                if v.norm() > 100.0 {
+                    return Err(c.fail(
+                        "object",
+                        i,
+                        "velocity_m_per_s",
+                        format!("{v:?}"),
+                        "allowed: at most 100 m/s",
+                    ));
+                }
+            }
             match o {
                 ObjectConfig::Plane {
                     point_m,
                     normal,
                     reflectivity,
+                    ..
                 } => {
                     c.finite_vec("object", i, "point_m", *point_m)?;
                     c.direction("object", i, "normal", *normal)?;
@@ -345,6 +358,7 @@ impl SceneConfig {
                     min_m,
                     max_m,
                     reflectivity,
+                    ..
                 } => {
                     c.finite_vec("object", i, "min_m", *min_m)?;
                     c.finite_vec("object", i, "max_m", *max_m)?;
@@ -374,6 +388,7 @@ impl SceneConfig {
                     spokes,
                     step_m,
                     reflectivity,
+                    ..
                 } => {
                     c.finite_vec("object", i, "center_m", *center_m)?;
                     c.direction("object", i, "normal", *normal)?;
