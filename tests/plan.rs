@@ -26,8 +26,8 @@ fn pptof(args: &[&str]) -> Value {
     serde_json::from_slice(&o.stdout).expect("one JSON line")
 }
 
-fn plan(quantile: &str, out: &Path) -> Value {
-    pptof(&[
+fn plan(quantile: &str, out: &Path, extra: &[&str]) -> Value {
+    let mut args = vec![
         "plan",
         "--scene",
         SCENE,
@@ -39,7 +39,9 @@ fn plan(quantile: &str, out: &Path) -> Value {
         quantile,
         "--out",
         out.to_str().unwrap(),
-    ])
+    ];
+    args.extend_from_slice(extra);
+    pptof(&args)
 }
 
 /// |z error| of every valid pixel against the world's truth, sorted (m).
@@ -71,7 +73,7 @@ fn quantile(sorted: &[f64], q: f64) -> f64 {
 fn a_worst_case_plan_holds_on_the_daemon_in_fewer_raw_frames() {
     let dir = tempfile::tempdir().unwrap();
     let file = dir.path().join("planned.toml");
-    let p = plan("max", &file);
+    let p = plan("max", &file, &[]);
     let raw = p["raw_frames"].as_u64().unwrap();
     let k = p["frames_per_delay"].as_u64().unwrap();
     let m = p["delays_ns"].as_array().unwrap().len() as u64;
@@ -154,7 +156,12 @@ fn a_worst_case_plan_holds_on_the_daemon_in_fewer_raw_frames() {
 #[test]
 fn a_p99_plan_holds_in_at_most_forty_raw_frames() {
     let dir = tempfile::tempdir().unwrap();
-    let p = plan("p99", &dir.path().join("planned.toml"));
+    // `pptof simulate` renders at the scene's own exposure: the plan keeps it.
+    let p = plan(
+        "p99",
+        &dir.path().join("planned.toml"),
+        &["--keep-exposure"],
+    );
     let raw = p["raw_frames"].as_u64().unwrap();
     assert!(raw <= 40, "{p}");
     let delays: Vec<String> = p["delays_ns"]
@@ -199,4 +206,65 @@ fn a_p99_plan_holds_in_at_most_forty_raw_frames() {
     // Measured against predicted: within 15 %.
     let predicted = p["predicted_p99_m"].as_f64().unwrap();
     assert!((p99 / predicted - 1.0).abs() < 0.15, "{p99} vs {predicted}");
+}
+
+/// Plans in bench seconds at the simulated libroyale's 45 fps: the exposure is raised to
+/// the saturation limit (the frame period, 22.2 ms, is not the limit), which takes fewer
+/// raw frames and so fewer bench seconds than the plan at 5 ms; the planned sweep's
+/// brightest tap over the range, rendered by the world at that exposure, stays 5 sigma below
+/// full scale; with --keep-exposure the plan is the one at 5 ms.
+#[test]
+fn a_plan_in_bench_seconds_raises_the_exposure_within_saturation() {
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("planned.toml");
+    let p = plan("max", &file, &["--frame-rate-hz", "45"]);
+    println!("45 fps: {p}");
+    let at = &p["at_exposure"];
+    let exposure = p["exposure_us"].as_u64().unwrap();
+    assert_eq!(at["exposure_us"].as_u64(), Some(5000), "{p}");
+    assert!(exposure > 5000, "{p}");
+    let (secs, secs_at) = (
+        p["bench_seconds"].as_f64().unwrap(),
+        at["bench_seconds"].as_f64().unwrap(),
+    );
+    assert!(secs < secs_at, "{p}");
+    let raw = p["raw_frames"].as_f64().unwrap();
+    assert!((secs - raw / 45.0).abs() < 1e-3, "{p}");
+    assert!(p["predicted_max_m"].as_f64().unwrap() <= 0.020, "{p}");
+    assert!(std::fs::read_to_string(&file)
+        .unwrap()
+        .contains(&format!("exposure_us = {exposure}\n")));
+    // The brightest tap of the planned delays at the planned exposure.
+    let world =
+        hw_sim::world::World::new(hw_sim::scene::SceneConfig::load(Path::new(SCENE)).unwrap())
+            .unwrap();
+    let delays: Vec<f64> = p["delays_ns"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap() * 1e-9)
+        .collect();
+    let sweep = world.sweep(&delays, hw_sim::world::Noise::None, 0);
+    let (px, n) = (&world.pixels, world.pixels.width * world.pixels.height);
+    let scale = exposure as f64 / (world.sensor.exposure_s * 1e6);
+    let mut brightest: f64 = 0.0;
+    for i in (0..n).filter(|&i| px.hit[i] && (0.24..=0.28).contains(&px.truth_depth_m[i])) {
+        for j in 0..delays.len() {
+            let (d, s) = (sweep.diff[j * n + i] as f64, sweep.sum[j * n + i] as f64);
+            brightest = brightest.max(0.5 * (s + d.abs()) * scale);
+        }
+    }
+    let s = &world.sensor;
+    let sigma =
+        (brightest / s.electrons_per_dn + (s.read_noise_e / s.electrons_per_dn).powi(2)).sqrt();
+    let room = s.full_scale_dn - s.black_level_dn;
+    println!("brightest planned tap at {exposure} us: {brightest:.0} DN above black, room {room}");
+    assert!(
+        brightest + 5.0 * sigma <= room,
+        "{brightest} + 5 x {sigma} > {room}"
+    );
+    // Kept at 5 ms, the plan is the one at 5 ms.
+    let kept = plan("max", &file, &["--frame-rate-hz", "45", "--keep-exposure"]);
+    assert_eq!(kept["exposure_us"].as_u64(), Some(5000));
+    assert_eq!(kept["raw_frames"], at["raw_frames"]);
 }

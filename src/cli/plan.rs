@@ -5,6 +5,15 @@
 //! bench_seconds at the frame rate, the predicted median, p99 and max |z error|), a
 //! uniform set of equal cost over the same window for comparison, and the fewest raw
 //! frames a uniform set needs for the same target.
+//!
+//! **Bench seconds, not raw frames.** The exposure is a variable too (unless
+//! `--keep-exposure`): a longer one collects more light per frame, so fewer frames reach
+//! the target, while the frame period is at least the exposure plus the readout
+//! (`--readout-us`) and at least one over the camera's rate (`--frame-rate-hz`). The plan
+//! is made at the given exposure, at the longest one the period allows, and at the longest
+//! one before the brightest planned pixel's tap comes within 5 sigma of full scale; the one
+//! of fewest bench seconds wins, and the JSON line gives it (`exposure_us`,
+//! `frame_rate_hz`, `bench_seconds`) beside the plan at the given exposure (`at_exposure`).
 
 use super::{load_scene, CliError};
 use crate::daemon::sweeps;
@@ -68,9 +77,54 @@ pub struct Args {
     /// The planned sweep's name.
     #[arg(long, default_value = "planned")]
     name: String,
-    /// The planned sweep's exposure, µs.
+    /// The exposure now, µs: the plan is also made at it (and only at it with
+    /// --keep-exposure).
     #[arg(long, default_value_t = 5000)]
     exposure_us: u32,
+    /// Plan at --exposure-us only, in the fewest raw frames.
+    #[arg(long)]
+    keep_exposure: bool,
+    /// The camera's readout after each exposure, µs: the frame period is at least the
+    /// exposure plus this.
+    #[arg(long, default_value_t = 0)]
+    readout_us: u32,
+}
+
+/// A plan at one exposure, and its bench time.
+struct Timed {
+    plan: Plan,
+    exposure_us: u32,
+    frame_rate_hz: f64,
+    bench_seconds: f64,
+}
+
+/// The longest exposure (µs) at which the brightest planned tap, `tap_dn` above black at
+/// `scene_us`, stays 5 sigma below the sensor's full scale.
+fn saturation_exposure_us(world: &hw_sim::world::World, tap_dn: f64, scene_us: f64) -> f64 {
+    let s = &world.sensor;
+    let room = s.full_scale_dn - s.black_level_dn;
+    let fits = |us: f64| {
+        let t = tap_dn * us / scene_us;
+        let var =
+            t / s.electrons_per_dn + (s.read_noise_e / s.electrons_per_dn).powi(2) + 1.0 / 12.0;
+        t + 5.0 * var.sqrt() <= room
+    };
+    if !(tap_dn > 0.0) || !fits(1.0) {
+        return if tap_dn > 0.0 { 1.0 } else { 50_000.0 };
+    }
+    let (mut lo, mut hi) = (1.0, 50_000.0);
+    if fits(hi) {
+        return hi;
+    }
+    for _ in 0..60 {
+        let mid = 0.5 * (lo + hi);
+        if fits(mid) {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+    }
+    lo
 }
 
 fn input(msg: impl Into<String>) -> CliError {
@@ -137,11 +191,12 @@ fn cheapest_uniform(
 }
 
 /// The sweep file of `plan`, with a comment saying what it was planned for.
-fn sweep_file(a: &Args, plan: &Plan, q: Quantile, scene: &str) -> String {
+fn sweep_file(a: &Args, best: &Timed, q: Quantile, scene: &str) -> String {
+    let plan = &best.plan;
     format!(
         "# Planned by `pptof plan`: scene {scene}, z-depth {range} m, target {t} mm ({q}{c}).\n\
          # Predicted |z error|: median {med:.2} mm, p99 {p99:.2} mm, max {max:.2} mm;\n\
-         # {raw} raw frames, {secs:.1} s at {fps} fps.\n\
+         # {raw} raw frames, {secs:.2} s at {fps:.1} fps.\n\
          [[sweep]]\n\
          name = {name}\n\
          scheme = \"explicit\"\n\
@@ -160,12 +215,12 @@ fn sweep_file(a: &Args, plan: &Plan, q: Quantile, scene: &str) -> String {
         p99 = plan.predicted.p99_m * 1e3,
         max = plan.predicted.max_m * 1e3,
         raw = plan.raw_frames(),
-        secs = plan.raw_frames() as f64 / a.frame_rate_hz,
-        fps = a.frame_rate_hz,
+        secs = best.bench_seconds,
+        fps = best.frame_rate_hz,
         name = toml::Value::String(a.name.clone()),
         delays = ns(&plan.delays),
         k = plan.frames_per_delay,
-        exp = a.exposure_us,
+        exp = best.exposure_us,
     )
 }
 
@@ -250,17 +305,58 @@ pub fn run(a: Args) -> Result<(), CliError> {
         limits.window_ps.0 as f64 / 1e3,
         limits.window_ps.1 as f64 / 1e3
     );
-    let problem = planning.problem();
     let target = a.target_mm * 1e-3;
-    let plan = problem.plan(target, q, &limits).map_err(|e| match e {
-        PlanError::Input(m) => input(m),
-        e => CliError::Failed(e.to_string()),
-    })?;
+    let scene_us = world.sensor.exposure_s * 1e6;
+    let period_us = |e: u32| (1e6 / a.frame_rate_hz).max(e as f64 + a.readout_us as f64);
+    let timed = |e: u32| -> Result<Timed, CliError> {
+        let at = planning.at_exposure(e as f64 / scene_us);
+        let plan = at.problem().plan(target, q, &limits).map_err(|e| match e {
+            PlanError::Input(m) => input(m),
+            e => CliError::Failed(e.to_string()),
+        })?;
+        let period = period_us(e);
+        Ok(Timed {
+            bench_seconds: plan.raw_frames() as f64 * period * 1e-6,
+            frame_rate_hz: 1e6 / period,
+            exposure_us: e,
+            plan,
+        })
+    };
+    let current = timed(a.exposure_us)?;
+    let mut best_of: Vec<Timed> = Vec::new();
+    if !a.keep_exposure {
+        let saturation = saturation_exposure_us(&world, planning.brightest_tap_dn, scene_us);
+        let knee = 1e6 / a.frame_rate_hz - a.readout_us as f64;
+        let mut candidates: Vec<u32> = [saturation.min(knee), saturation]
+            .iter()
+            .map(|&us| us.floor().clamp(1.0, 50_000.0) as u32)
+            .filter(|&us| us != a.exposure_us && (us as f64) <= saturation)
+            .collect();
+        candidates.dedup();
+        eprintln!(
+            "pptof: planning at {} us too (the saturation limit {saturation:.0} us, the frame period's {knee:.0} us) ...",
+            candidates.iter().map(u32::to_string).collect::<Vec<_>>().join(" and ")
+        );
+        for e in candidates {
+            // A candidate that cannot reach the target is just not the best.
+            if let Ok(t) = timed(e) {
+                best_of.push(t);
+            }
+        }
+    }
+    let best = best_of
+        .into_iter()
+        .filter(|t| t.bench_seconds < current.bench_seconds)
+        .min_by(|x, y| x.bench_seconds.total_cmp(&y.bench_seconds));
+    let best = best.as_ref().unwrap_or(&current);
+    let plan = best.plan.clone();
+    let chosen = planning.at_exposure(best.exposure_us as f64 / scene_us);
+    let problem = chosen.problem();
     let uniform = Problem::uniform(plan.delays.len(), limits.window_ps);
     let uniform_predicted = problem.predict(&uniform, plan.frames_per_delay, a.confidence);
     let cheapest = cheapest_uniform(&problem, limits.window_ps, target, q, &limits);
     if let Some(out) = &a.out {
-        let text = sweep_file(&a, &plan, q, &scene_name);
+        let text = sweep_file(&a, best, q, &scene_name);
         // What the daemon will load: checked before it is written.
         sweeps::parse(&text, out, DEFAULT_MAX_PS).map_err(|e| CliError::Failed(e.to_string()))?;
         write_whole(out, |f| f.write_all(text.as_bytes()))
@@ -268,7 +364,9 @@ pub fn run(a: Args) -> Result<(), CliError> {
     }
     println!(
         "{{\"quantile\": \"{}\", \"confidence\": {}, \"target_m\": {target}, \"pixels\": {}, \"window_ns\": [{}, {}], \
-         \"delays_ns\": {}, \"frames_per_delay\": {}, \"raw_frames\": {}, \"bench_seconds\": {:.3}, {}, \
+         \"delays_ns\": {}, \"frames_per_delay\": {}, \"raw_frames\": {}, \"bench_seconds\": {:.3}, \
+         \"exposure_us\": {}, \"frame_rate_hz\": {:.3}, {}, \
+         \"at_exposure\": {{\"exposure_us\": {}, \"frame_rate_hz\": {:.3}, \"delays_ns\": {}, \"frames_per_delay\": {}, \"raw_frames\": {}, \"bench_seconds\": {:.3}}}, \
          \"uniform\": {{\"delays_ns\": {}, \"frames_per_delay\": {}, \"raw_frames\": {}, {}}}, \
          \"uniform_raw_frames_for_target\": {}}}",
         q.name(),
@@ -279,8 +377,16 @@ pub fn run(a: Args) -> Result<(), CliError> {
         ns(&plan.delays),
         plan.frames_per_delay,
         plan.raw_frames(),
-        plan.raw_frames() as f64 / a.frame_rate_hz,
+        best.bench_seconds,
+        best.exposure_us,
+        best.frame_rate_hz,
         prediction_json(&plan.predicted),
+        current.exposure_us,
+        current.frame_rate_hz,
+        ns(&current.plan.delays),
+        current.plan.frames_per_delay,
+        current.plan.raw_frames(),
+        current.bench_seconds,
         ns(&uniform),
         plan.frames_per_delay,
         plan.raw_frames(),

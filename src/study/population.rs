@@ -27,9 +27,43 @@ pub struct ScenePlanning {
     pub window_ps: (u32, u32),
     /// Lit pixels of the frame in the range (what the population stands for).
     pub pixels: usize,
+    /// The sampled pixels as measured at the scene's exposure: amplitude, mean A + B (DN
+    /// above black), |dz/dpath|, and the population's weight, so that
+    /// [`ScenePlanning::at_exposure`] can rescale them.
+    samples: (Vec<f64>, Vec<f64>, Vec<f64>, f64),
+    /// The brightest tap any planned pixel reads over the window at the scene's exposure,
+    /// DN above black.
+    pub brightest_tap_dn: f64,
+    noise: SensorNoise,
 }
 
 impl ScenePlanning {
+    /// The same scene at `scale` times its exposure: the light (amplitude and A + B) scales
+    /// with it, the read noise does not.
+    pub fn at_exposure(&self, scale: f64) -> ScenePlanning {
+        let (amp, sum, dz, weight) = &self.samples;
+        let amp_x: Vec<f64> = amp.iter().map(|a| a * scale).collect();
+        let sigma: Vec<f64> = sum
+            .iter()
+            .map(|&s| self.noise.variance_dn2(s * scale, 1).sqrt())
+            .collect();
+        ScenePlanning {
+            reference: self.reference.clone(),
+            population: Population::new(&amp_x, &sigma, dz, *weight),
+            taus: self.taus.clone(),
+            window_ps: self.window_ps,
+            pixels: self.pixels,
+            samples: (
+                amp_x,
+                sum.iter().map(|s| s * scale).collect(),
+                dz.clone(),
+                *weight,
+            ),
+            brightest_tap_dn: self.brightest_tap_dn * scale,
+            noise: self.noise,
+        }
+    }
+
     pub fn problem(&self) -> Problem<'_> {
         Problem {
             reference: &self.reference,
@@ -111,8 +145,15 @@ pub fn scene_planning(
         ..*noise
     };
     let m = delays.len();
-    let (mut amp, mut sigma, mut dz) = (Vec::new(), Vec::new(), Vec::new());
+    let (mut amp, mut sigma, mut dz, mut sums) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     let mut samples = vec![0.0; m];
+    let mut brightest: f64 = 0.0;
+    for &i in &in_range {
+        for j in 0..m {
+            let (d, s) = (sweep.diff[j * n + i] as f64, sweep.sum[j * n + i] as f64);
+            brightest = brightest.max(0.5 * (s + d.abs()));
+        }
+    }
     for &i in &sample {
         let mut sum = 0.0;
         for (j, v) in samples.iter_mut().enumerate() {
@@ -124,6 +165,7 @@ pub fn scene_planning(
             continue;
         }
         amp.push(e.amplitude);
+        sums.push(sum / m as f64);
         sigma.push(noise.variance_dn2(sum / m as f64, 1).sqrt());
         dz.push(dz_dpath(&placement, i, p.truth_depth_m[i]));
     }
@@ -134,5 +176,8 @@ pub fn scene_planning(
         taus: Problem::taus_of_paths(lo, hi, 33),
         window_ps,
         pixels: in_range.len(),
+        samples: (amp, sums, dz, weight),
+        brightest_tap_dn: brightest,
+        noise,
     })
 }
