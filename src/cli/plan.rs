@@ -109,8 +109,12 @@ fn saturation_exposure_us(world: &hw_sim::world::World, tap_dn: f64, scene_us: f
             t / s.electrons_per_dn + (s.read_noise_e / s.electrons_per_dn).powi(2) + 1.0 / 12.0;
         t + 5.0 * var.sqrt() <= room
     };
-    if !(tap_dn > 0.0) || !fits(1.0) {
-        return if tap_dn > 0.0 { 1.0 } else { 50_000.0 };
+    // No light on the planned pixels: nothing saturates; already full at 1 µs: 1 µs.
+    if tap_dn.is_nan() || tap_dn <= 0.0 {
+        return 50_000.0;
+    }
+    if !fits(1.0) {
+        return 1.0;
     }
     let (mut lo, mut hi) = (1.0, 50_000.0);
     if fits(hi) {
