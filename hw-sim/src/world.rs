@@ -121,18 +121,6 @@ pub struct Renderer {
     pub covers: (f64, f64),
 }
 
-impl Renderer {
-    /// Whether every lit pixel of `p` lies within the delays this renderer covers.
-    pub fn covers(&self, p: &PixelMap) -> bool {
-        let inside = |tau: f64| tau >= self.covers.0 && tau <= self.covers.1;
-        p.tau_s
-            .iter()
-            .zip(&p.signal_e)
-            .all(|(&tau, &e)| e <= 0.0 || inside(tau))
-            && p.echoes.iter().all(|&(tau, _)| inside(tau))
-    }
-}
-
 impl World {
     /// Build the world a scene describes.
     pub fn new(scene: SceneConfig) -> Result<World, SceneError> {
@@ -376,21 +364,6 @@ impl World {
         self.renderer_for(&self.pixels, s_min, s_max, 0.0)
     }
 
-    /// Whether any object moves (`velocity_m_per_s`).
-    pub fn moving(&self) -> bool {
-        self.scene.moving()
-    }
-
-    /// The pixel map at `t_s` seconds after the scene's epoch (when its objects are where
-    /// the file puts them), each object moved by its velocity; the scene's own map when
-    /// nothing moves.
-    pub fn pixels_at(&self, t_s: f64) -> PixelMap {
-        if !self.moving() {
-            return self.pixels.clone();
-        }
-        self.trace(&self.scene.primitives_at(t_s))
-    }
-
     /// [`World::renderer`] for the pixel map `p`, with the delays of its surfaces widened
     /// by `margin_s` either side (so a moving scene's next maps still fall inside).
     pub fn renderer_for(&self, p: &PixelMap, s_min: f64, s_max: f64, margin_s: f64) -> Renderer {
@@ -620,3 +593,5 @@ impl World {
         out
     }
 }
+
+mod motion;

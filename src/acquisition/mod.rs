@@ -546,32 +546,6 @@ impl<C: Camera> Acquisition<C> {
     }
 }
 
-impl<C: Camera> Acquisition<C> {
-    /// One raw frame of a rolling sweep: captured at `r`'s next delay (set, acknowledged
-    /// and settled as in a block sweep, so a frame exposed before the acknowledgement is
-    /// discarded and counted) and put into the window in place of that delay's oldest.
-    /// Then the following delay is set and acknowledged at once, before the caller works
-    /// on the window: the change then falls in the gap before the next exposure.
-    pub fn rolling_step(&mut self, r: &mut Rolling) -> Result<(), AcqError> {
-        let wanted = r.next_delay();
-        let full_scale = self.params.tap_full_scale;
-        let mut since = std::mem::take(&mut r.since);
-        let mut dropped = r.dropped;
-        let mut first = since.used == 0;
-        let step = self.capture_delay(wanted, 1, (&mut since, &mut first, &mut dropped), |t, _| {
-            r.push(t, full_scale)
-        });
-        r.since = since;
-        r.dropped = dropped;
-        step?;
-        let next = r.next_delay();
-        if self.held != Some(next) {
-            self.preset(next)?;
-        }
-        Ok(())
-    }
-}
-
 /// Microseconds from `from` to `to` on the host's clock, negative if `to` is earlier.
 fn signed_us(to: Instant, from: Instant) -> i128 {
     match to.checked_duration_since(from) {

@@ -11,8 +11,9 @@
 //! (oldest first) and, on the board's clock, the oldest frame's exposure start and the
 //! newest one's exposure end.
 
-use super::{BenchTime, RawSweep, TaggedFrame};
+use super::{AcqError, Acquisition, BenchTime, RawSweep, TaggedFrame};
 use crate::device::delay::DelayPs;
+use crate::device::pmd::camera::Camera;
 use std::time::Instant;
 
 /// What the window keeps of each raw frame besides its taps.
@@ -210,6 +211,32 @@ impl Rolling {
         out.frames_dropped = std::mem::take(&mut self.dropped);
         self.since = BenchTime::default();
         out.completed = Some(Instant::now());
+    }
+}
+
+impl<C: Camera> Acquisition<C> {
+    /// One raw frame of a rolling sweep: captured at `r`'s next delay (set, acknowledged
+    /// and settled as in a block sweep, so a frame exposed before the acknowledgement is
+    /// discarded and counted) and put into the window in place of that delay's oldest.
+    /// Then the following delay is set and acknowledged at once, before the caller works
+    /// on the window: the change then falls in the gap before the next exposure.
+    pub fn rolling_step(&mut self, r: &mut Rolling) -> Result<(), AcqError> {
+        let wanted = r.next_delay();
+        let full_scale = self.params.tap_full_scale;
+        let mut since = std::mem::take(&mut r.since);
+        let mut dropped = r.dropped;
+        let mut first = since.used == 0;
+        let step = self.capture_delay(wanted, 1, (&mut since, &mut first, &mut dropped), |t, _| {
+            r.push(t, full_scale)
+        });
+        r.since = since;
+        r.dropped = dropped;
+        step?;
+        let next = r.next_delay();
+        if self.held != Some(next) {
+            self.preset(next)?;
+        }
+        Ok(())
     }
 }
 
