@@ -120,18 +120,26 @@ pub fn run(a: Args, socket: crate::cli::live::SocketArg) -> Result<(), CliError>
     let text = t.model.to_toml(&comment);
     crate::io::whole::write_whole(&out, |f| std::io::Write::write_all(f, text.as_bytes()))
         .map_err(|e| CliError::Failed(format!("cannot write {}: {e}", out.display())))?;
-    println!(
-        "{}",
-        serde_json::json!({
-            "electrons_per_dn": t.model.electrons_per_dn,
-            "read_noise_e": t.model.read_noise_e,
-            "dark_offset_dn": t.model.dark_offset_dn,
-            "dark_variance_dn2": t.dark_variance_dn2,
-            "flat_intercept_dn2": t.intercept_dn2,
-            "bins": t.bins.len(),
-            "pixels": [t.pixels.0, t.pixels.1],
-            "out": out.display().to_string(),
-        })
-    );
+    let mut line = measured_json(&t);
+    line.insert("out".into(), out.display().to_string().into());
+    println!("{}", serde_json::Value::Object(line));
     Ok(())
+}
+
+/// The measured model and what it was measured from, as the JSON line gives them.
+pub(super) fn measured_json(
+    t: &crate::depth::photon_transfer::PhotonTransfer,
+) -> serde_json::Map<String, serde_json::Value> {
+    let serde_json::Value::Object(m) = serde_json::json!({
+        "electrons_per_dn": t.model.electrons_per_dn,
+        "read_noise_e": t.model.read_noise_e,
+        "dark_offset_dn": t.model.dark_offset_dn,
+        "dark_variance_dn2": t.dark_variance_dn2,
+        "flat_intercept_dn2": t.intercept_dn2,
+        "bins": t.bins.len(),
+        "pixels": [t.pixels.0, t.pixels.1],
+    }) else {
+        unreachable!("a JSON object literal")
+    };
+    m
 }

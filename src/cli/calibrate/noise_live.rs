@@ -165,21 +165,11 @@ pub(super) fn run(a: &Args, socket: SocketArg) -> Result<(), CliError> {
         )
         .map_err(failed)?
         .unwrap_or_default();
-    println!(
-        "{}",
-        serde_json::json!({
-            "electrons_per_dn": t.model.electrons_per_dn,
-            "read_noise_e": t.model.read_noise_e,
-            "dark_offset_dn": t.model.dark_offset_dn,
-            "dark_variance_dn2": t.dark_variance_dn2,
-            "flat_intercept_dn2": t.intercept_dn2,
-            "bins": t.bins.len(),
-            "pixels": [t.pixels.0, t.pixels.1],
-            "pixels_saturated": saturated,
-            "planes": a.planes,
-            "noise_file": file.display().to_string(),
-            "daemon": taken,
-        })
-    );
+    let mut line = super::noise::measured_json(&t);
+    line.insert("pixels_saturated".into(), saturated.into());
+    line.insert("planes".into(), a.planes.into());
+    line.insert("noise_file".into(), file.display().to_string().into());
+    line.insert("daemon".into(), taken);
+    println!("{}", serde_json::Value::Object(line));
     Ok(())
 }

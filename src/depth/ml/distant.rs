@@ -171,21 +171,28 @@ impl Distant {
         offset: Offset,
         inside: (f64, f64),
     ) -> f64 {
-        let m = delays.len();
-        let mut worst: f64 = -1.0;
-        for q in 0..9 {
-            let tau = inside.0 + (inside.1 - inside.0) * q as f64 / 8.0;
-            let t = template(reference, delays, offset, tau);
-            for (k, &tk) in self.taus.iter().enumerate() {
-                if (tk - tau).abs() <= self.reach {
-                    continue;
-                }
-                let (b, l) = (k / BLOCK, k % BLOCK);
-                let rho: f64 = (0..m)
-                    .map(|i| t[i] * self.rows[(b * m + i) * BLOCK + l] as f64)
-                    .sum();
-                worst = worst.max(rho);
+        (0..9)
+            .map(|q| {
+                let tau = inside.0 + (inside.1 - inside.0) * q as f64 / 8.0;
+                self.likest_rival(&template(reference, delays, offset, tau), tau)
+            })
+            .fold(-1.0, f64::max)
+    }
+
+    /// The largest <t, c^(tau_k)> of the unit template `t` (at `tau`) over the grid points
+    /// farther than `reach` from `tau` (-inf without any).
+    fn likest_rival(&self, t: &[f64], tau: f64) -> f64 {
+        let m = t.len();
+        let mut worst = f64::NEG_INFINITY;
+        for (k, &tk) in self.taus.iter().enumerate() {
+            if (tk - tau).abs() <= self.reach {
+                continue;
             }
+            let (b, l) = (k / BLOCK, k % BLOCK);
+            let rho: f64 = (0..m)
+                .map(|i| t[i] * self.rows[(b * m + i) * BLOCK + l] as f64)
+                .sum();
+            worst = worst.max(rho);
         }
         worst
     }
@@ -243,19 +250,7 @@ impl Distant {
         let n = fine.len() / stride;
         self.rho_max = (0..n)
             .map(|j| {
-                let c = &fine[j * stride..][..m];
-                let tau = tau0 + j as f64 * step;
-                let mut worst = f64::NEG_INFINITY;
-                for (k, &tk) in self.taus.iter().enumerate() {
-                    if (tk - tau).abs() <= self.reach {
-                        continue;
-                    }
-                    let (b, l) = (k / BLOCK, k % BLOCK);
-                    let rho: f64 = (0..m)
-                        .map(|i| c[i] * self.rows[(b * m + i) * BLOCK + l] as f64)
-                        .sum();
-                    worst = worst.max(rho);
-                }
+                let worst = self.likest_rival(&fine[j * stride..][..m], tau0 + j as f64 * step);
                 // No rival at all: nothing to bound (the full test finds none either).
                 if worst == f64::NEG_INFINITY || !margin.is_finite() {
                     1.0
