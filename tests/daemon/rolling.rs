@@ -146,8 +146,28 @@ fn a_rolling_sweep_publishes_a_depth_frame_per_raw_frame_as_accurate_as_a_block_
 /// margin `margin_ms` and the delayer `late_ms` slower than hw-sim's (about 2 ms to
 /// acknowledge at 115200 baud): raw frames used and discarded as late.
 fn discards(fps: u32, margin_ms: u32, late_ms: u32, seconds: f64) -> (u64, u64) {
+    discards_on(true, fps, margin_ms, late_ms, seconds)
+}
+
+/// [`discards`] on the simulated libroyale (`royale`) or the simulated USB board paced in
+/// real time.
+fn discards_on(royale: bool, fps: u32, margin_ms: u32, late_ms: u32, seconds: f64) -> (u64, u64) {
     let dir = tempfile::tempdir().unwrap();
-    let cfg = bench::royale_bench_files(dir.path());
+    let cfg = if royale {
+        bench::royale_bench_files(dir.path())
+    } else {
+        let cfg = bench_files(dir.path(), "[sim]\nrealtime = true\n");
+        let text = std::fs::read_to_string(&cfg).unwrap();
+        std::fs::write(
+            &cfg,
+            text.replace(
+                "backend = \"sim\"",
+                "backend = \"sim\"\nframe_rate_hz = 45.0",
+            ),
+        )
+        .unwrap();
+        cfg
+    };
     let sweeps = std::fs::read_to_string(dir.path().join("sweeps.toml")).unwrap();
     std::fs::write(dir.path().join("sweeps.toml"), format!("{sweeps}{ROLLING}")).unwrap();
     let text = std::fs::read_to_string(&cfg).unwrap().replace(
@@ -310,4 +330,28 @@ fn a_moving_target_is_tracked_by_rolling_frames() {
     // each window: 11 mm leaves CI's load room.
     assert!(median <= 0.011, "median |z error| {median}");
     assert_eq!(edge_beyond, 0);
+}
+
+/// The same on the simulated USB board, paced to its frame rate in real time: nothing is
+/// discarded at 5 and 20 fps with the default margin, every other frame at 45 fps with it,
+/// nothing at 45 fps with 2 ms.
+#[test]
+fn delay_changes_at_the_usb_board_s_rate() {
+    let mut table = String::new();
+    for (fps, margin, seconds, (lo, hi)) in [
+        (5, 20, 5.0, (0.0, 0.02)),
+        (20, 20, 2.5, (0.0, 0.02)),
+        (45, 20, 2.5, (0.4, 0.6)),
+        (45, 2, 2.5, (0.0, 0.02)),
+    ] {
+        let (used, late_discards) = discards_on(false, fps, margin, 0, seconds);
+        let rate = late_discards as f64 / (used + late_discards).max(1) as f64;
+        table.push_str(&format!(
+            "USB board, {fps} fps, margin {margin} ms: {used} used, {late_discards} discarded ({:.0} %)\n",
+            rate * 100.0
+        ));
+        assert!(used > 15, "{table}");
+        assert!((lo..=hi).contains(&rate), "{table}");
+    }
+    println!("{table}");
 }
