@@ -85,6 +85,29 @@ fn doctor_says(d: &Handle, dir: &Path, line: &str) {
     }
 }
 
+/// Subscribe `c` to every output, start `small-16` and tally its next two frames against
+/// `world`, paths less `offset` (m).
+fn small_16_tally(c: &mut Client, world: &hw_sim::world::World, offset: f64) -> Tally {
+    c.subscribe(&ALL).unwrap();
+    c.request(
+        Command::Start {
+            sweep: Some("small-16".into()),
+        },
+        T,
+    )
+    .unwrap();
+    let mut tally = Tally::default();
+    let mut frames = 0;
+    while frames < 2 {
+        let f = c.next_frame(T).unwrap();
+        if f.header.sweep == "small-16" {
+            frames += 1;
+            tally.add(world, &f, offset);
+        }
+    }
+    tally
+}
+
 #[test]
 fn an_uncalibrated_bench_calibrates_live_and_serves_depth_within_its_bounds() {
     let _one = ONE_CAMERA.lock().unwrap_or_else(|p| p.into_inner());
@@ -166,26 +189,9 @@ fn an_uncalibrated_bench_calibrates_live_and_serves_depth_within_its_bounds() {
     assert!(s.calibration.calibrated, "{:?}", s.calibration);
     assert_eq!(s.calibration.rows, rows);
     assert_eq!(s.counters.sweeps_uncalibrated, 6);
-    c.subscribe(&ALL).unwrap();
-    c.request(
-        Command::Start {
-            sweep: Some("small-16".into()),
-        },
-        T,
-    )
-    .unwrap();
     // Paths less each curve's own d_o: the calibrated curve's lag origin differs from the
     // model's by x_m, and its d_o by c x_m.
-    let mut tally = Tally::default();
-    let mut frames = 0;
-    while frames < 2 {
-        let f = c.next_frame(T).unwrap();
-        if f.header.sweep != "small-16" {
-            continue;
-        }
-        frames += 1;
-        tally.add(&world, &f, d_o - scene_d_o);
-    }
+    let mut tally = small_16_tally(&mut c, &world, d_o - scene_d_o);
     tally.errors.sort_by(f64::total_cmp);
     println!(
         "calibrated frames: {} of {} lit valid, {} of {} within 3 CRLB, median |path error| {:.2} mm",
@@ -366,23 +372,7 @@ fn a_bench_measures_its_noise_live_and_its_bounds_hold_with_it() {
     );
     // The CRLB on the guess: too small for the frames' errors.
     let tally_of = |c: &mut Client| {
-        c.subscribe(&ALL).unwrap();
-        c.request(
-            Command::Start {
-                sweep: Some("small-16".into()),
-            },
-            T,
-        )
-        .unwrap();
-        let mut tally = Tally::default();
-        let mut frames = 0;
-        while frames < 2 {
-            let f = c.next_frame(T).unwrap();
-            if f.header.sweep == "small-16" {
-                frames += 1;
-                tally.add(&world, &f, 0.0);
-            }
-        }
+        let tally = small_16_tally(c, &world, 0.0);
         c.request(Command::Stop, T).unwrap();
         c.request(Command::Unsubscribe, T).unwrap();
         tally

@@ -10,6 +10,23 @@ use super::*;
 const ROLLING: &str = "\n[[sweep]]\nname = \"rolling-16\"\nscheme = \"uniform\"\ncount = 16\n\
     start_ns = 17.5\nwidth_ns = 9.0\nrolling = true\n";
 
+/// The bench in `dir` (config `cfg`, its camera at 45 fps) edited for these tests: the
+/// rolling sweep added to its sweeps, `start` the sweep it starts with ("" none), the
+/// camera at `fps` with the board's-clock margin `margin_ms`.
+fn with_rolling(dir: &Path, cfg: &Path, start: &str, fps: u32, margin_ms: u32) {
+    let sweeps = std::fs::read_to_string(dir.join("sweeps.toml")).unwrap();
+    std::fs::write(dir.join("sweeps.toml"), format!("{sweeps}{ROLLING}")).unwrap();
+    let text = std::fs::read_to_string(cfg)
+        .unwrap()
+        .replace("start = \"small-16\"", &format!("start = \"{start}\""))
+        .replace(
+            "frame_rate_hz = 45.0",
+            &format!("frame_rate_hz = {fps}.0\nsettle_margin_ms = {margin_ms}"),
+        );
+    assert!(text.contains(&format!("settle_margin_ms = {margin_ms}")));
+    std::fs::write(cfg, text).unwrap();
+}
+
 /// |path error| of every valid pixel on a surface, and the frame's count of them.
 fn errors(world: &hw_sim::world::World, f: &pptof::socket::client::Frame) -> Vec<f64> {
     let path = f.f32s("path").unwrap().unwrap();
@@ -30,20 +47,10 @@ fn a_rolling_sweep_publishes_a_depth_frame_per_raw_frame_as_accurate_as_a_block_
     let _one = ONE_CAMERA.lock().unwrap_or_else(|p| p.into_inner());
     let dir = tempfile::tempdir().unwrap();
     let cfg = bench::royale_bench_files(dir.path());
-    let sweeps = std::fs::read_to_string(dir.path().join("sweeps.toml")).unwrap();
-    std::fs::write(dir.path().join("sweeps.toml"), format!("{sweeps}{ROLLING}")).unwrap();
-    let text = std::fs::read_to_string(&cfg).unwrap();
     // The simulated libroyale hands over each frame within about a millisecond of its
     // exposure: the board's-clock rule needs no more margin than that (the default 20 ms,
     // a bound for USB at 5 fps, would discard every frame that follows a change at 45 fps).
-    let text = text
-        .replace("start = \"small-16\"", "start = \"\"")
-        .replace(
-            "frame_rate_hz = 45.0",
-            "frame_rate_hz = 45.0\nsettle_margin_ms = 2",
-        );
-    assert!(text.contains("settle_margin_ms = 2"));
-    std::fs::write(&cfg, text).unwrap();
+    with_rolling(dir.path(), &cfg, "", 45, 2);
     let world = truth(dir.path());
     let d = spawn_file(&cfg);
     let mut c = Client::connect(&d.socket).unwrap();
@@ -168,13 +175,7 @@ fn discards_on(royale: bool, fps: u32, margin_ms: u32, late_ms: u32, seconds: f6
         .unwrap();
         cfg
     };
-    let sweeps = std::fs::read_to_string(dir.path().join("sweeps.toml")).unwrap();
-    std::fs::write(dir.path().join("sweeps.toml"), format!("{sweeps}{ROLLING}")).unwrap();
-    let text = std::fs::read_to_string(&cfg).unwrap().replace(
-        "frame_rate_hz = 45.0",
-        &format!("frame_rate_hz = {fps}.0\nsettle_margin_ms = {margin_ms}"),
-    );
-    std::fs::write(&cfg, text.replace("start = \"small-16\"", "start = \"\"")).unwrap();
+    with_rolling(dir.path(), &cfg, "", fps, margin_ms);
     let d = spawn_file(&cfg);
     d.sim
         .as_ref()
@@ -254,16 +255,7 @@ fn a_moving_target_is_tracked_by_rolling_frames() {
         ),
     )
     .unwrap();
-    let sweeps = std::fs::read_to_string(dir.path().join("sweeps.toml")).unwrap();
-    std::fs::write(dir.path().join("sweeps.toml"), format!("{sweeps}{ROLLING}")).unwrap();
-    let text = std::fs::read_to_string(&cfg)
-        .unwrap()
-        .replace("start = \"small-16\"", "start = \"rolling-16\"")
-        .replace(
-            "frame_rate_hz = 45.0",
-            "frame_rate_hz = 45.0\nsettle_margin_ms = 2",
-        );
-    std::fs::write(&cfg, text).unwrap();
+    with_rolling(dir.path(), &cfg, "rolling-16", 45, 2);
     let world = truth(dir.path());
     assert!(world.moving());
     let now_us = std::time::SystemTime::now()
