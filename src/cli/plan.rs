@@ -18,8 +18,9 @@
 use super::{load_scene, CliError};
 use crate::daemon::sweeps;
 use crate::depth::noise::SensorNoise;
+use crate::depth::planner::exposure::{choose, CameraTiming, TapRoom, Timed};
 use crate::depth::planner::{
-    Limits, Plan, PlanError, Prediction, Problem, Quantile, DEFAULT_CONFIDENCE, MIN_DELAYS,
+    Limits, PlanError, Prediction, Problem, Quantile, DEFAULT_CONFIDENCE, MIN_DELAYS,
 };
 use crate::device::delay::{DelayPs, DEFAULT_MAX_PS};
 use crate::io::whole::write_whole;
@@ -90,47 +91,6 @@ pub struct Args {
     readout_us: u32,
 }
 
-/// A plan at one exposure, and its bench time.
-struct Timed {
-    plan: Plan,
-    exposure_us: u32,
-    frame_rate_hz: f64,
-    bench_seconds: f64,
-}
-
-/// The longest exposure (µs) at which the brightest planned tap, `tap_dn` above black at
-/// `scene_us`, stays 5 sigma below the sensor's full scale.
-fn saturation_exposure_us(world: &hw_sim::world::World, tap_dn: f64, scene_us: f64) -> f64 {
-    let s = &world.sensor;
-    let room = s.full_scale_dn - s.black_level_dn;
-    let fits = |us: f64| {
-        let t = tap_dn * us / scene_us;
-        let var =
-            t / s.electrons_per_dn + (s.read_noise_e / s.electrons_per_dn).powi(2) + 1.0 / 12.0;
-        t + 5.0 * var.sqrt() <= room
-    };
-    // No light on the planned pixels: nothing saturates; already full at 1 µs: 1 µs.
-    if tap_dn.is_nan() || tap_dn <= 0.0 {
-        return 50_000.0;
-    }
-    if !fits(1.0) {
-        return 1.0;
-    }
-    let (mut lo, mut hi) = (1.0, 50_000.0);
-    if fits(hi) {
-        return hi;
-    }
-    for _ in 0..60 {
-        let mid = 0.5 * (lo + hi);
-        if fits(mid) {
-            lo = mid;
-        } else {
-            hi = mid;
-        }
-    }
-    lo
-}
-
 fn input(msg: impl Into<String>) -> CliError {
     CliError::Input(msg.into())
 }
@@ -164,6 +124,19 @@ fn prediction_json(p: &Prediction) -> String {
     format!(
         "\"predicted_median_m\": {:.6}, \"predicted_p99_m\": {:.6}, \"predicted_max_m\": {:.6}",
         p.median_m, p.p99_m, p.max_m
+    )
+}
+
+/// A plan at one exposure as JSON: its exposure, rate, delays, frames and bench time.
+fn timed_json(t: &Timed) -> String {
+    format!(
+        "{{\"exposure_us\": {}, \"frame_rate_hz\": {:.3}, \"delays_ns\": {}, \"frames_per_delay\": {}, \"raw_frames\": {}, \"bench_seconds\": {:.3}}}",
+        t.exposure_us,
+        t.frame_rate_hz,
+        ns(&t.plan.delays),
+        t.plan.frames_per_delay,
+        t.plan.raw_frames(),
+        t.bench_seconds
     )
 }
 
@@ -311,48 +284,36 @@ pub fn run(a: Args) -> Result<(), CliError> {
     );
     let target = a.target_mm * 1e-3;
     let scene_us = world.sensor.exposure_s * 1e6;
-    let period_us = |e: u32| (1e6 / a.frame_rate_hz).max(e as f64 + a.readout_us as f64);
-    let timed = |e: u32| -> Result<Timed, CliError> {
-        let at = planning.at_exposure(e as f64 / scene_us);
-        let plan = at.problem().plan(target, q, &limits).map_err(|e| match e {
-            PlanError::Input(m) => input(m),
-            e => CliError::Failed(e.to_string()),
-        })?;
-        let period = period_us(e);
-        Ok(Timed {
-            bench_seconds: plan.raw_frames() as f64 * period * 1e-6,
-            frame_rate_hz: 1e6 / period,
-            exposure_us: e,
-            plan,
-        })
+    let camera = CameraTiming {
+        frame_rate_hz: a.frame_rate_hz,
+        readout_us: a.readout_us,
+        exposure_limits_us: (1, 50_000),
     };
-    let current = timed(a.exposure_us)?;
-    let mut best_of: Vec<Timed> = Vec::new();
+    let s = &world.sensor;
+    let room = TapRoom {
+        room_dn: s.full_scale_dn - s.black_level_dn,
+        electrons_per_dn: s.electrons_per_dn,
+        read_noise_e: s.read_noise_e,
+        quantized: true,
+    };
+    let saturation = room.exposure_us(planning.brightest_tap_dn, scene_us);
     if !a.keep_exposure {
-        let saturation = saturation_exposure_us(&world, planning.brightest_tap_dn, scene_us);
-        let knee = 1e6 / a.frame_rate_hz - a.readout_us as f64;
-        let mut candidates: Vec<u32> = [saturation.min(knee), saturation]
-            .iter()
-            .map(|&us| us.floor().clamp(1.0, 50_000.0) as u32)
-            .filter(|&us| us != a.exposure_us && (us as f64) <= saturation)
-            .collect();
-        candidates.dedup();
         eprintln!(
-            "pptof: planning at {} us too (the saturation limit {saturation:.0} us, the frame period's {knee:.0} us) ...",
-            candidates.iter().map(u32::to_string).collect::<Vec<_>>().join(" and ")
+            "pptof: planning at the saturation limit {saturation:.0} us and the frame period's {:.0} us too ...",
+            camera.knee_us()
         );
-        for e in candidates {
-            // A candidate that cannot reach the target is just not the best.
-            if let Ok(t) = timed(e) {
-                best_of.push(t);
-            }
-        }
     }
-    let best = best_of
-        .into_iter()
-        .filter(|t| t.bench_seconds < current.bench_seconds)
-        .min_by(|x, y| x.bench_seconds.total_cmp(&y.bench_seconds));
-    let best = best.as_ref().unwrap_or(&current);
+    let choice = choose(a.exposure_us, a.keep_exposure, saturation, &camera, |e| {
+        planning
+            .at_exposure(e as f64 / scene_us)
+            .problem()
+            .plan(target, q, &limits)
+    })
+    .map_err(|e| match e {
+        PlanError::Input(m) => input(m),
+        e => CliError::Failed(e.to_string()),
+    })?;
+    let best = &choice.best;
     let plan = best.plan.clone();
     let chosen = planning.at_exposure(best.exposure_us as f64 / scene_us);
     let problem = chosen.problem();
@@ -370,7 +331,7 @@ pub fn run(a: Args) -> Result<(), CliError> {
         "{{\"quantile\": \"{}\", \"confidence\": {}, \"target_m\": {target}, \"pixels\": {}, \"window_ns\": [{}, {}], \
          \"delays_ns\": {}, \"frames_per_delay\": {}, \"raw_frames\": {}, \"bench_seconds\": {:.3}, \
          \"exposure_us\": {}, \"frame_rate_hz\": {:.3}, {}, \
-         \"at_exposure\": {{\"exposure_us\": {}, \"frame_rate_hz\": {:.3}, \"delays_ns\": {}, \"frames_per_delay\": {}, \"raw_frames\": {}, \"bench_seconds\": {:.3}}}, \
+         \"at_exposure\": {}, \
          \"uniform\": {{\"delays_ns\": {}, \"frames_per_delay\": {}, \"raw_frames\": {}, {}}}, \
          \"uniform_raw_frames_for_target\": {}}}",
         q.name(),
@@ -385,12 +346,7 @@ pub fn run(a: Args) -> Result<(), CliError> {
         best.exposure_us,
         best.frame_rate_hz,
         prediction_json(&plan.predicted),
-        current.exposure_us,
-        current.frame_rate_hz,
-        ns(&current.plan.delays),
-        current.plan.frames_per_delay,
-        current.plan.raw_frames(),
-        current.bench_seconds,
+        choice.current.as_ref().map_or("null".into(), timed_json),
         ns(&uniform),
         plan.frames_per_delay,
         plan.raw_frames(),

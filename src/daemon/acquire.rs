@@ -55,6 +55,8 @@ pub struct Handoff {
 #[derive(Debug, Clone)]
 pub struct Tuning {
     pub frame_rate_hz: f64,
+    /// The camera's readout after an exposure, µs: a frame period is at least both.
+    pub readout_us: u32,
     pub default_exposure_us: u32,
     pub min_period: Duration,
     /// How long to keep reopening a lost board before idling with a fault, and the wait
@@ -347,6 +349,8 @@ impl<C: Camera> AcqLoop<C> {
     /// Configure the board for `sweep` and start streaming; `None` if it cannot run.
     fn begin(&mut self, sweep: Sweep, exposure_override: Option<u32>) -> Option<Running> {
         let delays = sweep.delays_of_interest(self.tuning.window_s);
+        // A client's `set_exposure` holds for every sweep; a target sweep's plan was made
+        // at it (`super::target`).
         let exposure = exposure_override.unwrap_or(sweep.exposure_us);
         {
             let mut l = self.shared.live();
@@ -373,7 +377,10 @@ impl<C: Camera> AcqLoop<C> {
             );
             return None;
         }
-        let fps = self.tuning.frame_rate_hz.min(1e6 / exposure.max(1) as f64);
+        let fps = self
+            .tuning
+            .frame_rate_hz
+            .min(1e6 / (exposure.max(1) + self.tuning.readout_us) as f64);
         // The first delay is set before the stream starts, so the first exposure has it
         // and the first sweep discards nothing for it. A delayer that fails here fails
         // the sweep's first delay the same way: the sweep loop reports it.

@@ -26,7 +26,7 @@ mod setup;
 mod start;
 pub mod state;
 pub mod sweeps;
-mod target;
+pub mod target;
 
 use crate::device::pmd::camera::Camera;
 use acquire::{AcqLoop, Control, ToStage, Tuning};
@@ -151,7 +151,7 @@ pub fn run(opts: Options) -> Result<(), DaemonError> {
 
 fn serve<C: Camera + 'static>(
     opts: Options,
-    bench: Bench<C>,
+    mut bench: Bench<C>,
     world: Option<Arc<hw_sim::world::World>>,
     sim: Option<Arc<Mutex<SimBench>>>,
     mut stop: tokio::sync::watch::Receiver<bool>,
@@ -213,6 +213,8 @@ fn serve<C: Camera + 'static>(
     let (free_tx, free_rx) = crossbeam_channel::unbounded();
     let (frames_tx, _) = tokio::sync::broadcast::channel(cfg.daemon.client_queue);
     let (raw_tx, _) = tokio::sync::broadcast::channel(cfg.daemon.client_queue);
+    // The exposures the camera takes (what it says; the sweeps' own range otherwise).
+    let exposure_limits_us = bench.acq.board.exposure_limits_us().unwrap_or((1, 50_000));
     let acq = AcqLoop {
         acq: bench.acq,
         connect: bench.connect,
@@ -223,6 +225,7 @@ fn serve<C: Camera + 'static>(
         raw_out: raw_tx.clone(),
         tuning: Tuning {
             frame_rate_hz: cfg.camera.frame_rate_hz,
+            readout_us: cfg.camera.readout_us,
             default_exposure_us: cfg.camera.exposure_us,
             min_period: Duration::from_millis(cfg.sweeps.min_period_ms),
             reopen: Duration::from_secs_f64(cfg.camera.reopen_s),
@@ -265,6 +268,14 @@ fn serve<C: Camera + 'static>(
         budget: prepare::budget(cfg),
         idle: std::time::Duration::from_secs_f64(cfg.daemon.idle_timeout_s),
         frame_rate_hz: cfg.camera.frame_rate_hz,
+        plan_camera: target::PlanCamera {
+            timing: crate::depth::planner::exposure::CameraTiming {
+                frame_rate_hz: cfg.camera.frame_rate_hz,
+                readout_us: cfg.camera.readout_us,
+                exposure_limits_us,
+            },
+            tap_full_scale_dn: cfg.sensor.tap_full_scale() as f64,
+        },
         window_s: window,
     });
     let notifier = opts.notifier.clone();

@@ -32,6 +32,8 @@ pub struct Ctx {
     pub idle: std::time::Duration,
     /// The camera's frame rate, Hz (an exposure must fit in one frame).
     pub frame_rate_hz: f64,
+    /// What the camera allows a target sweep's plan.
+    pub plan_camera: super::target::PlanCamera,
     /// The sample delays that can see the depth range of interest (s), if one is set.
     pub window_s: Option<(f64, f64)>,
 }
@@ -535,6 +537,7 @@ fn handle(ctx: &Ctx, req: Request, subs: &watch::Sender<Sub>) -> Reply {
                     format!("exposure_us {exposure_us}: allowed: 1 to {limit} (at most one frame at {} Hz, and 50000)", ctx.frame_rate_hz),
                 );
             }
+            shared.live().exposure_set_us = Some(exposure_us);
             if send(Control::SetExposure(exposure_us), false) {
                 ok(id, None)
             } else {

@@ -44,8 +44,20 @@ pub(super) fn start(
                         let why = shared.calibration_status().note.unwrap_or_default();
                         return error(id, "cannot_plan", why);
                     };
+                    let (now_us, set_us) = {
+                        let l = shared.live();
+                        (l.exposure_us, l.exposure_set_us)
+                    };
                     let planned = tokio::task::block_in_place(|| {
-                        super::target::plan(&stage, last.as_deref(), &s, t)
+                        super::target::plan(
+                            &stage,
+                            &ctx.plan_camera,
+                            last.as_deref(),
+                            now_us,
+                            set_us,
+                            &s,
+                            t,
+                        )
                     });
                     match planned {
                         Ok((s, info)) => (s, Some(info)),

@@ -190,6 +190,9 @@ pub struct Live {
     /// Its delays after the depth range of interest, ps.
     pub delays_ps: Vec<u32>,
     pub exposure_us: u32,
+    /// The exposure a client set (`set_exposure`), µs: every sweep runs at it from then
+    /// on, and a target sweep's plan keeps it.
+    pub exposure_set_us: Option<u32>,
     pub last_fault: Option<Fault>,
     pub latencies: Latencies,
     /// How the depth threads are scheduled: "SCHED_FIFO priority 10", or "ordinary" and
@@ -299,6 +302,7 @@ impl Shared {
                 sweep: None,
                 delays_ps: Vec::new(),
                 exposure_us,
+                exposure_set_us: None,
                 last_fault: None,
                 latencies: Latencies::default(),
                 depth_scheduling: "ordinary".into(),

@@ -58,8 +58,8 @@ pub struct SweepConfig {
     pub seed: Option<u64>,
     #[serde(default = "one")]
     pub frames_per_delay: usize,
-    #[serde(default = "default_exposure")]
-    pub exposure_us: u32,
+    /// Exposure, µs (5000 unless given; a target sweep without it plans its exposure).
+    pub exposure_us: Option<u32>,
     /// Times to run the sweep; 0 runs it until stopped.
     #[serde(default)]
     pub repeat: u32,
@@ -88,9 +88,8 @@ pub struct SweepConfig {
 fn one() -> usize {
     1
 }
-fn default_exposure() -> u32 {
-    5000
-}
+/// A sweep's exposure unless it gives one, µs.
+pub const DEFAULT_EXPOSURE_US: u32 = 5000;
 
 /// A file of sweeps.
 #[derive(Debug, Clone, Deserialize)]
@@ -128,6 +127,10 @@ pub struct Target {
     /// Re-plan when three frames in a row achieve worse than `target_m` times this, from
     /// what they measured (0: never).
     pub replan_above: f64,
+    /// The exposure the file fixed, µs; `None`: the plan chooses it (within the camera's
+    /// exposures, frame period and saturation; `crate::depth::planner::exposure`), and
+    /// `set_exposure` does not override it.
+    pub exposure_us: Option<u32>,
 }
 
 /// The fewest delays a sweep may keep after narrowing to the depth range of interest
@@ -343,6 +346,7 @@ fn target(s: &SweepConfig, bad: &dyn Fn(&str, String) -> SweepError) -> Result<T
     }
     Ok(Target {
         replan_above,
+        exposure_us: s.exposure_us,
         target_m: target_mm * 1e-3,
         quantile,
         range_m: (near, far),
@@ -414,10 +418,11 @@ pub fn parse(text: &str, path: &Path, max_ps: u32) -> Result<Vec<Sweep>, SweepEr
                 only(k, present, "target")?;
             }
         }
-        if !(1..=50_000).contains(&s.exposure_us) {
+        let exposure_us = s.exposure_us.unwrap_or(DEFAULT_EXPOSURE_US);
+        if !(1..=50_000).contains(&exposure_us) {
             return Err(bad(
                 "exposure_us",
-                format!("{}; allowed: 1 to 50000 us", s.exposure_us),
+                format!("{exposure_us}; allowed: 1 to 50000 us"),
             ));
         }
         if s.scheme == SchemeName::Target {
@@ -441,7 +446,7 @@ pub fn parse(text: &str, path: &Path, max_ps: u32) -> Result<Vec<Sweep>, SweepEr
                 name: s.name.clone(),
                 delays: Vec::new(),
                 frames_per_delay: 0,
-                exposure_us: s.exposure_us,
+                exposure_us,
                 repeat: s.repeat,
                 target: Some(target(s, &bad)?),
                 rolling: s.rolling,
@@ -517,7 +522,7 @@ pub fn parse(text: &str, path: &Path, max_ps: u32) -> Result<Vec<Sweep>, SweepEr
             name: s.name.clone(),
             delays,
             frames_per_delay: s.frames_per_delay,
-            exposure_us: s.exposure_us,
+            exposure_us,
             repeat: s.repeat,
             target: None,
             rolling: s.rolling,

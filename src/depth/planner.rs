@@ -512,6 +512,7 @@ fn spread(s: &mut [u32], (lo, hi): (u32, u32), spacing: u32) -> bool {
     s.windows(2).all(|w| w[1] >= w[0] + spacing) && s.first().is_some_and(|&f| f >= lo)
 }
 
+pub mod exposure;
 pub mod measured;
 
 #[cfg(test)]

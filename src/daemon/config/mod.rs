@@ -89,6 +89,9 @@ pub struct CameraSection {
     pub frame_rate_hz: f64,
     /// Exposure used when a sweep does not set one, µs.
     pub exposure_us: u32,
+    /// The camera's readout after each exposure, µs: a frame period is at least the
+    /// exposure plus it (and at least one over `frame_rate_hz`).
+    pub readout_us: u32,
     pub frame_timeout_ms: u64,
     /// Which frames after each acknowledged delay change are discarded: `"auto"` (by the
     /// board's clock, only those exposed before the acknowledgement) or a fixed count.
@@ -108,6 +111,7 @@ impl Default for CameraSection {
             device: "/dev/video0".into(),
             frame_rate_hz: 5.0,
             exposure_us: 5000,
+            readout_us: 0,
             frame_timeout_ms: 2000,
             settle_frames: SettleFrames::Auto,
             settle_margin_ms: 20,
@@ -437,12 +441,13 @@ impl Check<'_> {
         }
         self.range("camera", "frame_rate_hz", k.frame_rate_hz, 0.1, 60.0)?;
         self.range("camera", "exposure_us", k.exposure_us, 1, 50_000)?;
-        if k.exposure_us as f64 * 1e-6 * k.frame_rate_hz > 1.0 {
+        self.range("camera", "readout_us", k.readout_us, 0, 50_000)?;
+        if (k.exposure_us + k.readout_us) as f64 * 1e-6 * k.frame_rate_hz > 1.0 {
             return Err(self.fail(
                 "camera",
                 "exposure_us",
                 k.exposure_us.to_string(),
-                "at most 1 / frame_rate_hz",
+                "at most 1 / frame_rate_hz - readout_us",
             ));
         }
         self.range("camera", "frame_timeout_ms", k.frame_timeout_ms, 10, 60_000)?;

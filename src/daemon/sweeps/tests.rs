@@ -144,8 +144,18 @@ fn target_sweeps_parse_and_their_keys_are_checked() {
             max_frames_per_delay: 100,
             min_spacing_ps: 200,
             replan_above: 1.25,
+            exposure_us: None,
         })
     );
+    // A target sweep that gives its exposure keeps it.
+    let fixed = parse(
+        &format!("{t}exposure_us = 2500\n"),
+        Path::new("t.toml"),
+        DEFAULT_MAX_PS,
+    )
+    .unwrap();
+    assert_eq!(fixed[0].exposure_us, 2500);
+    assert_eq!(fixed[0].target.as_ref().unwrap().exposure_us, Some(2500));
     let err = |text: String| {
         parse(&text, Path::new("t.toml"), DEFAULT_MAX_PS)
             .unwrap_err()

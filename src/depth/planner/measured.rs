@@ -5,10 +5,18 @@
 //! frame's delay set D and frames per delay K (`depth::planner`), so its noise-to-amplitude
 //! ratio is sigma / a = crlb sqrt(K) / (c g(D, tau)) at its own path: the sensor model and
 //! the light the pixel saw are in it already. |dz/dpath| comes from the bench geometry.
+//!
+//! **At another exposure** ([`FramePlanning::at_exposure`]). With the sensor's noise model
+//! the noise splits: one frame's sigma^2 = (A + B - dark) / k + 2 r^2 / k^2 (+ rounding),
+//! the model the bound was computed with, so a pixel's A + B above dark is
+//! k (sigma^2 - read) exactly, and at s times the exposure the amplitude is s a and the
+//! variance s (sigma^2 - read) + read. Without a model (residual noise) the plan stays at
+//! the frame's exposure.
 
 use super::{dz_dpath, path_span, window_of_paths, Population, Problem, MAX_SAMPLES};
 use crate::depth::crlb::crlb_tau;
 use crate::depth::estimate::Offset;
+use crate::depth::noise::SensorNoise;
 use crate::depth::placement::Placement;
 use crate::depth::reference::ReferenceCurve;
 use hw_sim::units::SPEED_OF_LIGHT;
@@ -22,9 +30,15 @@ pub struct Measured<'a> {
     pub path: &'a [f32],
     pub crlb: &'a [f32],
     pub validity: &'a [u8],
+    /// The fitted amplitude, H x W (the reference's units per DN).
+    pub amplitude: &'a [f32],
+    /// The noise model the frame's bounds came from (None: residual noise, which does not
+    /// split into shot and read noise).
+    pub noise: Option<&'a SensorNoise>,
 }
 
 /// What a plan from a measured frame starts from.
+#[derive(Debug, Clone)]
 pub struct FramePlanning {
     pub population: Population,
     pub taus: Vec<f64>,
@@ -32,6 +46,23 @@ pub struct FramePlanning {
     pub window_ps: (u32, u32),
     /// Valid pixels of the frame in the range.
     pub pixels: usize,
+    /// The sampled pixels at the frame's exposure: amplitude, one frame's shot variance and
+    /// read variance (DN^2), |dz/dpath|, and the population's weight; the read variance
+    /// `None` without a noise model.
+    samples: Samples,
+    /// The brightest tap a planned pixel reads, DN above black, at the frame's exposure:
+    /// half its A + B plus half its peak |A - B| (NaN without a noise model).
+    pub brightest_tap_dn: f64,
+}
+
+/// [`FramePlanning`]'s pixels, kept to rescale them.
+#[derive(Debug, Clone, Default)]
+struct Samples {
+    amplitude: Vec<f64>,
+    shot: Vec<f64>,
+    read: Option<f64>,
+    dz: Vec<f64>,
+    weight: f64,
 }
 
 impl FramePlanning {
@@ -40,6 +71,36 @@ impl FramePlanning {
             reference,
             population: &self.population,
             taus: self.taus.clone(),
+        }
+    }
+
+    /// Whether [`FramePlanning::at_exposure`] can rescale (the frame had a noise model).
+    pub fn rescales(&self) -> bool {
+        self.samples.read.is_some()
+    }
+
+    /// The same pixels at `scale` times the frame's exposure; the frame's own population
+    /// where it cannot rescale.
+    pub fn at_exposure(&self, scale: f64) -> FramePlanning {
+        let s = &self.samples;
+        let Some(read) = s.read else {
+            return self.clone();
+        };
+        let amp: Vec<f64> = s.amplitude.iter().map(|a| a * scale).collect();
+        let sigma: Vec<f64> = s.shot.iter().map(|v| (v * scale + read).sqrt()).collect();
+        FramePlanning {
+            population: Population::new(&amp, &sigma, &s.dz, s.weight),
+            taus: self.taus.clone(),
+            window_ps: self.window_ps,
+            pixels: self.pixels,
+            samples: Samples {
+                amplitude: amp,
+                shot: s.shot.iter().map(|v| v * scale).collect(),
+                read: s.read,
+                dz: s.dz.clone(),
+                weight: s.weight,
+            },
+            brightest_tap_dn: self.brightest_tap_dn * scale,
         }
     }
 }
@@ -52,7 +113,11 @@ pub fn from_frame(
     (near, far): (f64, f64),
 ) -> Result<FramePlanning, String> {
     let n = m.validity.len();
-    if m.path.len() != n || m.crlb.len() != n || placement.width * placement.height != n {
+    if m.path.len() != n
+        || m.crlb.len() != n
+        || m.amplitude.len() != n
+        || placement.width * placement.height != n
+    {
         return Err(format!(
             "the frame's arrays ({} pixels) do not match the bench's {} x {}",
             n, placement.width, placement.height
@@ -70,31 +135,70 @@ pub fn from_frame(
             "no valid pixel of the last depth frame lies between {near} and {far} m"
         ));
     }
-    let stride = in_range.len().div_ceil(MAX_SAMPLES).max(1);
     let k = (m.frames_per_delay.max(1) as f64).sqrt();
-    let (mut ratio, mut dz) = (Vec::new(), Vec::new());
-    for &(i, z) in in_range.iter().step_by(stride) {
+    // sigma / a of one frame at pixel i (the bound's g at a = sigma = 1 over its path).
+    let ratio_of = |i: usize| -> Option<f64> {
         let path = m.path[i] as f64;
-        let Some(g) = crlb_tau(
+        let g = crlb_tau(
             reference,
             m.delays_s,
             path / SPEED_OF_LIGHT,
             1.0,
             1.0,
             Offset::Free,
-        ) else {
+        )?;
+        Some(m.crlb[i] as f64 * k / (SPEED_OF_LIGHT * g))
+    };
+    // One frame's read variance (DN^2) under the model, and so each pixel's shot part.
+    let read = m.noise.map(|s| s.variance_dn2(s.dark_offset_dn, 1));
+    let peak = reference
+        .values()
+        .iter()
+        .fold(0.0f64, |p, v| p.max(v.abs()));
+    let shot_of = |i: usize, ratio: f64| -> f64 {
+        let sigma = ratio * m.amplitude[i].abs() as f64;
+        read.map_or(f64::NAN, |r| (sigma * sigma - r).max(0.0))
+    };
+    let brightest = match (read, m.noise) {
+        (Some(_), Some(model)) => in_range
+            .iter()
+            .filter_map(|&(i, _)| {
+                let shot = shot_of(i, ratio_of(i)?);
+                // A + B above dark is k times the shot variance; A - B peaks at a |C|max.
+                Some(0.5 * (shot * model.electrons_per_dn + m.amplitude[i].abs() as f64 * peak))
+            })
+            .fold(0.0f64, f64::max),
+        _ => f64::NAN,
+    };
+    let stride = in_range.len().div_ceil(MAX_SAMPLES).max(1);
+    let mut samples = Samples {
+        read,
+        ..Samples::default()
+    };
+    let mut ratios = Vec::new();
+    for &(i, z) in in_range.iter().step_by(stride) {
+        let Some(ratio) = ratio_of(i) else {
             continue;
         };
-        ratio.push(m.crlb[i] as f64 * k / (SPEED_OF_LIGHT * g));
-        dz.push(dz_dpath(placement, i, z));
+        ratios.push(ratio);
+        samples.amplitude.push(m.amplitude[i].abs() as f64);
+        samples.shot.push(shot_of(i, ratio));
+        samples.dz.push(dz_dpath(placement, i, z));
     }
     let (lo, hi) = path_span(placement, in_range.iter().map(|&(i, _)| i), (near, far));
-    let weight = in_range.len() as f64 / ratio.len().max(1) as f64;
+    samples.weight = in_range.len() as f64 / ratios.len().max(1) as f64;
     Ok(FramePlanning {
-        population: Population::new(&vec![1.0; ratio.len()], &ratio, &dz, weight),
+        population: Population::new(
+            &vec![1.0; ratios.len()],
+            &ratios,
+            &samples.dz,
+            samples.weight,
+        ),
         taus: Problem::taus_of_paths(lo, hi, 33),
         window_ps: window_of_paths(reference, (lo, hi)),
         pixels: in_range.len(),
+        samples,
+        brightest_tap_dn: brightest,
     })
 }
 

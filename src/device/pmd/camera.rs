@@ -19,6 +19,10 @@ pub trait Camera: Send {
     fn stop(&mut self) -> Result<(), BoardError>;
     /// The next complete frame within `timeout`.
     fn next_frame(&mut self, timeout: Duration) -> Result<RawFrame, BoardError>;
+    /// The exposures it takes, µs (inclusive), where it says.
+    fn exposure_limits_us(&mut self) -> Option<(u32, u32)> {
+        None
+    }
 }
 
 impl<L: UsbLink> Camera for PmdBoard<L> {

@@ -463,6 +463,19 @@ impl Camera for RoyaleCamera {
         Ok(())
     }
 
+    fn exposure_limits_us(&mut self) -> Option<(u32, u32)> {
+        let api = &self.api;
+        let (mut lo, mut hi) = (0u32, 0u32);
+        // SAFETY: an open camera handle and locals.
+        let ok = unsafe {
+            api.check(
+                "get_exposure_limits",
+                (api.get_exposure_limits)(self.camera, 0, &mut lo, &mut hi),
+            )
+        };
+        (ok.is_ok() && lo <= hi).then_some((lo, hi))
+    }
+
     fn start(&mut self) -> Result<(), BoardError> {
         if self.capturing {
             return Ok(());
