@@ -192,3 +192,113 @@ fn grab_and_replay_write_the_camera_s_own_lens_and_their_clouds_reproject_from_i
         super::outputs::cloud_is_the_reprojection_of_the_depth(out, 2);
     }
 }
+
+/// The paper's 20 mm worst case (9 frames in 10) planned on the daemon in bench seconds at
+/// the camera's 45 fps: the plan's exposure is within the camera's limits and the
+/// brightest planned tap's saturation margin, it takes no more bench seconds than the best
+/// plan at the frame's own exposure, the frames come at its exposure in about its bench
+/// seconds, and 9 in 10 of 20 of them have no valid star pixel beyond 20 mm (within the
+/// 10 % that 20 frames can tell).
+#[test]
+fn a_worst_case_target_is_planned_in_bench_seconds_within_the_saturation_margin() {
+    let _one = ONE_CAMERA.lock().unwrap_or_else(|p| p.into_inner());
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = royale_bench_files(dir.path());
+    let paper = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/config/sweeps/paper.toml"
+    ))
+    .unwrap();
+    let star = paper
+        .split("[[sweep]]")
+        .find(|s| s.contains("name = \"star-20mm\""))
+        .expect("the shipped star-20mm sweep");
+    assert!(!star.contains("exposure_us"), "{star}");
+    let sweeps = std::fs::read_to_string(dir.path().join("sweeps.toml")).unwrap();
+    std::fs::write(
+        dir.path().join("sweeps.toml"),
+        format!("{sweeps}\n[[sweep]]{star}"),
+    )
+    .unwrap();
+    let world = truth(dir.path());
+    let d = spawn_file(&cfg);
+    let mut c = Client::connect(&d.socket).unwrap();
+    c.subscribe(&["depth", "validity"]).unwrap();
+    let first = c.next_frame(T).unwrap();
+    assert_eq!(first.header.sweep, "small-16");
+    let plan = c
+        .request(
+            Command::Start {
+                sweep: Some("star-20mm".into()),
+            },
+            T,
+        )
+        .unwrap()
+        .unwrap()["plan"]
+        .clone();
+    println!("plan: {plan}");
+    let num =
+        |v: &serde_json::Value, k: &str| v[k].as_f64().unwrap_or_else(|| panic!("{k} in {v}"));
+    let exposure = num(&plan, "exposure_us");
+    let raw = num(&plan, "raw_frames");
+    assert_eq!(num(&plan, "frame_exposure_us"), 5000.0, "{plan}");
+    assert!(exposure <= num(&plan, "saturation_limit_us"), "{plan}");
+    // The simulated camera's exposure limits, 10 µs to 10 ms; at most one frame period.
+    assert!((10.0..=10_000.0).contains(&exposure), "{plan}");
+    assert!(exposure <= 1e6 / num(&plan, "frame_rate_hz"), "{plan}");
+    assert_eq!(num(&plan, "frame_rate_hz"), 45.0, "{plan}");
+    let seconds = num(&plan, "bench_seconds");
+    assert!((seconds - raw / 45.0).abs() < 1e-9, "{plan}");
+    let here = &plan["at_exposure"];
+    assert_eq!(num(here, "exposure_us"), 5000.0, "{plan}");
+    assert!(seconds <= num(here, "bench_seconds"), "{plan}");
+    assert!(num(&plan, "predicted_max_m") <= 0.020, "{plan}");
+
+    let (mut worst, mut bench_s) = (Vec::new(), Vec::new());
+    while worst.len() < 20 {
+        let f = c.next_frame(T).unwrap();
+        if f.header.sweep != "star-20mm" {
+            continue;
+        }
+        assert_eq!(f.header.raw_frames_used as f64, raw);
+        assert_eq!(
+            f.header.exposure_us as f64,
+            exposure.round(),
+            "{:?}",
+            f.header
+        );
+        bench_s.push(f.header.bench_seconds);
+        let depth = f.f32s("depth").unwrap().unwrap();
+        let v = f.validity().unwrap().unwrap();
+        let frame_worst = (0..v.len())
+            .filter(|&i| v[i] == Validity::Valid as u8)
+            .filter(|&i| (0.24..=0.28).contains(&world.pixels.truth_depth_m[i]))
+            .map(|i| (depth[i] as f64 - world.pixels.truth_depth_m[i]).abs())
+            .fold(0.0, f64::max);
+        worst.push(frame_worst);
+    }
+    drop(c);
+    d.shutdown().unwrap();
+    bench_s.sort_by(f64::total_cmp);
+    let mut sorted = worst.clone();
+    sorted.sort_by(f64::total_cmp);
+    let within = worst.iter().filter(|&&w| w <= 0.020).count();
+    println!(
+        "20 frames: worst |z error| per frame median {:.1} mm, 18th {:.1} mm, largest {:.1} mm; \
+         {within} of 20 within 20 mm; bench seconds median {:.2} (planned {seconds:.2})",
+        sorted[9] * 1e3,
+        sorted[17] * 1e3,
+        sorted[19] * 1e3,
+        bench_s[10]
+    );
+    // Twenty frames cannot tell 9 in 10 from 8 in 10 (a plan that meets its 9 in 10
+    // exactly leaves fewer than 18 of 20 within 20 mm a third of the time), but the
+    // worst case is a narrow distribution: its 18th of 20 beyond 22 mm would be a plan
+    // that misses its target by more than 10 %.
+    assert!(
+        sorted[17] <= 0.022,
+        "{within} of 20 within 20 mm: {worst:?}"
+    );
+    // Late discards add a frame now and then.
+    assert!(bench_s[10] <= seconds * 1.1, "{bench_s:?} vs {seconds}");
+}

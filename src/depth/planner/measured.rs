@@ -239,3 +239,129 @@ pub fn achieved(
     let pop = Population::new(&vec![SPEED_OF_LIGHT; bound.len()], &bound, &dz, weight);
     (!pop.is_empty()).then(|| pop.quantile_factor(q))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::depth::model_curves::Source;
+    use crate::depth::planner::Quantile;
+    use hw_sim::scene::SceneConfig;
+
+    const FRAMES_PER_DELAY: usize = 4;
+
+    /// A frame of the Boehler bench as the estimator would report it with the sensor
+    /// model `noise` at `scale` times some exposure: every 53rd pixel valid at a z-depth
+    /// of 0.24-0.28 m with an amplitude and an A + B above dark that vary from pixel to
+    /// pixel, its bound c g(D, tau) sigma / a / sqrt(K) from that light.
+    fn frame(
+        placement: &Placement,
+        reference: &ReferenceCurve,
+        delays_s: &[f64],
+        noise: &SensorNoise,
+        scale: f64,
+    ) -> (Vec<f32>, Vec<f32>, Vec<u8>, Vec<f32>) {
+        let n = placement.width * placement.height;
+        let (mut path, mut crlb) = (vec![f32::NAN; n], vec![f32::NAN; n]);
+        let (mut validity, mut amplitude) = (vec![1u8; n], vec![0f32; n]);
+        for i in (0..n).step_by(53) {
+            let z = 0.24 + 0.04 * (i % 7) as f64 / 6.0;
+            let p = placement.path_at_depth(i, z);
+            let a = scale * (20.0 + (i % 11) as f64);
+            let sum_dn = scale * (800.0 + 300.0 * (i % 5) as f64);
+            let sigma = noise.variance_dn2(noise.dark_offset_dn + sum_dn, 1).sqrt();
+            let g = crlb_tau(
+                reference,
+                delays_s,
+                p / SPEED_OF_LIGHT,
+                1.0,
+                1.0,
+                Offset::Free,
+            )
+            .unwrap();
+            path[i] = p as f32;
+            crlb[i] = (SPEED_OF_LIGHT * g * sigma / a / (FRAMES_PER_DELAY as f64).sqrt()) as f32;
+            validity[i] = 0;
+            amplitude[i] = a as f32;
+        }
+        (path, crlb, validity, amplitude)
+    }
+
+    /// Rescaling a measured frame to s times its exposure gives the population a frame
+    /// taken at that exposure would (the amplitude s a, the shot variance s times, the
+    /// read noise the same): the same quantiles, and the brightest tap s times; without a
+    /// noise model the frame's own population is kept.
+    #[test]
+    fn a_frame_at_another_exposure_is_what_that_exposure_would_measure() {
+        let cfg = SceneConfig::parse(
+            include_str!("../../../config/scenes/lifimax-25cm.toml"),
+            std::path::Path::new("lifimax-25cm.toml"),
+        )
+        .unwrap();
+        let placement = Placement::from_scene(&cfg, None);
+        let (reference, _) = Source::LiFiMax.model();
+        let (lo, hi) = placement.path_bounds(0.24, 0.28);
+        let window = window_of_paths(&reference, (lo, hi));
+        let delays_s: Vec<f64> = Problem::uniform(6, window)
+            .iter()
+            .map(|d| d.0 as f64 * 1e-12)
+            .collect();
+        let noise = SensorNoise::default();
+        let plan_of = |scale: f64, model: Option<&SensorNoise>| {
+            let (path, crlb, validity, amplitude) =
+                frame(&placement, &reference, &delays_s, &noise, scale);
+            let m = Measured {
+                delays_s: &delays_s,
+                frames_per_delay: FRAMES_PER_DELAY,
+                path: &path,
+                crlb: &crlb,
+                validity: &validity,
+                amplitude: &amplitude,
+                noise: model,
+            };
+            from_frame(&reference, &placement, &m, (0.24, 0.28)).unwrap()
+        };
+        let here = plan_of(1.0, Some(&noise));
+        assert!(here.rescales());
+        // The brightest tap, from the light the frame was made with.
+        let peak = reference
+            .values()
+            .iter()
+            .fold(0.0f64, |p, v| p.max(v.abs()));
+        let n = placement.width * placement.height;
+        let brightest = (0..n)
+            .step_by(53)
+            .map(|i| 0.5 * (800.0 + 300.0 * (i % 5) as f64 + (20.0 + (i % 11) as f64) * peak))
+            .fold(0.0f64, f64::max);
+        assert!(
+            (here.brightest_tap_dn / brightest - 1.0).abs() < 1e-4,
+            "{} vs {brightest}",
+            here.brightest_tap_dn
+        );
+        for scale in [0.25, 2.0, 7.5] {
+            let rescaled = here.at_exposure(scale);
+            let taken = plan_of(scale, Some(&noise));
+            assert_eq!(rescaled.pixels, taken.pixels);
+            for q in [Quantile::Median, Quantile::P99, Quantile::MAX] {
+                let (a, b) = (
+                    rescaled.population.quantile_factor(q),
+                    taken.population.quantile_factor(q),
+                );
+                assert!((a / b - 1.0).abs() < 1e-4, "x{scale} {q:?}: {a} vs {b}");
+                let before = here.population.quantile_factor(q);
+                // More light, a smaller error; less, a larger one.
+                assert_eq!(a < before, scale > 1.0, "x{scale} {q:?}");
+            }
+            assert!(
+                (rescaled.brightest_tap_dn / taken.brightest_tap_dn - 1.0).abs() < 1e-4,
+                "x{scale}"
+            );
+        }
+        let residual = plan_of(1.0, None);
+        assert!(!residual.rescales() && residual.brightest_tap_dn.is_nan());
+        let kept = residual.at_exposure(2.0);
+        assert_eq!(
+            kept.population.quantile_factor(Quantile::P99),
+            residual.population.quantile_factor(Quantile::P99)
+        );
+    }
+}
