@@ -347,3 +347,65 @@ fn delay_changes_at_the_usb_board_s_rate() {
     }
     println!("{table}");
 }
+
+/// A delayer busy once over a rolling sweep's change at 45 fps (frames 22 ms apart,
+/// their exposures 5 ms) costs the frames its late acknowledgement overlaps: 20 ms more
+/// past the next exposure's start costs that one frame, 45 ms two, and no stale frame is
+/// kept (the frames after it are as accurate as before it).
+#[test]
+fn a_late_acknowledgement_in_a_rolling_sweep_costs_the_frames_it_overlaps() {
+    let _one = ONE_CAMERA.lock().unwrap_or_else(|p| p.into_inner());
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = bench::royale_bench_files(dir.path());
+    with_rolling(dir.path(), &cfg, "rolling-16", 45, 2);
+    let world = truth(dir.path());
+    let d = spawn_file(&cfg);
+    let mut c = Client::connect(&d.socket).unwrap();
+    c.subscribe(&["path", "crlb", "validity"]).unwrap();
+    // The share of a second's frames whose valid star pixels are within 5 CRLB, and the
+    // late discards in that second.
+    let second = |c: &mut Client| {
+        let before = c.status().unwrap().counters.raw_frames_discarded_late;
+        let (mut judged, mut within) = (0usize, 0usize);
+        let t0 = Instant::now();
+        while t0.elapsed() < Duration::from_secs(1) {
+            let f = c.next_frame(T).unwrap();
+            let path = f.f32s("path").unwrap().unwrap();
+            let crlb = f.f32s("crlb").unwrap().unwrap();
+            let v = f.validity().unwrap().unwrap();
+            for i in (0..v.len()).filter(|&i| v[i] == Validity::Valid as u8 && world.pixels.hit[i])
+            {
+                judged += 1;
+                let e = (path[i] as f64 - world.pixels.truth_path_m[i]).abs();
+                within += usize::from(e <= 5.0 * crlb[i] as f64);
+            }
+        }
+        let late = c.status().unwrap().counters.raw_frames_discarded_late - before;
+        (within as f64 / judged.max(1) as f64, late)
+    };
+    // The first window, then a second without a fault.
+    wait_status(&mut c, "rolling frames", |s| s.counters.sweeps >= 20);
+    let (clean, baseline) = second(&mut c);
+    let mut table = format!("no fault: {baseline} late discards, {clean:.5} within 5 CRLB\n");
+    for (busy_ms, lost) in [(20u32, 1u64), (45, 2)] {
+        d.sim
+            .as_ref()
+            .unwrap()
+            .lock()
+            .unwrap()
+            .psd
+            .faults()
+            .late_once_ms
+            .store(busy_ms, Ordering::SeqCst);
+        let (after, late) = second(&mut c);
+        table.push_str(&format!(
+            "busy {busy_ms} ms once: {late} late discards, {after:.5} within 5 CRLB\n"
+        ));
+        // A spurious discard of a loaded machine is the most the baseline second shows.
+        assert!((lost..=lost + baseline.max(1)).contains(&late), "{table}");
+        assert!(after >= clean - 1e-3, "{table}");
+    }
+    println!("{table}");
+    drop(c);
+    d.shutdown().unwrap();
+}
