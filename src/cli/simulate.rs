@@ -60,6 +60,13 @@ pub fn run(a: Args) -> Result<(), CliError> {
     let start = Instant::now();
     eprintln!("pptof: building the world ...");
     let world = World::new(scene)?;
+    if world.moving() {
+        eprintln!(
+            "pptof: note: the scene's objects move (velocity_m_per_s), but a simulated sweep \
+             has no clock: every frame and the truth show them where the file puts them \
+             (the daemon's simulated benches render the motion)"
+        );
+    }
     let (w, h) = (world.pixels.width, world.pixels.height);
     eprintln!(
         "pptof: simulating {} delays on {w}x{h} pixels ...",

@@ -17,6 +17,10 @@
 //! jumps to its end (a 16-delay sweep takes the time to render it, not 3.2 s);
 //! [`SimBoard::set_realtime`] makes the board wait for it instead, paced to its frame
 //! rate. Frames the host has not read yet are kept (none is lost).
+//!
+//! **Scenes that move** (`velocity_m_per_s`) are rendered where their objects are at the
+//! middle of each exposure on the board's clock, whose zero is when they stand where the
+//! scene file puts them.
 
 use super::psd::DelayLine;
 use crate::pixel::Sensor;
@@ -317,14 +321,27 @@ impl SimBoard {
             ..self.world.sensor.clone()
         };
         let frame_seed = self.seed ^ (self.sequence as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+        // A moving scene where its objects are at the middle of this exposure, on the
+        // board's clock (its epoch, when they are where the file puts them, is the clock's
+        // zero); its surfaces' delays tabulated with 2 ns to spare, again when they leave.
+        let moved = self.world.moving().then(|| {
+            let p = self
+                .world
+                .pixels_at((start as f64 + exposure_us as f64 / 2.0) * 1e-6);
+            if !self.renderer.covers(&p) {
+                self.renderer = self.world.renderer_for(&p, 0.0, 50e-9, 2e-9);
+            }
+            p
+        });
+        let pixels = moved.as_ref().unwrap_or(&self.world.pixels);
         if external && reference_present {
-            self.world.render_taps(
+            self.world.render_taps_from(
+                pixels,
                 &self.renderer,
                 s,
                 &sensor,
                 frame_seed,
-                &mut self.a,
-                &mut self.b,
+                (&mut self.a, &mut self.b),
             );
         } else {
             // Without the external reference (internal mode, or no square wave at the
@@ -339,8 +356,14 @@ impl SimBoard {
                 duty: 0.5,
                 covers: (f64::NEG_INFINITY, f64::INFINITY),
             };
-            self.world
-                .render_taps(&ideal_c, s, &sensor, frame_seed, &mut self.a, &mut self.b);
+            self.world.render_taps_from(
+                pixels,
+                &ideal_c,
+                s,
+                &sensor,
+                frame_seed,
+                (&mut self.a, &mut self.b),
+            );
         }
         let w = self.world.pixels.width;
         let h = self.world.pixels.height;
