@@ -256,12 +256,11 @@ fn a_moving_target_is_tracked_by_rolling_frames() {
     );
     assert!(frames > 30 && n > 500, "{frames} frames, {n} pixels");
     assert!(median <= 0.011, "median |z error| {median}");
-    // Not none here: in 3 of 4 runs the same 3-4 pixels near the star's centre (80 x 30:
-    // 758, 760, 1641, 1726) came valid 25 cm beyond their truth in the windows of raw
-    // frames 12-27 and 13-28, 5-6 of their 4 cm bounds: each sees the star's surface jump
-    // 6 cm (one facet to the next) within the window, at low light, and the fit's residual
-    // test does not see it. 0-8 of 253-292 valid edge pixels (at most 2.7 %); the issue
-    // asks for none, which needs the per-pixel motion test the rolling window lacks.
+    // Not none here: in 3 of 4 runs the same 3-4 pixels at the edge of the hub's shadow
+    // (80 x 30: 758, 760, 1641, 1726) came valid 25 cm beyond their truth in the windows
+    // of raw frames 12-27 and 13-28, 5-6 of their 4 cm bounds, just above detection (the
+    // star standing still, one of them came valid at 4.78 bounds there): 0-8 of 253-292
+    // valid edge pixel-frames (at most 2.7 %; docs/depth.md, "Scenes that move").
     assert!(
         edge_beyond * 20 <= edge_valid.max(20),
         "{edge_beyond} of {edge_valid} valid edge pixels beyond 5 CRLB"
