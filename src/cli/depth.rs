@@ -324,6 +324,12 @@ pub fn run(a: Args) -> Result<(), CliError> {
     estimator.estimate_frame(view, saturated.as_deref(), sigma, &mut scratch, &mut frame);
     if let Some(map) = &sigma_map {
         crate::depth::frame::mark_no_light(map, &mut frame.validity);
+        // The steady-light test beside the fit's, at its rate.
+        if let (Some(p), Some(sum)) = (fit, intensity.as_ref()) {
+            let planes = sum.data.len() / (w * h).max(1);
+            let cut = crate::depth::steady_light::cut(planes, p);
+            crate::depth::steady_light::mark(&sum.data, w * h, 0, map, &mut frame.validity, cut);
+        }
     }
     let seconds = start.elapsed().as_secs_f64();
     progress.tick();

@@ -29,7 +29,9 @@ pub enum Validity {
     /// ([`crate::depth::noise::SensorNoise::light_map`]).
     NoLight = 7,
     /// Mixed: no single echo explains the samples within their known noise (the fit
-    /// test): a pixel whose footprint spans a depth edge ("flying pixel").
+    /// test): a pixel whose footprint spans a depth edge ("flying pixel"); or its light
+    /// changed during the sweep (`crate::depth::steady_light`), as where an edge moved
+    /// across it.
     Mixed = 8,
     /// Not needed: the pixel mask (`[depth] mask`) leaves it out; it was not estimated.
     NotNeeded = 9,

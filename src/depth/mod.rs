@@ -20,5 +20,6 @@ pub mod photon_transfer;
 pub mod placement;
 pub mod planner;
 pub mod reference;
+pub mod steady_light;
 
 pub use estimate::{Offset, PixelEstimate, Validity};

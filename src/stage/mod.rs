@@ -8,7 +8,9 @@
 
 pub mod clock;
 mod encode;
+mod mask;
 pub mod pool;
+pub use mask::{mask_from_runs, mask_runs};
 
 pub use encode::PayloadPart;
 
@@ -22,6 +24,7 @@ use crate::depth::ml::{MlParams, MlPlan};
 use crate::depth::noise::{NoiseSource, SensorNoise};
 use crate::depth::placement::Placement;
 use crate::depth::reference::ReferenceCurve;
+use crate::depth::steady_light;
 use crate::depth::{Offset, Validity};
 use crate::device::delay::DelayPs;
 use crate::socket::wire::{self, Drops};
@@ -107,31 +110,6 @@ impl Setup {
             None => p,
         }))
     }
-}
-
-/// A mask (true: needed) as alternating run lengths, the first of needed pixels.
-pub fn mask_runs(needed: &[bool]) -> Vec<u32> {
-    let mut runs = Vec::new();
-    let (mut want, mut len) = (true, 0u32);
-    for &n in needed {
-        if n == want {
-            len += 1;
-        } else {
-            runs.push(len);
-            (want, len) = (n, 1);
-        }
-    }
-    runs.push(len);
-    runs
-}
-
-/// The mask that [`mask_runs`] gave.
-pub fn mask_from_runs(runs: &[u32]) -> Vec<bool> {
-    let mut out = Vec::with_capacity(runs.iter().map(|&r| r as usize).sum());
-    for (k, &r) in runs.iter().enumerate() {
-        out.extend(std::iter::repeat_n(k % 2 == 0, r as usize));
-    }
-    out
 }
 
 /// The false-alarm rate of a setup that names none.
@@ -527,9 +505,19 @@ impl Worker {
             }
         }
         let needed = stage.needed.as_deref();
+        // The steady-light test beside the fit's (both at `mixed_false_alarm`), where the
+        // noise is the model's.
+        let steady_cut = match (sigma, stage.setup.mixed_false_alarm) {
+            (Sigma::PerPixel(_), Some(p)) => steady_light::cut(raw.sum.len() / n.max(1), p),
+            _ => f64::INFINITY,
+        };
         let finish = |first: usize, o: &mut OutputSlices| {
             if let Sigma::PerPixel(map) = sigma {
-                mark_no_light(&map[first..first + o.validity.len()], o.validity);
+                let block = &map[first..first + o.validity.len()];
+                mark_no_light(block, o.validity);
+                if steady_cut.is_finite() {
+                    steady_light::mark(&raw.sum, n, first, block, o.validity, steady_cut);
+                }
             }
             // With the residual the mask's pixels were estimated; they are still not
             // needed.

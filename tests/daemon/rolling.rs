@@ -241,10 +241,10 @@ fn a_moving_target_is_tracked_by_rolling_frames() {
         median * 1e3
     );
     assert!(frames > 60 && n > 1000, "{frames} frames, {n} pixels");
-    // 9.81 mm on an idle machine (the target is 10 mm; the same star standing still, by
-    // this test with a zero velocity, gave 9.54 mm: the noise of one frame per delay), and
-    // 10.23 mm with two processes spinning on its two cores, where late discards stretch
-    // each window: 11 mm leaves CI's load room.
+    // 9.75-9.78 mm on an idle machine (the target is 10 mm; the same star standing still,
+    // by this test with a zero velocity, gave 9.54 mm: the noise of one frame per delay),
+    // and 10.23 mm (before the steady-light test) with two processes spinning on its two
+    // cores, where late discards stretch each window: 11 mm leaves CI's load room.
     assert!(median <= 0.011, "median |z error| {median}");
     assert_eq!(edge_beyond, 0);
     let (frames, n, median, edges, edge_valid, edge_beyond) = moving_star(false);
@@ -256,11 +256,12 @@ fn a_moving_target_is_tracked_by_rolling_frames() {
     );
     assert!(frames > 30 && n > 500, "{frames} frames, {n} pixels");
     assert!(median <= 0.011, "median |z error| {median}");
-    // Not none here: in 3 of 4 runs the same 3-4 pixels at the edge of the hub's shadow
-    // (80 x 30: 758, 760, 1641, 1726) came valid 25 cm beyond their truth in the windows
-    // of raw frames 12-27 and 13-28, 5-6 of their 4 cm bounds, just above detection (the
-    // star standing still, one of them came valid at 4.78 bounds there): 0-8 of 253-292
-    // valid edge pixel-frames (at most 2.7 %; docs/depth.md, "Scenes that move").
+    // Not always none here: a few pixels at the edge of the hub's shadow (80 x 30: 758,
+    // 760, 1641, 1726) can come valid 25 cm beyond their truth in the windows of raw
+    // frames 12-27 and 13-28, 5-6 of their 4 cm bounds, just above detection (the star
+    // standing still, one of them came valid at 4.78 bounds there): 0-2 of 95-108 valid
+    // edge pixel-frames in three runs (0-8 of 253-292 before the steady-light test;
+    // docs/depth.md, "Scenes that move").
     assert!(
         edge_beyond * 20 <= edge_valid.max(20),
         "{edge_beyond} of {edge_valid} valid edge pixels beyond 5 CRLB"
