@@ -73,34 +73,138 @@ fn module_of_file(rel: &Path) -> Vec<String> {
     parts
 }
 
-/// The `crate::a::b` paths a file names, with their line numbers.
-fn crate_paths(text: &str) -> Vec<(usize, Vec<String>)> {
+/// The crate paths a file at module `module` names, with their line numbers: each
+/// `crate::a::b`, each `super::a` resolved from `module` (`super::super::` climbing
+/// twice), and every path inside a group, `use crate::{a::x, b::{y, z}}` over as many
+/// lines as it takes. `module` is the file's module path under `src/` (`["daemon",
+/// "server"]`; a folder's `mod.rs` is the folder's). Comments are left out. An inline
+/// module's `super::` (a file's `mod tests`) is read as the file's, which names the file's
+/// folder: the same layer, so it passes as it should.
+fn crate_paths(text: &str, module: &[String]) -> Vec<(usize, Vec<String>)> {
+    // The code without its comments, one line per line.
+    let code: Vec<&str> = text
+        .lines()
+        .map(|l| l.split("//").next().unwrap_or(""))
+        .collect();
+    let joined = code.join("\n");
+    let line_of = |at: usize| joined[..at].matches('\n').count() + 1;
+    let bytes = joined.as_bytes();
+    let ident = |c: u8| c.is_ascii_alphanumeric() || c == b'_';
     let mut out = Vec::new();
-    for (i, line) in text.lines().enumerate() {
-        let code = line.split("//").next().unwrap_or("");
-        let mut rest = code;
-        while let Some(k) = rest.find("crate::") {
-            let before = rest[..k].chars().last();
-            let tail = &rest[k + "crate::".len()..];
-            rest = tail;
-            if before.is_some_and(|c| c.is_alphanumeric() || c == '_') {
-                continue;
+    let mut k = 0;
+    while k < bytes.len() {
+        let rest = &bytes[k..];
+        let starts = k == 0 || !ident(bytes[k - 1]);
+        let (base, skip) = if starts && rest.starts_with(b"crate::") {
+            (Some(Vec::new()), "crate::".len())
+        } else if starts && rest.starts_with(b"super::") {
+            // Climb once per `super::`.
+            let mut climbs = 0;
+            let mut t = rest;
+            while let Some(r) = t.strip_prefix(b"super::") {
+                climbs += 1;
+                t = r;
             }
-            let segs: Vec<String> = tail
-                .split("::")
-                .map(|s| {
-                    s.chars()
-                        .take_while(|c| c.is_alphanumeric() || *c == '_')
-                        .collect::<String>()
-                })
-                .take_while(|s| !s.is_empty())
-                .collect();
-            if !segs.is_empty() {
-                out.push((i + 1, segs));
+            let base = module
+                .len()
+                .checked_sub(climbs)
+                .map(|n| module[..n].to_vec());
+            (base, rest.len() - t.len())
+        } else {
+            k += 1;
+            continue;
+        };
+        let Some(base) = base else {
+            // `super::` above the crate root: not a path of this crate's modules.
+            k += skip;
+            continue;
+        };
+        let (paths, used) = path_tree(&joined[k + skip..]);
+        for (p, at) in paths {
+            let mut full = base.clone();
+            full.extend(p);
+            if !full.is_empty() {
+                out.push((line_of(k + skip + at), full));
             }
         }
+        k += skip + used.max(1);
     }
     out
+}
+
+/// The paths of a use tree at the start of `s` (`a::b`, `a::{b, c::d}`, `{a, b}`),
+/// each as its segments with the offset its last item starts at, and how many bytes it
+/// took. `self` inside a group names the group's own path; `*` and `self` add no segment.
+fn path_tree(s: &str) -> (Vec<(Vec<String>, usize)>, usize) {
+    let b = s.as_bytes();
+    let mut k = 0;
+    let mut segs = Vec::new();
+    loop {
+        while k < b.len() && b[k].is_ascii_whitespace() {
+            k += 1;
+        }
+        if k < b.len() && b[k] == b'{' {
+            // A group: its items, each a tree, separated by commas, to the closing brace.
+            k += 1;
+            let mut all = Vec::new();
+            loop {
+                while k < b.len() && (b[k].is_ascii_whitespace() || b[k] == b',') {
+                    k += 1;
+                }
+                if k >= b.len() || b[k] == b'}' {
+                    k += 1;
+                    break;
+                }
+                let (inner, used) = path_tree(&s[k..]);
+                for (p, at) in inner {
+                    let mut full = segs.clone();
+                    full.extend(p);
+                    all.push((full, k + at));
+                }
+                k += used.max(1);
+            }
+            return (all, k);
+        }
+        let start = k;
+        while k < b.len() && (b[k].is_ascii_alphanumeric() || b[k] == b'_') {
+            k += 1;
+        }
+        let seg = &s[start..k];
+        if !seg.is_empty() && seg != "self" {
+            segs.push(seg.to_string());
+        }
+        if s[k..].starts_with("::") {
+            k += 2;
+            continue;
+        }
+        if seg.is_empty() && k < b.len() && b[k] == b'*' {
+            k += 1;
+        }
+        return (vec![(segs, 0)], k);
+    }
+}
+
+/// The imports of module `my` (a file's module path) that run upward in the layer order,
+/// as `line: my imports crate::path`, from the file's text.
+fn upward_imports(my: &[String], text: &str) -> Vec<String> {
+    let m: Vec<&str> = my.iter().map(String::as_str).collect();
+    let Some((mine, my_name)) = layer_of(&m) else {
+        return vec![format!("{}: in no layer of ARCHITECTURE.md", my.join("::"))];
+    };
+    let mut upward = Vec::new();
+    for (line, path) in crate_paths(text, my) {
+        let p: Vec<&str> = path.iter().map(String::as_str).collect();
+        let Some((theirs, their_name)) = layer_of(&p) else {
+            continue;
+        };
+        if theirs > mine || (theirs == mine && their_name != my_name) {
+            upward.push(format!(
+                "{line}: {my_name} imports crate::{}",
+                path.join("::")
+            ));
+        }
+    }
+    upward
 }
 
 #[test]
@@ -116,24 +220,13 @@ fn no_module_imports_one_above_it() {
             continue;
         }
         let module = module_of_file(rel);
-        let m: Vec<&str> = module.iter().map(String::as_str).collect();
-        let (mine, my_name) = layer_of(&m)
-            .unwrap_or_else(|| panic!("{}: in no layer of ARCHITECTURE.md", rel.display()));
         let text = std::fs::read_to_string(&f).unwrap();
-        for (line, path) in crate_paths(&text) {
-            let p: Vec<&str> = path.iter().map(String::as_str).collect();
-            let Some((theirs, their_name)) = layer_of(&p) else {
-                continue;
-            };
-            checked += 1;
-            if theirs > mine || (theirs == mine && their_name != my_name) {
-                upward.push(format!(
-                    "{}:{line}: {my_name} imports crate::{}",
-                    rel.display(),
-                    path.join("::")
-                ));
-            }
-        }
+        checked += crate_paths(&text, &module).len();
+        upward.extend(
+            upward_imports(&module, &text)
+                .into_iter()
+                .map(|u| format!("{}:{u}", rel.display())),
+        );
         // Doc examples are compiled as users write them (`pptof::`); the code is not.
         let code_says_pptof = text
             .lines()
@@ -155,11 +248,14 @@ fn no_module_imports_one_above_it() {
     );
 }
 
+/// The parser on the shapes the source uses, so the test above cannot pass by finding
+/// nothing: inline paths, a comment's path left out, a group over several lines with a
+/// nested group, and `super::` climbs from a file and from a folder's `mod.rs`.
 #[test]
 fn the_layer_check_finds_an_upward_import() {
-    // The parser on the shapes the source uses, so the test above cannot pass by finding nothing.
+    let at = |m: &[&str]| m.iter().map(|s| s.to_string()).collect::<Vec<_>>();
     let text = "use crate::daemon::state::Status;\n    let x = crate::stage::clock::now_ns(); // crate::cli\n";
-    let paths = crate_paths(text);
+    let paths = crate_paths(text, &at(&["depth", "ml"]));
     assert_eq!(
         paths,
         vec![
@@ -173,6 +269,50 @@ fn the_layer_check_finds_an_upward_import() {
     assert_eq!(layer_of(&["socket", "wire"]).unwrap().0, 1);
     assert_eq!(layer_of(&["io", "whole"]).unwrap().0, 0);
     assert!(layer_of(&["socket", "client"]).unwrap().0 > daemon);
+
+    // A planted grouped import in depth: found, on its line, with the nested group's
+    // paths; the lower-layer ones in the group pass.
+    let planted = "//! Depth.\nuse crate::{\n    device::delay::DelayPs,\n    daemon::{state::Status, server},\n    io::{npy, whole::write},\n};\n";
+    let depth = at(&["depth", "planner"]);
+    assert_eq!(
+        upward_imports(&depth, planted),
+        vec![
+            "4: depth imports crate::daemon::state::Status",
+            "4: depth imports crate::daemon::server",
+        ]
+    );
+    // A `super::` climb out of depth into stage's layer: from depth/ml/kernel.rs,
+    // super::super::super:: is the crate root.
+    let climb = "use super::super::super::stage::Worker;\nuse super::lanes::LANES;\nuse super::super::noise;\n";
+    let kernel = at(&["depth", "ml", "kernel"]);
+    assert_eq!(
+        crate_paths(climb, &kernel),
+        vec![
+            (1, vec!["stage".into(), "Worker".into()]),
+            (
+                2,
+                vec!["depth".into(), "ml".into(), "lanes".into(), "LANES".into()]
+            ),
+            (3, vec!["depth".into(), "noise".into()]),
+        ]
+    );
+    assert_eq!(
+        upward_imports(&kernel, climb),
+        vec!["1: depth imports crate::stage::Worker"]
+    );
+    // From a folder's mod.rs, one `super::` is the crate root.
+    assert_eq!(
+        upward_imports(&at(&["depth"]), "use super::cli::Args;\n"),
+        vec!["1: depth imports crate::cli::Args"]
+    );
+    // `super::` beyond the root, `self`, globs and identifiers that end in "crate" or
+    // "super" name nothing.
+    let none =
+        "use super::super::x;\nlet my_crate::y = 1; notsuper::z; use crate::depth::{self, *};\n";
+    assert_eq!(
+        crate_paths(none, &at(&["depth"])),
+        vec![(2, vec!["depth".into()]), (2, vec!["depth".into()])]
+    );
 }
 
 #[test]

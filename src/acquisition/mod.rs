@@ -1,5 +1,5 @@
 //! Acquisition: the per-delay state machine over the delayer and the board, and the sweep
-//! it assembles (DESIGN.md's data flow: drivers -> acquisition -> sweep assembler).
+//! it assembles (ARCHITECTURE.md's data flow: drivers -> acquisition -> sweep assembler).
 //!
 //! For each delay of a sweep: **Set** the delayer, **AwaitAck** its read-back, **Settle**
 //! (discard the frames whose exposure may have begun before the acknowledgement),

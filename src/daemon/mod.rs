@@ -5,7 +5,7 @@
 //!
 //! Threads: `pptof-acq` (blocking instrument I/O), `pptof-depth-N` and their helpers
 //! `pptof-depth-N-K` (compute, under `SCHED_FIFO` where allowed: `realtime`), and a small
-//! tokio runtime for the socket, signals and the watchdog (DESIGN.md).
+//! tokio runtime for the socket, signals and the watchdog (ARCHITECTURE.md).
 
 pub mod acquire;
 mod bench;

@@ -1,4 +1,4 @@
-//! The depth stage: one raw sweep in, one depth frame out (DESIGN.md's data flow). The
+//! The depth stage: one raw sweep in, one depth frame out (ARCHITECTURE.md's data flow). The
 //! daemon's worker threads and `pptof replay` run this same code, so a recorded session
 //! reprocesses to the frames the daemon served.
 //!

@@ -273,7 +273,9 @@ fn the_lanes_fix_the_start_as_one_pixel_does() {
             four.map(f64::to_bits),
             [0, 1, 2, 3].map(|l| one[l].to_bits())
         );
-        if avx512_available() {
+        if !avx512_available() {
+            println!("no AVX-512F on this CPU: the eight-lane offsets are not compared");
+        } else {
             let eight = unsafe {
                 fine8::w::to_array(
                     plan.fix_offset_lanes8(&cand, std::arch::x86_64::_mm512_loadu_pd(x.as_ptr())),

@@ -430,6 +430,12 @@ mod tests {
     /// and a window wide enough for more than 32 candidates.
     #[test]
     fn the_wide_search_agrees_with_the_lanes_and_the_per_pixel_estimator() {
+        if !super::super::kernel::avx512_available() {
+            println!(
+                "no AVX-512F on this CPU: the wide search runs as the lanes, so only the \
+                 per-pixel comparison tests something here (the bit-for-bit one is skipped)"
+            );
+        }
         let c = reference();
         let mut rng = hw_sim::rng::Rng::new(11);
         let (mut valid, mut decided) = (0, 0);
