@@ -255,6 +255,7 @@ fn write_corpora() {
         false_alarm: 1e-6,
         modulation_false_alarm: 1e-6,
         mixed_false_alarm: None,
+        steady_light_false_alarm: None,
         ambiguity_false_alarm: None,
         surfaces_m: None,
         mask_runs: None,

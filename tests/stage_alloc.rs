@@ -92,6 +92,7 @@ fn masked_worker(b: &Small, threads: usize, mask_runs: Option<Vec<u32>>) -> Work
         modulation_false_alarm: 1e-6,
         mixed_false_alarm: Some(1e-4),
         // The distant-hypothesis test over the dark box's surfaces, as config/sim.toml.
+        steady_light_false_alarm: Some(1e-4),
         ambiguity_false_alarm: Some(1e-6),
         surfaces_m: Some([0.1, 1.0]),
         mask_runs,

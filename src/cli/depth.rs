@@ -62,6 +62,15 @@ pub enum MixedArg {
     Off,
 }
 
+/// Whether pixels whose light changed during the sweep are looked for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum SteadyLightArg {
+    /// The steady-light test at --mixed-false-alarm, with the sensor model.
+    Test,
+    /// None (room lamps that flicker between frames).
+    Off,
+}
+
 #[derive(Debug, clap::Args)]
 pub struct Args {
     /// Directory with sweep.npy, delays.npy, reference.npy (the layout `pptof simulate` writes).
@@ -117,9 +126,15 @@ pub struct Args {
     /// a residual beyond the chi^2 quantile of 1 - --mixed-false-alarm is code 8.
     #[arg(long, value_enum, default_value_t = MixedArg::Fit)]
     mixed: MixedArg,
-    /// The rate at which the fit test flags a pixel with a single echo.
+    /// The rate at which the fit test flags a pixel with a single echo (and the
+    /// steady-light test one whose light held).
     #[arg(long, default_value_t = 1e-4)]
     mixed_false_alarm: f64,
+    /// The steady-light test (docs/depth.md, "Light that changed during the sweep"): with
+    /// the sensor model, a valid pixel whose A + B changed across the sweep beyond its
+    /// noise is code 8.
+    #[arg(long, value_enum, default_value_t = SteadyLightArg::Test)]
+    steady_light: SteadyLightArg,
     /// The distant-hypothesis test (docs/depth.md, "Surfaces beyond the window"): a valid
     /// delay must fit clearly better than every delay of another lobe the scene can
     /// produce; else code 10 ("ambiguous"), or 2 where that delay fits better and lies
@@ -324,8 +339,9 @@ pub fn run(a: Args) -> Result<(), CliError> {
     estimator.estimate_frame(view, saturated.as_deref(), sigma, &mut scratch, &mut frame);
     if let Some(map) = &sigma_map {
         crate::depth::frame::mark_no_light(map, &mut frame.validity);
-        // The steady-light test beside the fit's, at its rate.
-        if let (Some(p), Some(sum)) = (fit, intensity.as_ref()) {
+        // The steady-light test, at the fit test's rate.
+        let steady = (a.steady_light == SteadyLightArg::Test).then_some(a.mixed_false_alarm);
+        if let (Some(p), Some(sum)) = (steady, intensity.as_ref()) {
             let planes = sum.data.len() / (w * h).max(1);
             let cut = crate::depth::steady_light::cut(planes, p);
             crate::depth::steady_light::mark(&sum.data, w * h, 0, map, &mut frame.validity, cut);

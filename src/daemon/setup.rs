@@ -3,7 +3,7 @@
 //! starts uncalibrated, `super::calibration`), the bench geometry, the estimator; and the
 //! sample delays that can see the configured depth range (scene economy).
 
-use super::config::{AmbiguityTest, Config, EstimatorName, MixedTest, OffsetMode};
+use super::config::{AmbiguityTest, Config, EstimatorName, MixedTest, OffsetMode, SteadyLightTest};
 use super::DaemonError;
 use crate::depth::reference::{correlation_rows, default_lag_grid};
 use crate::io::npy::Dtype;
@@ -85,6 +85,10 @@ pub(super) fn stage_setup(
         mixed_false_alarm: match cfg.depth.mixed {
             MixedTest::Fit => Some(cfg.depth.mixed_false_alarm),
             MixedTest::Off => None,
+        },
+        steady_light_false_alarm: match cfg.depth.steady_light {
+            SteadyLightTest::Test => Some(cfg.depth.mixed_false_alarm),
+            SteadyLightTest::Off => None,
         },
         ambiguity_false_alarm: match cfg.depth.ambiguity {
             AmbiguityTest::Test => Some(cfg.depth.ambiguity_false_alarm),

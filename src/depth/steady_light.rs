@@ -15,8 +15,8 @@
 //! pixel becomes "mixed" (code 8), as the fit's residual test marks it: the two tests
 //! share the rate `mixed_false_alarm`, so a single steady echo is marked at most twice
 //! that rate. Light that flickers between frames (mains-driven lamps in the room with
-//! exposures shorter than their period) breaks the model's premise; `mixed = "off"`
-//! turns both tests off.
+//! exposures shorter than their period) breaks the test's premise: `[depth] steady_light
+//! = "off"` (`pptof depth --steady-light off`) turns it off.
 
 use super::detection::chi2_quantile;
 use super::estimate::Validity;

@@ -302,6 +302,7 @@ fn check_setup(s: &Setup) -> Result<(), String> {
     }
     for (key, p) in [
         ("mixed_false_alarm", s.mixed_false_alarm),
+        ("steady_light_false_alarm", s.steady_light_false_alarm),
         ("ambiguity_false_alarm", s.ambiguity_false_alarm),
     ] {
         if let Some(p) = p {
@@ -479,6 +480,7 @@ mod tests {
             false_alarm: 1e-6,
             modulation_false_alarm: 1e-6,
             mixed_false_alarm: None,
+            steady_light_false_alarm: None,
             ambiguity_false_alarm: None,
             surfaces_m: None,
             mask_runs: None,

@@ -70,6 +70,11 @@ pub struct Setup {
     /// with one echo; None: no test.
     #[serde(default)]
     pub mixed_false_alarm: Option<f64>,
+    /// The steady-light test ([`crate::depth::steady_light`], code 8) with the noise
+    /// model: its rate of marking a pixel whose light held; None: no test (and what
+    /// recordings made before it replay with).
+    #[serde(default)]
+    pub steady_light_false_alarm: Option<f64>,
     /// The distant-hypothesis test ([`crate::depth::ml`], code 10 "ambiguous"): the rate at
     /// which a surface at another lobe's delay passes as valid; None: no test (and what
     /// recordings made before it replay with).
@@ -505,9 +510,8 @@ impl Worker {
             }
         }
         let needed = stage.needed.as_deref();
-        // The steady-light test beside the fit's (both at `mixed_false_alarm`), where the
-        // noise is the model's.
-        let steady_cut = match (sigma, stage.setup.mixed_false_alarm) {
+        // The steady-light test, where the noise is the model's.
+        let steady_cut = match (sigma, stage.setup.steady_light_false_alarm) {
             (Sigma::PerPixel(_), Some(p)) => steady_light::cut(raw.sum.len() / n.max(1), p),
             _ => f64::INFINITY,
         };

@@ -66,6 +66,13 @@ fn a_bad_value_in_each_section_names_file_line_and_allowed() {
             "estimator",
             "`ml` or `paper`",
         ),
+        (
+            "[depth]",
+            "steady_light = \"sometimes\"",
+            None,
+            "steady_light",
+            "`test` or `off`",
+        ),
         ("[sim]", "seeed = 1", None, "seeed", "seed"),
     ];
     for (table, line, replaces, key, allowed) in cases {

@@ -42,8 +42,12 @@ pub struct DepthSection {
     pub modulation_false_alarm: Option<f64>,
     /// The test for mixed pixels (flying pixels at depth edges), with the noise model.
     pub mixed: MixedTest,
-    /// How often the fit test flags a pixel with one echo.
+    /// How often the fit test (and the steady-light test) flags a pixel with one echo.
     pub mixed_false_alarm: f64,
+    /// The steady-light test (`crate::depth::steady_light`): a valid pixel whose A + B
+    /// changed across its sweep beyond its noise is mixed, at `mixed_false_alarm`. Off
+    /// where room lamps flicker between frames.
+    pub steady_light: SteadyLightTest,
     /// The distant-hypothesis test: a valid delay must fit clearly better than every
     /// other lobe's delay the scene can produce (code 10, "ambiguous", otherwise).
     pub ambiguity: AmbiguityTest,
@@ -66,6 +70,15 @@ pub struct DepthSection {
 pub enum MixedTest {
     /// The goodness of fit under the known noise: a residual beyond the chi^2 quantile.
     Fit,
+    Off,
+}
+
+/// Whether the steady-light test runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SteadyLightTest {
+    /// At `mixed_false_alarm`.
+    Test,
     Off,
 }
 
@@ -92,6 +105,7 @@ impl Default for DepthSection {
             modulation_false_alarm: None,
             mixed: MixedTest::Fit,
             mixed_false_alarm: 1e-4,
+            steady_light: SteadyLightTest::Test,
             ambiguity: AmbiguityTest::Test,
             ambiguity_false_alarm: 1e-6,
             surfaces_m: None,

@@ -4,7 +4,9 @@
 //! relative to the config file's folder.
 
 use crate::depth::noise::SensorNoise;
-pub use depth::{AmbiguityTest, DepthSection, EstimatorName, MixedTest, OffsetMode};
+pub use depth::{
+    AmbiguityTest, DepthSection, EstimatorName, MixedTest, OffsetMode, SteadyLightTest,
+};
 use hw_sim::scene::locate;
 pub use royale::RoyaleSection;
 pub use sensor::{NoiseMode, SensorSection};
