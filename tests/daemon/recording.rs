@@ -266,15 +266,19 @@ fn a_sweep_recorded_as_npy_feeds_the_offline_tools() {
     assert!(black.contains("dark_offset_dn = 128.0"), "{black}");
     let sum = pptof::io::npy::read(&first.join("intensity.npy")).unwrap();
     assert_eq!(sum.shape, vec![16, 30, 80]);
-    // A pixel the lamp does not reach reads the black level (and the room's ambient light).
-    let unlit = (0..80 * 30)
-        .find(|&i| world.pixels.signal_e[i] == 0.0)
-        .unwrap();
-    assert!(
-        (128.0..200.0).contains(&sum.data[unlit]),
-        "{}",
-        sum.data[unlit]
-    );
+    // The pixels the lamp does not reach read the black level (and the room's ambient
+    // light): their mean over every plane, whose read noise (7 DN a sample) averages out
+    // (one sample alone lies below the black level about half the time).
+    let unlit: Vec<usize> = (0..80 * 30)
+        .filter(|&i| world.pixels.signal_e[i] == 0.0)
+        .collect();
+    assert!(unlit.len() > 100, "{} unlit pixels", unlit.len());
+    let dark: Vec<f64> = (0..16)
+        .flat_map(|k| unlit.iter().map(move |&i| k * 80 * 30 + i))
+        .map(|j| sum.data[j])
+        .collect();
+    let mean = dark.iter().sum::<f64>() / dark.len() as f64;
+    assert!((127.0..200.0).contains(&mean), "{mean} over {}", dark.len());
     let depth_dir = dir.path().join("depth");
     let scene = dir.path().join("scene.toml");
     run(&[
