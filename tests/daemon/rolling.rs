@@ -27,6 +27,20 @@ fn with_rolling(dir: &Path, cfg: &Path, start: &str, fps: u32, margin_ms: u32) {
     std::fs::write(cfg, text).unwrap();
 }
 
+/// The small bench on the simulated libroyale at 45 fps with the rolling sweep, starting
+/// `start` ("" none): its folder, its world and the daemon. The simulated libroyale hands
+/// over each frame within about a millisecond of its exposure, so the board's-clock rule
+/// needs no more margin than 2 ms (the default 20 ms, a bound for USB at 5 fps, would
+/// discard every frame that follows a change at 45 fps). Hold [`ONE_CAMERA`] around it.
+fn royale_at_45_fps(start: &str) -> (tempfile::TempDir, hw_sim::world::World, Handle) {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = bench::royale_bench_files(dir.path());
+    with_rolling(dir.path(), &cfg, start, 45, 2);
+    let world = truth(dir.path());
+    let d = spawn_file(&cfg);
+    (dir, world, d)
+}
+
 /// |path error| of every valid pixel on a surface, and the frame's count of them.
 fn errors(world: &hw_sim::world::World, f: &pptof::socket::client::Frame) -> Vec<f64> {
     let path = f.f32s("path").unwrap().unwrap();
@@ -45,14 +59,7 @@ fn quantile(v: &mut [f64], q: f64) -> f64 {
 #[test]
 fn a_rolling_sweep_publishes_a_depth_frame_per_raw_frame_as_accurate_as_a_block_one() {
     let _one = ONE_CAMERA.lock().unwrap_or_else(|p| p.into_inner());
-    let dir = tempfile::tempdir().unwrap();
-    let cfg = bench::royale_bench_files(dir.path());
-    // The simulated libroyale hands over each frame within about a millisecond of its
-    // exposure: the board's-clock rule needs no more margin than that (the default 20 ms,
-    // a bound for USB at 5 fps, would discard every frame that follows a change at 45 fps).
-    with_rolling(dir.path(), &cfg, "", 45, 2);
-    let world = truth(dir.path());
-    let d = spawn_file(&cfg);
+    let (_dir, world, d) = royale_at_45_fps("");
     let mut c = Client::connect(&d.socket).unwrap();
     c.subscribe(&["path", "validity"]).unwrap();
 
@@ -404,11 +411,7 @@ fn delay_changes_at_the_usb_board_s_rate() {
 #[test]
 fn a_late_acknowledgement_in_a_rolling_sweep_costs_the_frames_it_overlaps() {
     let _one = ONE_CAMERA.lock().unwrap_or_else(|p| p.into_inner());
-    let dir = tempfile::tempdir().unwrap();
-    let cfg = bench::royale_bench_files(dir.path());
-    with_rolling(dir.path(), &cfg, "rolling-16", 45, 2);
-    let world = truth(dir.path());
-    let d = spawn_file(&cfg);
+    let (_dir, world, d) = royale_at_45_fps("rolling-16");
     let mut c = Client::connect(&d.socket).unwrap();
     c.subscribe(&["path", "crlb", "validity"]).unwrap();
     // The share of a second's frames whose valid star pixels are within 5 CRLB, and the
