@@ -407,10 +407,12 @@ fn delay_changes_at_the_usb_board_s_rate() {
 /// A delayer busy once over a rolling sweep's change at 45 fps (frames 22 ms apart,
 /// their exposures 5 ms) costs the frames its late acknowledgement overlaps and no
 /// stale frame is kept (the frames after it are as accurate as before it). On an idle
-/// machine 20 ms more cost 1 frame and 45 ms 2; how many exposures a lateness spans
-/// depends on where in the frame gap the change was sent, which a loaded machine moves
-/// (45 ms once cost 1 with a CI run on both cores), so each is asked for at least one
-/// frame and at most the frame periods it spans, plus one.
+/// machine 20 ms more cost 1 frame and 45 ms 2. How many exposures a lateness spans
+/// depends on where in the frame gap the change was sent and on the frame rate the
+/// simulated camera keeps up, which a loaded machine moves (with a CI run on both cores,
+/// 20 ms cost none: the frames came further apart; 45 ms cost 1), so the test asks 45
+/// and 90 ms, longer than two frame periods, for at least one frame each and at most the
+/// periods they span, plus one.
 #[test]
 fn a_late_acknowledgement_in_a_rolling_sweep_costs_the_frames_it_overlaps() {
     let _one = ONE_CAMERA.lock().unwrap_or_else(|p| p.into_inner());
@@ -442,7 +444,7 @@ fn a_late_acknowledgement_in_a_rolling_sweep_costs_the_frames_it_overlaps() {
     wait_status(&mut c, "rolling frames", |s| s.counters.sweeps >= 20);
     let (clean, baseline) = second(&mut c);
     let mut table = format!("no fault: {baseline} late discards, {clean:.5} within 5 CRLB\n");
-    for busy_ms in [20u32, 45] {
+    for busy_ms in [45u32, 90] {
         d.sim
             .as_ref()
             .unwrap()
