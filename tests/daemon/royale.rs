@@ -220,6 +220,19 @@ fn a_worst_case_target_is_planned_in_bench_seconds_within_the_saturation_margin(
         format!("{sweeps}\n[[sweep]]{star}"),
     )
     .unwrap();
+    // As config/sim-royale.toml: its frames come within a millisecond of their exposure,
+    // so 2 ms of board's-clock margin (the default 20 ms discards the frame after each
+    // delay change at 45 fps, adding bench seconds the plan did not count).
+    let text = std::fs::read_to_string(&cfg).unwrap();
+    std::fs::write(
+        &cfg,
+        text.replacen(
+            "frame_rate_hz = 45.0",
+            "frame_rate_hz = 45.0\nsettle_margin_ms = 2",
+            1,
+        ),
+    )
+    .unwrap();
     let world = truth(dir.path());
     let d = spawn_file(&cfg);
     let mut c = Client::connect(&d.socket).unwrap();
