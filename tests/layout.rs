@@ -1,8 +1,12 @@
 //! The house rules ARCHITECTURE.md states, checked on the source tree itself: no module
-//! imports one above it in the layer order, hw-sim never imports pptof, no source file
+//! imports one above it in the layer order, no new cycle between the files of a folder,
+//! hw-sim never imports pptof, no source file
 //! grows past 600 lines without saying why at its top, every relative link in the docs
 //! resolves inside the repository, and the systemd unit's documentation is installed by the
 //! README's install steps.
+//!
+//! Length: the rules share their parsers (the module of a file, the paths it names), so
+//! they stay in one file rather than one per rule.
 
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
@@ -313,6 +317,124 @@ fn the_layer_check_finds_an_upward_import() {
         crate_paths(none, &at(&["depth"])),
         vec![(2, vec!["depth".into()]), (2, vec!["depth".into()])]
     );
+}
+
+/// Cycles between the files of one folder that the daemon's rewiring (issue 31) is to
+/// break: each a set of sibling modules that import one another. The check below fails
+/// on any other cycle, and on one of these once it is gone (so the list stays true).
+const KNOWN_CYCLES: &[&[&str]] = &[
+    &["cli::calibrate::noise", "cli::calibrate::noise_live"],
+    &["daemon::refuse", "daemon::server", "daemon::start"],
+];
+
+/// The cycles among sibling modules of `files` (module path, text), each as its sorted
+/// module names: an import of a sibling is any path a file names (`crate_paths`) whose
+/// longest prefix that is a module of `files` is another file of the same folder.
+fn sibling_cycles(files: &[(Vec<String>, String)]) -> Vec<Vec<String>> {
+    let known: BTreeSet<&[String]> = files.iter().map(|(m, _)| m.as_slice()).collect();
+    let index = |m: &[String]| files.iter().position(|(f, _)| f.as_slice() == m);
+    let mut edges = vec![BTreeSet::new(); files.len()];
+    for (i, (m, text)) in files.iter().enumerate() {
+        for (_, path) in crate_paths(text, m) {
+            let Some(k) = (1..=path.len()).rev().find(|&k| known.contains(&path[..k])) else {
+                continue;
+            };
+            let target = &path[..k];
+            let sibling = target.len() == m.len() && target[..k - 1] == m[..m.len() - 1];
+            if sibling && target != m.as_slice() {
+                edges[i].insert(index(target).unwrap());
+            }
+        }
+    }
+    // Strongly connected components by reachability (a few hundred files).
+    let reach = |from: usize| {
+        let mut seen = BTreeSet::from([from]);
+        let mut todo = vec![from];
+        while let Some(v) = todo.pop() {
+            for &w in &edges[v] {
+                if seen.insert(w) {
+                    todo.push(w);
+                }
+            }
+        }
+        seen
+    };
+    let reaches: Vec<BTreeSet<usize>> = (0..files.len()).map(reach).collect();
+    let mut cycles = BTreeSet::new();
+    for v in 0..files.len() {
+        let comp: Vec<String> = reaches[v]
+            .iter()
+            .filter(|&&w| reaches[w].contains(&v))
+            .map(|&w| files[w].0.join("::"))
+            .collect();
+        if comp.len() > 1 {
+            cycles.insert(comp);
+        }
+    }
+    cycles.into_iter().collect()
+}
+
+#[test]
+fn no_new_cycle_between_the_files_of_a_folder() {
+    let src = root().join("src");
+    let files: Vec<(Vec<String>, String)> = rust_files(&src)
+        .into_iter()
+        .filter(|f| !f.strip_prefix(&src).unwrap().starts_with("bin"))
+        .map(|f| {
+            let m = module_of_file(f.strip_prefix(&src).unwrap());
+            (m, std::fs::read_to_string(&f).unwrap())
+        })
+        .filter(|(m, _)| m != &["lib"])
+        .collect();
+    let found = sibling_cycles(&files);
+    let known: Vec<Vec<String>> = KNOWN_CYCLES
+        .iter()
+        .map(|c| c.iter().map(|s| s.to_string()).collect())
+        .collect();
+    let new: Vec<_> = found.iter().filter(|c| !known.contains(c)).collect();
+    let gone: Vec<_> = known.iter().filter(|c| !found.contains(c)).collect();
+    assert!(new.is_empty(), "new cycles between sibling files: {new:?}");
+    assert!(
+        gone.is_empty(),
+        "cycles no longer there (take them off KNOWN_CYCLES): {gone:?}"
+    );
+}
+
+/// The cycle check on a fixture tree: a two-file cycle through a grouped import and a
+/// `super::` path is found; a parent and its child importing each other, and a chain
+/// without a way back, are not cycles between siblings.
+#[test]
+fn the_cycle_check_finds_a_two_file_cycle() {
+    let file = |m: &str, text: &str| {
+        (
+            m.split("::").map(str::to_string).collect::<Vec<_>>(),
+            text.to_string(),
+        )
+    };
+    let tree = [
+        file(
+            "depth",
+            "pub mod a;\npub mod b;\npub mod c;\nuse self::a::X;\n",
+        ),
+        file(
+            "depth::a",
+            "use crate::{\n    depth::b::Y,\n    io::whole,\n};\nuse super::super::depth::c;\n",
+        ),
+        file("depth::b", "pub struct Y;\nfn f() { super::a::g(); }\n"),
+        file(
+            "depth::c",
+            "use super::super::depth::Z; // crate::depth::a\n",
+        ),
+        file("io::whole", "pub fn write() {}\n"),
+    ];
+    assert_eq!(
+        sibling_cycles(&tree),
+        vec![vec!["depth::a".to_string(), "depth::b".to_string()]]
+    );
+    // Without the way back there is none.
+    let mut acyclic = tree.clone();
+    acyclic[2] = file("depth::b", "pub struct Y;\n");
+    assert!(sibling_cycles(&acyclic).is_empty());
 }
 
 #[test]
