@@ -277,6 +277,7 @@ fn serve<C: Camera + 'static>(
             tap_full_scale_dn: cfg.sensor.tap_full_scale() as f64,
         },
         window_s: window,
+        refusing: std::sync::atomic::AtomicUsize::new(0),
     });
     let notifier = opts.notifier.clone();
     let frame_timeout = Duration::from_millis(cfg.camera.frame_timeout_ms);

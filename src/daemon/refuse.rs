@@ -9,8 +9,7 @@ use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::net::unix::OwnedReadHalf;
 use tokio::net::UnixStream;
 
-/// Refusals in progress, and how many may wait at once.
-pub(super) static REFUSING: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+/// How many refusals may wait at once (`Ctx::refusing` counts them).
 pub(super) const MAX_REFUSING: usize = 256;
 /// How long a refusal waits for the client's request, and then for it to close.
 const REFUSE_WAIT: std::time::Duration = std::time::Duration::from_secs(1);
@@ -47,7 +46,7 @@ pub(super) async fn refuse(stream: UnixStream, ctx: Arc<Ctx>) {
         while matches!(rd.read(&mut sink).await, Ok(n) if n > 0) {}
     })
     .await;
-    REFUSING.fetch_sub(1, Ordering::Relaxed);
+    ctx.refusing.fetch_sub(1, Ordering::Relaxed);
 }
 
 /// One whole request from `rd`: its id and the request, or why it is not one. Err when

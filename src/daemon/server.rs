@@ -7,7 +7,7 @@
 
 use super::acquire::{Control, Handoff};
 use super::lag;
-use super::refuse::{MAX_REFUSING, REFUSING};
+use super::refuse::MAX_REFUSING;
 use super::state::Shared;
 use crate::socket::wire::{self, Command, ErrorBody, Event, Kind, Prelude, Reply, Request};
 use crate::stage::{parse_outputs, DepthOutput, Wanted};
@@ -36,6 +36,9 @@ pub struct Ctx {
     pub plan_camera: super::target::PlanCamera,
     /// The sample delays that can see the depth range of interest (s), if one is set.
     pub window_s: Option<(f64, f64)>,
+    /// Refusals of clients over `max_clients` in progress (`super::refuse`), this
+    /// daemon's own.
+    pub refusing: std::sync::atomic::AtomicUsize,
 }
 
 impl Ctx {
@@ -71,10 +74,10 @@ pub async fn serve(listener: UnixListener, ctx: Arc<Ctx>, mut stop: watch::Recei
                     if c.clients.load(Ordering::Relaxed) >= ctx.max_clients {
                         // Refusals wait a little for the client's request; past a bound
                         // on their number the socket just closes.
-                        if REFUSING.fetch_add(1, Ordering::Relaxed) < MAX_REFUSING {
+                        if ctx.refusing.fetch_add(1, Ordering::Relaxed) < MAX_REFUSING {
                             tokio::spawn(super::refuse::refuse(stream, ctx.clone()));
                         } else {
-                            REFUSING.fetch_sub(1, Ordering::Relaxed);
+                            ctx.refusing.fetch_sub(1, Ordering::Relaxed);
                         }
                         continue;
                     }
