@@ -228,3 +228,101 @@ fn reported_bound_with_unknown_noise_matches_the_true_bound_up_to_100_db() {
         assert!(rmse_over_crlb <= 1.1, "{snr_db} dB: {rmse_over_crlb}");
     }
 }
+
+/// Valid pixels, their share beyond 3 bounds and their RMS error in bounds, for `plan`'s
+/// estimates of `n` pixels drawn with g from `lo` to `hi` noise units (uniform), 16
+/// delays over 45 ns, sigma 1 known; and the largest ratio of a valid pixel's bound to
+/// the CRLB at its estimated gain (`bare`'s).
+fn near_detection(
+    plan: &MlPlan,
+    bare: &MlPlan,
+    (lo, hi): (f64, f64),
+    n: usize,
+) -> (usize, f64, f64, f64) {
+    let reference = lifimax();
+    let delays = plan_delays();
+    let mut scratch = vec![0.0; plan.scratch_len().max(bare.scratch_len())];
+    let mut rng = Rng::new(77);
+    let (mut valid, mut beyond, mut s2, mut ratio) = (0usize, 0usize, 0.0f64, 0.0f64);
+    for _ in 0..n {
+        let tau = -reference.peak_lag() + (0.05 + 0.9 * rng.uniform()) * 45e-9;
+        let clean: Vec<f64> = delays.iter().map(|&s| reference.eval(s - tau)).collect();
+        let mu = clean.iter().sum::<f64>() / clean.len() as f64;
+        let norm = clean.iter().map(|v| (v - mu).powi(2)).sum::<f64>().sqrt();
+        let level = lo + (hi - lo) * rng.uniform();
+        let meas: Vec<f64> = clean
+            .iter()
+            .map(|v| level / norm * v + 3.0 + rng.normal())
+            .collect();
+        let est = plan.estimate(&meas, Some(1.0), &mut scratch);
+        let reference_est = bare.estimate(&meas, Some(1.0), &mut scratch);
+        assert_eq!(
+            est.validity, reference_est.validity,
+            "the margin changes no verdict"
+        );
+        if est.validity != Validity::Valid {
+            continue;
+        }
+        let bound = est.crlb_path_m.unwrap();
+        let r = (est.path_m - tau * SPEED_OF_LIGHT) / bound;
+        valid += 1;
+        beyond += (r.abs() > 3.0) as usize;
+        s2 += r * r;
+        ratio = ratio.max(bound / reference_est.crlb_path_m.unwrap());
+    }
+    let v = valid.max(1) as f64;
+    (valid, beyond as f64 / v, (s2 / v).sqrt(), ratio)
+}
+
+fn plan_delays() -> Vec<f64> {
+    delay_set(&Scheme::Uniform, 16, 0.0, 45e-9, 1e-6)
+        .unwrap()
+        .iter()
+        .map(|d| d.seconds())
+        .collect()
+}
+
+/// Near detection the pixels that pass are those whose noise raised g, so their gain is
+/// overestimated and the CRLB at it too small (the threshold effect as a pixel meets
+/// it). On pixels from half the detection threshold to 1.5 times it (16 delays over 45
+/// ns, the daemon's tests on) the CRLB at the estimated gain leaves more than 0.5 % of
+/// valid pixels beyond 3 bounds; the bound at the gain's lower confidence bound
+/// (`gain_margin`) holds there, and at six thresholds up it is the CRLB within 4 % (the
+/// factor g / (g - 1): measured 0.70 % and 0.36 % beyond, RMS 1.083 and 0.956, at most
+/// 1.035 at six thresholds).
+#[test]
+fn the_bound_near_detection_holds_at_the_gain_s_lower_confidence_bound() {
+    let reference = lifimax();
+    let delays = plan_delays();
+    let base = MlParams {
+        fit_false_alarm: Some(1e-4),
+        distant_false_alarm: Some(1e-6),
+        ..MlParams::default()
+    };
+    let margin = MlParams {
+        gain_margin: pptof::depth::ml::GAIN_MARGIN,
+        ..base.clone()
+    };
+    let bare = MlPlan::new(&reference, &delays, &base).unwrap();
+    let plan = MlPlan::new(&reference, &delays, &margin).unwrap();
+    let t = plan.detection_thresholds().0;
+    let near = (0.5 * t, 1.5 * t);
+    let (n0, beyond0, rms0, _) = near_detection(&bare, &bare, near, 200_000);
+    let (n1, beyond1, rms1, _) = near_detection(&plan, &bare, near, 200_000);
+    let (nb, beyond_b, rms_b, ratio_b) = near_detection(&plan, &bare, (6.0 * t, 10.0 * t), 20_000);
+    println!(
+        "threshold {t:.2}; near it {n0} valid: CRLB at a^ {beyond0:.4} beyond 3 bounds, RMS \
+         {rms0:.3}; at the gain's lower bound {beyond1:.4}, RMS {rms1:.3}; bright {nb} \
+         valid: {beyond_b:.4}, RMS {rms_b:.3}, bound at most {ratio_b:.4} of the CRLB at a^"
+    );
+    assert!(n0 > 3000 && n0 == n1, "{n0} {n1}");
+    assert!(
+        beyond0 > 0.005 && rms0 > 1.04,
+        "the CRLB at a^ fails here: {beyond0} {rms0}"
+    );
+    assert!(beyond1 <= 0.005 && rms1 <= 1.0, "{beyond1} {rms1}");
+    assert!(
+        nb > 15_000 && beyond_b <= 0.005 && ratio_b < 1.04,
+        "{beyond_b} {ratio_b}"
+    );
+}

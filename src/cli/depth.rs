@@ -500,6 +500,7 @@ fn build(
         fit_false_alarm,
         distant_false_alarm: distant.map(|(rate, _)| rate),
         distant_range_s: distant.and_then(|(_, r)| r.map(|(lo, hi)| (lo / c, hi / c))),
+        gain_margin: crate::depth::ml::GAIN_MARGIN,
         ..MlParams::default()
     };
     let plan_err =

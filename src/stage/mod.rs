@@ -402,6 +402,7 @@ impl Worker {
                         fit_false_alarm: s.mixed_false_alarm,
                         distant_false_alarm: s.ambiguity_false_alarm,
                         distant_range_s: self.stage.surface_delays(),
+                        gain_margin: crate::depth::ml::GAIN_MARGIN,
                         ..MlParams::default()
                     },
                 )
@@ -519,8 +520,17 @@ impl Worker {
             if let Sigma::PerPixel(map) = sigma {
                 let block = &map[first..first + o.validity.len()];
                 mark_no_light(block, o.validity);
-                if steady_cut.is_finite() {
-                    steady_light::mark(&raw.sum, n, first, block, o.validity, steady_cut);
+                if steady_cut.is_finite()
+                    && steady_light::mark(&raw.sum, n, first, block, o.validity, steady_cut) > 0
+                {
+                    // A pixel the test marked has no path or bound, as every invalid one.
+                    let marked = o
+                        .validity
+                        .iter()
+                        .zip(o.path_m.iter_mut().zip(&mut *o.crlb_m));
+                    for (_, (p, c)) in marked.filter(|(v, _)| **v != Validity::Valid as u8) {
+                        (*p, *c) = (f64::NAN, f64::NAN);
+                    }
                 }
             }
             // With the residual the mask's pixels were estimated; they are still not

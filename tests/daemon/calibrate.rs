@@ -382,8 +382,13 @@ fn a_bench_measures_its_noise_live_and_its_bounds_hold_with_it() {
         "on the guess: {} of {} within 3 CRLB",
         guess.within, guess.judged
     );
+    // With sigma at half its truth the fit and steady-light tests mark most lit pixels
+    // (their residuals are four times the expected); the few that pass had quiet noise,
+    // so their share within 3 of the too-small bounds is about 0.9 (280 of 310 seen), not
+    // the 0.87 of errors at 1.5 of their sigma: below 0.95 is what the bound's promise
+    // of 0.997 misses by many binomial errors.
     assert!(
-        (guess.within as f64) < 0.9 * guess.judged as f64,
+        (guess.within as f64) < 0.95 * guess.judged as f64,
         "{guess:?}"
     );
 

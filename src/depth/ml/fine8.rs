@@ -285,8 +285,13 @@ impl MlPlan {
                 // Not g >= threshold sigma, NaN included, as the per-pixel finish has it.
                 no_signal |=
                     _mm512_cmp_pd_mask::<_CMP_NGE_UQ>(g, _mm512_mul_pd(splat(threshold), s));
+                // At the gain's lower confidence bound, as the per-pixel finish has it.
+                let a_low = _mm512_div_pd(
+                    _mm512_sub_pd(g, _mm512_mul_pd(splat(self.gain_margin), s)),
+                    norm,
+                );
                 let crlb = _mm512_mul_pd(
-                    _mm512_div_pd(s, _mm512_mul_pd(a, _mm512_sqrt_pd(info))),
+                    _mm512_div_pd(s, _mm512_mul_pd(a_low, _mm512_sqrt_pd(info))),
                     splat(SPEED_OF_LIGHT),
                 );
                 let z = _mm512_sub_pd(crlb, crlb);

@@ -76,7 +76,22 @@ pub struct MlParams {
     /// considers; None: every positive delay the reference covers (a path is never
     /// negative).
     pub distant_range_s: Option<(f64, f64)>,
+    /// The reported bound's gain (**The bound near detection**, docs/depth.md): the CRLB
+    /// is evaluated at a^ (1 - k sigma / g), the gain's lower confidence bound k noise
+    /// standard deviations of g below its estimate, instead of at a^. Near detection
+    /// the pixels that pass are those whose noise raised g, so a^ is too large and the
+    /// CRLB at a^ too small (on a room at the edge of detection a^ was 14 % above the
+    /// truth on average); far above it the factor g / (g - k sigma) goes to 1. 0 (the
+    /// default here, whose tests compare the bare estimator with the CRLB): the CRLB at
+    /// a^. The daemon and `pptof depth` use [`GAIN_MARGIN`].
+    pub gain_margin: f64,
 }
+
+/// The gain margin k the daemon and `pptof depth` use: a one-sided 84 % lower bound of
+/// the gain, g - sigma. On a room at the edge of detection it restores the bound (the
+/// errors' RMS 1.09 bounds at a^, 0.96 at a^ (1 - sigma / g); a^ was 14 % high there);
+/// two sigma over-covers (RMS 0.86 on pixels just above detection).
+pub const GAIN_MARGIN: f64 = 1.0;
 
 impl Default for MlParams {
     fn default() -> Self {
@@ -89,6 +104,7 @@ impl Default for MlParams {
             max_fine_points: 1 << 18,
             distant_false_alarm: None,
             distant_range_s: None,
+            gain_margin: 0.0,
         }
     }
 }
@@ -204,6 +220,8 @@ pub struct MlPlan {
     coarse_index: Vec<usize>,
     /// Candidates in `coarse_t` including the zero padding.
     coarse_padded: usize,
+    /// The gain margin k of the reported bound (`MlParams::gain_margin`), at least 0.
+    gain_margin: f64,
     /// Per fine point: |u~| (or |u|), mean(u), h = |P_perp u'|^2 and a zero, packed so the
     /// lanes' interpolation loads one vector per point.
     aux: Vec<[f64; 4]>,
@@ -294,6 +312,11 @@ impl MlPlan {
             avx2: avx2_available(),
             avx512: avx512_available(),
             distant: None,
+            gain_margin: if params.gain_margin > 0.0 {
+                params.gain_margin
+            } else {
+                0.0
+            },
         };
         let mut u = vec![0.0; m];
         let mut du = vec![0.0; m];

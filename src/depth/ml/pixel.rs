@@ -328,8 +328,10 @@ impl MlPlan {
             };
         }
         let info = lerp(AUX_INFO);
+        // The bound at the gain's lower confidence bound (`MlParams::gain_margin`); past
+        // detection g > threshold sigma > margin sigma, so that gain is positive.
         let crlb = sigma
-            .map(|s| s / (a * info.sqrt()) * SPEED_OF_LIGHT)
+            .map(|s| s / ((g - self.gain_margin * s) / norm * info.sqrt()) * SPEED_OF_LIGHT)
             .filter(|c| c.is_finite());
         // A bound wider than a guess spread uniformly over the window says the samples do
         // not determine the delay: no usable signal.

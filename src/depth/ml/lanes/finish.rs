@@ -187,8 +187,13 @@ impl MlPlan {
                     no_signal,
                     _mm256_cmp_pd::<_CMP_NGE_UQ>(g, _mm256_mul_pd(splat(threshold), s)),
                 );
+                // At the gain's lower confidence bound, as the per-pixel finish has it.
+                let a_low = _mm256_div_pd(
+                    _mm256_sub_pd(g, _mm256_mul_pd(splat(self.gain_margin), s)),
+                    norm,
+                );
                 let crlb = _mm256_mul_pd(
-                    _mm256_div_pd(s, _mm256_mul_pd(a, _mm256_sqrt_pd(info))),
+                    _mm256_div_pd(s, _mm256_mul_pd(a_low, _mm256_sqrt_pd(info))),
                     splat(SPEED_OF_LIGHT),
                 );
                 let z = _mm256_sub_pd(crlb, crlb);

@@ -63,10 +63,15 @@ pub(in crate::depth::ml) fn plans(
             }
             let delays: Vec<f64> = (0..m).map(|i| i as f64 * window / m as f64).collect();
             // The fit test on, so that its decisions are compared too (it fires where
-            // a known sigma is below the pixel's real noise).
+            // a known sigma is below the pixel's real noise); the bound at the gain's
+            // lower confidence bound with the free offset (the daemon's), at a^ without.
             let params = MlParams {
                 offset,
                 fit_false_alarm: Some(1e-3),
+                gain_margin: match offset {
+                    Offset::Free => crate::depth::ml::GAIN_MARGIN,
+                    Offset::Zero => 0.0,
+                },
                 ..MlParams::default()
             };
             let plan = MlPlan::new(c, &delays, &params).unwrap();
