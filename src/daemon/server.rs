@@ -1,9 +1,8 @@
-//! The control and data socket (docs/socket-protocol.md): one task per client. A client's
-//! reader parses its requests (garbage or an oversized message gets an error reply and the
-//! connection closed, never more); its writer sends replies and the frames it subscribed
-//! to. Frames reach the writers through a bounded broadcast ring: a client that reads too
-//! slowly loses the oldest frames, is told how many, and never holds up the others or the
-//! acquisition.
+//! The control and data socket (docs/socket-protocol.md): one task per client. Its reader
+//! parses requests (garbage or an oversized message: an error reply, the connection closed);
+//! its writer sends replies and the frames subscribed to. Frames reach the writers through
+//! a bounded broadcast ring: a client that reads too slowly loses the oldest frames, is
+//! told how many, and never holds up the others or the acquisition.
 
 use super::acquire::{Control, Handoff};
 use super::lag;
@@ -36,8 +35,7 @@ pub struct Ctx {
     pub plan_camera: super::target::PlanCamera,
     /// The sample delays that can see the depth range of interest (s), if one is set.
     pub window_s: Option<(f64, f64)>,
-    /// Refusals of clients over `max_clients` in progress (`super::refuse`), this
-    /// daemon's own.
+    /// Refusals of clients over `max_clients` in progress (`super::refuse`).
     pub refusing: std::sync::atomic::AtomicUsize,
 }
 

@@ -29,6 +29,7 @@ mod kernel;
 mod lanes;
 mod math;
 mod pixel;
+mod search_range;
 mod simd;
 #[cfg(test)]
 mod tests;
@@ -41,6 +42,7 @@ use hw_sim::units::SPEED_OF_LIGHT;
 use kernel::{avx2_available, avx512_available, Avx2, Kernel, Portable};
 pub use lanes::{gather_lanes_f32, LaneResults, PixelResults, LANES};
 use math::{hermite, hermite_argmax, hermite_weights, mean, solve};
+pub(crate) use search_range::SearchRange;
 pub use wide::{WideResults, WIDE};
 
 /// Tuning of the `ml` estimator.
@@ -127,41 +129,6 @@ pub enum PlanError {
         smin: f64,
         smax: f64,
     },
-}
-
-/// The delays tau a plan searches, seconds, for finite `delays` against `reference`.
-pub(crate) struct SearchRange {
-    /// tau for which the correlation peak s = tau + peak lies in [smin, smax].
-    pub inside: (f64, f64),
-    /// `inside` widened by half a main lobe on each side (so a peak just outside is seen
-    /// as such), cut to the tau that keep every s_i - tau in the reference's domain.
-    pub range: (f64, f64),
-    /// The first and last delay.
-    pub smin: f64,
-    pub smax: f64,
-}
-
-impl SearchRange {
-    pub(crate) fn new(reference: &ReferenceCurve, delays: &[f64]) -> Result<Self, PlanError> {
-        let smin = delays.iter().copied().fold(f64::INFINITY, f64::min);
-        let smax = delays.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-        let (lo, hi) = reference.domain();
-        let lobe = reference.main_lobe_width();
-        let peak = reference.peak_lag();
-        let inside = (smin - peak, smax - peak);
-        let want = (inside.0 - 0.5 * lobe, inside.1 + 0.5 * lobe);
-        let feasible = (smax - hi, smin - lo);
-        let range = (want.0.max(feasible.0), want.1.min(feasible.1));
-        if range.1.is_nan() || range.0.is_nan() || range.1 <= range.0 {
-            return Err(PlanError::ReferenceTooShort { lo, hi, smin, smax });
-        }
-        Ok(SearchRange {
-            inside,
-            range,
-            smin,
-            smax,
-        })
-    }
 }
 
 /// Precomputed templates for one delay set and reference.
