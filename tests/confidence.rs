@@ -319,3 +319,69 @@ fn surfaces_just_past_the_window_hold_their_bound_and_farther_ones_are_not_valid
         "{n} valid beyond, {far} ns, {bounds} bounds"
     );
 }
+
+/// A second return 0.3 m of path behind the first at 0.3 of its strength
+/// (`room-multipath.toml`) biases every pixel by 69 mm of path, unseen by any shape test
+/// at these SNRs: 86.97 % of valid pixels within 3 bounds at 16 delays over 45 ns. The
+/// multipath bound (`--multipath bound`) covers the bias on every pixel (measured 99.99 %
+/// within 3 bounds, none beyond 5) without moving an estimate, at a price: the bounds are
+/// 8.4 times wider (medians), and only 148 of 130,275 pixels show the spread beyond its
+/// noise (resolved). On a room without multipath the bound resolves pixels at its rate
+/// (122 of 125,489 at 1e-3).
+#[test]
+fn the_multipath_bound_covers_a_second_return_at_its_price() {
+    let tmp = tempfile::tempdir().unwrap();
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let delays: Vec<String> = (0..16).map(|i| format!("{:.2}", 3.0 * i as f64)).collect();
+    let median = |v: &[f32]| {
+        let mut x: Vec<f32> = v.iter().copied().filter(|c| c.is_finite()).collect();
+        x.sort_by(f32::total_cmp);
+        x[x.len() / 2]
+    };
+    let read = |dir: &Path, f: &str| pptof::io::npy::read(&dir.join(f)).unwrap().data;
+    for (name, multipath) in [("room-multipath", true), ("room-1m", false)] {
+        let scene = root.join(format!("config/scenes/{name}.toml"));
+        let dir = simulate_scene(tmp.path(), name, &scene, &delays.join(","), 1);
+        let plain = depth_in(&dir, &scene, &[]);
+        let plain_crlb: Vec<f32> = read(&dir, "out/crlb.npy")
+            .iter()
+            .map(|&c| c as f32)
+            .collect();
+        let plain_path = read(&dir, "out/path.npy");
+        let v = depth_in(&dir, &scene, &["--multipath", "bound"]);
+        let bound: Vec<f32> = read(&dir, "out/crlb.npy")
+            .iter()
+            .map(|&c| c as f32)
+            .collect();
+        let path = read(&dir, "out/path.npy");
+        let valid = v["validity"]["valid"].as_u64().unwrap();
+        assert_eq!(valid, plain["validity"]["valid"].as_u64().unwrap(), "{v}");
+        assert!(valid > 100_000, "{v}");
+        // No estimate moves.
+        let same = path
+            .iter()
+            .zip(&plain_path)
+            .all(|(a, b)| a == b || (a.is_nan() && b.is_nan()));
+        assert!(same, "the bound moved an estimate");
+        assert!(f(&v, "path_within_3crlb") >= 0.995, "{v}");
+        assert_eq!(f(&v, "path_beyond_5crlb"), 0.0, "{v}");
+        let ratio = median(&bound) / median(&plain_crlb);
+        let resolved = v["multipath"]["resolved"].as_u64().unwrap();
+        // The bound counts the pixels it met; the steady-light test marks a few after.
+        let met = resolved + v["multipath"]["bounded"].as_u64().unwrap();
+        let mixed = v["validity"]["mixed"].as_u64().unwrap();
+        assert!(met >= valid && met <= valid + mixed, "{v}");
+        println!(
+            "{name}: within 3 {} -> {}, bound x{ratio:.2}, resolved {resolved} of {valid}",
+            f(&plain, "path_within_3crlb"),
+            f(&v, "path_within_3crlb")
+        );
+        assert!(ratio > 1.0 && ratio < 20.0, "{ratio}");
+        if multipath {
+            assert!(f(&plain, "path_within_3crlb") < 0.95, "{plain}");
+        } else {
+            // Resolved where no second return exists: at most twice the rate.
+            assert!(resolved as f64 <= 2e-3 * valid as f64, "{v}");
+        }
+    }
+}

@@ -5,7 +5,7 @@ use hw_sim::instruments::prologix::PrologixSim;
 use pptof::device::prologix::{ErrorKind, Prologix, BAUD, REPLY_TIMEOUT};
 use pptof::device::pulsegen::{PulseSettings, Slope, ThresholdGenerator};
 use std::sync::atomic::Ordering;
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 const ADDR: u8 = 10;
 
@@ -113,10 +113,22 @@ fn refusals_errors_and_silence() {
     sim.faults().garble_replies.store(1, Ordering::SeqCst);
     assert!(generator.query().is_err());
     assert!(generator.query().unwrap().is_some());
-    // Nothing at the address: a timeout within the bound. (Ports open exclusively: the
-    // generator's handle goes first.)
+    // Nothing at the address: a timeout within the bound. (Ports open exclusively, by
+    // flock: the generator's handle goes first. A test of this binary that starts a
+    // program forks, and until the child execs it holds a copy of every descriptor, the
+    // generator's too, so the lock can outlive the drop by that moment.)
     drop(generator);
-    let mut gpib = Prologix::open(sim.path(), BAUD).unwrap();
+    let opened = Instant::now();
+    let mut gpib = loop {
+        match Prologix::open(sim.path(), BAUD) {
+            Ok(g) => break g,
+            Err(e) if opened.elapsed() < Duration::from_secs(2) => {
+                assert!(format!("{e:?}").contains("lock"), "{e:?}");
+                std::thread::sleep(Duration::from_millis(10));
+            }
+            Err(e) => panic!("{e:?}"),
+        }
+    };
     let t = Instant::now();
     assert_eq!(gpib.query(3, "CST").unwrap_err().kind(), ErrorKind::Timeout);
     assert!(t.elapsed() < REPLY_TIMEOUT * 2);

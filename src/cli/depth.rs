@@ -71,6 +71,16 @@ pub enum SteadyLightArg {
     Off,
 }
 
+/// Whether the one-echo estimate is bounded against later returns in the main lobe.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum MultipathArg {
+    /// The one-echo estimate as it is.
+    Off,
+    /// The multipath bound (docs/depth.md, "Multipath"): the direct return placed before
+    /// the spread the samples show, its bound widened by it, at --multipath-rate.
+    Bound,
+}
+
 #[derive(Debug, clap::Args)]
 pub struct Args {
     /// Directory with sweep.npy, delays.npy, reference.npy (the layout `pptof simulate` writes).
@@ -141,6 +151,14 @@ pub struct Args {
     /// beyond the window.
     #[arg(long, value_enum, default_value_t = AmbiguityArg::Test)]
     ambiguity: AmbiguityArg,
+    /// The multipath bound (docs/depth.md, "Multipath"): later, weaker returns inside the
+    /// main lobe (a floor or wall bounce) bias the one-echo path; `bound` reports the
+    /// direct return with a bound that covers them, at a price on every pixel.
+    #[arg(long, value_enum, default_value_t = MultipathArg::Off)]
+    multipath: MultipathArg,
+    /// The rate at which a pixel's returns spread beyond what the multipath bound allows.
+    #[arg(long, default_value_t = 1e-3)]
+    multipath_rate: f64,
     /// The rate at which a surface at another lobe's delay passes the distant-hypothesis
     /// test as valid.
     #[arg(long, default_value_t = 1e-6)]
@@ -297,6 +315,13 @@ pub fn run(a: Args) -> Result<(), CliError> {
             a.ambiguity_false_alarm
         )));
     }
+    if !(a.multipath_rate > 0.0 && a.multipath_rate < 0.5) {
+        return Err(input(format!(
+            "--multipath-rate {}: allowed: above 0 and below 0.5",
+            a.multipath_rate
+        )));
+    }
+    let multipath = (a.multipath == MultipathArg::Bound).then_some(a.multipath_rate);
     let distant = match a.ambiguity {
         AmbiguityArg::Test => Some((
             a.ambiguity_false_alarm,
@@ -311,6 +336,7 @@ pub fn run(a: Args) -> Result<(), CliError> {
         offset,
         (correlation_rate, fit),
         distant,
+        multipath,
     )?;
     let ambiguity = ambiguity_note(&estimator, distant.map(|(rate, _)| rate));
     let sigma = match (a.sigma, &sigma_map) {
@@ -347,6 +373,22 @@ pub fn run(a: Args) -> Result<(), CliError> {
             crate::depth::steady_light::mark(&sum.data, w * h, 0, map, &mut frame.validity, cut);
         }
     }
+    // A pixel the light tests marked has no path or bound, as every invalid one.
+    for i in 0..w * h {
+        if frame.validity[i] != Validity::Valid as u8 {
+            (frame.path_m[i], frame.crlb_m[i]) = (f64::NAN, f64::NAN);
+        }
+    }
+    let multipath_note = match &estimator {
+        Estimator::Ml(plan) => plan.take_multipath_counts().map(|(bounded, resolved)| {
+            format!(
+                ", \"multipath\": {{\"rate\": {:e}, \"bounded\": {bounded}, \"resolved\": {resolved}}}",
+                a.multipath_rate
+            )
+        }),
+        _ => None,
+    }
+    .unwrap_or_default();
     let seconds = start.elapsed().as_secs_f64();
     progress.tick();
     ensure_dir(&a.out)?;
@@ -377,7 +419,7 @@ pub fn run(a: Args) -> Result<(), CliError> {
     progress.tick();
     drop(progress);
     println!(
-        "{{\"pixels\": {}, \"valid_fraction\": {:.6}, \"estimator_seconds\": {seconds:.6}, \"estimator\": \"{:?}\", \"delays\": {m}, \"threads\": {threads}, \"noise\": \"{}\", \"validity\": {counts}, \"saturation\": {saturation}, \"ambiguity\": {ambiguity}{truth}}}",
+        "{{\"pixels\": {}, \"valid_fraction\": {:.6}, \"estimator_seconds\": {seconds:.6}, \"estimator\": \"{:?}\", \"delays\": {m}, \"threads\": {threads}, \"noise\": \"{}\", \"validity\": {counts}, \"saturation\": {saturation}, \"ambiguity\": {ambiguity}{multipath_note}{truth}}}",
         w * h,
         frame.valid_fraction(),
         a.estimator,
@@ -492,6 +534,7 @@ fn build(
     offset: Offset,
     (false_alarm, fit_false_alarm): (f64, Option<f64>),
     distant: Option<(f64, Option<(f64, f64)>)>,
+    multipath_rate: Option<f64>,
 ) -> Result<Estimator, CliError> {
     let c = hw_sim::units::SPEED_OF_LIGHT;
     let params = MlParams {
@@ -501,6 +544,7 @@ fn build(
         distant_false_alarm: distant.map(|(rate, _)| rate),
         distant_range_s: distant.and_then(|(_, r)| r.map(|(lo, hi)| (lo / c, hi / c))),
         gain_margin: crate::depth::ml::GAIN_MARGIN,
+        multipath_rate,
         ..MlParams::default()
     };
     let plan_err =

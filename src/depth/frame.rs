@@ -7,7 +7,9 @@
 use super::estimate::{PixelEstimate, Validity};
 pub use super::inputs::{Samples, Sigma, NOT_NEEDED};
 use super::matched_filter::PaperPlan;
-use super::ml::{gather_lanes_f32, LaneResults, MlPlan, PixelResults, WideResults, LANES, WIDE};
+use super::ml::{
+    gather_lanes_f32, LaneResults, MlPlan, MultipathOutcome, PixelResults, WideResults, LANES, WIDE,
+};
 use std::sync::{Mutex, PoisonError};
 
 /// A per-pixel estimator ready for one delay set.
@@ -140,9 +142,9 @@ fn unneeded(out: &mut OutputSlices, k: usize, sigma: &Sigma, p: usize, n: usize)
     }
 }
 
-/// The distant-hypothesis test ([`MlPlan::distant_check`]) on the valid ones of pixels
-/// p..p + n, stored at k..k + n of `out` by the vector kernels (the per-pixel estimator
-/// runs it itself). Each valid pixel's samples are read again from the planes.
+/// The distant-hypothesis test ([`MlPlan::distant_check`]) and the multipath bound
+/// ([`MlPlan::multipath_bound`]) on the valid ones of pixels p..p + n, stored at k..k + n
+/// of `out` by the vector kernels (the per-pixel estimator runs them itself). Each valid pixel's samples are read again from the planes.
 #[allow(clippy::too_many_arguments)]
 #[inline]
 fn distant(
@@ -156,7 +158,7 @@ fn distant(
     scratch: &mut Scratch,
     out: &mut OutputSlices,
 ) {
-    if plan.distant_scratch_len() == 0 {
+    if plan.distant_scratch_len() == 0 && !plan.has_multipath_bound() {
         return;
     }
     let m = plan.delays();
@@ -193,11 +195,16 @@ fn distant(
         };
         let work = scratch.work.as_mut();
         let at = work.len() - plan.distant_scratch_len();
-        let checked = plan.distant_check(samples, sigma.at(p + j), est, &mut work[at..]);
+        let mut checked = plan.distant_check(samples, sigma.at(p + j), est, &mut work[at..]);
         if !checked.validity.is_valid() {
             out.validity[k + j] = checked.validity as u8;
             out.path_m[k + j] = f64::NAN;
             out.crlb_m[k + j] = f64::NAN;
+        } else if plan.multipath_bound(samples, sigma.at(p + j), &mut checked)
+            != MultipathOutcome::None
+        {
+            out.path_m[k + j] = checked.path_m;
+            out.crlb_m[k + j] = checked.crlb_path_m.unwrap_or(f64::NAN);
         }
     }
 }

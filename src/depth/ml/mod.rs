@@ -28,6 +28,7 @@ mod fine8;
 mod kernel;
 mod lanes;
 mod math;
+mod multipath;
 mod pixel;
 mod search_range;
 mod simd;
@@ -42,6 +43,7 @@ use hw_sim::units::SPEED_OF_LIGHT;
 use kernel::{avx2_available, avx512_available, Avx2, Kernel, Portable};
 pub use lanes::{gather_lanes_f32, LaneResults, PixelResults, LANES};
 use math::{hermite, hermite_argmax, hermite_weights, mean, solve};
+pub use multipath::MultipathOutcome;
 pub(crate) use search_range::SearchRange;
 pub use wide::{WideResults, WIDE};
 
@@ -87,6 +89,10 @@ pub struct MlParams {
     /// default here, whose tests compare the bare estimator with the CRLB): the CRLB at
     /// a^. The daemon and `pptof depth` use [`GAIN_MARGIN`].
     pub gain_margin: f64,
+    /// The multipath bound (module `multipath`): the rate at which a pixel's returns
+    /// spread beyond the bound it is given. None (the default, and the daemon's): no
+    /// bound, the one-echo estimate as it is.
+    pub multipath_rate: Option<f64>,
 }
 
 /// The gain margin k the daemon and `pptof depth` use: a one-sided 84 % lower bound of
@@ -107,6 +113,7 @@ impl Default for MlParams {
             distant_false_alarm: None,
             distant_range_s: None,
             gain_margin: 0.0,
+            multipath_rate: None,
         }
     }
 }
@@ -216,6 +223,8 @@ pub struct MlPlan {
     avx512: bool,
     /// The distant-hypothesis test's grid, None without the test.
     distant: Option<Box<distant::Distant>>,
+    /// The multipath bound's table, None without the bound.
+    multipath: Option<Box<multipath::Multipath>>,
 }
 
 impl MlPlan {
@@ -279,6 +288,7 @@ impl MlPlan {
             avx2: avx2_available(),
             avx512: avx512_available(),
             distant: None,
+            multipath: None,
             gain_margin: if params.gain_margin > 0.0 {
                 params.gain_margin
             } else {
@@ -354,6 +364,16 @@ impl MlPlan {
             let mut d = distant::Distant::new(reference, delays, params.offset, range, h, rate)?;
             d.set_screen(&plan.fine, 2 * mp, (plan.tau0, step), m, plan.coarse_slack);
             Some(Box::new(d))
+        });
+        plan.multipath = params.multipath_rate.map(|rate| {
+            let grid = (plan.tau0, step, n_fine);
+            Box::new(multipath::Multipath::new(
+                reference,
+                delays,
+                params.offset,
+                grid,
+                rate,
+            ))
         });
         Ok(plan)
     }

@@ -13,11 +13,14 @@ impl MlPlan {
     /// run time); elsewhere the portable build runs. Results agree to rounding.
     ///
     /// A valid estimate then faces the distant-hypothesis test
-    /// ([`MlPlan::distant_check`]).
+    /// ([`MlPlan::distant_check`]), and the multipath bound where the plan has one
+    /// ([`MlPlan::multipath_bound`]).
     pub fn estimate(&self, m: &[f64], sigma: Option<f64>, scratch: &mut [f64]) -> PixelEstimate {
         let est = self.estimate_local(m, sigma, scratch);
         let at = scratch.len() - self.distant_scratch_len();
-        self.distant_check(m, sigma, est, &mut scratch[at..])
+        let mut est = self.distant_check(m, sigma, est, &mut scratch[at..]);
+        self.multipath_bound(m, sigma, &mut est);
+        est
     }
 
     /// [`MlPlan::estimate`] without the distant-hypothesis test.
