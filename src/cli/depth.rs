@@ -13,6 +13,7 @@
 
 use super::ambiguity::{ambiguity_note, parse_pair, surface_paths, AmbiguityArg};
 use super::cloud::FrameArg;
+use super::multipath::{multipath_note, MultipathArg};
 use super::saturation::{sum_mask, tap_mask, Adc};
 use super::{ensure_dir, CliError};
 use crate::depth::frame::{DepthFrame, Estimator, Samples, Scratch, Sigma};
@@ -69,16 +70,6 @@ pub enum SteadyLightArg {
     Test,
     /// None (room lamps that flicker between frames).
     Off,
-}
-
-/// Whether the one-echo estimate is bounded against later returns in the main lobe.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub enum MultipathArg {
-    /// The one-echo estimate as it is.
-    Off,
-    /// The multipath bound (docs/depth.md, "Multipath"): the direct return placed before
-    /// the spread the samples show, its bound widened by it, at --multipath-rate.
-    Bound,
 }
 
 #[derive(Debug, clap::Args)]
@@ -379,16 +370,7 @@ pub fn run(a: Args) -> Result<(), CliError> {
             (frame.path_m[i], frame.crlb_m[i]) = (f64::NAN, f64::NAN);
         }
     }
-    let multipath_note = match &estimator {
-        Estimator::Ml(plan) => plan.take_multipath_counts().map(|(bounded, resolved)| {
-            format!(
-                ", \"multipath\": {{\"rate\": {:e}, \"bounded\": {bounded}, \"resolved\": {resolved}}}",
-                a.multipath_rate
-            )
-        }),
-        _ => None,
-    }
-    .unwrap_or_default();
+    let multipath_note = multipath_note(&estimator, a.multipath_rate);
     let seconds = start.elapsed().as_secs_f64();
     progress.tick();
     ensure_dir(&a.out)?;

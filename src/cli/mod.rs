@@ -12,6 +12,7 @@ mod depth;
 pub(crate) mod doctor;
 mod frames;
 mod live;
+mod multipath;
 mod plan;
 mod psd;
 mod pulsegen;
