@@ -23,10 +23,11 @@
 //! The Cramér–Rao bound is tabulated too: var(tau) >= sigma^2 / (a^2 h(tau)) with
 //! h = |P_perp u'|^2 ([`crate::depth::crlb`]).
 
+mod avx2;
+mod avx512;
+mod avx512_fine;
 mod distant;
-mod fine8;
 mod kernel;
-mod lanes;
 mod math;
 mod multipath;
 mod params;
@@ -35,19 +36,18 @@ mod search_range;
 mod simd;
 #[cfg(test)]
 mod tests;
-mod wide;
 
 use super::detection;
 use super::estimate::{Offset, PixelEstimate, Validity};
 use super::reference::ReferenceCurve;
+pub use avx2::{gather_lanes_f32, LaneResults, PixelResults, LANES};
+pub use avx512::{WideResults, WIDE};
 use hw_sim::units::SPEED_OF_LIGHT;
 use kernel::{avx2_available, avx512_available, Avx2, Kernel, Portable};
-pub use lanes::{gather_lanes_f32, LaneResults, PixelResults, LANES};
 use math::{hermite, hermite_argmax, hermite_weights, mean, solve};
 pub use multipath::MultipathOutcome;
 pub use params::{MlParams, GAIN_MARGIN};
 pub(crate) use search_range::SearchRange;
-pub use wide::{WideResults, WIDE};
 
 /// Why a plan cannot be made for a delay set and reference.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]

@@ -20,7 +20,7 @@ pub struct MlParams {
     /// and for the noise estimated from the residual.
     pub false_alarm: f64,
     /// The fit test with sigma known: the probability that a pixel with one echo is
-    /// flagged [`Validity::Mixed`] because its residual exceeds the chi^2 quantile of
+    /// flagged [`Validity::Mixed`](crate::depth::Validity::Mixed) because its residual exceeds the chi^2 quantile of
     /// 1 - this (M - 3 degrees of freedom, M - 2 with the offset fixed). None: no test.
     pub fit_false_alarm: Option<f64>,
     /// Upper bound on the fine grid size (memory: 2 M f64 per point).

@@ -265,7 +265,7 @@ fn the_lanes_fix_the_start_as_one_pixel_does() {
         // SAFETY: AVX2 and FMA checked above, AVX-512F where it is used.
         let four = unsafe {
             let c4 = [cand[0], cand[1], cand[2], cand[3]];
-            lanes::v::to_array(
+            avx2::v::to_array(
                 plan.fix_offset_lanes(&c4, std::arch::x86_64::_mm256_loadu_pd(x.as_ptr())),
             )
         };
@@ -277,7 +277,7 @@ fn the_lanes_fix_the_start_as_one_pixel_does() {
             println!("no AVX-512F on this CPU: the eight-lane offsets are not compared");
         } else {
             let eight = unsafe {
-                fine8::w::to_array(
+                avx512_fine::w::to_array(
                     plan.fix_offset_lanes8(&cand, std::arch::x86_64::_mm512_loadu_pd(x.as_ptr())),
                 )
             };

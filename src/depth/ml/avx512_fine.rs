@@ -11,7 +11,7 @@
 
 #![cfg(target_arch = "x86_64")]
 
-use super::lanes::{v, Lane, LaneStart, PixelResults};
+use super::avx2::{v, Lane, LaneStart, PixelResults};
 use super::simd;
 use super::{MlPlan, Offset, Validity};
 use std::arch::x86_64::*;
@@ -340,7 +340,7 @@ impl MlPlan {
 }
 
 /// Eight-lane helpers; every function here needs AVX-512F. Each is the lanes' helper of the
-/// same name (`super::lanes::v`) at twice the width; the Hermite step shared by both widths
+/// same name (`super::avx2::v`) at twice the width; the Hermite step shared by both widths
 /// is in `super::simd`.
 pub(super) mod w {
     use super::LANES8;

@@ -15,11 +15,11 @@
 //! centring and energy in double precision), so the results are those of the four-lane
 //! path bit for bit, and those of [`MlPlan::estimate`] to rounding.
 
+use super::avx2::{gather_lanes_f32, LaneResults, PixelResults, LANES};
 #[cfg(target_arch = "x86_64")]
-use super::fine8::LANES8;
-use super::lanes::{gather_lanes_f32, LaneResults, PixelResults, LANES};
+use super::avx2::{Lane, LaneStart};
 #[cfg(target_arch = "x86_64")]
-use super::lanes::{Lane, LaneStart};
+use super::avx512_fine::LANES8;
 use super::{MlPlan, Validity};
 
 /// Pixels per call of [`MlPlan::estimate_wide`].
@@ -411,7 +411,7 @@ unsafe fn coarse_rows<const NB: usize>(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::depth::ml::lanes::tests::{agrees, pixel, plans, reference};
+    use crate::depth::ml::avx2::tests::{agrees, pixel, plans, reference};
 
     /// Same bits, NaN equal to NaN.
     fn same(a: &WideResults, b: &WideResults) -> bool {
