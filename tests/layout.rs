@@ -607,3 +607,108 @@ fn the_units_documentation_is_installed_by_the_readme() {
         );
     }
 }
+
+/// Lines past which a function outside the tests must say why in its doc comment.
+const MAX_FN_LINES: usize = 150;
+
+/// The functions of `text` longer than `max` lines (signature to closing brace, as
+/// rustfmt lays them out: the closing brace alone at the `fn` line's indentation) whose
+/// doc comment has no `Length:` line: (name, first line, lines). Unit-test modules
+/// (`#[cfg(test)]` then `mod`, to the file's end as this codebase writes them) are not
+/// read.
+fn long_functions(text: &str, max: usize) -> Vec<(String, usize, usize)> {
+    let lines: Vec<&str> = text.lines().collect();
+    let end = (0..lines.len())
+        .find(|&i| {
+            lines[i].trim() == "#[cfg(test)]"
+                && lines
+                    .get(i + 1)
+                    .is_some_and(|l| l.trim_start().starts_with("mod "))
+        })
+        .unwrap_or(lines.len());
+    let mut out = Vec::new();
+    for i in 0..end {
+        let l = lines[i];
+        let t = l.trim_start();
+        let Some(at) = t.find("fn ") else { continue };
+        let head = &t[..at];
+        let qualifiers = head.split_whitespace().all(|w| {
+            w.starts_with("pub") || ["const", "async", "unsafe", "extern", "\"C\""].contains(&w)
+        });
+        if !qualifiers || t.starts_with("//") {
+            continue;
+        }
+        let name: String = t[at + 3..]
+            .chars()
+            .take_while(|c| c.is_alphanumeric() || *c == '_')
+            .collect();
+        if name.is_empty() {
+            continue;
+        }
+        let indent = &l[..l.len() - t.len()];
+        // A declaration without a body, or a body on the signature's line.
+        let sig_end =
+            (i..end).find(|&j| lines[j].contains('{') || lines[j].trim_end().ends_with(';'));
+        let Some(sig_end) = sig_end else { continue };
+        if !lines[sig_end].contains('{') || lines[sig_end].trim_end().ends_with('}') {
+            continue;
+        }
+        let close = format!("{indent}}}");
+        let Some(last) = (sig_end + 1..end).find(|&j| lines[j] == close) else {
+            continue;
+        };
+        let n = last - i + 1;
+        if n <= max {
+            continue;
+        }
+        let doc = lines[..i]
+            .iter()
+            .rev()
+            .take_while(|d| {
+                let d = d.trim_start();
+                d.starts_with("///") || d.starts_with("#[")
+            })
+            .any(|d| d.trim_start().starts_with("/// Length:"));
+        if !doc {
+            out.push((name, i + 1, n));
+        }
+    }
+    out
+}
+
+#[test]
+fn long_functions_say_why_at_their_top() {
+    let mut long = Vec::new();
+    for dir in ["src", "hw-sim/src", "hw-sim/royale/src"] {
+        for f in rust_files(&root().join(dir)) {
+            if f.file_name().is_some_and(|n| n == "tests.rs") {
+                continue;
+            }
+            let text = std::fs::read_to_string(&f).unwrap();
+            for (name, line, n) in long_functions(&text, MAX_FN_LINES) {
+                long.push(format!("{}:{line} {name} ({n} lines)", f.display()));
+            }
+        }
+    }
+    assert!(
+        long.is_empty(),
+        "functions over {MAX_FN_LINES} lines without a `/// Length:` line in their doc:\n{}",
+        long.join("\n")
+    );
+}
+
+#[test]
+fn the_function_length_check_finds_a_long_function() {
+    let body = |n: usize| "        let x = 1;\n".repeat(n);
+    let text = format!(
+        "impl A {{\n    /// Short.\n    pub fn short(&self) {{\n{}    }}\n\n    /// Long.\n    pub(crate) unsafe fn long(\n        &self,\n    ) -> u8 {{\n{}    }}\n\n    /// Long, and says why.\n    /// Length: one flat list of checks.\n    fn explained() {{\n{}    }}\n    fn declared(&self);\n}}\n\n#[cfg(test)]\nmod tests {{\n    fn in_tests() {{\n{}    }}\n}}\n",
+        body(10),
+        body(160),
+        body(160),
+        body(160)
+    );
+    let found = long_functions(&text, MAX_FN_LINES);
+    assert_eq!(found.len(), 1, "{found:?}");
+    assert_eq!(found[0].0, "long");
+    assert_eq!(found[0].2, 164);
+}

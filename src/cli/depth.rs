@@ -206,6 +206,9 @@ fn read(dir: &Path, name: &str) -> Result<npy::Array, CliError> {
     Ok(npy::read(&dir.join(name))?)
 }
 
+/// Length: the command's steps in the order they run (read and check the inputs, build the
+/// estimator, estimate, apply the light tests, write the files, print the JSON line), each
+/// a few lines over the same dozen locals; split up, they would travel as arguments.
 pub fn run(a: Args) -> Result<(), CliError> {
     // Three steps: reading and checking the files, estimating, writing the outputs.
     let mut progress = crate::study::progress::Progress::new("depth", 3);

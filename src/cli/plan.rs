@@ -201,6 +201,8 @@ fn sweep_file(a: &Args, best: &Timed, q: Quantile, scene: &str) -> String {
     )
 }
 
+/// Length: the command's steps in order (inputs, the search, the exposure, the outputs),
+/// over the same locals.
 pub fn run(a: Args) -> Result<(), CliError> {
     let range = parse_range(&a.range_m).map_err(input)?;
     if !(a.target_mm.is_finite() && a.target_mm > 0.0) {

@@ -149,6 +149,8 @@ pub fn run(opts: Options) -> Result<(), DaemonError> {
     run_until(opts, stop_rx, ready_tx)
 }
 
+/// Length: the daemon's wiring, every thread and channel built in one place so who talks to
+/// whom reads top to bottom (a table of them in one `run` is issue 31's to do).
 fn serve<C: Camera + 'static>(
     opts: Options,
     mut bench: Bench<C>,

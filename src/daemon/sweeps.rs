@@ -357,6 +357,9 @@ fn target(s: &SweepConfig, bad: &dyn Fn(&str, String) -> SweepError) -> Result<T
 }
 
 /// Parse and validate sweeps text; `path` names it in errors.
+///
+/// Length: one flat list of checks, one per key of a sweep, in the order the docs list
+/// them.
 pub fn parse(text: &str, path: &Path, max_ps: u32) -> Result<Vec<Sweep>, SweepError> {
     let file: SweepFile = toml::from_str(text).map_err(|e| {
         let mut message = e.to_string().trim_end().replace("TOML parse error at ", "");

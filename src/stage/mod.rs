@@ -443,6 +443,8 @@ impl Worker {
     }
 
     /// Turn `raw` into depth in `out`; with `want_depth` the z-depth is placed too.
+    /// Length: one frame's steps in order over its borrowed buffers (noise, estimate, light
+    /// tests, the wire arrays).
     pub fn process(
         &mut self,
         raw: &RawSweep,

@@ -118,6 +118,8 @@ fn fmt2(v: f64) -> String {
     format!("{v:.2}")
 }
 
+/// Length: one study's steps in order (simulate, estimate, tabulate, plot), as the paper's
+/// figure reads.
 pub fn run(out: &Path, size: Size, seed: u64) -> Result<String, OutputError> {
     // A collimated lamp for the link (a 10 degree beam) and the PD's 0.8 mm aperture.
     let link = LosLink {

@@ -26,6 +26,8 @@ pub const COLUMNS: [&str; 10] = [
     "valid_fraction_40db",
 ];
 
+/// Length: one study's steps in order (fit, estimate, tabulate, plot), as the paper's
+/// figure reads.
 pub fn run(out: &Path, size: Size, seed: u64) -> Result<String, OutputError> {
     let scenarios = if size == Size::Tiny { 10 } else { 200 };
     let mut csv = Csv::new(&COLUMNS);

@@ -32,6 +32,8 @@ pub const COLUMNS: [&str; 13] = [
     "flagged_fraction",
 ];
 
+/// Length: one study's steps in order (the Monte Carlo cells, the table, the plot), as the
+/// paper's figure reads.
 pub fn run(out: &Path, size: Size, seed: u64) -> Result<String, OutputError> {
     let snrs: Vec<f64> = (-3..=10).map(|k| k as f64 * 10.0).collect();
     let (realisations, scenarios) = match size {

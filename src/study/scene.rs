@@ -36,6 +36,8 @@ pub const COLUMNS: [&str; 15] = [
 const OPENVLC: &str = include_str!("../../config/scenes/boehler-25cm.toml");
 const LIFIMAX: &str = include_str!("../../config/scenes/lifimax-25cm.toml");
 
+/// Length: one study's steps in order (render both benches, estimate, score against truth,
+/// tabulate, plot).
 pub fn run(out: &Path, size: Size, seed: u64) -> Result<String, OutputError> {
     let shrink = |t: &str| match size {
         Size::Tiny => t

@@ -76,6 +76,7 @@ fn judge(
     )
 }
 
+/// Length: a flat list of stiff and extreme cases, each a few lines adding its row.
 pub fn run(out: &Path, _size: Size, seed: u64) -> Result<String, OutputError> {
     let mut csv = Csv::new(&COLUMNS);
     let mut all_ok = true;

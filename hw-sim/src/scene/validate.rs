@@ -14,6 +14,8 @@ pub const MAX_PIXELS: usize = 1 << 22;
 pub const MAX_RAYS: usize = 1 << 26;
 
 impl SceneConfig {
+    /// Length: one flat list of checks, one per key of the scene file, in the file's order,
+    /// each naming the key and its range.
     pub(super) fn validate(&self, c: &Checker) -> Result<(), SceneError> {
         let s = &self.source;
         let only = |key: &str, present: bool, kind: &str| -> Result<(), SceneError> {

@@ -390,6 +390,8 @@ impl Check<'_> {
         }
     }
 
+    /// Length: one flat list of checks, one per key, in the file's order; each is a line or
+    /// two.
     fn run(&self, c: &Config) -> Result<(), ConfigError> {
         let d = &c.daemon;
         if d.socket.as_os_str().is_empty() {

@@ -123,6 +123,8 @@ impl MlPlan {
         }
     }
 
+    /// Length: one kernel whose vectors stay in registers from the planes' loads to the
+    /// lanes' hand-off; split, the compiler spills them across the calls.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx512f,avx2,fma")]
     unsafe fn estimate_wide_avx512<const MP: usize>(
