@@ -4,12 +4,9 @@ use pptof::io::npy;
 use std::path::Path;
 use std::process::{Command, Output};
 
-fn pptof(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_pptof"))
-        .args(args)
-        .output()
-        .expect("run pptof")
-}
+#[path = "common/run.rs"]
+mod run;
+use run::pptof;
 
 fn stderr(o: &Output) -> String {
     String::from_utf8_lossy(&o.stderr).to_string()

@@ -5,19 +5,15 @@
 
 use serde_json::Value;
 use std::path::{Path, PathBuf};
-use std::process::Command;
+
+#[path = "common/run.rs"]
+mod run;
+use run::pptof;
 
 const SCENE: &str = concat!(
     env!("CARGO_MANIFEST_DIR"),
     "/config/scenes/lifimax-25cm.toml"
 );
-
-fn pptof(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_pptof"))
-        .args(args)
-        .output()
-        .expect("run pptof")
-}
 
 /// Simulate the bench at `delays_ns` into a fresh folder under `root`.
 fn simulate(root: &Path, name: &str, delays_ns: &str) -> PathBuf {

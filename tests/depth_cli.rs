@@ -4,12 +4,9 @@ use pptof::io::npy;
 use std::path::Path;
 use std::process::{Command, Output};
 
-fn pptof(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_pptof"))
-        .args(args)
-        .output()
-        .expect("run pptof")
-}
+#[path = "common/run.rs"]
+mod run;
+use run::pptof;
 
 /// `pptof depth` on the sweep in `input`, placing points with the scene `geometry`, a dark
 /// box with nothing beyond 1 m (`--surfaces-m`), as the test benches are.

@@ -9,19 +9,19 @@ use pptof::daemon::{Handle, Options};
 use pptof::socket::client::Client;
 use serde_json::Value;
 use std::path::Path;
-use std::process::Command;
 use std::time::Duration;
+
+#[path = "common/run.rs"]
+mod run;
 
 const SCENE: &str = concat!(
     env!("CARGO_MANIFEST_DIR"),
     "/config/scenes/lifimax-25cm.toml"
 );
 
+/// `pptof ARGS`, which must succeed with one JSON line.
 fn pptof(args: &[&str]) -> Value {
-    let o = Command::new(env!("CARGO_BIN_EXE_pptof"))
-        .args(args)
-        .output()
-        .expect("run pptof");
+    let o = run::pptof(args);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     serde_json::from_slice(&o.stdout).expect("one JSON line")
 }

@@ -7,6 +7,7 @@
 //! and passes every check after.
 
 use super::royale::ONE_CAMERA;
+use super::run::pptof;
 use super::*;
 
 /// The small bench's scene with its star and backdrop replaced by one plane 25 cm in front
@@ -19,13 +20,6 @@ fn plane_scene(dir: &Path) -> String {
         "{head}[[object]]\nkind = \"plane\"\npoint_m = [0.07, 0.215, 0.85]\n\
          normal = [0.3, 0.0, -1.0]\nreflectivity = 0.8\n"
     )
-}
-
-fn pptof(args: &[&str]) -> std::process::Output {
-    std::process::Command::new(env!("CARGO_BIN_EXE_pptof"))
-        .args(args)
-        .output()
-        .unwrap()
 }
 
 /// `pptof doctor` on the bench: its simulated instruments, the repository's udev rules as
