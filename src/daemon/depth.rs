@@ -240,7 +240,7 @@ fn mark_plan(stage: &Stage, shared: &Shared, f: &mut DepthOutput) {
             shared.replan_streak.store(0, Ordering::Relaxed);
         } else if shared.replan_streak.fetch_add(1, Ordering::Relaxed) + 1 >= 3 {
             shared.replan_streak.store(0, Ordering::Relaxed);
-            shared.replan_wanted.store(true, Ordering::Release);
+            shared.replan_wanted.notify_one();
         }
     }
     let mut l = shared.live();

@@ -115,7 +115,7 @@ pub(super) fn start(
 
 /// Plan the running target sweep again when its frames asked for it (the depth stage sets
 /// `replan_wanted` after three frames in a row achieved worse than the target allows), from
-/// what the last of them measured; polled every 200 ms until the daemon stops.
+/// what the last of them measured; waits on that notification until the daemon stops.
 pub(super) async fn replan_when_asked(ctx: Arc<Ctx>) {
     let send = |c: Control, interrupt: bool| {
         if interrupt {
@@ -124,10 +124,7 @@ pub(super) async fn replan_when_asked(ctx: Arc<Ctx>) {
         ctx.control.send(c).is_ok()
     };
     loop {
-        tokio::time::sleep(std::time::Duration::from_millis(200)).await;
-        if !ctx.shared.replan_wanted.swap(false, Ordering::AcqRel) {
-            continue;
-        }
+        ctx.shared.replan_wanted.notified().await;
         let running = ctx
             .shared
             .plan_target

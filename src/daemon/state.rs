@@ -263,8 +263,9 @@ pub struct Shared {
     pub plan_target: Mutex<Option<RunningPlan>>,
     /// Frames of the running plan in a row that achieved worse than it allows.
     pub replan_streak: AtomicU64,
-    /// Set by the depth stage when the running plan should be planned again.
-    pub replan_wanted: AtomicBool,
+    /// Notified by the depth stage when the running plan should be planned again (a
+    /// permit waits if the planner task is busy).
+    pub replan_wanted: tokio::sync::Notify,
     /// The last depth frame made (what a `scheme = "target"` sweep is planned from).
     pub last_frame: Mutex<Option<Arc<crate::stage::DepthOutput>>>,
     /// Set to abandon the current sweep at its next state change.
@@ -315,7 +316,7 @@ impl Shared {
             last_frame: Mutex::new(None),
             plan_target: Mutex::new(None),
             replan_streak: AtomicU64::new(0),
-            replan_wanted: AtomicBool::new(false),
+            replan_wanted: tokio::sync::Notify::new(),
             interrupt: Arc::new(AtomicBool::new(false)),
             camera_info: None,
             frame_ring: super::lag::Ring::new(1),
