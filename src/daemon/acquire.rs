@@ -6,7 +6,7 @@
 //! the status; frames lost to it show up as sequence gaps (board drops).
 
 use super::logging::{clean, now_ms, Repeats};
-use super::state::{panic_message, DaemonThread, RunState, Shared};
+use super::state::{panic_message, DaemonThread, FaultKind, RunState, Shared};
 use super::sweeps::Sweep;
 use crate::acquisition::{AcqError, Acquisition, RawSweep, Rolling};
 use crate::device::delay::DelayPs;
@@ -230,7 +230,7 @@ impl<C: Camera> AcqLoop<C> {
             Err(e) => {
                 t.spare = Some(buf);
                 tracing::warn!(kind = e.kind(), "sweep failed: {e}");
-                self.shared.fault(e.kind(), e.to_string());
+                self.shared.fault(FaultKind::of(&e), e.to_string());
                 match e {
                     AcqError::Board(_) | AcqError::FrameSize { .. } => self.board_ok = false,
                     _ => self.pause(Duration::from_millis(100)),
@@ -275,7 +275,7 @@ impl<C: Camera> AcqLoop<C> {
             Err(AcqError::Interrupted) => {}
             Err(e) => {
                 tracing::warn!(kind = e.kind(), "rolling sweep failed: {e}");
-                self.shared.fault(e.kind(), e.to_string());
+                self.shared.fault(FaultKind::of(&e), e.to_string());
                 match e {
                     AcqError::Board(_) | AcqError::FrameSize { .. } => self.board_ok = false,
                     _ => self.pause(Duration::from_millis(100)),
@@ -364,12 +364,12 @@ impl<C: Camera> AcqLoop<C> {
         // The server refuses such a sweep before it gets here; a sweep that still does is
         // a fault, never a silent start.
         if let Err(e) = sweep.check_window(self.tuning.window_s) {
-            self.shared.fault("sweep", e);
+            self.shared.fault(FaultKind::Sweep, e);
             return None;
         }
         if delays.is_empty() {
             self.shared.fault(
-                "sweep",
+                FaultKind::Sweep,
                 format!(
                     "sweep `{}` has no delays (a target sweep not planned)",
                     sweep.name
@@ -399,7 +399,7 @@ impl<C: Camera> AcqLoop<C> {
             });
         if let Err(e) = setup {
             tracing::warn!("board setup failed: {e}");
-            self.shared.fault("board", e.to_string());
+            self.shared.fault(FaultKind::Board, e.to_string());
             self.board_ok = false;
             return None;
         }
@@ -449,7 +449,8 @@ impl<C: Camera> AcqLoop<C> {
                 }
                 Err(e) => {
                     if Instant::now() >= deadline || self.stop_requested() {
-                        self.shared.fault("board", format!("board lost: {e}"));
+                        self.shared
+                            .fault(FaultKind::Board, format!("board lost: {e}"));
                         return false;
                     }
                 }

@@ -4,7 +4,7 @@
 //! reused once no client holds it, so steady state allocates nothing.
 
 use super::acquire::ToStage;
-use super::state::{panic_message, DaemonThread, Shared};
+use super::state::{panic_message, DaemonThread, FaultKind, Shared};
 use crate::acquisition::RawSweep;
 use crate::depth::planner::measured::achieved;
 use crate::socket::wire::Drops;
@@ -182,7 +182,7 @@ fn work(
             Err(e) => {
                 shared.counters.stage_errors.fetch_add(1, Ordering::Relaxed);
                 tracing::warn!("depth stage: {e}");
-                shared.fault("stage", e.to_string());
+                shared.fault(FaultKind::Stage, e.to_string());
             }
         }
         pool.0.push(frame);

@@ -169,11 +169,70 @@ pub enum RunState {
     Stopping,
 }
 
+/// What failed, on the wire as its snake_case name (`"delayer"`, `"frame_size"`, ...).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FaultKind {
+    /// The delayer did not answer or refused a delay.
+    Delayer,
+    /// The camera board (or Royale) failed or was lost.
+    Board,
+    /// A frame of the wrong size came from the board.
+    FrameSize,
+    /// A sweep was interrupted (never a fault on its own; kept for the acquisition's
+    /// own error kinds).
+    Interrupted,
+    /// A sweep could not start (its delays outside the window, none planned).
+    Sweep,
+    /// The depth stage failed on a frame.
+    Stage,
+    /// A thread of the daemon panicked (caught; it goes on).
+    Panic,
+    /// A thread of the daemon ended; nothing restarts it.
+    Thread,
+    /// A kind this build does not know (from a newer daemon).
+    #[serde(other)]
+    Other,
+}
+
+impl FaultKind {
+    /// The kind of an acquisition error.
+    pub fn of(e: &crate::acquisition::AcqError) -> FaultKind {
+        use crate::acquisition::AcqError;
+        match e {
+            AcqError::Delayer(_) => FaultKind::Delayer,
+            AcqError::Board(_) => FaultKind::Board,
+            AcqError::FrameSize { .. } => FaultKind::FrameSize,
+            AcqError::Interrupted => FaultKind::Interrupted,
+        }
+    }
+
+    /// The name on the wire and in the log.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            FaultKind::Delayer => "delayer",
+            FaultKind::Board => "board",
+            FaultKind::FrameSize => "frame_size",
+            FaultKind::Interrupted => "interrupted",
+            FaultKind::Sweep => "sweep",
+            FaultKind::Stage => "stage",
+            FaultKind::Panic => "panic",
+            FaultKind::Thread => "thread",
+            FaultKind::Other => "other",
+        }
+    }
+}
+
+impl std::fmt::Display for FaultKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
 /// A fault of the bench, as reported.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Fault {
-    /// delayer, board, threshold, frame_size, stage.
-    pub kind: String,
+    pub kind: FaultKind,
     pub message: String,
     /// Seconds since the daemon started.
     pub at_s: f64,
@@ -355,13 +414,13 @@ impl Shared {
     }
 
     /// Record a fault of the bench.
-    pub fn fault(&self, kind: &str, message: String) {
+    pub fn fault(&self, kind: FaultKind, message: String) {
         self.counters.faults.fetch_add(1, Ordering::Relaxed);
         let at_s = self.uptime_s();
         let mut l = self.live();
         l.state = RunState::Fault;
         l.last_fault = Some(Fault {
-            kind: kind.into(),
+            kind,
             message,
             at_s,
             recovered: false,
@@ -373,7 +432,7 @@ impl Shared {
     pub fn thread_panicked(&self, thread: DaemonThread, message: &str) {
         tracing::error!("the {} thread panicked: {message}", thread.name());
         self.fault(
-            "panic",
+            FaultKind::Panic,
             format!("the {} thread panicked: {message}", thread.name()),
         );
         self.live().thread_fault = Some(thread);
@@ -387,7 +446,7 @@ impl Shared {
             thread.name()
         );
         self.fault(
-            "thread",
+            FaultKind::Thread,
             format!(
                 "the {} thread ended ({why}); restart pptofd (systemd does once the watchdog \
                  goes unfed)",
@@ -500,4 +559,31 @@ pub struct Status {
     /// many were, why, and what to change (`super::judge`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub sweep_note: Option<String>,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::FaultKind;
+
+    /// A fault's kind is its snake_case name on the wire, both ways, and a kind this
+    /// build does not know reads as `Other` instead of failing the whole status.
+    #[test]
+    fn fault_kinds_keep_their_wire_names() {
+        for k in [
+            FaultKind::Delayer,
+            FaultKind::Board,
+            FaultKind::FrameSize,
+            FaultKind::Interrupted,
+            FaultKind::Sweep,
+            FaultKind::Stage,
+            FaultKind::Panic,
+            FaultKind::Thread,
+        ] {
+            let json = serde_json::to_string(&k).unwrap();
+            assert_eq!(json, format!("\"{}\"", k.as_str()));
+            assert_eq!(serde_json::from_str::<FaultKind>(&json).unwrap(), k);
+        }
+        let unknown: FaultKind = serde_json::from_str("\"laser\"").unwrap();
+        assert_eq!(unknown, FaultKind::Other);
+    }
 }

@@ -80,7 +80,10 @@ fn faults_mid_sweep_are_reported_counted_and_recovered_from() {
         "the lost reply and the ERR are faults: {:?}",
         s.counters
     );
-    assert!(s.last_fault.as_ref().unwrap().kind == "delayer", "{s:?}");
+    assert!(
+        s.last_fault.as_ref().unwrap().kind.as_str() == "delayer",
+        "{s:?}"
+    );
 
     // Replies later than the driver's 300 ms timeout, for a while: timeouts, then recovery.
     let faults = ctl.status().unwrap().counters.faults;
@@ -119,7 +122,7 @@ fn faults_mid_sweep_are_reported_counted_and_recovered_from() {
     sim.lock().unwrap().psd.unplug();
     let s = wait_status(&mut ctl, "delayer unplugged", |s| {
         s.last_fault.as_ref().is_some_and(|f| {
-            f.kind == "delayer" && !f.recovered && s.counters.faults > faults_before + 2
+            f.kind.as_str() == "delayer" && !f.recovered && s.counters.faults > faults_before + 2
         })
     });
     assert_eq!(s.state, pptof::daemon::state::RunState::Fault);
@@ -135,7 +138,7 @@ fn faults_mid_sweep_are_reported_counted_and_recovered_from() {
     wait_status(&mut ctl, "board unplugged", |s| {
         s.last_fault
             .as_ref()
-            .is_some_and(|f| f.kind == "board" && !f.recovered)
+            .is_some_and(|f| f.kind.as_str() == "board" && !f.recovered)
     });
     board.lock().unwrap().replug();
     wait_status(&mut ctl, "board back", |s| {
@@ -180,7 +183,7 @@ fn a_panic_in_the_acquisition_thread_is_a_fault_the_status_names_and_a_start_rec
         injected.elapsed()
     );
     let f = s.last_fault.as_ref().unwrap();
-    assert_eq!(f.kind, "panic");
+    assert_eq!(f.kind.as_str(), "panic");
     assert!(
         f.message.contains("the acquisition thread panicked")
             && f.message
@@ -276,7 +279,7 @@ fn grab_while_the_board_is_unplugged_says_so() {
     wait_status(&mut ctl, "board lost", |s| {
         s.last_fault
             .as_ref()
-            .is_some_and(|f| f.kind == "board" && !f.recovered)
+            .is_some_and(|f| f.kind.as_str() == "board" && !f.recovered)
     });
     let out = std::process::Command::new(env!("CARGO_BIN_EXE_pptof"))
         .args(["grab", "-n", "1", "--timeout", "1.5", "--socket"])
