@@ -257,6 +257,7 @@ fn write_corpora() {
         mixed_false_alarm: None,
         steady_light_false_alarm: None,
         ambiguity_false_alarm: None,
+        multipath_rate: None,
         surfaces_m: None,
         mask_runs: None,
         camera_info: None,

@@ -94,6 +94,7 @@ fn masked_worker(b: &Small, threads: usize, mask_runs: Option<Vec<u32>>) -> Work
         // The distant-hypothesis test over the dark box's surfaces, as config/sim.toml.
         steady_light_false_alarm: Some(1e-4),
         ambiguity_false_alarm: Some(1e-6),
+        multipath_rate: None,
         surfaces_m: Some([0.1, 1.0]),
         mask_runs,
         camera_info: None,

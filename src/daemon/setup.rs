@@ -3,7 +3,9 @@
 //! starts uncalibrated, `super::calibration`), the bench geometry, the estimator; and the
 //! sample delays that can see the configured depth range (scene economy).
 
-use super::config::{AmbiguityTest, Config, EstimatorName, MixedTest, OffsetMode, SteadyLightTest};
+use super::config::{
+    AmbiguityTest, Config, EstimatorName, MixedTest, MultipathMode, OffsetMode, SteadyLightTest,
+};
 use super::DaemonError;
 use crate::depth::reference::{correlation_rows, default_lag_grid};
 use crate::io::npy::Dtype;
@@ -93,6 +95,10 @@ pub(super) fn stage_setup(
         ambiguity_false_alarm: match cfg.depth.ambiguity {
             AmbiguityTest::Test => Some(cfg.depth.ambiguity_false_alarm),
             AmbiguityTest::Off => None,
+        },
+        multipath_rate: match cfg.depth.multipath {
+            MultipathMode::Bound => Some(cfg.depth.multipath_rate),
+            MultipathMode::Off => None,
         },
         surfaces_m: cfg.depth.surfaces_m,
         mask_runs: match &cfg.depth.mask {

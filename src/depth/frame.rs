@@ -200,11 +200,14 @@ fn distant(
             out.validity[k + j] = checked.validity as u8;
             out.path_m[k + j] = f64::NAN;
             out.crlb_m[k + j] = f64::NAN;
-        } else if plan.multipath_bound(samples, sigma.at(p + j), &mut checked)
-            != MultipathOutcome::None
-        {
-            out.path_m[k + j] = checked.path_m;
-            out.crlb_m[k + j] = checked.crlb_path_m.unwrap_or(f64::NAN);
+        } else {
+            match plan.multipath_bound(samples, sigma.at(p + j), &mut checked) {
+                MultipathOutcome::None => {}
+                MultipathOutcome::Uninformative => write(out, k + j, checked),
+                MultipathOutcome::Bounded | MultipathOutcome::Resolved => {
+                    out.crlb_m[k + j] = checked.crlb_path_m.unwrap_or(f64::NAN);
+                }
+            }
         }
     }
 }

@@ -304,6 +304,7 @@ fn check_setup(s: &Setup) -> Result<(), String> {
         ("mixed_false_alarm", s.mixed_false_alarm),
         ("steady_light_false_alarm", s.steady_light_false_alarm),
         ("ambiguity_false_alarm", s.ambiguity_false_alarm),
+        ("multipath_rate", s.multipath_rate),
     ] {
         if let Some(p) = p {
             if !(p > 0.0 && p < 1.0) {
@@ -482,6 +483,7 @@ mod tests {
             mixed_false_alarm: None,
             steady_light_false_alarm: None,
             ambiguity_false_alarm: None,
+            multipath_rate: None,
             surfaces_m: None,
             mask_runs: None,
             camera_info: None,

@@ -111,6 +111,8 @@ struct HeaderRef<'a> {
     plan: Option<&'a serde_json::Value>,
     #[serde(skip_serializing_if = "Option::is_none")]
     achieved_m: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    multipath: Option<wire::MultipathCounts>,
     arrays: Arrays<'a>,
 }
 
@@ -198,6 +200,9 @@ impl DepthOutput {
             exposure_us: self.bench.exposure_us,
             plan: self.plan.as_deref(),
             achieved_m: self.achieved_m,
+            multipath: self
+                .multipath
+                .map(|[bounded, resolved]| wire::MultipathCounts { bounded, resolved }),
             arrays: Arrays(&arrays),
         };
         // The prelude's lengths are written once the header's is known.

@@ -73,6 +73,20 @@ fn a_bad_value_in_each_section_names_file_line_and_allowed() {
             "steady_light",
             "`test` or `off`",
         ),
+        (
+            "[depth]",
+            "multipath = \"always\"",
+            None,
+            "multipath",
+            "`off` or `bound`",
+        ),
+        (
+            "[depth]",
+            "multipath_rate = 0.7",
+            None,
+            "multipath_rate",
+            "above 0 and below 0.5",
+        ),
         ("[sim]", "seeed = 1", None, "seeed", "seed"),
     ];
     for (table, line, replaces, key, allowed) in cases {

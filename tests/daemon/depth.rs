@@ -516,3 +516,46 @@ fn a_sweep_that_cannot_reach_depth_here_is_said_by_its_first_frame() {
     drop(c);
     d.shutdown().unwrap();
 }
+
+/// `[depth] multipath = "bound"`: every frame's header counts the valid pixels the bound
+/// met and resolved (docs/depth.md, "Multipath"); without it the header has none. On this
+/// bench's 9 ns sweep (16 delays 0.6 ns apart inside one lobe) the returns' spread is
+/// barely measurable, so the widened bounds exceed a guess uniform over the window and
+/// nearly every pixel becomes "no signal" (measured: 3 valid in two frames of 2,400
+/// pixels, 3,626 without it): the bound says the sweep cannot exclude multipath, instead
+/// of promising what it cannot keep.
+#[test]
+fn the_multipath_bound_is_counted_on_every_frame() {
+    let valid_of = |c: &mut Client, bound: bool| {
+        let mut total = 0;
+        for _ in 0..2 {
+            let f = c.next_frame(T).unwrap();
+            let v = f.validity().unwrap().unwrap();
+            let valid = v.iter().filter(|&&x| x == Validity::Valid as u8).count() as u64;
+            let mixed = v.iter().filter(|&&x| x == Validity::Mixed as u8).count() as u64;
+            match (bound, f.header.multipath) {
+                (true, Some(m)) => {
+                    let met = m.bounded + m.resolved;
+                    assert!(met >= valid && met <= valid + mixed, "{m:?} {valid}");
+                }
+                (false, None) => {}
+                (_, other) => panic!("bound {bound}: {other:?}"),
+            }
+            total += valid;
+            c.recycle(f.payload);
+        }
+        total
+    };
+    let mut valid = Vec::new();
+    for (bound, extra) in [(false, ""), (true, "\n[depth]\nmultipath = \"bound\"\n")] {
+        let dir = tempfile::tempdir().unwrap();
+        let d = spawn(dir.path(), extra);
+        let mut c = Client::connect(&d.socket).unwrap();
+        c.subscribe(&["validity", "crlb"]).unwrap();
+        valid.push(valid_of(&mut c, bound));
+        drop(c);
+        d.shutdown().unwrap();
+    }
+    println!("valid pixels in two frames without and with the multipath bound: {valid:?}");
+    assert!(valid[0] > 3000 && valid[1] * 20 < valid[0], "{valid:?}");
+}

@@ -53,6 +53,11 @@ pub struct DepthSection {
     pub ambiguity: AmbiguityTest,
     /// The rate at which a surface at another lobe's delay passes the test as valid.
     pub ambiguity_false_alarm: f64,
+    /// The multipath bound (docs/depth.md, "Multipath"): each valid pixel's bound widened
+    /// to cover later returns inside the main lobe that its samples cannot exclude.
+    pub multipath: MultipathMode,
+    /// The rate at which a pixel's returns spread beyond what the bound allows.
+    pub multipath_rate: f64,
     /// The z-depths [near, far] of the nearest and farthest surfaces the camera can see,
     /// m: the test considers only the paths they can produce. Not given: from the camera
     /// itself to every lag the reference covers (a narrow window then cannot tell a target
@@ -82,6 +87,16 @@ pub enum SteadyLightTest {
     Off,
 }
 
+/// Whether the multipath bound is applied.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum MultipathMode {
+    /// The one-echo bound.
+    Off,
+    /// At `multipath_rate`.
+    Bound,
+}
+
 /// Whether the distant-hypothesis test runs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -108,6 +123,8 @@ impl Default for DepthSection {
             steady_light: SteadyLightTest::Test,
             ambiguity: AmbiguityTest::Test,
             ambiguity_false_alarm: 1e-6,
+            multipath: MultipathMode::Off,
+            multipath_rate: 1e-3,
             surfaces_m: None,
             mask: None,
         }
@@ -134,6 +151,14 @@ impl Check<'_> {
         }
         self.rate("depth", "mixed_false_alarm", p.mixed_false_alarm)?;
         self.rate("depth", "ambiguity_false_alarm", p.ambiguity_false_alarm)?;
+        if !(p.multipath_rate > 0.0 && p.multipath_rate < 0.5) {
+            return Err(self.fail(
+                "depth",
+                "multipath_rate",
+                p.multipath_rate.to_string(),
+                "above 0 and below 0.5",
+            ));
+        }
         for (key, span) in [("surfaces_m", p.surfaces_m), ("range_m", p.range_m)] {
             if let Some([near, far]) = span {
                 if !(near.is_finite() && far.is_finite() && 0.0 <= near && near < far && far <= 1e3)

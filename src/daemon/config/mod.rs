@@ -5,7 +5,8 @@
 
 use crate::depth::noise::SensorNoise;
 pub use depth::{
-    AmbiguityTest, DepthSection, EstimatorName, MixedTest, OffsetMode, SteadyLightTest,
+    AmbiguityTest, DepthSection, EstimatorName, MixedTest, MultipathMode, OffsetMode,
+    SteadyLightTest,
 };
 use hw_sim::scene::locate;
 pub use royale::RoyaleSection;

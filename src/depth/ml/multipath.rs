@@ -18,7 +18,9 @@
 //! path (moving it by a bias that may be zero would spoil the pixels without a second
 //! return) and its bound widens so that three of them reach across the interval:
 //! sqrt(crlb^2 + c^2 beta_max / 9). Where the spread is significant (beta^ above z times
-//! its noise) the pixel counts as resolved: a later return was seen.
+//! its noise) the pixel counts as resolved: a later return was seen. A widened bound
+//! beyond a guess uniform over the window makes the pixel "no signal" (code 1), as any
+//! such bound does.
 //!
 //! The price is paid on every pixel, multipath or not: where no second return exists,
 //! beta_max is z times the spread's noise, so the bound grows with the square root of the
@@ -166,6 +168,9 @@ pub enum MultipathOutcome {
     Bounded,
     /// Applied; a spread beyond its noise: a later return seen, the direct one placed.
     Resolved,
+    /// Applied, and the widened bound exceeds a guess uniform over the window: the pixel
+    /// is now "no signal", as any pixel with such a bound.
+    Uninformative,
 }
 
 impl MlPlan {
@@ -200,7 +205,12 @@ impl MlPlan {
         let beta_max = (beta + mp.z * sd).max(0.0);
         // The bias lies in [0, sqrt(beta_max)]: three bounds reach across all of it.
         let c2 = SPEED_OF_LIGHT * SPEED_OF_LIGHT;
-        est.crlb_path_m = Some((crlb * crlb + beta_max * c2 / 9.0).sqrt());
+        let bound = (crlb * crlb + beta_max * c2 / 9.0).sqrt();
+        if bound.is_nan() || bound > self.uninformative_m {
+            *est = PixelEstimate::invalid(Validity::NoSignal);
+            return MultipathOutcome::Uninformative;
+        }
+        est.crlb_path_m = Some(bound);
         let resolved = beta > mp.z * sd;
         mp.counts[resolved as usize].fetch_add(1, Ordering::Relaxed);
         if resolved {

@@ -400,7 +400,18 @@ pub struct FrameHeader {
     /// quantile over its valid pixels in the range of |N(0, (crlb |dz/dpath|)^2)|.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub achieved_m: Option<f64>,
+    /// With `[depth] multipath = "bound"`: the valid pixels the bound met this frame and
+    /// those among them whose later return it saw (docs/depth.md, "Multipath").
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub multipath: Option<MultipathCounts>,
     pub arrays: Vec<ArrayInfo>,
+}
+
+/// A frame's multipath counts ([`FrameHeader::multipath`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct MultipathCounts {
+    pub bounded: u64,
+    pub resolved: u64,
 }
 
 fn is_zero(v: &u32) -> bool {
