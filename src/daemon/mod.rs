@@ -6,6 +6,17 @@
 //! Threads: `pptof-acq` (blocking instrument I/O), `pptof-depth-N` and their helpers
 //! `pptof-depth-N-K` (compute, under `SCHED_FIFO` where allowed: `realtime`), and a small
 //! tokio runtime for the socket, signals and the watchdog (ARCHITECTURE.md).
+//!
+//! **The wiring** (`serve` builds all of it):
+//!
+//! | thread or task | takes from | gives to | may block on |
+//! |---|---|---|---|
+//! | `pptof-acq` ([`acquire::AcqLoop`]) | `control` (crossbeam, unbounded: start, stop, exposure, load), `free` (buffers back from the stage) | `stage` (crossbeam, bounded `[depth] queue`; `try_send`, a full queue is a counted drop), `raw` (broadcast ring of `[daemon] client_queue`) | the instruments (serial, USB, libroyale), `control` for 200 ms when idle, the `Shared` mutexes briefly |
+//! | `pptof-depth-N` ([`depth::spawn`]) | `stage` | `free` (every raw buffer, used or not), `frames` (broadcast ring; a slow reader loses the oldest), `Shared::replan_wanted` (a `Notify`) | `stage` (waiting for work), the `Shared` mutexes briefly (live state, last frame, running plan) |
+//! | `server::serve` and one task per client ([`server`]) | the socket, `frames`, `raw`, its own `replies` (mpsc, 16) and `subs` (watch) | `control`, the socket | the socket, with the idle timeout |
+//! | `start::replan_when_asked` | `Shared::replan_wanted` | `control` | the notification |
+//! | `feed_watchdog` | the acquisition's heartbeat in `Shared` | systemd (`WATCHDOG=1`) | its timer |
+//! | the runtime's main future | `stop` (watch, from a [`Handle`]), SIGTERM, SIGINT, SIGHUP | `clients_stop` (watch, to every client task), `control` (stop), the sweeps reload | the signals |
 
 pub mod acquire;
 mod bench;
@@ -150,7 +161,7 @@ pub fn run(opts: Options) -> Result<(), DaemonError> {
 }
 
 /// Length: the daemon's wiring, every thread and channel built in one place so who talks to
-/// whom reads top to bottom (a table of them in one `run` is issue 31's to do).
+/// whom reads top to bottom (the module comment tabulates them).
 fn serve<C: Camera + 'static>(
     opts: Options,
     mut bench: Bench<C>,
