@@ -79,6 +79,15 @@ fn worker(b: &Small, threads: usize) -> Worker {
 }
 
 fn masked_worker(b: &Small, threads: usize, mask_runs: Option<Vec<u32>>) -> Worker {
+    setup_worker(b, threads, mask_runs, None)
+}
+
+fn setup_worker(
+    b: &Small,
+    threads: usize,
+    mask_runs: Option<Vec<u32>>,
+    multipath_rate: Option<f64>,
+) -> Worker {
     let stage = Stage::new(Setup {
         estimator: StageEstimator::Ml,
         zero_offset: false,
@@ -94,7 +103,7 @@ fn masked_worker(b: &Small, threads: usize, mask_runs: Option<Vec<u32>>) -> Work
         // The distant-hypothesis test over the dark box's surfaces, as config/sim.toml.
         steady_light_false_alarm: Some(1e-4),
         ambiguity_false_alarm: Some(1e-6),
-        multipath_rate: None,
+        multipath_rate,
         surfaces_m: Some([0.1, 1.0]),
         mask_runs,
         camera_info: None,
@@ -281,4 +290,34 @@ fn a_worker_prepared_for_a_sweep_neither_plans_nor_allocates_when_it_arrives() {
     ahead.process(&moved, true, &mut out).unwrap();
     assert_eq!(ahead.plans_built(), 2);
     assert_eq!(out.delays_ps.last(), Some(&moved.delays[15].0));
+}
+
+/// With the multipath bound on, a worker still allocates nothing after its first sweep,
+/// and every frame carries the bound's counts.
+#[test]
+fn the_multipath_bound_allocates_nothing_in_the_steady_state() {
+    let _turn = alone();
+    let b = small();
+    for threads in [1, 3] {
+        let mut worker = setup_worker(&b, threads, None, Some(1e-3));
+        let mut out = DepthOutput::default();
+        worker.process(&b.raw, true, &mut out).unwrap();
+        for _ in 0..2 {
+            let before = ALLOCS.load(Ordering::Relaxed);
+            worker.process(&b.raw, true, &mut out).unwrap();
+            let n = ALLOCS.load(Ordering::Relaxed) - before;
+            assert_eq!(
+                n, 0,
+                "allocations with the multipath bound on {threads} threads"
+            );
+            let [bounded, resolved] = out.multipath.expect("the bound's counts");
+            let valid = out.validity.iter().filter(|&&v| v == 0).count() as u64;
+            let mixed = out.validity.iter().filter(|&&v| v == 8).count() as u64;
+            let met = bounded + resolved;
+            assert!(
+                met >= valid && met <= valid + mixed,
+                "{bounded} {resolved} {valid}"
+            );
+        }
+    }
 }

@@ -130,15 +130,16 @@ impl Multipath {
     }
 
     /// The pixel's spread about its centroid and that spread's standard deviation (s^2),
-    /// for samples `mm` at fine point `j` with gain `a` and noise `sigma`; None where the
-    /// spread is not measurable there.
-    fn spread(&self, mm: &[f64], j: usize, a: f64, sigma: f64) -> Option<(f64, f64)> {
+    /// for samples `m` less `mu` at fine point `j` with gain `a` and noise `sigma`; None
+    /// where the spread is not measurable there. Allocates nothing (the depth stage's
+    /// workers run it per pixel).
+    fn spread(&self, m: &[f64], mu: f64, j: usize, a: f64, sigma: f64) -> Option<(f64, f64)> {
         let r = self.r[j];
         if !(r > 0.0 && a > 0.0) {
             return None;
         }
         let e = &self.e2[j * self.m..(j + 1) * self.m];
-        let dot: f64 = mm.iter().zip(e).map(|(x, e)| x * e).sum();
+        let dot: f64 = m.iter().zip(e).map(|(x, e)| (x - mu) * e).sum();
         Some((2.0 * dot / (a * r), 2.0 * sigma / (a * r)))
     }
 }
@@ -198,8 +199,7 @@ impl MlPlan {
             Offset::Free => m.iter().sum::<f64>() / m.len() as f64,
             Offset::Zero => 0.0,
         };
-        let mm: Vec<f64> = m.iter().map(|v| v - mu).collect();
-        let Some((beta, sd)) = mp.spread(&mm, j, est.amplitude, s) else {
+        let Some((beta, sd)) = mp.spread(m, mu, j, est.amplitude, s) else {
             return MultipathOutcome::None;
         };
         let beta_max = (beta + mp.z * sd).max(0.0);
