@@ -181,6 +181,8 @@ fn distant(
             }
         }
     }
+    // The multipath bound's outcomes, counted once for the block.
+    let (mut bounded, mut resolved) = (0, 0);
     for j in 0..n {
         if out.validity[k + j] != Validity::Valid as u8 {
             continue;
@@ -201,15 +203,19 @@ fn distant(
             out.path_m[k + j] = f64::NAN;
             out.crlb_m[k + j] = f64::NAN;
         } else {
-            match plan.multipath_bound(samples, sigma.at(p + j), &mut checked) {
+            let outcome = plan.multipath_bound_uncounted(samples, sigma.at(p + j), &mut checked);
+            match outcome {
                 MultipathOutcome::None => {}
                 MultipathOutcome::Uninformative => write(out, k + j, checked),
                 MultipathOutcome::Bounded | MultipathOutcome::Resolved => {
                     out.crlb_m[k + j] = checked.crlb_path_m.unwrap_or(f64::NAN);
+                    bounded += (outcome == MultipathOutcome::Bounded) as usize;
+                    resolved += (outcome == MultipathOutcome::Resolved) as usize;
                 }
             }
         }
     }
+    plan.count_multipath(bounded, resolved);
 }
 
 /// Store pixel k's estimate: path and bound NaN unless valid.

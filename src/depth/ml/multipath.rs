@@ -176,8 +176,32 @@ pub enum MultipathOutcome {
 
 impl MlPlan {
     /// Apply the multipath bound (module comment) to a valid estimate `est` of samples
-    /// `m` with noise `sigma`.
+    /// `m` with noise `sigma`, counting the outcome for [`MlPlan::take_multipath_counts`].
     pub fn multipath_bound(
+        &self,
+        m: &[f64],
+        sigma: Option<f64>,
+        est: &mut PixelEstimate,
+    ) -> MultipathOutcome {
+        let outcome = self.multipath_bound_uncounted(m, sigma, est);
+        self.count_multipath(
+            (outcome == MultipathOutcome::Bounded) as usize,
+            (outcome == MultipathOutcome::Resolved) as usize,
+        );
+        outcome
+    }
+
+    /// Add pixels bounded and resolved to the counts (a block's, tallied by its caller, so
+    /// threads do not contend for the counters per pixel).
+    pub(crate) fn count_multipath(&self, bounded: usize, resolved: usize) {
+        if let (Some(mp), true) = (&self.multipath, bounded + resolved > 0) {
+            mp.counts[0].fetch_add(bounded, Ordering::Relaxed);
+            mp.counts[1].fetch_add(resolved, Ordering::Relaxed);
+        }
+    }
+
+    /// [`MlPlan::multipath_bound`] without counting.
+    pub(crate) fn multipath_bound_uncounted(
         &self,
         m: &[f64],
         sigma: Option<f64>,
@@ -211,9 +235,7 @@ impl MlPlan {
             return MultipathOutcome::Uninformative;
         }
         est.crlb_path_m = Some(bound);
-        let resolved = beta > mp.z * sd;
-        mp.counts[resolved as usize].fetch_add(1, Ordering::Relaxed);
-        if resolved {
+        if beta > mp.z * sd {
             MultipathOutcome::Resolved
         } else {
             MultipathOutcome::Bounded
