@@ -367,12 +367,7 @@ pub fn run(a: Args) -> Result<(), CliError> {
             crate::depth::steady_light::mark(&sum.data, w * h, 0, map, &mut frame.validity, cut);
         }
     }
-    // A pixel the light tests marked has no path or bound, as every invalid one.
-    for i in 0..w * h {
-        if frame.validity[i] != Validity::Valid as u8 {
-            (frame.path_m[i], frame.crlb_m[i]) = (f64::NAN, f64::NAN);
-        }
-    }
+    crate::depth::frame::clear_invalid(&frame.validity, &mut frame.path_m, &mut frame.crlb_m);
     let multipath_note = multipath_note(&estimator, a.multipath_rate);
     let seconds = start.elapsed().as_secs_f64();
     progress.tick();

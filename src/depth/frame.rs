@@ -6,6 +6,7 @@
 
 use super::estimate::{PixelEstimate, Validity};
 pub use super::inputs::{Samples, Sigma, NOT_NEEDED};
+pub use super::marks::{clear_invalid, mark_no_light};
 use super::matched_filter::PaperPlan;
 use super::ml::{
     gather_lanes_f32, LaneResults, MlPlan, MultipathOutcome, PixelResults, WideResults, LANES, WIDE,
@@ -181,8 +182,8 @@ fn distant(
             }
         }
     }
-    // The multipath bound's outcomes, counted once for the block.
-    let (mut bounded, mut resolved) = (0, 0);
+    // The multipath bound's outcomes (bounded, resolved), counted once for the block.
+    let mut tally = [0; 2];
     for j in 0..n {
         if out.validity[k + j] != Validity::Valid as u8 {
             continue;
@@ -209,13 +210,12 @@ fn distant(
                 MultipathOutcome::Uninformative => write(out, k + j, checked),
                 MultipathOutcome::Bounded | MultipathOutcome::Resolved => {
                     out.crlb_m[k + j] = checked.crlb_path_m.unwrap_or(f64::NAN);
-                    bounded += (outcome == MultipathOutcome::Bounded) as usize;
-                    resolved += (outcome == MultipathOutcome::Resolved) as usize;
+                    tally[(outcome == MultipathOutcome::Resolved) as usize] += 1;
                 }
             }
         }
     }
-    plan.count_multipath(bounded, resolved);
+    plan.count_multipath(tally[0], tally[1]);
 }
 
 /// Store pixel k's estimate: path and bound NaN unless valid.
@@ -468,17 +468,6 @@ impl Estimator {
             }
             work(mine);
         });
-    }
-}
-
-/// Mark the pixels the light test found dark (an infinite sigma from
-/// [`crate::depth::noise::SensorNoise::light_map`]) [`Validity::NoLight`]: no detection
-/// passed them, so they are "no signal" until told why.
-pub fn mark_no_light(sigma: &[f64], validity: &mut [u8]) {
-    for (v, s) in validity.iter_mut().zip(sigma) {
-        if *s == f64::INFINITY {
-            *v = Validity::NoLight as u8;
-        }
     }
 }
 

@@ -11,6 +11,7 @@ pub mod frame;
 pub mod geometry;
 pub mod inputs;
 pub mod intrinsics;
+pub mod marks;
 pub mod matched_filter;
 pub mod ml;
 pub mod model_curves;

@@ -19,7 +19,7 @@ pub use encode::PayloadPart;
 use crate::acquisition::{BenchTime, RawSweep};
 use crate::depth::frame::NOT_NEEDED;
 use crate::depth::frame::{
-    mark_no_light, DepthFrame, Estimator, OutputSlices, Samples, Scratch, Sigma,
+    clear_invalid, mark_no_light, DepthFrame, Estimator, OutputSlices, Samples, Scratch, Sigma,
 };
 use crate::depth::matched_filter::PaperPlan;
 use crate::depth::ml::{MlParams, MlPlan};
@@ -439,14 +439,7 @@ impl Worker {
                 if steady_cut.is_finite()
                     && steady_light::mark(&raw.sum, n, first, block, o.validity, steady_cut) > 0
                 {
-                    // A pixel the test marked has no path or bound, as every invalid one.
-                    let marked = o
-                        .validity
-                        .iter()
-                        .zip(o.path_m.iter_mut().zip(&mut *o.crlb_m));
-                    for (_, (p, c)) in marked.filter(|(v, _)| **v != Validity::Valid as u8) {
-                        (*p, *c) = (f64::NAN, f64::NAN);
-                    }
+                    clear_invalid(o.validity, o.path_m, o.crlb_m);
                 }
             }
             // With the residual the mask's pixels were estimated; they are still not
