@@ -6,8 +6,6 @@
 //! with the peak inside the window, random gain, AWGN at 40 dB measurement SNR.
 
 use criterion::{criterion_group, criterion_main, Criterion};
-use hw_sim::rng::Rng;
-use hw_sim::units::SPEED_OF_LIGHT;
 use pptof::depth::crlb::crlb_path;
 use pptof::depth::delay_set::{delay_set, Scheme};
 use pptof::depth::frame::{DepthFrame, Estimator, Samples, Scratch, Sigma};
@@ -16,6 +14,8 @@ use pptof::depth::ml::{MlParams, MlPlan};
 use pptof::depth::parametric::{fit, Model};
 use pptof::depth::reference::ReferenceCurve;
 use pptof::depth::{Offset, Validity};
+use pptof_base::rng::Rng;
+use pptof_base::units::SPEED_OF_LIGHT;
 use std::hint::black_box;
 
 const W: usize = 640;

@@ -14,7 +14,7 @@ const H: usize = 240;
 const M: usize = 16;
 
 fn frame(seq: u32) -> TaggedFrame {
-    let mut rng = hw_sim::rng::Rng::new(seq as u64);
+    let mut rng = pptof_base::rng::Rng::new(seq as u64);
     let mut tap = || 64 + rng.below(3000) as u16;
     let (a, b): (Vec<u16>, Vec<u16>) = (0..W * H).map(|_| (tap(), tap())).unzip();
     TaggedFrame {

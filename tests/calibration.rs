@@ -56,7 +56,7 @@ fn a_plane_sweep_recovers_the_curve_and_the_depth_offset() {
     // The calibrated curve peaks at zero lag by convention; the model's peaks at x_m (the
     // LED and the threshold shift it a little), so the recovered offset is d_o + c x_m.
     let x_m = world.correlation.table(-5e-9, 1e-12, 10_001).peak_lag();
-    let expect = 4.5 + x_m * hw_sim::units::SPEED_OF_LIGHT;
+    let expect = 4.5 + x_m * pptof_base::units::SPEED_OF_LIGHT;
     println!(
         "d_o = {:.4} m, expected {expect:.4} m (scene 4.5 m, model peak at {:.1} ps)",
         cal.depth_offset_m,

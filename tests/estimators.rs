@@ -4,8 +4,6 @@
 mod common;
 
 use common::{lifimax, openvlc};
-use hw_sim::rng::Rng;
-use hw_sim::units::SPEED_OF_LIGHT;
 use pptof::depth::crlb::crlb_tau;
 use pptof::depth::frame::{DepthFrame, Estimator, Samples, Scratch, Sigma};
 use pptof::depth::matched_filter::PaperPlan;
@@ -13,6 +11,8 @@ use pptof::depth::ml::{MlParams, MlPlan};
 use pptof::depth::parametric::{fit, Model};
 use pptof::depth::reference::ReferenceCurve;
 use pptof::depth::{Offset, Validity};
+use pptof_base::rng::Rng;
+use pptof_base::units::SPEED_OF_LIGHT;
 
 /// Profile cost min over a (> 0) and b of |m - a u(tau) - b|^2, straight from the curve.
 fn cost(r: &ReferenceCurve, delays: &[f64], m: &[f64], tau: f64, offset: Offset) -> (f64, f64) {

@@ -11,7 +11,7 @@
 #[path = "../fuzz/bodies.rs"]
 mod bodies;
 
-use hw_sim::rng::Rng;
+use pptof_base::rng::Rng;
 use std::path::{Path, PathBuf};
 
 const CORPUS: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/fuzz/corpus");

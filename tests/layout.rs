@@ -1,6 +1,6 @@
 //! The house rules ARCHITECTURE.md states, checked on the source tree itself: no module
 //! imports one above it in the layer order, no new cycle between the files of a folder,
-//! hw-sim never imports pptof, no source file
+//! hw-sim never imports pptof, only the named modules reach the simulator, no source file
 //! grows past 600 lines without saying why at its top, every relative link in the docs
 //! resolves inside the repository, and the systemd unit's documentation is installed by the
 //! README's install steps.
@@ -443,7 +443,10 @@ fn hw_sim_never_imports_pptof() {
     for manifest in ["Cargo.toml", "royale/Cargo.toml"] {
         let text = std::fs::read_to_string(sim.join(manifest)).unwrap();
         assert!(
-            !text.lines().any(|l| l.trim_start().starts_with("pptof")),
+            !text.lines().any(|l| {
+                let t = l.trim_start();
+                t.starts_with("pptof ") || t.starts_with("pptof=")
+            }),
             "hw-sim/{manifest} depends on pptof"
         );
     }
@@ -458,6 +461,130 @@ fn hw_sim_never_imports_pptof() {
             f.display()
         );
     }
+}
+
+/// The modules of pptof that may reach the simulator (`hw_sim::`) outside their tests,
+/// each with its reason; a module is named as `module_of_file` names it, and an entry
+/// ending in `::*` covers the modules below it too. Everything else stands on `pptof_base` and its own code,
+/// so a lab PC's path (drivers, acquisition, the estimator, the stage, the daemon's
+/// service) never runs simulator code by accident.
+const SIM_USERS: &[(&str, &str)] = &[
+    (
+        "cli::*",
+        "the offline tools simulate scenes and read scene files",
+    ),
+    ("study::*", "the paper's studies run on the simulated world"),
+    (
+        "daemon::bench",
+        "the `[sim]` bench: hw-sim's instruments behind the drivers",
+    ),
+    (
+        "daemon::prepare",
+        "the `[sim]` world built from the config's scene",
+    ),
+    (
+        "daemon",
+        "the daemon holds the `[sim]` bench and world it started",
+    ),
+    (
+        "daemon::setup",
+        "the `[sim]` world's own reference; the scene file's geometry",
+    ),
+    (
+        "device::pmd::sim",
+        "the PMD board's link over hw-sim's simulated board",
+    ),
+    (
+        "depth::model_curves",
+        "the lamps' reference curves from the forward model",
+    ),
+    (
+        "depth::placement",
+        "the bench's geometry is written as a scene file",
+    ),
+    (
+        "depth::intrinsics",
+        "the camera's intrinsics from a scene file",
+    ),
+    (
+        "stage::setup",
+        "a setup's bench geometry is a scene file's text",
+    ),
+];
+
+/// The lines of `text` outside comments and unit-test modules that name `hw_sim::`.
+fn sim_lines(text: &str) -> Vec<usize> {
+    let lines: Vec<&str> = text.lines().collect();
+    let end = (0..lines.len())
+        .find(|&i| {
+            lines[i].trim() == "#[cfg(test)]"
+                && lines
+                    .get(i + 1)
+                    .is_some_and(|l| l.trim_start().starts_with("mod "))
+        })
+        .unwrap_or(lines.len());
+    (0..end)
+        .filter(|&i| {
+            let code = lines[i].split("//").next().unwrap_or("");
+            code.contains("hw_sim::")
+        })
+        .map(|i| i + 1)
+        .collect()
+}
+
+#[test]
+fn only_the_named_modules_reach_the_simulator() {
+    let src = root().join("src");
+    let mut strays = Vec::new();
+    let mut used = BTreeSet::new();
+    for f in rust_files(&src) {
+        let rel = f.strip_prefix(&src).unwrap();
+        if rel.starts_with("bin") || rel.file_name().is_some_and(|n| n == "tests.rs") {
+            continue;
+        }
+        let module = module_of_file(rel).join("::");
+        let text = std::fs::read_to_string(&f).unwrap();
+        let lines = sim_lines(&text);
+        if lines.is_empty() {
+            continue;
+        }
+        let allowed = SIM_USERS.iter().find(|(m, _)| match m.strip_suffix("::*") {
+            Some(folder) => module == folder || module.starts_with(&format!("{folder}::")),
+            None => module == *m,
+        });
+        match allowed {
+            Some((m, _)) => {
+                used.insert(*m);
+            }
+            None => strays.push(format!("{}:{lines:?}", rel.display())),
+        }
+    }
+    assert!(
+        strays.is_empty(),
+        "modules that name hw_sim:: outside their tests (use pptof_base, or add the module \
+         to SIM_USERS with its reason):\n{}",
+        strays.join("\n")
+    );
+    let stale: Vec<_> = SIM_USERS
+        .iter()
+        .map(|(m, _)| *m)
+        .filter(|m| !used.contains(m))
+        .collect();
+    assert!(
+        stale.is_empty(),
+        "SIM_USERS entries that no longer reach the simulator: {stale:?}"
+    );
+}
+
+/// The simulator check's reader: a comment's and a test module's `hw_sim::` do not count.
+#[test]
+fn the_simulator_check_reads_code_only() {
+    let text = "use pptof_base::rng::Rng;\n\
+                // hw_sim::world is not named here\n\
+                fn f() { hw_sim::world::World::new(); }\n\
+                #[cfg(test)]\n\
+                mod tests {\n    use hw_sim::rng::Rng;\n}\n";
+    assert_eq!(sim_lines(text), vec![3]);
 }
 
 /// Lines past which a source file must say at its top why it is that long.

@@ -2,13 +2,13 @@
 //! off-grid delays, M in {4, 8, 16}, uniform / random / sparse-ruler sets, SNR 20-100 dB,
 //! for both sources' correlation curves.
 
-use hw_sim::rng::Rng;
-use hw_sim::units::SPEED_OF_LIGHT;
 use pptof::depth::crlb::crlb_tau;
 use pptof::depth::delay_set::{delay_set, Scheme};
 use pptof::depth::ml::{MlParams, MlPlan};
 use pptof::depth::reference::ReferenceCurve;
 use pptof::depth::{Offset, Validity};
+use pptof_base::rng::Rng;
+use pptof_base::units::SPEED_OF_LIGHT;
 
 mod common;
 use common::{lifimax, openvlc};

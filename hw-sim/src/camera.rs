@@ -6,7 +6,7 @@
 //! default (W/2, H/2) is the centre of the sensor. The ray of a pixel is
 //! d_c = ((col + 0.5 - cx) p_x / f, (row + 0.5 - cy) p_y / f, 1), normalised.
 
-use crate::geometry::{Ray, Vec3};
+use pptof_base::geometry::{Ray, Vec3};
 
 /// A pinhole camera with a square-grid sensor.
 #[derive(Debug, Clone, PartialEq)]

@@ -10,8 +10,8 @@
 //! the irradiance it puts on a surface facing it is P_T * 8 / (pi Phi^2 d^2) * A_SL; the
 //! scene uses that for the light falling on targets. The received signal adds AWGN (eq. 8).
 
-use crate::rng::Rng;
-use crate::units::SPEED_OF_LIGHT;
+use pptof_base::rng::Rng;
+use pptof_base::units::SPEED_OF_LIGHT;
 
 /// A line-of-sight link: beam divergence, receiver aperture and losses.
 #[derive(Debug, Clone, Copy, PartialEq)]

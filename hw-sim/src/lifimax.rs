@@ -8,9 +8,9 @@
 //! clipped at zero, then low-passed by the LED (eq. 7).
 
 use crate::led::Led;
-use crate::rng::Rng;
 use crate::rrc::rrc;
 use crate::waveform::Waveform;
+use pptof_base::rng::Rng;
 
 /// Parameters of the LiFiMAX source. Defaults: a 50 MHz carrier (Table I) carrying
 /// 16-QAM at 25 MBd with roll-off 0.25, through an infrared LED of about 100 MHz bandwidth.

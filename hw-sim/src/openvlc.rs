@@ -1,8 +1,8 @@
 //! OpenVLC 1.3: Manchester-coded on-off keying through a white LED (paper eqs. 5-7).
 
 use crate::led::Led;
-use crate::rng::Rng;
 use crate::waveform::Waveform;
+use pptof_base::rng::Rng;
 
 /// Parameters of the OpenVLC source. Defaults follow Table I of the paper.
 #[derive(Debug, Clone, PartialEq)]

@@ -16,8 +16,8 @@
 //! clipped to [0, 2^bits - 1]. A tap at full scale is saturated: A - B is then compressed
 //! toward 0 and A + B no longer grows with the light.
 
-use crate::rng::Rng;
 use crate::scene::SensorConfig;
+use pptof_base::rng::Rng;
 
 /// Below this mean, shot noise is drawn from the Poisson law itself.
 pub const POISSON_EXACT_BELOW: f64 = 30.0;
@@ -64,7 +64,8 @@ impl Sensor {
 
     /// Photo-electrons collected over the exposure from `power_w` watts on the pixel.
     pub fn electrons(&self, power_w: f64) -> f64 {
-        let photon_j = crate::units::PLANCK * crate::units::SPEED_OF_LIGHT / self.wavelength_m;
+        let photon_j =
+            pptof_base::units::PLANCK * pptof_base::units::SPEED_OF_LIGHT / self.wavelength_m;
         power_w * self.exposure_s * self.quantum_efficiency / photon_j
     }
 

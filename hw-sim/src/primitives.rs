@@ -3,7 +3,7 @@
 //! Every primitive is a Lambertian reflector of reflectivity rho in [0, 1]. A hit returns the
 //! distance along the ray and the surface normal facing the ray.
 
-use crate::geometry::{Ray, Vec3};
+use pptof_base::geometry::{Ray, Vec3};
 
 /// Rays closer than this to their origin do not hit (self-intersection guard), metres.
 pub const MIN_HIT_DISTANCE: f64 = 1e-9;

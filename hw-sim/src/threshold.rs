@@ -11,8 +11,8 @@
 //! as the list of intervals where the reference is high, with crossing times interpolated
 //! between samples, so that later stages can shift it by any continuous delay.
 
-use crate::rng::Rng;
 use crate::waveform::Waveform;
+use pptof_base::rng::Rng;
 
 /// The RPD chain and the threshold circuit.
 #[derive(Debug, Clone, PartialEq)]

@@ -17,15 +17,15 @@
 use crate::camera::Camera;
 use crate::channel::LosLink;
 use crate::correlation::{Correlation, CorrelationTable};
-use crate::geometry::{Ray, Vec3};
 use crate::pixel::Sensor;
 use crate::primitives::{first_hit, Primitive};
-use crate::rng::Rng;
 use crate::scene::{SceneConfig, SceneError};
 use crate::source::Source;
 use crate::threshold::{rpd_volts_per_unit, Reference, ThresholdCircuit};
-use crate::units::SPEED_OF_LIGHT;
 use crate::waveform::Waveform;
+use pptof_base::geometry::{Ray, Vec3};
+use pptof_base::rng::Rng;
+use pptof_base::units::SPEED_OF_LIGHT;
 
 /// Lag step of the correlation table used to render frames, seconds (the delayer's grid).
 pub const TABLE_STEP_S: f64 = 10e-12;

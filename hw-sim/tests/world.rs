@@ -2,13 +2,13 @@
 //! contract m(s) = a C(s - tau) + b, noise and saturation.
 
 use hw_sim::correlation::{Correlation, CorrelationTable};
-use hw_sim::geometry::Vec3;
 use hw_sim::lifimax::LiFiMax;
 use hw_sim::openvlc::OpenVlc;
 use hw_sim::scene::SceneConfig;
 use hw_sim::threshold::ThresholdCircuit;
-use hw_sim::units::SPEED_OF_LIGHT;
 use hw_sim::world::{Noise, World};
+use pptof_base::geometry::Vec3;
+use pptof_base::units::SPEED_OF_LIGHT;
 use std::path::Path;
 
 const BOEHLER: &str = concat!(

@@ -246,7 +246,7 @@ mod tests {
     use crate::device::pmd::protocol::RawFrame;
 
     fn frame(seq: u32, n: usize, seed: u64) -> TaggedFrame {
-        let mut rng = hw_sim::rng::Rng::new(seed);
+        let mut rng = pptof_base::rng::Rng::new(seed);
         let mut tap = || (rng.uniform() * 4096.0) as u16;
         let (a, b): (Vec<u16>, Vec<u16>) = (0..n).map(|_| (tap(), tap())).unzip();
         TaggedFrame {

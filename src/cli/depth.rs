@@ -516,7 +516,7 @@ fn build(
     distant: Option<(f64, Option<(f64, f64)>)>,
     multipath_rate: Option<f64>,
 ) -> Result<Estimator, CliError> {
-    let c = hw_sim::units::SPEED_OF_LIGHT;
+    let c = pptof_base::units::SPEED_OF_LIGHT;
     let params = MlParams {
         offset,
         false_alarm,

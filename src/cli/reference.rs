@@ -92,7 +92,7 @@ pub fn run(a: Args) -> Result<(), CliError> {
         )));
     }
     let c = Correlation::new(&light, &reference);
-    let data = correlation_rows(&c, grid);
+    let data = correlation_rows(&c.table(grid.0, grid.1, grid.2).values, grid);
     crate::io::npy::write_f64(&a.out, &[grid.2, 2], &data)?;
     eprintln!(
         "pptof: wrote {} rows, lags {:.3} ns to {:.3} ns in {:.0} ps steps, to {}",

@@ -98,7 +98,10 @@ pub fn run(a: Args) -> Result<(), CliError> {
         ))
     })?;
     let grid = super::reference::lag_grid(world.source.default_window(), None)?;
-    let rows = crate::depth::reference::correlation_rows(&world.correlation, grid);
+    let rows = crate::depth::reference::correlation_rows(
+        &world.correlation.table(grid.0, grid.1, grid.2).values,
+        grid,
+    );
     npy::write_f64(&out("reference.npy"), &[grid.2, 2], &rows)?;
     npy::write_f64(&out("truth_path.npy"), &[h, w], &world.pixels.truth_path_m)?;
     npy::write_f64(

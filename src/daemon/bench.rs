@@ -304,7 +304,7 @@ fn check_royale_camera(
         DaemonError::Config(super::config::ConfigError::Invalid(Box::new(
             super::config::Located {
                 path: cfg.origin.clone(),
-                line: hw_sim::scene::locate(&text, table, 0, key),
+                line: pptof_base::toml_lines::locate(&text, table, 0, key),
                 table: table.into(),
                 key: key.into(),
                 value,

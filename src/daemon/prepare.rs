@@ -108,7 +108,7 @@ fn check_group(cfg: &Config) -> Result<(), DaemonError> {
             config::Located {
                 path: cfg.origin.clone(),
                 line: std::fs::read_to_string(&cfg.origin)
-                    .map(|t| hw_sim::scene::locate(&t, "daemon", 0, "socket_group"))
+                    .map(|t| pptof_base::toml_lines::locate(&t, "daemon", 0, "socket_group"))
                     .unwrap_or(0),
                 table: "daemon".into(),
                 key: "socket_group".into(),
@@ -203,7 +203,7 @@ pub(super) fn sim_world(cfg: &Config) -> Result<hw_sim::world::World, DaemonErro
              on the simulated bench: 1 to 12 (a real camera's depth is the config's [sensor] \
              adc_bits)",
             path.display(),
-            hw_sim::scene::locate(&text, "sensor", 0, "adc_bits"),
+            pptof_base::toml_lines::locate(&text, "sensor", 0, "adc_bits"),
             scene.sensor.adc_bits
         )));
     }
@@ -219,7 +219,7 @@ pub(super) fn sim_world(cfg: &Config) -> Result<hw_sim::world::World, DaemonErro
                      pixels a side (docs/pmd-usb-protocol.md); allowed with [camera] backend = \
                      \"sim\": 1 to {max}",
                     path.display(),
-                    hw_sim::scene::locate(&text, "camera", 0, key)
+                    pptof_base::toml_lines::locate(&text, "camera", 0, key)
                 )));
             }
         }

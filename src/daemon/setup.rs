@@ -34,7 +34,7 @@ pub(super) fn stage_setup(
         }
         (None, Some(w)) => {
             let grid = default_lag_grid(w.source.default_window());
-            correlation_rows(&w.correlation, grid)
+            correlation_rows(&w.correlation.table(grid.0, grid.1, grid.2).values, grid)
                 .chunks_exact(2)
                 .map(|c| [c[0], c[1]])
                 .collect()
@@ -158,7 +158,7 @@ pub(super) fn read_mask(
 /// The line of `[sweeps] start` in the config file (0 if it cannot be read).
 pub(super) fn locate_start(cfg: &Config) -> usize {
     std::fs::read_to_string(&cfg.origin)
-        .map(|t| hw_sim::scene::locate(&t, "sweeps", 0, "start"))
+        .map(|t| pptof_base::toml_lines::locate(&t, "sweeps", 0, "start"))
         .unwrap_or(0)
 }
 
@@ -169,7 +169,7 @@ pub(super) fn window_of_interest(cfg: &Config, stage: &Stage) -> Option<(f64, f6
     let [near, far] = cfg.depth.range_m?;
     let p = stage.placement()?;
     let (lo, hi) = p.path_bounds(near, far);
-    let c = hw_sim::units::SPEED_OF_LIGHT;
+    let c = pptof_base::units::SPEED_OF_LIGHT;
     let r = stage.reference();
     let (peak, lobe) = (r.peak_lag(), r.main_lobe_width());
     Some((lo / c + peak - lobe, hi / c + peak + lobe))

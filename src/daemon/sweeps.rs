@@ -27,7 +27,7 @@ use crate::depth::delay_set::{delay_set, DelaySetError, Scheme};
 use crate::depth::planner::{Quantile, DEFAULT_CONFIDENCE};
 use crate::device::delay::DelayPs;
 pub use budget::Budget;
-use hw_sim::scene::locate;
+use pptof_base::toml_lines::locate;
 use serde::Deserialize;
 use std::path::{Path, PathBuf};
 

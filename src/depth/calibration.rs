@@ -15,7 +15,7 @@
 //! at the mean), which fixes d_o = c x_peak.
 
 use super::reference::{ReferenceCurve, ReferenceError};
-use hw_sim::units::SPEED_OF_LIGHT;
+use pptof_base::units::SPEED_OF_LIGHT;
 
 /// Why a calibration failed.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]

@@ -9,7 +9,7 @@
 
 use super::estimate::Offset;
 use super::reference::ReferenceCurve;
-use hw_sim::units::SPEED_OF_LIGHT;
+use pptof_base::units::SPEED_OF_LIGHT;
 
 /// Relative size of det J below which the information is singular (tau not identifiable).
 const SINGULAR: f64 = 1e-12;

@@ -7,7 +7,7 @@
 //! (section IV-B.3) is removed at its root.
 
 use crate::device::delay::{DelayPs, GRID_PS};
-use hw_sim::rng::Rng;
+use pptof_base::rng::Rng;
 
 /// Minimal (optimal) sparse rulers for small M: M marks measuring every distance 0..=L
 /// with the largest possible L. M = 8 is the paper's {0, 1, 2, 11, 15, 18, 21, 23}.

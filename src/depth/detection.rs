@@ -337,7 +337,7 @@ mod tests {
     /// exact), the maximum counted above thresholds set for 1e-2 and 1e-3.
     #[test]
     fn the_tube_formula_predicts_the_false_alarms_of_an_arc() {
-        let mut rng = hw_sim::rng::Rng::new(5);
+        let mut rng = pptof_base::rng::Rng::new(5);
         let (n, length, points) = (15usize, 3.0f64, 600usize);
         for p in [1e-2, 1e-3] {
             let u = known_threshold(p, length, n);

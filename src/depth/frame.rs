@@ -522,7 +522,7 @@ mod tests {
         let est = Estimator::Ml(MlPlan::new(&c, &delays, &MlParams::default()).unwrap());
         let (w, h) = (101, 83);
         let n = w * h;
-        let mut rng = hw_sim::rng::Rng::new(9);
+        let mut rng = pptof_base::rng::Rng::new(9);
         let mut sweep = vec![0f32; 16 * n];
         let mut pixels = Vec::with_capacity(n);
         for p in 0..n {

@@ -12,7 +12,7 @@
 //! ray pointing at the emitter, and non-finite input are flagged, never inf. With E = R it
 //! is d / 2.
 
-use hw_sim::geometry::Vec3;
+use pptof_base::geometry::Vec3;
 
 /// Why a path could not be placed on a ray.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -30,7 +30,7 @@ pub enum GeometryFlag {
 /// Emitter and camera positions, metres.
 ///
 /// ```
-/// use hw_sim::geometry::Vec3;
+/// use pptof_base::geometry::Vec3;
 /// use pptof::depth::geometry::Bistatic;
 ///
 /// // The paper's bench: E = (5, 47.3, 56.3) cm, R = (7, 21.5, 60) cm, a target 25 cm ahead.
@@ -165,7 +165,7 @@ impl PixelRays {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use hw_sim::rng::Rng;
+    use pptof_base::rng::Rng;
 
     /// The slow twin: bisection of f(t) = |R + u t - E| + t - d on [0, d].
     fn direct(b: &Bistatic, d: f64, u: Vec3) -> f64 {

@@ -14,7 +14,7 @@ use super::crlb::crlb_path;
 use super::estimate::{Offset, PixelEstimate, Validity};
 use super::ml::{PlanError, SearchRange};
 use super::reference::ReferenceCurve;
-use hw_sim::units::SPEED_OF_LIGHT;
+use pptof_base::units::SPEED_OF_LIGHT;
 
 /// Precomputed test vectors of eq. 17 for one delay set.
 ///

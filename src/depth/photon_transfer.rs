@@ -156,7 +156,7 @@ pub fn measure(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use hw_sim::rng::Rng;
+    use pptof_base::rng::Rng;
 
     /// Two taps per pixel with shot and read noise, rounded, as hw-sim's pixel draws them
     /// (gain 2.5 e-/DN, read noise 7 e-, black level 40 DN per tap).

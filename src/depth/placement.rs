@@ -6,8 +6,8 @@ use super::frame::{DepthFrame, OutputSlices};
 use super::geometry::{Bistatic, PixelRays, RayTerms};
 use super::intrinsics::CameraInfo;
 use super::Validity;
-use hw_sim::geometry::Vec3;
 use hw_sim::scene::SceneConfig;
+use pptof_base::geometry::Vec3;
 
 /// The bench geometry of one camera.
 #[derive(Debug, Clone)]

@@ -34,7 +34,7 @@ use crate::depth::estimate::Offset;
 use crate::depth::placement::Placement;
 use crate::depth::reference::ReferenceCurve;
 use crate::device::delay::{DelayPs, DEFAULT_MAX_PS, GRID_PS as STEP_PS};
-use hw_sim::units::SPEED_OF_LIGHT;
+use pptof_base::units::SPEED_OF_LIGHT;
 
 /// Most pixels a population weighs: a regular sample of a larger frame, each standing for
 /// its share.

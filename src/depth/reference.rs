@@ -240,11 +240,16 @@ pub fn default_lag_grid(window_s: f64) -> LagGrid {
     centred_lag_grid(window_s, step)
 }
 
-/// Rows of (lag s, C) of a correlation on a lag grid, flattened: the layout of
-/// `reference.npy` and of [`ReferenceCurve::from_rows`].
-pub fn correlation_rows(c: &hw_sim::correlation::Correlation, grid: LagGrid) -> Vec<f64> {
-    let t = c.table(grid.0, grid.1, grid.2);
-    (0..grid.2).flat_map(|i| [t.lag(i), t.values[i]]).collect()
+/// Rows of (lag s, C) of a correlation tabulated on a lag grid (`values[i]` at lag
+/// `grid.0 + i grid.1`), flattened: the layout of `reference.npy` and of
+/// [`ReferenceCurve::from_rows`].
+pub fn correlation_rows(values: &[f64], grid: LagGrid) -> Vec<f64> {
+    debug_assert_eq!(values.len(), grid.2);
+    values
+        .iter()
+        .enumerate()
+        .flat_map(|(i, &v)| [grid.0 + i as f64 * grid.1, v])
+        .collect()
 }
 
 #[cfg(test)]

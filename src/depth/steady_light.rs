@@ -101,7 +101,7 @@ pub fn mark<T: Copy + Into<f64>>(
 mod tests {
     use super::*;
     use crate::depth::noise::SensorNoise;
-    use hw_sim::rng::Rng;
+    use pptof_base::rng::Rng;
 
     /// `n` pixels of M = 16 planes, each plane's A + B drawn from the model's noise about
     /// `light(pixel, plane)` (DN above dark), and their noise levels as the light map

@@ -398,7 +398,7 @@ mod tests {
 
     #[test]
     fn any_bytes_parse_or_fail_without_panic() {
-        let mut rng = hw_sim::rng::Rng::new(2);
+        let mut rng = pptof_base::rng::Rng::new(2);
         let c = Command::ReadDelay;
         for _ in 0..20_000 {
             let n = rng.below(24) as usize;

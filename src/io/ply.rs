@@ -1,7 +1,7 @@
 //! Point clouds for other tools: binary little-endian PLY, metres, in the frame the header's
 //! comment names.
 
-use hw_sim::geometry::Vec3;
+use pptof_base::geometry::Vec3;
 use std::io::Write;
 use std::path::Path;
 

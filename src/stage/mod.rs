@@ -68,7 +68,7 @@ impl Stage {
         let p = self.placement.as_ref()?;
         let [near, far] = self.setup.surfaces_m.unwrap_or([0.0, f64::INFINITY]);
         let (lo, hi) = p.path_bounds(near, far);
-        let c = hw_sim::units::SPEED_OF_LIGHT;
+        let c = pptof_base::units::SPEED_OF_LIGHT;
         Some((lo / c, hi / c))
     }
 

@@ -6,8 +6,8 @@ use crate::depth::delay_set::{delay_set, Scheme};
 use crate::depth::frame::{mark_no_light, DepthFrame, Estimator, Samples, Scratch, Sigma};
 use crate::depth::ml::{MlParams, MlPlan};
 use crate::depth::reference::ReferenceCurve;
-use hw_sim::rng::Rng;
 use hw_sim::world::{Sweep, World};
+use pptof_base::rng::Rng;
 
 pub use crate::depth::model_curves::Source;
 
@@ -70,7 +70,7 @@ pub fn surface_delays(world: &World) -> Option<(f64, f64)> {
         .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &p| {
             (a.min(p), b.max(p))
         });
-    let c = hw_sim::units::SPEED_OF_LIGHT;
+    let c = pptof_base::units::SPEED_OF_LIGHT;
     (lo <= hi).then_some((lo / c, hi / c))
 }
 

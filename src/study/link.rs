@@ -11,7 +11,7 @@ use super::output::{line_plot, num, paper_table, Csv, OutputError, Scale, Series
 use super::Size;
 use hw_sim::channel::LosLink;
 use hw_sim::openvlc::OpenVlc;
-use hw_sim::rng::Rng;
+use pptof_base::rng::Rng;
 use std::path::Path;
 
 /// Columns of `link.csv`.

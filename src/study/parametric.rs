@@ -8,8 +8,8 @@ use super::Size;
 use crate::depth::ml::{MlParams, MlPlan};
 use crate::depth::parametric::{fit, Model};
 use crate::depth::Validity;
-use hw_sim::rng::Rng;
-use hw_sim::units::SPEED_OF_LIGHT;
+use pptof_base::rng::Rng;
+use pptof_base::units::SPEED_OF_LIGHT;
 use std::path::Path;
 
 /// Columns of `parametric.csv`.

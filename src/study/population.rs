@@ -87,8 +87,11 @@ pub fn world_noise(world: &World) -> SensorNoise {
 /// The daemon's reference for a simulated world (its own correlation on the default grid).
 pub fn world_reference(world: &World) -> Result<ReferenceCurve, String> {
     let grid = default_lag_grid(world.source.default_window());
-    ReferenceCurve::from_rows(&correlation_rows(&world.correlation, grid))
-        .map_err(|e| e.to_string())
+    ReferenceCurve::from_rows(&correlation_rows(
+        &world.correlation.table(grid.0, grid.1, grid.2).values,
+        grid,
+    ))
+    .map_err(|e| e.to_string())
 }
 
 /// Plan for `world`'s pixels whose true z-depth is in `near..=far` (m), with `noise` the

@@ -11,8 +11,8 @@ use crate::depth::crlb::crlb_path;
 use crate::depth::matched_filter::PaperPlan;
 use crate::depth::ml::{MlParams, MlPlan};
 use crate::depth::{Offset, Validity};
-use hw_sim::rng::Rng;
-use hw_sim::units::SPEED_OF_LIGHT;
+use pptof_base::rng::Rng;
+use pptof_base::units::SPEED_OF_LIGHT;
 use std::path::Path;
 
 /// Columns of `rmse.csv`.

@@ -12,9 +12,9 @@ use crate::depth::ml::{MlParams, MlPlan};
 use crate::depth::parametric::{fit, Model};
 use crate::depth::reference::ReferenceCurve;
 use crate::depth::{Offset, PixelEstimate};
-use hw_sim::geometry::Vec3;
-use hw_sim::rng::Rng;
-use hw_sim::units::SPEED_OF_LIGHT;
+use pptof_base::geometry::Vec3;
+use pptof_base::rng::Rng;
+use pptof_base::units::SPEED_OF_LIGHT;
 use std::path::Path;
 
 /// Columns of `stability.csv`.

@@ -61,7 +61,10 @@ pub fn write_reference(scene: &str, path: &Path) {
         let cfg = hw_sim::scene::SceneConfig::parse(scene, Path::new("scene.toml")).unwrap();
         let w = hw_sim::world::World::new(cfg).unwrap();
         let grid = pptof::depth::reference::default_lag_grid(w.source.default_window());
-        pptof::depth::reference::correlation_rows(&w.correlation, grid)
+        pptof::depth::reference::correlation_rows(
+            &w.correlation.table(grid.0, grid.1, grid.2).values,
+            grid,
+        )
     });
     pptof::io::npy::write_f64(path, &[rows.len() / 2, 2], rows).unwrap();
 }

@@ -170,7 +170,7 @@ fn an_uncalibrated_bench_calibrates_live_and_serves_depth_within_its_bounds() {
     // The calibrated curve peaks at zero lag, so its d_o is the scene's plus c times the
     // model curve's peak lag.
     let x_m = world.correlation.table(-5e-9, 1e-12, 10_001).peak_lag();
-    let expect = scene_d_o + x_m * hw_sim::units::SPEED_OF_LIGHT;
+    let expect = scene_d_o + x_m * pptof_base::units::SPEED_OF_LIGHT;
     let d_o = line["depth_offset_m"].as_f64().unwrap();
     assert!((d_o - expect).abs() < 0.002, "d_o {d_o} vs {expect}");
     assert!(reference.is_file() && dir.path().join("state/reference.toml").is_file());

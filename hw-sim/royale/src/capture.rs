@@ -51,7 +51,7 @@ pub(crate) fn capture(
         let seed = a.seed ^ seq.wrapping_mul(0x9E37_79B9_7F4A_7C15);
         if LENS_CAPPED.load(Ordering::SeqCst) {
             // No light: each tap its black level, read noise and rounding.
-            let mut rng = hw_sim::rng::Rng::new(seed);
+            let mut rng = pptof_base::rng::Rng::new(seed);
             for (a, b) in ta.iter_mut().zip(tb.iter_mut()) {
                 *a = sensor.read_tap(0.0, &mut rng);
                 *b = sensor.read_tap(0.0, &mut rng);

@@ -2,48 +2,9 @@
 //! the file, the line, the key and what is allowed.
 
 use super::SceneError;
-use crate::geometry::Vec3;
+use pptof_base::geometry::Vec3;
+use pptof_base::toml_lines::locate;
 use std::path::Path;
-
-/// Where a key sits in the source text, for error messages: `table` is the table name,
-/// `index` the occurrence for arrays of tables, `key` the key (empty for the header).
-pub fn locate(text: &str, table: &str, index: usize, key: &str) -> usize {
-    let mut current: Option<(String, usize)> = None;
-    let mut counts = std::collections::HashMap::<String, usize>::new();
-    let mut header_line = 1;
-    for (i, raw) in text.lines().enumerate() {
-        let line = raw.trim();
-        if let Some(name) = line.strip_prefix("[[").and_then(|l| l.split("]]").next()) {
-            let name = name.trim().to_string();
-            let c = counts.entry(name.clone()).or_insert(0);
-            current = Some((name, *c));
-            *c += 1;
-        } else if let Some(name) = line.strip_prefix('[').and_then(|l| l.split(']').next()) {
-            current = Some((name.trim().to_string(), 0));
-        } else if let Some((t, idx)) = &current {
-            if t == table && *idx == index && !key.is_empty() {
-                let k = line
-                    .split('=')
-                    .next()
-                    .unwrap_or("")
-                    .trim()
-                    .trim_matches('"');
-                if k == key && line.contains('=') {
-                    return i + 1;
-                }
-            }
-            continue;
-        } else {
-            continue;
-        }
-        if let Some((t, idx)) = &current {
-            if t == table && *idx == index {
-                header_line = i + 1;
-            }
-        }
-    }
-    header_line
-}
 
 /// Collects range checks against the source text.
 pub(super) struct Checker<'a> {

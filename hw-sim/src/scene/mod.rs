@@ -7,9 +7,9 @@
 //! file, the line, the key and the allowed range. See `docs/scene-format.md`.
 
 use crate::camera::Camera;
-use crate::geometry::Vec3;
 use crate::primitives::{BoehlerStar, BoxShape, Plane, Primitive};
 use checker::Checker;
+use pptof_base::geometry::Vec3;
 use serde::Deserialize;
 use std::path::{Path, PathBuf};
 
@@ -18,7 +18,7 @@ mod checker;
 mod tests;
 mod validate;
 
-pub use checker::locate;
+pub use pptof_base::toml_lines::locate;
 
 /// Why a scene could not be loaded.
 #[derive(Debug, thiserror::Error)]

@@ -8,7 +8,7 @@ pub use depth::{
     AmbiguityTest, DepthSection, EstimatorName, MixedTest, MultipathMode, OffsetMode,
     SteadyLightTest,
 };
-use hw_sim::scene::locate;
+use pptof_base::toml_lines::locate;
 pub use royale::RoyaleSection;
 pub use sensor::{NoiseMode, SensorSection};
 use serde::Deserialize;

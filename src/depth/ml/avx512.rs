@@ -439,7 +439,7 @@ mod tests {
             );
         }
         let c = reference();
-        let mut rng = hw_sim::rng::Rng::new(11);
+        let mut rng = pptof_base::rng::Rng::new(11);
         let (mut valid, mut decided) = (0, 0);
         let cases = [3, 4, 5, 8, 12, 13, 16, 24].map(|m| (m, 9e-9));
         let cases = cases.into_iter().chain([(16, 40e-9), (36, 12e-9)]);

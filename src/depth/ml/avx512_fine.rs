@@ -233,7 +233,7 @@ impl MlPlan {
         sigma: Option<&[f64]>,
         out: &mut PixelResults<LANES8>,
     ) {
-        use hw_sim::units::SPEED_OF_LIGHT;
+        use pptof_base::units::SPEED_OF_LIGHT;
         use w::*;
         let zero = _mm512_setzero_pd();
         let t = simd::hermite_argmax(g0, g1, d0, d1);

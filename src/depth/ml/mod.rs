@@ -42,11 +42,11 @@ use super::estimate::{Offset, PixelEstimate, Validity};
 use super::reference::ReferenceCurve;
 pub use avx2::{gather_lanes_f32, LaneResults, PixelResults, LANES};
 pub use avx512::{WideResults, WIDE};
-use hw_sim::units::SPEED_OF_LIGHT;
 use kernel::{avx2_available, avx512_available, Avx2, Kernel, Portable};
 use math::{hermite, hermite_argmax, hermite_weights, mean, solve};
 pub use multipath::MultipathOutcome;
 pub use params::{MlParams, GAIN_MARGIN};
+use pptof_base::units::SPEED_OF_LIGHT;
 pub(crate) use search_range::SearchRange;
 
 /// Why a plan cannot be made for a delay set and reference.

@@ -32,7 +32,7 @@ use super::MlPlan;
 use crate::depth::detection::{bisect, normal_tail};
 use crate::depth::estimate::{Offset, PixelEstimate, Validity};
 use crate::depth::reference::ReferenceCurve;
-use hw_sim::units::SPEED_OF_LIGHT;
+use pptof_base::units::SPEED_OF_LIGHT;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
 /// The spread's direction and size on the plan's fine grid.

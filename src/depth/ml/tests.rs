@@ -14,7 +14,7 @@ fn the_avx2_kernels_agree_with_the_portable_ones() {
         (-(x / 3e-9).powi(2)).exp() * (1.0 + 0.2 * (x / 2e-9).cos())
     })
     .unwrap();
-    let mut rng = hw_sim::rng::Rng::new(11);
+    let mut rng = pptof_base::rng::Rng::new(11);
     for m in [4, 5, 8, 13, 16] {
         let delays: Vec<f64> = (0..m).map(|i| i as f64 * 9e-9 / m as f64).collect();
         let plan = MlPlan::new(&c, &delays, &MlParams::default()).unwrap();
@@ -45,7 +45,7 @@ fn the_avx2_kernels_agree_with_the_portable_ones() {
 
 /// Samples straddling the detection threshold: pure noise, and peaks whose g / sigma
 /// runs from 0 to about twice the detection threshold (5-6 sigma at 1e-6).
-fn weak_pixel(delays: &[f64], c: &ReferenceCurve, rng: &mut hw_sim::rng::Rng) -> Vec<f64> {
+fn weak_pixel(delays: &[f64], c: &ReferenceCurve, rng: &mut pptof_base::rng::Rng) -> Vec<f64> {
     let tau = -2e-9 + 12e-9 * rng.uniform();
     let a = if rng.uniform() < 0.3 {
         0.0
@@ -85,7 +85,7 @@ fn the_no_signal_shortcut_is_sound_and_changes_no_result() {
     })
     .unwrap();
     let lifi = crate::depth::model_curves::Source::LiFiMax.model().0;
-    let mut rng = hw_sim::rng::Rng::new(23);
+    let mut rng = pptof_base::rng::Rng::new(23);
     let (mut fired, mut pixels) = (0, 0);
     for (name, c) in [("gaussian", &gauss), ("LiFiMAX", &lifi)] {
         for m in [4, 8, 16] {
@@ -257,7 +257,7 @@ fn the_lanes_fix_the_start_as_one_pixel_does() {
     let delays: Vec<f64> = (0..16).map(|i| i as f64 * 10e-9 / 16.0).collect();
     let plan = MlPlan::new(&lifi, &delays, &MlParams::default()).unwrap();
     let kc = plan.coarse_index.len();
-    let mut rng = hw_sim::rng::Rng::new(3);
+    let mut rng = pptof_base::rng::Rng::new(3);
     for _ in 0..200 {
         let cand: [usize; 8] = std::array::from_fn(|_| (rng.uniform() * kc as f64) as usize % kc);
         let x: [f64; 8] = std::array::from_fn(|_| 2.0 * rng.uniform() - 1.0);
@@ -292,7 +292,7 @@ fn the_lanes_fix_the_start_as_one_pixel_does() {
 #[test]
 fn the_closed_form_residual_is_the_summed_one_where_it_is_used() {
     let lifi = crate::depth::model_curves::Source::LiFiMax.model().0;
-    let mut rng = hw_sim::rng::Rng::new(5);
+    let mut rng = pptof_base::rng::Rng::new(5);
     let (mut closed_used, mut summed) = (0, 0);
     for m in [3, 4, 8, 13, 16] {
         let delays: Vec<f64> = (0..m).map(|i| i as f64 * 10e-9 / m as f64).collect();
@@ -375,7 +375,7 @@ fn the_fit_test_flags_two_echoes_and_spares_one() {
     .unwrap();
     let without = MlPlan::new(&c, &delays, &MlParams::default()).unwrap();
     let mut s = vec![0.0; with.scratch_len()];
-    let mut rng = hw_sim::rng::Rng::new(8);
+    let mut rng = pptof_base::rng::Rng::new(8);
     let trials = 4000;
     let (mut single_flagged, mut double_flagged) = (0, 0);
     for _ in 0..trials {

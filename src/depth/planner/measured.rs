@@ -19,7 +19,7 @@ use crate::depth::estimate::Offset;
 use crate::depth::noise::SensorNoise;
 use crate::depth::placement::Placement;
 use crate::depth::reference::ReferenceCurve;
-use hw_sim::units::SPEED_OF_LIGHT;
+use pptof_base::units::SPEED_OF_LIGHT;
 
 /// A measured frame's arrays and how it was taken.
 pub struct Measured<'a> {

@@ -1,7 +1,7 @@
 use super::*;
 use crate::depth::ml::{MlParams, MlPlan};
 use crate::depth::model_curves::Source;
-use hw_sim::rng::Rng;
+use pptof_base::rng::Rng;
 
 /// The LiFiMAX model curve, a 0-10 ns window and the taus whose peaks fall in its middle.
 fn setting() -> (ReferenceCurve, (u32, u32), Vec<f64>) {

@@ -253,7 +253,7 @@ impl FrameAssembler {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use hw_sim::rng::Rng;
+    use pptof_base::rng::Rng;
 
     fn frame(seq: u32, w: usize, h: usize, rng: &mut Rng) -> RawFrame {
         RawFrame {

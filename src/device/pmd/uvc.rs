@@ -119,7 +119,7 @@ mod tests {
             (f.tap_a[0], f.tap_b[0], f.sequence, f.height),
             (0xABC, 0x123, 5, 1)
         );
-        let mut rng = hw_sim::rng::Rng::new(4);
+        let mut rng = pptof_base::rng::Rng::new(4);
         let (w, h) = (640, 240);
         let frame = RawFrame {
             sequence: 9,

@@ -133,7 +133,7 @@ impl MlPlan {
         sigma: Option<&[f64]>,
         out: &mut LaneResults,
     ) {
-        use hw_sim::units::SPEED_OF_LIGHT;
+        use pptof_base::units::SPEED_OF_LIGHT;
         use std::arch::x86_64::*;
         use v::*;
         let zero = _mm256_setzero_pd();

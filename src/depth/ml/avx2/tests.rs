@@ -10,7 +10,7 @@ pub(in crate::depth::ml) fn pixel(
     kind: usize,
     delays: &[f64],
     c: &ReferenceCurve,
-    rng: &mut hw_sim::rng::Rng,
+    rng: &mut pptof_base::rng::Rng,
 ) -> Vec<f64> {
     let u = rng.uniform();
     let (tau, a, noise) = match kind % 8 {
@@ -100,7 +100,7 @@ pub(in crate::depth::ml) fn agrees<const N: usize>(
 #[test]
 fn lanes_agree_with_the_per_pixel_estimator() {
     let c = reference();
-    let mut rng = hw_sim::rng::Rng::new(5);
+    let mut rng = pptof_base::rng::Rng::new(5);
     let (mut fast_lanes, mut mixed) = (0, 0);
     // A 9 ns window (24 coarse candidates) and a 40 ns one (more than 32: the general
     // path of the coarse maximum).

@@ -24,7 +24,7 @@ fn run(
     a: f64,
     seed: u64,
 ) -> Vec<PixelEstimate> {
-    let mut rng = hw_sim::rng::Rng::new(seed);
+    let mut rng = pptof_base::rng::Rng::new(seed);
     let mut work = vec![0.0; plan.scratch_len()];
     (0..2000)
         .map(|_| {

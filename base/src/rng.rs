@@ -1,4 +1,4 @@
-//! Seeded pseudo-random numbers for the simulated world.
+//! Seeded pseudo-random numbers: the simulated world, random delay sets, the tests' noise.
 //!
 //! The simulator must be reproducible across platforms and crate upgrades: a seed in a test
 //! or a study names one exact world. So the generator is written here (xoshiro256++ seeded
