@@ -19,7 +19,7 @@ use pptof::daemon::notify::Notifier;
 use pptof::daemon::{Handle, Options};
 use pptof::depth::Validity;
 use pptof::device::delay::DelayPs;
-use pptof::socket::client::Client;
+use pptof_client::Client;
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
 fn now_ns() -> u64 {
@@ -150,7 +150,7 @@ fn one_raw_sweep(socket: &std::path::Path) -> (pptof::stage::Setup, pptof::acqui
     c.subscribe(&["raw"]).unwrap();
     loop {
         let m = c.next_message(Some(Duration::from_secs(30))).unwrap();
-        if m.kind == pptof::socket::wire::Kind::Raw {
+        if m.kind == pptof_protocol::wire::Kind::Raw {
             return (setup, pptof::io::recording::raw_sweep(&m).unwrap().1);
         }
     }

@@ -69,7 +69,7 @@ pub fn uvc(data: &[u8]) {
 /// What a client sends the daemon: framing, the JSON header (strict: no repeated keys),
 /// the request.
 pub fn request(data: &[u8]) {
-    use pptof::socket::wire;
+    use pptof_protocol::wire;
     let mut r = data;
     while let Ok(Some(m)) = wire::read_message(&mut r, 0) {
         let _ = wire::Request::parse(m.header);

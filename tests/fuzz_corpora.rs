@@ -132,7 +132,7 @@ fn every_fuzz_target_survives_its_corpus_and_its_mutations() {
 /// teach the fuzzer nothing past the first check).
 #[test]
 fn the_seeds_are_inputs_their_parsers_accept() {
-    use pptof::socket::wire;
+    use pptof_protocol::wire;
     for (p, b) in seeds("npy") {
         pptof::io::npy::parse(&b, &p).unwrap();
     }
@@ -158,7 +158,7 @@ fn the_seeds_are_inputs_their_parsers_accept() {
 
 /// The seeds, from the code that writes each format.
 fn write_corpora() {
-    use pptof::socket::wire::{self, ArrayInfo, Kind, Message};
+    use pptof_protocol::wire::{self, ArrayInfo, Kind, Message};
     let root = Path::new(CORPUS);
     let put = |target: &str, name: &str, bytes: &[u8]| {
         let dir = root.join(target);

@@ -36,27 +36,26 @@ fn rust_files(dir: &Path) -> Vec<PathBuf> {
 /// The layer order of ARCHITECTURE.md, lowest first: a module may import its own layer's
 /// module and any module of a lower layer, never one of a higher layer. Modules are named
 /// by their folder under `src/`, or folder::file where a folder's files sit in different
-/// layers (io, socket).
+/// layers (io).
 const LAYERS: &[&[&str]] = &[
     &["io::whole"],
-    &["socket::wire", "io::npy", "io::depth_png", "io::ply"],
+    &["io::npy", "io::depth_png", "io::ply"],
     &["device"],
     &["acquisition"],
     &["depth"],
     &["stage"],
     &["io::recording"],
     &["daemon"],
-    &["socket::client"],
     &["study"],
     &["cli"],
 ];
 
-/// The layer of a module path such as `depth::ml` or `socket::wire` (None: not a module
+/// The layer of a module path such as `depth::ml` or `io::npy` (None: not a module
 /// of the crate, e.g. `crate::Foo`).
 fn layer_of(path: &[&str]) -> Option<(usize, String)> {
     let first = *path.first()?;
     let name = match first {
-        "io" | "socket" => format!("{first}::{}", path.get(1)?),
+        "io" => format!("{first}::{}", path.get(1)?),
         _ => first.to_string(),
     };
     LAYERS
@@ -218,8 +217,8 @@ fn no_module_imports_one_above_it() {
     let mut checked = 0;
     for f in rust_files(&src) {
         let rel = f.strip_prefix(&src).unwrap();
-        // The crate root and the folder roots of io/ and socket/ only declare modules.
-        let roots = ["lib.rs", "io/mod.rs", "socket/mod.rs"].map(Path::new);
+        // The crate root and the folder root of io/ only declare modules.
+        let roots = ["lib.rs", "io/mod.rs"].map(Path::new);
         if rel.starts_with("bin") || roots.contains(&rel) {
             continue;
         }
@@ -270,9 +269,9 @@ fn the_layer_check_finds_an_upward_import() {
     let stage = layer_of(&["stage"]).unwrap().0;
     let daemon = layer_of(&["daemon", "state"]).unwrap().0;
     assert!(daemon > stage);
-    assert_eq!(layer_of(&["socket", "wire"]).unwrap().0, 1);
+    assert_eq!(layer_of(&["io", "npy"]).unwrap().0, 1);
     assert_eq!(layer_of(&["io", "whole"]).unwrap().0, 0);
-    assert!(layer_of(&["socket", "client"]).unwrap().0 > daemon);
+    assert!(layer_of(&["io", "recording"]).unwrap().0 < daemon);
 
     // A planted grouped import in depth: found, on its line, with the nested group's
     // paths; the lower-layer ones in the group pass.

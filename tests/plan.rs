@@ -6,7 +6,7 @@
 use pptof::daemon::config::Config;
 use pptof::daemon::notify::Notifier;
 use pptof::daemon::{Handle, Options};
-use pptof::socket::client::Client;
+use pptof_client::Client;
 use serde_json::Value;
 use std::path::Path;
 use std::time::Duration;

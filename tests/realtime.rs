@@ -8,7 +8,7 @@
 mod bench;
 
 use pptof::daemon::realtime;
-use pptof::socket::client::Client;
+use pptof_client::Client;
 use std::time::Duration;
 
 /// The threads of this process whose names start with `pptof-depth-`, with their kernel

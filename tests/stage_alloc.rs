@@ -96,7 +96,7 @@ fn setup_worker(
         depth_offset_m: b.depth_offset_m,
         threads,
         // The noise model's sigma map and light test are part of the steady state.
-        noise: Some(pptof::depth::noise::SensorNoise::default()),
+        noise: Some(pptof::depth::noise::SensorNoise::default().into()),
         false_alarm: 1e-6,
         modulation_false_alarm: 1e-6,
         mixed_false_alarm: Some(1e-4),
@@ -219,10 +219,11 @@ fn a_worker_allocates_nothing_after_its_first_sweep() {
             parts_buf == buf,
             "header + parts differ from the encoded message"
         );
-        let m = pptof::socket::wire::read_message(&mut &buf[..], pptof::socket::wire::MAX_PAYLOAD)
-            .unwrap()
-            .unwrap();
-        let frame = pptof::socket::client::Frame {
+        let m =
+            pptof_protocol::wire::read_message(&mut &buf[..], pptof_protocol::wire::MAX_PAYLOAD)
+                .unwrap()
+                .unwrap();
+        let frame = pptof_client::Frame {
             header: m.header_as().unwrap(),
             payload: m.payload,
         };

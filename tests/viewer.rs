@@ -284,7 +284,7 @@ fn raw_http(port: u16, head: &str, body: &str) -> (u16, String) {
 /// half-sent request is closed after the 10 s header deadline.
 #[test]
 fn no_other_page_can_drive_the_viewer_and_slow_clients_cannot_lock_it() {
-    use pptof::daemon::state::RunState;
+    use pptof_protocol::status::RunState;
     let dir = tempfile::tempdir().unwrap();
     let daemon = bench::spawn(dir.path(), "");
     let state = || daemon.shared.status().state;

@@ -445,7 +445,7 @@ fn simulated_bench_only(a: &Args) -> bool {
         && a.rules == Path::new("/etc/udev/rules.d/70-pptof.rules")
         && !a.royale;
     defaults
-        && crate::socket::client::Client::connect(&a.socket)
+        && pptof_client::Client::connect(&a.socket)
             .and_then(|mut c| c.status())
             .is_ok_and(|s| s.backend == "sim")
 }
@@ -453,7 +453,7 @@ fn simulated_bench_only(a: &Args) -> bool {
 /// The daemon's own checks: it answers, no fault stands, it is calibrated; then the
 /// verdict.
 fn daemon_checks(mut r: Report, a: &Args) -> Result<(), CliError> {
-    match crate::socket::client::Client::connect(&a.socket).and_then(|mut c| c.status()) {
+    match pptof_client::Client::connect(&a.socket).and_then(|mut c| c.status()) {
         Ok(s) => {
             r.ok(format!(
                 "pptofd {} on {}: backend {}, {:?}, sweep {}, {} depth frames, {} drops (board {}, stage {}, clients {})",

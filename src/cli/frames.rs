@@ -17,9 +17,9 @@ use crate::depth::placement::Placement;
 use crate::depth::Validity;
 use crate::io::npy;
 use crate::io::ply::CloudFrame;
-use crate::socket::client::Frame;
 use crate::stage::{DepthOutput, Setup, Stage, Worker};
 use crate::study::progress::Progress;
+use pptof_client::Frame;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
@@ -211,7 +211,7 @@ struct Outputs {
 
 fn from_frame(f: &Frame) -> Result<Outputs, CliError> {
     let bad =
-        |e: crate::socket::wire::WireError| CliError::Failed(format!("a frame from pptofd: {e}"));
+        |e: pptof_protocol::wire::WireError| CliError::Failed(format!("a frame from pptofd: {e}"));
     let get = |name: &str| -> Result<Vec<f32>, CliError> {
         f.f32s(name)
             .map_err(bad)?
@@ -231,15 +231,14 @@ fn from_frame(f: &Frame) -> Result<Outputs, CliError> {
 
 /// The daemon's placement: its scene, with the camera's own lens where it has one.
 fn placement_of(setup: &Setup) -> Result<Option<Placement>, CliError> {
-    setup
-        .placement()
+    crate::stage::setup::placement(setup)
         .map_err(|e| CliError::Failed(format!("the daemon's scene: {e}")))
 }
 
 /// An error saying what to do when the daemon runs no sweep (so no frame will come).
-fn refuse_idle(c: &mut crate::socket::client::Client) -> Result<(), CliError> {
+fn refuse_idle(c: &mut pptof_client::Client) -> Result<(), CliError> {
     let s = c.status().map_err(failed)?;
-    if s.state != crate::daemon::state::RunState::Idle {
+    if s.state != pptof_protocol::status::RunState::Idle {
         return Ok(());
     }
     Err(CliError::Failed(format!(
@@ -251,8 +250,8 @@ fn refuse_idle(c: &mut crate::socket::client::Client) -> Result<(), CliError> {
 
 /// Why no depth frame came within `t`, from the daemon's state: a bench at fault or a dead
 /// thread says so with the daemon's own words, a running sweep may just be long.
-fn no_frame_why(c: &mut crate::socket::client::Client, t: Duration) -> String {
-    use crate::daemon::state::RunState;
+fn no_frame_why(c: &mut pptof_client::Client, t: Duration) -> String {
+    use pptof_protocol::status::RunState;
     let within = format!("no depth frame from pptofd within {:.1} s", t.as_secs_f64());
     let Ok(s) = c.status() else {
         return format!("{within}, and it did not answer `status` either");
@@ -338,7 +337,7 @@ pub fn grab(a: GrabArgs) -> Result<(), CliError> {
     while set.frames < a.count {
         let f = match c.next_frame(Duration::from_secs_f64(a.timeout)) {
             Ok(f) => f,
-            Err(crate::socket::client::ClientError::Timeout(t)) => {
+            Err(pptof_client::ClientError::Timeout(t)) => {
                 refuse_idle(&mut c)?;
                 return Err(CliError::Failed(no_frame_why(&mut c, t)));
             }
@@ -443,9 +442,9 @@ pub fn record(a: RecordArgs) -> Result<(), CliError> {
 /// Subscribe to raw sweeps and hand `a.count` of them to `keep` (with their index from 0),
 /// with progress on stderr and the daemon's events said there too.
 fn each_raw(
-    c: &mut crate::socket::client::Client,
+    c: &mut pptof_client::Client,
     a: &RecordArgs,
-    mut keep: impl FnMut(&crate::socket::wire::Message, usize) -> Result<(), CliError>,
+    mut keep: impl FnMut(&pptof_protocol::wire::Message, usize) -> Result<(), CliError>,
 ) -> Result<(), CliError> {
     c.subscribe(&["raw"]).map_err(failed)?;
     let timeout = Duration::from_secs_f64(a.timeout);
@@ -454,7 +453,7 @@ fn each_raw(
     while n < a.count {
         let m = c.next_message(Some(timeout)).map_err(failed)?;
         match m.kind {
-            crate::socket::wire::Kind::Raw => {
+            pptof_protocol::wire::Kind::Raw => {
                 keep(&m, n)?;
                 n += 1;
                 progress.tick();
@@ -463,7 +462,7 @@ fn each_raw(
                 }
                 c.recycle(m.payload);
             }
-            crate::socket::wire::Kind::Event => eprintln!("pptof: {}", m.header),
+            pptof_protocol::wire::Kind::Event => eprintln!("pptof: {}", m.header),
             _ => {}
         }
     }

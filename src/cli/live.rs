@@ -2,8 +2,8 @@
 //! load|start|stop`. Each takes `--socket PATH`.
 
 use super::CliError;
-use crate::socket::client::{Client, ClientError};
-use crate::socket::wire::Command;
+use pptof_client::{Client, ClientError};
+use pptof_protocol::wire::Command;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 

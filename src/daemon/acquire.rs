@@ -6,13 +6,14 @@
 //! the status; frames lost to it show up as sequence gaps (board drops).
 
 use super::logging::{clean, now_ms, Repeats};
-use super::state::{panic_message, DaemonThread, FaultKind, RunState, Shared};
+use super::state::{fault_kind, panic_message, DaemonThread, Shared};
 use super::sweeps::Sweep;
 use crate::acquisition::{AcqError, Acquisition, RawSweep, Rolling};
 use crate::device::delay::DelayPs;
 use crate::device::pmd::camera::Camera;
 use crate::device::pmd::driver::BoardError;
 use crossbeam_channel::{Receiver, RecvTimeoutError, Sender};
+use pptof_protocol::status::{FaultKind, RunState};
 use std::sync::atomic::Ordering;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -230,7 +231,7 @@ impl<C: Camera> AcqLoop<C> {
             Err(e) => {
                 t.spare = Some(buf);
                 tracing::warn!(kind = e.kind(), "sweep failed: {e}");
-                self.shared.fault(FaultKind::of(&e), e.to_string());
+                self.shared.fault(fault_kind(&e), e.to_string());
                 match e {
                     AcqError::Board(_) | AcqError::FrameSize { .. } => self.board_ok = false,
                     _ => self.pause(Duration::from_millis(100)),
@@ -275,7 +276,7 @@ impl<C: Camera> AcqLoop<C> {
             Err(AcqError::Interrupted) => {}
             Err(e) => {
                 tracing::warn!(kind = e.kind(), "rolling sweep failed: {e}");
-                self.shared.fault(FaultKind::of(&e), e.to_string());
+                self.shared.fault(fault_kind(&e), e.to_string());
                 match e {
                     AcqError::Board(_) | AcqError::FrameSize { .. } => self.board_ok = false,
                     _ => self.pause(Duration::from_millis(100)),

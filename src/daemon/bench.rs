@@ -37,7 +37,7 @@ pub(super) struct Bench<C: Camera> {
     pub(super) connect: Box<dyn FnMut() -> Result<C, BoardError> + Send>,
     pub(super) threshold_note: String,
     /// The camera's calibrated lens, where it reports one (Royale).
-    pub(super) lens: Option<crate::device::lens::Lens>,
+    pub(super) lens: Option<pptof_base::lens::Lens>,
 }
 
 /// Open the delayer and apply the threshold settings (serial instruments, any backend).

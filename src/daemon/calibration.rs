@@ -19,7 +19,8 @@ use crate::depth::noise::SensorNoise;
 use crate::depth::reference::ReferenceCurve;
 use crate::io::whole::partial_path;
 use crate::stage::{Setup, Stage};
-use serde::{Deserialize, Serialize};
+use pptof_protocol::status::CalibrationStatus;
+use serde::Deserialize;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex, RwLock};
@@ -74,47 +75,6 @@ impl Slot {
     }
 }
 
-/// What the status says of the calibration.
-#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
-pub struct CalibrationStatus {
-    pub calibrated: bool,
-    /// The reference file of the config (absent: the simulated world's own curve).
-    #[serde(default)]
-    pub reference: Option<PathBuf>,
-    /// Rows of the curve in use (0 while uncalibrated).
-    #[serde(default)]
-    pub rows: usize,
-    /// d_o in use, m.
-    #[serde(default)]
-    pub depth_offset_m: f64,
-    /// While uncalibrated: why, and what to do.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub note: Option<String>,
-    /// The noise model behind detection and the CRLB, in words (its values and where they
-    /// came from), as [`noise_summary`] says it.
-    #[serde(default)]
-    pub noise: String,
-    /// `[sensor] file`: where a measured noise model is kept (absent: nowhere).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub noise_file: Option<PathBuf>,
-}
-
-impl CalibrationStatus {
-    /// The curve in use in words: its rows, where it came from and d_o ("1608 rows from
-    /// /var/lib/pptof/reference.npy, d_o 6.0002 m"), as `pptof status` and `doctor` say it.
-    pub fn summary(&self) -> String {
-        format!(
-            "{} rows{}, d_o {:.4} m",
-            self.rows,
-            self.reference.as_ref().map_or(
-                " (the simulated world's own curve)".into(),
-                |p| format!(" from {}", p.display())
-            ),
-            self.depth_offset_m
-        )
-    }
-}
-
 /// Why depth is refused on a daemon without its reference, and what to do about it.
 pub fn uncalibrated_note(path: &Path) -> String {
     format!(
@@ -160,7 +120,10 @@ pub fn status(slot: &Slot) -> CalibrationStatus {
             _ => None,
         },
         noise: noise_summary(
-            current.as_ref().and_then(|c| c.setup.noise.as_ref()),
+            current
+                .as_ref()
+                .and_then(|c| c.setup.noise.map(SensorNoise::from))
+                .as_ref(),
             slot.noise_file.as_deref(),
         ),
         noise_file: slot.noise_file.clone(),
@@ -250,7 +213,7 @@ pub fn take_noise(
         ));
     }
     let mut setup = current.setup.clone();
-    setup.noise = Some(noise);
+    setup.noise = Some(noise.into());
     let stage = match current.stage {
         Some(_) => Some(Arc::new(
             Stage::new(setup.clone()).map_err(|e| ("bad_request", e.to_string()))?,

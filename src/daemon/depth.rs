@@ -4,12 +4,13 @@
 //! reused once no client holds it, so steady state allocates nothing.
 
 use super::acquire::ToStage;
-use super::state::{panic_message, DaemonThread, FaultKind, Shared};
+use super::state::{panic_message, DaemonThread, Shared};
 use crate::acquisition::RawSweep;
 use crate::depth::planner::measured::achieved;
-use crate::socket::wire::Drops;
 use crate::stage::{DepthOutput, Stage, Worker};
 use crossbeam_channel::{Receiver, Sender};
+use pptof_protocol::status::FaultKind;
+use pptof_protocol::wire::Drops;
 use std::sync::atomic::Ordering;
 use std::sync::Arc;
 use tokio::sync::broadcast;

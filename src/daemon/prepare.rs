@@ -30,7 +30,7 @@ pub(super) struct Prepared {
 pub(super) fn prepare(
     cfg: &Config,
     world: Option<&hw_sim::world::World>,
-    lens: Option<&crate::device::lens::Lens>,
+    lens: Option<&pptof_base::lens::Lens>,
     max_ps: u32,
 ) -> Result<Prepared, DaemonError> {
     check_group(cfg)?;

@@ -2,7 +2,7 @@
 //! out (a `status` is answered even then).
 
 use super::server::{error, ok, reply_bytes, Ctx};
-use crate::socket::wire::{self, Command, Kind, Prelude, Request};
+use pptof_protocol::wire::{self, Command, Kind, Prelude, Request};
 use std::sync::atomic::Ordering;
 use std::sync::Arc;
 use tokio::io::{AsyncReadExt, AsyncWriteExt};

@@ -8,9 +8,9 @@ use super::acquire::{Control, Handoff};
 use super::lag;
 use super::refuse::MAX_REFUSING;
 use super::state::Shared;
-use crate::socket::wire::{self, Command, ErrorBody, Event, Kind, Prelude, Reply, Request};
 use crate::stage::{parse_outputs, DepthOutput, Wanted};
 use crossbeam_channel::Sender;
+use pptof_protocol::wire::{self, Command, ErrorBody, Event, Kind, Prelude, Reply, Request};
 use std::sync::atomic::Ordering;
 use std::sync::Arc;
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
@@ -576,12 +576,7 @@ fn handle(ctx: &Ctx, req: Request, subs: &watch::Sender<Sub>) -> Reply {
                 .unwrap_or_else(|(kind, e)| error(id, kind, e))
         }),
         Command::SetNoise { noise, comment } => tokio::task::block_in_place(|| {
-            let noise = crate::depth::noise::SensorNoise {
-                electrons_per_dn: noise.electrons_per_dn,
-                read_noise_e: noise.read_noise_e,
-                dark_offset_dn: noise.dark_offset_dn,
-                quantized: noise.quantized,
-            };
+            let noise = crate::depth::noise::SensorNoise::from(noise);
             super::calibration::take_noise(&shared.calibration, noise, &comment)
                 .map(|r| ok(id, Some(r)))
                 .unwrap_or_else(|(kind, e)| error(id, kind, e))

@@ -16,7 +16,7 @@ use crate::stage::{mask_runs, Setup, Stage, StageEstimator};
 pub(super) fn stage_setup(
     cfg: &Config,
     world: Option<&hw_sim::world::World>,
-    lens: Option<&crate::device::lens::Lens>,
+    lens: Option<&pptof_base::lens::Lens>,
 ) -> Result<Setup, DaemonError> {
     let reference: Vec<[f64; 2]> = match (&cfg.calibration.reference, world) {
         (Some(p), _) if !p.exists() => Vec::new(),
@@ -50,8 +50,8 @@ pub(super) fn stage_setup(
             let size = (parsed.camera.width, parsed.camera.height);
             // A camera's own lens (Royale's) replaces the scene's pinhole.
             let info = match lens {
-                Some(l) => crate::depth::intrinsics::CameraInfo::from_lens(size.0, size.1, l),
-                None => crate::depth::intrinsics::CameraInfo::from_scene(&parsed),
+                Some(l) => pptof_protocol::camera_info::CameraInfo::from_lens(size.0, size.1, l),
+                None => crate::depth::intrinsics::from_scene(&parsed),
             };
             (
                 Some(text),
@@ -78,7 +78,7 @@ pub(super) fn stage_setup(
             _ => scene_d_o,
         },
         threads: cfg.depth.threads,
-        noise: cfg.noise_model,
+        noise: cfg.noise_model.map(Into::into),
         false_alarm: cfg.depth.false_alarm,
         modulation_false_alarm: cfg
             .depth

@@ -5,7 +5,7 @@
 use super::acquire::Control;
 use super::server::{error, ok, Ctx};
 use super::state::RunningPlan;
-use crate::socket::wire::Reply;
+use pptof_protocol::wire::Reply;
 use std::sync::atomic::Ordering;
 use std::sync::Arc;
 

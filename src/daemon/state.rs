@@ -3,7 +3,10 @@
 //! built from them (the `status` command's result, docs/socket-protocol.md).
 
 use super::sweeps::Sweep;
-use serde::{Deserialize, Serialize};
+use pptof_protocol::status::{
+    CalibrationStatus, CounterSnapshot, Fault, FaultKind, LatencySummary, RunState, Status,
+    StatusLatency,
+};
 use std::collections::{BTreeMap, VecDeque};
 use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
@@ -47,40 +50,6 @@ pub struct Counters {
     pub clients_total: AtomicU64,
 }
 
-/// A snapshot of [`Counters`].
-#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
-pub struct CounterSnapshot {
-    pub sweeps: u64,
-    pub frames: u64,
-    pub board_drops: u64,
-    /// Raw frames discarded by `settle_frames = N`.
-    #[serde(default)]
-    pub raw_frames_discarded_settle: u64,
-    /// Raw frames discarded because their exposure began before the acknowledgement.
-    #[serde(default)]
-    pub raw_frames_discarded_late: u64,
-    /// Bench seconds of the completed sweeps (board clock).
-    #[serde(default)]
-    pub bench_seconds: f64,
-    pub stage_drops: u64,
-    pub stage_errors: u64,
-    pub depth_frames: u64,
-    /// Sweeps not estimated: no client subscribed to a depth output.
-    #[serde(default)]
-    pub sweeps_not_estimated: u64,
-    /// Sweeps not estimated because the daemon had no reference curve yet.
-    #[serde(default)]
-    pub sweeps_uncalibrated: u64,
-    /// Target sweeps planned again because their frames fell short of the plan.
-    #[serde(default)]
-    pub replans: u64,
-    pub client_drops: u64,
-    pub faults: u64,
-    pub bad_messages: u64,
-    pub clients: usize,
-    pub clients_total: u64,
-}
-
 impl Counters {
     pub fn snapshot(&self) -> CounterSnapshot {
         let g = |a: &AtomicU64| a.load(Ordering::Relaxed);
@@ -103,6 +72,17 @@ impl Counters {
             clients: self.clients.load(Ordering::Relaxed),
             clients_total: g(&self.clients_total),
         }
+    }
+}
+
+/// The fault kind of an acquisition error, as the status reports it.
+pub fn fault_kind(e: &crate::acquisition::AcqError) -> FaultKind {
+    use crate::acquisition::AcqError;
+    match e {
+        AcqError::Delayer(_) => FaultKind::Delayer,
+        AcqError::Board(_) => FaultKind::Board,
+        AcqError::FrameSize { .. } => FaultKind::FrameSize,
+        AcqError::Interrupted => FaultKind::Interrupted,
     }
 }
 
@@ -132,15 +112,6 @@ impl History {
     }
 }
 
-/// Last, median and largest of the recent values of a latency.
-#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
-pub struct LatencySummary {
-    pub count: usize,
-    pub last_ms: Option<f64>,
-    pub median_ms: Option<f64>,
-    pub max_ms: Option<f64>,
-}
-
 /// Recent latencies of each stage.
 #[derive(Debug, Default)]
 pub struct Latencies {
@@ -150,94 +121,6 @@ pub struct Latencies {
     pub estimate: History,
     /// From a sweep's last raw frame to its depth frame written to a client.
     pub delivery: History,
-}
-
-/// What the acquisition is doing.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum RunState {
-    Starting,
-    Idle,
-    Running,
-    /// The bench failed; the acquisition is recovering.
-    Fault,
-    /// A thread of the daemon panicked or ended ([`Live::thread_fault`] says which and why):
-    /// after a panic the acquisition waits for a `sweep start` and the depth stage goes on
-    /// with its next sweep; a thread that ended is gone, and the watchdog is no longer fed,
-    /// so systemd restarts the service.
-    Faulted,
-    Stopping,
-}
-
-/// What failed, on the wire as its snake_case name (`"delayer"`, `"frame_size"`, ...).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum FaultKind {
-    /// The delayer did not answer or refused a delay.
-    Delayer,
-    /// The camera board (or Royale) failed or was lost.
-    Board,
-    /// A frame of the wrong size came from the board.
-    FrameSize,
-    /// A sweep was interrupted (never a fault on its own; kept for the acquisition's
-    /// own error kinds).
-    Interrupted,
-    /// A sweep could not start (its delays outside the window, none planned).
-    Sweep,
-    /// The depth stage failed on a frame.
-    Stage,
-    /// A thread of the daemon panicked (caught; it goes on).
-    Panic,
-    /// A thread of the daemon ended; nothing restarts it.
-    Thread,
-    /// A kind this build does not know (from a newer daemon).
-    #[serde(other)]
-    Other,
-}
-
-impl FaultKind {
-    /// The kind of an acquisition error.
-    pub fn of(e: &crate::acquisition::AcqError) -> FaultKind {
-        use crate::acquisition::AcqError;
-        match e {
-            AcqError::Delayer(_) => FaultKind::Delayer,
-            AcqError::Board(_) => FaultKind::Board,
-            AcqError::FrameSize { .. } => FaultKind::FrameSize,
-            AcqError::Interrupted => FaultKind::Interrupted,
-        }
-    }
-
-    /// The name on the wire and in the log.
-    pub fn as_str(self) -> &'static str {
-        match self {
-            FaultKind::Delayer => "delayer",
-            FaultKind::Board => "board",
-            FaultKind::FrameSize => "frame_size",
-            FaultKind::Interrupted => "interrupted",
-            FaultKind::Sweep => "sweep",
-            FaultKind::Stage => "stage",
-            FaultKind::Panic => "panic",
-            FaultKind::Thread => "thread",
-            FaultKind::Other => "other",
-        }
-    }
-}
-
-impl std::fmt::Display for FaultKind {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(self.as_str())
-    }
-}
-
-/// A fault of the bench, as reported.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct Fault {
-    pub kind: FaultKind,
-    pub message: String,
-    /// Seconds since the daemon started.
-    pub at_s: f64,
-    /// Whether the acquisition recovered (a sweep completed since).
-    pub recovered: bool,
 }
 
 /// The mutable part of the state (behind one short-held lock).
@@ -340,7 +223,7 @@ pub struct Shared {
     /// so the watchdog goes unfed and systemd restarts the service.
     pub thread_ended: AtomicBool,
     /// The camera's intrinsics, when a scene file gives the bench geometry.
-    pub camera_info: Option<crate::depth::intrinsics::CameraInfo>,
+    pub camera_info: Option<pptof_protocol::camera_info::CameraInfo>,
     /// The rings of depth frames and raw sweeps to clients, with their subscribers'
     /// positions (losses counted when they happen).
     pub frame_ring: super::lag::Ring,
@@ -390,7 +273,7 @@ impl Shared {
     }
 
     /// What the status says of the calibration now.
-    pub fn calibration_status(&self) -> super::calibration::CalibrationStatus {
+    pub fn calibration_status(&self) -> CalibrationStatus {
         super::calibration::status(&self.calibration)
     }
 
@@ -488,7 +371,7 @@ impl Shared {
         let l = self.live();
         Status {
             version: env!("CARGO_PKG_VERSION").into(),
-            protocol: crate::socket::wire::VERSION,
+            protocol: pptof_protocol::wire::VERSION,
             backend: self.backend.clone(),
             state: if l.thread_fault.is_some() {
                 RunState::Faulted
@@ -514,76 +397,5 @@ impl Shared {
             calibration: self.calibration_status(),
             sweep_note: l.sweep_note.clone(),
         }
-    }
-}
-
-/// Recent latencies in a status report.
-#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
-pub struct StatusLatency {
-    pub sweep: LatencySummary,
-    pub estimate: LatencySummary,
-    pub delivery: LatencySummary,
-}
-
-/// The daemon's status (the `status` command's result).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct Status {
-    pub version: String,
-    pub protocol: u8,
-    pub backend: String,
-    pub state: RunState,
-    pub sweep: Option<String>,
-    pub sweeps: Vec<String>,
-    pub delays_ps: Vec<u32>,
-    pub exposure_us: u32,
-    pub threshold: String,
-    pub uptime_s: f64,
-    pub counters: CounterSnapshot,
-    pub latency: StatusLatency,
-    pub last_fault: Option<Fault>,
-    /// How the depth threads are scheduled (`[depth] realtime_priority`): "SCHED_FIFO
-    /// priority 10", "ordinary", or "ordinary: real-time priority 10 refused (...)". Empty
-    /// from a daemon that predates it.
-    #[serde(default)]
-    pub depth_scheduling: String,
-    /// The running target sweep's plan (`sweep start` of a `scheme = "target"` sweep).
-    #[serde(default)]
-    pub plan: Option<serde_json::Value>,
-    /// The camera's intrinsics in ROS camera_info form (absent without a scene file).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub camera_info: Option<crate::depth::intrinsics::CameraInfo>,
-    /// Whether depth can be estimated: the reference in use, or why there is none.
-    #[serde(default)]
-    pub calibration: super::calibration::CalibrationStatus,
-    /// Set when the running sweep's first depth frame left almost no pixel valid: how
-    /// many were, why, and what to change (`super::judge`).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub sweep_note: Option<String>,
-}
-
-#[cfg(test)]
-mod tests {
-    use super::FaultKind;
-
-    /// A fault's kind is its snake_case name on the wire, both ways, and a kind this
-    /// build does not know reads as `Other` instead of failing the whole status.
-    #[test]
-    fn fault_kinds_keep_their_wire_names() {
-        for k in [
-            FaultKind::Delayer,
-            FaultKind::Board,
-            FaultKind::FrameSize,
-            FaultKind::Interrupted,
-            FaultKind::Sweep,
-            FaultKind::Stage,
-            FaultKind::Panic,
-            FaultKind::Thread,
-        ] {
-            let json = serde_json::to_string(&k).unwrap();
-            assert_eq!(json, format!("\"{}\"", k.as_str()));
-            assert_eq!(serde_json::from_str::<FaultKind>(&json).unwrap(), k);
-        }
-        let unknown: FaultKind = serde_json::from_str("\"laser\"").unwrap();
-        assert_eq!(unknown, FaultKind::Other);
     }
 }

@@ -70,7 +70,7 @@ pub fn plan(
         crlb: &last.crlb,
         validity: &last.validity,
         amplitude: &last.amplitude,
-        noise: stage.setup.noise.as_ref(),
+        noise: stage.noise.as_ref(),
     };
     let planning = from_frame(stage.reference(), placement, &m, t.range_m)
         .map_err(|e| format!("sweep `{}`: {e}", sweep.name))?;
@@ -95,7 +95,7 @@ pub fn plan(
         ),
         (None, None) => (frame_us, false, None),
     };
-    let saturation_us = match stage.setup.noise.as_ref() {
+    let saturation_us = match stage.noise.as_ref() {
         Some(n) => TapRoom::of(n, camera.tap_full_scale_dn)
             .exposure_us(planning.brightest_tap_dn, frame_us as f64),
         None => f64::NAN,

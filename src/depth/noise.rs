@@ -31,6 +31,29 @@ pub struct SensorNoise {
     pub quantized: bool,
 }
 
+impl From<pptof_protocol::wire::NoiseModel> for SensorNoise {
+    /// The model as a `set_noise` request or a stage's setup carries it.
+    fn from(m: pptof_protocol::wire::NoiseModel) -> SensorNoise {
+        SensorNoise {
+            electrons_per_dn: m.electrons_per_dn,
+            read_noise_e: m.read_noise_e,
+            dark_offset_dn: m.dark_offset_dn,
+            quantized: m.quantized,
+        }
+    }
+}
+
+impl From<SensorNoise> for pptof_protocol::wire::NoiseModel {
+    fn from(n: SensorNoise) -> pptof_protocol::wire::NoiseModel {
+        pptof_protocol::wire::NoiseModel {
+            electrons_per_dn: n.electrons_per_dn,
+            read_noise_e: n.read_noise_e,
+            dark_offset_dn: n.dark_offset_dn,
+            quantized: n.quantized,
+        }
+    }
+}
+
 impl Default for SensorNoise {
     /// The simulated board's sensor: 1 e-/DN, 5 e- read noise, black level 64 DN per tap,
     /// a 12-bit ADC.

@@ -4,10 +4,10 @@
 
 use super::frame::{DepthFrame, OutputSlices};
 use super::geometry::{Bistatic, PixelRays, RayTerms};
-use super::intrinsics::CameraInfo;
 use super::Validity;
 use hw_sim::scene::SceneConfig;
 use pptof_base::geometry::Vec3;
+use pptof_protocol::camera_info::CameraInfo;
 
 /// The bench geometry of one camera.
 #[derive(Debug, Clone)]
@@ -59,7 +59,7 @@ impl Placement {
             terms: directions.iter().map(|&u| geo.ray_terms(u)).collect(),
             forward: directions.iter().map(|&u| u.dot(rays.axes[2])).collect(),
             geo,
-            info: CameraInfo::from_scene(cfg),
+            info: super::intrinsics::from_scene(cfg),
             rays,
             directions,
             depth_offset_m: depth_offset_m.unwrap_or(cfg.scene.depth_offset_m),
@@ -70,7 +70,7 @@ impl Placement {
     /// The same bench seen through a calibrated `lens` instead of the scene's pinhole:
     /// each pixel's observation vector is its undistorted ray, and camera_info carries
     /// the lens (distortion included).
-    pub fn with_lens(mut self, lens: &crate::device::lens::Lens) -> Placement {
+    pub fn with_lens(mut self, lens: &pptof_base::lens::Lens) -> Placement {
         let axes = self.rays.axes;
         self.directions = (0..self.height)
             .flat_map(|r| (0..self.width).map(move |c| (c, r)))
@@ -214,7 +214,7 @@ impl Placement {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::device::lens::Lens;
+    use pptof_base::lens::Lens;
 
     fn scene() -> SceneConfig {
         let text = include_str!("../../config/scenes/lifimax-25cm.toml");

@@ -2,7 +2,6 @@
 //! (pure encode / decode), its transport and its driver logic.
 
 pub mod delay;
-pub mod lens;
 pub mod pmd;
 pub mod prologix;
 pub mod psd;

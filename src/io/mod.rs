@@ -4,7 +4,8 @@
 //! **Imports:** `npy`, `depth_png` and `ply` are formats and import nothing of this crate
 //! but `whole` (files written beside their name and renamed once complete);
 //! `recording` stores the stage's setup and raw sweeps in the socket's wire format, so it
-//! may import `acquisition`, `stage` and `socket::wire`, and nothing above them.
+//! may import `acquisition` and `stage` (and the protocol crate's wire format), and nothing
+//! above them.
 
 pub mod depth_png;
 pub mod npy;

@@ -13,8 +13,8 @@
 
 use crate::acquisition::{BenchTime, RawSweep};
 use crate::device::delay::DelayPs;
-use crate::socket::wire::{self, Kind, Message, RawHeader, WireError};
 use crate::stage::Setup;
+use pptof_protocol::wire::{self, Kind, Message, RawHeader, WireError};
 use std::fs::File;
 use std::io::{BufRead, BufReader, BufWriter, Read, Write};
 use std::path::{Path, PathBuf};
@@ -321,8 +321,9 @@ fn check_setup(s: &Setup) -> Result<(), String> {
             ));
         }
     }
-    if let Some(n) = &s.noise {
-        n.check()
+    if let Some(n) = s.noise {
+        crate::depth::noise::SensorNoise::from(n)
+            .check()
             .map_err(|e| format!("the setup's noise model: {e}"))?;
     }
     if !s.depth_offset_m.is_finite() {

@@ -3,7 +3,7 @@
 //! where that already is the wire's little-endian layout.
 
 use super::{DepthOutput, Wanted};
-use crate::socket::wire::{self, Drops};
+use pptof_protocol::wire::{self, Drops};
 use serde::Serialize;
 
 fn extend_f32(out: &mut Vec<u8>, v: &[f32]) {

@@ -10,9 +10,9 @@ pub mod clock;
 mod encode;
 mod mask;
 pub mod pool;
-mod setup;
+pub mod setup;
 pub use mask::{mask_from_runs, mask_runs};
-pub use setup::{Setup, StageEstimator};
+pub use pptof_protocol::setup::{Setup, StageEstimator};
 
 pub use encode::PayloadPart;
 
@@ -23,13 +23,13 @@ use crate::depth::frame::{
 };
 use crate::depth::matched_filter::PaperPlan;
 use crate::depth::ml::{MlParams, MlPlan};
-use crate::depth::noise::NoiseSource;
+use crate::depth::noise::{NoiseSource, SensorNoise};
 use crate::depth::placement::Placement;
 use crate::depth::reference::ReferenceCurve;
 use crate::depth::steady_light;
 use crate::depth::{Offset, Validity};
 use crate::device::delay::DelayPs;
-use crate::socket::wire::{self, Drops};
+use pptof_protocol::wire::{self, Drops};
 use std::sync::Arc;
 use std::time::Instant;
 
@@ -54,6 +54,8 @@ pub enum StageError {
 #[derive(Debug)]
 pub struct Stage {
     pub setup: Setup,
+    /// The setup's noise model, as the depth code takes it.
+    pub noise: Option<SensorNoise>,
     reference: ReferenceCurve,
     placement: Option<Placement>,
     /// The pixel mask (true: needed), if the setup has one.
@@ -76,7 +78,8 @@ impl Stage {
         let rows: Vec<f64> = setup.reference.iter().flatten().copied().collect();
         let reference =
             ReferenceCurve::from_rows(&rows).map_err(|e| StageError::Reference(e.to_string()))?;
-        let placement = setup.placement().map_err(StageError::Scene)?;
+        let placement = setup::placement(&setup).map_err(StageError::Scene)?;
+        let noise = setup.noise.map(SensorNoise::from);
         let needed = setup.mask_runs.as_deref().map(mask_from_runs);
         if let (Some(m), Some(p)) = (&needed, &placement) {
             if m.len() != p.width * p.height {
@@ -90,6 +93,7 @@ impl Stage {
         }
         Ok(Stage {
             setup,
+            noise,
             reference,
             placement,
             needed,
@@ -274,7 +278,7 @@ impl Worker {
         }
         size_output(out, width * height, self.stage.placement.is_some());
         out.delays_ps.reserve(delays.len());
-        if self.stage.setup.noise.is_some() {
+        if self.stage.noise.is_some() {
             self.sigma.resize(width * height, 0.0);
         }
         Ok(())
@@ -399,7 +403,7 @@ impl Worker {
         // estimated it.
         // The model's sigma from A + B, averaged over the frames of a delay (the fewest
         // any delay had, to err on the safe side), with the light test.
-        let sigma = match &stage.setup.noise {
+        let sigma = match &stage.noise {
             Some(model) if raw.sum.len() == raw.diff.len() => {
                 let frames = raw.sequences.iter().map(Vec::len).min().unwrap_or(1);
                 self.sigma.resize(w * h, 0.0);

@@ -277,7 +277,7 @@ fn a_bad_calibration_is_refused_and_nothing_changes() {
     );
     // A noise model: an impossible one, and one with nowhere to go (no `[sensor] file`).
     let model = |k: f64| Command::SetNoise {
-        noise: pptof::socket::wire::NoiseModel {
+        noise: pptof_protocol::wire::NoiseModel {
             electrons_per_dn: k,
             read_noise_e: 5.0,
             dark_offset_dn: 128.0,
@@ -420,7 +420,7 @@ fn a_bench_measures_its_noise_live_and_its_bounds_hold_with_it() {
     // Taken without a restart, written whole, and the bounds hold with it.
     let measured = pptof::depth::noise::SensorNoise::load(&file).unwrap();
     assert_eq!(measured.electrons_per_dn, k);
-    assert_eq!(c.setup().unwrap().noise, Some(measured));
+    assert_eq!(c.setup().unwrap().noise, Some(measured.into()));
     let s = c.status().unwrap();
     assert!(
         s.calibration.noise.contains("measured (") && s.calibration.noise.contains("noise.toml"),
@@ -442,7 +442,7 @@ fn a_bench_measures_its_noise_live_and_its_bounds_hold_with_it() {
     d.shutdown().unwrap();
     let d = spawn_file(&cfg);
     let mut c = Client::connect(&d.socket).unwrap();
-    assert_eq!(c.setup().unwrap().noise, Some(measured));
+    assert_eq!(c.setup().unwrap().noise, Some(measured.into()));
     drop(c);
     d.shutdown().unwrap();
 }

@@ -150,7 +150,7 @@ fn a_depth_stage_that_falls_behind_drops_and_counts_without_blocking_acquisition
     });
     c.request(Command::Stop, T).unwrap();
     let s = wait_status(&mut c, "stopped", |s| {
-        s.state == pptof::daemon::state::RunState::Idle
+        s.state == pptof_protocol::status::RunState::Idle
     });
     // Once the stage has finished what it holds, every sweep is a frame or a counted drop
     // (a lost sweep would never balance, and the wait would fail).
@@ -181,7 +181,7 @@ fn a_sweep_the_range_leaves_too_few_delays_is_refused_not_started() {
     let d = spawn_file(&cfg);
     let mut c = Client::connect(&d.socket).unwrap();
     wait_status(&mut c, "small-16 running", |s| {
-        s.state == pptof::daemon::state::RunState::Running
+        s.state == pptof_protocol::status::RunState::Running
     });
     let refused = |r: Result<Option<serde_json::Value>, ClientError>| match r {
         Err(ClientError::Refused { kind, message, .. }) => (kind, message),
@@ -229,7 +229,7 @@ fn a_sweep_the_range_leaves_too_few_delays_is_refused_not_started() {
     assert_eq!(kind, "out_of_range");
     let s: Status =
         serde_json::from_value(c.request(Command::Status, T).unwrap().unwrap()).unwrap();
-    assert_eq!(s.state, pptof::daemon::state::RunState::Running);
+    assert_eq!(s.state, pptof_protocol::status::RunState::Running);
     assert_eq!(
         s.sweep.as_deref(),
         Some("small-16"),

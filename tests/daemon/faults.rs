@@ -12,7 +12,7 @@ fn serving(
     std::sync::Arc<std::sync::Mutex<hw_sim::bench::SimBench>>,
     Client,
     Client,
-    pptof::socket::client::Frame,
+    pptof_client::Frame,
 ) {
     let d = spawn(dir, "");
     let sim = d.sim.clone().unwrap();
@@ -125,7 +125,7 @@ fn faults_mid_sweep_are_reported_counted_and_recovered_from() {
             f.kind.as_str() == "delayer" && !f.recovered && s.counters.faults > faults_before + 2
         })
     });
-    assert_eq!(s.state, pptof::daemon::state::RunState::Fault);
+    assert_eq!(s.state, pptof_protocol::status::RunState::Fault);
     sim.lock().unwrap().psd.plug().unwrap();
     wait_status(&mut ctl, "delayer back", |s| {
         s.last_fault.as_ref().is_some_and(|f| f.recovered)
@@ -164,7 +164,7 @@ fn faults_mid_sweep_are_reported_counted_and_recovered_from() {
 /// start` reopens the board and the frames resume.
 #[test]
 fn a_panic_in_the_acquisition_thread_is_a_fault_the_status_names_and_a_start_recovers() {
-    use pptof::daemon::state::RunState;
+    use pptof_protocol::status::RunState;
     let dir = tempfile::tempdir().unwrap();
     let (d, sim, mut ctl, mut frames, _) = serving(dir.path());
     let faults = ctl.status().unwrap().counters.faults;
@@ -222,7 +222,7 @@ fn a_panic_in_the_acquisition_thread_is_a_fault_the_status_names_and_a_start_rec
 /// start alike, naming the scene file's line.
 #[test]
 fn every_documented_scene_width_runs_or_is_refused_cleanly() {
-    use pptof::daemon::state::RunState;
+    use pptof_protocol::status::RunState;
     for width in [1usize, 2, 4] {
         let dir = tempfile::tempdir().unwrap();
         let cfg = bench_files(dir.path(), "");

@@ -65,7 +65,7 @@ fn sweep_stop_in_the_middle_of_a_long_sweep_reaches_idle_within_a_second() {
     let t0 = Instant::now();
     c.request(Command::Stop, T).unwrap();
     let s = wait_status(&mut c, "idle after stop", |s| {
-        s.state == pptof::daemon::state::RunState::Idle
+        s.state == pptof_protocol::status::RunState::Idle
     });
     let took = t0.elapsed();
     assert!(took < Duration::from_secs(1), "idle after {took:?}");

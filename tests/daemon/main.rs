@@ -7,11 +7,11 @@
 
 use pptof::daemon::config::Config;
 use pptof::daemon::notify::Notifier;
-use pptof::daemon::state::Status;
 use pptof::daemon::{Handle, Options};
 use pptof::depth::Validity;
-use pptof::socket::client::{Client, ClientError};
-use pptof::socket::wire::{self, Command, Kind};
+use pptof_client::{Client, ClientError};
+use pptof_protocol::status::Status;
+use pptof_protocol::wire::{self, Command, Kind};
 use std::io::{Read, Write};
 use std::os::unix::net::{UnixDatagram, UnixStream};
 use std::path::Path;
@@ -34,8 +34,8 @@ const T: Duration = Duration::from_secs(20);
 fn wait_status(
     c: &mut Client,
     what: &str,
-    pred: impl Fn(&pptof::daemon::state::Status) -> bool,
-) -> pptof::daemon::state::Status {
+    pred: impl Fn(&pptof_protocol::status::Status) -> bool,
+) -> pptof_protocol::status::Status {
     let t0 = Instant::now();
     loop {
         let s = c.status().unwrap();
@@ -61,7 +61,7 @@ struct Tally {
 }
 
 impl Tally {
-    fn add(&mut self, world: &hw_sim::world::World, f: &pptof::socket::client::Frame, offset: f64) {
+    fn add(&mut self, world: &hw_sim::world::World, f: &pptof_client::Frame, offset: f64) {
         let path = f.f32s("path").unwrap().unwrap();
         let crlb = f.f32s("crlb").unwrap().unwrap();
         let v = f.validity().unwrap().unwrap();

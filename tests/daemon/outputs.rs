@@ -103,7 +103,7 @@ fn grab_against_an_idle_daemon_says_so_and_how_to_start_a_sweep() {
     let mut c = Client::connect(&d.socket).unwrap();
     c.request(Command::Stop, T).unwrap();
     wait_status(&mut c, "idle", |s| {
-        s.state == pptof::daemon::state::RunState::Idle
+        s.state == pptof_protocol::status::RunState::Idle
     });
     let t0 = Instant::now();
     let out = std::process::Command::new(env!("CARGO_BIN_EXE_pptof"))

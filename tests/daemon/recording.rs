@@ -45,7 +45,7 @@ fn a_recording_replays_to_the_frames_the_daemon_served() {
         for m in &served {
             let h: wire::FrameHeader = m.header_as().unwrap();
             if h.board_sequences == seqs {
-                let f = pptof::socket::client::Frame {
+                let f = pptof_client::Frame {
                     header: h,
                     payload: m.payload.clone(),
                 };

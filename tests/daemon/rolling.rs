@@ -42,7 +42,7 @@ fn royale_at_45_fps(start: &str) -> (tempfile::TempDir, hw_sim::world::World, Ha
 }
 
 /// |path error| of every valid pixel on a surface, and the frame's count of them.
-fn errors(world: &hw_sim::world::World, f: &pptof::socket::client::Frame) -> Vec<f64> {
+fn errors(world: &hw_sim::world::World, f: &pptof_client::Frame) -> Vec<f64> {
     let path = f.f32s("path").unwrap().unwrap();
     let v = f.validity().unwrap().unwrap();
     (0..path.len())

@@ -23,7 +23,7 @@ fn the_royale_backend_serves_depth_within_its_bounds_and_recovers_from_a_disconn
     // The camera's own lens (Royale's lens parameters, the scene's pinhole here, in f32)
     // is what camera_info reports.
     let scene = hw_sim::scene::SceneConfig::load(&dir.path().join("scene.toml")).unwrap();
-    let pinhole = pptof::depth::intrinsics::CameraInfo::from_scene(&scene);
+    let pinhole = pptof::depth::intrinsics::from_scene(&scene);
     let info = s.camera_info.expect("camera_info");
     // The stage took the lens from the camera (the values alone would not tell: the
     // simulated lens is the scene's pinhole).
@@ -151,7 +151,7 @@ fn grab_and_replay_write_the_camera_s_own_lens_and_their_clouds_reproject_from_i
     let dir = tempfile::tempdir().unwrap();
     let d = spawn_file(&royale_bench_files(dir.path()));
     let scene = hw_sim::scene::SceneConfig::load(&dir.path().join("scene.toml")).unwrap();
-    let pinhole = pptof::depth::intrinsics::CameraInfo::from_scene(&scene);
+    let pinhole = pptof::depth::intrinsics::from_scene(&scene);
     let info = Client::connect(&d.socket)
         .unwrap()
         .status()

@@ -159,7 +159,7 @@ fn sweeps_load_start_and_stop_over_the_socket() {
     wait_status(&mut c, "exposure", |s| s.exposure_us == 2000);
     c.request(Command::Stop, T).unwrap();
     let s = wait_status(&mut c, "stopped", |s| {
-        s.state == pptof::daemon::state::RunState::Idle
+        s.state == pptof_protocol::status::RunState::Idle
     });
     let n = s.counters.sweeps;
     std::thread::sleep(Duration::from_millis(600));
@@ -471,7 +471,7 @@ fn a_client_that_stops_reading_has_its_losses_counted_as_they_happen() {
     assert!(s.counters.depth_frames > s.counters.client_drops);
     c.request(Command::Stop, T).unwrap();
     wait_status(&mut c, "idle", |s| {
-        s.state == pptof::daemon::state::RunState::Idle
+        s.state == pptof_protocol::status::RunState::Idle
     });
     std::thread::sleep(Duration::from_millis(300));
     let counted = c.status().unwrap().counters.client_drops;

@@ -19,7 +19,7 @@ use crate::acquisition::RawSweep;
 use crate::cli::live::{failed, SocketArg};
 use crate::depth::calibration::calibrate;
 use crate::io::recording::raw_sweep;
-use crate::socket::wire::{Command, Kind};
+use pptof_protocol::wire::{Command, Kind};
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
@@ -86,7 +86,7 @@ pub(super) fn sweep_toml(delays: &[f64], frames: usize, exposure_us: u32) -> Str
 /// Start `name` and wait (until `deadline`) for its raw sweep; a sweep of another name (one
 /// cut short by the start) is passed over.
 pub(super) fn run_sweep(
-    c: &mut crate::socket::client::Client,
+    c: &mut pptof_client::Client,
     name: &str,
     deadline: Instant,
     timeout_s: f64,

@@ -21,7 +21,7 @@ use super::noise::Args;
 use crate::cli::live::{failed, SocketArg};
 use crate::cli::CliError;
 use crate::depth::photon_transfer::measure;
-use crate::socket::wire::{Command, NoiseModel};
+use pptof_protocol::wire::{Command, NoiseModel};
 use std::io::BufRead;
 use std::time::{Duration, Instant};
 

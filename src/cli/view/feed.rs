@@ -3,9 +3,9 @@
 //! figures, and reconnecting every second while the daemon is away. The page reads
 //! snapshots of it; the thread never waits on the page.
 
-use crate::depth::intrinsics::CameraInfo;
-use crate::socket::client::{Client, ClientError};
-use crate::socket::wire::FrameHeader;
+use pptof_client::{Client, ClientError};
+use pptof_protocol::camera_info::CameraInfo;
+use pptof_protocol::wire::FrameHeader;
 use std::collections::VecDeque;
 use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
@@ -157,10 +157,7 @@ fn follow(socket: &std::path::Path, feed: &Mutex<Feed>) -> ClientError {
 }
 
 /// A frame's arrays, and its valid pixels as points.
-fn unpack(
-    frame: &crate::socket::client::Frame,
-    info: Option<&CameraInfo>,
-) -> Result<Latest, ClientError> {
+fn unpack(frame: &pptof_client::Frame, info: Option<&CameraInfo>) -> Result<Latest, ClientError> {
     let n = frame.header.width * frame.header.height;
     let get = |name: &str| -> Result<Vec<f32>, ClientError> {
         Ok(frame.f32s(name)?.unwrap_or_else(|| vec![f32::NAN; n]))

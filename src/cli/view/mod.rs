@@ -283,21 +283,21 @@ async fn start(State(app): State<App>, req: Request) -> Response {
     };
     command(
         app,
-        crate::socket::wire::Command::Start { sweep: body.sweep },
+        pptof_protocol::wire::Command::Start { sweep: body.sweep },
     )
     .await
 }
 
 async fn stop(State(app): State<App>) -> Response {
-    command(app, crate::socket::wire::Command::Stop).await
+    command(app, pptof_protocol::wire::Command::Stop).await
 }
 
 /// A command through a connection of its own; the daemon's refusal is passed on as 400
 /// with its message, an unreachable daemon as 502.
-async fn command(app: App, cmd: crate::socket::wire::Command) -> Response {
+async fn command(app: App, cmd: pptof_protocol::wire::Command) -> Response {
     let socket = app.socket.clone();
     let r = tokio::task::spawn_blocking(move || {
-        let mut c = crate::socket::client::Client::connect(&socket)?;
+        let mut c = pptof_client::Client::connect(&socket)?;
         c.request(cmd, Duration::from_secs(5))
     })
     .await;

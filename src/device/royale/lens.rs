@@ -5,7 +5,7 @@ use super::{abi, RoyaleCamera};
 impl RoyaleCamera {
     /// The camera's calibrated lens (`get_lens_parameters`), or `None` where Royale has
     /// none to give (the scene's pinhole is then used).
-    pub fn lens(&self) -> Option<crate::device::lens::Lens> {
+    pub fn lens(&self) -> Option<pptof_base::lens::Lens> {
         let mut p = std::mem::MaybeUninit::<abi::LensParameters>::zeroed();
         // SAFETY: an open camera handle and a zeroed struct Royale fills; its radial
         // values are read within their count, then freed by Royale's own function.
@@ -23,7 +23,7 @@ impl RoyaleCamera {
                     *r = *v.values.add(k) as f64;
                 }
             }
-            let lens = crate::device::lens::Lens {
+            let lens = pptof_base::lens::Lens {
                 focal_px: (l.focal_length.first as f64, l.focal_length.second as f64),
                 centre_px: (
                     l.principal_point.first as f64,

@@ -1,8 +1,9 @@
-//! A blocking client of `pptofd`'s socket (docs/socket-protocol.md), for the `pptof`
-//! commands and for tests. Messages that arrive while waiting for a reply (frames, events)
+//! pptof-client: a blocking client of `pptofd`'s socket (docs/socket-protocol.md), for the
+//! `pptof` commands, the tests and any Rust program that reads depth frames. It stands on
+//! `pptof-protocol` alone, so a client links neither the daemon nor the estimator. Messages that arrive while waiting for a reply (frames, events)
 //! are kept, in order, for the next read.
 
-use crate::socket::wire::{
+use pptof_protocol::wire::{
     self, Command, Event, FrameHeader, Kind, Message, Reply, Request, WireError,
 };
 use std::collections::VecDeque;
@@ -264,7 +265,7 @@ impl Client {
     }
 
     /// The daemon's status.
-    pub fn status(&mut self) -> Result<crate::daemon::state::Status, ClientError> {
+    pub fn status(&mut self) -> Result<pptof_protocol::status::Status, ClientError> {
         let v = self
             .request(Command::Status, Duration::from_secs(5))?
             .ok_or(ClientError::Closed(" without a status"))?;
@@ -272,7 +273,7 @@ impl Client {
     }
 
     /// The depth stage's setup (reference, geometry), as a recording stores it.
-    pub fn setup(&mut self) -> Result<crate::stage::Setup, ClientError> {
+    pub fn setup(&mut self) -> Result<pptof_protocol::setup::Setup, ClientError> {
         let v = self
             .request(Command::Setup, Duration::from_secs(5))?
             .ok_or(ClientError::Closed(" without a setup"))?;
