@@ -318,13 +318,10 @@ fn the_layer_check_finds_an_upward_import() {
     );
 }
 
-/// Cycles between the files of one folder that the daemon's rewiring (issue 31) is to
-/// break: each a set of sibling modules that import one another. The check below fails
-/// on any other cycle, and on one of these once it is gone (so the list stays true).
-const KNOWN_CYCLES: &[&[&str]] = &[
-    &["cli::calibrate::noise", "cli::calibrate::noise_live"],
-    &["daemon::refuse", "daemon::server", "daemon::start"],
-];
+/// Cycles between the files of one folder known and waiting to be broken: each a set of
+/// sibling modules that import one another (none today). The check below fails on any
+/// other cycle, and on one of these once it is gone (so the list stays true).
+const KNOWN_CYCLES: &[&[&str]] = &[];
 
 /// The cycles among sibling modules of `files` (module path, text), each as its sorted
 /// module names: an import of a sibling is any path a file names (`crate_paths`) whose
@@ -483,7 +480,11 @@ const SIM_USERS: &[(&str, &str)] = &[
     ),
     (
         "daemon",
-        "the daemon holds the `[sim]` bench and world it started",
+        "a test's `Handle` holds the `[sim]` bench it started",
+    ),
+    (
+        "daemon::wiring",
+        "the daemon runs on the `[sim]` bench and world it opened",
     ),
     (
         "daemon::setup",

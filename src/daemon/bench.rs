@@ -4,7 +4,8 @@
 //! acquisition the daemon's thread will run.
 
 use super::config::{Backend, Config, SettleFrames, ThresholdMode};
-use super::{serve, DaemonError, Options, Ready};
+use super::wiring::{serve, Bench};
+use super::{DaemonError, Options, Ready};
 use crate::acquisition::{Acquisition, AcquisitionParams, Settle};
 use crate::device::pmd::camera::Camera;
 use crate::device::pmd::driver::{open_with_backoff, BoardError, PmdBoard};
@@ -29,15 +30,6 @@ fn pulse_settings(cfg: &Config) -> PulseSettings {
             Slope::Positive
         },
     }
-}
-
-/// Instruments opened, before the threads start.
-pub(super) struct Bench<C: Camera> {
-    pub(super) acq: Acquisition<C>,
-    pub(super) connect: Box<dyn FnMut() -> Result<C, BoardError> + Send>,
-    pub(super) threshold_note: String,
-    /// The camera's calibrated lens, where it reports one (Royale).
-    pub(super) lens: Option<pptof_base::lens::Lens>,
 }
 
 /// Open the delayer and apply the threshold settings (serial instruments, any backend).

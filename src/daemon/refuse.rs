@@ -1,12 +1,12 @@
 //! Clients over `max_clients`: answered, never cut, and never a way to lock the operator
 //! out (a `status` is answered even then).
 
-use super::server::{error, ok, reply_bytes, Ctx};
-use pptof_protocol::wire::{self, Command, Kind, Prelude, Request};
+use super::ctx::{error, ok, reply_bytes, Ctx};
+use super::incoming::{read_request, Incoming};
+use pptof_protocol::wire::Command;
 use std::sync::atomic::Ordering;
 use std::sync::Arc;
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
-use tokio::net::unix::OwnedReadHalf;
 use tokio::net::UnixStream;
 
 /// How many refusals may wait at once (`Ctx::refusing` counts them).
@@ -31,12 +31,16 @@ pub(super) async fn refuse(stream: UnixStream, ctx: Arc<Ctx>) {
             ),
         )
     };
-    let reply = match tokio::time::timeout(REFUSE_WAIT, read_request(&mut rd)).await {
-        Ok(Ok((id, Ok(req)))) if matches!(req.command, Command::Status) => ok(
+    let read = read_request(&mut rd, None, REFUSE_WAIT);
+    let reply = match tokio::time::timeout(REFUSE_WAIT, read).await {
+        Ok(Ok(Incoming::Request {
+            id,
+            request: Ok(req),
+        })) if matches!(req.command, Command::Status) => ok(
             id,
             Some(serde_json::to_value(ctx.shared.status()).expect("status serialises")),
         ),
-        Ok(Ok((id, _))) => busy(id),
+        Ok(Ok(Incoming::Request { id, .. })) => busy(id),
         _ => busy(0),
     };
     let _ = wr.write_all(&reply_bytes(&reply)).await;
@@ -47,20 +51,4 @@ pub(super) async fn refuse(stream: UnixStream, ctx: Arc<Ctx>) {
     })
     .await;
     ctx.refusing.fetch_sub(1, Ordering::Relaxed);
-}
-
-/// One whole request from `rd`: its id and the request, or why it is not one. Err when
-/// the stream ends or is not a request at all.
-async fn read_request(rd: &mut OwnedReadHalf) -> Result<(u64, Result<Request, String>), ()> {
-    let mut pre = [0u8; wire::PRELUDE_LEN];
-    rd.read_exact(&mut pre).await.map_err(|_| ())?;
-    let p = Prelude::parse(&pre, 0).map_err(|_| ())?;
-    if p.kind != Kind::Request {
-        return Err(());
-    }
-    let mut header = vec![0u8; p.header_len as usize];
-    rd.read_exact(&mut header).await.map_err(|_| ())?;
-    let value = wire::parse_header(&header).map_err(|_| ())?;
-    let id = value.get("id").and_then(|v| v.as_u64()).unwrap_or(0);
-    Ok((id, Request::parse(value).map_err(|e| e.to_string())))
 }

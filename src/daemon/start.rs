@@ -3,7 +3,7 @@
 //! interest, then handed to the acquisition; the reply carries the plan.
 
 use super::acquire::Control;
-use super::server::{error, ok, Ctx};
+use super::ctx::{error, ok, Ctx};
 use super::state::RunningPlan;
 use pptof_protocol::wire::Reply;
 use std::sync::atomic::Ordering;

@@ -92,6 +92,8 @@ pub enum WireError {
     Json(String),
     #[error("array `{name}`: {problem}")]
     Array { name: String, problem: String },
+    #[error("a client sends requests (kind 1), not kind {0}")]
+    NotARequest(u8),
 }
 
 /// Bytes as a reader recognises them: quoted text when every byte is printable ASCII
@@ -116,6 +118,7 @@ impl WireError {
             WireError::TooLarge { .. } => "too_large",
             WireError::Json(_) => "json",
             WireError::Array { .. } => "array",
+            WireError::NotARequest(_) => "not_a_request",
         }
     }
 }
@@ -163,6 +166,16 @@ impl Prelude {
             header_len,
             payload_len,
         })
+    }
+
+    /// A client's prelude: a request (kind 1) without payload. The daemon's sessions and
+    /// its refusals both read a request's frame through this and [`Request::from_header`].
+    pub fn parse_request(b: &[u8; PRELUDE_LEN]) -> Result<Prelude, WireError> {
+        let p = Prelude::parse(b, 0)?;
+        if p.kind != Kind::Request {
+            return Err(WireError::NotARequest(p.kind as u8));
+        }
+        Ok(p)
     }
 
     pub fn to_bytes(self) -> [u8; PRELUDE_LEN] {
@@ -508,6 +521,15 @@ pub struct Request {
 }
 
 impl Request {
+    /// A request's header bytes: its id (0 where it has none, so a refusal can still name
+    /// it) and the request, or why the JSON is not one; Err only where the header is not
+    /// JSON at all.
+    pub fn from_header(bytes: &[u8]) -> Result<(u64, Result<Request, String>), WireError> {
+        let value = parse_header(bytes)?;
+        let id = value.get("id").and_then(|v| v.as_u64()).unwrap_or(0);
+        Ok((id, Request::parse(value)))
+    }
+
     /// Parse a request header strictly: `id`, `cmd` and the command's own fields only.
     pub fn parse(mut v: serde_json::Value) -> Result<Request, String> {
         let obj = v.as_object_mut().ok_or("the header is not a JSON object")?;

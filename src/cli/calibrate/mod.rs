@@ -94,7 +94,8 @@ struct Reference {
 
 pub fn run(a: Args) -> Result<(), CliError> {
     match a.what {
-        Some(What::Noise(n)) => noise::run(n, a.socket),
+        Some(What::Noise(n)) if n.live => noise_live::run(&n, a.socket),
+        Some(What::Noise(n)) => noise::run(n),
         None if a.live => live::run(live::Live {
             plane: a.plane.expect("required by clap"),
             bin_ps: a.bin_ps,

@@ -11,7 +11,8 @@
 //! black level: a real board's sweeps give its 2 x black level).
 //!
 //! `pptof calibrate noise --live` takes both sweeps through the running daemon instead
-//! (see [`super::noise_live`]) and hands the model to it.
+//! (`noise_live`, beside this file, which the command dispatches to) and hands the model
+//! to it.
 
 use crate::cli::CliError;
 use crate::depth::photon_transfer::measure;
@@ -74,10 +75,8 @@ fn intensity(dir: &Path) -> Result<(Vec<f64>, usize, usize), CliError> {
     Ok((a.data, m, h * w))
 }
 
-pub fn run(a: Args, socket: crate::cli::live::SocketArg) -> Result<(), CliError> {
-    if a.live {
-        return super::noise_live::run(&a, socket);
-    }
+/// The model from two sweeps on file (`--dark`, `--flat`); `--live` is `noise_live`'s.
+pub fn run(a: Args) -> Result<(), CliError> {
     let (dark_dir, flat_dir, out) = (
         a.dark.clone().expect("required by clap"),
         a.flat.clone().expect("required by clap"),
