@@ -1,5 +1,5 @@
 //! The fuzz targets' bodies, shared by the `cargo fuzz` targets (fuzz_targets/, nightly,
-//! long runs) and by `tests/fuzz_corpora.rs`, which runs each over its seed corpus in
+//! long runs) and by `tests/it/fuzz_corpora.rs`, which runs each over its seed corpus in
 //! fuzz/corpus/ and a seeded number of mutations in every `cargo test`. Each takes any
 //! bytes: it may reject them, never panic, and what it asserts must hold for every input.
 

@@ -17,7 +17,7 @@ use std::path::Path;
 use std::sync::atomic::{AtomicU32, Ordering};
 use std::time::Duration;
 
-#[path = "bench/mod.rs"]
+#[path = "it/bench.rs"]
 mod bench;
 #[path = "common/counting.rs"]
 mod counting;

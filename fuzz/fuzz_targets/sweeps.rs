@@ -1,5 +1,5 @@
 //! cargo fuzz target `sweeps`: the body in fuzz/bodies.rs (also run over the corpus by
-//! tests/fuzz_corpora.rs).
+//! tests/it/fuzz_corpora.rs).
 #![no_main]
 use libfuzzer_sys::fuzz_target;
 

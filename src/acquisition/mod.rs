@@ -18,6 +18,9 @@
 //! a reply slowed past the next exposure costs that one frame. The bound only errs towards
 //! discarding: a board clock that runs slow, a buffered frame, a late reply all discard,
 //! never keep. [`Settle::Frames`] discards a fixed count after every change instead.
+//!
+//! **Imports:** `device` and the layers below it, and `pptof-base`; nothing of the estimator,
+//! the stage or the daemon (a sweep does not know where it goes).
 
 pub use rolling::Rolling;
 

@@ -3,6 +3,9 @@
 //! Exit codes: 0 success; 2 bad input (arguments, files, scenes), with a message naming
 //! what is wrong and what is allowed; 1 any other failure (a file that cannot be written,
 //! an instrument that refuses, times out or is not there).
+//!
+//! **Imports:** every layer of this crate, `pptof-client` (each live command is a client of the
+//! daemon), and the simulator (`simulate` and the scene-based tools).
 
 mod ambiguity;
 mod board;

@@ -9,6 +9,10 @@
 //!
 //! The wiring, every thread and channel and who may block on what, is the `wiring`
 //! module's, built in one place and tabulated in its module comment.
+//!
+//! **Imports:** `stage`, `io::recording` and the layers below them, `pptof-base` and
+//! `pptof-protocol`; the simulator only for the `[sim]` backend (`bench`, `prepare`, `setup`,
+//! `wiring`). Never the client or the command line.
 
 pub mod acquire;
 mod bench;

@@ -1,5 +1,10 @@
 //! Depth from correlation samples: delay sets, the reference curve, the estimators, the
 //! Cramér–Rao bound and the bistatic geometry (paper sections IV and IV-A).
+//!
+//! **Imports:** `acquisition`, `device` and the layers below them, and `pptof-base` and
+//! `pptof-protocol`'s plain types (camera_info); the simulator only where a scene file's
+//! geometry is read (`placement`, `intrinsics`) and the forward model's curves
+//! (`model_curves`). Nothing here knows a socket or the daemon.
 
 pub mod accuracy;
 pub mod calibration;

@@ -5,6 +5,10 @@
 //! A worker keeps its buffers (the estimator's plan and scratch, the f64 frame, the f32
 //! outputs) from sweep to sweep: after the first sweep of a delay set it allocates nothing.
 //! The geometry (eqs. 20-22) runs only when someone wants `depth`.
+//!
+//! **Imports:** `depth` and the layers below it, `pptof-base`, and `pptof-protocol` (its
+//! `Setup`, and the wire format a frame is encoded into); the simulator only in `setup`
+//! (a setup's bench geometry is a scene file's text).
 
 pub mod clock;
 mod encode;

@@ -1,6 +1,9 @@
 //! `pptof study`: the paper's results reproduced, error against run time, and the extreme
 //! cases. Each study writes CSV tables, PNG plots and a summary.md into its folder, is
 //! seeded, and runs in about a minute by default (`--full`: the paper's sizes).
+//!
+//! **Imports:** the daemon's layer and those below it, `pptof-base`, and the simulator (the
+//! studies run on the simulated world).
 
 pub mod common;
 pub mod link;

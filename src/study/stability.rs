@@ -243,7 +243,7 @@ pub fn run(out: &Path, _size: Size, seed: u64) -> Result<String, OutputError> {
          both taps clipped make A - B = 0, and the tool flags it from A + B); the degenerate cases of eq. 22; a \
          sum of sines with near-equal frequencies. The paper estimator's bound includes its 0.1 ns grid-and-bias \
          floor on this 10 ps grid (docs/depth.md). The saturated flag itself is checked through the frame kernel \
-         in tests/estimators.rs.\n",
+         in tests/it/estimators.rs.\n",
         csv.rows.len(),
         bad,
         if all_ok { "" } else { " (a bug: see the rows with ok = false)" }

@@ -43,7 +43,7 @@ fn an_out_of_range_value_names_its_line_and_range() {
 #[test]
 fn the_depth_threads_ask_for_real_time_priority_10_unless_told() {
     assert_eq!(DepthSection::default().realtime_priority, 10);
-    // The shipped config says so too (and tests/realtime.rs runs 0 and 7).
+    // The shipped config says so too (and tests/it/realtime.rs runs 0 and 7).
     let line = DEFAULT_CONFIG
         .lines()
         .find(|l| l.starts_with("realtime_priority"))

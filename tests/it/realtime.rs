@@ -5,7 +5,7 @@
 //! of its own, since the threads are found by name in the process and another test's
 //! daemon would have the same names.
 
-mod bench;
+use crate::bench;
 
 use pptof::daemon::realtime;
 use pptof_client::Client;

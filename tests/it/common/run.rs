@@ -1,5 +1,4 @@
-//! Running the `pptof` binary from the integration tests, written once (each test crate
-//! that needs it includes this file with `#[path]`).
+//! Running the `pptof` binary from the integration tests, written once.
 
 use std::process::{Command, Output};
 

@@ -1,6 +1,7 @@
 //! The small simulated bench the daemon and acquisition tests run (80 x 30 pixels of the
 //! LiFiMAX Boehler scene, with the same field of view) and an in-process daemon on it.
-//! Shared by several test crates, each of which uses part of it.
+//! Shared by the integration tests' modules and by `tests/royale.rs` (a crate of its own:
+//! it counts allocations), which uses part of it.
 #![allow(dead_code)]
 
 use pptof::daemon::config::Config;

@@ -10,7 +10,7 @@ use pptof::depth::{Offset, Validity};
 use pptof_base::rng::Rng;
 use pptof_base::units::SPEED_OF_LIGHT;
 
-mod common;
+use crate::common;
 use common::{lifimax, openvlc};
 
 struct Stats {

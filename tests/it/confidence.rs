@@ -6,8 +6,7 @@
 use serde_json::Value;
 use std::path::{Path, PathBuf};
 
-#[path = "common/run.rs"]
-mod run;
+use crate::common::run;
 use run::pptof;
 
 const SCENE: &str = concat!(

@@ -7,7 +7,7 @@
 //! With `PPTOF_VIEWER_SCREENSHOT=FILE` the test also saves the page as a PNG (how
 //! docs/images/viewer.png was made).
 
-mod bench;
+use crate::bench;
 
 use serde_json::{json, Value};
 use std::io::{BufRead, BufReader, Read, Write};
@@ -15,8 +15,7 @@ use std::net::TcpStream;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-#[path = "common/webdriver.rs"]
-mod webdriver;
+use crate::common::webdriver;
 use webdriver::{Browser, Kill};
 
 /// The viewer's page state ([`PAGE_STATE`]) once a condition holds.

@@ -1,9 +1,10 @@
 //! The house rules ARCHITECTURE.md states, checked on the source tree itself: no module
 //! imports one above it in the layer order, no new cycle between the files of a folder,
-//! hw-sim never imports pptof, only the named modules reach the simulator, no source file
-//! grows past 600 lines without saying why at its top, every relative link in the docs
-//! resolves inside the repository, and the systemd unit's documentation is installed by the
-//! README's install steps.
+//! hw-sim never imports pptof, only the named modules reach the simulator, every folder
+//! says what it may import, no source file grows past 600 lines (and no function past 150)
+//! without saying why at its top, every relative link in the docs resolves inside the
+//! repository, and the systemd unit's documentation is installed by the README's install
+//! steps.
 //!
 //! Length: the rules share their parsers (the module of a file, the paths it names), so
 //! they stay in one file rather than one per rule.
@@ -585,6 +586,36 @@ fn the_simulator_check_reads_code_only() {
                 #[cfg(test)]\n\
                 mod tests {\n    use hw_sim::rng::Rng;\n}\n";
     assert_eq!(sim_lines(text), vec![3]);
+}
+
+/// Every folder of `src/` says in its module comment what it may import, as
+/// ARCHITECTURE.md promises.
+#[test]
+fn every_folder_says_what_it_may_import() {
+    let src = root().join("src");
+    let mut silent = Vec::new();
+    let mut folders = 0;
+    for e in std::fs::read_dir(&src).unwrap() {
+        let dir = e.unwrap().path();
+        let m = dir.join("mod.rs");
+        if !m.exists() {
+            continue;
+        }
+        folders += 1;
+        let text = std::fs::read_to_string(&m).unwrap();
+        let says = text
+            .lines()
+            .take_while(|l| l.starts_with("//!"))
+            .any(|l| l.contains("**Imports:**"));
+        if !says {
+            silent.push(m.strip_prefix(&src).unwrap().display().to_string());
+        }
+    }
+    assert!(folders >= 8, "only {folders} folders under src/");
+    assert!(
+        silent.is_empty(),
+        "module comments without **Imports:**: {silent:?}"
+    );
 }
 
 /// Lines past which a source file must say at its top why it is that long.

@@ -1,5 +1,9 @@
-//! Reference curves of both sources from the forward model, shared by the tests (the same
+//! What the test modules share: `run` (the `pptof` binary), `webdriver` (a headless
+//! Chromium), and the reference curves of both sources from the forward model (the same
 //! curves the studies use: `pptof::study::common::Source::model`).
+
+pub mod run;
+pub mod webdriver;
 
 use pptof::depth::reference::ReferenceCurve;
 use pptof::study::common::Source;

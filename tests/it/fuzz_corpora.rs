@@ -8,7 +8,7 @@
 //! `PPTOF_WRITE_CORPORA=1 cargo test --release --test fuzz_corpora` writes the seeds anew
 //! from the code that makes them (below); they are committed.
 
-#[path = "../fuzz/bodies.rs"]
+#[path = "../../fuzz/bodies.rs"]
 mod bodies;
 
 use pptof_base::rng::Rng;

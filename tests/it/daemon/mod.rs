@@ -18,10 +18,8 @@ use std::path::Path;
 use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
-#[path = "../bench/mod.rs"]
-mod bench;
-#[path = "../common/run.rs"]
-mod run;
+use crate::bench;
+use crate::common::run;
 use bench::{bench_files, spawn, spawn_file, truth, try_spawn_file, LIFIMAX};
 
 /// A fault injected into the simulated bench.

@@ -4,8 +4,7 @@ use pptof::io::npy;
 use std::path::Path;
 use std::process::{Command, Output};
 
-#[path = "common/run.rs"]
-mod run;
+use crate::common::run;
 use run::pptof;
 
 fn stderr(o: &Output) -> String {

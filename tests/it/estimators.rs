@@ -1,7 +1,7 @@
 //! Every estimator against a slow, obviously-correct twin; the paper estimator's own
 //! signature; parametric fits; extreme and degenerate cases.
 
-mod common;
+use crate::common;
 
 use common::{lifimax, openvlc};
 use pptof::depth::crlb::crlb_tau;

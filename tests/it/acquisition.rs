@@ -19,7 +19,7 @@ use pptof::device::pulsegen::{PulseSettings, Slope, ThresholdGenerator};
 use std::path::Path;
 use std::sync::atomic::Ordering;
 
-mod bench;
+use crate::bench;
 use bench::LIFIMAX;
 
 fn bench(dir: &Path) -> SimBench {

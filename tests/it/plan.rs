@@ -11,8 +11,7 @@ use serde_json::Value;
 use std::path::Path;
 use std::time::Duration;
 
-#[path = "common/run.rs"]
-mod run;
+use crate::common::run;
 
 const SCENE: &str = concat!(
     env!("CARGO_MANIFEST_DIR"),
