@@ -4,7 +4,7 @@
 //! reused once no client holds it, so steady state allocates nothing.
 
 use super::acquire::ToStage;
-use super::state::{panic_message, DaemonThread, Shared};
+use super::state::{panic_message, DaemonThread, Live, Shared};
 use crate::acquisition::RawSweep;
 use crate::depth::planner::measured::achieved;
 use crate::stage::{DepthOutput, Stage, Worker};
@@ -160,7 +160,6 @@ fn work(
         };
         match processed {
             Ok(()) => {
-                shared.thread_recovered(DaemonThread::Depth);
                 let c = &shared.counters;
                 f.sequence = c.depth_frames.fetch_add(1, Ordering::Relaxed);
                 f.timestamp_ns = crate::stage::clock::now_ns();
@@ -170,9 +169,22 @@ fn work(
                     depth_stage: c.stage_drops.load(Ordering::Relaxed),
                     client: 0,
                 };
-                shared.live().latencies.estimate.push(f.estimate_ms);
-                mark_plan(&stage, shared, f);
-                judge_first_frame(shared, f);
+                let status_plan = mark_plan(&stage, shared, f);
+                {
+                    // The frame's one hold of the live state (which the client tasks also
+                    // take): the recovery, the latency, the first frame's note, the plan's
+                    // achieved error.
+                    let mut live = shared.live();
+                    shared.recovered_in(&mut live, DaemonThread::Depth);
+                    live.latencies.estimate.push(f.estimate_ms);
+                    judge_first_frame(&mut live, f);
+                    if let Some((name, achieved)) = status_plan {
+                        let current = live.sweep.as_deref() == Some(name.as_str());
+                        if let Some(p) = live.plan.as_mut().filter(|_| current) {
+                            p["achieved_m"] = serde_json::json!(achieved);
+                        }
+                    }
+                }
                 // No receiver is not an error: nobody is subscribed.
                 shared.frame_ring.send(&c.client_drops, || {
                     let _ = out.send(frame.clone());
@@ -193,8 +205,7 @@ fn work(
 
 /// The first depth frame of each sweep run: a note in the log and the status when it
 /// leaves almost no pixel valid (`super::judge`), cleared when a sweep's first frame does.
-fn judge_first_frame(shared: &Shared, f: &DepthOutput) {
-    let mut live = shared.live();
+fn judge_first_frame(live: &mut Live, f: &DepthOutput) {
     if live.judged_sweep.as_deref() == Some(f.sweep.as_str()) {
         return;
     }
@@ -205,9 +216,9 @@ fn judge_first_frame(shared: &Shared, f: &DepthOutput) {
     }
 }
 
-/// A target sweep's frame carries its plan and the error it achieves by its own bounds
-/// (the status's plan gets the latest); other frames carry neither.
-fn mark_plan(stage: &Stage, shared: &Shared, f: &mut DepthOutput) {
+/// A target sweep's frame carries its plan and the error it achieves by its own bounds;
+/// other frames carry neither. Returns the sweep and the error for the status's plan.
+fn mark_plan(stage: &Stage, shared: &Shared, f: &mut DepthOutput) -> Option<(String, Option<f64>)> {
     let running = shared
         .plan_target
         .lock()
@@ -216,7 +227,7 @@ fn mark_plan(stage: &Stage, shared: &Shared, f: &mut DepthOutput) {
     let Some(run) = running.filter(|r| r.sweep == f.sweep) else {
         f.plan = None;
         f.achieved_m = None;
-        return;
+        return None;
     };
     let (name, target) = (&run.sweep, &run.target);
     f.achieved_m = stage.placement().and_then(|p| {
@@ -244,9 +255,5 @@ fn mark_plan(stage: &Stage, shared: &Shared, f: &mut DepthOutput) {
             shared.replan_wanted.notify_one();
         }
     }
-    let mut l = shared.live();
-    let current = l.sweep.as_deref() == Some(name.as_str());
-    if let Some(p) = l.plan.as_mut().filter(|_| current) {
-        p["achieved_m"] = serde_json::json!(f.achieved_m);
-    }
+    Some((name.clone(), f.achieved_m))
 }

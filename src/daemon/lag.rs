@@ -12,7 +12,9 @@
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, Weak};
 
-/// A ring's senders' count and its subscribers.
+/// A ring's senders' count and its subscribers. The lock is the sender's (the depth thread's
+/// or the acquisition's) and a new subscription's, never a client's per-frame read: a
+/// subscriber's position is atomics ([`LagState`]).
 #[derive(Debug)]
 pub struct Ring {
     capacity: u64,
@@ -22,27 +24,39 @@ pub struct Ring {
 #[derive(Debug, Default)]
 struct RingState {
     sent: u64,
-    subscribers: Vec<Weak<Mutex<LagState>>>,
+    subscribers: Vec<Weak<LagState>>,
 }
 
-/// What a subscriber's task holds: its position, shared with the sender.
+/// What a subscriber's task holds: its position, shared with the sender without a lock
+/// (so a depth thread under `SCHED_FIFO` never waits on a client task).
 #[derive(Debug, Default)]
 pub struct LagState {
     start: u64,
     /// Messages received.
-    received: u64,
+    received: AtomicU64,
     /// Messages it was told (Lagged) it lost.
-    lagged: u64,
-    /// Losses counted in the status so far (by the sender or at a Lagged).
-    counted: u64,
+    lagged: AtomicU64,
+    /// Losses counted in the status so far (by the sender or at a Lagged): only ever
+    /// raised, by `fetch_max`, so each loss is counted once whichever side sees it first.
+    counted: AtomicU64,
 }
 
 impl LagState {
     /// Losses by the time `sent` messages went into a ring of `capacity`: those it was told
     /// of, and those beyond the ring it has not yet been told of.
     fn lost(&self, sent: u64, capacity: u64) -> u64 {
-        let behind = sent.saturating_sub(self.start + self.received + self.lagged);
-        self.lagged + behind.saturating_sub(capacity)
+        let lagged = self.lagged.load(Ordering::Acquire);
+        let received = self.received.load(Ordering::Acquire);
+        let behind = sent.saturating_sub(self.start + received + lagged);
+        lagged + behind.saturating_sub(capacity)
+    }
+
+    /// Raise the count to `lost`, adding to `drops` what was not counted yet.
+    fn count(&self, lost: u64, drops: &AtomicU64) {
+        let before = self.counted.fetch_max(lost, Ordering::AcqRel);
+        if lost > before {
+            drops.fetch_add(lost - before, Ordering::Relaxed);
+        }
     }
 }
 
@@ -66,12 +80,7 @@ impl Ring {
         let sent = s.sent;
         s.subscribers.retain(|w| match w.upgrade() {
             Some(lag) => {
-                let mut l = lag.lock().unwrap_or_else(|p| p.into_inner());
-                let lost = l.lost(sent, self.capacity);
-                if lost > l.counted {
-                    drops.fetch_add(lost - l.counted, Ordering::Relaxed);
-                    l.counted = lost;
-                }
+                lag.count(lag.lost(sent, self.capacity), drops);
                 true
             }
             None => false,
@@ -80,31 +89,27 @@ impl Ring {
 
     /// Subscribe through `subscribe` and register the subscriber; it stays registered while
     /// the returned handle lives.
-    pub fn subscribe<R>(&self, subscribe: impl FnOnce() -> R) -> (R, Arc<Mutex<LagState>>) {
+    pub fn subscribe<R>(&self, subscribe: impl FnOnce() -> R) -> (R, Arc<LagState>) {
         let mut s = self.state();
         let r = subscribe();
-        let lag = Arc::new(Mutex::new(LagState {
+        let lag = Arc::new(LagState {
             start: s.sent,
             ..LagState::default()
-        }));
+        });
         s.subscribers.push(Arc::downgrade(&lag));
         (r, lag)
     }
 }
 
 /// The subscriber received a message.
-pub fn received(lag: &Mutex<LagState>) {
-    lag.lock().unwrap_or_else(|p| p.into_inner()).received += 1;
+pub fn received(lag: &LagState) {
+    lag.received.fetch_add(1, Ordering::AcqRel);
 }
 
 /// The subscriber was told it lost `n`: count in `drops` those the sender did not.
-pub fn lagged(lag: &Mutex<LagState>, n: u64, drops: &AtomicU64) {
-    let mut l = lag.lock().unwrap_or_else(|p| p.into_inner());
-    l.lagged += n;
-    if l.lagged > l.counted {
-        drops.fetch_add(l.lagged - l.counted, Ordering::Relaxed);
-        l.counted = l.lagged;
-    }
+pub fn lagged(lag: &LagState, n: u64, drops: &AtomicU64) {
+    let lagged = lag.lagged.fetch_add(n, Ordering::AcqRel) + n;
+    lag.count(lagged, drops);
 }
 
 #[cfg(test)]

@@ -15,7 +15,7 @@ use super::state::Shared;
 use crate::stage::DepthOutput;
 use pptof_protocol::wire::{self, Event, Kind, Prelude};
 use std::sync::atomic::Ordering;
-use std::sync::{Arc, Mutex};
+use std::sync::Arc;
 use tokio::io::AsyncWriteExt;
 use tokio::net::unix::{OwnedReadHalf, OwnedWriteHalf};
 use tokio::net::UnixStream;
@@ -30,8 +30,8 @@ pub(super) struct Session {
     frames: Option<broadcast::Receiver<Arc<DepthOutput>>>,
     raws: Option<broadcast::Receiver<Arc<Handoff>>>,
     /// This client's positions in the two rings, while it subscribes.
-    frame_lag: Option<Arc<Mutex<lag::LagState>>>,
-    raw_lag: Option<Arc<Mutex<lag::LagState>>>,
+    frame_lag: Option<Arc<lag::LagState>>,
+    raw_lag: Option<Arc<lag::LagState>>,
     /// Frames (depth or raw) this client lost by reading too slowly.
     drops: u64,
     buf: Vec<u8>,

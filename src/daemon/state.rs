@@ -342,10 +342,14 @@ impl Shared {
 
     /// `thread` works again after a panic: the state no longer says `faulted` for it.
     pub fn thread_recovered(&self, thread: DaemonThread) {
+        self.recovered_in(&mut self.live(), thread);
+    }
+
+    /// [`Shared::thread_recovered`] with the live state already held.
+    pub fn recovered_in(&self, l: &mut Live, thread: DaemonThread) {
         if self.thread_ended.load(Ordering::Acquire) {
             return;
         }
-        let mut l = self.live();
         if l.thread_fault == Some(thread) {
             l.thread_fault = None;
             if let Some(f) = l.last_fault.as_mut() {
