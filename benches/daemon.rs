@@ -144,7 +144,9 @@ fn latency_with(c: &mut Criterion, pacing: &str, min_period_ms: u64, outputs: &[
 }
 
 /// The daemon's depth-stage setup and one raw sweep, as a recording client gets them.
-fn one_raw_sweep(socket: &std::path::Path) -> (pptof::stage::Setup, pptof::acquisition::RawSweep) {
+fn one_raw_sweep(
+    socket: &std::path::Path,
+) -> (pptof_protocol::setup::Setup, pptof::acquisition::RawSweep) {
     let mut c = Client::connect(socket).unwrap();
     let setup = c.setup().unwrap();
     c.subscribe(&["raw"]).unwrap();
@@ -161,7 +163,7 @@ fn one_raw_sweep(socket: &std::path::Path) -> (pptof::stage::Setup, pptof::acqui
 /// machine's speed moves by up to 2x from hour to hour).
 fn host_speed(
     pacing: &str,
-    setup: pptof::stage::Setup,
+    setup: pptof_protocol::setup::Setup,
     raw: &pptof::acquisition::RawSweep,
     depth: bool,
 ) {

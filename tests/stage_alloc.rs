@@ -4,7 +4,8 @@
 
 use pptof::acquisition::RawSweep;
 use pptof::device::delay::DelayPs;
-use pptof::stage::{DepthOutput, Setup, Stage, StageEstimator, Worker};
+use pptof::stage::{DepthOutput, Stage, Worker};
+use pptof_protocol::setup::{Setup, StageEstimator};
 use std::sync::atomic::Ordering;
 use std::sync::Arc;
 

@@ -17,9 +17,10 @@ use crate::depth::placement::Placement;
 use crate::depth::Validity;
 use crate::io::npy;
 use crate::io::ply::CloudFrame;
-use crate::stage::{DepthOutput, Setup, Stage, Worker};
+use crate::stage::{DepthOutput, Stage, Worker};
 use crate::study::progress::Progress;
 use pptof_client::Frame;
+use pptof_protocol::setup::Setup;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 

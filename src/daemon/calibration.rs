@@ -18,7 +18,8 @@
 use crate::depth::noise::SensorNoise;
 use crate::depth::reference::ReferenceCurve;
 use crate::io::whole::partial_path;
-use crate::stage::{Setup, Stage};
+use crate::stage::Stage;
+use pptof_protocol::setup::Setup;
 use pptof_protocol::status::CalibrationStatus;
 use serde::Deserialize;
 use std::io::Write;

@@ -8,7 +8,8 @@
 use super::config::{self, Backend, Config};
 use super::setup::{locate_start, stage_setup, window_of_interest};
 use super::{groups, sweeps, DaemonError};
-use crate::stage::{Setup, Stage};
+use crate::stage::Stage;
+use pptof_protocol::setup::Setup;
 use std::collections::BTreeMap;
 use std::sync::Arc;
 

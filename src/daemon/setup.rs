@@ -9,7 +9,8 @@ use super::config::{
 use super::DaemonError;
 use crate::depth::reference::{correlation_rows, default_lag_grid};
 use crate::io::npy::Dtype;
-use crate::stage::{mask_runs, Setup, Stage, StageEstimator};
+use crate::stage::{mask_runs, Stage};
+use pptof_protocol::setup::{Setup, StageEstimator};
 
 /// The stage's setup from the config (and the simulated world's own curve on the sim); its
 /// reference is empty where `[calibration] reference` names a file not written yet.

@@ -13,7 +13,7 @@
 
 use crate::acquisition::{BenchTime, RawSweep};
 use crate::device::delay::DelayPs;
-use crate::stage::Setup;
+use pptof_protocol::setup::Setup;
 use pptof_protocol::wire::{self, Kind, Message, RawHeader, WireError};
 use std::fs::File;
 use std::io::{BufRead, BufReader, BufWriter, Read, Write};
@@ -472,7 +472,7 @@ mod tests {
     fn a_recorded_setup_out_of_range_is_refused() {
         let dir = tempfile::tempdir().unwrap();
         let setup = Setup {
-            estimator: crate::stage::StageEstimator::Ml,
+            estimator: pptof_protocol::setup::StageEstimator::Ml,
             zero_offset: false,
             reference: vec![[0.0, 0.0]],
             scene_toml: None,

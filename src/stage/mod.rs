@@ -16,7 +16,7 @@ mod mask;
 pub mod pool;
 pub mod setup;
 pub use mask::{mask_from_runs, mask_runs};
-pub use pptof_protocol::setup::{Setup, StageEstimator};
+use pptof_protocol::setup::{Setup, StageEstimator};
 
 pub use encode::PayloadPart;
 

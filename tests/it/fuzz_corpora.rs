@@ -239,8 +239,8 @@ fn write_corpora() {
         put("request", name, &wire::encode(Kind::Request, &header, &[]));
     }
     // A recording: a setup and one raw sweep of 4 delays over 3 x 2 pixels.
-    let setup = pptof::stage::Setup {
-        estimator: pptof::stage::StageEstimator::Ml,
+    let setup = pptof_protocol::setup::Setup {
+        estimator: pptof_protocol::setup::StageEstimator::Ml,
         zero_offset: false,
         reference: (0..64)
             .map(|k| {

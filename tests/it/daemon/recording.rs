@@ -17,7 +17,10 @@ fn a_recording_replays_to_the_frames_the_daemon_served() {
     while served.len() < 2 || raws.len() < 3 {
         let m = c.next_message(Some(T)).unwrap();
         match m.kind {
-            Kind::Setup => assert_eq!(m.header_as::<pptof::stage::Setup>().unwrap(), setup),
+            Kind::Setup => assert_eq!(
+                m.header_as::<pptof_protocol::setup::Setup>().unwrap(),
+                setup
+            ),
             Kind::Raw => raws.push(m),
             Kind::Depth => served.push(m),
             _ => {}
