@@ -1,5 +1,5 @@
-//! The house rules ARCHITECTURE.md states, checked on the source tree itself: no module
-//! imports one above it in the layer order, no new cycle between the files of a folder,
+//! The house rules ARCHITECTURE.md states, checked on the source tree itself: each crate
+//! depends only on the crates below it, no module imports one above it in the layer order, no new cycle between the files of a folder,
 //! hw-sim never imports pptof, only the named modules reach the simulator, every folder
 //! says what it may import, no source file grows past 600 lines (and no function past 150)
 //! without saying why at its top, every relative link in the docs resolves inside the
@@ -458,6 +458,64 @@ fn hw_sim_never_imports_pptof() {
             f.display()
         );
     }
+}
+
+/// The workspace's crates, lowest first, with the crates of the workspace each may depend
+/// on (ARCHITECTURE.md, "Crates"): Cargo refuses a cycle, this keeps the layers themselves
+/// (the protocol and the client never pull in the simulator or the estimator).
+const CRATES: &[(&str, &[&str])] = &[
+    ("base", &[]),
+    ("protocol", &["pptof-base"]),
+    ("client", &["pptof-protocol"]),
+    ("hw-sim", &["pptof-base"]),
+    ("hw-sim/royale", &["pptof-base", "hw-sim"]),
+    (
+        ".",
+        &[
+            "pptof-base",
+            "pptof-protocol",
+            "pptof-client",
+            "hw-sim",
+            "royale-sim",
+        ],
+    ),
+];
+
+/// The workspace crates a manifest's text depends on: each `name = { path = ... }` line,
+/// in any dependency table.
+fn path_dependencies(manifest: &str) -> Vec<String> {
+    manifest
+        .lines()
+        .filter(|l| l.contains("path = ") && l.contains('{'))
+        .filter_map(|l| l.split('=').next())
+        .map(|n| n.trim().to_string())
+        .filter(|n| !n.is_empty() && !n.starts_with('#') && !n.starts_with('['))
+        .collect()
+}
+
+#[test]
+fn each_crate_depends_only_on_the_crates_below_it() {
+    let mut seen = 0;
+    for (dir, allowed) in CRATES {
+        let text = std::fs::read_to_string(root().join(dir).join("Cargo.toml")).unwrap();
+        let deps = path_dependencies(&text);
+        seen += deps.len();
+        let above: Vec<_> = deps
+            .iter()
+            .filter(|d| !allowed.contains(&d.as_str()))
+            .collect();
+        assert!(
+            above.is_empty(),
+            "{dir}/Cargo.toml depends on {above:?}; allowed: {allowed:?}"
+        );
+    }
+    assert!(
+        seen >= 9,
+        "only {seen} path dependencies found: is the reader right?"
+    );
+    // The reader on a manifest of the shape the workspace writes.
+    let planted = "[dependencies]\npptof-base = { path = \"../base\" }\nserde.workspace = true\n\n[dev-dependencies]\nhw-sim = { path = \"../hw-sim\" }\n";
+    assert_eq!(path_dependencies(planted), ["pptof-base", "hw-sim"]);
 }
 
 /// The modules of pptof that may reach the simulator (`hw_sim::`) outside their tests,
