@@ -5,7 +5,7 @@
 //! reconnected by its driver at the next command. Every fault is counted and reported in
 //! the status; frames lost to it show up as sequence gaps (board drops).
 
-use super::logging::{clean, now_ms, Repeats};
+use super::logging::{clean, now_ms};
 use super::state::{fault_kind, panic_message, DaemonThread, Shared};
 use super::sweeps::Sweep;
 use crate::acquisition::{AcqError, Acquisition, RawSweep, Rolling};
@@ -339,8 +339,7 @@ impl<C: Camera> AcqLoop<C> {
     /// The running sweep has run its `repeat`: the acquisition goes idle.
     fn finished(&mut self, t: &mut Turns) {
         if let Some(r) = t.running.take() {
-            static FINISHED: Repeats = Repeats::new();
-            if let Some(left_out) = FINISHED.allow(now_ms()) {
+            if let Some(left_out) = self.shared.log_limits.finished.allow(now_ms()) {
                 tracing::info!(sweep = %clean(&r.sweep.name), runs = r.done, left_out, "sweep finished");
             }
         }
@@ -415,8 +414,7 @@ impl<C: Camera> AcqLoop<C> {
         self.shared.live().state = RunState::Running;
         self.shared.thread_recovered(DaemonThread::Acquisition);
         // Clients can start sweeps as fast as they like: the line is rate-limited.
-        static STARTED: Repeats = Repeats::new();
-        if let Some(left_out) = STARTED.allow(now_ms()) {
+        if let Some(left_out) = self.shared.log_limits.started.allow(now_ms()) {
             tracing::info!(
                 sweep = %clean(&sweep.name),
                 delays = delays.len(),

@@ -52,8 +52,8 @@ pub(super) fn handle(ctx: &Ctx, req: Request, subs: &watch::Sender<Sub>) -> Repl
                     for s in sweeps {
                         lib.insert(s.name.clone(), s);
                     }
-                    static LOADED: super::logging::Repeats = super::logging::Repeats::new();
-                    if let Some(left_out) = LOADED.allow(super::logging::now_ms()) {
+                    let loaded = &shared.log_limits.loaded;
+                    if let Some(left_out) = loaded.allow(super::logging::now_ms()) {
                         tracing::info!(
                             file = %super::logging::clean(&file),
                             left_out,

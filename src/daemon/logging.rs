@@ -47,6 +47,20 @@ pub fn clean(text: &str) -> String {
     out
 }
 
+/// The rate limits of one daemon's repeatable log lines (each daemon its own, so two
+/// daemons in one test process never silence each other).
+#[derive(Debug, Default)]
+pub struct LogLimits {
+    /// "sweep started"
+    pub started: Repeats,
+    /// "sweep finished"
+    pub finished: Repeats,
+    /// "loaded sweeps ..."
+    pub loaded: Repeats,
+    /// "target sweep planned"
+    pub planned: Repeats,
+}
+
 /// A rate limit on one log line that clients can make the daemon repeat (a sweep started,
 /// sweeps loaded): at most [`Repeats::BURST`] lines per [`Repeats::WINDOW_MS`]; the first
 /// line after a quiet window says how many were left out.

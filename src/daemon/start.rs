@@ -77,8 +77,8 @@ pub(super) fn start(
                 return error(id, "out_of_range", e);
             }
             if let Some(p) = &plan {
-                static PLANNED: super::logging::Repeats = super::logging::Repeats::new();
-                if let Some(left_out) = PLANNED.allow(super::logging::now_ms()) {
+                let planned = &shared.log_limits.planned;
+                if let Some(left_out) = planned.allow(super::logging::now_ms()) {
                     tracing::info!(sweep = %super::logging::clean(&name), plan = %p, left_out, "target sweep planned");
                 }
             }

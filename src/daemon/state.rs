@@ -191,6 +191,8 @@ pub struct RunningPlan {
 /// Shared by the acquisition, the depth stage and the socket server.
 #[derive(Debug)]
 pub struct Shared {
+    /// This daemon's rate limits on the log lines clients can make it repeat.
+    pub log_limits: super::logging::LogLimits,
     pub started: Instant,
     pub backend: String,
     /// The threshold generator's settings, as the operator reads them.
@@ -235,6 +237,7 @@ pub struct Shared {
 impl Shared {
     pub fn new(backend: &str, threshold: String, max_ps: u32, exposure_us: u32) -> Shared {
         Shared {
+            log_limits: super::logging::LogLimits::default(),
             started: Instant::now(),
             backend: backend.into(),
             threshold,
