@@ -314,7 +314,7 @@ impl<C: Camera> AcqLoop<C> {
                 f.recovered = true;
             }
         }
-        if self.shared.raw_subscribers.load(Ordering::Relaxed) > 0 {
+        if self.shared.subscribers.raw.load(Ordering::Relaxed) > 0 {
             let shared = &self.shared;
             shared.raw_ring.send(&shared.counters.client_drops, || {
                 let _ = self.raw_out.send(Arc::new(Handoff {

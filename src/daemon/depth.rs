@@ -132,7 +132,7 @@ fn work(
             let _ = free.send(h.raw);
             continue;
         };
-        if shared.frame_subscribers.load(Ordering::Relaxed) == 0 {
+        if shared.subscribers.frames.load(Ordering::Relaxed) == 0 {
             // Nobody reads depth frames: nothing is estimated (raw subscribers and
             // recorders had the sweep already), and the status counts it.
             shared
@@ -190,7 +190,11 @@ fn work(
                     let _ = out.send(frame.clone());
                 });
                 // What a target sweep plans from (the pool makes another frame meanwhile).
-                *shared.last_frame.lock().unwrap_or_else(|p| p.into_inner()) = Some(frame.clone());
+                *shared
+                    .planning
+                    .last_frame
+                    .lock()
+                    .unwrap_or_else(|p| p.into_inner()) = Some(frame.clone());
             }
             Err(e) => {
                 shared.counters.stage_errors.fetch_add(1, Ordering::Relaxed);
@@ -220,7 +224,8 @@ fn judge_first_frame(live: &mut Live, f: &DepthOutput) {
 /// other frames carry neither. Returns the sweep and the error for the status's plan.
 fn mark_plan(stage: &Stage, shared: &Shared, f: &mut DepthOutput) -> Option<(String, Option<f64>)> {
     let running = shared
-        .plan_target
+        .planning
+        .target
         .lock()
         .unwrap_or_else(|p| p.into_inner())
         .clone();
@@ -249,10 +254,10 @@ fn mark_plan(stage: &Stage, shared: &Shared, f: &mut DepthOutput) -> Option<(Str
             .achieved_m
             .is_some_and(|a| a > target.target_m * target.replan_above);
         if !short {
-            shared.replan_streak.store(0, Ordering::Relaxed);
-        } else if shared.replan_streak.fetch_add(1, Ordering::Relaxed) + 1 >= 3 {
-            shared.replan_streak.store(0, Ordering::Relaxed);
-            shared.replan_wanted.notify_one();
+            shared.planning.streak.store(0, Ordering::Relaxed);
+        } else if shared.planning.streak.fetch_add(1, Ordering::Relaxed) + 1 >= 3 {
+            shared.planning.streak.store(0, Ordering::Relaxed);
+            shared.planning.wanted.notify_one();
         }
     }
     Some((name.clone(), f.achieved_m))

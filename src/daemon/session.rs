@@ -265,13 +265,13 @@ fn count(shared: &Shared, s: Sub, delta: isize) {
         }
     };
     if s.wanted[0] {
-        add(&shared.depth_subscribers);
+        add(&shared.subscribers.depth);
     }
     if s.wanted.iter().any(|&w| w) {
-        add(&shared.frame_subscribers);
+        add(&shared.subscribers.frames);
     }
     if s.raw {
-        add(&shared.raw_subscribers);
+        add(&shared.subscribers.raw);
     }
 }
 

@@ -35,6 +35,7 @@ pub(super) fn start(
                 None => (s, None),
                 Some(t) => {
                     let last = shared
+                        .planning
                         .last_frame
                         .lock()
                         .unwrap_or_else(|p| p.into_inner())
@@ -68,7 +69,7 @@ pub(super) fn start(
             if let Err(e) = ctx.budget.check(&s) {
                 return error(id, "too_large", e);
             }
-            if shared.raw_subscribers.load(Ordering::Relaxed) > 0 {
+            if shared.subscribers.raw.load(Ordering::Relaxed) > 0 {
                 if let Err(e) = ctx.budget.check_raw(&s.name, s.delays.len()) {
                     return error(id, "too_large", e);
                 }
@@ -83,8 +84,11 @@ pub(super) fn start(
                 }
             }
             shared.live().plan.clone_from(&plan);
-            *shared.plan_target.lock().unwrap_or_else(|p| p.into_inner()) = match (&s.target, &plan)
-            {
+            *shared
+                .planning
+                .target
+                .lock()
+                .unwrap_or_else(|p| p.into_inner()) = match (&s.target, &plan) {
                 (Some(t), Some(p)) => Some(RunningPlan {
                     sweep: name.clone(),
                     target: t.clone(),
@@ -94,7 +98,7 @@ pub(super) fn start(
                 }),
                 _ => None,
             };
-            shared.replan_streak.store(0, Ordering::Relaxed);
+            shared.planning.streak.store(0, Ordering::Relaxed);
             if send(Control::Start(s), true) {
                 let mut r = serde_json::json!({ "sweep": name });
                 if let Some(p) = plan {
@@ -114,7 +118,7 @@ pub(super) fn start(
 }
 
 /// Plan the running target sweep again when its frames asked for it (the depth stage sets
-/// `replan_wanted` after three frames in a row achieved worse than the target allows), from
+/// `planning.wanted` after three frames in a row achieved worse than the target allows), from
 /// what the last of them measured; waits on that notification until the daemon stops.
 pub(super) async fn replan_when_asked(ctx: Arc<Ctx>) {
     let send = |c: Control, interrupt: bool| {
@@ -124,10 +128,11 @@ pub(super) async fn replan_when_asked(ctx: Arc<Ctx>) {
         ctx.control.send(c).is_ok()
     };
     loop {
-        ctx.shared.replan_wanted.notified().await;
+        ctx.shared.planning.wanted.notified().await;
         let running = ctx
             .shared
-            .plan_target
+            .planning
+            .target
             .lock()
             .unwrap_or_else(|p| p.into_inner())
             .as_ref()

@@ -188,6 +188,33 @@ pub struct RunningPlan {
     pub raw_frames: u64,
 }
 
+/// How many clients subscribe to what (each count kept by the client sessions).
+#[derive(Debug, Default)]
+pub struct Subscribers {
+    /// Clients subscribed to the z-depth (the geometry runs only for them).
+    pub depth: AtomicUsize,
+    /// Clients subscribed to raw sweeps.
+    pub raw: AtomicUsize,
+    /// Clients subscribed to any depth output (depth, path, amplitude, validity, crlb): the
+    /// stage estimates only for them.
+    pub frames: AtomicUsize,
+}
+
+/// A `scheme = "target"` sweep's plan as the depth stage marks frames with it, and the
+/// planning again when its frames fall short.
+#[derive(Debug, Default)]
+pub struct Planning {
+    /// The running target sweep's plan (its frames carry it).
+    pub target: Mutex<Option<RunningPlan>>,
+    /// Frames of the running plan in a row that achieved worse than it allows.
+    pub streak: AtomicU64,
+    /// Notified by the depth stage when the running plan should be planned again (a
+    /// permit waits if the planner task is busy).
+    pub wanted: tokio::sync::Notify,
+    /// The last depth frame made (what a `scheme = "target"` sweep is planned from).
+    pub last_frame: Mutex<Option<Arc<crate::stage::DepthOutput>>>,
+}
+
 /// Shared by the acquisition, the depth stage and the socket server.
 #[derive(Debug)]
 pub struct Shared {
@@ -203,22 +230,12 @@ pub struct Shared {
     pub live: Mutex<Live>,
     /// Validated sweeps by name.
     pub library: Mutex<BTreeMap<String, Sweep>>,
-    /// The running target sweep's plan (its frames carry it).
-    pub plan_target: Mutex<Option<RunningPlan>>,
-    /// Frames of the running plan in a row that achieved worse than it allows.
-    pub replan_streak: AtomicU64,
-    /// Notified by the depth stage when the running plan should be planned again (a
-    /// permit waits if the planner task is busy).
-    pub replan_wanted: tokio::sync::Notify,
-    /// The last depth frame made (what a `scheme = "target"` sweep is planned from).
-    pub last_frame: Mutex<Option<Arc<crate::stage::DepthOutput>>>,
+    /// A target sweep's plan, what it is planned from, and the call to plan it again.
+    pub planning: Planning,
     /// Set to abandon the current sweep at its next state change.
     pub interrupt: Arc<AtomicBool>,
-    /// Clients subscribed to the z-depth, and to raw sweeps.
-    pub depth_subscribers: AtomicUsize,
-    pub raw_subscribers: AtomicUsize,
-    /// Clients subscribed to any depth output (depth, path, amplitude, validity, crlb).
-    pub frame_subscribers: AtomicUsize,
+    /// How many clients want what: the stages compute only what someone reads.
+    pub subscribers: Subscribers,
     /// When the acquisition thread last showed life (ms since `started`), for the watchdog.
     pub heartbeat_ms: AtomicU64,
     /// Set when a thread of the daemon ended before the daemon did: nothing restarts it,
@@ -258,17 +275,12 @@ impl Shared {
                 sweep_note: None,
             }),
             library: Mutex::new(BTreeMap::new()),
-            last_frame: Mutex::new(None),
-            plan_target: Mutex::new(None),
-            replan_streak: AtomicU64::new(0),
-            replan_wanted: tokio::sync::Notify::new(),
+            planning: Planning::default(),
             interrupt: Arc::new(AtomicBool::new(false)),
             camera_info: None,
             frame_ring: super::lag::Ring::new(1),
             raw_ring: super::lag::Ring::new(1),
-            depth_subscribers: AtomicUsize::new(0),
-            frame_subscribers: AtomicUsize::new(0),
-            raw_subscribers: AtomicUsize::new(0),
+            subscribers: Subscribers::default(),
             heartbeat_ms: AtomicU64::new(0),
             thread_ended: AtomicBool::new(false),
             calibration: Default::default(),
@@ -363,7 +375,7 @@ impl Shared {
 
     /// Whether anyone wants the z-depth (the geometry runs only then).
     pub fn wants_depth(&self) -> bool {
-        self.depth_subscribers.load(Ordering::Relaxed) > 0
+        self.subscribers.depth.load(Ordering::Relaxed) > 0
     }
 
     /// The `status` command's result.

@@ -4,10 +4,10 @@
 //! | thread or task | takes from | gives to | may block on |
 //! |---|---|---|---|
 //! | `pptof-acq` ([`acquire::AcqLoop`]) | `control` (crossbeam, unbounded: start, stop, exposure, load), `free` (buffers back from the stage) | `stage` (crossbeam, bounded `[depth] queue`; `try_send`, a full queue is a counted drop), `raw` (broadcast ring of `[daemon] client_queue`) | the instruments (serial, USB, libroyale), `control` for 200 ms when idle, the `Shared` mutexes briefly |
-//! | `pptof-depth-N` ([`depth::spawn`]) | `stage` | `free` (every raw buffer, used or not), `frames` (broadcast ring; a slow reader loses the oldest), `Shared::replan_wanted` (a `Notify`) | `stage` (waiting for work); briefly, the live state once per frame (which status requests and client writers also take), the running plan and last frame (shared only with `start` and re-planning), each ring's sender lock (shared only with a new subscription; a client's ring position is atomics, so its reads never hold the sender up) and tokio's broadcast tail |
+//! | `pptof-depth-N` ([`depth::spawn`]) | `stage` | `free` (every raw buffer, used or not), `frames` (broadcast ring; a slow reader loses the oldest), `Shared::planning.wanted` (a `Notify`) | `stage` (waiting for work); briefly, the live state once per frame (which status requests and client writers also take), the running plan and last frame (shared only with `start` and re-planning), each ring's sender lock (shared only with a new subscription; a client's ring position is atomics, so its reads never hold the sender up) and tokio's broadcast tail |
 //! | `server::serve` (the accept loop) | the listener | a [`Session`](super::session::Session) per client, a refusal ([`super::refuse`]) past `max_clients` | the listener |
 //! | a client's session: its reader task and its writer | the socket, `frames`, `raw`, its own `replies` (mpsc, 16) and `subs` (watch) | `control`, the socket | the socket, with the idle timeout |
-//! | `start::replan_when_asked` | `Shared::replan_wanted` | `control` | the notification |
+//! | `start::replan_when_asked` | `Shared::planning.wanted` | `control` | the notification |
 //! | `feed_watchdog` | the acquisition's heartbeat in `Shared` | systemd (`WATCHDOG=1`) | its timer |
 //! | the runtime's main future | `stop` (watch, from a [`Handle`]), SIGTERM, SIGINT, SIGHUP | `clients_stop` (watch, to every client task), `control` (stop), the sweeps reload | the signals |
 
