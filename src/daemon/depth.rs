@@ -4,7 +4,7 @@
 //! reused once no client holds it, so steady state allocates nothing.
 
 use super::acquire::ToStage;
-use super::state::{panic_message, DaemonThread, Live, Shared};
+use super::state::{panic_message, DaemonThread, Live, RunningPlan, Shared};
 use crate::acquisition::RawSweep;
 use crate::depth::planner::measured::achieved;
 use crate::stage::{DepthOutput, Stage, Worker};
@@ -178,10 +178,10 @@ fn work(
                     shared.recovered_in(&mut live, DaemonThread::Depth);
                     live.latencies.estimate.push(f.estimate_ms);
                     judge_first_frame(&mut live, f);
-                    if let Some((name, achieved)) = status_plan {
-                        let current = live.sweep.as_deref() == Some(name.as_str());
+                    if let Some(run) = status_plan {
+                        let current = live.sweep.as_deref() == Some(run.sweep.as_str());
                         if let Some(p) = live.plan.as_mut().filter(|_| current) {
-                            p["achieved_m"] = serde_json::json!(achieved);
+                            p["achieved_m"] = serde_json::json!(f.achieved_m);
                         }
                     }
                 }
@@ -221,8 +221,9 @@ fn judge_first_frame(live: &mut Live, f: &DepthOutput) {
 }
 
 /// A target sweep's frame carries its plan and the error it achieves by its own bounds;
-/// other frames carry neither. Returns the sweep and the error for the status's plan.
-fn mark_plan(stage: &Stage, shared: &Shared, f: &mut DepthOutput) -> Option<(String, Option<f64>)> {
+/// other frames carry neither. Returns the running plan a frame of its sweep was marked with
+/// (for the status's plan).
+fn mark_plan(stage: &Stage, shared: &Shared, f: &mut DepthOutput) -> Option<RunningPlan> {
     let running = shared
         .planning
         .target
@@ -234,7 +235,7 @@ fn mark_plan(stage: &Stage, shared: &Shared, f: &mut DepthOutput) -> Option<(Str
         f.achieved_m = None;
         return None;
     };
-    let (name, target) = (&run.sweep, &run.target);
+    let target = &run.target;
     f.achieved_m = stage.placement().and_then(|p| {
         achieved(
             p,
@@ -260,5 +261,5 @@ fn mark_plan(stage: &Stage, shared: &Shared, f: &mut DepthOutput) -> Option<(Str
             shared.planning.wanted.notify_one();
         }
     }
-    Some((name.clone(), f.achieved_m))
+    Some(run)
 }

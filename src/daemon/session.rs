@@ -209,6 +209,12 @@ async fn read_requests(
     subs: watch::Sender<Sub>,
 ) {
     let bad_messages = &ctx.shared.counters.bad_messages;
+    // A message that breaks the protocol: counted, logged, answered.
+    let bad = |e: pptof_protocol::wire::WireError| {
+        bad_messages.fetch_add(1, Ordering::Relaxed);
+        tracing::debug!("client: bad message: {e}");
+        error(0, "bad_message", e.to_string())
+    };
     loop {
         // A client that holds a slot without a subscription must keep asking: past the
         // idle timeout it is told so and let go. A prelude then silence would hold the
@@ -227,18 +233,10 @@ async fn read_requests(
             }
             // A header that is not JSON is answered; the framing holds, so the client
             // may go on.
-            Ok(Incoming::BadHeader(e)) => {
-                bad_messages.fetch_add(1, Ordering::Relaxed);
-                tracing::debug!("client: bad message: {e}");
-                error(0, "bad_message", e.to_string())
-            }
+            Ok(Incoming::BadHeader(e)) => bad(e),
             Err(Unreadable::Closed) => return,
             Err(Unreadable::Framing(e)) => {
-                bad_messages.fetch_add(1, Ordering::Relaxed);
-                tracing::debug!("client: bad message: {e}");
-                let _ = replies
-                    .send(reply_bytes(&error(0, "bad_message", e.to_string())))
-                    .await;
+                let _ = replies.send(reply_bytes(&bad(e))).await;
                 return;
             }
             Err(Unreadable::Idle(why)) => {

@@ -52,13 +52,13 @@ pub(super) fn serve<C: Camera + 'static>(
     ready: std::sync::mpsc::Sender<Ready>,
 ) -> Result<(), DaemonError> {
     let cfg = &opts.config;
-    let prepared = prepare::prepare(
+    let mut prepared = prepare::prepare(
         cfg,
         world.as_deref(),
         bench.lens.as_ref(),
         bench.acq.psd.max_ps(),
     )?;
-    let (window, first) = (prepared.window, prepared.first.clone());
+    let (window, first) = (prepared.window, prepared.first.take());
     let shared = shared_state(cfg, &bench, prepared);
     let socket = opts
         .socket

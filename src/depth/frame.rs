@@ -145,7 +145,8 @@ fn unneeded(out: &mut OutputSlices, k: usize, sigma: &Sigma, p: usize, n: usize)
 
 /// The distant-hypothesis test ([`MlPlan::distant_check`]) and the multipath bound
 /// ([`MlPlan::multipath_bound`]) on the valid ones of pixels p..p + n, stored at k..k + n
-/// of `out` by the vector kernels (the per-pixel estimator runs them itself). Each valid pixel's samples are read again from the planes.
+/// of `out` by the vector kernels (the per-pixel estimator runs them itself). Each valid
+/// pixel's samples are read again from the planes.
 #[allow(clippy::too_many_arguments)]
 #[inline]
 fn distant(
