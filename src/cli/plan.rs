@@ -15,12 +15,15 @@
 //! of fewest bench seconds wins, and the JSON line gives it (`exposure_us`,
 //! `frame_rate_hz`, `bench_seconds`) beside the plan at the given exposure (`at_exposure`).
 
+use super::ambiguity::{parse_pair, AmbiguityArg};
 use super::{load_scene, CliError};
 use crate::daemon::sweeps;
 use crate::depth::noise::SensorNoise;
+use crate::depth::placement::Placement;
 use crate::depth::planner::exposure::{choose, CameraTiming, TapRoom, Timed};
+use crate::depth::planner::lobes::{Rivals, DEFAULT_KEEP_SHARE};
 use crate::depth::planner::{
-    Limits, PlanError, Prediction, Problem, Quantile, DEFAULT_CONFIDENCE, MIN_DELAYS,
+    Limits, Plan, PlanError, Prediction, Problem, Quantile, DEFAULT_CONFIDENCE, MIN_DELAYS,
 };
 use crate::device::delay::{DelayPs, DEFAULT_MAX_PS};
 use crate::io::whole::write_whole;
@@ -55,9 +58,30 @@ pub struct Args {
     /// (0.5 plans the median frame's worst error).
     #[arg(long, default_value_t = DEFAULT_CONFIDENCE)]
     confidence: f64,
+    /// Fewest delays in the sweep (the plan of fewest raw frames with at least this many).
+    #[arg(long, default_value_t = MIN_DELAYS)]
+    min_delays: usize,
     /// Most delays in the sweep.
     #[arg(long, default_value_t = 16)]
     max_delays: usize,
+    /// Whether the plan's pixels must pass the estimator's distant-hypothesis test
+    /// (docs/depth.md, "Surfaces beyond the window"), as `pptof depth` and the daemon run
+    /// it unless told `off`: with `test` the delays also tell the target from every other
+    /// lobe the scene's surfaces can produce.
+    #[arg(long, value_enum, default_value_t = AmbiguityArg::Test)]
+    ambiguity: AmbiguityArg,
+    /// The test's false-alarm rate, as the estimator will run it.
+    #[arg(long, default_value_t = 1e-6)]
+    ambiguity_false_alarm: f64,
+    /// The z-depths of the nearest and farthest surfaces the camera can see, metres
+    /// (`NEAR,FAR`), as the estimator will be told them [default: from the camera itself
+    /// to beyond every lag the reference covers].
+    #[arg(long, value_parser = parse_pair, value_name = "NEAR,FAR")]
+    surfaces_m: Option<(f64, f64)>,
+    /// The share of the planned pixels the distant-hypothesis test should keep
+    /// (predicted; the JSON line's `predicted_kept_share`).
+    #[arg(long, default_value_t = DEFAULT_KEEP_SHARE)]
+    keep_share: f64,
     /// Most frames averaged per delay.
     #[arg(long, default_value_t = 1000)]
     max_frames_per_delay: usize,
@@ -125,6 +149,18 @@ fn prediction_json(p: &Prediction) -> String {
         "\"predicted_median_m\": {:.6}, \"predicted_p99_m\": {:.6}, \"predicted_max_m\": {:.6}",
         p.median_m, p.p99_m, p.max_m
     )
+}
+
+/// What the plan predicts of the distant-hypothesis test: the share of its pixels kept and
+/// the closest rival lobe's correlation (null without the test).
+fn lobes_json(plan: &Plan) -> String {
+    match plan.lobes {
+        Some(l) => format!(
+            "\"predicted_kept_share\": {:.4}, \"closest_rival\": {:.5}",
+            l.kept_share, l.closest_rival
+        ),
+        None => "\"predicted_kept_share\": null, \"closest_rival\": null".into(),
+    }
 }
 
 /// A plan at one exposure as JSON: its exposure, rate, delays, frames and bench time.
@@ -229,6 +265,24 @@ pub fn run(a: Args) -> Result<(), CliError> {
             a.max_delays
         )));
     }
+    if !(MIN_DELAYS..=a.max_delays).contains(&a.min_delays) {
+        return Err(input(format!(
+            "--min-delays {}: allowed: {MIN_DELAYS} to --max-delays ({})",
+            a.min_delays, a.max_delays
+        )));
+    }
+    if !(a.ambiguity_false_alarm > 0.0 && a.ambiguity_false_alarm < 0.5) {
+        return Err(input(format!(
+            "--ambiguity-false-alarm {}: allowed: a rate above 0 and below 0.5",
+            a.ambiguity_false_alarm
+        )));
+    }
+    if !(a.keep_share > 0.0 && a.keep_share < 1.0) {
+        return Err(input(format!(
+            "--keep-share {}: allowed: a share of pixels above 0 and below 1, e.g. 0.95",
+            a.keep_share
+        )));
+    }
     if !(1..=100_000).contains(&a.max_frames_per_delay) {
         return Err(input(format!(
             "--max-frames-per-delay {}: allowed: 1 to 100000",
@@ -272,7 +326,20 @@ pub fn run(a: Args) -> Result<(), CliError> {
         range.0, range.1
     );
     let planning = scene_planning(&world, range, &noise).map_err(input)?;
+    let rivals = (a.ambiguity == AmbiguityArg::Test).then(|| {
+        let p = Placement::from_scene(&world.scene, None);
+        let (near, far) = a.surfaces_m.unwrap_or((0.0, f64::INFINITY));
+        let (lo, hi) = p.path_bounds(near, far);
+        let c = pptof_base::units::SPEED_OF_LIGHT;
+        Rivals {
+            range_s: (lo / c, hi / c),
+            false_alarm: a.ambiguity_false_alarm,
+            keep_share: a.keep_share,
+            window_ps: (0, DEFAULT_MAX_PS),
+        }
+    });
     let limits = Limits {
+        min_delays: a.min_delays,
         max_delays: a.max_delays,
         max_frames_per_delay: a.max_frames_per_delay,
         window_ps: planning.window_ps,
@@ -309,6 +376,7 @@ pub fn run(a: Args) -> Result<(), CliError> {
         planning
             .at_exposure(e as f64 / scene_us)
             .problem()
+            .with_rivals(rivals)
             .plan(target, q, &limits)
     })
     .map_err(|e| match e {
@@ -318,7 +386,7 @@ pub fn run(a: Args) -> Result<(), CliError> {
     let best = &choice.best;
     let plan = best.plan.clone();
     let chosen = planning.at_exposure(best.exposure_us as f64 / scene_us);
-    let problem = chosen.problem();
+    let problem = chosen.problem().with_rivals(rivals);
     let uniform = Problem::uniform(plan.delays.len(), limits.window_ps);
     let uniform_predicted = problem.predict(&uniform, plan.frames_per_delay, a.confidence);
     let cheapest = cheapest_uniform(&problem, limits.window_ps, target, q, &limits);
@@ -332,7 +400,7 @@ pub fn run(a: Args) -> Result<(), CliError> {
     println!(
         "{{\"quantile\": \"{}\", \"confidence\": {}, \"target_m\": {target}, \"pixels\": {}, \"window_ns\": [{}, {}], \
          \"delays_ns\": {}, \"frames_per_delay\": {}, \"raw_frames\": {}, \"bench_seconds\": {:.3}, \
-         \"exposure_us\": {}, \"frame_rate_hz\": {:.3}, {}, \
+         \"exposure_us\": {}, \"frame_rate_hz\": {:.3}, {}, {}, \
          \"at_exposure\": {}, \
          \"uniform\": {{\"delays_ns\": {}, \"frames_per_delay\": {}, \"raw_frames\": {}, {}}}, \
          \"uniform_raw_frames_for_target\": {}}}",
@@ -348,6 +416,7 @@ pub fn run(a: Args) -> Result<(), CliError> {
         best.exposure_us,
         best.frame_rate_hz,
         prediction_json(&plan.predicted),
+        lobes_json(&plan),
         choice.current.as_ref().map_or("null".into(), timed_json),
         ns(&uniform),
         plan.frames_per_delay,

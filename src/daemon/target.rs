@@ -75,6 +75,7 @@ pub fn plan(
     let planning = from_frame(stage.reference(), placement, &m, t.range_m)
         .map_err(|e| format!("sweep `{}`: {e}", sweep.name))?;
     let limits = Limits {
+        min_delays: crate::depth::planner::MIN_DELAYS,
         max_delays: t.max_delays,
         max_frames_per_delay: t.max_frames_per_delay,
         window_ps: planning.window_ps,

@@ -34,6 +34,7 @@ use crate::depth::estimate::Offset;
 use crate::depth::placement::Placement;
 use crate::depth::reference::ReferenceCurve;
 use crate::device::delay::{DelayPs, DEFAULT_MAX_PS, GRID_PS as STEP_PS};
+use lobes::{keep_separation, LobeTable, Rivals};
 use pptof_base::units::SPEED_OF_LIGHT;
 
 /// Most pixels a population weighs: a regular sample of a larger frame, each standing for
@@ -94,6 +95,9 @@ impl Quantile {
 #[derive(Debug, Clone, PartialEq)]
 pub struct Population {
     factors: Vec<f64>,
+    /// One frame's amplitude-to-noise ratio a_i / sigma_i of each pixel (the
+    /// distant-hypothesis test's brightness, [`lobes`]).
+    snr: Vec<f64>,
     /// Pixels each factor stands for (a sample of a larger frame).
     weight: f64,
 }
@@ -128,15 +132,16 @@ impl Population {
     /// noise sigma (DN) and |dz/dpath|; pixels with a non-finite or non-positive factor
     /// (no light, no amplitude) are left out. `weight`: pixels each entry stands for.
     pub fn new(amplitude: &[f64], sigma: &[f64], dz_dpath: &[f64], weight: f64) -> Population {
-        let factors = amplitude
+        let (factors, snr) = amplitude
             .iter()
             .zip(sigma)
             .zip(dz_dpath)
-            .map(|((&a, &s), &dz)| SPEED_OF_LIGHT * s * dz.abs() / a)
-            .filter(|h| h.is_finite() && *h > 0.0)
-            .collect();
+            .map(|((&a, &s), &dz)| (SPEED_OF_LIGHT * s * dz.abs() / a, a / s))
+            .filter(|(h, _)| h.is_finite() && *h > 0.0)
+            .unzip();
         Population {
             factors,
+            snr,
             weight: weight.max(1.0),
         }
     }
@@ -199,6 +204,8 @@ impl Population {
 /// The planner's limits.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Limits {
+    /// Fewest delays in a sweep (at least [`MIN_DELAYS`]).
+    pub min_delays: usize,
     /// Most delays in a sweep.
     pub max_delays: usize,
     /// Most frames per delay.
@@ -233,6 +240,18 @@ pub struct Plan {
     pub delays: Vec<DelayPs>,
     pub frames_per_delay: usize,
     pub predicted: Prediction,
+    /// With a distant-hypothesis test to pass ([`Problem::rivals`]): the predicted share
+    /// of the planned pixels it keeps and the closest rival's correlation.
+    pub lobes: Option<LobesPredicted>,
+}
+
+/// What a plan predicts of the distant-hypothesis test ([`lobes`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LobesPredicted {
+    /// The share of the planned pixels the test keeps.
+    pub kept_share: f64,
+    /// The largest correlation of a target's template with a rival's over the range.
+    pub closest_rival: f64,
 }
 
 impl Plan {
@@ -248,9 +267,16 @@ pub struct Problem<'a> {
     /// Delays tau (s) of the paths the range of interest holds, sampled densely enough
     /// that the bound between two of them is no worse (a few dozen over a lobe).
     pub taus: Vec<f64>,
+    /// The distant-hypothesis test the plan's pixels must pass, if the estimator runs it.
+    pub rivals: Option<Rivals>,
 }
 
 impl Problem<'_> {
+    /// The same problem with a distant-hypothesis test its pixels must pass (or none).
+    pub fn with_rivals(self, rivals: Option<Rivals>) -> Self {
+        Problem { rivals, ..self }
+    }
+
     /// The taus of paths `path_lo..=path_hi` (m, d_o included), `n` of them.
     pub fn taus_of_paths(path_lo: f64, path_hi: f64, n: usize) -> Vec<f64> {
         let n = n.max(2);
@@ -323,9 +349,16 @@ impl Problem<'_> {
             });
         }
         let top = limits.max_delays.max(MIN_DELAYS).min(room as usize);
+        let bottom = limits.min_delays.max(MIN_DELAYS).min(top);
+        let lobes = self.rivals.as_ref().and_then(|r| {
+            let targets: Vec<f64> = (0..9)
+                .map(|q| self.taus[q * (self.taus.len() - 1) / 8])
+                .collect();
+            LobeTable::new(self.reference, &targets, r).map(|t| (t, *r))
+        });
         let mut best: Option<Plan> = None;
         let mut best_error = f64::INFINITY;
-        for m in MIN_DELAYS..=top {
+        for m in bottom..=top {
             // A plan of m delays costs at least m raw frames: once the best costs no more,
             // more delays cannot beat it.
             if best.as_ref().is_some_and(|b| b.raw_frames() <= m) {
@@ -335,14 +368,37 @@ impl Problem<'_> {
             let ds: Vec<f64> = set.iter().map(|d| d.seconds()).collect();
             let g = self.worst_bound(&ds);
             best_error = best_error.min(g * qf / (limits.max_frames_per_delay as f64).sqrt());
-            let Some(k) = self.frames_for(g, qf, target_m, limits.max_frames_per_delay) else {
+            let found = match &lobes {
+                None => self
+                    .frames_for(g, qf, target_m, limits.max_frames_per_delay)
+                    .map(|k| (set, k)),
+                Some((table, rivals)) => {
+                    let goal = Goal {
+                        qf,
+                        target_m,
+                        max_frames: limits.max_frames_per_delay,
+                        spacing,
+                    };
+                    self.separated(set, &goal, table, rivals)
+                }
+            };
+            let Some((set, k)) = found else {
                 continue;
             };
             if best.as_ref().is_none_or(|b| m * k < b.raw_frames()) {
+                let lobes = lobes.as_ref().map(|(table, _)| {
+                    let ps: Vec<u32> = set.iter().map(|d| d.0).collect();
+                    let sep = table.separation(&ps);
+                    LobesPredicted {
+                        kept_share: self.population.kept_share(&sep, k, table.z()),
+                        closest_rival: sep.closest,
+                    }
+                });
                 best = Some(Plan {
                     predicted: self.predict(&set, k, confidence),
                     delays: set,
                     frames_per_delay: k,
+                    lobes,
                 });
             }
         }
@@ -387,58 +443,172 @@ impl Problem<'_> {
 
     /// Coordinate descent from `set` (sorted, spaced): each delay moved to its best place
     /// between its neighbours, at 50 ps and then 10 ps, until nothing improves.
-    fn descend(&self, mut set: Vec<u32>, (lo, hi): (u32, u32), spacing: u32) -> (f64, Vec<u32>) {
+    fn descend(&self, set: Vec<u32>, window: (u32, u32), spacing: u32) -> (f64, Vec<u32>) {
         let eval = |s: &[u32]| {
             let ds: Vec<f64> = s.iter().map(|&p| p as f64 * 1e-12).collect();
             self.worst_bound(&ds)
         };
-        let mut g = eval(&set);
-        for step in [50u32, STEP_PS] {
-            for _round in 0..40 {
-                let mut moved = false;
-                for j in 0..set.len() {
-                    let left = if j == 0 { lo } else { set[j - 1] + spacing };
-                    let right = if j + 1 == set.len() {
-                        hi
-                    } else {
-                        set[j + 1].saturating_sub(spacing)
-                    };
-                    if left > right {
-                        continue;
-                    }
-                    let (from, to) = if step == STEP_PS {
-                        (
-                            set[j].saturating_sub(50).max(left),
-                            (set[j] + 50).min(right),
-                        )
-                    } else {
-                        (left, right)
-                    };
-                    let keep = set[j];
-                    let mut best = (g, keep);
-                    let mut p = snap_up(from);
-                    while p <= to {
-                        set[j] = p;
-                        let v = eval(&set);
-                        if v < best.0 * (1.0 - 1e-9) {
-                            best = (v, p);
-                        }
-                        p += step;
-                    }
-                    set[j] = best.1;
-                    if best.1 != keep {
-                        g = best.0;
-                        moved = true;
-                    }
+        descend_by(
+            set,
+            window,
+            spacing,
+            &[(50, None), (STEP_PS, Some(50))],
+            eval,
+        )
+    }
+}
+
+/// What a plan must reach, for [`Problem::separated`].
+struct Goal {
+    /// Q(h) of the target's quantile.
+    qf: f64,
+    target_m: f64,
+    max_frames: usize,
+    spacing: u32,
+}
+
+impl Problem<'_> {
+    /// A set of `precise.len()` delays and its frames per delay that reach the target and
+    /// keep the stated share of pixels through the distant-hypothesis test ([`lobes`]):
+    /// `precise` itself where its frames for the precision already keep it, else the
+    /// cheaper of it (at the frames the test needs) and a set searched over the whole
+    /// delayer range for the cost max(K_precision, K_keep). None if neither reaches both
+    /// within the frame limit.
+    fn separated(
+        &self,
+        precise: Vec<DelayPs>,
+        goal: &Goal,
+        table: &LobeTable,
+        rivals: &Rivals,
+    ) -> Option<(Vec<DelayPs>, usize)> {
+        let z = table.z();
+        let secs = |s: &[u32]| -> Vec<f64> { s.iter().map(|&p| p as f64 * 1e-12).collect() };
+        let frames = |s: &[u32]| -> Option<usize> {
+            let g = self.worst_bound(&secs(s));
+            let kp = self.frames_for(g, goal.qf, goal.target_m, goal.max_frames)?;
+            let sep = table.separation(s);
+            let kk = self
+                .population
+                .frames_to_keep(&sep, rivals.keep_share, z, goal.max_frames)?;
+            Some(kp.max(kk))
+        };
+        let p: Vec<u32> = precise.iter().map(|d| d.0).collect();
+        let g = self.worst_bound(&secs(&p));
+        let own = self.frames_for(g, goal.qf, goal.target_m, goal.max_frames);
+        let here = frames(&p);
+        if here.is_some() && here == own {
+            return Some((precise, here?));
+        }
+        let (wlo, whi) = rivals.window_ps;
+        let (snr_q, s_keep) = (
+            self.population.snr_quantile(rivals.keep_share),
+            keep_separation(rivals.keep_share, z),
+        );
+        let cost = |s: &[u32]| -> f64 {
+            let kp = (self.worst_bound(&secs(s)) * goal.qf / goal.target_m).powi(2);
+            let sep = table.separation(s);
+            let kk = if sep.rho <= -1.0 {
+                0.0
+            } else {
+                (s_keep / (snr_q * sep.s)).powi(2)
+            };
+            let c = kp.max(kk);
+            if c.is_nan() {
+                f64::INFINITY
+            } else {
+                c
+            }
+        };
+        let m = p.len();
+        let (nlo, nhi) = (p[0], p[m - 1]);
+        let mut mixed: Vec<u32> = Problem::uniform(m.div_ceil(2), (nlo, nhi))
+            .into_iter()
+            .chain(Problem::uniform(m / 2, (wlo, whi)))
+            .map(|d| d.0)
+            .collect();
+        mixed.sort_unstable();
+        let mut starts = vec![p.clone()];
+        let mut uniform: Vec<u32> = Problem::uniform(m, (wlo, whi))
+            .iter()
+            .map(|d| d.0)
+            .collect();
+        if spread(&mut uniform, (wlo, whi), goal.spacing) {
+            starts.push(uniform);
+        }
+        if spread(&mut mixed, (wlo, whi), goal.spacing) {
+            starts.push(mixed);
+        }
+        let steps = [(500, None), (100, Some(500)), (STEP_PS, Some(100))];
+        let searched = starts
+            .into_iter()
+            .map(|s| descend_by(s, (wlo, whi), goal.spacing, &steps, cost))
+            .min_by(|a, b| a.0.total_cmp(&b.0))?
+            .1;
+        let there = frames(&searched);
+        match (here, there) {
+            (Some(a), Some(b)) if a <= b => Some((precise, a)),
+            (_, Some(b)) => Some((searched.into_iter().map(DelayPs).collect(), b)),
+            (Some(a), None) => Some((precise, a)),
+            (None, None) => None,
+        }
+    }
+}
+
+/// Coordinate descent from `set` (sorted, spaced) on `eval`: for each `(step, reach)` in
+/// turn, each delay moved to its best place between its neighbours (within `reach` of
+/// where it is, if given) on a grid of `step` ps, until nothing improves. Returns the
+/// value and the set.
+fn descend_by(
+    mut set: Vec<u32>,
+    (lo, hi): (u32, u32),
+    spacing: u32,
+    steps: &[(u32, Option<u32>)],
+    eval: impl Fn(&[u32]) -> f64,
+) -> (f64, Vec<u32>) {
+    let mut g = eval(&set);
+    for &(step, reach) in steps {
+        for _round in 0..40 {
+            let mut moved = false;
+            for j in 0..set.len() {
+                let left = if j == 0 { lo } else { set[j - 1] + spacing };
+                let right = if j + 1 == set.len() {
+                    hi
+                } else {
+                    set[j + 1].saturating_sub(spacing)
+                };
+                if left > right {
+                    continue;
                 }
-                if !moved {
-                    break;
+                let (from, to) = match reach {
+                    Some(r) => (set[j].saturating_sub(r).max(left), (set[j] + r).min(right)),
+                    None => (left, right),
+                };
+                let keep = set[j];
+                let mut best = (g, keep);
+                let mut p = snap_up(from);
+                while p <= to {
+                    set[j] = p;
+                    let v = eval(&set);
+                    if v < best.0 * (1.0 - 1e-9) {
+                        best = (v, p);
+                    }
+                    p += step;
+                }
+                set[j] = best.1;
+                if best.1 != keep {
+                    g = best.0;
+                    moved = true;
                 }
             }
+            if !moved {
+                break;
+            }
         }
-        (g, set)
     }
+    (g, set)
+}
 
+impl Problem<'_> {
     /// A uniform set of `m` delays over the window (the comparison of equal cost).
     pub fn uniform(m: usize, (lo, hi): (u32, u32)) -> Vec<DelayPs> {
         (0..m)
@@ -513,6 +683,7 @@ fn spread(s: &mut [u32], (lo, hi): (u32, u32), spacing: u32) -> bool {
 }
 
 pub mod exposure;
+pub mod lobes;
 pub mod measured;
 
 #[cfg(test)]

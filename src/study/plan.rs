@@ -107,6 +107,7 @@ pub fn run(out: &Path, size: Size, seed: u64) -> Result<String, OutputError> {
     let problem = planning.problem();
     let placement = Placement::from_scene(&cfg, None);
     let limits = Limits {
+        min_delays: crate::depth::planner::MIN_DELAYS,
         max_delays: if size == Size::Tiny { 6 } else { 16 },
         max_frames_per_delay: 1000,
         window_ps: planning.window_ps,

@@ -69,6 +69,7 @@ impl ScenePlanning {
             reference: &self.reference,
             population: &self.population,
             taus: self.taus.clone(),
+            rivals: None,
         }
     }
 }

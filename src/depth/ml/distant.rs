@@ -55,6 +55,17 @@ use super::*;
 /// Grid points per block of the sums: two AVX2 registers of single precision.
 const BLOCK: usize = 16;
 
+/// Delays [`Distant::refined_peak`] samples across a rival's two grid cells.
+const REFINE_POINTS: usize = 17;
+
+/// Golden-section steps of [`Distant::refined_peak`]: the bracket shrinks to 0.618^24 =
+/// 1e-5 of a sixteenth of a grid cell.
+const GOLDEN_STEPS: usize = 24;
+
+/// What the refined maximum may still lie below the lobe's, per unit |m~|: the golden
+/// search's last bracket and rounding (measured far below it, `the_refined_peak_is_the_lobes_maximum`).
+const REFINE_SLACK: f64 = 1e-6;
+
 /// The rival hypotheses of one plan: grid delays and their unit templates.
 #[derive(Debug, Clone)]
 pub(super) struct Distant {
@@ -81,6 +92,10 @@ pub(super) struct Distant {
     /// the correlation with any rival delay), capped at 1. The screen of
     /// [`MlPlan::distant_check`] (see [`screen_passes`]).
     rho_max: Vec<f32>,
+    /// The reference, the plan's delays (s) and offset, for [`Distant::refined_peak`].
+    reference: ReferenceCurve,
+    delays: Vec<f64>,
+    offset: Offset,
 }
 
 /// Whether a pixel passes the test without its grid of g: with r = m~ - g_in c^(tau^)
@@ -149,6 +164,9 @@ impl Distant {
             epsilon: 0.0,
             closest: 0.0,
             rho_max: Vec::new(),
+            reference: reference.clone(),
+            delays: delays.to_vec(),
+            offset,
         };
         d.epsilon = d.parabola_slack(reference, delays, offset);
         d.closest = d.closest_rival(
@@ -235,6 +253,69 @@ impl Distant {
         2.0 * worst + 1e-5
     }
 
+    /// The exact maximum of g over the rival lobe of grid point `k` (between its
+    /// neighbours) for the samples `m` less `mu`: g sampled at [`REFINE_POINTS`] delays
+    /// across the two grid cells, then a golden-section search about the best of them, the
+    /// templates evaluated from the reference. Where the parabola's conservative bound
+    /// would make a pixel ambiguous this decides instead, so a delay set whose templates
+    /// vary fast over the grid (delays spread across lobes: the parabola's slack reached
+    /// 0.04 of |m~| on a 7-delay set over 13 ns) is not ruled ambiguous by the slack alone.
+    fn refined_peak(&self, m: &[f64], mu: f64, k: usize) -> f64 {
+        let n = self.taus.len();
+        let a = self.taus[k.saturating_sub(1)];
+        let b = self.taus[(k + 1).min(n - 1)];
+        let g = |tau: f64| -> f64 {
+            let (mut dot, mut sum, mut sq) = (0.0, 0.0, 0.0);
+            for (&s, &v) in self.delays.iter().zip(m) {
+                let u = self.reference.eval(s - tau);
+                dot += (v - mu) * u;
+                sum += u;
+                sq += u * u;
+            }
+            let len = self.delays.len() as f64;
+            let var = match self.offset {
+                Offset::Free => sq - sum * sum / len,
+                Offset::Zero => sq,
+            };
+            let centred = match self.offset {
+                Offset::Free => dot - sum / len * m.iter().map(|&v| v - mu).sum::<f64>(),
+                Offset::Zero => dot,
+            };
+            if var > 0.0 {
+                centred / var.sqrt()
+            } else {
+                0.0
+            }
+        };
+        let step = (b - a) / (REFINE_POINTS - 1) as f64;
+        let (mut best, mut at) = (f64::NEG_INFINITY, a);
+        for q in 0..REFINE_POINTS {
+            let t = a + q as f64 * step;
+            let v = g(t);
+            if v > best {
+                (best, at) = (v, t);
+            }
+        }
+        let (mut lo, mut hi) = ((at - step).max(a), (at + step).min(b));
+        let r = 0.5 * (5f64.sqrt() - 1.0);
+        let (mut x1, mut x2) = (hi - r * (hi - lo), lo + r * (hi - lo));
+        let (mut f1, mut f2) = (g(x1), g(x2));
+        for _ in 0..GOLDEN_STEPS {
+            if f1 < f2 {
+                lo = x1;
+                (x1, f1) = (x2, f2);
+                x2 = lo + r * (hi - lo);
+                f2 = g(x2);
+            } else {
+                hi = x2;
+                (x2, f2) = (x1, f1);
+                x1 = hi - r * (hi - lo);
+                f1 = g(x1);
+            }
+        }
+        best.max(f1).max(f2)
+    }
+
     /// [`Distant::rho_max`] for the plan's fine templates (`fine`, rows of `stride` values
     /// from `tau0` every `step` seconds, the unit template first), with the coarse grid's
     /// slack `coarse_slack` per unit |m~|.
@@ -259,6 +340,12 @@ impl Distant {
                 }
             })
             .collect();
+    }
+
+    /// How far the parabola through a rival's top three grid points can fall short of its
+    /// maximum, per unit |m~|.
+    pub(super) fn slack(&self) -> f64 {
+        self.epsilon
     }
 
     /// Grid points of the test.
@@ -437,8 +524,22 @@ impl MlPlan {
             if upper <= 0.0 || upper * upper < floor {
                 continue;
             }
+            // The parabola's bound counts this rival. Its grid point alone (an exact sample
+            // of g, to the single-precision sums' 1e-5 |m~|) may already count it;
+            // otherwise its exact maximum decides.
+            let sample = gk - 1e-5 * norm;
+            let top = if sample > 0.0 && sample * sample >= floor {
+                peak
+            } else {
+                let top = d.refined_peak(m, mu, k);
+                let upper = top + REFINE_SLACK * norm;
+                if upper <= 0.0 || upper * upper < floor {
+                    continue;
+                }
+                top
+            };
             let beyond = d.taus[k] < self.inside.0 || d.taus[k] > self.inside.1;
-            if peak > g_in && beyond {
+            if top > g_in && beyond {
                 verdict = Validity::PeakOutsideWindow;
                 break;
             }

@@ -291,8 +291,21 @@ impl MlPlan {
         plan.start_fit = plan.start_fit();
         plan.distant = params.distant_false_alarm.and_then(|rate| {
             let range = params.distant_range_s.unwrap_or((0.0, f64::INFINITY));
-            let h = plan.coarse as f64 * step;
+            // The coarse search's spacing, halved while the rivals' parabola slack stays
+            // above DISTANT_SLACK (templates that vary fast over the grid, delays spread
+            // across lobes), at most four times.
+            let mut h = plan.coarse as f64 * step;
             let mut d = distant::Distant::new(reference, delays, params.offset, range, h, rate)?;
+            for _ in 0..4 {
+                if d.slack() <= DISTANT_SLACK {
+                    break;
+                }
+                h *= 0.5;
+                match distant::Distant::new(reference, delays, params.offset, range, h, rate) {
+                    Some(finer) => d = finer,
+                    None => break,
+                }
+            }
             d.set_screen(&plan.fine, 2 * mp, (plan.tau0, step), m, plan.coarse_slack);
             Some(Box::new(d))
         });
@@ -536,3 +549,8 @@ const AUX_INFO: usize = 2;
 const COARSE_BLOCK: usize = 8;
 /// Secant steps the fast path takes before the safeguarded bracket takes over.
 const FAST_STEPS: usize = 4;
+
+/// The largest parabola slack of the distant-hypothesis test's grid (per unit |m~|)
+/// before its spacing is halved: a rival the bound cannot settle takes the exact search
+/// ([`distant`]), which costs M reference evaluations per step.
+const DISTANT_SLACK: f64 = 0.01;

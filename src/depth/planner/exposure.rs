@@ -202,6 +202,7 @@ mod tests {
                 p99_m: 0.0,
                 max_m: 0.0,
             },
+            lobes: None,
         }
     }
 

@@ -71,6 +71,7 @@ impl FramePlanning {
             reference,
             population: &self.population,
             taus: self.taus.clone(),
+            rivals: None,
         }
     }
 

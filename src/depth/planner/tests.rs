@@ -15,6 +15,7 @@ fn setting() -> (ReferenceCurve, (u32, u32), Vec<f64>) {
 
 fn limits(window_ps: (u32, u32)) -> Limits {
     Limits {
+        min_delays: MIN_DELAYS,
         max_delays: 8,
         max_frames_per_delay: 10_000,
         window_ps,
@@ -87,6 +88,7 @@ fn predictions_match_the_estimator_at_the_worst_tau() {
         reference: &r,
         population: &pop,
         taus: taus.clone(),
+        rivals: None,
     };
     let delays = Problem::uniform(5, window);
     let k = 4;
@@ -131,6 +133,7 @@ fn a_plan_is_the_cheapest_that_meets_the_target() {
         reference: &r,
         population: &pop,
         taus,
+        rivals: None,
     };
     for q in [Quantile::MAX, Quantile::P99, Quantile::Median] {
         let target = 0.002;
@@ -171,6 +174,7 @@ fn what_cannot_be_planned_is_refused_with_the_reason() {
         reference: &r,
         population: &empty,
         taus: taus.clone(),
+        rivals: None,
     };
     assert_eq!(
         p.plan(0.01, Quantile::MAX, &limits(window)),
@@ -181,6 +185,7 @@ fn what_cannot_be_planned_is_refused_with_the_reason() {
         reference: &r,
         population: &pop,
         taus,
+        rivals: None,
     };
     let narrow = Limits {
         window_ps: (1000, 1500),
@@ -232,6 +237,7 @@ fn a_max_plan_is_met_by_its_confidence_of_frames() {
         reference: &r,
         population: &pop,
         taus: taus.clone(),
+        rivals: None,
     };
     let delays = Problem::uniform(6, window);
     let ds: Vec<f64> = delays.iter().map(|d| d.seconds()).collect();
