@@ -13,8 +13,10 @@
 
 use super::sweeps::{Sweep, Target};
 use crate::depth::planner::exposure::{choose, CameraTiming, TapRoom, Timed};
+use crate::depth::planner::lobes::{Rivals, DEFAULT_KEEP_SHARE};
 use crate::depth::planner::measured::{from_frame, Measured};
 use crate::depth::planner::Limits;
+use crate::device::delay::DEFAULT_MAX_PS;
 use crate::stage::{DepthOutput, Stage};
 
 /// What the camera allows a plan: its timing and a tap's full scale (DN).
@@ -102,10 +104,22 @@ pub fn plan(
         None => f64::NAN,
     };
     let reference = stage.reference();
+    // The stage's distant-hypothesis test, which the plan's pixels must pass.
+    let rivals = stage
+        .setup
+        .ambiguity_false_alarm
+        .zip(stage.surface_delays())
+        .map(|(rate, range_s)| Rivals {
+            range_s,
+            false_alarm: rate,
+            keep_share: DEFAULT_KEEP_SHARE,
+            window_ps: (0, DEFAULT_MAX_PS),
+        });
     let choice = choose(now_us, keep, saturation_us, &camera.timing, |us| {
         planning
             .at_exposure(us as f64 / frame_us as f64)
             .problem(reference)
+            .with_rivals(rivals)
             .plan(t.target_m, t.quantile, &limits)
     })
     .map_err(|e| format!("sweep `{}`: {e}", sweep.name))?;
@@ -121,6 +135,8 @@ pub fn plan(
         "predicted_median_m": plan.predicted.median_m,
         "predicted_p99_m": plan.predicted.p99_m,
         "predicted_max_m": plan.predicted.max_m,
+        "predicted_kept_share": plan.lobes.map(|l| l.kept_share),
+        "closest_rival": plan.lobes.map(|l| l.closest_rival),
         "planned_from_frame": last.sequence,
         "pixels": planning.pixels,
         "exposure_us": choice.best.exposure_us,

@@ -38,6 +38,9 @@ fn plan(quantile: &str, out: &Path, extra: &[&str]) -> Value {
         quantile,
         "--out",
         out.to_str().unwrap(),
+        // The bench is a dark box: its surfaces, as its depth runs state them.
+        "--surfaces-m",
+        "0.1,1.0",
     ];
     args.extend_from_slice(extra);
     pptof(&args)
