@@ -103,9 +103,9 @@ pub struct Args {
     #[arg(long, default_value = "planned")]
     name: String,
     /// The exposure now, µs: the plan is also made at it (and only at it with
-    /// --keep-exposure).
-    #[arg(long, default_value_t = 5000)]
-    exposure_us: u32,
+    /// --keep-exposure) [default: the scene's].
+    #[arg(long)]
+    exposure_us: Option<u32>,
     /// Plan at --exposure-us only, in the fewest raw frames.
     #[arg(long)]
     keep_exposure: bool,
@@ -372,7 +372,8 @@ pub fn run(a: Args) -> Result<(), CliError> {
             camera.knee_us()
         );
     }
-    let choice = choose(a.exposure_us, a.keep_exposure, saturation, &camera, |e| {
+    let now_us = a.exposure_us.unwrap_or(scene_us.round().max(1.0) as u32);
+    let choice = choose(now_us, a.keep_exposure, saturation, &camera, |e| {
         planning
             .at_exposure(e as f64 / scene_us)
             .problem()

@@ -234,8 +234,7 @@ pub fn pass_probability(s: f64, rho: f64, z: f64) -> f64 {
 /// s_keep: the separation at which a pixel passes with probability `keep` against the
 /// likest rival possible (rho = 1): s = z_k + sqrt(z_k^2 + z^2), Phi(z_k) = keep.
 pub fn keep_separation(keep: f64, z: f64) -> f64 {
-    let zk = -bisect(-40.0, 40.0, |x| normal_tail(x) > keep);
-    let zk = -zk;
+    let zk = bisect(-40.0, 40.0, |x| normal_tail(x) > 1.0 - keep);
     zk + (zk * zk + z * z).sqrt()
 }
 

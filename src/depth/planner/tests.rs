@@ -1,6 +1,7 @@
 use super::*;
 use crate::depth::ml::{MlParams, MlPlan};
 use crate::depth::model_curves::Source;
+use crate::depth::planner::lobes::Rivals;
 use pptof_base::rng::Rng;
 
 /// The LiFiMAX model curve, a 0-10 ns window and the taus whose peaks fall in its middle.
@@ -274,4 +275,93 @@ fn a_max_plan_is_met_by_its_confidence_of_frames() {
         (share_50 - 0.5).abs() <= 0.1,
         "{share_50} of frames within {at_50}"
     );
+}
+
+/// The separation's pass probability is the keep share at the keep separation (rho = 1,
+/// its most demanding form), rises with the separation, and a pixel without rivals
+/// always passes.
+#[test]
+fn the_keep_separation_passes_its_share() {
+    let z = 4.753;
+    for keep in [0.9, 0.95, 0.999] {
+        let s = lobes::keep_separation(keep, z);
+        let p = lobes::pass_probability(s, 1.0 - 1e-12, z);
+        assert!((p - keep).abs() < 1e-6, "keep {keep}: s {s}, p {p}");
+        assert!(lobes::pass_probability(s, 0.5, z) > keep);
+        assert!(lobes::pass_probability(0.9 * s, 1.0 - 1e-12, z) < keep);
+    }
+    assert_eq!(lobes::pass_probability(0.1, -1.0, z), 1.0);
+    assert_eq!(lobes::pass_probability(f64::NAN, 0.9, z), 0.0);
+}
+
+/// Against the estimator's own test: over a 10 ns window the set planned for precision
+/// alone cannot tell the target from a side lobe at the frames its precision needs, so
+/// the estimator keeps few of its pixels; the plan that weighs the test predicts it keeps
+/// at least the stated share, and the estimator, running the test at the plan's frames on
+/// pixels at random taus of the range, keeps at least that share (less three binomial
+/// errors), all within five bounds.
+#[test]
+fn a_plan_that_weighs_the_test_keeps_its_share_through_it() {
+    let (r, window, taus) = setting();
+    let n = 2000;
+    let (amp, sig, pop) = pixels(&[(1.0, 0.1), (2.0, 0.1)], n, 0.5);
+    let rivals = Rivals {
+        range_s: (0.0, f64::INFINITY),
+        false_alarm: 1e-6,
+        keep_share: 0.95,
+        window_ps: (0, DEFAULT_MAX_PS),
+    };
+    let problem = Problem {
+        reference: &r,
+        population: &pop,
+        taus: taus.clone(),
+        rivals: None,
+    };
+    let lim = Limits {
+        max_delays: 16,
+        ..limits(window)
+    };
+    let alone = problem.plan(0.05, Quantile::P99, &lim).unwrap();
+    let weighed = problem
+        .with_rivals(Some(rivals))
+        .plan(0.05, Quantile::P99, &lim)
+        .unwrap();
+    let kept = weighed.lobes.unwrap().kept_share;
+    assert!(kept >= 0.95, "{weighed:?}");
+    let measure = |plan: &Plan| -> (f64, usize) {
+        let ds: Vec<f64> = plan.delays.iter().map(|d| d.seconds()).collect();
+        let params = MlParams {
+            distant_false_alarm: Some(1e-6),
+            ..MlParams::default()
+        };
+        let ml = MlPlan::new(&r, &ds, &params).unwrap();
+        let mut work = vec![0.0; ml.scratch_len()];
+        let mut rng = Rng::new(5);
+        let k = plan.frames_per_delay as f64;
+        let (mut valid, mut beyond) = (0, 0);
+        let mut m = vec![0.0; ds.len()];
+        for i in 0..n {
+            let tau = taus[0] + (taus[taus.len() - 1] - taus[0]) * rng.uniform();
+            let sd = sig[i] / k.sqrt();
+            for (mj, &s) in m.iter_mut().zip(&ds) {
+                *mj = amp[i] * r.eval(s - tau) + 0.3 + sd * rng.normal();
+            }
+            let e = ml.estimate(&m, Some(sd), &mut work);
+            if e.validity.is_valid() {
+                valid += 1;
+                let err = (e.path_m - tau * SPEED_OF_LIGHT).abs();
+                if err > 5.0 * e.crlb_path_m.unwrap() {
+                    beyond += 1;
+                }
+            }
+        }
+        (valid as f64 / n as f64, beyond)
+    };
+    let (alone_kept, _) = measure(&alone);
+    let (weighed_kept, beyond) = measure(&weighed);
+    eprintln!("alone {alone:?} kept {alone_kept}; weighed {weighed:?} kept {weighed_kept}");
+    let three = 3.0 * (0.95 * 0.05 / n as f64).sqrt();
+    assert!(alone_kept < 0.5, "{alone_kept}: {alone:?}");
+    assert!(weighed_kept >= 0.95 - three, "{weighed_kept}: {weighed:?}");
+    assert_eq!(beyond, 0);
 }

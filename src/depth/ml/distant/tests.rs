@@ -198,3 +198,80 @@ fn the_screen_decides_as_the_full_grid_does() {
         "{screened} of {bright} bright valid pixels screened"
     );
 }
+
+/// The exact search finds each rival lobe's maximum: for noisy pixels of surfaces at
+/// random delays, at every grid point that is a local maximum of g, the refined value is
+/// never below a dense scan of g (a thousandth of a cell) over the same two cells by more
+/// than its stated slack, and never above it by more than the scan's own shortfall.
+#[test]
+fn the_refined_peak_is_the_lobes_maximum() {
+    let c = lobed();
+    // Seven delays over 13 ns: templates that vary fast over the grid.
+    let delays: Vec<f64> = [12.98, 13.98, 17.18, 17.39, 23.14, 25.86, 26.16]
+        .iter()
+        .map(|d| d * 1e-9)
+        .collect();
+    let d = Distant::new(&c, &delays, Offset::Free, (0.0, 80e-9), 0.4e-9, 1e-6).unwrap();
+    let mut rng = pptof_base::rng::Rng::new(7);
+    let mut checked = 0;
+    for _ in 0..40 {
+        let tau = 80e-9 * rng.uniform();
+        let m: Vec<f64> = delays
+            .iter()
+            .map(|&s| 50.0 * c.eval(s - tau) + 3.0 + rng.normal())
+            .collect();
+        let mu = mean(&m);
+        let x: Vec<f64> = m.iter().map(|v| v - mu).collect();
+        let norm = x.iter().map(|v| v * v).sum::<f64>().sqrt();
+        let g = |t: f64| -> f64 {
+            let u = template(&c, &delays, Offset::Free, t);
+            x.iter().zip(&u).map(|(a, b)| a * b).sum()
+        };
+        let n = d.len();
+        let grid: Vec<f64> = (0..n).map(|k| g(d.taus[k])).collect();
+        for k in 1..n - 1 {
+            if !(grid[k] >= grid[k - 1] && grid[k] >= grid[k + 1]) {
+                continue;
+            }
+            let (a, b) = (d.taus[k - 1], d.taus[k + 1]);
+            let dense = (0..=2000)
+                .map(|q| g(a + (b - a) * q as f64 / 2000.0))
+                .fold(f64::NEG_INFINITY, f64::max);
+            let refined = d.refined_peak(&m, mu, k);
+            assert!(
+                refined >= dense - REFINE_SLACK * norm,
+                "k {k}: refined {refined} below the scan's {dense}"
+            );
+            assert!(refined <= dense + 1e-6 * norm, "k {k}: {refined} > {dense}");
+            checked += 1;
+        }
+    }
+    assert!(checked > 100, "{checked} lobes checked");
+}
+
+/// A set spread across lobes (the planner's seven delays for the 1 m room): its
+/// parabola slack is large on the coarse grid, so the plan halves the grid, and targets
+/// whose separation from every rival is several times z stay valid, within their bound,
+/// where the parabola's slack alone made every one ambiguous.
+#[test]
+fn a_set_spread_across_lobes_keeps_its_targets() {
+    let c = lobed();
+    let delays: Vec<f64> = [12.98, 13.98, 17.18, 17.39, 23.14, 25.86, 26.16]
+        .iter()
+        .map(|d| d * 1e-9)
+        .collect();
+    let coarse = Distant::new(&c, &delays, Offset::Free, (0.0, 100e-9), 0.835e-9, 1e-6)
+        .unwrap()
+        .slack();
+    assert!(coarse > DISTANT_SLACK, "{coarse}");
+    let plan = MlPlan::new(&c, &delays, &tested()).unwrap();
+    let finer = plan.distant.as_ref().unwrap().slack();
+    assert!(finer <= DISTANT_SLACK, "{finer}");
+    let tau = 20.2e-9;
+    let e = run(&plan, &c, &delays, tau, 400.0, 21);
+    assert!(valid(&e) >= 1990, "{} valid", valid(&e));
+    for e in e.iter().filter(|e| e.validity.is_valid()) {
+        let err = (e.path_m - tau * SPEED_OF_LIGHT).abs();
+        assert!(err < 5.0 * e.crlb_path_m.unwrap(), "{e:?}");
+    }
+}
