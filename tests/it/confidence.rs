@@ -380,3 +380,83 @@ fn the_multipath_bound_covers_a_second_return_at_its_price() {
         }
     }
 }
+
+/// The planner's own sets in a room (`pptof plan --target-mm 20`, the 90 % worst case, at
+/// the scene's exposure, no surfaces stated): the 1 m room's free choice (7 delays x 38
+/// measured) and the 2 m room's best four delays (4 x 121). Each plan predicts that the
+/// distant-hypothesis test keeps at least 0.95 of its pixels; simulated so and estimated
+/// with the plan's frames, it does (measured 55,579 valid for 55,582 planned pixels, and
+/// 60,341 for the 2 m room's 38,082), no unlit pixel is valid, at least 99.5 % of valid pixels lie within
+/// 3 bounds and none beyond 5, no valid pixel's surface lies beyond the window (but for a
+/// sixth of a lobe at its edge, within its bound), and the errors are the planned ones
+/// (p99 within 15 % of the prediction, the worst within 1.5 times the target).
+#[test]
+fn the_planners_sets_keep_every_promise_in_a_room() {
+    let tmp = tempfile::tempdir().unwrap();
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let four = ["--min-delays", "4", "--max-delays", "4"];
+    for (name, range, extra) in [
+        ("room-1m", "0.9,1.1", &[][..]),
+        ("room-2m", "1.8,2.2", &four[..]),
+    ] {
+        let scene = root.join(format!("config/scenes/{name}.toml"));
+        let mut args = vec![
+            "plan",
+            "--scene",
+            scene.to_str().unwrap(),
+            "--range-m",
+            range,
+            "--target-mm",
+            "20",
+            "--keep-exposure",
+        ];
+        args.extend_from_slice(extra);
+        let o = pptof(&args);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let plan: Value = serde_json::from_slice(&o.stdout).unwrap();
+        assert!(
+            plan["predicted_kept_share"].as_f64() >= Some(0.95),
+            "{plan}"
+        );
+        let delays: Vec<String> = plan["delays_ns"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.to_string())
+            .collect();
+        let k = plan["frames_per_delay"].to_string();
+        let dir = tmp.path().join(name);
+        let o = pptof(&[
+            "simulate",
+            "--scene",
+            scene.to_str().unwrap(),
+            "--delays-ns",
+            &delays.join(","),
+            "--frames-per-delay",
+            &k,
+            "--seed",
+            "1",
+            "--out",
+            dir.to_str().unwrap(),
+        ]);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let v = depth_in(&dir, &scene, &["--frames-per-delay", &k]);
+        let pixels = plan["pixels"].as_f64().unwrap();
+        let valid = v["validity"]["valid"].as_f64().unwrap();
+        assert!(valid >= 0.95 * pixels, "{name}: {v}");
+        assert_eq!(f(&v, "unlit_valid"), 0.0, "{name}: {v}");
+        assert!(f(&v, "path_within_3crlb") >= 0.995, "{name}: {v}");
+        assert_eq!(f(&v, "path_beyond_5crlb"), 0.0, "{name}: {v}");
+        let (n, far, bounds) = valid_beyond_window(&dir);
+        assert!(
+            n == 0 || (far < 1.2 && bounds < 5.0),
+            "{name}: {n} valid beyond, {far} ns, {bounds} bounds"
+        );
+        let p99 = plan["predicted_p99_m"].as_f64().unwrap();
+        assert!(
+            (f(&v, "p99_abs_error_m") / p99 - 1.0).abs() < 0.15,
+            "{name}: {v} against {plan}"
+        );
+        assert!(f(&v, "worst_abs_error_m") < 0.03, "{name}: {v}");
+    }
+}

@@ -306,6 +306,7 @@ impl MlPlan {
                     None => break,
                 }
             }
+            d.prepare_fine();
             d.set_screen(&plan.fine, 2 * mp, (plan.tau0, step), m, plan.coarse_slack);
             Some(Box::new(d))
         });

@@ -199,19 +199,23 @@ fn the_screen_decides_as_the_full_grid_does() {
     );
 }
 
-/// The exact search finds each rival lobe's maximum: for noisy pixels of surfaces at
-/// random delays, at every grid point that is a local maximum of g, the refined value is
-/// never below a dense scan of g (a thousandth of a cell) over the same two cells by more
-/// than its stated slack, and never above it by more than the scan's own shortfall.
+/// The staged search (the fine templates, then the exact one) finds each rival lobe's
+/// maximum: for noisy pixels of surfaces at random delays, at every grid point that is a
+/// local maximum of g, a level just below the lobe's maximum (a dense scan of g over the
+/// same two cells, a thousandth of a cell apart) is reached and one just above is not,
+/// both where the fine templates decide (1e-4 |m~| off) and where only the exact search
+/// can (3e-6 |m~| off, inside the fine parabola's slack).
 #[test]
-fn the_refined_peak_is_the_lobes_maximum() {
+fn the_staged_search_finds_each_lobes_maximum() {
     let c = lobed();
     // Seven delays over 13 ns: templates that vary fast over the grid.
     let delays: Vec<f64> = [12.98, 13.98, 17.18, 17.39, 23.14, 25.86, 26.16]
         .iter()
         .map(|d| d * 1e-9)
         .collect();
-    let d = Distant::new(&c, &delays, Offset::Free, (0.0, 80e-9), 0.4e-9, 1e-6).unwrap();
+    let mut d = Distant::new(&c, &delays, Offset::Free, (0.0, 80e-9), 0.4e-9, 1e-6).unwrap();
+    d.prepare_fine();
+    assert!(d.fine_slack < 1e-3, "{}", d.fine_slack);
     let mut rng = pptof_base::rng::Rng::new(7);
     let mut checked = 0;
     for _ in 0..40 {
@@ -223,6 +227,7 @@ fn the_refined_peak_is_the_lobes_maximum() {
         let mu = mean(&m);
         let x: Vec<f64> = m.iter().map(|v| v - mu).collect();
         let norm = x.iter().map(|v| v * v).sum::<f64>().sqrt();
+        let mt: Vec<f32> = x.iter().map(|&v| v as f32).collect();
         let g = |t: f64| -> f64 {
             let u = template(&c, &delays, Offset::Free, t);
             x.iter().zip(&u).map(|(a, b)| a * b).sum()
@@ -237,12 +242,16 @@ fn the_refined_peak_is_the_lobes_maximum() {
             let dense = (0..=2000)
                 .map(|q| g(a + (b - a) * q as f64 / 2000.0))
                 .fold(f64::NEG_INFINITY, f64::max);
-            let refined = d.refined_peak(&m, mu, k);
-            assert!(
-                refined >= dense - REFINE_SLACK * norm,
-                "k {k}: refined {refined} below the scan's {dense}"
-            );
-            assert!(refined <= dense + 1e-6 * norm, "k {k}: {refined} > {dense}");
+            for off in [1e-4, 3e-6] {
+                let below = d.rival_reaches((&m, &mt), mu, k, dense - off * norm, norm);
+                let top = below.unwrap_or_else(|| panic!("k {k}: {dense} - {off} not reached"));
+                assert!(
+                    (top - dense).abs() < 2e-6 * norm,
+                    "k {k}: {top} against {dense}"
+                );
+                let above = d.rival_reaches((&m, &mt), mu, k, dense + off * norm, norm);
+                assert!(above.is_none(), "k {k}: {dense} + {off} reached: {above:?}");
+            }
             checked += 1;
         }
     }
