@@ -33,7 +33,7 @@
 //! form, which asks the most). The frames are then the fewest that meet both the precision
 //! and the keep share.
 
-use super::{Population, STEP_PS};
+use super::{descend_by, spread, DelayPs, Population, Problem, STEP_PS};
 use crate::depth::detection::{bisect, normal_tail};
 use crate::depth::reference::ReferenceCurve;
 
@@ -289,5 +289,101 @@ impl Population {
         v.sort_by(f64::total_cmp);
         let i = (((1.0 - keep) * v.len() as f64) as usize).min(v.len() - 1);
         v[i]
+    }
+}
+
+/// What a plan must reach, for [`Problem::separated`].
+pub(super) struct Goal {
+    /// Q(h) of the target's quantile.
+    pub(super) qf: f64,
+    pub(super) target_m: f64,
+    pub(super) max_frames: usize,
+    pub(super) spacing: u32,
+}
+
+impl Problem<'_> {
+    /// A set of `precise.len()` delays and its frames per delay that reach the target and
+    /// keep the stated share of pixels through the distant-hypothesis test ([`lobes`]):
+    /// `precise` itself where its frames for the precision already keep it, else the
+    /// cheaper of it (at the frames the test needs) and a set searched over the whole
+    /// delayer range for the cost max(K_precision, K_keep). None if neither reaches both
+    /// within the frame limit.
+    pub(super) fn separated(
+        &self,
+        precise: Vec<DelayPs>,
+        goal: &Goal,
+        table: &LobeTable,
+        rivals: &Rivals,
+    ) -> Option<(Vec<DelayPs>, usize)> {
+        let z = table.z();
+        let secs = |s: &[u32]| -> Vec<f64> { s.iter().map(|&p| p as f64 * 1e-12).collect() };
+        let frames = |s: &[u32]| -> Option<usize> {
+            let g = self.worst_bound(&secs(s));
+            let kp = self.frames_for(g, goal.qf, goal.target_m, goal.max_frames)?;
+            let sep = table.separation(s);
+            let kk = self
+                .population
+                .frames_to_keep(&sep, rivals.keep_share, z, goal.max_frames)?;
+            Some(kp.max(kk))
+        };
+        let p: Vec<u32> = precise.iter().map(|d| d.0).collect();
+        let g = self.worst_bound(&secs(&p));
+        let own = self.frames_for(g, goal.qf, goal.target_m, goal.max_frames);
+        let here = frames(&p);
+        if here.is_some() && here == own {
+            return Some((precise, here?));
+        }
+        let (wlo, whi) = rivals.window_ps;
+        let (snr_q, s_keep) = (
+            self.population.snr_quantile(rivals.keep_share),
+            keep_separation(rivals.keep_share, z),
+        );
+        let cost = |s: &[u32]| -> f64 {
+            let kp = (self.worst_bound(&secs(s)) * goal.qf / goal.target_m).powi(2);
+            let sep = table.separation(s);
+            let kk = if sep.rho <= -1.0 {
+                0.0
+            } else {
+                (s_keep / (snr_q * sep.s)).powi(2)
+            };
+            let c = kp.max(kk);
+            if c.is_nan() {
+                f64::INFINITY
+            } else {
+                c
+            }
+        };
+        let m = p.len();
+        let (nlo, nhi) = (p[0], p[m - 1]);
+        let mut mixed: Vec<u32> = Problem::uniform(m.div_ceil(2), (nlo, nhi))
+            .into_iter()
+            .chain(Problem::uniform(m / 2, (wlo, whi)))
+            .map(|d| d.0)
+            .collect();
+        mixed.sort_unstable();
+        let mut starts = vec![p.clone()];
+        let mut uniform: Vec<u32> = Problem::uniform(m, (wlo, whi))
+            .iter()
+            .map(|d| d.0)
+            .collect();
+        if spread(&mut uniform, (wlo, whi), goal.spacing) {
+            starts.push(uniform);
+        }
+        if spread(&mut mixed, (wlo, whi), goal.spacing) {
+            starts.push(mixed);
+        }
+        let steps = [(500, None), (100, Some(500)), (STEP_PS, Some(100))];
+        let searched = starts
+            .into_iter()
+            .map(|s| descend_by(s, (wlo, whi), goal.spacing, &steps, cost))
+            .min_by(|a, b| a.0.total_cmp(&b.0))?
+            .1;
+        let there = frames(&searched);
+        match (here, there) {
+            (Some(a), Some(b)) if a <= b => Some((precise, a)),
+            (_, Some(b)) => Some((searched.into_iter().map(DelayPs).collect(), b)),
+            (Some(a), None) => Some((precise, a)),
+            (None, None) => None,
+        }
     }
 }

@@ -1,0 +1,194 @@
+//! A close rival's maximum, settled in stages: g on unit templates tabulated every grid
+//! spacing / [`FINE`] across the rival's two grid cells, then, where those cannot decide,
+//! a golden-section search with the templates evaluated from the reference.
+//!
+//! **Why.** The test's grid bounds a rival's maximum by its parabola plus a slack measured
+//! on noiseless templates, and for delays spread across lobes that slack is large (0.040 of
+//! |m~| on a 7-delay set over 13 ns at a grid of a main lobe / 8): counted at its bound,
+//! every rival within it made its pixel ambiguous, and with rivals correlating 0.98 that
+//! was every pixel. A rival the bound would count is therefore searched until it is known
+//! to reach the test's floor or not.
+
+use super::*;
+
+/// Fine points per grid cell of [`Distant::fine_rows`].
+const FINE: usize = 16;
+
+/// Golden-section steps of [`Distant::exact_max`]: its bracket of two fine cells shrinks
+/// to 0.618^20 = 7e-5 of them.
+const GOLDEN_STEPS: usize = 20;
+
+/// What the exact maximum may still lie below the lobe's, per unit |m~|: the golden
+/// search's last bracket and rounding (`the_staged_search_finds_each_lobes_maximum`).
+const REFINE_SLACK: f64 = 1e-6;
+
+/// <x, y> in single precision over eight independent sums (so the loop vectorises).
+#[inline]
+fn dot32(x: &[f32], y: &[f32]) -> f32 {
+    let mut acc = [0.0f32; 8];
+    let (xc, yc) = (x.chunks_exact(8), y.chunks_exact(8));
+    let tail: f32 = xc
+        .remainder()
+        .iter()
+        .zip(yc.remainder())
+        .map(|(a, b)| a * b)
+        .sum();
+    for (a, b) in xc.zip(yc) {
+        for l in 0..8 {
+            acc[l] += a[l] * b[l];
+        }
+    }
+    acc.iter().sum::<f32>() + tail
+}
+
+impl Distant {
+    /// The fine templates and their parabola's slack, once the grid is chosen.
+    pub(in crate::depth::ml) fn prepare_fine(&mut self) {
+        let (n, m) = (self.taus.len(), self.delays.len());
+        let h = self.taus[1] - self.taus[0];
+        let hf = h / FINE as f64;
+        let rows = (n - 1) * FINE + 1;
+        let mut fine = Vec::with_capacity(rows * m);
+        for r in 0..rows {
+            let t = template(
+                &self.reference,
+                &self.delays,
+                self.offset,
+                self.taus[0] + r as f64 * hf,
+            );
+            fine.extend(t.iter().map(|&v| v as f32));
+        }
+        // The slack: noiseless unit pixels at every eighth of a fine cell, against the
+        // parabola through the nearest fine point and its neighbours.
+        let g = |r: usize, t: &[f64]| -> f64 {
+            t.iter()
+                .zip(&fine[r * m..(r + 1) * m])
+                .map(|(a, &b)| a * b as f64)
+                .sum()
+        };
+        let mut worst: f64 = 0.0;
+        for q in 8..(rows - 1) * 8 {
+            let tau = self.taus[0] + q as f64 * hf / 8.0;
+            let t = template(&self.reference, &self.delays, self.offset, tau);
+            let r = ((q + 4) / 8).clamp(1, rows - 2);
+            let (left, mid, right) = (g(r - 1, &t), g(r, &t), g(r + 1, &t));
+            if !(mid >= left && mid >= right) {
+                continue;
+            }
+            let curv = left - 2.0 * mid + right;
+            let peak = if curv < 0.0 {
+                mid - 0.125 * (right - left).powi(2) / curv
+            } else {
+                mid
+            };
+            let top: f64 = t.iter().map(|v| v * v).sum::<f64>().sqrt();
+            worst = worst.max(top - peak);
+        }
+        self.fine_rows = fine;
+        self.fine_slack = 2.0 * worst + 1e-5;
+    }
+
+    /// Whether the rival lobe of grid point `k` reaches `level` (g units) for the samples
+    /// `m` less `mu` (|m~| = `norm`), and its maximum if it does: g on the fine templates
+    /// across the point's two grid cells decides where it can (its best fine point is an
+    /// exact sample; the parabola through it plus the fine slack bounds the maximum), else
+    /// the exact search ([`Distant::exact_max`]) does.
+    /// `mt` holds the same centred samples in single precision.
+    pub(super) fn rival_reaches(
+        &self,
+        (m, mt): (&[f64], &[f32]),
+        mu: f64,
+        k: usize,
+        level: f64,
+        norm: f64,
+    ) -> Option<f64> {
+        let mm = self.delays.len();
+        let n = self.taus.len();
+        debug_assert!(!self.fine_rows.is_empty(), "prepare_fine first");
+        let lo = k.saturating_sub(1) * FINE;
+        let hi = (k + 1).min(n - 1) * FINE;
+        let mut gs = [0.0f64; 2 * FINE + 1];
+        let (mut best, mut at) = (f64::NEG_INFINITY, 0);
+        for (q, r) in (lo..=hi).enumerate() {
+            let v = dot32(mt, &self.fine_rows[r * mm..(r + 1) * mm]) as f64;
+            gs[q] = v;
+            if v > best {
+                (best, at) = (v, q);
+            }
+        }
+        let last = hi - lo;
+        let mut peak = best;
+        if at > 0 && at < last {
+            let (l, r) = (gs[at - 1], gs[at + 1]);
+            let curv = l - 2.0 * best + r;
+            if curv < 0.0 {
+                peak -= 0.125 * (r - l).powi(2) / curv;
+            }
+        }
+        if best - 1e-5 * norm >= level {
+            return Some(peak.max(best));
+        }
+        if peak + self.fine_slack * norm < level {
+            return None;
+        }
+        let hf = (self.taus[1] - self.taus[0]) / FINE as f64;
+        let centre = self.taus[0] + (lo + at) as f64 * hf;
+        let bracket = (
+            centre - if at > 0 { hf } else { 0.0 },
+            centre + if at < last { hf } else { 0.0 },
+        );
+        let top = self.exact_max(m, mu, bracket, best - 1e-5 * norm);
+        (top + REFINE_SLACK * norm >= level).then_some(top)
+    }
+
+    /// The exact maximum of g over `(a, b)` (s) for the samples `m` less `mu`: a
+    /// golden-section search, the templates evaluated from the reference, the best value
+    /// seen (`at_least`, g at the bracket's best fine point, is one). The bracket is a fine
+    /// point's two neighbouring cells, over which g has one maximum. Where the fine
+    /// templates cannot settle a rival this does, so a delay set whose templates vary fast
+    /// is not ruled ambiguous by a slack alone (the parabola's reached 0.04 of |m~| on a
+    /// 7-delay set over 13 ns at a grid of a main lobe / 8).
+    fn exact_max(&self, m: &[f64], mu: f64, (a, b): (f64, f64), at_least: f64) -> f64 {
+        let g = |tau: f64| -> f64 {
+            let (mut dot, mut sum, mut sq) = (0.0, 0.0, 0.0);
+            for (&s, &v) in self.delays.iter().zip(m) {
+                let u = self.reference.eval(s - tau);
+                dot += (v - mu) * u;
+                sum += u;
+                sq += u * u;
+            }
+            let len = self.delays.len() as f64;
+            let var = match self.offset {
+                Offset::Free => sq - sum * sum / len,
+                Offset::Zero => sq,
+            };
+            // Sum (m_i - mu) is zero with the offset free: <m~, u - mean u> = <m~, u>.
+            if var > 0.0 {
+                dot / var.sqrt()
+            } else {
+                0.0
+            }
+        };
+        let (mut lo, mut hi) = (a, b);
+        let r = 0.5 * (5f64.sqrt() - 1.0);
+        let (mut x1, mut x2) = (hi - r * (hi - lo), lo + r * (hi - lo));
+        let (mut f1, mut f2) = (g(x1), g(x2));
+        let mut best = at_least.max(f1).max(f2);
+        for _ in 0..GOLDEN_STEPS {
+            if f1 < f2 {
+                lo = x1;
+                (x1, f1) = (x2, f2);
+                x2 = lo + r * (hi - lo);
+                f2 = g(x2);
+                best = best.max(f2);
+            } else {
+                hi = x2;
+                (x2, f2) = (x1, f1);
+                x1 = hi - r * (hi - lo);
+                f1 = g(x1);
+                best = best.max(f1);
+            }
+        }
+        best
+    }
+}
