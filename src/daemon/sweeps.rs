@@ -4,7 +4,9 @@
 //! (max | p99 | median), `confidence` (with max: the share of frames whose worst pixel
 //! meets the target, 0.9), `range_m` and the planner's limits (`max_delays` 16,
 //! `max_frames_per_delay` 100, `min_spacing_ns` 0.2) and `replan_above` (1.25: plan again
-//! when three frames in a row achieve worse than the target times this; 0 never), whose
+//! when three frames in a row achieve worse than the target times this; 0 never) and
+//! `keep_share` (0.95: the share of the planned pixels the distant-hypothesis test should
+//! keep), whose
 //! delays and frames per delay are planned when it starts (`super::target`). Any sweep may
 //! be `rolling = true`: a depth frame after every raw frame (`crate::acquisition::Rolling`).
 //! Every sweep is validated against the delayer's range
@@ -24,6 +26,7 @@
 //! ```
 
 use crate::depth::delay_set::{delay_set, DelaySetError, Scheme};
+use crate::depth::planner::lobes::DEFAULT_KEEP_SHARE;
 use crate::depth::planner::{Quantile, DEFAULT_CONFIDENCE};
 use crate::device::delay::DelayPs;
 pub use budget::Budget;
@@ -79,6 +82,9 @@ pub struct SweepConfig {
     /// scheme = "target": re-plan when three frames in a row achieve worse than the
     /// target times this (0: never).
     pub replan_above: Option<f64>,
+    /// scheme = "target": the share of the planned pixels the distant-hypothesis test
+    /// should keep (0.95).
+    pub keep_share: Option<f64>,
     /// Cycle the delays one raw frame each and publish a depth frame after every raw
     /// frame from each delay's last `frames_per_delay` frames (`crate::acquisition::Rolling`).
     #[serde(default)]
@@ -127,6 +133,9 @@ pub struct Target {
     /// Re-plan when three frames in a row achieve worse than `target_m` times this, from
     /// what they measured (0: never).
     pub replan_above: f64,
+    /// The share of the planned pixels the stage's distant-hypothesis test should keep
+    /// (`crate::depth::planner::lobes`).
+    pub keep_share: f64,
     /// The exposure the file fixed, µs; `None`: the plan chooses it (within the camera's
     /// exposures, frame period and saturation; `crate::depth::planner::exposure`), and
     /// `set_exposure` does not override it.
@@ -344,8 +353,16 @@ fn target(s: &SweepConfig, bad: &dyn Fn(&str, String) -> SweepError) -> Result<T
             format!("{replan_above}; allowed: 0 (never) or 1 to 100"),
         ));
     }
+    let keep_share = s.keep_share.unwrap_or(DEFAULT_KEEP_SHARE);
+    if !(keep_share > 0.0 && keep_share < 1.0) {
+        return Err(bad(
+            "keep_share",
+            format!("{keep_share}; allowed: a share of pixels above 0 and below 1, e.g. 0.95"),
+        ));
+    }
     Ok(Target {
         replan_above,
+        keep_share,
         exposure_us: s.exposure_us,
         target_m: target_mm * 1e-3,
         quantile,
@@ -417,6 +434,7 @@ pub fn parse(text: &str, path: &Path, max_ps: u32) -> Result<Vec<Sweep>, SweepEr
                 ("max_frames_per_delay", s.max_frames_per_delay.is_some()),
                 ("min_spacing_ns", s.min_spacing_ns.is_some()),
                 ("replan_above", s.replan_above.is_some()),
+                ("keep_share", s.keep_share.is_some()),
             ] {
                 only(k, present, "target")?;
             }

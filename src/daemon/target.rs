@@ -13,7 +13,7 @@
 
 use super::sweeps::{Sweep, Target};
 use crate::depth::planner::exposure::{choose, CameraTiming, TapRoom, Timed};
-use crate::depth::planner::lobes::{Rivals, DEFAULT_KEEP_SHARE};
+use crate::depth::planner::lobes::Rivals;
 use crate::depth::planner::measured::{from_frame, Measured};
 use crate::depth::planner::Limits;
 use crate::device::delay::DEFAULT_MAX_PS;
@@ -112,7 +112,7 @@ pub fn plan(
         .map(|(rate, range_s)| Rivals {
             range_s,
             false_alarm: rate,
-            keep_share: DEFAULT_KEEP_SHARE,
+            keep_share: t.keep_share,
             window_ps: (0, DEFAULT_MAX_PS),
         });
     let choice = choose(now_us, keep, saturation_us, &camera.timing, |us| {

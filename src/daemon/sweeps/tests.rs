@@ -144,6 +144,7 @@ fn target_sweeps_parse_and_their_keys_are_checked() {
             max_frames_per_delay: 100,
             min_spacing_ps: 200,
             replan_above: 1.25,
+            keep_share: 0.95,
             exposure_us: None,
         })
     );
@@ -191,6 +192,18 @@ fn target_sweeps_parse_and_their_keys_are_checked() {
         c[0].target.as_ref().unwrap().quantile,
         Quantile::Max { confidence: 0.99 }
     );
+    let e = err(format!("{t}keep_share = 1.5\n"));
+    assert!(
+        e.contains("t.toml:6") && e.contains("`keep_share`") && e.contains("below 1"),
+        "{e}"
+    );
+    let k = parse(
+        &format!("{t}keep_share = 0.99\n"),
+        Path::new("t.toml"),
+        DEFAULT_MAX_PS,
+    )
+    .unwrap();
+    assert_eq!(k[0].target.as_ref().unwrap().keep_share, 0.99);
     let e = err(t.replace("[0.24, 0.28]", "[0.28, 0.24]"));
     assert!(
         e.contains("t.toml:5") && e.contains("0 < near < far"),
