@@ -236,25 +236,8 @@ impl Distant {
                 .map(|i| t[i] * self.rows[(b * m + i) * BLOCK + l] as f64)
                 .sum()
         };
-        let mut worst: f64 = 0.0;
-        for q in 16..(n - 1) * 16 {
-            let tau = self.taus[0] + q as f64 * h / 16.0;
-            let t = template(reference, delays, offset, tau);
-            let k = ((q + 8) / 16).clamp(1, n - 2);
-            let (left, mid, right) = (g(k - 1, &t), g(k, &t), g(k + 1, &t));
-            if !(mid >= left && mid >= right) {
-                continue;
-            }
-            let curv = left - 2.0 * mid + right;
-            let peak = if curv < 0.0 {
-                mid - 0.125 * (right - left).powi(2) / curv
-            } else {
-                mid
-            };
-            let top: f64 = t.iter().map(|v| v * v).sum::<f64>().sqrt();
-            worst = worst.max(top - peak);
-        }
-        2.0 * worst + 1e-5
+        let template_at = |tau: f64| template(reference, delays, offset, tau);
+        2.0 * parabola_shortfall((self.taus[0], h, n), 16, template_at, g) + 1e-5
     }
 
     /// [`Distant::rho_max`] for the plan's fine templates (`fine`, rows of `stride` values
@@ -329,6 +312,37 @@ impl Distant {
     unsafe fn sums_avx2(&self, mt: &[f32], g: &mut [f32], tops: &mut [f32]) {
         self.sums(mt, g, tops)
     }
+}
+
+/// The largest shortfall below a noiseless unit pixel's maximum of the parabola through
+/// the grid point nearest its delay and that point's neighbours: pixels at `sub` delays per
+/// cell of a grid of `n` points from `tau0` every `h` (s), `template_at` their templates and
+/// `g(k, t)` grid point k's g for template t. Where the nearest point is not a local
+/// maximum of g the pixel is skipped (its lobe's top lies at another point).
+fn parabola_shortfall(
+    (tau0, h, n): (f64, f64, usize),
+    sub: usize,
+    template_at: impl Fn(f64) -> Vec<f64>,
+    g: impl Fn(usize, &[f64]) -> f64,
+) -> f64 {
+    let mut worst: f64 = 0.0;
+    for q in sub..(n - 1) * sub {
+        let t = template_at(tau0 + q as f64 * h / sub as f64);
+        let k = ((q + sub / 2) / sub).clamp(1, n - 2);
+        let (left, mid, right) = (g(k - 1, &t), g(k, &t), g(k + 1, &t));
+        if !(mid >= left && mid >= right) {
+            continue;
+        }
+        let curv = left - 2.0 * mid + right;
+        let peak = if curv < 0.0 {
+            mid - 0.125 * (right - left).powi(2) / curv
+        } else {
+            mid
+        };
+        let top: f64 = t.iter().map(|v| v * v).sum::<f64>().sqrt();
+        worst = worst.max(top - peak);
+    }
+    worst
 }
 
 /// The unit template c^(tau) (centred with a free offset), zeros where it is constant.

@@ -66,24 +66,8 @@ impl Distant {
                 .map(|(a, &b)| a * b as f64)
                 .sum()
         };
-        let mut worst: f64 = 0.0;
-        for q in 8..(rows - 1) * 8 {
-            let tau = self.taus[0] + q as f64 * hf / 8.0;
-            let t = template(&self.reference, &self.delays, self.offset, tau);
-            let r = ((q + 4) / 8).clamp(1, rows - 2);
-            let (left, mid, right) = (g(r - 1, &t), g(r, &t), g(r + 1, &t));
-            if !(mid >= left && mid >= right) {
-                continue;
-            }
-            let curv = left - 2.0 * mid + right;
-            let peak = if curv < 0.0 {
-                mid - 0.125 * (right - left).powi(2) / curv
-            } else {
-                mid
-            };
-            let top: f64 = t.iter().map(|v| v * v).sum::<f64>().sqrt();
-            worst = worst.max(top - peak);
-        }
+        let template_at = |tau: f64| template(&self.reference, &self.delays, self.offset, tau);
+        let worst = parabola_shortfall((self.taus[0], hf, rows), 8, template_at, g);
         self.fine_rows = fine;
         self.fine_slack = 2.0 * worst + 1e-5;
     }
