@@ -468,11 +468,12 @@ impl MlPlan {
             if !(gk >= left && gk >= right) {
                 continue;
             }
-            let mut peak = gk;
+            let (mut peak, mut vertex) = (gk, 0.0);
             if left.is_finite() && right.is_finite() {
                 let curv = left - 2.0 * gk + right;
                 if curv < 0.0 {
                     peak -= 0.125 * (right - left).powi(2) / curv;
+                    vertex = 0.5 * (left - right) / curv;
                 }
             }
             let upper = peak + d.epsilon * norm;
@@ -492,7 +493,7 @@ impl MlPlan {
             let top = if sample > 0.0 && sample * sample >= floor {
                 peak
             } else {
-                match d.rival_reaches((m, mt), mu, k, floor.max(0.0).sqrt(), norm) {
+                match d.rival_reaches((m, mt), mu, (k, vertex), floor.max(0.0).sqrt(), norm) {
                     Some(top) => top,
                     None => continue,
                 }

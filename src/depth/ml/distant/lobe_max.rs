@@ -77,12 +77,13 @@ impl Distant {
     /// across the point's two grid cells decides where it can (its best fine point is an
     /// exact sample; the parabola through it plus the fine slack bounds the maximum), else
     /// the exact search ([`Distant::exact_max`]) does.
-    /// `mt` holds the same centred samples in single precision.
+    /// `mt` holds the same centred samples in single precision; `vertex` is where the
+    /// parabola through the grid point and its neighbours peaks, in grid cells from it.
     pub(super) fn rival_reaches(
         &self,
         (m, mt): (&[f64], &[f32]),
         mu: f64,
-        k: usize,
+        (k, vertex): (usize, f64),
         level: f64,
         norm: f64,
     ) -> Option<f64> {
@@ -91,16 +92,39 @@ impl Distant {
         debug_assert!(!self.fine_rows.is_empty(), "prepare_fine first");
         let lo = k.saturating_sub(1) * FINE;
         let hi = (k + 1).min(n - 1) * FINE;
-        let mut gs = [0.0f64; 2 * FINE + 1];
-        let (mut best, mut at) = (f64::NEG_INFINITY, 0);
-        for (q, r) in (lo..=hi).enumerate() {
-            let v = dot32(mt, &self.fine_rows[r * mm..(r + 1) * mm]) as f64;
-            gs[q] = v;
-            if v > best {
-                (best, at) = (v, q);
+        let last = hi - lo;
+        // g at the fine points, each computed once, climbing from the coarse parabola's
+        // vertex to the fine maximum (g has one maximum over the two cells).
+        let mut gs = [f64::NAN; 2 * FINE + 1];
+        let mut at_row = |q: usize| -> f64 {
+            if gs[q].is_nan() {
+                let r = lo + q;
+                gs[q] = dot32(mt, &self.fine_rows[r * mm..(r + 1) * mm]) as f64;
+            }
+            gs[q]
+        };
+        let start = (k * FINE) as f64 + vertex.clamp(-1.0, 1.0) * FINE as f64;
+        let mut at = ((start.round() as usize).clamp(lo, hi)) - lo;
+        let mut best = at_row(at);
+        loop {
+            let left = if at > 0 {
+                at_row(at - 1)
+            } else {
+                f64::NEG_INFINITY
+            };
+            let right = if at < last {
+                at_row(at + 1)
+            } else {
+                f64::NEG_INFINITY
+            };
+            if left > best && left >= right {
+                (at, best) = (at - 1, left);
+            } else if right > best {
+                (at, best) = (at + 1, right);
+            } else {
+                break;
             }
         }
-        let last = hi - lo;
         let mut peak = best;
         if at > 0 && at < last {
             let (l, r) = (gs[at - 1], gs[at + 1]);

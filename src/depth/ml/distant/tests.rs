@@ -238,18 +238,25 @@ fn the_staged_search_finds_each_lobes_maximum() {
             if !(grid[k] >= grid[k - 1] && grid[k] >= grid[k + 1]) {
                 continue;
             }
+            let (l, r) = (grid[k - 1], grid[k + 1]);
+            let curv = l - 2.0 * grid[k] + r;
+            let vertex = if curv < 0.0 {
+                0.5 * (l - r) / curv
+            } else {
+                0.0
+            };
             let (a, b) = (d.taus[k - 1], d.taus[k + 1]);
             let dense = (0..=2000)
                 .map(|q| g(a + (b - a) * q as f64 / 2000.0))
                 .fold(f64::NEG_INFINITY, f64::max);
             for off in [1e-4, 3e-6] {
-                let below = d.rival_reaches((&m, &mt), mu, k, dense - off * norm, norm);
+                let below = d.rival_reaches((&m, &mt), mu, (k, vertex), dense - off * norm, norm);
                 let top = below.unwrap_or_else(|| panic!("k {k}: {dense} - {off} not reached"));
                 assert!(
                     (top - dense).abs() < 2e-6 * norm,
                     "k {k}: {top} against {dense}"
                 );
-                let above = d.rival_reaches((&m, &mt), mu, k, dense + off * norm, norm);
+                let above = d.rival_reaches((&m, &mt), mu, (k, vertex), dense + off * norm, norm);
                 assert!(above.is_none(), "k {k}: {dense} + {off} reached: {above:?}");
             }
             checked += 1;
