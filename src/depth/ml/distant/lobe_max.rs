@@ -74,7 +74,8 @@ impl Distant {
 
     /// Whether the rival lobe of grid point `k` reaches `level` (g units) for the samples
     /// `m` less `mu` (|m~| = `norm`), and its maximum if it does: g on the fine templates
-    /// across the point's two grid cells decides where it can (its best fine point is an
+    /// across the point's two grid cells, climbed from the coarse vertex to its maximum,
+    /// decides where it can (its best fine point is an
     /// exact sample; the parabola through it plus the fine slack bounds the maximum), else
     /// the exact search ([`Distant::exact_max`]) does.
     /// `mt` holds the same centred samples in single precision; `vertex` is where the
