@@ -373,10 +373,9 @@ impl Problem<'_> {
             let ds: Vec<f64> = set.iter().map(|d| d.seconds()).collect();
             let g = self.worst_bound(&ds);
             best_error = best_error.min(g * qf / (limits.max_frames_per_delay as f64).sqrt());
+            let own = self.frames_for(g, qf, target_m, limits.max_frames_per_delay);
             let found = match &lobes {
-                None => self
-                    .frames_for(g, qf, target_m, limits.max_frames_per_delay)
-                    .map(|k| (set, k)),
+                None => own.map(|k| (set, k)),
                 Some((table, rivals)) => {
                     let goal = Goal {
                         qf,
@@ -384,7 +383,7 @@ impl Problem<'_> {
                         max_frames: limits.max_frames_per_delay,
                         spacing,
                     };
-                    self.separated(set, &goal, table, rivals)
+                    self.separated((set, own), &goal, table, rivals)
                 }
             };
             let Some((set, k)) = found else {

@@ -21,9 +21,21 @@ fn simulate(root: &Path, name: &str, delays_ns: &str) -> PathBuf {
 
 /// Simulate `scene` at `delays_ns` with noise `seed` into a fresh folder under `root`.
 fn simulate_scene(root: &Path, name: &str, scene: &Path, delays_ns: &str, seed: u64) -> PathBuf {
+    simulate_with(root, name, scene, delays_ns, seed, &[])
+}
+
+/// [`simulate_scene`] with more options (`--frames-per-delay K`).
+fn simulate_with(
+    root: &Path,
+    name: &str,
+    scene: &Path,
+    delays_ns: &str,
+    seed: u64,
+    extra: &[&str],
+) -> PathBuf {
     let dir = root.join(name);
     let seed = seed.to_string();
-    let o = pptof(&[
+    let mut args = vec![
         "simulate",
         "--scene",
         scene.to_str().unwrap(),
@@ -33,7 +45,9 @@ fn simulate_scene(root: &Path, name: &str, scene: &Path, delays_ns: &str, seed: 
         &seed,
         "--out",
         dir.to_str().unwrap(),
-    ]);
+    ];
+    args.extend_from_slice(extra);
+    let o = pptof(&args);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     dir
 }
@@ -425,21 +439,14 @@ fn the_planners_sets_keep_every_promise_in_a_room() {
             .map(|v| v.to_string())
             .collect();
         let k = plan["frames_per_delay"].to_string();
-        let dir = tmp.path().join(name);
-        let o = pptof(&[
-            "simulate",
-            "--scene",
-            scene.to_str().unwrap(),
-            "--delays-ns",
+        let dir = simulate_with(
+            tmp.path(),
+            name,
+            &scene,
             &delays.join(","),
-            "--frames-per-delay",
-            &k,
-            "--seed",
-            "1",
-            "--out",
-            dir.to_str().unwrap(),
-        ]);
-        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+            1,
+            &["--frames-per-delay", &k],
+        );
         let v = depth_in(&dir, &scene, &["--frames-per-delay", &k]);
         let pixels = plan["pixels"].as_f64().unwrap();
         let valid = v["validity"]["valid"].as_f64().unwrap();

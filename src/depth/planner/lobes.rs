@@ -307,10 +307,11 @@ impl Problem<'_> {
     /// `precise` itself where its frames for the precision already keep it, else the
     /// cheaper of it (at the frames the test needs) and a set searched over the whole
     /// delayer range for the cost max(K_precision, K_keep). None if neither reaches both
-    /// within the frame limit.
+    /// within the frame limit. `own` is the precision's frames for `precise` (None beyond
+    /// the limit).
     pub(super) fn separated(
         &self,
-        precise: Vec<DelayPs>,
+        (precise, own): (Vec<DelayPs>, Option<usize>),
         goal: &Goal,
         table: &LobeTable,
         rivals: &Rivals,
@@ -327,11 +328,15 @@ impl Problem<'_> {
             Some(kp.max(kk))
         };
         let p: Vec<u32> = precise.iter().map(|d| d.0).collect();
-        let g = self.worst_bound(&secs(&p));
-        let own = self.frames_for(g, goal.qf, goal.target_m, goal.max_frames);
-        let here = frames(&p);
+        let keep = self.population.frames_to_keep(
+            &table.separation(&p),
+            rivals.keep_share,
+            z,
+            goal.max_frames,
+        );
+        let here = own.zip(keep).map(|(a, b)| a.max(b));
         if here.is_some() && here == own {
-            return Some((precise, here?));
+            return Some((precise, own?));
         }
         let (wlo, whi) = rivals.window_ps;
         let (snr_q, s_keep) = (
