@@ -8,9 +8,8 @@ use super::estimate::{PixelEstimate, Validity};
 pub use super::inputs::{Samples, Sigma, NOT_NEEDED};
 pub use super::marks::{clear_invalid, mark_no_light};
 use super::matched_filter::PaperPlan;
-use super::ml::{
-    gather_lanes_f32, LaneResults, MlPlan, MultipathOutcome, PixelResults, WideResults, LANES, WIDE,
-};
+use super::ml::{gather_lanes_f32, LaneResults, MlPlan, PixelResults, WideResults, LANES, WIDE};
+use distant::distant;
 use std::sync::{Mutex, PoisonError};
 
 /// A per-pixel estimator ready for one delay set.
@@ -143,82 +142,6 @@ fn unneeded(out: &mut OutputSlices, k: usize, sigma: &Sigma, p: usize, n: usize)
     }
 }
 
-/// The distant-hypothesis test ([`MlPlan::distant_check`]) and the multipath bound
-/// ([`MlPlan::multipath_bound`]) on the valid ones of pixels p..p + n, stored at k..k + n
-/// of `out` by the vector kernels (the per-pixel estimator runs them itself). Each valid
-/// pixel's samples are read again from the planes.
-#[allow(clippy::too_many_arguments)]
-#[inline]
-fn distant(
-    plan: &MlPlan,
-    sweep: Samples,
-    pixels: usize,
-    p: usize,
-    k: usize,
-    n: usize,
-    sigma: &Sigma,
-    scratch: &mut Scratch,
-    out: &mut OutputSlices,
-) {
-    if plan.distant_scratch_len() == 0 && !plan.has_multipath_bound() {
-        return;
-    }
-    let m = plan.delays();
-    if !out.validity[k..k + n].contains(&(Validity::Valid as u8)) {
-        return;
-    }
-    // The block's samples pixel-major, each plane's run of n pixels read once.
-    let block = &mut scratch.block.as_mut()[..m * n];
-    for i in 0..m {
-        match sweep {
-            Samples::F32(v) => {
-                for (j, &x) in v[i * pixels + p..][..n].iter().enumerate() {
-                    block[j * m + i] = x as f64;
-                }
-            }
-            Samples::F64(v) => {
-                for (j, &x) in v[i * pixels + p..][..n].iter().enumerate() {
-                    block[j * m + i] = x;
-                }
-            }
-        }
-    }
-    // The multipath bound's outcomes (bounded, resolved), counted once for the block.
-    let mut tally = [0; 2];
-    for j in 0..n {
-        if out.validity[k + j] != Validity::Valid as u8 {
-            continue;
-        }
-        let samples = &scratch.block.as_mut()[j * m..(j + 1) * m];
-        let est = PixelEstimate {
-            path_m: out.path_m[k + j],
-            amplitude: out.amplitude[k + j],
-            offset: out.offset[k + j],
-            crlb_path_m: Some(out.crlb_m[k + j]).filter(|c| c.is_finite()),
-            validity: Validity::Valid,
-        };
-        let work = scratch.work.as_mut();
-        let at = work.len() - plan.distant_scratch_len();
-        let mut checked = plan.distant_check(samples, sigma.at(p + j), est, &mut work[at..]);
-        if !checked.validity.is_valid() {
-            out.validity[k + j] = checked.validity as u8;
-            out.path_m[k + j] = f64::NAN;
-            out.crlb_m[k + j] = f64::NAN;
-        } else {
-            let outcome = plan.multipath_bound_uncounted(samples, sigma.at(p + j), &mut checked);
-            match outcome {
-                MultipathOutcome::None => {}
-                MultipathOutcome::Uninformative => write(out, k + j, checked),
-                MultipathOutcome::Bounded | MultipathOutcome::Resolved => {
-                    out.crlb_m[k + j] = checked.crlb_path_m.unwrap_or(f64::NAN);
-                    tally[(outcome == MultipathOutcome::Resolved) as usize] += 1;
-                }
-            }
-        }
-    }
-    plan.count_multipath(tally[0], tally[1]);
-}
-
 /// Store pixel k's estimate: path and bound NaN unless valid.
 #[inline(always)]
 fn write(out: &mut OutputSlices, k: usize, est: PixelEstimate) {
@@ -259,7 +182,7 @@ impl Scratch {
     pub fn new(estimator: &Estimator) -> Scratch {
         Scratch {
             samples: Lines::new(estimator.delays() * LANES),
-            block: Lines::new(estimator.delays() * WIDE.max(LANES)),
+            block: Lines::new(2 * estimator.delays() * WIDE.max(LANES)),
             work: Lines::new(estimator.scratch_len()),
             lanes: LaneResults::default(),
             wide: WideResults::default(),
@@ -475,6 +398,8 @@ impl Estimator {
 /// Pixels per block of a frame split over threads: a multiple of [`LANES`], 19 blocks
 /// in a 640x240 frame.
 pub const FRAME_BLOCK: usize = 8192;
+
+mod distant;
 
 #[cfg(test)]
 mod tests {

@@ -118,6 +118,69 @@ fn screen_passes(g_in: f64, energy: f64, floor: f64, rho_max: f64) -> bool {
     b <= 0.0 || b * b < floor
 }
 
+/// The points of grid block `b` (bit l for point b [`BLOCK`] + l) where g (`g`, the `n`
+/// grid points and their padding) reaches `cut` and is a local maximum (no smaller than
+/// either neighbour; the grid's ends have one). Inside the grid four points a compare
+/// (SSE, which every x86-64 has), at its ends one by one.
+#[inline]
+fn local_maxima(g: &[f32], n: usize, b: usize, cut: f32) -> u32 {
+    let base = b * BLOCK;
+    #[cfg(target_arch = "x86_64")]
+    if base > 0 && base + BLOCK < n {
+        use std::arch::x86_64::*;
+        let w = &g[base - 1..base + BLOCK + 1];
+        let mut mask = 0u32;
+        // SAFETY: SSE is part of x86-64; w[4q..4q + 6] lies inside w (BLOCK + 2 values).
+        unsafe {
+            let c = _mm_set1_ps(cut);
+            for q in 0..BLOCK / 4 {
+                let at = w.as_ptr().add(4 * q);
+                let (l, v, r) = (
+                    _mm_loadu_ps(at),
+                    _mm_loadu_ps(at.add(1)),
+                    _mm_loadu_ps(at.add(2)),
+                );
+                let peak = _mm_and_ps(
+                    _mm_cmpge_ps(v, c),
+                    _mm_and_ps(_mm_cmpge_ps(v, l), _mm_cmpge_ps(v, r)),
+                );
+                mask |= (_mm_movemask_ps(peak) as u32) << (4 * q);
+            }
+        }
+        return mask;
+    }
+    let mut mask = 0u32;
+    for l in 0..BLOCK {
+        let k = base + l;
+        let v = g[k];
+        let left = if k > 0 { g[k - 1] } else { f32::NEG_INFINITY };
+        let right = if k + 1 < n {
+            g[k + 1]
+        } else {
+            f32::NEG_INFINITY
+        };
+        let peak = k < n && v >= cut && v >= left && v >= right;
+        mask |= (peak as u32) << l;
+    }
+    mask
+}
+
+/// The set bits of a mask, lowest first.
+struct Bits(u32);
+
+impl Iterator for Bits {
+    type Item = usize;
+
+    #[inline]
+    fn next(&mut self) -> Option<usize> {
+        (self.0 != 0).then(|| {
+            let l = self.0.trailing_zeros() as usize;
+            self.0 &= self.0 - 1;
+            l
+        })
+    }
+}
+
 impl Distant {
     /// The grid over `range` (seconds; cut to the delays whose samples all stay inside
     /// the reference's domain) at spacing `h`, for the plan's delays and offset. None when
@@ -384,30 +447,19 @@ impl MlPlan {
             Offset::Free => mean(m),
             Offset::Zero => 0.0,
         };
-        let tau = est.path_m / SPEED_OF_LIGHT;
-        let j = ((tau - self.tau0) / self.step).round();
-        if j.is_nan() || j < 0.0 {
+        let Some((j, c_in)) = self.distant_row(est.path_m) else {
             return est;
-        }
-        let j = (j as usize).min(self.n_fine - 1);
-        let c_in = &self.fine[j * 2 * self.mp..][..mm];
+        };
+        let tau = est.path_m / SPEED_OF_LIGHT;
         let (mut g_in, mut energy) = (0.0, 0.0);
         for (&v, &c) in m.iter().zip(c_in) {
             let x = v - mu;
             g_in += x * c;
             energy += x * x;
         }
-        let dof = mm - self.offset.unknowns();
-        let s = match sigma {
-            Some(s) => s,
-            None if dof > 0 => ((energy - g_in * g_in).max(0.0) / dof as f64).sqrt(),
-            None => return est,
-        };
-        if !(s > 0.0 && s.is_finite()) {
+        let Some(floor) = self.distant_floor(g_in, energy, sigma) else {
             return est;
-        }
-        // A rival below this fails to make the pixel ambiguous.
-        let floor = g_in * g_in - d.z * d.z * s * s;
+        };
         if screen_passes(g_in, energy, floor, d.rho_max[j] as f64) {
             #[cfg(test)]
             tests::SCREENED.with(|n| n.set(n.get() + 1));
@@ -442,16 +494,16 @@ impl MlPlan {
         }
         #[cfg(not(target_arch = "x86_64"))]
         d.sums(mt, g32, tops);
-        let g = &g32[..n];
         // A grid point below `cut` lies under `floor` wherever its lobe's maximum is.
         let cut = floor.max(0.0).sqrt() - slack - d.epsilon * norm;
         let mut verdict = Validity::Valid;
         let cut32 = cut as f32;
+        let g: &[f32] = g32;
         let candidates = (0..blocks)
             .filter(|&b| tops[b] >= cut32)
-            .flat_map(|b| b * BLOCK..((b + 1) * BLOCK).min(n));
+            .flat_map(|b| Bits(local_maxima(g, n, b, cut32)).map(move |l| b * BLOCK + l));
         for k in candidates {
-            if g[k] < cut32 || (d.taus[k] - tau).abs() <= d.reach {
+            if (d.taus[k] - tau).abs() <= d.reach {
                 continue;
             }
             let gk = g[k] as f64;
@@ -465,9 +517,6 @@ impl MlPlan {
             } else {
                 f64::NEG_INFINITY
             };
-            if !(gk >= left && gk >= right) {
-                continue;
-            }
             let (mut peak, mut vertex) = (gk, 0.0);
             if left.is_finite() && right.is_finite() {
                 let curv = left - 2.0 * gk + right;
@@ -508,6 +557,58 @@ impl MlPlan {
             validity: verdict,
             ..est
         }
+    }
+
+    /// The fine delay j nearest the path `path_m` (m) and its unit template c^(tau_j) (M
+    /// values), which the test compares the pixel's samples with; None without the test
+    /// or where the path lies before the fine grid (or is NaN), which the test leaves
+    /// alone.
+    #[inline]
+    pub(crate) fn distant_row(&self, path_m: f64) -> Option<(usize, &[f64])> {
+        self.distant.as_ref()?;
+        // Rounded half away from zero, as f64::round, without its library call.
+        let x = (path_m / SPEED_OF_LIGHT - self.tau0) / self.step;
+        if x.is_nan() || x <= -0.5 {
+            return None;
+        }
+        let j = ((x + 0.5) as usize).min(self.n_fine - 1);
+        Some((j, &self.fine[j * 2 * self.mp..][..self.m]))
+    }
+
+    /// The level a rival's g must reach to make the pixel ambiguous, g_in^2 - z^2 sigma^2,
+    /// for its centred samples' correlation `g_in` with [`MlPlan::distant_row`]'s template
+    /// and their energy |m~|^2; sigma is the noise if known, else the fit's residual. None
+    /// where no finite sigma is at hand (the test then leaves the pixel alone).
+    #[inline]
+    fn distant_floor(&self, g_in: f64, energy: f64, sigma: Option<f64>) -> Option<f64> {
+        let d = self.distant.as_ref()?;
+        let dof = self.m - self.offset.unknowns();
+        let s = match sigma {
+            Some(s) => s,
+            None if dof > 0 => ((energy - g_in * g_in).max(0.0) / dof as f64).sqrt(),
+            None => return None,
+        };
+        (s > 0.0 && s.is_finite()).then_some(g_in * g_in - d.z * d.z * s * s)
+    }
+
+    /// Whether [`MlPlan::distant_check`] would return a valid pixel unchanged on its screen
+    /// alone (see [`screen_passes`]): `j` and `g_in` as for [`MlPlan::distant_floor`], which
+    /// a caller holding the samples plane by plane computes for a block of pixels at once.
+    /// False where the full test must decide (or would leave the pixel alone: a caller
+    /// then runs [`MlPlan::distant_check`], which says so).
+    #[inline]
+    pub(crate) fn distant_screened(
+        &self,
+        j: usize,
+        g_in: f64,
+        energy: f64,
+        sigma: Option<f64>,
+    ) -> bool {
+        let Some(d) = &self.distant else {
+            return false;
+        };
+        self.distant_floor(g_in, energy, sigma)
+            .is_some_and(|floor| screen_passes(g_in, energy, floor, d.rho_max[j] as f64))
     }
 
     /// With the distant-hypothesis test, how alike a target inside the window and the

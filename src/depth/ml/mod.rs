@@ -479,6 +479,11 @@ impl MlPlan {
         self.m
     }
 
+    /// How the plan treats the samples' offset.
+    pub fn offset(&self) -> Offset {
+        self.offset
+    }
+
     /// Points of the coarse search and of the fine grid.
     pub fn grid_sizes(&self) -> (usize, usize) {
         (self.coarse_index.len(), self.n_fine)

@@ -14,7 +14,14 @@ use super::*;
 /// Fine points per grid cell of [`Distant::fine_rows`].
 const FINE: usize = 16;
 
-/// Golden-section steps of [`Distant::exact_max`]: its bracket of two fine cells shrinks
+/// Newton steps of [`Distant::exact_max`] before it falls back to a golden-section search.
+const NEWTON_STEPS: usize = 8;
+
+/// Newton's method has converged once its step is below this share of the bracket (two
+/// fine cells): g then lies below its maximum by far less than [`REFINE_SLACK`].
+const NEWTON_TOLERANCE: f64 = 1e-5;
+
+/// Golden-section steps of [`Distant::golden_max`]: a bracket of two fine cells shrinks
 /// to 0.618^20 = 7e-5 of them.
 const GOLDEN_STEPS: usize = 20;
 
@@ -150,39 +157,95 @@ impl Distant {
         (top + REFINE_SLACK * norm >= level).then_some(top)
     }
 
-    /// The exact maximum of g over `(a, b)` (s) for the samples `m` less `mu`: a
-    /// golden-section search, the templates evaluated from the reference, the best value
-    /// seen (`at_least`, g at the bracket's best fine point, is one). The bracket is a fine
-    /// point's two neighbouring cells, over which g has one maximum. Where the fine
-    /// templates cannot settle a rival this does, so a delay set whose templates vary fast
-    /// is not ruled ambiguous by a slack alone (the parabola's reached 0.04 of |m~| on a
-    /// 7-delay set over 13 ns at a grid of a main lobe / 8).
-    fn exact_max(&self, m: &[f64], mu: f64, (a, b): (f64, f64), at_least: f64) -> f64 {
-        let g = |tau: f64| -> f64 {
-            let (mut dot, mut sum, mut sq) = (0.0, 0.0, 0.0);
-            for (&s, &v) in self.delays.iter().zip(m) {
-                let u = self.reference.eval(s - tau);
-                dot += (v - mu) * u;
-                sum += u;
-                sq += u * u;
-            }
-            let len = self.delays.len() as f64;
-            let var = match self.offset {
-                Offset::Free => sq - sum * sum / len,
-                Offset::Zero => sq,
-            };
-            // Sum (m_i - mu) is zero with the offset free: <m~, u - mean u> = <m~, u>.
-            if var > 0.0 {
-                dot / var.sqrt()
+    /// The exact maximum of g over `(a, b)` (s) for the samples `m` less `mu`: Newton's
+    /// method on g' from the bracket's middle, kept inside the bracket (a step that leaves
+    /// it, or a point where g is not concave, halves it instead), the templates and their
+    /// first two derivatives evaluated from the reference; where that has not converged
+    /// within [`NEWTON_STEPS`], a golden-section search of what is left of the bracket.
+    /// Returns the best value seen (`at_least`, g at the bracket's best fine point, is
+    /// one). The bracket is a fine point's two neighbouring cells, over which g has one
+    /// maximum. Where the fine templates cannot settle a rival this does, so a delay set
+    /// whose templates vary fast is not ruled ambiguous by a slack alone (the parabola's
+    /// reached 0.04 of |m~| on a 7-delay set over 13 ns at a grid of a main lobe / 8).
+    pub(super) fn exact_max(&self, m: &[f64], mu: f64, (a, b): (f64, f64), at_least: f64) -> f64 {
+        let (mut lo, mut hi) = (a, b);
+        let mut best = at_least;
+        let mut tau = 0.5 * (lo + hi);
+        let tol = NEWTON_TOLERANCE * (hi - lo);
+        for _ in 0..NEWTON_STEPS {
+            let (g, d1, d2) = self.g_and_slopes(m, mu, tau);
+            best = best.max(g);
+            if d1 > 0.0 {
+                lo = tau;
             } else {
-                0.0
+                hi = tau;
             }
+            let step = if d2 < 0.0 { -d1 / d2 } else { f64::NAN };
+            let next = tau + step;
+            if step.abs() <= tol {
+                best = best.max(self.g_and_slopes(m, mu, next.clamp(lo, hi)).0);
+                return best;
+            }
+            tau = if next > lo && next < hi {
+                next
+            } else {
+                0.5 * (lo + hi)
+            };
+        }
+        best.max(self.golden_max(m, mu, (lo, hi)))
+    }
+
+    /// g(tau), g'(tau) and g''(tau) (per second) for the samples `m` less `mu`: g = N /
+    /// sqrt(V) with N = <m - mu, u> and V = |u - mean u|^2 (|u|^2 with the offset zero),
+    /// u_i = C(s_i - tau).
+    pub(super) fn g_and_slopes(&self, m: &[f64], mu: f64, tau: f64) -> (f64, f64, f64) {
+        let (mut n0, mut n1, mut n2) = (0.0, 0.0, 0.0);
+        let (mut s0, mut s1, mut s2) = (0.0, 0.0, 0.0);
+        let (mut q0, mut q1, mut q2) = (0.0, 0.0, 0.0);
+        for (&s, &v) in self.delays.iter().zip(m) {
+            let (u, c1, c2) = self.reference.eval3(s - tau);
+            // d/dtau of C(s - tau) is -C'.
+            let (u1, u2) = (-c1, c2);
+            let x = v - mu;
+            n0 += x * u;
+            n1 += x * u1;
+            n2 += x * u2;
+            s0 += u;
+            s1 += u1;
+            s2 += u2;
+            q0 += u * u;
+            q1 += u * u1;
+            q2 += u1 * u1 + u * u2;
+        }
+        let len = self.delays.len() as f64;
+        let (v0, v1, v2) = match self.offset {
+            Offset::Free => (
+                q0 - s0 * s0 / len,
+                2.0 * (q1 - s0 * s1 / len),
+                2.0 * (q2 - (s1 * s1 + s0 * s2) / len),
+            ),
+            Offset::Zero => (q0, 2.0 * q1, 2.0 * q2),
         };
+        if v0.is_nan() || v0 <= 0.0 {
+            return (0.0, 0.0, 0.0);
+        }
+        let r = 1.0 / v0.sqrt();
+        let r3 = r / v0;
+        let g = n0 * r;
+        let d1 = n1 * r - 0.5 * n0 * v1 * r3;
+        let d2 = n2 * r - n1 * v1 * r3 - 0.5 * n0 * v2 * r3 + 0.75 * n0 * v1 * v1 * r3 / v0;
+        (g, d1, d2)
+    }
+
+    /// The largest g seen by a golden-section search over `(a, b)` (s), its bracket shrunk
+    /// [`GOLDEN_STEPS`] times.
+    pub(super) fn golden_max(&self, m: &[f64], mu: f64, (a, b): (f64, f64)) -> f64 {
+        let g = |tau: f64| self.g_and_slopes(m, mu, tau).0;
         let (mut lo, mut hi) = (a, b);
         let r = 0.5 * (5f64.sqrt() - 1.0);
         let (mut x1, mut x2) = (hi - r * (hi - lo), lo + r * (hi - lo));
         let (mut f1, mut f2) = (g(x1), g(x2));
-        let mut best = at_least.max(f1).max(f2);
+        let mut best = f1.max(f2);
         for _ in 0..GOLDEN_STEPS {
             if f1 < f2 {
                 lo = x1;

@@ -265,6 +265,56 @@ fn the_staged_search_finds_each_lobes_maximum() {
     assert!(checked > 100, "{checked} lobes checked");
 }
 
+/// The exact search's slopes are g's (central differences), and its Newton steps find
+/// the maximum the golden-section search finds, over brackets of two fine cells on every
+/// side of every lobe, for both offsets.
+#[test]
+fn newtons_maximum_is_the_golden_searchs() {
+    let c = lobed();
+    let delays: Vec<f64> = [12.98, 13.98, 17.18, 17.39, 23.14, 25.86, 26.16]
+        .iter()
+        .map(|d| d * 1e-9)
+        .collect();
+    let mut rng = pptof_base::rng::Rng::new(11);
+    for offset in [Offset::Free, Offset::Zero] {
+        let d = Distant::new(&c, &delays, offset, (0.0, 80e-9), 0.4e-9, 1e-6).unwrap();
+        let hf = 0.4e-9 / 16.0;
+        for _ in 0..400 {
+            let tau = 80e-9 * rng.uniform();
+            let m: Vec<f64> = delays
+                .iter()
+                .map(|&s| 50.0 * c.eval(s - tau) + 3.0 + rng.normal())
+                .collect();
+            let mu = match offset {
+                Offset::Free => mean(&m),
+                Offset::Zero => 0.0,
+            };
+            let norm = m.iter().map(|v| (v - mu).powi(2)).sum::<f64>().sqrt();
+            let t = 5e-9 + 70e-9 * rng.uniform();
+            let (g, d1, d2) = d.g_and_slopes(&m, mu, t);
+            let e = 1e-13;
+            let (gm, gp) = (
+                d.g_and_slopes(&m, mu, t - e).0,
+                d.g_and_slopes(&m, mu, t + e).0,
+            );
+            assert!(g.is_finite() && d1.is_finite() && d2.is_finite());
+            let (n1, n2) = ((gp - gm) / (2.0 * e), (gp - 2.0 * g + gm) / (e * e));
+            assert!((d1 - n1).abs() < 1e-4 * norm / 1e-9, "g' {d1} against {n1}");
+            assert!(
+                (d2 - n2).abs() < 2e-2 * norm / 1e-18,
+                "g'' {d2} against {n2}"
+            );
+            let bracket = (t - hf, t + hf);
+            let newton = d.exact_max(&m, mu, bracket, f64::NEG_INFINITY);
+            let golden = d.golden_max(&m, mu, bracket);
+            assert!(
+                newton >= golden - 1e-9 * norm,
+                "{offset:?} at {t}: Newton {newton} below golden {golden}"
+            );
+        }
+    }
+}
+
 /// A set spread across lobes (the planner's seven delays for the 1 m room): its
 /// parabola slack is large on the coarse grid, so the plan halves the grid, and targets
 /// whose separation from every rival is several times z stay valid, within their bound,
