@@ -1,6 +1,7 @@
 //! A close rival's maximum, settled in stages: g on unit templates tabulated every grid
 //! spacing / [`FINE`] across the rival's two grid cells, then, where those cannot decide,
-//! a golden-section search with the templates evaluated from the reference.
+//! Newton's method on g' with the templates and their slopes evaluated from the reference
+//! (a golden-section search where it does not converge).
 //!
 //! **Why.** The test's grid bounds a rival's maximum by its parabola plus a slack measured
 //! on noiseless templates, and for delays spread across lobes that slack is large (0.040 of
