@@ -507,4 +507,77 @@ mod tests {
             assert!(out.valid_fraction() > 0.6, "{}", out.valid_fraction());
         }
     }
+
+    /// With the distant-hypothesis test on, the vector blocks' screen (taken from the
+    /// planes for a block at a time) and the full test on the pixels it leaves give the
+    /// per-pixel estimator's verdicts, pixel by pixel: over a lobed reference, 16 delays
+    /// over 45 ns and gains over 25 dB, so most pixels pass on the screen (about three in
+    /// four here), others on the full test and some are ambiguous; for float and double
+    /// sweeps, with sigma known and not.
+    #[test]
+    fn the_block_screen_decides_as_the_per_pixel_test_does() {
+        let c = ReferenceCurve::from_fn(-100e-9, 100e-9, 20001, |x| {
+            (-(x / 28.4e-9).powi(2)).exp() * (std::f64::consts::TAU * x / 19.6e-9).cos()
+        })
+        .unwrap();
+        let delays: Vec<f64> = (0..16).map(|i| i as f64 * 3e-9).collect();
+        let params = MlParams {
+            distant_false_alarm: Some(1e-6),
+            distant_range_s: Some((-40e-9, 90e-9)),
+            ..MlParams::default()
+        };
+        let est = Estimator::Ml(MlPlan::new(&c, &delays, &params).unwrap());
+        let (w, h) = (67, 31);
+        let n = w * h;
+        let mut rng = pptof_base::rng::Rng::new(3);
+        let mut sweep = vec![0f64; 16 * n];
+        let mut pixels = Vec::with_capacity(n);
+        let sigma: Vec<f64> = (0..n).map(|p| 0.5 + (p % 5) as f64 * 0.25).collect();
+        for (p, s) in sigma.iter().enumerate() {
+            let tau = -c.peak_lag() + 45e-9 * rng.uniform();
+            let a = 10f64.powf(0.5 + 2.5 * rng.uniform());
+            let x: Vec<f64> = delays
+                .iter()
+                .map(|&d| a * c.eval(d - tau) + 4.0 + s * rng.normal())
+                .collect();
+            for (i, v) in x.iter().enumerate() {
+                sweep[i * n + p] = *v as f32 as f64;
+            }
+            pixels.push(x.iter().map(|&v| v as f32 as f64).collect::<Vec<f64>>());
+        }
+        let sweep32: Vec<f32> = sweep.iter().map(|&v| v as f32).collect();
+        let mut work = vec![0.0; est.scratch_len()];
+        for known in [true, false] {
+            let one: Vec<PixelEstimate> = pixels
+                .iter()
+                .enumerate()
+                .map(|(p, x)| est.estimate(x, known.then_some(sigma[p]), &mut work))
+                .collect();
+            let mut counts = [0usize; 256];
+            for e in &one {
+                counts[e.validity as usize] += 1;
+            }
+            assert!(counts[Validity::Valid as usize] > n / 5, "{counts:?}");
+            assert!(counts[Validity::Ambiguous as usize] > n / 50, "{counts:?}");
+            for samples in [Samples::F32(&sweep32), Samples::F64(&sweep)] {
+                let mut scratch = vec![Scratch::new(&est), Scratch::new(&est)];
+                let mut out = DepthFrame::new(w, h);
+                let s = if known {
+                    Sigma::PerPixel(&sigma)
+                } else {
+                    Sigma::Residual
+                };
+                est.estimate_frame(samples, None, s, &mut scratch, &mut out);
+                for (p, e) in one.iter().enumerate() {
+                    assert_eq!(
+                        out.validity[p], e.validity as u8,
+                        "known {known}, pixel {p}"
+                    );
+                    if e.validity.is_valid() {
+                        assert!((out.path_m[p] - e.path_m).abs() < 1e-9, "pixel {p}");
+                    }
+                }
+            }
+        }
+    }
 }
