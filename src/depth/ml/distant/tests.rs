@@ -341,3 +341,58 @@ fn a_set_spread_across_lobes_keeps_its_targets() {
         assert!(err < 5.0 * e.crlb_path_m.unwrap(), "{e:?}");
     }
 }
+
+/// Inside a window that spans a lobe spacing the rate holds too: a target whose side lobe
+/// also lies in the window (as the 1 m room's back wall's does at 16 delays over 45 ns) is
+/// valid a lobe off, more than 3 m of path, at most at the stated 1e-3 (plus three binomial
+/// standard deviations) at every brightness, A = a |u~| / sigma from 4 to 15 across the
+/// worst case; and the test keeps the bright ones. Measured the same way at 1e-2, 1e-4 and
+/// 1e-5 (100,000 to 3,000,000 pixels a brightness), the worst brightness passed 0.64, 0.88
+/// and 0.57 of the rate.
+#[test]
+fn the_rate_holds_for_a_side_lobe_inside_a_wide_window() {
+    let c = lobed();
+    let delays: Vec<f64> = (0..16).map(|i| 3e-9 * i as f64).collect();
+    let (tau, rate, n) = (40e-9, 1e-3, 100_000);
+    let plan = MlPlan::new(
+        &c,
+        &delays,
+        &MlParams {
+            distant_false_alarm: Some(rate),
+            ..MlParams::default()
+        },
+    )
+    .unwrap();
+    let mut work = vec![0.0; plan.scratch_len()];
+    let u: Vec<f64> = delays.iter().map(|&s| c.eval(s - tau)).collect();
+    let mu = mean(&u);
+    let norm = u.iter().map(|v| (v - mu).powi(2)).sum::<f64>().sqrt();
+    let limit = rate + 3.0 * (rate * (1.0 - rate) / n as f64).sqrt();
+    let mut worst: f64 = 0.0;
+    for (i, big_a) in [4.0, 6.0, 8.0, 11.0, 15.0].into_iter().enumerate() {
+        let mut rng = pptof_base::rng::Rng::new(60 + i as u64);
+        let (mut gross, mut valid) = (0usize, 0usize);
+        for _ in 0..n {
+            let x: Vec<f64> = delays
+                .iter()
+                .map(|&s| big_a / norm * c.eval(s - tau) + 5.0 + rng.normal())
+                .collect();
+            let e = plan.estimate(&x, Some(1.0), &mut work);
+            if e.validity.is_valid() {
+                valid += 1;
+                gross += usize::from((e.path_m - tau * SPEED_OF_LIGHT).abs() > 3.0);
+            }
+        }
+        let passed = gross as f64 / n as f64;
+        worst = worst.max(passed);
+        assert!(passed <= limit, "A = {big_a}: {passed} a lobe off");
+        if big_a >= 15.0 {
+            assert!(valid > 9 * n / 10, "A = {big_a}: {valid} valid");
+        }
+    }
+    assert!(
+        worst > 0.0,
+        "no gross error at any brightness: the case tests nothing"
+    );
+    eprintln!("worst share valid a lobe off: {worst}");
+}
