@@ -176,6 +176,9 @@ fn sums(planes: &[f64], templates: &[f64], free: bool) -> ([f64; WIDE], [f64; WI
     (g, e)
 }
 
+/// [`sums`] four lanes an instruction. AVX2 without FMA: a fused multiply-add would round
+/// differently from [`MlPlan::distant_check`]'s own sums, and the screen is to decide as it
+/// does.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 unsafe fn sums_avx2(planes: &[f64], templates: &[f64], free: bool) -> ([f64; WIDE], [f64; WIDE]) {

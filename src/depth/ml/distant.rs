@@ -249,7 +249,7 @@ impl Distant {
 
     /// The largest <t, c^(tau_k)> of the unit template `t` (at `tau`) over the grid points
     /// farther than `reach` from `tau` (-inf without any).
-    pub(super) fn likest_rival(&self, t: &[f64], tau: f64) -> f64 {
+    fn likest_rival(&self, t: &[f64], tau: f64) -> f64 {
         let m = t.len();
         let mut worst = f64::NEG_INFINITY;
         for (k, &tk) in self.taus.iter().enumerate() {

@@ -45,6 +45,15 @@ fn tested() -> MlParams {
     }
 }
 
+/// A plan for `delays` with the test at `rate`.
+fn plan_at(c: &ReferenceCurve, delays: &[f64], rate: f64) -> MlPlan {
+    let params = MlParams {
+        distant_false_alarm: Some(rate),
+        ..MlParams::default()
+    };
+    MlPlan::new(c, delays, &params).unwrap()
+}
+
 fn valid(e: &[PixelEstimate]) -> usize {
     e.iter().filter(|e| e.validity.is_valid()).count()
 }
@@ -102,15 +111,7 @@ fn the_rate_holds_at_the_worst_brightness() {
     let c = lobed();
     let delays: Vec<f64> = (0..16).map(|i| (17.5 + 0.6 * i as f64) * 1e-9).collect();
     let rate = 0.05;
-    let plan = MlPlan::new(
-        &c,
-        &delays,
-        &MlParams {
-            distant_false_alarm: Some(rate),
-            ..MlParams::default()
-        },
-    )
-    .unwrap();
+    let plan = plan_at(&c, &delays, rate);
     let beyond = 22e-9 + 19.6e-9;
     let limit = rate + 3.0 * (rate * (1.0 - rate) / 2000.0).sqrt();
     let mut worst: f64 = 0.0;
@@ -126,15 +127,7 @@ fn the_rate_holds_at_the_worst_brightness() {
     // Not by refusing everything: at the same rate a window that spans a lobe spacing
     // keeps its own targets.
     let wide: Vec<f64> = (0..16).map(|i| 3e-9 * i as f64).collect();
-    let plan = MlPlan::new(
-        &c,
-        &wide,
-        &MlParams {
-            distant_false_alarm: Some(rate),
-            ..MlParams::default()
-        },
-    )
-    .unwrap();
+    let plan = plan_at(&c, &wide, rate);
     let e = run(&plan, &c, &wide, 22e-9, 300.0, 40);
     assert!(
         valid(&e) > 1990,
@@ -266,8 +259,8 @@ fn the_staged_search_finds_each_lobes_maximum() {
 }
 
 /// The exact search's slopes are g's (central differences), and its Newton steps find
-/// the maximum the golden-section search finds, over brackets of two fine cells on every
-/// side of every lobe, for both offsets.
+/// the maximum the golden-section search finds, over 400 brackets of two fine cells at
+/// random delays across the lobes (5 to 75 ns), for both offsets.
 #[test]
 fn newtons_maximum_is_the_golden_searchs() {
     let c = lobed();
@@ -354,15 +347,7 @@ fn the_rate_holds_for_a_side_lobe_inside_a_wide_window() {
     let c = lobed();
     let delays: Vec<f64> = (0..16).map(|i| 3e-9 * i as f64).collect();
     let (tau, rate, n) = (40e-9, 1e-3, 100_000);
-    let plan = MlPlan::new(
-        &c,
-        &delays,
-        &MlParams {
-            distant_false_alarm: Some(rate),
-            ..MlParams::default()
-        },
-    )
-    .unwrap();
+    let plan = plan_at(&c, &delays, rate);
     let mut work = vec![0.0; plan.scratch_len()];
     let u: Vec<f64> = delays.iter().map(|&s| c.eval(s - tau)).collect();
     let mu = mean(&u);
